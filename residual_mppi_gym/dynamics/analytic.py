@@ -1,0 +1,46 @@
+"""Known dynamics written in torch, for examples and tests."""
+
+from __future__ import annotations
+
+import torch
+
+Tensor = torch.Tensor
+
+
+class PendulumDynamics:
+    """Gymnasium's ``Pendulum-v1`` transition, exactly, on batched observations.
+
+    Observations are ``(cos θ, sin θ, θ̇)``; actions the torque ``u ∈ [-2, 2]``.
+
+    Example:
+        >>> import gymnasium as gym, numpy as np, torch
+        >>> env = gym.make("Pendulum-v1")
+        >>> obs, _ = env.reset(seed=0)
+        >>> nxt, *_ = env.step(np.array([1.5], dtype=np.float32))
+        >>> pred = PendulumDynamics()(torch.as_tensor(obs[None], dtype=torch.float64), torch.tensor([[1.5]], dtype=torch.float64))
+        >>> bool(np.allclose(pred.numpy()[0], nxt, atol=1e-5))
+        True
+
+    Args:
+        g: Gravity (``Pendulum-v1``'s ``g`` argument, default 10).
+        m: Mass. l: Length. dt: Time step. max_speed, max_torque: As in the env.
+    """
+
+    def __init__(
+        self, g: float = 10.0, m: float = 1.0, l: float = 1.0, dt: float = 0.05, max_speed: float = 8.0, max_torque: float = 2.0  # noqa: E741
+    ) -> None:
+        self.g, self.m, self.l, self.dt = g, m, l, dt
+        self.max_speed, self.max_torque = max_speed, max_torque
+
+    def __call__(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``(N, 3), (N, 1) -> (N, 3)``."""
+        th = torch.atan2(obs[:, 1], obs[:, 0])
+        thdot = obs[:, 2]
+        u = torch.clamp(action[:, 0], -self.max_torque, self.max_torque)
+        thdot = thdot + (3 * self.g / (2 * self.l) * torch.sin(th) + 3.0 / (self.m * self.l**2) * u) * self.dt
+        thdot = torch.clamp(thdot, -self.max_speed, self.max_speed)
+        th = th + thdot * self.dt
+        return torch.stack([torch.cos(th), torch.sin(th), thdot], dim=-1)
+
+    def __repr__(self) -> str:
+        return f"PendulumDynamics(g={self.g}, m={self.m}, l={self.l}, dt={self.dt})"

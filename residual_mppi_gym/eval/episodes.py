@@ -1,0 +1,79 @@
+"""Run full episodes and account for basic, add-on and total rewards."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from residual_mppi_gym.rewards.base import transition_reward
+from residual_mppi_gym.types import RewardFn
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One episode's accounting.
+
+    Attributes:
+        seed: The reset seed.
+        steps: Steps taken.
+        basic: Sum of the env's own reward ``r``.
+        addon: Sum of the add-on ``r_R`` on the executed transitions.
+        total: ``ω·basic + addon``.
+        metric: Mean of the task's add-on metric per step (``nan`` if none).
+        planning_ms: Mean planning time per step (0 for a plain policy).
+    """
+
+    seed: int
+    steps: int
+    basic: float
+    addon: float
+    total: float
+    metric: float
+    planning_ms: float
+
+    def as_dict(self) -> dict[str, Any]:  # noqa: D102
+        return asdict(self)
+
+
+def run_episode(
+    env: gym.Env,
+    act: Callable[[np.ndarray], np.ndarray],
+    addon_reward: RewardFn,
+    *,
+    seed: int,
+    basic_weight: float = 1.0,
+    metric: Callable[[Any, Any, Any], float] | None = None,
+) -> EpisodeResult:
+    """Run one episode of ``act`` in ``env`` (which may be a ``ResidualMPPIWrapper``).
+
+    The add-on is evaluated on the action the env actually executed
+    (``info["executed_action"]`` under a ``ResidualMPPIWrapper``).
+    """
+    obs, _ = env.reset(seed=seed)
+    basic = addon = 0.0
+    metric_sum, steps, planning = 0.0, 0, 0.0
+    done = False
+    while not done:
+        action = act(obs)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        executed = info.get("executed_action", action)
+        basic += float(info.get("basic_reward", reward))
+        addon += float(info["addon_reward"]) if "addon_reward" in info else transition_reward(addon_reward, obs, executed, next_obs)
+        if metric is not None:
+            metric_sum += metric(obs, executed, next_obs)
+        planning += float(info.get("planning_ms", 0.0))
+        steps += 1
+        obs, done = next_obs, terminated or truncated
+    return EpisodeResult(
+        seed=seed,
+        steps=steps,
+        basic=basic,
+        addon=addon,
+        total=basic_weight * basic + addon,
+        metric=metric_sum / steps if metric is not None else float("nan"),
+        planning_ms=planning / steps,
+    )

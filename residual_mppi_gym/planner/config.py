@@ -1,0 +1,118 @@
+"""``MPPIConfig``: every planning hyperparameter, validated once on construction."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import torch
+
+Objective = Literal["residual", "greedy", "guided", "full", "valued"]
+ControlCost = Literal["quadratic", "abs", "none"]
+
+OBJECTIVES: tuple[str, ...] = ("residual", "greedy", "guided", "full", "valued")
+CONTROL_COSTS: tuple[str, ...] = ("quadratic", "abs", "none")
+_DTYPES = {"float32": torch.float32, "float64": torch.float64, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """Hyperparameters of one Residual-MPPI planner (the paper's planning tables).
+
+    Example:
+        >>> cfg = MPPIConfig(horizon=5, samples=5000, noise_std=0.07, temperature=5e-3, prior_weight=1e-2)
+        >>> cfg.noise_std
+        (0.07,)
+        >>> MPPIConfig(samples=0)
+        Traceback (most recent call last):
+        ...
+        ValueError: MPPIConfig.samples must be an integer >= 1, got 0
+
+    Attributes:
+        horizon: Planning horizon ``T`` (steps).
+        samples: Number of sampled action sequences ``K`` (per observation).
+        noise_std: Std ``σ`` of the Gaussian perturbations ``ε ~ N(0, Σ = diag(σ²))``, in
+            the env's action units: one float for all dimensions or one per dimension. The
+            paper's released code reads its "Noise std." column as the variance σ²; pass
+            ``math.sqrt(value)`` to reproduce it.
+        temperature: ``λ > 0`` of the softmax weights ``exp(S/λ)``.
+        prior_weight: ``ω′ ≥ 0``, the weight of ``log π(u|x)`` in the residual objective.
+        discount: ``γ`` applied to step rewards (``γ^t``).
+        objective: ``"residual"`` (the paper's method: ``r_R + ω′ log π``), ``"greedy"``
+            (``r_R`` only, prior nominal), ``"guided"`` (``ω r + r_R``, prior nominal),
+            ``"full"`` (``ω r + r_R``, zero nominal, no prior) or ``"valued"`` (guided plus
+            ``ω γ^T V(x_T)`` from the prior's critic).
+        basic_weight: ``ω``, the weight of the basic reward in guided/full/valued.
+        include_nominal: Keep the unperturbed nominal as sample 0 (the paper's stabiliser).
+        top_ratio: If set, only the best ``ceil(top_ratio·K)`` samples get weight (the
+            paper's GTS trick); ``None`` keeps all.
+        control_cost: ``"quadratic"`` — Algorithm 1's ``λ Σ_t û_tᵀΣ⁻¹ε_t`` (the exact
+            importance-sampling correction); ``"abs"`` — the released code's
+            ``λ Σ_t û_tᵀΣ⁻¹|ε_t|`` (pytorch_mppi's ``noise_abs_cost``); ``"none"``.
+        seed: Seed of the planner's own ``torch.Generator``; ``None`` draws one from the OS.
+        device: Torch device for planning (``"cpu"``, ``"cuda"``, ...).
+        dtype: Torch dtype for planning (``torch.float32`` or its name).
+    """
+
+    horizon: int = 5
+    samples: int = 1000
+    noise_std: float | Sequence[float] = 0.1
+    temperature: float = 1e-2
+    prior_weight: float = 1e-2
+    discount: float = 0.9
+    objective: Objective = "residual"
+    basic_weight: float = 1.0
+    include_nominal: bool = True
+    top_ratio: float | None = None
+    control_cost: ControlCost = "quadratic"
+    seed: int | None = 0
+    device: str = "cpu"
+    dtype: torch.dtype | str = field(default=torch.float32)
+
+    def __post_init__(self) -> None:
+        def fail(name: str, expected: str) -> None:
+            raise ValueError(f"MPPIConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+
+        for name in ("horizon", "samples"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                fail(name, "an integer >= 1")
+        std = (self.noise_std,) if isinstance(self.noise_std, (int, float)) else tuple(self.noise_std)
+        if not std or not all(isinstance(s, (int, float)) and math.isfinite(s) and s > 0 for s in std):
+            fail("noise_std", "a positive float or a non-empty sequence of positive floats")
+        object.__setattr__(self, "noise_std", tuple(float(s) for s in std))
+        if not (math.isfinite(self.temperature) and self.temperature > 0):
+            fail("temperature", "a finite float > 0")
+        if not (math.isfinite(self.prior_weight) and self.prior_weight >= 0):
+            fail("prior_weight", "a finite float >= 0")
+        if not (0 < self.discount <= 1):
+            fail("discount", "in (0, 1]")
+        if not math.isfinite(self.basic_weight):
+            fail("basic_weight", "a finite float")
+        if self.objective not in OBJECTIVES:
+            fail("objective", f"one of {OBJECTIVES}")
+        if self.control_cost not in CONTROL_COSTS:
+            fail("control_cost", f"one of {CONTROL_COSTS}")
+        if self.top_ratio is not None and not (0 < self.top_ratio <= 1):
+            fail("top_ratio", "None or in (0, 1]")
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)):
+            fail("seed", "an int or None")
+        if isinstance(self.dtype, str):
+            if self.dtype not in _DTYPES:
+                fail("dtype", f"a torch floating dtype or one of {tuple(_DTYPES)}")
+            object.__setattr__(self, "dtype", _DTYPES[self.dtype])
+        if not (isinstance(self.dtype, torch.dtype) and self.dtype.is_floating_point):
+            fail("dtype", "a torch floating dtype")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError):
+            fail("device", "a torch device string such as 'cpu' or 'cuda'")
+
+    @property
+    def top_k(self) -> int:
+        """How many samples keep weight: ``ceil(top_ratio·K)`` or ``K``."""
+        if self.top_ratio is None:
+            return self.samples
+        return max(1, math.ceil(self.top_ratio * self.samples))

@@ -1,0 +1,119 @@
+"""The planner's objectives: the paper's method and its MPPI baselines.
+
+Each objective is resolved once, at planner construction, into a per-step reward
+callable and flags, so the hot path has no branching on the objective's name.
+
+| objective  | nominal Û            | step reward                 | terminal            |
+|------------|----------------------|-----------------------------|---------------------|
+| residual   | prior mode, rolled   | ``r_R + ω′ log π(u|x)``     | —                   |
+| greedy     | prior mode, rolled   | ``r_R``                     | —                   |
+| guided     | prior mode, rolled   | ``ω r + r_R``               | —                   |
+| full       | zeros (no prior)     | ``ω r + r_R``               | —                   |
+| valued     | prior mode, rolled   | ``ω r + r_R``               | ``ω V(x_T)``        |
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from residual_mppi_gym.errors import MissingComponentError, ShapeError
+from residual_mppi_gym.priors.base import PriorPolicy
+from residual_mppi_gym.types import RewardFn
+
+Tensor = torch.Tensor
+StepReward = Callable[[Tensor, Tensor, Tensor], Tensor]
+
+
+@dataclass(frozen=True)
+class Objective:
+    """A resolved objective.
+
+    Attributes:
+        name: The objective's name.
+        prior_nominal: Whether the nominal sequence comes from the prior (else zeros).
+        step_reward: ``(N, n), (N, m), (N, n) -> (N,)``, the undiscounted step reward.
+        terminal_value: ``(N, n) -> (N,)`` added as ``γ^T·value(x_T)``, or ``None``.
+    """
+
+    name: str
+    prior_nominal: bool
+    step_reward: StepReward
+    terminal_value: Callable[[Tensor], Tensor] | None = None
+
+
+def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
+    """Wrap a batched reward so a wrong output shape raises a clear ``ShapeError``."""
+
+    def call(obs: Tensor, *args: Tensor) -> Tensor:
+        out = fn(obs, *args)
+        n_rows = obs.shape[0]
+        if not isinstance(out, torch.Tensor) or out.shape != (n_rows,):
+            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+            raise ShapeError(
+                f"{name} must return a torch tensor of shape (N,) = ({n_rows},) for a batch of {n_rows} "
+                f"transitions, got {got}; reduce per-dimension terms with .sum(-1) and return one reward per row"
+            )
+        return out
+
+    call.__name__ = f"checked_{name}"
+    return call
+
+
+def build_objective(
+    name: str,
+    *,
+    addon_reward: RewardFn,
+    prior: PriorPolicy | None,
+    basic_reward: RewardFn | None,
+    prior_weight: float,
+    basic_weight: float,
+) -> Objective:
+    """Resolve an objective's name and components into an :class:`Objective`.
+
+    Raises:
+        MissingComponentError: if the objective needs a prior, a basic reward or a value
+            function that was not given.
+    """
+    if not callable(addon_reward):
+        raise TypeError(f"addon_reward must be callable (obs, action, next_obs) -> (N,), got {type(addon_reward).__name__}")
+    r_add = checked(addon_reward, "addon_reward")
+    if name in ("residual", "greedy", "guided", "valued") and prior is None:
+        raise MissingComponentError(f"objective={name!r} samples around the prior's actions: pass a prior")
+    if name in ("guided", "full", "valued"):
+        if basic_reward is None:
+            raise MissingComponentError(
+                f"objective={name!r} scores the full reward ω·r + r_R: pass basic_reward=(obs, action, next_obs) -> (N,)"
+            )
+        r_basic = checked(basic_reward, "basic_reward")
+
+        def full_reward(obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+            return basic_weight * r_basic(obs, action, next_obs) + r_add(obs, action, next_obs)
+
+    if name == "residual":
+        if prior_weight == 0.0:
+            return Objective(name, True, r_add)
+        log_prob = checked(prior.log_prob, "prior.log_prob")  # type: ignore[union-attr]
+
+        def residual_reward(obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+            return r_add(obs, action, next_obs) + prior_weight * log_prob(obs, action)
+
+        return Objective(name, True, residual_reward)
+    if name == "greedy":
+        return Objective(name, True, r_add)
+    if name == "guided":
+        return Objective(name, True, full_reward)
+    if name == "full":
+        return Objective(name, False, full_reward)
+    if name == "valued":
+        if not prior.has_value:  # type: ignore[union-attr]
+            raise MissingComponentError(f"objective='valued' needs a prior with a value function; {type(prior).__name__} has none")
+        value = checked(prior.value, "prior.value")  # type: ignore[union-attr]
+
+        def terminal(obs: Tensor) -> Tensor:
+            return basic_weight * value(obs)
+
+        return Objective(name, True, full_reward, terminal)
+    raise ValueError(f"unknown objective {name!r}")

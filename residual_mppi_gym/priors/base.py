@@ -1,0 +1,111 @@
+"""The prior-policy interface the planner consumes.
+
+A prior supplies the nominal actions (its mode, Algorithm 1 lines 1–3) and the
+log-likelihood ``log π(u|x)`` that carries its unknown reward into the planner's score.
+Everything is batched torch: ``(N, n)`` observations, ``(N, m)`` actions in the env's units.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.errors import MissingComponentError, SpaceMismatchError, UnsupportedSpaceError
+
+Tensor = torch.Tensor
+
+
+def require_box(space: gym.Space, what: str) -> gym.spaces.Box:
+    """Return ``space`` if it is a ``Box``, else raise a clear ``UnsupportedSpaceError``.
+
+    Args:
+        space: The space to check.
+        what: What the space belongs to, for the message (e.g. ``"env action space"``).
+    """
+    if not isinstance(space, gym.spaces.Box):
+        raise UnsupportedSpaceError(
+            f"Residual-MPPI plans in continuous spaces: the {what} must be a gymnasium.spaces.Box, "
+            f"got {type(space).__name__} ({space}). Discrete or MultiDiscrete actions cannot be perturbed by Gaussian noise."
+        )
+    return space
+
+
+def check_same_box(expected: gym.spaces.Box, got: gym.spaces.Box, what: str) -> None:
+    """Raise ``SpaceMismatchError`` unless two Boxes have the same shape and bounds."""
+    if expected.shape != got.shape:
+        raise SpaceMismatchError(f"{what}: expected shape {expected.shape}, got {got.shape}")
+    if not (np.allclose(expected.low, got.low) and np.allclose(expected.high, got.high)):
+        raise SpaceMismatchError(
+            f"{what}: bounds differ: expected low={expected.low}, high={expected.high}; got low={got.low}, high={got.high}"
+        )
+
+
+class PriorPolicy(abc.ABC):
+    """A stochastic policy ``π(u|x)`` usable as a Residual-MPPI prior.
+
+    Attributes:
+        action_space: Box of the actions the prior emits, in the env's units.
+        observation_space: Box of the observations it reads, or ``None`` if unknown.
+    """
+
+    action_space: gym.spaces.Box
+    observation_space: gym.spaces.Space | None = None
+
+    @abc.abstractmethod
+    def mode(self, obs: Tensor) -> Tensor:
+        """``argmax_u π(u|x)``.
+
+        Args:
+            obs: ``(N, n)`` observations.
+
+        Returns:
+            ``(N, m)`` actions in the env's units, inside the action bounds.
+        """
+
+    @abc.abstractmethod
+    def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``log π(u|x)``, finite for every action inside the bounds.
+
+        Args:
+            obs: ``(N, n)`` observations.
+            action: ``(N, m)`` actions in the env's units.
+
+        Returns:
+            ``(N,)`` log-densities (up to an action-independent constant, which cancels in
+            MPPI's weights).
+        """
+
+    @property
+    def has_value(self) -> bool:
+        """Whether :meth:`value` is available (needed by the ``"valued"`` objective)."""
+        return False
+
+    def value(self, obs: Tensor) -> Tensor:
+        """The prior's state value ``V(x)`` on its own task: ``(N, n) -> (N,)``."""
+        raise MissingComponentError(
+            f"{type(self).__name__} has no value function; the 'valued' objective needs a prior with a critic "
+            "(SB3 SAC/TQC/TD3/DDPG/PPO/A2C, or TorchPrior(value=...))"
+        )
+
+    def to(self, device: torch.device | str | None = None) -> PriorPolicy:
+        """Move the prior's networks to ``device`` (no-op by default); returns ``self``."""
+        return self
+
+
+def as_prior(prior: object) -> PriorPolicy:
+    """Return a :class:`PriorPolicy`: ``prior`` itself, or an SB3 model wrapped in ``SB3Prior``."""
+    if isinstance(prior, PriorPolicy):
+        return prior
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    if isinstance(prior, BaseAlgorithm):
+        from residual_mppi_gym.priors.sb3 import SB3Prior
+
+        return SB3Prior(prior)
+    raise TypeError(
+        "prior must be a PriorPolicy (SB3Prior, TorchPrior, ...) or a Stable-Baselines3 model, "
+        f"got {type(prior).__name__}"
+    )

@@ -1,0 +1,209 @@
+"""Stable-Baselines3 policies as Residual-MPPI priors, with SB3's own distribution classes.
+
+Supported algorithms and how each one's ``log π(u|x)`` is computed:
+
+* **SAC, TQC** — squashed diagonal Gaussian: ``actor.get_action_dist_params`` then a fresh
+  ``SquashedDiagGaussianDistribution`` (never the actor's shared, stateful ``action_dist``).
+  Equal to ``actor.action_log_prob``.
+* **PPO, A2C** — diagonal Gaussian from ``action_net`` and ``log_std``; a fresh
+  ``DiagGaussianDistribution``. Equal to ``policy.evaluate_actions``. The mode is the mean
+  clipped to the bounds, as SB3's ``predict`` clips.
+* **TD3, DDPG** — deterministic actors: a Gaussian ``N(μ(x), σ²I)`` of stated std
+  ``deterministic_std`` (in SB3's [-1, 1] scale) around the actor's action. This is *our*
+  modelling choice — these policies have no likelihood — and makes Residual-MPPI's
+  ``ω′ log π`` a quadratic pull towards the actor's action.
+
+**Scaling.** SAC/TQC/TD3/DDPG act in [-1, 1]; the env's Box is reached by SB3's affine
+``unscale_action``. The planner works in env units; this adapter maps both ways. The
+Jacobian of that affine map is a constant, so it is left out of ``log_prob`` (it cancels in
+the MPPI weights).
+
+**Boundary actions.** A squashed Gaussian's density at exactly ±1 is degenerate
+(``atanh(±1) = ±∞``; SB3 returns about −370 per dimension from its clamping). The planner
+clamps samples to the bounds, so samples *at* the bound are common. Before the log-prob,
+squashed actions are clamped to ``±(1 − boundary_eps)`` (default 1e-3): a sample at the
+bound is scored as if it were ``boundary_eps`` inside it — finite, and ordered like its
+neighbours.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import torch
+
+from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.priors.base import PriorPolicy, require_box
+
+Tensor = torch.Tensor
+
+
+def _algo_kind(model: Any) -> str:
+    from stable_baselines3 import SAC, TD3
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    try:
+        from sb3_contrib import TQC
+    except ImportError:  # pragma: no cover - sb3-contrib is optional
+        TQC = ()  # type: ignore[assignment]
+    if isinstance(model, SAC) or (TQC and isinstance(model, TQC)):
+        return "squashed"
+    if isinstance(model, TD3):  # DDPG subclasses TD3
+        return "deterministic"
+    if isinstance(model, OnPolicyAlgorithm):
+        return "gaussian"
+    raise TypeError(
+        f"SB3Prior supports SAC, TQC, PPO, A2C, TD3 and DDPG models, got {type(model).__name__}; "
+        "wrap other policies with TorchPrior"
+    )
+
+
+class SB3Prior(PriorPolicy):
+    """An SB3 model as a batched torch prior.
+
+    Example:
+        >>> from stable_baselines3 import SAC
+        >>> from residual_mppi_gym.priors import SB3Prior
+        >>> model = SAC("MlpPolicy", "Pendulum-v1", seed=0)
+        >>> prior = SB3Prior(model)
+        >>> obs = torch.zeros(4, 3)
+        >>> prior.mode(obs).shape, prior.log_prob(obs, prior.mode(obs)).shape
+        (torch.Size([4, 1]), torch.Size([4]))
+
+    Args:
+        model: A trained SAC, TQC, PPO, A2C, TD3 or DDPG model with a ``Box`` action space.
+        deterministic_std: For TD3/DDPG, the std of the Gaussian placed around the actor's
+            action, in SB3's [-1, 1] scale. Ignored for stochastic policies.
+        boundary_eps: Squashed actions are clamped to ``±(1 − boundary_eps)`` before their
+            log-prob (see the module docstring).
+        vec_normalize: Optional ``VecNormalize`` whose observation statistics the model
+            was trained with; observations are normalized the same way before the networks.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        *,
+        deterministic_std: float = 0.1,
+        boundary_eps: float = 1e-3,
+        vec_normalize: Any | None = None,
+    ) -> None:
+        self.kind = _algo_kind(model)
+        self.model = model
+        self.policy = model.policy
+        self.action_space = require_box(model.action_space, "prior (SB3 model) action space")
+        self.observation_space = model.observation_space
+        if not isinstance(self.observation_space, gym.spaces.Box):
+            raise UnsupportedSpaceError(
+                f"SB3Prior needs a Box observation space, got {type(self.observation_space).__name__}; "
+                "flatten Dict observations first"
+            )
+        if not 0.0 < boundary_eps < 1.0:
+            raise ValueError(f"boundary_eps must be in (0, 1), got {boundary_eps}")
+        if deterministic_std <= 0:
+            raise ValueError(f"deterministic_std must be positive, got {deterministic_std}")
+        if getattr(self.policy, "use_sde", False) or getattr(getattr(self.policy, "actor", None), "use_sde", False):
+            raise NotImplementedError("SB3Prior does not support gSDE policies (use_sde=True)")
+        self.deterministic_std = float(deterministic_std)
+        self.boundary_eps = float(boundary_eps)
+        self.m = int(self.action_space.shape[0])
+        self.scaled = self.kind in ("squashed", "deterministic") or bool(getattr(self.policy, "squash_output", False))
+        self._vec_normalize = vec_normalize
+        self._sync()
+
+    def _sync(self) -> None:
+        """Cache device, dtype and scaling tensors of the policy's current placement."""
+        param = next(self.policy.parameters())
+        self.device, self._dtype = param.device, param.dtype
+        low = torch.as_tensor(self.action_space.low, device=self.device, dtype=self._dtype)
+        high = torch.as_tensor(self.action_space.high, device=self.device, dtype=self._dtype)
+        self._low, self._high = low, high
+        self._half_range = (high - low) / 2.0
+        self._mid = (high + low) / 2.0
+        if self._vec_normalize is not None:
+            rms = self._vec_normalize.obs_rms
+            self._obs_mean = torch.as_tensor(rms.mean, device=self.device, dtype=self._dtype)
+            self._obs_std = torch.sqrt(torch.as_tensor(rms.var, device=self.device, dtype=self._dtype) + self._vec_normalize.epsilon)
+            self._obs_clip = float(self._vec_normalize.clip_obs)
+
+    def to(self, device: torch.device | str | None = None) -> SB3Prior:
+        """Move the SB3 policy to ``device``; returns ``self``."""
+        if device is not None:
+            self.policy.to(device)
+            self._sync()
+        return self
+
+    # -- conversions -------------------------------------------------------------------
+    def _obs(self, obs: Tensor) -> Tensor:
+        obs = obs.to(device=self.device, dtype=self._dtype)
+        if self._vec_normalize is not None:
+            obs = torch.clamp((obs - self._obs_mean) / self._obs_std, -self._obs_clip, self._obs_clip)
+        return obs
+
+    def to_sb3(self, action: Tensor) -> Tensor:
+        """Env-unit actions -> the scale the SB3 networks use (``[-1, 1]`` when scaled)."""
+        action = action.to(device=self.device, dtype=self._dtype)
+        return (action - self._mid) / self._half_range if self.scaled else action
+
+    def from_sb3(self, action: Tensor) -> Tensor:
+        """Inverse of :meth:`to_sb3`."""
+        return action * self._half_range + self._mid if self.scaled else action
+
+    # -- distributions -----------------------------------------------------------------
+    def _distribution(self, obs: Tensor):  # noqa: ANN202 - an SB3 Distribution
+        from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
+        from stable_baselines3.common.policies import BasePolicy
+
+        if self.kind == "squashed":
+            mean, log_std, _ = self.policy.actor.get_action_dist_params(obs)
+            return SquashedDiagGaussianDistribution(self.m).proba_distribution(mean, log_std)
+        if self.kind == "gaussian":
+            features = BasePolicy.extract_features(self.policy, obs, self.policy.pi_features_extractor)
+            latent_pi = self.policy.mlp_extractor.forward_actor(features)
+            mean = self.policy.action_net(latent_pi)
+            return DiagGaussianDistribution(self.m).proba_distribution(mean, self.policy.log_std)
+        mean = self.policy.actor(obs)
+        log_std = torch.full_like(mean, float(torch.log(torch.tensor(self.deterministic_std))))
+        return DiagGaussianDistribution(self.m).proba_distribution(mean, log_std)
+
+    def mode(self, obs: Tensor) -> Tensor:
+        """``(N, n) -> (N, m)``: the deterministic action SB3's ``predict`` would take."""
+        out_dtype = obs.dtype
+        action = self._distribution(self._obs(obs)).mode()
+        action = torch.clamp(self.from_sb3(action), self._low, self._high)
+        return action.to(device=obs.device, dtype=out_dtype)
+
+    def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``(N, n), (N, m) -> (N,)``: SB3's own log-likelihood of env-unit actions."""
+        if action.shape[-1] != self.m:
+            raise SpaceMismatchError(f"SB3Prior.log_prob: expected actions with {self.m} dimensions, got {tuple(action.shape)}")
+        a = self.to_sb3(action)
+        if self.kind == "squashed":
+            bound = 1.0 - self.boundary_eps
+            a = torch.clamp(a, -bound, bound)
+        lp = self._distribution(self._obs(obs)).log_prob(a)
+        return lp.to(device=obs.device, dtype=obs.dtype)
+
+    # -- value -----------------------------------------------------------------------------
+    @property
+    def has_value(self) -> bool:  # noqa: D102
+        return True
+
+    def value(self, obs: Tensor) -> Tensor:
+        """``(N, n) -> (N,)``: the prior's critic at its own action.
+
+        SAC/TD3/DDPG: ``min_i Q_i(x, π(x))`` over the critic heads; TQC: each head's mean
+        over its quantiles, then the min over heads; PPO/A2C: the value head ``V(x)``.
+        """
+        o = self._obs(obs)
+        if self.kind == "gaussian":
+            v = self.policy.predict_values(o).squeeze(-1)
+        else:
+            a = self._distribution(o).mode()
+            q = self.policy.critic(o, a)
+            if isinstance(q, tuple):
+                v = torch.cat(q, dim=1).min(dim=1).values
+            else:  # TQC: (N, n_critics, n_quantiles)
+                v = q.mean(dim=2).min(dim=1).values
+        return v.to(device=obs.device, dtype=obs.dtype)

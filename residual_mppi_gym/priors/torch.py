@@ -1,0 +1,91 @@
+"""A prior from any torch function that returns a ``torch.distributions.Distribution``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import torch
+
+from residual_mppi_gym.errors import ShapeError
+from residual_mppi_gym.priors.base import PriorPolicy, require_box
+
+Tensor = torch.Tensor
+
+
+class TorchPrior(PriorPolicy):
+    """Wrap ``fn(obs) -> Distribution`` as a prior.
+
+    Example:
+        >>> import torch, gymnasium as gym
+        >>> from residual_mppi_gym.priors import TorchPrior
+        >>> space = gym.spaces.Box(-1.0, 1.0, (2,))
+        >>> prior = TorchPrior(lambda x: torch.distributions.Normal(0.5 * x, 0.1), action_space=space)
+        >>> prior.mode(torch.ones(3, 2)).shape
+        torch.Size([3, 2])
+        >>> prior.log_prob(torch.ones(3, 2), torch.full((3, 2), 0.5)).shape
+        torch.Size([3])
+
+    Args:
+        fn: ``(N, n) -> Distribution`` over ``(N, m)`` actions in the env's units. A
+            ``log_prob`` of shape ``(N, m)`` (independent dimensions) is summed over ``m``.
+        action_space: The env's action Box.
+        mode: ``(N, n) -> (N, m)`` mode of the distribution; defaults to its ``mean``
+            (right for Gaussians; give it for skewed or squashed distributions).
+        value: Optional ``(N, n) -> (N,)`` state value, for the ``"valued"`` objective.
+        observation_space: Optional observation Box, checked against the env's.
+    """
+
+    def __init__(
+        self,
+        fn: Callable[[Tensor], torch.distributions.Distribution],
+        action_space: gym.Space,
+        mode: Callable[[Tensor], Tensor] | None = None,
+        value: Callable[[Tensor], Tensor] | None = None,
+        observation_space: gym.Space | None = None,
+    ) -> None:
+        if not callable(fn):
+            raise TypeError(f"fn must be callable obs -> torch.distributions.Distribution, got {type(fn).__name__}")
+        self.action_space = require_box(action_space, "prior action space")
+        self.observation_space = observation_space
+        self._fn = fn
+        self._mode = mode
+        self._value = value
+        self._low = torch.as_tensor(self.action_space.low)
+        self._high = torch.as_tensor(self.action_space.high)
+
+    def _dist(self, obs: Tensor) -> torch.distributions.Distribution:
+        dist = self._fn(obs)
+        if not isinstance(dist, torch.distributions.Distribution):
+            raise TypeError(f"TorchPrior's fn must return a torch.distributions.Distribution, got {type(dist).__name__}")
+        return dist
+
+    def mode(self, obs: Tensor) -> Tensor:  # noqa: D102
+        if self._mode is not None:
+            action = self._mode(obs)
+        else:
+            try:
+                action = self._dist(obs).mean
+            except NotImplementedError as exc:
+                raise NotImplementedError(
+                    "this distribution has no closed-form mean; pass TorchPrior(..., mode=fn) with its mode"
+                ) from exc
+        low, high = self._low.to(action), self._high.to(action)
+        return torch.clamp(action, low, high)
+
+    def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:  # noqa: D102
+        lp = self._dist(obs).log_prob(action)
+        if lp.dim() == 2:
+            lp = lp.sum(-1)
+        if lp.shape != (obs.shape[0],):
+            raise ShapeError(f"TorchPrior log_prob must have shape (N,) or (N, m) with N={obs.shape[0]}, got {tuple(lp.shape)}")
+        return lp
+
+    @property
+    def has_value(self) -> bool:  # noqa: D102
+        return self._value is not None
+
+    def value(self, obs: Tensor) -> Tensor:  # noqa: D102
+        if self._value is None:
+            return super().value(obs)
+        return self._value(obs)

@@ -1,0 +1,58 @@
+"""Protocols for what the planner consumes: dynamics, rewards, priors.
+
+Shapes use the paper's symbols: ``N`` rows in a batch (``B·K`` during planning), ``n`` the
+observation size, ``m`` the action size, ``d`` a dynamics model's internal state size.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+
+Tensor = torch.Tensor
+
+
+@runtime_checkable
+class RewardFn(Protocol):
+    """A batched reward ``r(x_t, u_t, x_{t+1})``.
+
+    Args:
+        obs: ``(N, n)`` observations ``x_t``.
+        action: ``(N, m)`` actions ``u_t`` in the env's units.
+        next_obs: ``(N, n)`` observations ``x_{t+1}``.
+
+    Returns:
+        ``(N,)`` rewards.
+    """
+
+    def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor: ...
+
+
+@runtime_checkable
+class DynamicsFn(Protocol):
+    """A batched model ``x_{t+1} = F(x_t, u_t)`` on observations: ``(N, n), (N, m) -> (N, n)``."""
+
+    def __call__(self, obs: Tensor, action: Tensor) -> Tensor: ...
+
+
+@runtime_checkable
+class StatefulDynamics(Protocol):
+    """A model whose internal state differs from the observation (a simulator, the racing model).
+
+    The planner calls ``initial_state`` once per plan (with the env when a wrapper plans,
+    so a simulator can copy the env's full physics state), then alternates ``step`` and
+    ``observe``. States are tensors so the planner can repeat them ``K`` times.
+    """
+
+    def initial_state(self, obs: Tensor, env: Any | None = None) -> Tensor:
+        """``(B, n)`` observations (and optionally the live env) -> ``(B, d)`` states."""
+        ...
+
+    def step(self, state: Tensor, action: Tensor) -> Tensor:
+        """``(N, d)`` states, ``(N, m)`` actions -> ``(N, d)`` next states."""
+        ...
+
+    def observe(self, state: Tensor) -> Tensor:
+        """``(N, d)`` states -> ``(N, n)`` observations."""
+        ...

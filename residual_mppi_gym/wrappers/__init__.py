@@ -1,0 +1,6 @@
+"""Gymnasium wrappers: customize at execution time, score the full task."""
+
+from residual_mppi_gym.wrappers.addon import AddonRewardWrapper
+from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
+
+__all__ = ["AddonRewardWrapper", "ResidualMPPIWrapper"]

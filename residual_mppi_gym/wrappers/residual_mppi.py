@@ -1,0 +1,179 @@
+"""``ResidualMPPIWrapper``: every ``step`` plans with Residual-MPPI and executes the plan."""
+
+from __future__ import annotations
+
+from typing import Any, Literal, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.dynamics.base import is_stateful
+from residual_mppi_gym.errors import ShapeError, UnsupportedSpaceError
+from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.planner.core import ResidualMPPI
+from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
+from residual_mppi_gym.rewards.base import transition_reward
+from residual_mppi_gym.types import RewardFn
+
+RewardMode = Literal["env", "addon", "total"]
+
+
+def probe_components(
+    observation_space: gym.spaces.Box, action_space: gym.spaces.Box, dynamics: Any, addon_reward: RewardFn, dtype: torch.dtype
+) -> None:
+    """Call a plain dynamics model and the add-on reward once on two rows; fail clearly on bad shapes.
+
+    Raises:
+        ShapeError: if the model's output is not ``(2, n)`` or the reward's not ``(2,)``.
+    """
+    n, m = observation_space.shape[0], action_space.shape[0]
+    obs = torch.as_tensor(np.clip(np.zeros(n), observation_space.low, observation_space.high), dtype=dtype).expand(2, n)
+    act = torch.as_tensor((action_space.low + action_space.high) / 2.0, dtype=dtype).expand(2, m)
+    with torch.inference_mode():
+        next_obs = obs
+        if not is_stateful(dynamics):
+            next_obs = dynamics(obs, act)
+            if not isinstance(next_obs, torch.Tensor) or next_obs.shape != (2, n):
+                got = tuple(next_obs.shape) if isinstance(next_obs, torch.Tensor) else type(next_obs).__name__
+                raise ShapeError(
+                    f"dynamics(obs, action) must map (N, {n}) observations and (N, {m}) actions to (N, {n}); "
+                    f"for N=2 it returned {got}. Is the model made for this env?"
+                )
+        reward = addon_reward(obs, act, next_obs)
+    if not isinstance(reward, torch.Tensor) or reward.shape != (2,):
+        got = tuple(reward.shape) if isinstance(reward, torch.Tensor) else type(reward).__name__
+        raise ShapeError(f"addon_reward(obs, action, next_obs) must return shape (N,) = (2,) for N=2 rows, got {got}")
+
+
+class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Customize a policy online: ``step(action)`` executes a Residual-MPPI plan instead.
+
+    Drop it into any Gymnasium loop; episode monitors (``RecordEpisodeStatistics``, SB3's
+    ``Monitor``, ``evaluate_policy``) see the env's own reward unless ``reward`` says otherwise.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> from stable_baselines3 import SAC
+        >>> from residual_mppi_gym import MPPIConfig, ResidualMPPIWrapper
+        >>> from residual_mppi_gym.dynamics import PendulumDynamics
+        >>> from residual_mppi_gym.rewards.pendulum import torque_penalty
+        >>> model = SAC("MlpPolicy", "Pendulum-v1", seed=0)
+        >>> env = ResidualMPPIWrapper(gym.make("Pendulum-v1"), model, torque_penalty(1.0), PendulumDynamics(),
+        ...                           config=MPPIConfig(horizon=3, samples=64, noise_std=0.5))
+        >>> obs, info = env.reset(seed=0)
+        >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        >>> sorted(k for k in info if k in ("prior_action", "executed_action", "addon_reward", "planning_ms"))
+        ['addon_reward', 'executed_action', 'planning_ms', 'prior_action']
+
+    Args:
+        env: The env to customize; needs ``Box`` observation and action spaces.
+        prior: A :class:`~residual_mppi_gym.priors.PriorPolicy` or an SB3 model.
+        addon_reward: ``r_R(obs, action, next_obs) -> (N,)``, batched torch.
+        dynamics: ``f(obs, action) -> next_obs`` batched, or a stateful model; a stateful
+            model's ``initial_state(obs, env)`` receives this wrapper's inner env.
+        config: Planning hyperparameters.
+        basic_reward: ``r(obs, action, next_obs) -> (N,)`` for guided/full/valued objectives.
+        nominal_from_action: If True, the action passed to ``step`` becomes the nominal's
+            first action (so any policy's actions can be customized); by default it is only
+            recorded in ``info["incoming_action"]``.
+        reward: What ``step`` returns: ``"env"`` (the env's reward), ``"addon"`` (``r_R``)
+            or ``"total"`` (``ω·r + r_R``).
+        basic_weight: ``ω`` for ``reward="total"``; defaults to ``config.basic_weight``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        prior: PriorPolicy | Any,
+        addon_reward: RewardFn,
+        dynamics: Any,
+        config: MPPIConfig | None = None,
+        basic_reward: RewardFn | None = None,
+        *,
+        nominal_from_action: bool = False,
+        reward: RewardMode = "env",
+        basic_weight: float | None = None,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            prior=prior,
+            addon_reward=addon_reward,
+            dynamics=dynamics,
+            config=config,
+            basic_reward=basic_reward,
+            nominal_from_action=nominal_from_action,
+            reward=reward,
+            basic_weight=basic_weight,
+        )
+        gym.Wrapper.__init__(self, env)
+        if isinstance(env.observation_space, (gym.spaces.Dict, gym.spaces.Tuple)):
+            raise UnsupportedSpaceError(
+                f"ResidualMPPIWrapper needs a Box observation space, got {type(env.observation_space).__name__}; "
+                "flatten it first (e.g. gymnasium.wrappers.FlattenObservation)"
+            )
+        obs_space = require_box(env.observation_space, "env observation space")
+        act_space = require_box(env.action_space, "env action space")
+        if reward not in ("env", "addon", "total"):
+            raise ValueError(f"reward must be 'env', 'addon' or 'total', got {reward!r}")
+        config = config if config is not None else MPPIConfig()
+        self.planner = ResidualMPPI(
+            prior=None if config.objective == "full" and prior is None else as_prior(prior),
+            dynamics=dynamics,
+            addon_reward=addon_reward,
+            action_space=act_space,
+            config=config,
+            basic_reward=basic_reward,
+            observation_space=obs_space,
+        )
+        probe_components(obs_space, act_space, dynamics, addon_reward, config.dtype)
+        self.addon_reward = addon_reward
+        self.nominal_from_action = nominal_from_action
+        self.reward_mode = reward
+        self.basic_weight = config.basic_weight if basic_weight is None else float(basic_weight)
+        self._obs: np.ndarray | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset the env; a ``seed`` also reseeds the planner (so seeded runs repeat exactly)."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self.planner.reset(seed)
+        self._obs = np.asarray(obs)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Plan from the current observation, execute the plan's first action.
+
+        ``info`` gains ``incoming_action``, ``prior_action``, ``executed_action``,
+        ``addon_reward``, ``basic_reward``, ``planning_ms`` and ``plan`` (all diagnostics).
+        """
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        planner = self.planner
+        obs = self._obs
+        executed = planner.plan(obs, env=self.env, first_action=action if self.nominal_from_action else None)
+        plan = planner.last_info.row(0)  # type: ignore[union-attr]
+        if not np.all(np.isfinite(executed)):  # belt and braces: a plan never reaches the env with NaN
+            executed, plan["fallback"] = plan["prior_action"], True
+        executed = executed.astype(self.action_space.dtype, copy=False)
+
+        next_obs, env_reward, terminated, truncated, info = self.env.step(executed)
+        addon = transition_reward(self.addon_reward, obs, executed, next_obs, dtype=planner.dtype, device=planner.device)
+        self._obs = np.asarray(next_obs)
+        info = dict(info)
+        info.update(
+            incoming_action=np.asarray(action),
+            prior_action=plan["prior_action"],
+            executed_action=executed,
+            addon_reward=addon,
+            basic_reward=float(env_reward),
+            planning_ms=plan["planning_ms"],
+            plan=plan,
+        )
+        if self.reward_mode == "env":
+            out_reward: SupportsFloat = env_reward
+        elif self.reward_mode == "addon":
+            out_reward = addon
+        else:
+            out_reward = self.basic_weight * float(env_reward) + addon
+        return next_obs, out_reward, terminated, truncated, info
