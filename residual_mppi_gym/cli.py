@@ -20,10 +20,15 @@ def _summary(rows: list, name: str, metric_name: str) -> str:
     def cell(values: list[float], fmt: str = "{:.1f}") -> str:
         return f"{fmt.format(np.mean(values))} ± {fmt.format(np.std(values))}"
 
-    return (
-        f"| {name:<16} | {cell([r.total for r in rows]):>16} | {cell([r.basic for r in rows]):>16} | "
-        f"{cell([r.addon for r in rows]):>16} | {cell([r.metric for r in rows], '{:.3f}'):>14} | {np.mean([r.planning_ms for r in rows]):>8.1f} |"
-    )
+    cells = [
+        f"{name:<16}",
+        f"{cell([r.total for r in rows]):>16}",
+        f"{cell([r.basic for r in rows]):>16}",
+        f"{cell([r.addon for r in rows]):>16}",
+        f"{cell([r.metric for r in rows], '{:.3f}'):>{max(14, len(metric_name))}}",
+        f"{np.mean([r.planning_ms for r in rows]):>8.1f}",
+    ]
+    return "| " + " | ".join(cells) + " |"
 
 
 def demo(argv: Sequence[str] | None = None) -> int:

@@ -26,14 +26,18 @@ class RewardFn(Protocol):
         ``(N,)`` rewards.
     """
 
-    def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor: ...
+    def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+        """Evaluate the reward on a batch of transitions."""
+        ...
 
 
 @runtime_checkable
 class DynamicsFn(Protocol):
     """A batched model ``x_{t+1} = F(x_t, u_t)`` on observations: ``(N, n), (N, m) -> (N, n)``."""
 
-    def __call__(self, obs: Tensor, action: Tensor) -> Tensor: ...
+    def __call__(self, obs: Tensor, action: Tensor) -> Tensor:
+        """Predict the next observations of a batch."""
+        ...
 
 
 @runtime_checkable

@@ -41,12 +41,12 @@ class LinearGaussianTask:
         d = x1 - torch.as_tensor(self.g, dtype=x.dtype)
         return -0.5 * (d @ torch.as_tensor(self.Q, dtype=x.dtype) * d).sum(-1)
 
-    def prior(self) -> TorchPrior:
+    def prior(self, value=None) -> TorchPrior:
         def dist(x: torch.Tensor) -> torch.distributions.Distribution:
             mean = x @ torch.as_tensor(self.K, dtype=x.dtype).T + torch.as_tensor(self.c, dtype=x.dtype)
             return torch.distributions.Normal(mean, self.s)
 
-        return TorchPrior(dist, action_space=self.action_space)
+        return TorchPrior(dist, action_space=self.action_space, value=value)
 
     def nominal(self, x0: np.ndarray, horizon: int) -> np.ndarray:
         """The prior's mode rolled through the model, ``(T, m)``."""
@@ -57,10 +57,30 @@ class LinearGaussianTask:
             x = self.A @ x + self.B @ u
         return np.array(out)
 
+    def log_prior(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``log π(u|x)`` as a batched reward (for the guided/full objectives)."""
+        return self.prior().log_prob(x, u)
+
+    def terminal_value(self, x: torch.Tensor) -> torch.Tensor:
+        """``V(x) = -½ (x - g)ᵀ Q_f (x - g)`` with ``Q_f = 2Q``."""
+        d = x - torch.as_tensor(self.g, dtype=x.dtype)
+        return -(d @ torch.as_tensor(self.Q, dtype=x.dtype) * d).sum(-1)
+
     def optimal_mean(
-        self, x0: np.ndarray, horizon: int, prior_weight: float, temperature: float, noise_std: float, discount: float
+        self,
+        x0: np.ndarray,
+        horizon: int,
+        prior_weight: float,
+        temperature: float,
+        noise_std: float,
+        discount: float,
+        addon_weight: float = 1.0,
+        terminal_weight: float = 0.0,
     ) -> np.ndarray:
-        """The mean of ``q*(U)``, ``(T, m)``."""
+        """The mean of ``q*(U)``, ``(T, m)``.
+
+        The score is ``Σ_t γ^t (addon_weight·r_R + prior_weight·log π) + terminal_weight·γ^T·V(x_T)``.
+        """
         n, m = self.B.shape
         dim = horizon * m
         a, M = np.asarray(x0, dtype=float), np.zeros((n, dim))
@@ -72,7 +92,11 @@ class LinearGaussianTask:
             G, h = E - self.K @ M, self.K @ a + self.c
             a1, M1 = self.A @ a, self.A @ M + self.B @ E
             w = discount**t / temperature
-            P += w * (prior_weight / self.s**2 * G.T @ G + M1.T @ self.Q @ M1)
-            b += w * (prior_weight / self.s**2 * G.T @ h + M1.T @ self.Q @ (self.g - a1))
+            P += w * (prior_weight / self.s**2 * G.T @ G + addon_weight * M1.T @ self.Q @ M1)
+            b += w * (prior_weight / self.s**2 * G.T @ h + addon_weight * M1.T @ self.Q @ (self.g - a1))
             a, M = a1, M1
+        if terminal_weight:
+            w = terminal_weight * discount**horizon / temperature
+            P += w * 2 * M.T @ self.Q @ M
+            b += w * 2 * M.T @ self.Q @ (self.g - a)
         return np.linalg.solve(P, b).reshape(horizon, m)

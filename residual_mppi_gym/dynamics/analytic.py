@@ -27,7 +27,13 @@ class PendulumDynamics:
     """
 
     def __init__(
-        self, g: float = 10.0, m: float = 1.0, l: float = 1.0, dt: float = 0.05, max_speed: float = 8.0, max_torque: float = 2.0  # noqa: E741
+        self,
+        g: float = 10.0,
+        m: float = 1.0,
+        l: float = 1.0,  # noqa: E741 - the env's own name
+        dt: float = 0.05,
+        max_speed: float = 8.0,
+        max_torque: float = 2.0,
     ) -> None:
         self.g, self.m, self.l, self.dt = g, m, l, dt
         self.max_speed, self.max_torque = max_speed, max_torque

@@ -62,10 +62,12 @@ def run_episode(
         next_obs, reward, terminated, truncated, info = env.step(action)
         executed = info.get("executed_action", action)
         basic += float(info.get("basic_reward", reward))
-        addon += float(info["addon_reward"]) if "addon_reward" in info else transition_reward(addon_reward, obs, executed, next_obs)
+        addon += (
+            float(info["addon_reward"]) if "addon_reward" in info else transition_reward(addon_reward, obs, executed, next_obs)
+        )
         if metric is not None:
             metric_sum += metric(obs, executed, next_obs)
-        planning += float(info.get("planning_ms", 0.0))
+        planning += info["plan"].planning_ms if "plan" in info else 0.0
         steps += 1
         obs, done = next_obs, terminated or truncated
     return EpisodeResult(

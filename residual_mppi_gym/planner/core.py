@@ -20,7 +20,7 @@ has none left, its nominal (the prior's own actions) is returned and ``info.fall
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -35,6 +35,38 @@ from residual_mppi_gym.priors.base import PriorPolicy, check_same_box, require_b
 from residual_mppi_gym.types import RewardFn
 
 Tensor = torch.Tensor
+
+
+@dataclass(frozen=True)
+class PlanDiagnostics:
+    """Diagnostics of one plan for one observation (what a wrapper puts in ``info["plan"]``).
+
+    Equality ignores ``planning_ms``: two plans are equal when they planned the same, however
+    long it took (so seeded episodes compare equal, as ``check_env`` requires).
+
+    Attributes:
+        planning_ms: Wall-clock time of the planning call (ms).
+        effective_sample_size: ``1/Σ_k w_k²``.
+        best_score: ``max_k S_k`` (``-inf`` if no sample was valid).
+        mean_score: Mean of ``S_k`` over valid samples.
+        valid_fraction: Share of samples with finite states and scores.
+        fallback: True when no sample was valid and the nominal (prior) action was returned.
+        prior_action: ``(m,)`` the first nominal action.
+        action: ``(m,)`` the first planned action.
+    """
+
+    planning_ms: float = field(compare=False)
+    effective_sample_size: float
+    best_score: float
+    mean_score: float
+    valid_fraction: float
+    fallback: bool
+    prior_action: np.ndarray = field(compare=False)
+    action: np.ndarray = field(compare=False)
+
+    def as_dict(self) -> dict[str, Any]:
+        """A plain dict (e.g. for logging)."""
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -61,18 +93,18 @@ class PlanInfo:
     prior_action: np.ndarray
     action: np.ndarray
 
-    def row(self, index: int = 0) -> dict[str, Any]:
-        """The diagnostics of one observation as a flat dict (for a Gymnasium ``info``)."""
-        return {
-            "planning_ms": self.planning_ms,
-            "effective_sample_size": float(self.effective_sample_size[index]),
-            "best_score": float(self.best_score[index]),
-            "mean_score": float(self.mean_score[index]),
-            "valid_fraction": float(self.valid_fraction[index]),
-            "fallback": bool(self.fallback[index]),
-            "prior_action": self.prior_action[index].copy(),
-            "action": self.action[index].copy(),
-        }
+    def row(self, index: int = 0) -> PlanDiagnostics:
+        """The diagnostics of observation ``index``."""
+        return PlanDiagnostics(
+            planning_ms=self.planning_ms,
+            effective_sample_size=float(self.effective_sample_size[index]),
+            best_score=float(self.best_score[index]),
+            mean_score=float(self.mean_score[index]),
+            valid_fraction=float(self.valid_fraction[index]),
+            fallback=bool(self.fallback[index]),
+            prior_action=self.prior_action[index].copy(),
+            action=self.action[index].copy(),
+        )
 
 
 class ResidualMPPI:
@@ -123,7 +155,9 @@ class ResidualMPPI:
             raise SpaceMismatchError(f"the action space must be 1-D (m,), got shape {self.action_space.shape}")
         if prior is not None:
             if not isinstance(prior, PriorPolicy):
-                raise TypeError(f"prior must be a PriorPolicy (e.g. SB3Prior(model), TorchPrior(fn, ...)), got {type(prior).__name__}")
+                raise TypeError(
+                    f"prior must be a PriorPolicy (e.g. SB3Prior(model), TorchPrior(fn, ...)), got {type(prior).__name__}"
+                )
             check_same_box(self.action_space, prior.action_space, "prior action space vs env action space")
             prior_obs = prior.observation_space
             if observation_space is not None and prior_obs is not None and prior_obs.shape != observation_space.shape:
@@ -170,7 +204,9 @@ class ResidualMPPI:
         else:
             self._generator.manual_seed(int(seed))
 
-    def plan(self, obs: Any, *, env: Any | None = None, state: Tensor | None = None, first_action: Any | None = None) -> np.ndarray:
+    def plan(
+        self, obs: Any, *, env: Any | None = None, state: Tensor | None = None, first_action: Any | None = None
+    ) -> np.ndarray:
         """Plan from one observation ``(n,)``; return the action to execute, ``(m,)``.
 
         Keyword arguments are those of :meth:`plan_batch`, for one row.
@@ -335,7 +371,9 @@ class ResidualMPPI:
         if obs_t.dim() != 2:
             raise ShapeError(f"observations must have shape (B, n), got {tuple(obs_t.shape)}")
         if self.observation_space is not None and obs_t.shape[1:] != self.observation_space.shape:
-            raise SpaceMismatchError(f"observations have shape {tuple(obs_t.shape[1:])}, the observation space {self.observation_space.shape}")
+            raise SpaceMismatchError(
+                f"observations have shape {tuple(obs_t.shape[1:])}, the observation space {self.observation_space.shape}"
+            )
         if not torch.isfinite(obs_t).all():
             raise ValueError("the observation given to the planner contains NaN or inf")
         return obs_t

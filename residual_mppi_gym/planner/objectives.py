@@ -109,7 +109,9 @@ def build_objective(
         return Objective(name, False, full_reward)
     if name == "valued":
         if not prior.has_value:  # type: ignore[union-attr]
-            raise MissingComponentError(f"objective='valued' needs a prior with a value function; {type(prior).__name__} has none")
+            raise MissingComponentError(
+                f"objective='valued' needs a prior with a value function; {type(prior).__name__} has none"
+            )
         value = checked(prior.value, "prior.value")  # type: ignore[union-attr]
 
         def terminal(obs: Tensor) -> Tensor:

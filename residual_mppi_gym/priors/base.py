@@ -106,6 +106,5 @@ def as_prior(prior: object) -> PriorPolicy:
 
         return SB3Prior(prior)
     raise TypeError(
-        "prior must be a PriorPolicy (SB3Prior, TorchPrior, ...) or a Stable-Baselines3 model, "
-        f"got {type(prior).__name__}"
+        f"prior must be a PriorPolicy (SB3Prior, TorchPrior, ...) or a Stable-Baselines3 model, got {type(prior).__name__}"
     )

@@ -18,6 +18,9 @@ Supported algorithms and how each one's ``log π(u|x)`` is computed:
 Jacobian of that affine map is a constant, so it is left out of ``log_prob`` (it cancels in
 the MPPI weights).
 
+**Gradients.** The adapter evaluates the networks under ``torch.no_grad``: priors are
+frozen during planning.
+
 **Boundary actions.** A squashed Gaussian's density at exactly ±1 is degenerate
 (``atanh(±1) = ±∞``; SB3 returns about −370 per dimension from its clamping). The planner
 clamps samples to the bounds, so samples *at* the bound are common. Before the log-prob,
@@ -124,7 +127,9 @@ class SB3Prior(PriorPolicy):
         if self._vec_normalize is not None:
             rms = self._vec_normalize.obs_rms
             self._obs_mean = torch.as_tensor(rms.mean, device=self.device, dtype=self._dtype)
-            self._obs_std = torch.sqrt(torch.as_tensor(rms.var, device=self.device, dtype=self._dtype) + self._vec_normalize.epsilon)
+            self._obs_std = torch.sqrt(
+                torch.as_tensor(rms.var, device=self.device, dtype=self._dtype) + self._vec_normalize.epsilon
+            )
             self._obs_clip = float(self._vec_normalize.clip_obs)
 
     def to(self, device: torch.device | str | None = None) -> SB3Prior:
@@ -151,7 +156,7 @@ class SB3Prior(PriorPolicy):
         return action * self._half_range + self._mid if self.scaled else action
 
     # -- distributions -----------------------------------------------------------------
-    def _distribution(self, obs: Tensor):  # noqa: ANN202 - an SB3 Distribution
+    def _distribution(self, obs: Tensor):
         from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
         from stable_baselines3.common.policies import BasePolicy
 
@@ -167,6 +172,7 @@ class SB3Prior(PriorPolicy):
         log_std = torch.full_like(mean, float(torch.log(torch.tensor(self.deterministic_std))))
         return DiagGaussianDistribution(self.m).proba_distribution(mean, log_std)
 
+    @torch.no_grad()
     def mode(self, obs: Tensor) -> Tensor:
         """``(N, n) -> (N, m)``: the deterministic action SB3's ``predict`` would take."""
         out_dtype = obs.dtype
@@ -174,6 +180,7 @@ class SB3Prior(PriorPolicy):
         action = torch.clamp(self.from_sb3(action), self._low, self._high)
         return action.to(device=obs.device, dtype=out_dtype)
 
+    @torch.no_grad()
     def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
         """``(N, n), (N, m) -> (N,)``: SB3's own log-likelihood of env-unit actions."""
         if action.shape[-1] != self.m:
@@ -190,6 +197,7 @@ class SB3Prior(PriorPolicy):
     def has_value(self) -> bool:  # noqa: D102
         return True
 
+    @torch.no_grad()
     def value(self, obs: Tensor) -> Tensor:
         """``(N, n) -> (N,)``: the prior's critic at its own action.
 

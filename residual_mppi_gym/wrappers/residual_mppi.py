@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Literal, SupportsFloat
 
 import gymnasium as gym
@@ -63,8 +64,10 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ...                           config=MPPIConfig(horizon=3, samples=64, noise_std=0.5))
         >>> obs, info = env.reset(seed=0)
         >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        >>> sorted(k for k in info if k in ("prior_action", "executed_action", "addon_reward", "planning_ms"))
-        ['addon_reward', 'executed_action', 'planning_ms', 'prior_action']
+        >>> sorted(k for k in info if k in ("prior_action", "executed_action", "addon_reward", "plan"))
+        ['addon_reward', 'executed_action', 'plan', 'prior_action']
+        >>> info["plan"].planning_ms > 0
+        True
 
     Args:
         env: The env to customize; needs ``Box`` observation and action spaces.
@@ -145,7 +148,10 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Plan from the current observation, execute the plan's first action.
 
         ``info`` gains ``incoming_action``, ``prior_action``, ``executed_action``,
-        ``addon_reward``, ``basic_reward``, ``planning_ms`` and ``plan`` (all diagnostics).
+        ``addon_reward``, ``basic_reward`` and ``plan``, a
+        :class:`~residual_mppi_gym.planner.PlanDiagnostics` (``plan.planning_ms``,
+        ``plan.effective_sample_size``, ``plan.fallback``, ...). The planning time lives in
+        ``plan`` only: its equality ignores wall-clock time, so seeded steps compare equal.
         """
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
@@ -154,7 +160,8 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         executed = planner.plan(obs, env=self.env, first_action=action if self.nominal_from_action else None)
         plan = planner.last_info.row(0)  # type: ignore[union-attr]
         if not np.all(np.isfinite(executed)):  # belt and braces: a plan never reaches the env with NaN
-            executed, plan["fallback"] = plan["prior_action"], True
+            executed = plan.prior_action
+            plan = dataclasses.replace(plan, fallback=True, action=executed)
         executed = executed.astype(self.action_space.dtype, copy=False)
 
         next_obs, env_reward, terminated, truncated, info = self.env.step(executed)
@@ -163,11 +170,10 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info = dict(info)
         info.update(
             incoming_action=np.asarray(action),
-            prior_action=plan["prior_action"],
+            prior_action=plan.prior_action,
             executed_action=executed,
             addon_reward=addon,
             basic_reward=float(env_reward),
-            planning_ms=plan["planning_ms"],
             plan=plan,
         )
         if self.reward_mode == "env":

@@ -1,0 +1,84 @@
+"""Known models and rewards against the envs they describe; the task preset; the demo; prior training."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from residual_mppi_gym.assets import available_priors, load_prior, prior_manifest, prior_path
+from residual_mppi_gym.cli import main as cli_main
+from residual_mppi_gym.dynamics import PendulumDynamics
+from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
+from residual_mppi_gym.rewards import WeightedSum
+from residual_mppi_gym.rewards.pendulum import pendulum_reward
+from residual_mppi_gym.tasks import get_task
+
+
+def test_pendulum_dynamics_and_reward_match_the_env_over_an_episode():
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=4)
+    f = PendulumDynamics()
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        action = rng.uniform(-2.5, 2.5, 1).astype(np.float32)  # beyond the bounds: the env clips, so does the model
+        nxt, reward, *_ = env.step(action)
+        x = torch.as_tensor(obs[None], dtype=torch.float64)
+        u = torch.as_tensor(action[None], dtype=torch.float64)
+        np.testing.assert_allclose(f(x, u)[0].numpy(), nxt, atol=2e-5)
+        assert pendulum_reward(x, u, f(x, u))[0].item() == pytest.approx(reward, abs=1e-4)
+        obs = nxt
+
+
+def test_weighted_sum_of_rewards():
+    r = WeightedSum([(2.0, pendulum_reward), (-1.0, lambda x, u, x1: u[:, 0])])
+    x, u = torch.tensor([[1.0, 0.0, 1.0]]), torch.tensor([[0.5]])
+    assert r(x, u, x).item() == pytest.approx(2 * (-(0.1 + 0.00025)) - 0.5)
+    with pytest.raises(ValueError):
+        WeightedSum([])
+
+
+def test_shipped_pendulum_prior_loads_and_acts_with_a_manifest():
+    assert "pendulum_sac" in available_priors()
+    manifest = prior_manifest("pendulum_sac")
+    assert manifest["env_id"] == "Pendulum-v1" and manifest["algo"] == "SAC" and manifest["reproduce"]
+    model = load_prior("pendulum_sac")
+    action, _ = model.predict(np.array([1.0, 0.0, 0.0], dtype=np.float32), deterministic=True)
+    assert action.shape == (1,)
+    with pytest.raises(FileNotFoundError, match="shipped"):
+        prior_path("nope")
+
+
+def test_task_preset_is_usable_on_its_own():
+    task = get_task("pendulum")
+    env = task.make_env()
+    obs, _ = env.reset(seed=0)
+    x = torch.as_tensor(obs[None])
+    u = torch.ones(1, 1)
+    assert task.addon_reward(x, u, task.dynamics()(x, u)).shape == (1,)
+    with pytest.raises(KeyError, match="available"):
+        get_task("nope")
+
+
+def test_demo_runs_and_prints_both_policies(capsys):
+    assert cli_main(["demo", "--episodes", "1", "--samples", "16", "--horizon", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "| prior" in out and "| residual-mppi" in out
+
+
+def test_prior_training_checkpoints_and_resumes(tmp_path):
+    cfg = PriorTrainingConfig(
+        env_id="Pendulum-v1",
+        algo="PPO",
+        total_steps=128,
+        checkpoint_every=64,
+        eval_episodes=1,
+        algo_kwargs={"n_steps": 64, "batch_size": 64},
+    )
+    manifest = train_prior(cfg, tmp_path)
+    assert (tmp_path / "model.zip").exists() and (tmp_path / "checkpoints" / "model_128_steps.zip").exists()
+    assert json.loads((tmp_path / "manifest.json").read_text())["eval_return_mean"] == manifest["eval_return_mean"]
+    longer = PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 256})
+    train_prior(longer, tmp_path)  # resumes from step 128
+    assert (tmp_path / "checkpoints" / "model_256_steps.zip").exists()
