@@ -144,3 +144,14 @@ def test_torch_prior_rejects_a_non_distribution():
     prior = TorchPrior(lambda x: x, action_space=gym.spaces.Box(-1.0, 1.0, (2,)))
     with pytest.raises(TypeError, match="Distribution"):
         prior.log_prob(torch.zeros(1, 2), torch.zeros(1, 2))
+
+
+@pytest.mark.parametrize("algo", [SAC, PPO, TD3])
+def test_shared_log_prob_equals_per_sample_log_prob(algo):
+    prior = SB3Prior(model_of(algo, pendulum(0.0, 3.0)))
+    obs = obs_batch(3)
+    actions = torch.as_tensor(np.random.default_rng(2).uniform(0.0, 3.0, (3, 5, 1)), dtype=torch.float32)
+    per_sample = prior.log_prob(obs.repeat_interleave(5, 0), actions.reshape(15, 1)).view(3, 5)
+    np.testing.assert_allclose(
+        prior.log_prob_shared(obs, actions).numpy(), per_sample.numpy(), rtol=1e-5, atol=2e-5
+    )  # float32 GEMMs of other batch sizes

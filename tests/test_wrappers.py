@@ -172,3 +172,24 @@ def test_addon_reward_wrapper_adds_weighted_parts():
     _, reward, _, _, info = env.step(np.array([1.0], dtype=np.float32))
     assert info["addon_reward"] == pytest.approx(-3.0)
     assert reward == pytest.approx(0.5 * info["basic_reward"] - 3.0)
+
+
+def test_stateful_dynamics_get_the_env_and_plan_like_the_observation_model(pendulum_sac):
+    from residual_mppi_gym.dynamics import PendulumStateDynamics
+
+    seen = []
+
+    class Spy(PendulumStateDynamics):
+        def initial_state(self, obs, env=None):
+            seen.append(env)
+            return super().initial_state(obs, env)
+
+    cfg = MPPIConfig(horizon=4, samples=64, noise_std=0.5, temperature=1.0, prior_weight=1.0, dtype="float64")
+    stateful = ResidualMPPIWrapper(gym.make("Pendulum-v1"), pendulum_sac, torque_penalty(2.0), Spy(), config=cfg)
+    plain = ResidualMPPIWrapper(gym.make("Pendulum-v1"), pendulum_sac, torque_penalty(2.0), PendulumDynamics(), config=cfg)
+    stateful.reset(seed=2), plain.reset(seed=2)
+    for _ in range(3):
+        a = stateful.step(np.zeros(1, dtype=np.float32))[4]["executed_action"]
+        b = plain.step(np.zeros(1, dtype=np.float32))[4]["executed_action"]
+        np.testing.assert_allclose(a, b, atol=1e-4)
+    assert seen and seen[0] is stateful.env

@@ -50,3 +50,37 @@ class PendulumDynamics:
 
     def __repr__(self) -> str:
         return f"PendulumDynamics(g={self.g}, m={self.m}, l={self.l}, dt={self.dt})"
+
+
+class PendulumStateDynamics:
+    """``Pendulum-v1`` as a :class:`~residual_mppi_gym.types.StatefulDynamics` on ``(θ, θ̇)``.
+
+    An example of a model whose state is not the observation: it copies the env's true
+    state in :meth:`initial_state` (when the wrapper hands it the env) and renders
+    observations with :meth:`observe`. It plans exactly like :class:`PendulumDynamics`.
+
+    Args:
+        **kwargs: Physical constants, as :class:`PendulumDynamics`.
+    """
+
+    def __init__(self, **kwargs: float) -> None:
+        self.physics = PendulumDynamics(**kwargs)
+
+    def initial_state(self, obs: Tensor, env: object | None = None) -> Tensor:
+        """``(B, 3)`` observations (or the env's own ``state``) -> ``(B, 2)`` states."""
+        if env is not None:
+            state = torch.as_tensor(env.unwrapped.state, dtype=obs.dtype, device=obs.device)  # type: ignore[attr-defined]
+            return state.reshape(1, 2).expand(obs.shape[0], 2)
+        return torch.stack([torch.atan2(obs[:, 1], obs[:, 0]), obs[:, 2]], dim=-1)
+
+    def step(self, state: Tensor, action: Tensor) -> Tensor:
+        """``(N, 2), (N, 1) -> (N, 2)``."""
+        p = self.physics
+        u = torch.clamp(action[:, 0], -p.max_torque, p.max_torque)
+        thdot = state[:, 1] + (3 * p.g / (2 * p.l) * torch.sin(state[:, 0]) + 3.0 / (p.m * p.l**2) * u) * p.dt
+        thdot = torch.clamp(thdot, -p.max_speed, p.max_speed)
+        return torch.stack([state[:, 0] + thdot * p.dt, thdot], dim=-1)
+
+    def observe(self, state: Tensor) -> Tensor:
+        """``(N, 2) -> (N, 3)`` observations ``(cos θ, sin θ, θ̇)``."""
+        return torch.stack([torch.cos(state[:, 0]), torch.sin(state[:, 0]), state[:, 1]], dim=-1)

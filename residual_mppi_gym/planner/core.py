@@ -268,11 +268,15 @@ class ResidualMPPI:
         score = torch.zeros(rows, device=self.device, dtype=self.dtype)
         valid = torch.ones(rows, device=self.device, dtype=torch.bool)
         step_reward = self.objective.step_reward
+        prior_weight = self.objective.log_prob_weight
         for t in range(horizon):
             u = actions[t].reshape(rows, m)
             s, x_next, finite = self._step(s, x, u)
             valid &= finite
-            score += self._discounts[t] * step_reward(x, u, x_next)
+            reward = step_reward(x, u, x_next)
+            if prior_weight:
+                reward = reward + prior_weight * self._log_prob(obs, x, u, actions[0], first=t == 0)
+            score += self._discounts[t] * reward
             x = x_next
         if self.objective.terminal_value is not None:
             score += self._terminal_discount * self.objective.terminal_value(x)
@@ -333,6 +337,19 @@ class ResidualMPPI:
             if t < horizon - 1:
                 s, x, _ = self._step(s, x, u)
         return torch.stack(actions)
+
+    def _log_prob(self, obs: Tensor, x: Tensor, u: Tensor, first_actions: Tensor, first: bool) -> Tensor:
+        """``log π(u_t|x_t)`` for all rows, ``(B·K,)``; at ``t = 0`` one prior forward per observation."""
+        prior = self.prior
+        if first:
+            lp = prior.log_prob_shared(obs, first_actions)  # type: ignore[union-attr]
+            expected: tuple[int, ...] = first_actions.shape[:2]
+        else:
+            lp = prior.log_prob(x, u)  # type: ignore[union-attr]
+            expected = (x.shape[0],)
+        if lp.shape != expected:
+            raise ShapeError(f"prior log-prob returned shape {tuple(lp.shape)}, expected {expected}")
+        return lp.reshape(-1)
 
     def _step(self, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """One model step; rows that turn non-finite keep their previous state and are flagged."""

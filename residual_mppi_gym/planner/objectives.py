@@ -31,16 +31,23 @@ StepReward = Callable[[Tensor, Tensor, Tensor], Tensor]
 class Objective:
     """A resolved objective.
 
+    The step reward of the residual objective is ``step_reward + log_prob_weight·log π``;
+    the planner evaluates ``log π`` itself, because at ``t = 0`` all samples share ``x_0``
+    and the prior's network runs once per observation instead of once per sample.
+
     Attributes:
         name: The objective's name.
         prior_nominal: Whether the nominal sequence comes from the prior (else zeros).
-        step_reward: ``(N, n), (N, m), (N, n) -> (N,)``, the undiscounted step reward.
+        step_reward: ``(N, n), (N, m), (N, n) -> (N,)``, the undiscounted step reward
+            without the ``log π`` term.
+        log_prob_weight: ``ω′`` of ``log π(u|x)`` in the step reward (0: not evaluated).
         terminal_value: ``(N, n) -> (N,)`` added as ``γ^T·value(x_T)``, or ``None``.
     """
 
     name: str
     prior_nominal: bool
     step_reward: StepReward
+    log_prob_weight: float = 0.0
     terminal_value: Callable[[Tensor], Tensor] | None = None
 
 
@@ -93,14 +100,7 @@ def build_objective(
             return basic_weight * r_basic(obs, action, next_obs) + r_add(obs, action, next_obs)
 
     if name == "residual":
-        if prior_weight == 0.0:
-            return Objective(name, True, r_add)
-        log_prob = checked(prior.log_prob, "prior.log_prob")  # type: ignore[union-attr]
-
-        def residual_reward(obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
-            return r_add(obs, action, next_obs) + prior_weight * log_prob(obs, action)
-
-        return Objective(name, True, residual_reward)
+        return Objective(name, True, r_add, log_prob_weight=float(prior_weight))
     if name == "greedy":
         return Objective(name, True, r_add)
     if name == "guided":
@@ -117,5 +117,5 @@ def build_objective(
         def terminal(obs: Tensor) -> Tensor:
             return basic_weight * value(obs)
 
-        return Objective(name, True, full_reward, terminal)
+        return Objective(name, True, full_reward, terminal_value=terminal)
     raise ValueError(f"unknown objective {name!r}")

@@ -78,6 +78,24 @@ class PriorPolicy(abc.ABC):
             MPPI's weights).
         """
 
+    def log_prob_shared(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``log π(u_k|x_b)`` for ``K`` actions per observation (the planner's first step).
+
+        All ``K`` samples of a row share ``x_0``, so a prior can evaluate its network once per
+        row instead of once per sample. The default repeats the observations and calls
+        :meth:`log_prob`; adapters override it.
+
+        Args:
+            obs: ``(B, n)`` observations.
+            action: ``(B, K, m)`` actions, ``K`` per observation.
+
+        Returns:
+            ``(B, K)`` log-densities.
+        """
+        batch, samples, m = action.shape
+        rows = obs.repeat_interleave(samples, dim=0)
+        return self.log_prob(rows, action.reshape(batch * samples, m)).view(batch, samples)
+
     @property
     def has_value(self) -> bool:
         """Whether :meth:`value` is available (needed by the ``"valued"`` objective)."""

@@ -31,6 +31,7 @@ neighbours.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -156,41 +157,63 @@ class SB3Prior(PriorPolicy):
         return action * self._half_range + self._mid if self.scaled else action
 
     # -- distributions -----------------------------------------------------------------
-    def _distribution(self, obs: Tensor):
-        from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
+    def _params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """``(N, m)`` mean (pre-squash for SAC/TQC) and ``(N, m)`` or ``(m,)`` log-std."""
         from stable_baselines3.common.policies import BasePolicy
 
         if self.kind == "squashed":
             mean, log_std, _ = self.policy.actor.get_action_dist_params(obs)
-            return SquashedDiagGaussianDistribution(self.m).proba_distribution(mean, log_std)
+            return mean, log_std
         if self.kind == "gaussian":
             features = BasePolicy.extract_features(self.policy, obs, self.policy.pi_features_extractor)
             latent_pi = self.policy.mlp_extractor.forward_actor(features)
-            mean = self.policy.action_net(latent_pi)
-            return DiagGaussianDistribution(self.m).proba_distribution(mean, self.policy.log_std)
+            return self.policy.action_net(latent_pi), self.policy.log_std
         mean = self.policy.actor(obs)
-        log_std = torch.full_like(mean, float(torch.log(torch.tensor(self.deterministic_std))))
-        return DiagGaussianDistribution(self.m).proba_distribution(mean, log_std)
+        return mean, torch.full_like(mean, math.log(self.deterministic_std))
 
-    @torch.no_grad()
-    def mode(self, obs: Tensor) -> Tensor:
-        """``(N, n) -> (N, m)``: the deterministic action SB3's ``predict`` would take."""
-        out_dtype = obs.dtype
-        action = self._distribution(self._obs(obs)).mode()
-        action = torch.clamp(self.from_sb3(action), self._low, self._high)
-        return action.to(device=obs.device, dtype=out_dtype)
+    def _distribution(self, mean: Tensor, log_std: Tensor):  # noqa: ANN202 - an SB3 Distribution
+        """A fresh SB3 distribution (never the policy's shared, stateful ``action_dist``)."""
+        from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
 
-    @torch.no_grad()
-    def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
-        """``(N, n), (N, m) -> (N,)``: SB3's own log-likelihood of env-unit actions."""
+        cls = SquashedDiagGaussianDistribution if self.kind == "squashed" else DiagGaussianDistribution
+        return cls(self.m).proba_distribution(mean, log_std)
+
+    def _sb3_actions_for_log_prob(self, action: Tensor) -> Tensor:
         if action.shape[-1] != self.m:
             raise SpaceMismatchError(f"SB3Prior.log_prob: expected actions with {self.m} dimensions, got {tuple(action.shape)}")
         a = self.to_sb3(action)
         if self.kind == "squashed":
             bound = 1.0 - self.boundary_eps
             a = torch.clamp(a, -bound, bound)
-        lp = self._distribution(self._obs(obs)).log_prob(a)
+        return a
+
+    @torch.no_grad()
+    def mode(self, obs: Tensor) -> Tensor:
+        """``(N, n) -> (N, m)``: the deterministic action SB3's ``predict`` would take."""
+        mean, log_std = self._params(self._obs(obs))
+        action = self._distribution(mean, log_std).mode()
+        action = torch.clamp(self.from_sb3(action), self._low, self._high)
+        return action.to(device=obs.device, dtype=obs.dtype)
+
+    @torch.no_grad()
+    def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``(N, n), (N, m) -> (N,)``: SB3's own log-likelihood of env-unit actions."""
+        a = self._sb3_actions_for_log_prob(action)
+        mean, log_std = self._params(self._obs(obs))
+        lp = self._distribution(mean, log_std).log_prob(a)
         return lp.to(device=obs.device, dtype=obs.dtype)
+
+    @torch.no_grad()
+    def log_prob_shared(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``(B, n), (B, K, m) -> (B, K)``: one network forward per observation, not per sample."""
+        batch, samples, m = action.shape
+        a = self._sb3_actions_for_log_prob(action).reshape(batch * samples, m)
+        mean, log_std = self._params(self._obs(obs))
+        mean = mean.repeat_interleave(samples, dim=0)
+        if log_std.dim() == 2:
+            log_std = log_std.repeat_interleave(samples, dim=0)
+        lp = self._distribution(mean, log_std).log_prob(a)
+        return lp.view(batch, samples).to(device=obs.device, dtype=obs.dtype)
 
     # -- value -----------------------------------------------------------------------------
     @property
@@ -208,7 +231,7 @@ class SB3Prior(PriorPolicy):
         if self.kind == "gaussian":
             v = self.policy.predict_values(o).squeeze(-1)
         else:
-            a = self._distribution(o).mode()
+            a = self._distribution(*self._params(o)).mode()
             q = self.policy.critic(o, a)
             if isinstance(q, tuple):
                 v = torch.cat(q, dim=1).min(dim=1).values
