@@ -83,6 +83,80 @@ def timed(fn, device: torch.device) -> float:
     return (time.perf_counter() - start) * 1e3
 
 
+def bench_setting(samples, horizon, hidden, label, prior, x0, space, device, rounds) -> str:
+    """Time one setting; return its Markdown table row."""
+    from pytorch_mppi import MPPI
+
+    dev = "cuda" if device.type == "cuda" else "cpu"
+    model = DeltaModel(mlp(hidden, device))
+    cfg = MPPIConfig(horizon=horizon, samples=samples, noise_std=0.1, temperature=5e-3, prior_weight=1e-2, device=dev)
+    planner = ResidualMPPI(prior, model, addon, space, cfg)
+    xb = torch.as_tensor(x0, device=device).expand(samples, N_OBS).contiguous()
+    ub = torch.zeros(samples, N_ACT, device=device)
+    x1 = xb[:1]
+
+    @torch.inference_mode()
+    def bare() -> None:
+        x = x1
+        for t in range(horizon):
+            u = prior.mode(x)
+            if t < horizon - 1:
+                x = model(x, u)
+        prior.log_prob_shared(x1, ub[None])
+        for t in range(horizon):
+            model(xb, ub)
+            if t > 0:
+                prior.log_prob(xb, ub)
+
+    def running_cost(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return 10.0 * state[:, 2].abs()
+
+    stash: dict[str, torch.Tensor] = {}
+
+    def model_with_log_prob(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        stash["log_prob"] = prior.log_prob(x, u)
+        return model(x, u)
+
+    def running_cost_with_log_prob(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return 10.0 * state[:, 2].abs() - 1e-2 * stash["log_prob"]
+
+    def make_ref(dynamics, cost) -> MPPI:
+        return MPPI(
+            dynamics,
+            cost,
+            N_OBS,
+            noise_sigma=0.01 * torch.eye(N_ACT, device=device),
+            num_samples=samples,
+            horizon=horizon,
+            device=dev,
+            lambda_=5e-3,
+            u_min=torch.full((N_ACT,), -1.0, device=device),
+            u_max=torch.full((N_ACT,), 1.0, device=device),
+        )
+
+    ref, ref_lp = make_ref(model, running_cost), make_ref(model_with_log_prob, running_cost_with_log_prob)
+    state0 = torch.as_tensor(x0, device=device)
+    runs = {
+        "planner": lambda: planner.plan(x0),
+        "bare": bare,
+        "pytorch_mppi": torch.inference_mode()(lambda: ref.command(state0)),
+        "pytorch_mppi + log π": torch.inference_mode()(lambda: ref_lp.command(state0)),
+    }
+    for fn in runs.values():  # warm-up
+        fn()
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, fn in runs.items():
+            times[name].append(timed(fn, device))
+    med = {k: statistics.median(v) for k, v in times.items()}
+    p = med["planner"]
+    print(
+        f"| {label} | {p:.1f} | {med['bare']:.1f} | {med['pytorch_mppi']:.1f} | {med['pytorch_mppi + log π']:.1f} | "
+        f"{p / med['bare']:.2f} | {p / med['pytorch_mppi']:.2f} | {p / med['pytorch_mppi + log π']:.2f} |",
+        flush=True,
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cpu")
@@ -93,7 +167,6 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
 
-    from pytorch_mppi import MPPI
     from stable_baselines3 import SAC
 
     space = gym.spaces.Box(-1.0, 1.0, (N_ACT,), dtype=np.float32)
@@ -116,73 +189,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     chosen = [SETTINGS[i] for i in args.only] if args.only else SETTINGS
     for samples, horizon, hidden, label in chosen:
-        model = DeltaModel(mlp(hidden, device))
-        cfg = MPPIConfig(horizon=horizon, samples=samples, noise_std=0.1, temperature=5e-3, prior_weight=1e-2, device=dev)
-        planner = ResidualMPPI(prior, model, addon, space, cfg)
-        xb = torch.as_tensor(x0, device=device).expand(samples, N_OBS).contiguous()
-        ub = torch.zeros(samples, N_ACT, device=device)
-        x1 = xb[:1]
-
-        @torch.inference_mode()
-        def bare() -> None:
-            x = x1
-            for t in range(horizon):
-                u = prior.mode(x)
-                if t < horizon - 1:
-                    x = model(x, u)
-            prior.log_prob_shared(x1, ub[None])
-            for t in range(horizon):
-                model(xb, ub)
-                if t > 0:
-                    prior.log_prob(xb, ub)
-
-        def running_cost(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-            return 10.0 * state[:, 2].abs()
-
-        stash: dict[str, torch.Tensor] = {}
-
-        def model_with_log_prob(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-            stash["log_prob"] = prior.log_prob(x, u)
-            return model(x, u)
-
-        def running_cost_with_log_prob(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-            return 10.0 * state[:, 2].abs() - 1e-2 * stash["log_prob"]
-
-        def make_ref(dynamics, cost) -> MPPI:
-            return MPPI(
-                dynamics,
-                cost,
-                N_OBS,
-                noise_sigma=0.01 * torch.eye(N_ACT, device=device),
-                num_samples=samples,
-                horizon=horizon,
-                device=dev,
-                lambda_=5e-3,
-                u_min=torch.full((N_ACT,), -1.0, device=device),
-                u_max=torch.full((N_ACT,), 1.0, device=device),
-            )
-
-        ref, ref_lp = make_ref(model, running_cost), make_ref(model_with_log_prob, running_cost_with_log_prob)
-        state0 = torch.as_tensor(x0, device=device)
-        runs = {
-            "planner": lambda: planner.plan(x0),
-            "bare": bare,
-            "pytorch_mppi": torch.inference_mode()(lambda: ref.command(state0)),
-            "pytorch_mppi + log π": torch.inference_mode()(lambda: ref_lp.command(state0)),
-        }
-        for fn in runs.values():  # warm-up
-            fn()
-        times: dict[str, list[float]] = {name: [] for name in runs}
-        for _ in range(args.rounds):
-            for name, fn in runs.items():
-                times[name].append(timed(fn, device))
-        med = {k: statistics.median(v) for k, v in times.items()}
-        p = med["planner"]
-        print(
-            f"| {label} | {p:.1f} | {med['bare']:.1f} | {med['pytorch_mppi']:.1f} | {med['pytorch_mppi + log π']:.1f} | "
-            f"{p / med['bare']:.2f} | {p / med['pytorch_mppi']:.2f} | {p / med['pytorch_mppi + log π']:.2f} |",
-            flush=True,
-        )
+        print(bench_setting(samples, horizon, hidden, label, prior, x0, space, device, args.rounds), flush=True)
 
 
 if __name__ == "__main__":

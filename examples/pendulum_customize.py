@@ -3,7 +3,6 @@
 python examples/pendulum_customize.py
 """
 
-import gymnasium as gym
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 

@@ -171,7 +171,7 @@ class SB3Prior(PriorPolicy):
         mean = self.policy.actor(obs)
         return mean, torch.full_like(mean, math.log(self.deterministic_std))
 
-    def _distribution(self, mean: Tensor, log_std: Tensor):  # noqa: ANN202 - an SB3 Distribution
+    def _distribution(self, mean: Tensor, log_std: Tensor):
         """A fresh SB3 distribution (never the policy's shared, stateful ``action_dist``)."""
         from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
 
