@@ -150,10 +150,9 @@ def bench_setting(samples, horizon, hidden, label, prior, x0, space, device, rou
             times[name].append(timed(fn, device))
     med = {k: statistics.median(v) for k, v in times.items()}
     p = med["planner"]
-    print(
+    return (
         f"| {label} | {p:.1f} | {med['bare']:.1f} | {med['pytorch_mppi']:.1f} | {med['pytorch_mppi + log π']:.1f} | "
-        f"{p / med['bare']:.2f} | {p / med['pytorch_mppi']:.2f} | {p / med['pytorch_mppi + log π']:.2f} |",
-        flush=True,
+        f"{p / med['bare']:.2f} | {p / med['pytorch_mppi']:.2f} | {p / med['pytorch_mppi + log π']:.2f} |"
     )
 
 
