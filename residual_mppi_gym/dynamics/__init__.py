@@ -1,6 +1,29 @@
-"""Dynamics models the planner rolls samples through."""
+"""Dynamics models the planner rolls samples through, and how to learn them."""
 
 from residual_mppi_gym.dynamics.analytic import PendulumDynamics, PendulumStateDynamics
 from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
+from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.dynamics.training import (
+    DynamicsTrainingConfig,
+    TrainingHistory,
+    multi_step_loss,
+    open_loop_error,
+    train_dynamics,
+)
 
-__all__ = ["ObservationDynamics", "PendulumDynamics", "PendulumStateDynamics", "as_stateful", "is_stateful"]
+__all__ = [
+    "DynamicsTrainingConfig",
+    "MLPDynamics",
+    "ObservationDynamics",
+    "PendulumDynamics",
+    "PendulumStateDynamics",
+    "TrainingHistory",
+    "TransitionDataset",
+    "WindowBatch",
+    "as_stateful",
+    "is_stateful",
+    "multi_step_loss",
+    "open_loop_error",
+    "train_dynamics",
+]

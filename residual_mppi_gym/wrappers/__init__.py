@@ -1,6 +1,8 @@
 """Gymnasium wrappers: customize at execution time, score the full task."""
 
 from residual_mppi_gym.wrappers.addon import AddonRewardWrapper
+from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
+from residual_mppi_gym.wrappers.finetune import OnlineDynamicsFinetuner
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 
-__all__ = ["AddonRewardWrapper", "ResidualMPPIWrapper"]
+__all__ = ["AddonRewardWrapper", "ExplorationNoiseCollector", "OnlineDynamicsFinetuner", "ResidualMPPIWrapper", "collect"]

@@ -1,0 +1,279 @@
+"""``TransitionDataset``: a ring buffer of transitions with episode-safe windows and atomic files.
+
+Every transition keeps its episode id and its step within the episode, so windows of ``H``
+consecutive steps never cross an episode boundary (a reset, a termination or a
+truncation), even after the ring buffer wraps.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
+from residual_mppi_gym.priors.base import require_box
+from residual_mppi_gym.utils.io import atomic_write_bytes
+
+FORMAT = "residual_mppi_gym.TransitionDataset/1"
+_FIELDS = ("obs", "action", "next_obs", "reward", "terminated", "truncated", "episode", "step")
+
+
+def space_to_dict(space: gym.spaces.Box) -> dict[str, Any]:
+    """A JSON-able description of a Box (shape, bounds, dtype)."""
+    return {"shape": list(space.shape), "low": space.low.tolist(), "high": space.high.tolist(), "dtype": str(space.dtype)}
+
+
+def check_space_dict(expected: gym.spaces.Box, stored: dict[str, Any], what: str, source: str) -> None:
+    """Raise ``SpaceMismatchError`` unless ``stored`` describes a Box like ``expected``."""
+    if tuple(stored["shape"]) != expected.shape:
+        raise SpaceMismatchError(
+            f"{source} was made for {what} of shape {tuple(stored['shape'])}, got one of shape {expected.shape}"
+        )
+    low, high = np.asarray(stored["low"], dtype=np.float64), np.asarray(stored["high"], dtype=np.float64)
+    same_low = np.array_equal(np.isinf(low), np.isinf(expected.low)) and np.allclose(
+        low[~np.isinf(low)], expected.low[~np.isinf(low)]
+    )
+    same_high = np.array_equal(np.isinf(high), np.isinf(expected.high)) and np.allclose(
+        high[~np.isinf(high)], expected.high[~np.isinf(high)]
+    )
+    if not (same_low and same_high):
+        raise SpaceMismatchError(f"{source} was made for {what} with other bounds (low={low}, high={high}); got {expected}")
+
+
+@dataclass(frozen=True)
+class WindowBatch:
+    """``B`` windows of ``H`` consecutive transitions.
+
+    Attributes:
+        obs: ``(B, n)`` the first observation ``s_0`` of each window.
+        actions: ``(B, H, m)`` actions ``a_0 … a_{H-1}``.
+        next_obs: ``(B, H, n)`` observations ``s_1 … s_H``.
+    """
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    next_obs: torch.Tensor
+
+
+class TransitionDataset:
+    """Transitions ``(obs, action, next_obs, reward, terminated, truncated, episode, step)``.
+
+    Example:
+        >>> import gymnasium as gym, numpy as np
+        >>> space = gym.spaces.Box(-1.0, 1.0, (2,))
+        >>> data = TransitionDataset(space, space, capacity=100)
+        >>> for t in range(5):
+        ...     data.add(np.full(2, t), np.zeros(2), np.full(2, t + 1), 0.0, terminated=t == 2, truncated=False)
+        >>> len(data), data.num_windows(2)   # episode 0: steps 0-2, episode 1: steps 0-1
+        (5, 3)
+
+    Args:
+        observation_space: Box of the observations.
+        action_space: Box of the actions.
+        capacity: Most transitions kept; the oldest are overwritten first.
+    """
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space, capacity: int = 1_000_000) -> None:
+        self.observation_space = require_box(observation_space, "dataset observation space")
+        self.action_space = require_box(action_space, "dataset action space")
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"capacity must be a positive int, got {capacity!r}")
+        self.capacity = capacity
+        n, m = self.observation_space.shape[0], self.action_space.shape[0]
+        self._data = {
+            "obs": np.zeros((capacity, n), np.float32),
+            "action": np.zeros((capacity, m), np.float32),
+            "next_obs": np.zeros((capacity, n), np.float32),
+            "reward": np.zeros(capacity, np.float32),
+            "terminated": np.zeros(capacity, bool),
+            "truncated": np.zeros(capacity, bool),
+            "episode": np.zeros(capacity, np.int64),
+            "step": np.zeros(capacity, np.int64),
+        }
+        self._ptr = 0
+        self._size = 0
+        self._episode = 0
+        self._step = 0
+        self._starts_cache: dict[int, np.ndarray] = {}
+
+    # -- adding -------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._size
+
+    @property
+    def episode(self) -> int:
+        """Id of the episode the next transition belongs to."""
+        return self._episode
+
+    def end_episode(self) -> None:
+        """Close the current episode (e.g. on a reset without termination); no-op if it is empty."""
+        if self._step > 0:
+            self._episode += 1
+            self._step = 0
+
+    def add(self, obs: Any, action: Any, next_obs: Any, reward: float, terminated: bool, truncated: bool) -> None:
+        """Append one transition; a terminated or truncated one closes the episode."""
+        n, m = self.observation_space.shape[0], self.action_space.shape[0]
+        obs, action, next_obs = np.asarray(obs), np.asarray(action), np.asarray(next_obs)
+        if obs.shape != (n,) or next_obs.shape != (n,) or action.shape != (m,):
+            raise SpaceMismatchError(
+                f"transition shapes obs {obs.shape}, action {action.shape}, next_obs {next_obs.shape}; expected ({n},), ({m},), ({n},)"
+            )
+        i = self._ptr
+        d = self._data
+        d["obs"][i], d["action"][i], d["next_obs"][i] = obs, action, next_obs
+        d["reward"][i], d["terminated"][i], d["truncated"][i] = reward, terminated, truncated
+        d["episode"][i], d["step"][i] = self._episode, self._step
+        self._ptr = (i + 1) % self.capacity
+        self._size = min(self._size + 1, self.capacity)
+        self._step += 1
+        self._starts_cache.clear()
+        if terminated or truncated:
+            self.end_episode()
+
+    def extend(self, other: TransitionDataset) -> None:
+        """Append every transition of ``other`` (same spaces), as new episodes."""
+        check_space_dict(self.observation_space, space_to_dict(other.observation_space), "observations", "the other dataset")
+        check_space_dict(self.action_space, space_to_dict(other.action_space), "actions", "the other dataset")
+        self.end_episode()
+        arrays = other.arrays()
+        last = None
+        for i in range(len(other)):
+            if last is not None and arrays["episode"][i] != last:
+                self.end_episode()
+            last = arrays["episode"][i]
+            self.add(arrays["obs"][i], arrays["action"][i], arrays["next_obs"][i], float(arrays["reward"][i]),
+                     bool(arrays["terminated"][i]), bool(arrays["truncated"][i]))  # fmt: skip
+        self.end_episode()
+
+    # -- reading ------------------------------------------------------------------------
+    def _order(self) -> np.ndarray:
+        """Slot indices in insertion order, oldest first."""
+        return (self._ptr - self._size + np.arange(self._size)) % self.capacity
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """All fields in insertion order (copies), ``(size, ...)`` each."""
+        order = self._order()
+        return {k: v[order] for k, v in self._data.items()}
+
+    def window_starts(self, horizon: int) -> np.ndarray:
+        """Slot indices where a window of ``horizon`` consecutive same-episode steps starts."""
+        if horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if horizon not in self._starts_cache:
+            order = self._order()
+            if len(order) < horizon:
+                starts = np.zeros(0, np.int64)
+            else:
+                ep, st = self._data["episode"][order], self._data["step"][order]
+                breaks = np.concatenate([[0], ((ep[1:] != ep[:-1]) | (st[1:] != st[:-1] + 1)).astype(np.int64)])
+                cum = np.cumsum(breaks)  # a window p..p+H-1 is clean if no break lies in (p, p+H-1]
+                first = np.arange(len(order) - horizon + 1)
+                clean = cum[first + horizon - 1] - cum[first] == 0
+                starts = order[first[clean]]
+            self._starts_cache[horizon] = starts
+        return self._starts_cache[horizon]
+
+    def num_windows(self, horizon: int) -> int:
+        """How many windows of ``horizon`` steps the data holds."""
+        return len(self.window_starts(horizon))
+
+    def episode_ids(self) -> np.ndarray:
+        """Sorted ids of the episodes present."""
+        return np.unique(self._data["episode"][self._order()])
+
+    def windows(self, starts: np.ndarray, horizon: int, device: torch.device | str = "cpu") -> WindowBatch:
+        """Gather the windows beginning at slot indices ``starts`` (from :meth:`window_starts`)."""
+        idx = (np.asarray(starts)[:, None] + np.arange(horizon)[None, :]) % self.capacity  # (B, H)
+        d = self._data
+
+        def t(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(x, device=device)
+
+        return WindowBatch(obs=t(d["obs"][idx[:, 0]]), actions=t(d["action"][idx]), next_obs=t(d["next_obs"][idx]))
+
+    def sample_windows(
+        self, batch_size: int, horizon: int, rng: np.random.Generator, starts: np.ndarray | None = None
+    ) -> WindowBatch:
+        """``batch_size`` windows drawn uniformly (with replacement) from ``starts`` (default: all)."""
+        starts = self.window_starts(horizon) if starts is None else starts
+        if len(starts) == 0:
+            raise ValueError(f"the dataset holds no window of {horizon} consecutive steps ({len(self)} transitions)")
+        return self.windows(starts[rng.integers(0, len(starts), batch_size)], horizon)
+
+    def episode_of(self, slots: np.ndarray) -> np.ndarray:
+        """Episode ids of the given slots."""
+        return self._data["episode"][np.asarray(slots)]
+
+    # -- files --------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the dataset to ``path`` (``.npz``) atomically: a crash leaves the old file intact."""
+        meta = {
+            "format": FORMAT,
+            "observation_space": space_to_dict(self.observation_space),
+            "action_space": space_to_dict(self.action_space),
+            "capacity": self.capacity,
+            "episode": self._episode,
+            "step": self._step,
+        }
+        from residual_mppi_gym import __version__
+
+        meta["package_version"] = __version__
+        buffer = io.BytesIO()
+        np.savez(buffer, meta=np.array(json.dumps(meta)), **self.arrays())
+        atomic_write_bytes(path, buffer.getvalue())
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        observation_space: gym.Space | None = None,
+        action_space: gym.Space | None = None,
+        capacity: int | None = None,
+    ) -> TransitionDataset:
+        """Read a dataset written by :meth:`save`.
+
+        Args:
+            path: The ``.npz`` file.
+            observation_space: If given, the file must have been made for it.
+            action_space: If given, the file must have been made for it.
+            capacity: New capacity (default: the saved one; never below the saved size).
+
+        Raises:
+            CorruptFileError: the file is unreadable, truncated or not a dataset.
+            SpaceMismatchError: it was made for other spaces.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                meta = json.loads(str(f["meta"]))
+                arrays = {k: f[k] for k in _FIELDS}
+        except FileNotFoundError:
+            raise
+        except (zipfile.BadZipFile, OSError, KeyError, ValueError, EOFError) as exc:
+            raise CorruptFileError(f"{path} is not a readable TransitionDataset file ({type(exc).__name__}: {exc})") from exc
+        if meta.get("format") != FORMAT:
+            raise CorruptFileError(f"{path} has format {meta.get('format')!r}, expected {FORMAT!r}")
+        obs_d, act_d = meta["observation_space"], meta["action_space"]
+        if observation_space is not None:
+            check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", str(path))
+        if action_space is not None:
+            check_space_dict(require_box(action_space, "action space"), act_d, "actions", str(path))
+        obs_space = gym.spaces.Box(np.array(obs_d["low"], np.float32), np.array(obs_d["high"], np.float32), dtype=np.float32)
+        act_space = gym.spaces.Box(np.array(act_d["low"], np.float32), np.array(act_d["high"], np.float32), dtype=np.float32)
+        size = len(arrays["obs"])
+        if any(len(a) != size for a in arrays.values()):
+            raise CorruptFileError(f"{path}: fields have different lengths")
+        data = cls(obs_space, act_space, capacity=max(capacity or meta["capacity"], size, 1))
+        for k in _FIELDS:
+            data._data[k][:size] = arrays[k]
+        data._size, data._ptr = size, size % data.capacity
+        data._episode, data._step = int(meta["episode"]), int(meta["step"])
+        return data

@@ -1,0 +1,173 @@
+"""``MLPDynamics``: a normalised MLP predicting ``Δobs`` (the paper's 4×256 Mish model by default)."""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from residual_mppi_gym.dynamics.dataset import TransitionDataset, check_space_dict, space_to_dict
+from residual_mppi_gym.errors import CorruptFileError
+from residual_mppi_gym.priors.base import require_box
+from residual_mppi_gym.utils.io import atomic_write_bytes
+
+FORMAT = "residual_mppi_gym.MLPDynamics/1"
+_ACTIVATIONS = {"mish": nn.Mish, "relu": nn.ReLU, "silu": nn.SiLU, "tanh": nn.Tanh, "elu": nn.ELU}
+
+
+class MLPDynamics(nn.Module):
+    """``x_{t+1} = x_t + σ_Δ·net((x_t − μ_x)/σ_x, (u_t − μ_u)/σ_u) + μ_Δ``.
+
+    Inputs and the predicted change ``Δ = x_{t+1} − x_t`` are normalised with statistics
+    fitted on data (:meth:`fit_normalization`) and stored with the weights, so a saved model
+    predicts exactly as the one that was saved.
+
+    Example:
+        >>> import gymnasium as gym, torch
+        >>> obs_space, act_space = gym.spaces.Box(-1.0, 1.0, (3,)), gym.spaces.Box(-2.0, 2.0, (1,))
+        >>> model = MLPDynamics(obs_space, act_space, hidden=(32, 32))
+        >>> model(torch.zeros(5, 3), torch.zeros(5, 1)).shape
+        torch.Size([5, 3])
+
+    Args:
+        observation_space: Box the model predicts in.
+        action_space: Box of the actions.
+        hidden: Hidden layer widths (paper: 4×256).
+        activation: ``"mish"`` (paper), ``"relu"``, ``"silu"``, ``"tanh"`` or ``"elu"``.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        hidden: Sequence[int] = (256, 256, 256, 256),
+        activation: str = "mish",
+    ) -> None:
+        super().__init__()
+        self.observation_space = require_box(observation_space, "model observation space")
+        self.action_space = require_box(action_space, "model action space")
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"activation must be one of {tuple(_ACTIVATIONS)}, got {activation!r}")
+        if not hidden or any(int(h) < 1 for h in hidden):
+            raise ValueError(f"hidden must be a non-empty sequence of positive widths, got {hidden!r}")
+        self.hidden = tuple(int(h) for h in hidden)
+        self.activation = activation
+        n, m = self.observation_space.shape[0], self.action_space.shape[0]
+        self.n, self.m = n, m
+        layers: list[nn.Module] = []
+        width = n + m
+        for h in self.hidden:
+            layers += [nn.Linear(width, h), _ACTIVATIONS[activation]()]
+            width = h
+        layers.append(nn.Linear(width, n))
+        self.net = nn.Sequential(*layers)
+        for name, size in (("obs", n), ("act", m), ("delta", n)):
+            self.register_buffer(f"{name}_mean", torch.zeros(size))
+            self.register_buffer(f"{name}_std", torch.ones(size))
+        self.eval()
+
+    # -- prediction -----------------------------------------------------------------------
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``(N, n), (N, m) -> (N, n)`` next observations (in the input's dtype)."""
+        dtype = obs.dtype
+        param = self.obs_mean
+        x = obs.to(param.dtype)
+        u = action.to(param.dtype)
+        z = torch.cat([(x - self.obs_mean) / self.obs_std, (u - self.act_mean) / self.act_std], dim=-1)
+        delta = self.net(z) * self.delta_std + self.delta_mean
+        return (x + delta).to(dtype)
+
+    @torch.no_grad()
+    def fit_normalization(self, dataset: TransitionDataset, min_std: float = 1e-6) -> None:
+        """Set input and output statistics from ``dataset`` (std floored at ``min_std``)."""
+        arrays = dataset.arrays()
+        if len(dataset) == 0:
+            raise ValueError("cannot fit normalisation on an empty dataset")
+        stats = {
+            "obs": arrays["obs"],
+            "act": arrays["action"],
+            "delta": arrays["next_obs"] - arrays["obs"],
+        }
+        for name, values in stats.items():
+            values = values.astype(np.float64)
+            getattr(self, f"{name}_mean").copy_(torch.as_tensor(values.mean(0)))
+            getattr(self, f"{name}_std").copy_(torch.as_tensor(np.maximum(values.std(0), min_std)))
+
+    # -- files ----------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike, **extra: Any) -> None:
+        """Save constructor parameters, weights, normalisation, spaces and package version, atomically.
+
+        Args:
+            path: Destination (``.pt``).
+            **extra: JSON-able metadata to keep with the model (e.g. how it was trained).
+        """
+        from residual_mppi_gym import __version__
+
+        payload = {
+            "format": FORMAT,
+            "package_version": __version__,
+            "kwargs": {"hidden": list(self.hidden), "activation": self.activation},
+            "observation_space": space_to_dict(self.observation_space),
+            "action_space": space_to_dict(self.action_space),
+            "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
+            "extra": extra,
+        }
+        buffer = io.BytesIO()
+        torch.save(payload, buffer)
+        atomic_write_bytes(path, buffer.getvalue())
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        observation_space: gym.Space | None = None,
+        action_space: gym.Space | None = None,
+        env: gym.Env | None = None,
+        map_location: str | torch.device = "cpu",
+    ) -> MLPDynamics:
+        """Load a model saved by :meth:`save`, checking it was made for these spaces.
+
+        Args:
+            path: The file.
+            observation_space: Expected observation Box (or give ``env``).
+            action_space: Expected action Box (or give ``env``).
+            env: An env whose spaces the model must match.
+            map_location: Device to load onto.
+
+        Raises:
+            CorruptFileError: unreadable, truncated or not an ``MLPDynamics`` file.
+            SpaceMismatchError: made for other spaces.
+        """
+        if env is not None:
+            observation_space, action_space = env.observation_space, env.action_space
+        try:
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # torch raises many types for a damaged file
+            raise CorruptFileError(f"{path} is not a readable MLPDynamics file ({type(exc).__name__}: {exc})") from exc
+        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+            got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+            raise CorruptFileError(f"{path} has format {got!r}, expected {FORMAT!r}")
+        obs_d, act_d = payload["observation_space"], payload["action_space"]
+        if observation_space is not None:
+            check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", f"model {path}")
+        if action_space is not None:
+            check_space_dict(require_box(action_space, "action space"), act_d, "actions", f"model {path}")
+
+        def box(d: dict[str, Any]) -> gym.spaces.Box:
+            return gym.spaces.Box(np.array(d["low"], np.float32), np.array(d["high"], np.float32), dtype=np.float32)
+
+        model = cls(box(obs_d), box(act_d), **payload["kwargs"])
+        try:
+            model.load_state_dict(payload["state_dict"])
+        except RuntimeError as exc:
+            raise CorruptFileError(f"{path}: weights do not fit the stored architecture ({exc})") from exc
+        model.extra = payload.get("extra", {})
+        return model.to(map_location).eval()

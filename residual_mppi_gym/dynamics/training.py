@@ -1,0 +1,219 @@
+"""Multi-step training of dynamics models (the paper's Sec. 3.2 / Algorithm 2 loss).
+
+The model is rolled on its own predictions over windows of ``H`` steps and penalised with
+``Σ_{t=1}^{H} γ^{t-1} ‖(s_t − ŝ_t)/σ_s‖²`` (``σ_s``: the model's observation std, so every
+observation dimension counts alike). ``horizon=1`` is the usual one-step loss.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+
+
+@dataclass(frozen=True)
+class DynamicsTrainingConfig:
+    """How to train a dynamics model.
+
+    Defaults train a 4×256 model on ~10⁴–10⁵ transitions in a few minutes on a 2-core CPU.
+    They depart from the paper's table (lr 1e-5, 200k samples) where that would take hours
+    here: Adam's learning rate is 1e-3 with early stopping on held-out episodes instead.
+
+    Attributes:
+        horizon: ``H``, steps the model is rolled on its own predictions (paper: 8).
+        discount: ``γ`` of the per-step errors (paper: 0.9).
+        batch_size: Windows per gradient step (paper: 256).
+        learning_rate: Adam's learning rate.
+        weight_decay: Adam's weight decay.
+        max_steps: Gradient steps at most.
+        eval_every: Gradient steps between validation evaluations.
+        patience: Evaluations without improvement before stopping early.
+        val_fraction: Share of *episodes* held out for validation (0 disables it).
+        val_windows: Validation windows evaluated at each evaluation (a fixed set).
+        fit_normalization: Refit the model's normalisation on the data first (turn off
+            when fine-tuning, so the model's input scaling stays what it was).
+        grad_clip: Max gradient norm (``None``: no clipping).
+        seed: Seed of the window sampling and the split.
+        progress: Show a tqdm progress bar.
+    """
+
+    horizon: int = 8
+    discount: float = 0.9
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    weight_decay: float = 0.0
+    max_steps: int = 5000
+    eval_every: int = 250
+    patience: int = 6
+    val_fraction: float = 0.1
+    val_windows: int = 2048
+    fit_normalization: bool = True
+    grad_clip: float | None = 10.0
+    seed: int = 0
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("horizon", "batch_size", "max_steps", "eval_every", "patience", "val_windows"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"DynamicsTrainingConfig.{name} must be an integer >= 1, got {value!r}")
+        if not 0 < self.discount <= 1:
+            raise ValueError(f"DynamicsTrainingConfig.discount must be in (0, 1], got {self.discount}")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"DynamicsTrainingConfig.val_fraction must be in [0, 1), got {self.val_fraction}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"DynamicsTrainingConfig.learning_rate must be > 0, got {self.learning_rate}")
+
+
+@dataclass
+class TrainingHistory:
+    """What happened during training.
+
+    Attributes:
+        train_loss: ``(step, loss)`` every ``eval_every`` steps (mean over the interval).
+        val_loss: ``(step, loss)`` at each evaluation (empty without a validation split).
+        best_step: Step whose weights were kept.
+        steps: Gradient steps taken.
+        stopped_early: Whether patience ran out.
+    """
+
+    train_loss: list[tuple[int, float]] = field(default_factory=list)
+    val_loss: list[tuple[int, float]] = field(default_factory=list)
+    best_step: int = 0
+    steps: int = 0
+    stopped_early: bool = False
+
+
+def multi_step_loss(model: MLPDynamics, batch: WindowBatch, discount: float) -> torch.Tensor:
+    """``Σ_{t=1}^{H} γ^{t-1} mean‖(s_t − ŝ_t)/σ_s‖²`` with ``ŝ`` rolled from ``s_0`` on the model's own predictions."""
+    horizon = batch.actions.shape[1]
+    scale = model.obs_std
+    pred = batch.obs
+    total = batch.obs.new_zeros(())
+    for t in range(horizon):
+        pred = model(pred, batch.actions[:, t])
+        err = ((pred - batch.next_obs[:, t]) / scale).pow(2).sum(-1).mean()
+        total = total + discount**t * err
+    return total
+
+
+def split_episodes(dataset: TransitionDataset, horizon: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Window starts of training and validation episodes (whole episodes go to one side)."""
+    starts = dataset.window_starts(horizon)
+    if val_fraction == 0 or len(starts) == 0:
+        return starts, starts[:0]
+    episodes = np.unique(dataset.episode_of(starts))
+    rng = np.random.default_rng(seed)
+    n_val = max(1, round(val_fraction * len(episodes))) if len(episodes) > 1 else 0
+    val_eps = rng.choice(episodes, size=n_val, replace=False)
+    is_val = np.isin(dataset.episode_of(starts), val_eps)
+    return starts[~is_val], starts[is_val]
+
+
+@torch.no_grad()
+def open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray | None = None) -> np.ndarray:
+    """Mean normalised squared error ``‖(s_t − ŝ_t)/σ_s‖²/n`` at each of ``horizon`` open-loop steps, ``(H,)``."""
+    starts = dataset.window_starts(horizon) if starts is None else starts
+    batch = dataset.windows(starts, horizon)
+    pred = batch.obs
+    errors = []
+    for t in range(horizon):
+        pred = model(pred, batch.actions[:, t])
+        errors.append(((pred - batch.next_obs[:, t]) / model.obs_std).pow(2).mean().item())
+    return np.array(errors)
+
+
+def train_dynamics(
+    model: MLPDynamics, dataset: TransitionDataset, config: DynamicsTrainingConfig | None = None
+) -> TrainingHistory:
+    """Train ``model`` on ``dataset`` with the multi-step loss; keep the best validation weights.
+
+    Example:
+        >>> import gymnasium as gym, numpy as np
+        >>> space = gym.spaces.Box(-np.inf, np.inf, (1,))
+        >>> data = TransitionDataset(space, space)
+        >>> x = 0.0
+        >>> for t in range(200):  # x' = x + 0.1 u
+        ...     u = np.sin(t); data.add([x], [u], [x + 0.1 * u], 0.0, False, t % 50 == 49); x = 0.0 if t % 50 == 49 else x + 0.1 * u
+        >>> model = MLPDynamics(space, space, hidden=(16,))
+        >>> history = train_dynamics(model, data, DynamicsTrainingConfig(horizon=2, max_steps=50, eval_every=25, progress=False))
+        >>> history.steps
+        50
+
+    Args:
+        model: The model (trained in place; left in eval mode).
+        dataset: Transitions; windows of ``config.horizon`` steps are drawn from it.
+        config: Training settings.
+
+    Returns:
+        The :class:`TrainingHistory`.
+    """
+    config = config or DynamicsTrainingConfig()
+    if not isinstance(model, MLPDynamics):
+        raise TypeError(f"train_dynamics trains an MLPDynamics, got {type(model).__name__}")
+    if config.fit_normalization:
+        model.fit_normalization(dataset)
+    train_starts, val_starts = split_episodes(dataset, config.horizon, config.val_fraction, config.seed)
+    if len(train_starts) == 0:
+        raise ValueError(
+            f"no training window of {config.horizon} consecutive steps in {len(dataset)} transitions; collect more data or lower horizon"
+        )
+    rng = np.random.default_rng(config.seed)
+    val_batch = None
+    if len(val_starts):
+        chosen = (
+            val_starts if len(val_starts) <= config.val_windows else rng.choice(val_starts, config.val_windows, replace=False)
+        )
+        val_batch = dataset.windows(chosen, config.horizon)
+    device = model.obs_mean.device
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    history = TrainingHistory()
+    best, best_state, bad = math.inf, copy.deepcopy(model.state_dict()), 0
+    running: list[float] = []
+    model.train()
+    bar = tqdm(range(1, config.max_steps + 1), desc="dynamics", disable=not config.progress, leave=False)
+    try:
+        for step in bar:
+            batch = dataset.sample_windows(config.batch_size, config.horizon, rng, starts=train_starts)
+            batch = WindowBatch(batch.obs.to(device), batch.actions.to(device), batch.next_obs.to(device))
+            loss = multi_step_loss(model, batch, config.discount)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if config.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            running.append(loss.item())
+            history.steps = step
+            if step % config.eval_every == 0 or step == config.max_steps:
+                history.train_loss.append((step, float(np.mean(running))))
+                running.clear()
+                if val_batch is None:
+                    best_state, history.best_step = copy.deepcopy(model.state_dict()), step
+                    continue
+                model.eval()
+                with torch.no_grad():
+                    vb = WindowBatch(val_batch.obs.to(device), val_batch.actions.to(device), val_batch.next_obs.to(device))
+                    val = multi_step_loss(model, vb, config.discount).item()
+                model.train()
+                history.val_loss.append((step, val))
+                bar.set_postfix(train=f"{history.train_loss[-1][1]:.3g}", val=f"{val:.3g}")
+                if val < best:
+                    best, best_state, bad, history.best_step = val, copy.deepcopy(model.state_dict()), 0, step
+                else:
+                    bad += 1
+                    if bad >= config.patience:
+                        history.stopped_early = True
+                        break
+    finally:
+        bar.close()
+        model.load_state_dict(best_state)
+        model.eval()
+    return history

@@ -1,0 +1,134 @@
+"""``ExplorationNoiseCollector``: add exploration noise to actions and record every transition."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.priors.base import require_box
+
+
+class ExplorationNoiseCollector(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Record ``(obs, action, next_obs, reward, terminated, truncated)`` with exploration noise.
+
+    Two kinds of noise (the paper's Sec. 3.2 "exploration noise"):
+
+    * ``noise_std=σ``: the executed action is ``clip(a + N(0, σ²))`` around the action given;
+    * ``prior=model``: the executed action is a *sample* of the prior's own distribution at
+      the current observation (``model.predict(obs, deterministic=False)``), as the paper's
+      MuJoCo pipeline does; the action given to ``step`` is then ignored.
+
+    The executed action is reported in ``info["executed_action"]``. Episodes end in the
+    dataset on termination, truncation and on ``reset``. With ``save_path`` the dataset is
+    saved atomically every ``save_every`` steps and at ``close``, so a long collection run
+    that is interrupted loses at most ``save_every`` steps.
+
+    Args:
+        env: The env (Box action space).
+        dataset: Where transitions go (a new one if ``None``).
+        noise_std: Std of the Gaussian noise, scalar or per action dimension, in action units.
+        prior: An SB3 model sampled for the action instead (mutually exclusive with ``noise_std``).
+        seed: Seed of the noise.
+        save_path: Optional ``.npz`` file the dataset is saved to.
+        save_every: Steps between saves when ``save_path`` is set.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        dataset: TransitionDataset | None = None,
+        noise_std: float | np.ndarray | None = 0.1,
+        prior: Any | None = None,
+        seed: int | None = None,
+        save_path: str | os.PathLike | None = None,
+        save_every: int = 10_000,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, noise_std=noise_std, seed=seed, save_every=save_every)
+        gym.Wrapper.__init__(self, env)
+        self._box = require_box(env.action_space, "env action space")
+        if prior is not None and noise_std not in (None, 0, 0.0):
+            raise ValueError("give either noise_std (Gaussian around the given action) or prior (sample the prior), not both")
+        if prior is None and noise_std is None:
+            raise ValueError("give noise_std (0 for none) or prior")
+        std = np.zeros(self._box.shape) if noise_std is None else np.broadcast_to(np.asarray(noise_std, float), self._box.shape)
+        if np.any(std < 0):
+            raise ValueError(f"noise_std must be >= 0, got {noise_std}")
+        self.noise_std = std
+        self.prior = prior
+        self.dataset = dataset if dataset is not None else TransitionDataset(env.observation_space, env.action_space)
+        self.rng = np.random.default_rng(seed)
+        self.save_path, self.save_every = save_path, int(save_every)
+        self._obs: np.ndarray | None = None
+        self._since_save = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: D102
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.dataset.end_episode()
+        self._obs = np.asarray(obs)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        if self.prior is not None:
+            executed, _ = self.prior.predict(self._obs, deterministic=False)
+        else:
+            executed = np.asarray(action, dtype=np.float64) + self.rng.normal(0.0, 1.0, self._box.shape) * self.noise_std
+        executed = np.clip(executed, self._box.low, self._box.high).astype(self._box.dtype)
+        next_obs, reward, terminated, truncated, info = self.env.step(executed)
+        self.dataset.add(self._obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+        self._obs = np.asarray(next_obs)
+        self._since_save += 1
+        if self.save_path is not None and self._since_save >= self.save_every:
+            self.flush()
+        info = dict(info)
+        info["executed_action"] = executed
+        return next_obs, reward, terminated, truncated, info
+
+    def flush(self) -> None:
+        """Save the dataset now (if ``save_path`` was given)."""
+        if self.save_path is not None:
+            self.dataset.save(self.save_path)
+            self._since_save = 0
+
+    def close(self) -> None:  # noqa: D102
+        self.flush()
+        super().close()
+
+
+def collect(
+    env: gym.Env,
+    policy: Any,
+    steps: int,
+    *,
+    seed: int = 0,
+    progress: bool = True,
+) -> TransitionDataset:
+    """Drive ``policy`` through ``env`` for ``steps`` steps; return the dataset it filled.
+
+    Args:
+        env: An :class:`ExplorationNoiseCollector` (or an env wrapping one).
+        policy: An SB3-style model (``predict``) or a callable ``obs -> action``.
+        steps: Environment steps to take.
+        seed: Seed of the first reset (later resets continue the env's RNG).
+        progress: Show a tqdm progress bar.
+    """
+    collector = env
+    while not isinstance(collector, ExplorationNoiseCollector):
+        if not isinstance(collector, gym.Wrapper):
+            raise TypeError("collect() needs an env wrapped in ExplorationNoiseCollector")
+        collector = collector.env
+    act: Callable[[Any], Any] = (lambda o: policy.predict(o, deterministic=True)[0]) if hasattr(policy, "predict") else policy
+    obs, _ = env.reset(seed=seed)
+    for _ in tqdm(range(steps), desc="collect", disable=not progress, leave=False):
+        obs, _, terminated, truncated, _ = env.step(act(obs))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    collector.flush()
+    return collector.dataset

@@ -1,0 +1,88 @@
+"""``OnlineDynamicsFinetuner``: fine-tune the model on the transitions actually executed (few-shot)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, Literal, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, train_dynamics
+
+FINETUNE_DEFAULTS = DynamicsTrainingConfig(
+    max_steps=300, eval_every=100, learning_rate=3e-4, fit_normalization=False, progress=False
+)
+
+
+class OnlineDynamicsFinetuner(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Record executed transitions and fine-tune ``model`` every ``every`` steps or at episode end.
+
+    Put it outside a :class:`~residual_mppi_gym.ResidualMPPIWrapper` that plans with the same
+    ``model`` object: training updates the weights in place, so the next plan uses them, and
+    it runs between env steps, never inside the planner. The executed action is taken from
+    ``info["executed_action"]`` when the inner wrapper reports it.
+
+    Args:
+        env: The (planning) env.
+        model: The model to fine-tune (the one the planner uses).
+        dataset: Where executed transitions go; may already hold the offline data, so
+            fine-tuning mixes old and new.
+        every: ``"episode"`` (train at each episode end) or a number of steps.
+        config: Fine-tuning settings (default: 300 steps at lr 3e-4, normalisation kept).
+        min_windows: Skip an update until the dataset holds this many windows.
+        on_update: Called with each :class:`TrainingHistory`.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        model: MLPDynamics,
+        dataset: TransitionDataset,
+        every: int | Literal["episode"] = "episode",
+        config: DynamicsTrainingConfig = FINETUNE_DEFAULTS,
+        min_windows: int = 1,
+        on_update: Callable[[TrainingHistory], None] | None = None,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, every=every, min_windows=min_windows)
+        gym.Wrapper.__init__(self, env)
+        if every != "episode" and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
+            raise ValueError(f"every must be 'episode' or a positive number of steps, got {every!r}")
+        self.model, self.dataset, self.every = model, dataset, every
+        self.config, self.min_windows, self.on_update = config, int(min_windows), on_update
+        self.histories: list[TrainingHistory] = []
+        self._obs: np.ndarray | None = None
+        self._steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: D102
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.dataset.end_episode()
+        self._obs = np.asarray(obs)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        executed = np.asarray(info.get("executed_action", action))
+        self.dataset.add(self._obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+        self._obs = np.asarray(next_obs)
+        self._steps += 1
+        due = (terminated or truncated) if self.every == "episode" else self._steps % self.every == 0
+        if due:
+            self.update()
+        return next_obs, reward, terminated, truncated, info
+
+    def update(self) -> TrainingHistory | None:
+        """Fine-tune now; returns the history (``None`` if there was too little data)."""
+        if self.dataset.num_windows(self.config.horizon) < self.min_windows:
+            return None
+        config = dataclasses.replace(self.config, seed=self.config.seed + len(self.histories))
+        history = train_dynamics(self.model, self.dataset, config)
+        self.histories.append(history)
+        if self.on_update is not None:
+            self.on_update(history)
+        return history
