@@ -191,7 +191,7 @@ def test_collector_adds_gaussian_noise_of_the_stated_std(tmp_path):
 
 def test_collector_samples_the_priors_own_distribution(pendulum_sac):
     env = ExplorationNoiseCollector(gym.make("Pendulum-v1"), noise_std=None, prior=pendulum_sac, seed=0)
-    obs, _ = env.reset(seed=0)
+    env.reset(seed=0)
     pendulum_sac.set_random_seed(0)
     executed = [env.step(np.zeros(1, dtype=np.float32))[4]["executed_action"][0] for _ in range(30)]
     assert np.std(executed) > 0.05  # stochastic actions, not the given zeros

@@ -125,7 +125,8 @@ class TransitionDataset:
         obs, action, next_obs = np.asarray(obs), np.asarray(action), np.asarray(next_obs)
         if obs.shape != (n,) or next_obs.shape != (n,) or action.shape != (m,):
             raise SpaceMismatchError(
-                f"transition shapes obs {obs.shape}, action {action.shape}, next_obs {next_obs.shape}; expected ({n},), ({m},), ({n},)"
+                f"transition shapes obs {obs.shape}, action {action.shape}, next_obs {next_obs.shape}; "
+                f"expected ({n},), ({m},), ({n},)"
             )
         i = self._ptr
         d = self._data

@@ -141,8 +141,10 @@ def train_dynamics(
         >>> space = gym.spaces.Box(-np.inf, np.inf, (1,))
         >>> data = TransitionDataset(space, space)
         >>> x = 0.0
-        >>> for t in range(200):  # x' = x + 0.1 u
-        ...     u = np.sin(t); data.add([x], [u], [x + 0.1 * u], 0.0, False, t % 50 == 49); x = 0.0 if t % 50 == 49 else x + 0.1 * u
+        >>> for t in range(200):  # x' = x + 0.1 u, episodes of 50 steps
+        ...     u, end = np.sin(t), t % 50 == 49
+        ...     data.add([x], [u], [x + 0.1 * u], 0.0, False, end)
+        ...     x = 0.0 if end else x + 0.1 * u
         >>> model = MLPDynamics(space, space, hidden=(16,))
         >>> history = train_dynamics(model, data, DynamicsTrainingConfig(horizon=2, max_steps=50, eval_every=25, progress=False))
         >>> history.steps
@@ -164,7 +166,8 @@ def train_dynamics(
     train_starts, val_starts = split_episodes(dataset, config.horizon, config.val_fraction, config.seed)
     if len(train_starts) == 0:
         raise ValueError(
-            f"no training window of {config.horizon} consecutive steps in {len(dataset)} transitions; collect more data or lower horizon"
+            f"no training window of {config.horizon} consecutive steps in {len(dataset)} transitions; "
+            "collect more data or lower the horizon"
         )
     rng = np.random.default_rng(config.seed)
     val_batch = None
