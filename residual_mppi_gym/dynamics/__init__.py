@@ -4,6 +4,7 @@ from residual_mppi_gym.dynamics.analytic import PendulumDynamics, PendulumStateD
 from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
 from residual_mppi_gym.dynamics.training import (
     DynamicsTrainingConfig,
     TrainingHistory,
@@ -15,6 +16,7 @@ from residual_mppi_gym.dynamics.training import (
 __all__ = [
     "DynamicsTrainingConfig",
     "MLPDynamics",
+    "MuJoCoSimulatorDynamics",
     "ObservationDynamics",
     "PendulumDynamics",
     "PendulumStateDynamics",

@@ -183,6 +183,7 @@ class MuJoCoSimulatorDynamics:
     ) -> None:
         mujoco = _import_mujoco()
         self._mujoco = mujoco
+        self._init_args = (env, observation_fn, nthread)
         unwrapped = self._mujoco_env(env)
         self.model = model = unwrapped.model
         self.frame_skip = int(unwrapped.frame_skip)
@@ -335,6 +336,10 @@ class MuJoCoSimulatorDynamics:
             self._pool.close()
             self._pool = None
         self._buffers.clear()
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> MuJoCoSimulatorDynamics:
+        """A copy is a new simulator of the same env (its thread pool cannot be copied)."""
+        return type(self)(*self._init_args)
 
     def __repr__(self) -> str:
         return (

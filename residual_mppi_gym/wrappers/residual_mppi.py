@@ -98,8 +98,10 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         reward: RewardMode = "env",
         basic_weight: float | None = None,
     ) -> None:
+        # The prior, the model and the rewards are shared, not copied, by an env rebuilt from its spec.
         gym.utils.RecordConstructorArgs.__init__(
             self,
+            _disable_deepcopy=True,
             prior=prior,
             addon_reward=addon_reward,
             dynamics=dynamics,

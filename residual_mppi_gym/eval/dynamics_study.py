@@ -1,0 +1,192 @@
+"""The dynamics issue's evidence on HalfCheetah-v5, in one resumable command.
+
+    python -m residual_mppi_gym.eval.dynamics_study --prior models/halfcheetah_sac/model.zip --out runs/dynamics_study
+
+1. **Data.** Transitions from the SAC prior with exploration noise (actions sampled from the
+   prior's own distribution, as the paper) and without (its deterministic actions), plus
+   held-out noisy episodes with other seeds.
+2. **Open-loop error over 8 steps** on the held-out episodes for the same 4×256 Mish network
+   trained with the multi-step loss (H=8, γ=0.9) and with the one-step loss, each on noisy
+   and on noise-free data, with the same gradient-step budget.
+3. **Fine-tuning.** Residual-MPPI (zero-shot, the multi-step/noisy model) customizes the
+   prior with the paper's add-on ``−10·|hind-leg angle|``; the transitions it executes
+   fine-tune the model (``OnlineDynamicsFinetuner``); the open-loop error is measured on a
+   further planner episode before and after.
+4. **Learned vs true simulator.** The same planner with the learned model and with
+   ``MuJoCoSimulatorDynamics`` on the same seeds: basic, add-on and total reward.
+
+Each stage writes its result to ``--out`` and is skipped when it is already there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.dynamics import DynamicsTrainingConfig, MLPDynamics, TransitionDataset, open_loop_error, train_dynamics
+from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.utils.io import atomic_write_json
+from residual_mppi_gym.wrappers import ExplorationNoiseCollector, OnlineDynamicsFinetuner, ResidualMPPIWrapper, collect
+
+ENV_ID = "HalfCheetah-v5"
+HIND_LEG = 2  # obs index of the back-thigh angle (FIELD_NOTES)
+
+
+def hind_leg_penalty(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+    """The paper's HalfCheetah add-on ``−10·|θ_hind|`` on the state reached, ``(N,)``."""
+    return -10.0 * next_obs[:, HIND_LEG].abs()
+
+
+def planner_config(samples: int) -> MPPIConfig:
+    """The paper's HalfCheetah planning row (noise column read as a variance, as its release does)."""
+    return MPPIConfig(horizon=2, samples=samples, noise_std=0.017**0.5, temperature=5e-5, prior_weight=1e-7, discount=0.9)
+
+
+def stage(out: Path, name: str, fn: Any) -> Any:
+    """Run ``fn`` unless ``out/name.json`` exists; store its result there atomically."""
+    path = out / f"{name}.json"
+    if path.exists():
+        print(f"[{name}] already done: {path}")
+        return json.loads(path.read_text())
+    started = time.time()
+    result = fn()
+    result["seconds"] = round(time.time() - started, 1)
+    atomic_write_json(path, result)
+    print(f"[{name}] {json.dumps(result)[:400]}")
+    return result
+
+
+def dataset(out: Path, name: str, model: Any, steps: int, noisy: bool, seed: int) -> TransitionDataset:
+    """Load ``out/name.npz`` or collect it: prior samples (``noisy``) or its deterministic actions."""
+    path = out / f"{name}.npz"
+    env = gym.make(ENV_ID)
+    if path.exists():
+        return TransitionDataset.load(path, env.observation_space, env.action_space)
+    kwargs = {"prior": model, "noise_std": None} if noisy else {"noise_std": 0.0}
+    collector = ExplorationNoiseCollector(env, seed=seed, save_path=path, save_every=5000, **kwargs)
+    model.set_random_seed(seed)
+    return collect(collector, model, steps, seed=seed)
+
+
+def run_planner(env: gym.Env, model: Any, seed: int, steps: int) -> dict[str, float]:
+    """One episode of at most ``steps`` steps; sums of ``info``'s basic and add-on rewards."""
+    obs, _ = env.reset(seed=seed)
+    basic = addon = angle = 0.0
+    taken = 0
+    while taken < steps:
+        obs, _, terminated, truncated, info = env.step(model.predict(obs, deterministic=True)[0])
+        basic += float(info["basic_reward"])
+        addon += float(info["addon_reward"])
+        angle += abs(float(obs[HIND_LEG]))
+        taken += 1
+        if terminated or truncated:
+            break
+    return {"basic": basic, "addon": addon, "total": basic + addon, "mean_abs_angle": angle / taken, "steps": taken}
+
+
+def customized(prior: Any, dynamics: Any, samples: int, env: gym.Env | None = None) -> ResidualMPPIWrapper:
+    """HalfCheetah customized with the hind-leg add-on, planning with ``dynamics``."""
+    return ResidualMPPIWrapper(env or gym.make(ENV_ID), prior, hind_leg_penalty, dynamics, config=planner_config(samples))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--prior", required=True, help="SB3 SAC model.zip for HalfCheetah-v5")
+    parser.add_argument("--out", default="runs/dynamics_study")
+    parser.add_argument("--steps", type=int, default=20_000, help="transitions per training dataset")
+    parser.add_argument("--train-steps", type=int, default=3000, help="gradient steps per model")
+    parser.add_argument("--samples", type=int, default=1000, help="planner K")
+    parser.add_argument("--episode-steps", type=int, default=300, help="steps per planner episode")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from stable_baselines3 import SAC
+
+    prior = SAC.load(args.prior, device="cpu")
+    env = gym.make(ENV_ID)
+    noisy = dataset(out, "data_noisy", prior, args.steps, True, seed=1)
+    clean = dataset(out, "data_clean", prior, args.steps, False, seed=2)
+    held_out = dataset(out, "data_heldout", prior, 5000, True, seed=3)
+    held_starts = held_out.window_starts(8)
+
+    def model_path(name: str) -> Path:
+        return out / f"model_{name}.pt"
+
+    def train(name: str, data: TransitionDataset, horizon: int) -> dict[str, Any]:
+        torch.manual_seed(0)
+        model = MLPDynamics(env.observation_space, env.action_space)
+        cfg = DynamicsTrainingConfig(horizon=horizon, max_steps=args.train_steps, eval_every=250, patience=100, seed=0)
+        history = train_dynamics(model, data, cfg)
+        model.save(model_path(name), horizon=horizon, data=name, train_steps=history.steps)
+        err = open_loop_error(model, held_out, 8, held_starts)
+        return {"open_loop_error": err.tolist(), "best_step": history.best_step, "val_loss": history.val_loss}
+
+    results: dict[str, Any] = {}
+    for data_name, data in (("noisy", noisy), ("clean", clean)):
+        for loss_name, horizon in (("multistep", 8), ("onestep", 1)):
+            name = f"{loss_name}_{data_name}"
+            results[name] = stage(out, f"train_{name}", lambda d=data, n=name, h=horizon: train(n, d, h))
+
+    def finetune() -> dict[str, Any]:
+        model = MLPDynamics.load(model_path("multistep_noisy"), env=env)
+        data = TransitionDataset.load(out / "data_noisy.npz", env.observation_space, env.action_space, capacity=200_000)
+        planning = customized(prior, model, args.samples)
+        probe = ExplorationNoiseCollector(customized(prior, model, args.samples), noise_std=0.0)
+        run_planner(probe, prior, seed=100, steps=args.episode_steps)  # planner-visited states, not trained on
+        visited = probe.dataset
+        before = open_loop_error(model, visited, 8)
+        tuner = OnlineDynamicsFinetuner(planning, model, data, every="episode")
+        zero_shot = run_planner(tuner, prior, seed=101, steps=args.episode_steps)
+        tuner.update()
+        after = open_loop_error(model, visited, 8)
+        model.save(model_path("finetuned"))
+        return {"before": before.tolist(), "after": after.tolist(), "planner_episode": zero_shot, "visited": len(visited)}
+
+    results["finetune"] = stage(out, "finetune", finetune)
+
+    def learned_vs_simulator() -> dict[str, Any]:
+        from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+
+        rows: dict[str, list[dict[str, float]]] = {"prior": [], "learned": [], "simulator": []}
+        learned = MLPDynamics.load(model_path("multistep_noisy"), env=env)
+        for seed in (200, 201, 202):
+            rows["prior"].append(run_planner(_Scored(gym.make(ENV_ID)), prior, seed, args.episode_steps))
+            rows["learned"].append(run_planner(customized(prior, learned, args.samples), prior, seed, args.episode_steps))
+            sim_env = gym.make(ENV_ID)
+            simulator = customized(prior, MuJoCoSimulatorDynamics(sim_env), args.samples, env=sim_env)
+            rows["simulator"].append(run_planner(simulator, prior, seed, args.episode_steps))
+        return {k: {m: float(np.mean([r[m] for r in v])) for m in v[0]} for k, v in rows.items()}
+
+    results["learned_vs_simulator"] = stage(out, "learned_vs_simulator", learned_vs_simulator)
+    atomic_write_json(out / "summary.json", results)
+
+
+class _Scored(gym.Wrapper):
+    """Reports ``basic_reward`` and ``addon_reward`` in ``info`` for an un-customized env."""
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        t = torch.as_tensor
+        info["basic_reward"] = float(reward)
+        info["addon_reward"] = float(hind_leg_penalty(t(self._obs[None]), t(action[None]), t(obs[None]))[0])
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+
+if __name__ == "__main__":
+    main()
