@@ -21,31 +21,10 @@ import torch
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.utils.io import atomic_write_bytes
+from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
 
 FORMAT = "residual_mppi_gym.TransitionDataset/1"
 _FIELDS = ("obs", "action", "next_obs", "reward", "terminated", "truncated", "episode", "step")
-
-
-def space_to_dict(space: gym.spaces.Box) -> dict[str, Any]:
-    """A JSON-able description of a Box (shape, bounds, dtype)."""
-    return {"shape": list(space.shape), "low": space.low.tolist(), "high": space.high.tolist(), "dtype": str(space.dtype)}
-
-
-def check_space_dict(expected: gym.spaces.Box, stored: dict[str, Any], what: str, source: str) -> None:
-    """Raise ``SpaceMismatchError`` unless ``stored`` describes a Box like ``expected``."""
-    if tuple(stored["shape"]) != expected.shape:
-        raise SpaceMismatchError(
-            f"{source} was made for {what} of shape {tuple(stored['shape'])}, got one of shape {expected.shape}"
-        )
-    low, high = np.asarray(stored["low"], dtype=np.float64), np.asarray(stored["high"], dtype=np.float64)
-    same_low = np.array_equal(np.isinf(low), np.isinf(expected.low)) and np.allclose(
-        low[~np.isinf(low)], expected.low[~np.isinf(low)]
-    )
-    same_high = np.array_equal(np.isinf(high), np.isinf(expected.high)) and np.allclose(
-        high[~np.isinf(high)], expected.high[~np.isinf(high)]
-    )
-    if not (same_low and same_high):
-        raise SpaceMismatchError(f"{source} was made for {what} with other bounds (low={low}, high={high}); got {expected}")
 
 
 @dataclass(frozen=True)
@@ -267,8 +246,7 @@ class TransitionDataset:
             check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", str(path))
         if action_space is not None:
             check_space_dict(require_box(action_space, "action space"), act_d, "actions", str(path))
-        obs_space = gym.spaces.Box(np.array(obs_d["low"], np.float32), np.array(obs_d["high"], np.float32), dtype=np.float32)
-        act_space = gym.spaces.Box(np.array(act_d["low"], np.float32), np.array(act_d["high"], np.float32), dtype=np.float32)
+        obs_space, act_space = space_from_dict(obs_d), space_from_dict(act_d)
         size = len(arrays["obs"])
         if any(len(a) != size for a in arrays.values()):
             raise CorruptFileError(f"{path}: fields have different lengths")

@@ -12,10 +12,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from residual_mppi_gym.dynamics.dataset import TransitionDataset, check_space_dict, space_to_dict
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.utils.io import atomic_write_bytes
+from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
 
 FORMAT = "residual_mppi_gym.MLPDynamics/1"
 _ACTIVATIONS = {"mish": nn.Mish, "relu": nn.ReLU, "silu": nn.SiLU, "tanh": nn.Tanh, "elu": nn.ELU}
@@ -160,11 +161,7 @@ class MLPDynamics(nn.Module):
             check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", f"model {path}")
         if action_space is not None:
             check_space_dict(require_box(action_space, "action space"), act_d, "actions", f"model {path}")
-
-        def box(d: dict[str, Any]) -> gym.spaces.Box:
-            return gym.spaces.Box(np.array(d["low"], np.float32), np.array(d["high"], np.float32), dtype=np.float32)
-
-        model = cls(box(obs_d), box(act_d), **payload["kwargs"])
+        model = cls(space_from_dict(obs_d), space_from_dict(act_d), **payload["kwargs"])
         try:
             model.load_state_dict(payload["state_dict"])
         except RuntimeError as exc:

@@ -5,13 +5,13 @@ from __future__ import annotations
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
-import numpy as np
 
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 
-class AddonRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class AddonRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     """Return ``weight·r + r_R`` as the reward; report both parts in ``info``.
 
     Example:
@@ -37,19 +37,12 @@ class AddonRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"addon_reward must be callable (obs, action, next_obs) -> (N,), got {type(addon_reward).__name__}")
         self.addon_reward = addon_reward
         self.weight = float(weight)
-        self._obs: np.ndarray | None = None
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: D102
-        obs, info = self.env.reset(seed=seed, options=options)
-        self._obs = np.asarray(obs)
-        return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
-        if self._obs is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+        obs = self.step_start()
         next_obs, reward, terminated, truncated, info = self.env.step(action)
-        addon = transition_reward(self.addon_reward, self._obs, action, next_obs)
-        self._obs = np.asarray(next_obs)
+        addon = transition_reward(self.addon_reward, obs, action, next_obs)
+        self.step_end(next_obs)
         info = dict(info)
         info.update(basic_reward=float(reward), addon_reward=addon)
         return next_obs, self.weight * float(reward) + addon, terminated, truncated, info

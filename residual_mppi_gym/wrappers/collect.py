@@ -12,9 +12,10 @@ from tqdm.auto import tqdm
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.priors.base import require_box
+from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 
-class ExplorationNoiseCollector(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class ExplorationNoiseCollector(TransitionWrapper, gym.utils.RecordConstructorArgs):
     """Record ``(obs, action, next_obs, reward, terminated, truncated)`` with exploration noise.
 
     Two kinds of noise (the paper's Sec. 3.2 "exploration noise"):
@@ -64,26 +65,21 @@ class ExplorationNoiseCollector(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.dataset = dataset if dataset is not None else TransitionDataset(env.observation_space, env.action_space)
         self.rng = np.random.default_rng(seed)
         self.save_path, self.save_every = save_path, int(save_every)
-        self._obs: np.ndarray | None = None
         self._since_save = 0
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: D102
-        obs, info = self.env.reset(seed=seed, options=options)
+    def on_reset(self, seed: int | None) -> None:  # noqa: D102
         self.dataset.end_episode()
-        self._obs = np.asarray(obs)
-        return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
-        if self._obs is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+        obs = self.step_start()
         if self.prior is not None:
-            executed, _ = self.prior.predict(self._obs, deterministic=False)
+            executed, _ = self.prior.predict(obs, deterministic=False)
         else:
             executed = np.asarray(action, dtype=np.float64) + self.rng.normal(0.0, 1.0, self._box.shape) * self.noise_std
         executed = np.clip(executed, self._box.low, self._box.high).astype(self._box.dtype)
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
-        self.dataset.add(self._obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
-        self._obs = np.asarray(next_obs)
+        self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+        self.step_end(next_obs)
         self._since_save += 1
         if self.save_path is not None and self._since_save >= self.save_every:
             self.flush()

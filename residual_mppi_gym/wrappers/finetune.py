@@ -12,13 +12,14 @@ import numpy as np
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, train_dynamics
+from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 FINETUNE_DEFAULTS = DynamicsTrainingConfig(
     max_steps=300, eval_every=100, learning_rate=3e-4, fit_normalization=False, progress=False
 )
 
 
-class OnlineDynamicsFinetuner(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs):
     """Record executed transitions and fine-tune ``model`` every ``every`` steps or at episode end.
 
     Put it outside a :class:`~residual_mppi_gym.ResidualMPPIWrapper` that plans with the same
@@ -54,22 +55,17 @@ class OnlineDynamicsFinetuner(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.model, self.dataset, self.every = model, dataset, every
         self.config, self.min_windows, self.on_update = config, int(min_windows), on_update
         self.histories: list[TrainingHistory] = []
-        self._obs: np.ndarray | None = None
         self._steps = 0
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:  # noqa: D102
-        obs, info = self.env.reset(seed=seed, options=options)
+    def on_reset(self, seed: int | None) -> None:  # noqa: D102
         self.dataset.end_episode()
-        self._obs = np.asarray(obs)
-        return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
-        if self._obs is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+        obs = self.step_start()
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         executed = np.asarray(info.get("executed_action", action))
-        self.dataset.add(self._obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
-        self._obs = np.asarray(next_obs)
+        self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+        self.step_end(next_obs)
         self._steps += 1
         due = (terminated or truncated) if self.every == "episode" else self._steps % self.every == 0
         if due:

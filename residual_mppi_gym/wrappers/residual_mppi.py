@@ -16,6 +16,7 @@ from residual_mppi_gym.planner.core import ResidualMPPI
 from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 RewardMode = Literal["env", "addon", "total"]
 
@@ -47,7 +48,7 @@ def probe_components(
         raise ShapeError(f"addon_reward(obs, action, next_obs) must return shape (N,) = (2,) for N=2 rows, got {got}")
 
 
-class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     """Customize a policy online: ``step(action)`` executes a Residual-MPPI plan instead.
 
     Drop it into any Gymnasium loop; episode monitors (``RecordEpisodeStatistics``, SB3's
@@ -136,15 +137,11 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.nominal_from_action = nominal_from_action
         self.reward_mode = reward
         self.basic_weight = config.basic_weight if basic_weight is None else float(basic_weight)
-        self._obs: np.ndarray | None = None
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        """Reset the env; a ``seed`` also reseeds the planner (so seeded runs repeat exactly)."""
-        obs, info = self.env.reset(seed=seed, options=options)
+    def on_reset(self, seed: int | None) -> None:
+        """A seeded reset also reseeds the planner, so seeded runs repeat exactly."""
         if seed is not None:
             self.planner.reset(seed)
-        self._obs = np.asarray(obs)
-        return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Plan from the current observation, execute the plan's first action.
@@ -155,10 +152,8 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ``plan.effective_sample_size``, ``plan.fallback``, ...). The planning time lives in
         ``plan`` only: its equality ignores wall-clock time, so seeded steps compare equal.
         """
-        if self._obs is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+        obs = self.step_start()
         planner = self.planner
-        obs = self._obs
         executed = planner.plan(obs, env=self.env, first_action=action if self.nominal_from_action else None)
         plan = planner.last_info.row(0)  # type: ignore[union-attr]
         if not np.all(np.isfinite(executed)):  # belt and braces: a plan never reaches the env with NaN
@@ -168,7 +163,7 @@ class ResidualMPPIWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
         next_obs, env_reward, terminated, truncated, info = self.env.step(executed)
         addon = transition_reward(self.addon_reward, obs, executed, next_obs, dtype=planner.dtype, device=planner.device)
-        self._obs = np.asarray(next_obs)
+        self.step_end(next_obs)
         info = dict(info)
         info.update(
             incoming_action=np.asarray(action),
