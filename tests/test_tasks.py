@@ -82,3 +82,29 @@ def test_prior_training_checkpoints_and_resumes(tmp_path):
     longer = PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 256})
     train_prior(longer, tmp_path)  # resumes from step 128
     assert (tmp_path / "checkpoints" / "model_256_steps.zip").exists()
+
+
+def test_halfcheetah_prior_is_shipped_and_runs():
+    manifest = prior_manifest("halfcheetah_sac")
+    assert manifest["env_id"] == "HalfCheetah-v5" and manifest["total_steps"] == 300_000
+    model = load_prior("halfcheetah_sac")
+    env = gym.make("HalfCheetah-v5")
+    obs, _ = env.reset(seed=0)
+    total = 0.0
+    for _ in range(100):
+        obs, reward, *_ = env.step(model.predict(obs, deterministic=True)[0])
+        total += reward
+    assert total > 200  # it runs forward (~500 per 100 steps at its 5082 episode return)
+
+
+@pytest.mark.slow
+def test_dynamics_study_end_to_end_on_a_tiny_budget(tmp_path):
+    from residual_mppi_gym.eval.dynamics_study import main as study
+
+    args = ["--prior", str(prior_path("halfcheetah_sac")), "--out", str(tmp_path), "--steps", "600", "--train-steps", "10",
+            "--samples", "16", "--episode-steps", "10", "--heldout-steps", "300"]  # fmt: skip
+    study(args)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(summary["multistep_noisy"]["open_loop_error"]) == 8
+    assert set(summary["learned_vs_simulator"]) - {"seconds"} == {"prior", "learned", "simulator"}
+    study(args)  # resumes: every stage is already there

@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--train-steps", type=int, default=3000, help="gradient steps per model")
     parser.add_argument("--samples", type=int, default=1000, help="planner K")
     parser.add_argument("--episode-steps", type=int, default=300, help="steps per planner episode")
+    parser.add_argument("--heldout-steps", type=int, default=5000, help="held-out noisy transitions")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -116,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     env = gym.make(ENV_ID)
     noisy = dataset(out, "data_noisy", prior, args.steps, True, seed=1)
     clean = dataset(out, "data_clean", prior, args.steps, False, seed=2)
-    held_out = dataset(out, "data_heldout", prior, 5000, True, seed=3)
+    held_out = dataset(out, "data_heldout", prior, args.heldout_steps, True, seed=3)
     held_starts = held_out.window_starts(8)
 
     def model_path(name: str) -> Path:
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
         run_planner(probe, prior, seed=100, steps=args.episode_steps)  # planner-visited states, not trained on
         visited = probe.dataset
         before = open_loop_error(model, visited, 8)
-        tuner = OnlineDynamicsFinetuner(planning, model, data, every="episode")
+        tuner = OnlineDynamicsFinetuner(planning, model, data, every=10**9)  # updated once, below
         zero_shot = run_planner(tuner, prior, seed=101, steps=args.episode_steps)
         tuner.update()
         after = open_loop_error(model, visited, 8)
