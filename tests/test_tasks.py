@@ -84,6 +84,27 @@ def test_prior_training_checkpoints_and_resumes(tmp_path):
     assert (tmp_path / "checkpoints" / "model_256_steps.zip").exists()
 
 
+def test_shipped_halfcheetah_dynamics_model_loads_for_its_env():
+    from residual_mppi_gym.assets import load_dynamics
+
+    env = gym.make("HalfCheetah-v5")
+    model = load_dynamics("halfcheetah_mlp", env=env)
+    prior = load_prior("halfcheetah_sac")
+    obs, _ = env.reset(seed=0)
+    errors = []
+    for t in range(150):  # on the prior's own states (the data it was trained on)
+        action = prior.predict(obs, deterministic=True)[0]
+        nxt, *_ = env.step(action)
+        if t >= 50:
+            with torch.no_grad():
+                pred = model(torch.as_tensor(obs[None]), torch.as_tensor(action[None]))[0]
+            errors.append((((pred - torch.as_tensor(nxt)) / model.obs_std) ** 2).mean().item())
+        obs = nxt
+    assert np.mean(errors) < 0.05  # its manifest reports 0.012 one step ahead on held-out noisy episodes
+    with pytest.raises(Exception, match="observations of shape"):
+        load_dynamics("halfcheetah_mlp", env=gym.make("Hopper-v5"))
+
+
 def test_halfcheetah_prior_is_shipped_and_runs():
     manifest = prior_manifest("halfcheetah_sac")
     assert manifest["env_id"] == "HalfCheetah-v5" and manifest["total_steps"] == 300_000
@@ -107,4 +128,5 @@ def test_dynamics_study_end_to_end_on_a_tiny_budget(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(summary["multistep_noisy"]["open_loop_error"]) == 8
     assert set(summary["learned_vs_simulator"]) - {"seconds"} == {"prior", "learned", "simulator"}
+    assert (tmp_path / "open_loop_error.png").stat().st_size > 1000
     study(args)  # resumes: every stage is already there

@@ -37,3 +37,19 @@ def load_prior(name: str, device: str = "cpu") -> Any:
 
     cls = algo_class(prior_manifest(name)["algo"])
     return cls.load(prior_path(name), device=device)
+
+
+def dynamics_path(name: str) -> Path:
+    """Path of a shipped dynamics model's ``model.pt`` (load it with ``MLPDynamics.load``)."""
+    path = ASSETS / "dynamics" / name / "model.pt"
+    if not path.exists():
+        shipped = sorted(p.name for p in (ASSETS / "dynamics").iterdir() if (p / "model.pt").exists())
+        raise FileNotFoundError(f"no shipped dynamics model called {name!r}; shipped: {shipped}")
+    return path
+
+
+def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any:
+    """Load a shipped dynamics model; with ``env``, check it was made for the env's spaces."""
+    from residual_mppi_gym.dynamics.mlp import MLPDynamics
+
+    return MLPDynamics.load(dynamics_path(name), env=env, map_location=device)

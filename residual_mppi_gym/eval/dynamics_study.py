@@ -170,6 +170,16 @@ def main(argv: list[str] | None = None) -> None:
 
     results["learned_vs_simulator"] = stage(out, "learned_vs_simulator", learned_vs_simulator)
     atomic_write_json(out / "summary.json", results)
+    from residual_mppi_gym.eval.plots import plot_open_loop_errors
+
+    labels = {
+        "multistep_noisy": "multi-step (H=8), noisy data",
+        "onestep_noisy": "one-step, noisy data",
+        "multistep_clean": "multi-step (H=8), noise-free data",
+        "onestep_clean": "one-step, noise-free data",
+    }
+    curves = {label: results[key]["open_loop_error"] for key, label in labels.items()}
+    print("figure:", plot_open_loop_errors(curves, out / "open_loop_error.png", f"{ENV_ID}, held-out episodes"))
 
 
 class _Scored(gym.Wrapper):
