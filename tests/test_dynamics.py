@@ -218,3 +218,24 @@ def test_finetuner_changes_the_model_the_planner_uses(pendulum_sac):
     np.testing.assert_allclose(offline.arrays()["action"][-1], info["executed_action"])  # the executed action is recorded
     assert any(not torch.equal(a, b) for a, b in zip(before, model.parameters()))
     assert planning.planner.dynamics.fn is model  # the planner plans with the tuned object
+
+
+def test_focus_episodes_are_oversampled_in_training_batches(monkeypatch):
+    data = TransitionDataset(BOX2, BOX1)
+    fill(data, [50, 50, 50, 50, 50, 50, 50, 50, 50, 50])
+    seen = []
+    import residual_mppi_gym.dynamics.training as training
+
+    real = training.multi_step_loss
+
+    def spy(model, batch, discount):
+        seen.append(batch.obs[:, 0].numpy().copy())  # obs[0] is the episode id
+        return real(model, batch, discount)
+
+    monkeypatch.setattr(training, "multi_step_loss", spy)
+    cfg = DynamicsTrainingConfig(horizon=2, batch_size=100, max_steps=5, eval_every=100, val_fraction=0.0, progress=False)
+    train_dynamics(MLPDynamics(BOX2, BOX1, hidden=(8,)), data, cfg, focus_episodes=np.array([9]), focus_fraction=0.5)
+    share = np.mean(np.concatenate(seen) == 9)
+    assert 0.5 <= share < 0.6  # half the batch, plus ep 9's 1/10 share of the uniform half
+    with pytest.raises(ValueError, match="focus_fraction"):
+        train_dynamics(MLPDynamics(BOX2, BOX1, hidden=(8,)), data, cfg, focus_episodes=np.array([9]), focus_fraction=1.5)

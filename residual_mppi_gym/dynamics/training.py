@@ -132,7 +132,11 @@ def open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int
 
 
 def train_dynamics(
-    model: MLPDynamics, dataset: TransitionDataset, config: DynamicsTrainingConfig | None = None
+    model: MLPDynamics,
+    dataset: TransitionDataset,
+    config: DynamicsTrainingConfig | None = None,
+    focus_episodes: np.ndarray | None = None,
+    focus_fraction: float = 0.5,
 ) -> TrainingHistory:
     """Train ``model`` on ``dataset`` with the multi-step loss; keep the best validation weights.
 
@@ -154,6 +158,10 @@ def train_dynamics(
         model: The model (trained in place; left in eval mode).
         dataset: Transitions; windows of ``config.horizon`` steps are drawn from it.
         config: Training settings.
+        focus_episodes: Episode ids to over-sample (fine-tuning: the planner's own episodes).
+            ``focus_fraction`` of every batch is drawn from their training windows, the rest
+            from all training windows.
+        focus_fraction: Share of each batch from ``focus_episodes``, in [0, 1].
 
     Returns:
         The :class:`TrainingHistory`.
@@ -169,6 +177,12 @@ def train_dynamics(
             f"no training window of {config.horizon} consecutive steps in {len(dataset)} transitions; "
             "collect more data or lower the horizon"
         )
+    if not 0 <= focus_fraction <= 1:
+        raise ValueError(f"focus_fraction must be in [0, 1], got {focus_fraction}")
+    focus_starts = train_starts[:0]
+    if focus_episodes is not None and len(focus_episodes):
+        focus_starts = train_starts[np.isin(dataset.episode_of(train_starts), np.asarray(focus_episodes))]
+    n_focus = round(focus_fraction * config.batch_size) if len(focus_starts) else 0
     rng = np.random.default_rng(config.seed)
     val_batch = None
     if len(val_starts):
@@ -185,7 +199,10 @@ def train_dynamics(
     bar = tqdm(range(1, config.max_steps + 1), desc="dynamics", disable=not config.progress, leave=False)
     try:
         for step in bar:
-            batch = dataset.sample_windows(config.batch_size, config.horizon, rng, starts=train_starts)
+            batch = dataset.sample_windows(config.batch_size - n_focus, config.horizon, rng, starts=train_starts)
+            if n_focus:
+                extra = dataset.sample_windows(n_focus, config.horizon, rng, starts=focus_starts)
+                batch = WindowBatch(*(torch.cat(pair) for pair in zip(batch.__dict__.values(), extra.__dict__.values())))
             batch = WindowBatch(batch.obs.to(device), batch.actions.to(device), batch.next_obs.to(device))
             loss = multi_step_loss(model, batch, config.discount)
             optimizer.zero_grad(set_to_none=True)

@@ -9,9 +9,10 @@
    trained with the multi-step loss (H=8, γ=0.9) and with the one-step loss, each on noisy
    and on noise-free data, with the same gradient-step budget.
 3. **Fine-tuning.** Residual-MPPI (zero-shot, the multi-step/noisy model) customizes the
-   prior with the paper's add-on ``−10·|hind-leg angle|``; the transitions it executes
-   fine-tune the model (``OnlineDynamicsFinetuner``); the open-loop error is measured on a
-   further planner episode before and after.
+   prior with the paper's add-on ``−10·|hind-leg angle|``; after each of
+   ``--finetune-rounds`` planner episodes the model is fine-tuned on what was executed
+   (``OnlineDynamicsFinetuner``); the open-loop error on a separate planner episode's
+   states, and that episode's rewards, are compared before (zero-shot) and after (few-shot).
 4. **Learned vs true simulator.** The same planner with the learned model and with
    ``MuJoCoSimulatorDynamics`` on the same seeds: basic, add-on and total reward.
 
@@ -106,6 +107,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=1000, help="planner K")
     parser.add_argument("--episode-steps", type=int, default=300, help="steps per planner episode")
     parser.add_argument("--heldout-steps", type=int, default=5000, help="held-out noisy transitions")
+    parser.add_argument("--finetune-rounds", type=int, default=3, help="planner episodes, each followed by fine-tuning")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -141,17 +143,26 @@ def main(argv: list[str] | None = None) -> None:
     def finetune() -> dict[str, Any]:
         model = MLPDynamics.load(model_path("multistep_noisy"), env=env)
         data = TransitionDataset.load(out / "data_noisy.npz", env.observation_space, env.action_space, capacity=200_000)
-        planning = customized(prior, model, args.samples)
         probe = ExplorationNoiseCollector(customized(prior, model, args.samples), noise_std=0.0)
-        run_planner(probe, prior, seed=100, steps=args.episode_steps)  # planner-visited states, not trained on
+        zero_shot = run_planner(probe, prior, seed=100, steps=args.episode_steps)  # planner-visited states, never trained on
         visited = probe.dataset
         before = open_loop_error(model, visited, 8)
-        tuner = OnlineDynamicsFinetuner(planning, model, data, every=10**9)  # updated once, below
-        zero_shot = run_planner(tuner, prior, seed=101, steps=args.episode_steps)
-        tuner.update()
+        tuner = OnlineDynamicsFinetuner(customized(prior, model, args.samples), model, data, every=10**9)  # updated below
+        rounds = []
+        for episode in range(args.finetune_rounds):
+            rounds.append(run_planner(tuner, prior, seed=101 + episode, steps=args.episode_steps))
+            tuner.update()
         after = open_loop_error(model, visited, 8)
+        few_shot = run_planner(customized(prior, model, args.samples), prior, seed=100, steps=args.episode_steps)
         model.save(model_path("finetuned"))
-        return {"before": before.tolist(), "after": after.tolist(), "planner_episode": zero_shot, "visited": len(visited)}
+        return {
+            "before": before.tolist(),
+            "after": after.tolist(),
+            "zero_shot_seed100": zero_shot,
+            "few_shot_seed100": few_shot,
+            "finetune_episodes": rounds,
+            "visited": len(visited),
+        }
 
     results["finetune"] = stage(out, "finetune", finetune)
 

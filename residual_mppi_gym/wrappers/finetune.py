@@ -35,6 +35,10 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         every: ``"episode"`` (train at each episode end) or a number of steps.
         config: Fine-tuning settings (default: 300 steps at lr 3e-4, normalisation kept).
         min_windows: Skip an update until the dataset holds this many windows.
+        focus_fraction: Share of every fine-tuning batch drawn from the episodes this wrapper
+            recorded (the planner's own states); the rest comes from the whole dataset. The
+            planner's data is soon a small part of a large offline dataset: uniform sampling
+            would barely see it.
         on_update: Called with each :class:`TrainingHistory`.
     """
 
@@ -46,15 +50,18 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         every: int | Literal["episode"] = "episode",
         config: DynamicsTrainingConfig = FINETUNE_DEFAULTS,
         min_windows: int = 1,
+        focus_fraction: float = 0.5,
         on_update: Callable[[TrainingHistory], None] | None = None,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, every=every, min_windows=min_windows)
+        gym.utils.RecordConstructorArgs.__init__(self, every=every, min_windows=min_windows, focus_fraction=focus_fraction)
         gym.Wrapper.__init__(self, env)
         if every != "episode" and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
             raise ValueError(f"every must be 'episode' or a positive number of steps, got {every!r}")
         self.model, self.dataset, self.every = model, dataset, every
         self.config, self.min_windows, self.on_update = config, int(min_windows), on_update
+        self.focus_fraction = float(focus_fraction)
         self.histories: list[TrainingHistory] = []
+        self.online_episodes: set[int] = set()
         self._steps = 0
 
     def on_reset(self, seed: int | None) -> None:  # noqa: D102
@@ -64,6 +71,7 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         obs = self.step_start()
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         executed = np.asarray(info.get("executed_action", action))
+        self.online_episodes.add(self.dataset.episode)
         self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
         self.step_end(next_obs)
         self._steps += 1
@@ -77,7 +85,8 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         if self.dataset.num_windows(self.config.horizon) < self.min_windows:
             return None
         config = dataclasses.replace(self.config, seed=self.config.seed + len(self.histories))
-        history = train_dynamics(self.model, self.dataset, config)
+        focus = np.array(sorted(self.online_episodes), dtype=np.int64)
+        history = train_dynamics(self.model, self.dataset, config, focus_episodes=focus, focus_fraction=self.focus_fraction)
         self.histories.append(history)
         if self.on_update is not None:
             self.on_update(history)
