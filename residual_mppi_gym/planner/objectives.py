@@ -5,7 +5,7 @@ callable and flags, so the hot path has no branching on the objective's name.
 
 | objective  | nominal Û            | step reward                 | terminal            |
 |------------|----------------------|-----------------------------|---------------------|
-| residual   | prior mode, rolled   | ``r_R + ω′ log π(u|x)``     | —                   |
+| residual   | prior mode, rolled   | ``r_R + ω′ log π(u∣x)``     | —                   |
 | greedy     | prior mode, rolled   | ``r_R``                     | —                   |
 | guided     | prior mode, rolled   | ``ω r + r_R``               | —                   |
 | full       | zeros (no prior)     | ``ω r + r_R``               | —                   |
