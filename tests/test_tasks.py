@@ -130,3 +130,14 @@ def test_dynamics_study_end_to_end_on_a_tiny_budget(tmp_path):
     assert set(summary["learned_vs_simulator"]) - {"seconds"} == {"prior", "learned", "simulator"}
     assert (tmp_path / "open_loop_error.png").stat().st_size > 1000
     study(args)  # resumes: every stage is already there
+
+
+def test_every_shipped_prior_has_a_manifest_and_loads():
+    for name in available_priors():
+        manifest = prior_manifest(name)
+        for key in ("env_id", "algo", "total_steps", "seed", "eval_return_mean", "reproduce"):
+            assert key in manifest, (name, key)
+        model = load_prior(name)
+        env = gym.make(manifest["env_id"])
+        obs, _ = env.reset(seed=0)
+        assert env.action_space.contains(model.predict(obs, deterministic=True)[0])
