@@ -264,7 +264,7 @@ class ResidualMPPI:
 
         # Roll all B·K sequences through the model, scoring as we go.
         x = obs.repeat_interleave(samples, dim=0)
-        s = state.repeat_interleave(samples, dim=0)
+        s = x if state is obs else state.repeat_interleave(samples, dim=0)  # a plain model's state is its observation
         score = torch.zeros(rows, device=self.device, dtype=self.dtype)
         valid = torch.ones(rows, device=self.device, dtype=torch.bool)
         step_reward = self.objective.step_reward
