@@ -46,12 +46,25 @@ def run_episode(
     *,
     seed: int,
     basic_weight: float = 1.0,
-    metric: Callable[[Any, Any, Any], float] | None = None,
+    metric: Callable[[Any, Any, Any, dict[str, Any]], float] | None = None,
+    step_addon: Callable[[Any, Any, Any, dict[str, Any]], float] | None = None,
+    on_step: Callable[[Any, Any, Any, dict[str, Any]], None] | None = None,
 ) -> EpisodeResult:
     """Run one episode of ``act`` in ``env`` (which may be a ``ResidualMPPIWrapper``).
 
     The add-on is evaluated on the action the env actually executed
-    (``info["executed_action"]`` under a ``ResidualMPPIWrapper``).
+    (``info["executed_action"]`` under a ``ResidualMPPIWrapper``): by ``step_addon`` from the
+    simulator's own quantities when given, else by the batched ``addon_reward``.
+
+    Args:
+        env: The env (plain, or wrapped by the planner).
+        act: ``obs -> action`` of the policy.
+        addon_reward: The batched add-on ``r_R``.
+        seed: The reset seed.
+        basic_weight: ``ω`` of the total ``ω·basic + addon``.
+        metric: Per-step add-on metric of ``(obs, action, next_obs, info)``, averaged.
+        step_addon: Exact per-step add-on of ``(obs, action, next_obs, info)``.
+        on_step: Called after every step with ``(obs, action, next_obs, info)``.
     """
     obs, _ = env.reset(seed=seed)
     basic = addon = 0.0
@@ -62,11 +75,16 @@ def run_episode(
         next_obs, reward, terminated, truncated, info = env.step(action)
         executed = info.get("executed_action", action)
         basic += float(info.get("basic_reward", reward))
-        addon += (
-            float(info["addon_reward"]) if "addon_reward" in info else transition_reward(addon_reward, obs, executed, next_obs)
-        )
+        if step_addon is not None:
+            addon += float(step_addon(obs, executed, next_obs, info))
+        elif "addon_reward" in info:
+            addon += float(info["addon_reward"])
+        else:
+            addon += transition_reward(addon_reward, obs, executed, next_obs)
         if metric is not None:
-            metric_sum += metric(obs, executed, next_obs)
+            metric_sum += metric(obs, executed, next_obs, info)
+        if on_step is not None:
+            on_step(obs, executed, next_obs, info)
         planning += info["plan"].planning_ms if "plan" in info else 0.0
         steps += 1
         obs, done = next_obs, terminated or truncated

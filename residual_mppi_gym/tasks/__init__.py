@@ -1,9 +1,14 @@
-"""Task presets: a customization problem each, usable on its own."""
+"""Task presets: a customization problem each, usable on its own.
 
-from residual_mppi_gym.tasks.base import Task
+``pendulum`` (a quick demo with an exact model) and the paper's MuJoCo tasks ``halfcheetah``,
+``hopper``, ``swimmer``, ``ant`` (:mod:`residual_mppi_gym.tasks.mujoco`).
+"""
+
+from residual_mppi_gym.tasks.base import Task, Trace
+from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HOPPER, MUJOCO_TASKS, SWIMMER
 from residual_mppi_gym.tasks.pendulum import PENDULUM
 
-TASKS: dict[str, Task] = {PENDULUM.name: PENDULUM}
+TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS)}
 
 
 def get_task(name: str) -> Task:
@@ -14,4 +19,4 @@ def get_task(name: str) -> Task:
         raise KeyError(f"unknown task {name!r}; available: {sorted(TASKS)}") from None
 
 
-__all__ = ["PENDULUM", "TASKS", "Task", "get_task"]
+__all__ = ["ANT", "HALFCHEETAH", "HOPPER", "MUJOCO_TASKS", "PENDULUM", "SWIMMER", "TASKS", "Task", "Trace", "get_task"]

@@ -11,6 +11,28 @@ import gymnasium as gym
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.types import RewardFn
 
+#: A per-step function of one real transition ``(obs, action, next_obs, info) -> float``.
+StepFn = Callable[[Any, Any, Any, dict[str, Any]], float]
+
+
+@dataclass(frozen=True)
+class Trace:
+    """What the paper's visualisation figure plots for a task, one line per method.
+
+    Attributes:
+        x: Key of the horizontal axis (``"step"`` for the step index) in :attr:`values`' output.
+        y: Key of the vertical axis.
+        xlabel: Axis label.
+        ylabel: Axis label.
+        values: ``(next_obs, info) -> {key: float}`` recorded after every step.
+    """
+
+    x: str
+    y: str
+    xlabel: str
+    ylabel: str
+    values: Callable[[Any, dict[str, Any]], dict[str, float]]
+
 
 @dataclass(frozen=True)
 class Task:
@@ -26,10 +48,17 @@ class Task:
         config: Planning hyperparameters tuned for this task.
         prior: Name of the shipped prior (see :mod:`residual_mppi_gym.assets`).
         dynamics_factory: Builds the default dynamics model.
-        metric: Name of the add-on metric and a per-step function of
-            ``(obs, action, next_obs)`` numpy arrays, averaged over an episode.
+        metric: Name of the add-on metric and a per-step function of one real transition
+            ``(obs, action, next_obs, info)`` (numpy arrays and the env's info), averaged over
+            an episode.
         env_kwargs: Keyword arguments of ``gym.make``.
         description: One line for humans.
+        step_addon: The add-on on one real transition from the simulator's own quantities
+            (``info``), where the batched :attr:`addon_reward` only estimates it from
+            observations (Ant's ``Δy/Δt``); ``None`` when :attr:`addon_reward` is exact.
+        basic_note: How exact :attr:`basic_reward` is, for humans.
+        trace: What to plot per step in the visualisation figure.
+        paper: The paper's numbers for this task (Table 1 rows), for reports.
     """
 
     name: str
@@ -40,9 +69,13 @@ class Task:
     config: MPPIConfig
     prior: str
     dynamics_factory: Callable[[], Any]
-    metric: tuple[str, Callable[[Any, Any, Any], float]] | None = None
+    metric: tuple[str, StepFn] | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+    step_addon: StepFn | None = None
+    basic_note: str = ""
+    trace: Trace | None = None
+    paper: dict[str, dict[str, tuple[float, float]]] | None = None
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """``gym.make(env_id, **env_kwargs, **kwargs)``."""
@@ -51,6 +84,16 @@ class Task:
     def dynamics(self) -> Any:
         """A fresh default dynamics model."""
         return self.dynamics_factory()
+
+    def simulator(self, env: gym.Env) -> Any:
+        """The true simulator of ``env`` as a planning model (MuJoCo tasks; plan in float64).
+
+        Raises:
+            TypeError: if the env is not a MuJoCo env this package can observe.
+        """
+        from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+
+        return MuJoCoSimulatorDynamics(env)
 
     def load_prior(self, device: str = "cpu") -> Any:
         """The shipped prior as an SB3 model."""

@@ -20,6 +20,6 @@ PENDULUM = Task(
     config=MPPIConfig(horizon=10, samples=256, noise_std=0.5, temperature=1.0, prior_weight=1.0, discount=0.9),
     prior="pendulum_sac",
     dynamics_factory=PendulumDynamics,
-    metric=("mean abs torque", lambda obs, action, next_obs: float(np.abs(np.asarray(action)).sum())),
+    metric=("mean abs torque", lambda obs, action, next_obs, info: float(np.abs(np.asarray(action)).sum())),
     description=f"swing up and balance (basic) while paying {TORQUE_WEIGHT}·u² for torque (add-on)",
 )
