@@ -1,0 +1,318 @@
+"""What a worker runs: one evaluation episode, or one stage of the few-shot preparation.
+
+Each job is a plain top-level function of picklable arguments (an :class:`EvalSpec`, names,
+seeds, bytes), so it runs unchanged in-process or as a Ray task on another machine: the
+worker looks the task up by name, loads the prior and the model itself and returns plain
+data; the driver writes every file. Models and datasets travel as the bytes of their files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import socket
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch
+
+from residual_mppi_gym.eval.episodes import run_episode
+from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, Method, actor, build_env, planner_config
+from residual_mppi_gym.tasks import Task, get_task
+
+#: The first seed of the few-shot preparation's planner episodes; evaluation seeds stay below it.
+FEWSHOT_SEED = 1_000_000
+
+
+@dataclass(frozen=True)
+class FewShotConfig:
+    """The few-shot preparation of ``residual-fewshot`` (run once per run directory).
+
+    Attributes:
+        collect_steps: Transitions of the prior with exploration noise (actions sampled from
+            its own distribution) that the fine-tuning mixes with the planner's data, so the
+            model does not forget the states it was trained on.
+        episodes: Planner episodes (Residual-MPPI with the model being tuned), each followed
+            by a fine-tuning round on everything collected so far.
+        train_steps: Gradient steps of each fine-tuning round.
+        seed: Seed of the collection and of the first planner episode (``seed + i`` for round
+            ``i``); evaluation seeds must not reach it.
+    """
+
+    collect_steps: int = 3000
+    episodes: int = 3
+    train_steps: int = 300
+    seed: int = FEWSHOT_SEED
+
+    def __post_init__(self) -> None:
+        for name in ("collect_steps", "episodes", "train_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"FewShotConfig.{name} must be an integer >= 1, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"FewShotConfig.seed must be an integer >= 0, got {self.seed!r}")
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What every job of one run shares: the task and the planning overrides.
+
+    Attributes:
+        task: Task name (:func:`~residual_mppi_gym.tasks.get_task`).
+        samples: ``K`` instead of the task's (``None``: the task's).
+        horizon: ``T`` instead of the task's.
+        max_steps: Episode length limit instead of the env's own (``None``: the env's).
+        dynamics: ``"learned"`` (the task's model) or ``"simulator"`` (the true simulator)
+            for the planner methods that take the run's model.
+        fewshot: The few-shot preparation.
+    """
+
+    task: str
+    samples: int | None = None
+    horizon: int | None = None
+    max_steps: int | None = None
+    dynamics: str = "learned"
+    fewshot: FewShotConfig = FewShotConfig()
+
+    def __post_init__(self) -> None:
+        get_task(self.task)  # a clear KeyError listing the tasks
+        for name in ("samples", "horizon", "max_steps"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
+        if self.dynamics not in DYNAMICS_CHOICES:
+            raise ValueError(f"dynamics must be one of {DYNAMICS_CHOICES}, got {self.dynamics!r}")
+
+    def make_env(self, task: Task) -> gym.Env:
+        """The task's env, limited to ``max_steps`` when set."""
+        return task.make_env(**({"max_episode_steps": self.max_steps} if self.max_steps is not None else {}))
+
+
+# -- the pieces every job needs ---------------------------------------------------------------
+@functools.lru_cache(maxsize=4)
+def _cached_prior(name: str, mtime_ns: int) -> Any:
+    from residual_mppi_gym.assets import load_prior
+
+    return load_prior(name)
+
+
+def load_prior(task: Task) -> Any:
+    """The task's shipped SB3 prior, loaded once per worker process (reloaded if the file changes)."""
+    from residual_mppi_gym.assets import prior_path
+
+    return _cached_prior(task.prior, prior_path(task.prior).stat().st_mtime_ns)
+
+
+@contextmanager
+def _scratch() -> Iterator[Path]:
+    with tempfile.TemporaryDirectory(prefix="residual-mppi-job-") as tmp:
+        yield Path(tmp)
+
+
+def model_to_bytes(model: Any, **extra: Any) -> bytes:
+    """The bytes of ``model.save(path, **extra)`` (an :class:`~residual_mppi_gym.dynamics.MLPDynamics`)."""
+    with _scratch() as tmp:
+        model.save(tmp / "model.pt", **extra)
+        return (tmp / "model.pt").read_bytes()
+
+
+def model_from_bytes(data: bytes, env: gym.Env) -> Any:
+    """An :class:`~residual_mppi_gym.dynamics.MLPDynamics` from its file's bytes, checked against ``env``."""
+    from residual_mppi_gym.dynamics import MLPDynamics
+
+    with _scratch() as tmp:
+        (tmp / "model.pt").write_bytes(data)
+        return MLPDynamics.load(tmp / "model.pt", env=env)
+
+
+def _dataset_to_bytes(dataset: Any) -> bytes:
+    with _scratch() as tmp:
+        dataset.save(tmp / "data.npz")
+        return (tmp / "data.npz").read_bytes()
+
+
+def _dataset_from_bytes(data: bytes, env: gym.Env, capacity: int) -> Any:
+    from residual_mppi_gym.dynamics import TransitionDataset
+
+    with _scratch() as tmp:
+        (tmp / "data.npz").write_bytes(data)
+        return TransitionDataset.load(tmp / "data.npz", env.observation_space, env.action_space, capacity=capacity)
+
+
+def planning_model(method: Method, task: Task, env: gym.Env, spec: EvalSpec, model_bytes: bytes | None) -> tuple[Any, bool]:
+    """The model ``method`` plans with in ``env``, and whether it is the (exact) simulator."""
+    if not method.plans:
+        return None, False
+    if method.uses_simulator(spec.dynamics):
+        return task.simulator(env), True
+    if method.model == "finetuned":
+        if model_bytes is None:
+            raise ValueError(f"method {method.name!r} needs the fine-tuned model's bytes")
+        return model_from_bytes(model_bytes, env), False
+    return task.dynamics(), False
+
+
+def _on_step_trace(task: Task, trace: dict[str, list[float]]) -> Callable[[Any, Any, Any, dict[str, Any]], None] | None:
+    if task.trace is None:
+        return None
+    values = task.trace.values
+
+    def record(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> None:
+        for key, value in values(next_obs, info).items():
+            trace.setdefault(key, []).append(float(value))
+
+    return record
+
+
+def _run(task: Task, env: gym.Env, method: Method, prior: Any, seed: int) -> tuple[dict[str, Any], dict[str, list[float]]]:
+    trace: dict[str, list[float]] = {}
+    result = run_episode(
+        env,
+        actor(method, env, prior),
+        task.addon_reward,
+        seed=seed,
+        basic_weight=task.basic_weight,
+        metric=task.metric[1] if task.metric is not None else None,
+        step_addon=task.step_addon,
+        on_step=_on_step_trace(task, trace),
+    )
+    return result.as_dict(), trace
+
+
+def _set_threads(threads: int) -> None:
+    if threads > 0:
+        torch.set_num_threads(threads)
+
+
+# -- the jobs ---------------------------------------------------------------------------------
+def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes | None = None, *, threads: int = 1) -> dict:
+    """Run one evaluation episode of ``method_name`` with reset seed ``seed``.
+
+    Args:
+        spec: The run's shared settings.
+        method_name: A name in :data:`~residual_mppi_gym.eval.methods.METHODS`.
+        seed: The env's reset seed (the planner is reseeded with it too).
+        model_bytes: The fine-tuned model (``residual-fewshot`` only).
+        threads: Torch threads (0: leave as is).
+
+    Returns:
+        ``{"method", "seed", "result": EpisodeResult fields, "trace": {key: [per step]}, "wall_s", "host"}``.
+    """
+    _set_threads(threads)
+    started = time.perf_counter()
+    task, method = get_task(spec.task), METHODS[method_name]
+    env = base = spec.make_env(task)
+    dynamics = None
+    try:
+        prior = load_prior(task) if method.needs_prior else None
+        dynamics, simulator = planning_model(method, task, base, spec, model_bytes)
+        config = (
+            planner_config(task, method, samples=spec.samples, horizon=spec.horizon, simulator=simulator)
+            if method.plans
+            else None
+        )
+        env = build_env(method, task, base, prior, dynamics, config)
+        result, trace = _run(task, env, method, prior, seed)
+    finally:
+        env.close()
+        if hasattr(dynamics, "close"):
+            dynamics.close()
+    return {
+        "method": method_name,
+        "seed": seed,
+        "result": result,
+        "trace": trace,
+        "wall_s": round(time.perf_counter() - started, 3),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+    }
+
+
+def collect_job(spec: EvalSpec, *, threads: int = 1) -> bytes:
+    """Few-shot stage 1: ``collect_steps`` transitions of the prior sampling its own distribution.
+
+    Full-length episodes (not ``max_steps``): training windows need consecutive steps.
+
+    Returns:
+        The bytes of the :class:`~residual_mppi_gym.dynamics.TransitionDataset` file.
+    """
+    from residual_mppi_gym.wrappers import ExplorationNoiseCollector, collect
+
+    _set_threads(threads)
+    task, fewshot = get_task(spec.task), spec.fewshot
+    prior = load_prior(task)
+    prior.set_random_seed(fewshot.seed)
+    collector = ExplorationNoiseCollector(task.make_env(), prior=prior, noise_std=None, seed=fewshot.seed)
+    try:
+        dataset = collect(collector, prior, fewshot.collect_steps, seed=fewshot.seed, progress=False)
+        return _dataset_to_bytes(dataset)
+    finally:
+        collector.close()
+
+
+def finetune_job(
+    spec: EvalSpec, round_index: int, model_bytes: bytes, data_bytes: bytes, planner_episodes: list[int], *, threads: int = 1
+) -> dict:
+    """Few-shot stage 2, round ``round_index``: one Residual-MPPI episode, then fine-tune on all data so far.
+
+    The episode (seed ``fewshot.seed + round_index``) plans with the model being tuned, under an
+    :class:`~residual_mppi_gym.wrappers.OnlineDynamicsFinetuner` that fine-tunes it at the
+    episode's end, over-sampling the planner's own episodes of every round so far.
+
+    Args:
+        spec: The run's shared settings.
+        round_index: Which round (0-based).
+        model_bytes: The model after the previous round (the task's learned model for round 0).
+        data_bytes: The dataset after the previous round.
+        planner_episodes: Dataset episode ids of the earlier rounds' planner episodes.
+        threads: Torch threads (0: leave as is).
+
+    Returns:
+        ``{"model": bytes, "data": bytes, "result": EpisodeResult fields, "history": {...},
+        "planner_episodes": [...], "wall_s"}``.
+    """
+    from residual_mppi_gym.wrappers import OnlineDynamicsFinetuner
+    from residual_mppi_gym.wrappers.finetune import FINETUNE_DEFAULTS
+
+    _set_threads(threads)
+    started = time.perf_counter()
+    task, fewshot, method = get_task(spec.task), spec.fewshot, METHODS["residual"]
+    base = spec.make_env(task)
+    limit = base.spec.max_episode_steps if base.spec is not None and base.spec.max_episode_steps else 1000
+    model = model_from_bytes(model_bytes, base)
+    dataset = _dataset_from_bytes(data_bytes, base, capacity=fewshot.collect_steps + (fewshot.episodes + 1) * limit + 1)
+    prior = load_prior(task)
+    config = planner_config(task, method, samples=spec.samples, horizon=spec.horizon)
+    train = dataclasses.replace(
+        FINETUNE_DEFAULTS, max_steps=fewshot.train_steps, eval_every=min(100, fewshot.train_steps), seed=round_index
+    )
+    tuner = OnlineDynamicsFinetuner(build_env(method, task, base, prior, model, config), model, dataset, config=train)
+    tuner.online_episodes.update(int(e) for e in planner_episodes)
+    try:
+        result, _ = _run(task, tuner, method, prior, fewshot.seed + round_index)
+    finally:
+        tuner.close()
+    history = tuner.histories[-1] if tuner.histories else None
+    summary = {
+        "steps": history.steps if history else 0,
+        "best_step": history.best_step if history else 0,
+        "val_loss": history.val_loss if history else [],
+        "train_loss": history.train_loss if history else [],
+    }
+    episodes = sorted(tuner.online_episodes)
+    extra = {"fewshot_round": round_index, "fewshot": dataclasses.asdict(fewshot), "task": task.name, "samples": config.samples}
+    return {
+        "model": model_to_bytes(model, **extra),
+        "data": _dataset_to_bytes(dataset),
+        "result": result,
+        "history": summary,
+        "planner_episodes": episodes,
+        "wall_s": round(time.perf_counter() - started, 3),
+    }

@@ -1,0 +1,202 @@
+"""The policies of the paper's Table 1 by name, and how each one is built for an episode.
+
+============================  =========================================================================
+method                        what acts
+============================  =========================================================================
+``prior``                     the prior alone, deterministically (``model.predict(obs, deterministic=True)``)
+``greedy``                    MPPI around the prior's actions on ``r_R`` only
+``full``                      MPPI from a zero nominal on ``ω·r + r_R`` (no prior)
+``guided``                    MPPI around the prior's actions on ``ω·r + r_R``
+``valued``                    guided plus ``ω·γ^T·V(x_T)`` from the prior's critic
+``residual``                  Residual-MPPI: ``r_R + ω′·log π(u|x)`` around the prior (zero-shot)
+``residual-fewshot``          Residual-MPPI with a model fine-tuned online first (few-shot)
+``residual-sim``              Residual-MPPI planning with the true simulator (a model-error diagnostic)
+============================  =========================================================================
+
+The planner methods plan with the run's model (``--dynamics``: the task's learned model or the
+true simulator); ``residual-fewshot`` always with its fine-tuned model and ``residual-sim``
+always with the simulator. A simulator is planned with in ``float64``, so it is exact.
+
+Example:
+    >>> [m.name for m in parse_methods("prior,residual")]
+    ['prior', 'residual']
+    >>> parse_methods("prior,resid")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: unknown method 'resid'; valid methods: prior, greedy, full, guided, valued, residual, ...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.planner.config import MPPIConfig, Objective
+from residual_mppi_gym.tasks.base import Task
+from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
+
+#: Where a planner method's model comes from: the run's ``--dynamics`` choice, always the true
+#: simulator, or the few-shot fine-tuned model.
+ModelSource = Literal["run", "simulator", "finetuned"]
+DYNAMICS_CHOICES: tuple[str, ...] = ("learned", "simulator")
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row of the results table.
+
+    Attributes:
+        name: The command-line name (``"residual"``).
+        label: The row label, as the paper names it (``"Residual-MPPI"``).
+        objective: The planner objective, or ``None`` for the prior acting alone.
+        model: Where the planning model comes from (see :data:`ModelSource`).
+        paper_key: The row of ``Task.paper`` to compare with, or ``None``.
+        description: One line for humans.
+    """
+
+    name: str
+    label: str
+    objective: Objective | None
+    model: ModelSource = "run"
+    paper_key: str | None = None
+    description: str = ""
+
+    @property
+    def plans(self) -> bool:
+        """Whether the method plans (every method but ``prior``)."""
+        return self.objective is not None
+
+    @property
+    def needs_prior(self) -> bool:
+        """Whether the method uses the prior (all but ``full``, which plans from a zero nominal)."""
+        return self.objective != "full"
+
+    def uses_simulator(self, dynamics: str) -> bool:
+        """Whether this method plans with the true simulator under the run's ``dynamics`` choice."""
+        return self.model == "simulator" or (self.plans and self.model == "run" and dynamics == "simulator")
+
+    def uses_learned_model(self, dynamics: str) -> bool:
+        """Whether this method needs the task's shipped learned model under ``dynamics``."""
+        return self.model == "finetuned" or (self.plans and self.model == "run" and dynamics == "learned")
+
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("prior", "Prior Policy", None, paper_key="prior", description="the prior acting deterministically"),
+        Method("greedy", "Greedy-MPPI", "greedy", paper_key="greedy", description="MPPI on the add-on only"),
+        Method("full", "Full-MPPI", "full", paper_key="full", description="MPPI on the full reward, no prior"),
+        Method("guided", "Guided-MPPI", "guided", paper_key="guided", description="MPPI on the full reward, prior nominal"),
+        Method("valued", "Valued-MPPI", "valued", paper_key="valued", description="guided plus the prior's critic at T"),
+        Method("residual", "Residual-MPPI", "residual", paper_key="residual", description="the paper's method, zero-shot"),
+        Method(
+            "residual-fewshot",
+            "Residual-MPPI (few-shot)",
+            "residual",
+            model="finetuned",
+            description="the paper's method with the model fine-tuned online first",
+        ),
+        Method(
+            "residual-sim",
+            "Residual-MPPI (simulator)",
+            "residual",
+            model="simulator",
+            description="the paper's method planning with the true simulator",
+        ),
+    )
+}
+
+#: The paper's Table 1 rows, in its order.
+TABLE1: tuple[str, ...] = ("prior", "greedy", "full", "guided", "valued", "residual")
+
+
+def parse_methods(methods: str | Iterable[str]) -> tuple[Method, ...]:
+    """Methods from ``"a,b,c"`` or a sequence of names, in the order given, duplicates dropped.
+
+    Raises:
+        ValueError: naming the unknown methods and listing the valid ones.
+    """
+    names = [n.strip() for n in methods.split(",")] if isinstance(methods, str) else [str(n).strip() for n in methods]
+    names = [n for n in names if n]
+    unknown = [n for n in names if n not in METHODS]
+    if unknown:
+        which = "method" if len(unknown) == 1 else "methods"
+        raise ValueError(f"unknown {which} {', '.join(map(repr, unknown))}; valid methods: {', '.join(METHODS)}")
+    if not names:
+        raise ValueError(f"no method given; valid methods: {', '.join(METHODS)}")
+    return tuple(METHODS[n] for n in dict.fromkeys(names))
+
+
+def planner_config(
+    task: Task, method: Method, *, samples: int | None = None, horizon: int | None = None, simulator: bool = False
+) -> MPPIConfig:
+    """The task's planning row with ``method``'s objective, the task's ``ω`` and the run's overrides.
+
+    Args:
+        task: The task.
+        method: A planning method.
+        samples: ``K`` instead of the task's.
+        horizon: ``T`` instead of the task's.
+        simulator: Plan in ``float64`` (an exact simulator model).
+    """
+    if method.objective is None:
+        raise ValueError(f"method {method.name!r} does not plan")
+    overrides: dict[str, Any] = {"objective": method.objective, "basic_weight": task.basic_weight}
+    if samples is not None:
+        overrides["samples"] = samples
+    if horizon is not None:
+        overrides["horizon"] = horizon
+    if simulator:
+        overrides["dtype"] = torch.float64
+    return dataclasses.replace(task.config, **overrides)
+
+
+def build_env(
+    method: Method,
+    task: Task,
+    env: gym.Env,
+    prior: Any,
+    dynamics: Any,
+    config: MPPIConfig | None,
+) -> gym.Env:
+    """``env`` itself for ``prior``; else a :class:`ResidualMPPIWrapper` planning with ``method``'s objective.
+
+    Args:
+        method: The method.
+        task: The task (add-on, basic reward and ``ω``).
+        env: The episode's env.
+        prior: The SB3 prior (ignored by ``full``, which needs none).
+        dynamics: The planning model (ignored by ``prior``).
+        config: The planner configuration (from :func:`planner_config`; ignored by ``prior``).
+    """
+    if not method.plans:
+        return env
+    return ResidualMPPIWrapper(
+        env,
+        prior if method.needs_prior else None,
+        task.addon_reward,
+        dynamics,
+        config=config,
+        basic_reward=task.basic_reward,
+        basic_weight=task.basic_weight,
+    )
+
+
+def actor(method: Method, env: gym.Env, prior: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """``obs -> action`` given to the env's ``step``.
+
+    The prior's deterministic action for ``prior``. A planner wrapper computes the prior's
+    actions itself and only records the incoming one, so the planner methods get the centre
+    of the action box instead of a wasted prior forward.
+    """
+    if not method.plans:
+        return lambda obs: prior.predict(obs, deterministic=True)[0]
+    space = env.action_space
+    centre = ((space.low + space.high) / 2.0).astype(space.dtype)
+    return lambda obs: centre

@@ -1,0 +1,318 @@
+r"""The report of a run directory, rebuilt from its episode files alone: tables and figures.
+
+``write_report(out)`` writes ``results.json`` (per method: ``n``, mean and std of total,
+basic, metric, add-on and planning time), ``results.md`` (the paper's Table 1 shape, and its
+numbers beside when the task has them), ``trace.png`` (the paper's visualisation figure for
+the task, first common seed, one line per method) and ``rewards.png`` (mean ± std bars).
+Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
+
+Example:
+    >>> summary = summarize({"prior": [{"seed": 0, "result": {"total": 1.0, "basic": 2.0, "metric": 0.5,
+    ...     "addon": -1.0, "planning_ms": 0.0}}, {"seed": 1, "result": {"total": 3.0, "basic": 2.0,
+    ...     "metric": 0.5, "addon": 1.0, "planning_ms": 0.0}}]})
+    >>> summary["prior"]["n"], summary["prior"]["total"]
+    (2, {'mean': 2.0, 'std': 1.0})
+    >>> print(markdown_table(summary, "|θ|"))
+    | Policy | n | Total | Basic | \|θ\| | Add-on | ms/step |
+    |---|---|---|---|---|---|---|
+    | Prior Policy | 2 | 2.0 ± 1.0 | 2.0 ± 0.0 | 0.500 ± 0.000 | 0.0 ± 1.0 | 0.0 |
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from residual_mppi_gym.eval.methods import METHODS
+from residual_mppi_gym.utils.io import atomic_path, atomic_write_bytes, atomic_write_json
+
+STAT_FIELDS: tuple[str, ...] = ("total", "basic", "metric", "addon", "planning_ms")
+#: Column key -> (header, digits); ``metric``'s header is the task's metric name.
+COLUMNS: dict[str, tuple[str, int]] = {
+    "total": ("Total", 1),
+    "basic": ("Basic", 1),
+    "metric": ("metric", 3),
+    "addon": ("Add-on", 1),
+    "planning_ms": ("ms/step", 1),
+}
+TABLE1_COLUMNS: tuple[str, ...] = ("total", "basic", "metric", "addon", "planning_ms")
+
+
+def _order(names: Sequence[str]) -> list[str]:
+    known = [m for m in METHODS if m in names]
+    return known + sorted(n for n in names if n not in METHODS)
+
+
+def label(method: str) -> str:
+    """The row label of a method (the paper's name), or the name itself if it is not registered."""
+    return METHODS[method].label if method in METHODS else method
+
+
+def load_episodes(out: str | Path) -> dict[str, list[dict[str, Any]]]:
+    """Every valid episode record under ``out/episodes``, per method (registry order), by seed.
+
+    Unreadable files are left out with a warning (a rerun of the run replaces them).
+    """
+    from residual_mppi_gym.eval.harness import read_episode
+
+    root = Path(out) / "episodes"
+    found: dict[str, list[dict[str, Any]]] = {}
+    if not root.is_dir():
+        return found
+    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+        records = []
+        for path in sorted(folder.glob("*.json")):
+            seed = int(path.stem) if path.stem.lstrip("-").isdigit() else None
+            record = read_episode(path, folder.name, seed) if seed is not None else None
+            if record is None:
+                warnings.warn(f"skipping {path}: not a finished episode of {folder.name!r}", stacklevel=2)
+                continue
+            records.append(record)
+        if records:
+            found[folder.name] = sorted(records, key=lambda r: r["seed"])
+    return {name: found[name] for name in _order(list(found))}
+
+
+def summarize(episodes: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """Per method: label, ``n``, seeds and ``{"mean", "std"}`` of each of :data:`STAT_FIELDS`."""
+    summary: dict[str, dict[str, Any]] = {}
+    for method, records in episodes.items():
+        row: dict[str, Any] = {"label": label(method), "n": len(records), "seeds": [r["seed"] for r in records]}
+        for name in STAT_FIELDS:
+            values = np.array([float(r["result"][name]) for r in records])
+            row[name] = {"mean": float(np.mean(values)), "std": float(np.std(values))}
+        summary[method] = row
+    return summary
+
+
+def _escape(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _cell(stat: Mapping[str, float], digits: int, with_std: bool = True) -> str:
+    mean, std = stat["mean"], stat["std"]
+    if mean is None or not math.isfinite(mean):
+        return "—"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}" if with_std else f"{mean:.{digits}f}"
+
+
+def markdown_table(
+    summary: Mapping[str, Mapping[str, Any]],
+    metric_name: str = "metric",
+    columns: Sequence[str] = TABLE1_COLUMNS,
+    labels: Mapping[str, str] | None = None,
+    n: bool = True,
+    digits: Mapping[str, int] | None = None,
+) -> str:
+    """A Markdown table, one row per method: mean ± std of ``columns`` (planning time: mean only).
+
+    Args:
+        summary: From :func:`summarize`.
+        metric_name: Header of the ``metric`` column (the task's metric).
+        columns: Keys of :data:`COLUMNS`, in order.
+        labels: Row labels instead of the paper's method names.
+        n: Add a column with the number of episodes.
+        digits: Decimals per column instead of :data:`COLUMNS`' own.
+    """
+    places = {c: COLUMNS[c][1] for c in COLUMNS} | dict(digits or {})
+    headers = ["Policy", *(["n"] if n else []), *(metric_name if c == "metric" else COLUMNS[c][0] for c in columns)]
+    lines = ["| " + " | ".join(_escape(h) for h in headers) + " |", "|" + "---|" * len(headers)]
+    for method, row in summary.items():
+        cells = [(labels or {}).get(method, row.get("label", label(method)))]
+        if n:
+            cells.append(str(row["n"]))
+        cells += [_cell(row[c], places[c], with_std=c != "planning_ms") for c in columns]
+        lines.append("| " + " | ".join(_escape(c) for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def paper_table(paper: Mapping[str, Mapping[str, tuple[float, float]]], methods: Sequence[str], metric_name: str) -> str:
+    """The paper's Table 1 rows of the given methods (those it reports), same columns but time."""
+    rows = {}
+    for method in methods:
+        key = METHODS[method].paper_key if method in METHODS else None
+        if key is not None and key in paper:
+            numbers = paper[key]
+            rows[method] = {"label": label(method), **{k: {"mean": v[0], "std": v[1]} for k, v in numbers.items()}}
+    if not rows:
+        return ""
+    return markdown_table(rows, metric_name, columns=("total", "basic", "metric", "addon"), n=False, digits={"metric": 2})
+
+
+def _task(name: str | None) -> Any:
+    from residual_mppi_gym.tasks import get_task
+
+    try:
+        return get_task(name) if name else None
+    except KeyError:
+        return None
+
+
+def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping[str, Any]) -> str:
+    """``results.md``: the run's settings, its table, and the paper's numbers beside when the task has them."""
+    task = _task(identity.get("task"))
+    metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
+    steps = identity.get("max_steps")
+    length = f"Episodes of at most {steps} steps" if steps else "Full-length episodes (the env's time limit)"
+    title = f"# Table 1: {identity.get('task')} ({identity.get('env_id')})"
+    lines = [title, ""]
+    if task is not None and task.description:
+        lines += [f"Task: {task.description}.", ""]
+    lines += [
+        f"Planning: K={identity.get('samples')}, T={identity.get('horizon')}, dynamics: {identity.get('dynamics')} "
+        f"(residual-fewshot: fine-tuned online; residual-sim: the true simulator). {length}. "
+        f"Mean ± std over episodes (ddof=0); the same seeds for every method.",
+        "",
+        markdown_table(summary, metric_name),
+    ]
+    if task is not None and task.paper:
+        table = paper_table(task.paper, list(summary), metric_name)
+        if table:
+            lines += [
+                "",
+                f"## The paper's Table 1 ({task.name})",
+                "",
+                f"The authors' prior and model, K={task.config.samples}, T={task.config.horizon}, 500 episodes.",
+                "",
+                table,
+            ]
+    return "\n".join(lines) + "\n"
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    with atomic_path(path, suffix=path.suffix) as tmp:
+        fig.savefig(tmp, format=path.suffix.lstrip("."))
+    return path
+
+
+def plot_trace(
+    episodes: Mapping[str, Sequence[Mapping[str, Any]]],
+    trace: Any,
+    path: str | Path,
+    title: str = "",
+    first_steps: int | None = 200,
+) -> Path | None:
+    """The task's visualisation figure: ``trace.x`` vs ``trace.y`` of one seed, one line per method.
+
+    The seed is the first one every method ran (else each method's first). Returns ``None``
+    when no episode has a trace.
+
+    Args:
+        episodes: From :func:`load_episodes`.
+        trace: The task's :class:`~residual_mppi_gym.tasks.Trace`.
+        path: Output file (PNG).
+        title: Figure title.
+        first_steps: Against ``"step"``, plot only the first steps (1000 steps of a joint
+            angle are a blur); ``None``: all. Trajectories (``x`` vs ``z``) are always whole.
+    """
+    common = set.intersection(*(set(r["seed"] for r in recs) for recs in episodes.values())) if episodes else set()
+    lines = {}
+    for method, records in episodes.items():
+        record = next((r for r in records if r["seed"] == min(common)), records[0]) if common else records[0]
+        values = record.get("trace") or {}
+        if trace.y not in values:
+            continue
+        y = values[trace.y]
+        x = values.get(trace.x, list(range(1, len(y) + 1)) if trace.x == "step" else None)
+        if x is not None:
+            cut = first_steps if trace.x == "step" and first_steps is not None else len(y)
+            lines[method] = (x[:cut], y[:cut], record["seed"])
+    if not lines:
+        return None
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8.0, 3.8), dpi=120)
+    for method, (x, y, seed) in lines.items():
+        ax.plot(x, y, label=f"{label(method)} (seed {seed})" if not common else label(method), linewidth=1.2)
+    ax.set_xlabel(trace.xlabel)
+    ax.set_ylabel(trace.ylabel)
+    seeds = {seed for _, _, seed in lines.values()}
+    longest = max(len(y) for _, y, _ in lines.values())
+    window = f", first {longest} steps" if trace.x == "step" and first_steps is not None and longest == first_steps else ""
+    ax.set_title(title + (f", seed {seeds.pop()}" if len(seeds) == 1 else "") + window)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.tight_layout()
+    try:
+        return _save(fig, Path(path))
+    finally:
+        plt.close(fig)
+
+
+def plot_rewards(summary: Mapping[str, Mapping[str, Any]], path: str | Path, title: str = "") -> Path:
+    """Grouped bars of mean ± std total, basic and add-on reward per method."""
+    plt = _pyplot()
+    fields = ("total", "basic", "addon")
+    methods = list(summary)
+    width = 0.8 / len(fields)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(methods) + 2), 3.8), dpi=120)
+    for i, name in enumerate(fields):
+        means = [summary[m][name]["mean"] for m in methods]
+        stds = [summary[m][name]["std"] for m in methods]
+        x = np.arange(len(methods)) + (i - (len(fields) - 1) / 2) * width
+        ax.bar(x, means, width, yerr=stds, capsize=3, label=COLUMNS[name][0])
+    ax.set_xticks(np.arange(len(methods)), [summary[m].get("label", label(m)) for m in methods], rotation=20, ha="right")
+    ax.axhline(0.0, color="black", linewidth=0.6)
+    ax.set_ylabel("episode reward (mean ± std)")
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    try:
+        return _save(fig, Path(path))
+    finally:
+        plt.close(fig)
+
+
+def _finite(obj: Any) -> Any:
+    """NaN and infinities as ``None``, so ``results.json`` is strict JSON."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, Any]]:
+    """Write ``results.json``, ``results.md`` and the figures of run directory ``out``; returns the summary.
+
+    Raises:
+        FileNotFoundError: if ``out`` has no ``run.json`` (it is not a run directory).
+    """
+    out = Path(out)
+    run_file = out / "run.json"
+    if not run_file.exists():
+        raise FileNotFoundError(f"{out} is not a run directory: it has no run.json (made by `residual-mppi evaluate`)")
+    identity = json.loads(run_file.read_text()).get("identity", {})
+    episodes = load_episodes(out)
+    summary = summarize(episodes)
+    atomic_write_json(out / "results.json", _finite({"identity": identity, "methods": summary}), default=None)
+    atomic_write_bytes(out / "results.md", results_markdown(summary, identity).encode())
+    if figures and summary:
+        try:
+            _pyplot()
+        except ImportError:
+            warnings.warn("matplotlib is not installed: no figures (pip install 'residual-mppi-gym[eval]')", stacklevel=2)
+            return summary
+        task = _task(identity.get("task"))
+        name = identity.get("task", "")
+        if task is not None and task.trace is not None:
+            plot_trace(episodes, task.trace, out / "trace.png", title=f"{name}: {task.trace.ylabel}")
+        plot_rewards(summary, out / "rewards.png", title=f"{name}: K={identity.get('samples')}, T={identity.get('horizon')}")
+    return summary
