@@ -1,94 +1,186 @@
 """``residual-mppi``: the command line.
 
-``residual-mppi demo`` customizes the shipped Pendulum prior with Residual-MPPI and prints
-prior vs customized side by side. ``residual-mppi train-prior`` trains a prior (see
-:mod:`residual_mppi_gym.priors.training`).
+==========================  ========================================================================
+``demo``                    prior vs Residual-MPPI on HalfCheetah (``--task pendulum``: the quick one)
+``evaluate``                the paper's Table 1 study of a task: resumable, serial or on Ray
+``report DIR``              rebuild a run directory's tables and figures from its episode files
+``train-prior``             train a prior (:mod:`residual_mppi_gym.priors.training`)
+==========================  ========================================================================
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    from residual_mppi_gym.eval.jobs import EvalSpec
+
+USAGE = """usage: residual-mppi COMMAND [options]   (residual-mppi COMMAND --help for each)
+
+commands:
+  demo          customize the shipped HalfCheetah SAC prior; prints prior vs Residual-MPPI (a few minutes)
+  evaluate      rerun the paper's Table 1 study for a task (resumable, --workers N on Ray)
+  report DIR    rebuild a run directory's results.json, results.md and figures from its episodes
+  train-prior   train a prior with checkpoints and a manifest
+"""
+
+#: Per task: (episodes, K) of the demo, sized to a few minutes on a 2-core CPU.
+DEMO_DEFAULTS: dict[str, tuple[int, int | None]] = {"halfcheetah": (5, 1000), "pendulum": (5, None)}
 
 
-def _summary(rows: list, name: str, metric_name: str) -> str:
-    def cell(values: list[float], fmt: str = "{:.1f}") -> str:
-        return f"{fmt.format(np.mean(values))} ± {fmt.format(np.std(values))}"
-
-    cells = [
-        f"{name:<16}",
-        f"{cell([r.total for r in rows]):>16}",
-        f"{cell([r.basic for r in rows]):>16}",
-        f"{cell([r.addon for r in rows]):>16}",
-        f"{cell([r.metric for r in rows], '{:.3f}'):>{max(14, len(metric_name))}}",
-        f"{np.mean([r.planning_ms for r in rows]):>8.1f}",
-    ]
-    return "| " + " | ".join(cells) + " |"
+def _error(command: str, exc: BaseException) -> int:
+    message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+    print(f"residual-mppi {command}: error: {message}", file=sys.stderr)
+    return 2
 
 
 def demo(argv: Sequence[str] | None = None) -> int:
-    """Prior vs Residual-MPPI on the Pendulum task; prints a Markdown table."""
-    import gymnasium as gym
+    """Prior vs Residual-MPPI on one task, in-process; prints a Markdown table."""
     import torch
-    from tqdm import tqdm
+    from tqdm.auto import tqdm
 
-    from residual_mppi_gym import ResidualMPPIWrapper
-    from residual_mppi_gym.eval.episodes import run_episode
+    from residual_mppi_gym.eval.jobs import EvalSpec, episode_job
+    from residual_mppi_gym.eval.methods import METHODS, planner_config
+    from residual_mppi_gym.eval.report import markdown_table, summarize
     from residual_mppi_gym.tasks import get_task
 
     parser = argparse.ArgumentParser(prog="residual-mppi demo", description=demo.__doc__)
-    parser.add_argument("--task", default="pendulum")
-    parser.add_argument("--episodes", type=int, default=5)
-    parser.add_argument("--samples", type=int, default=None, help="override K")
-    parser.add_argument("--horizon", type=int, default=None, help="override T")
+    parser.add_argument("--task", default="halfcheetah", help="a task with a shipped prior and model (default: halfcheetah)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per policy (default: 5)")
+    parser.add_argument("--samples", type=int, default=None, help="K (default: 1000; pendulum: the task's 256)")
+    parser.add_argument("--horizon", type=int, default=None, help="T (default: the task's)")
+    parser.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the env's)")
+    parser.add_argument("--seed0", type=int, default=0, help="first reset seed")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    task = get_task(args.task)
-    config = task.config
-    overrides = {k: v for k, v in (("samples", args.samples), ("horizon", args.horizon)) if v is not None}
-    config = dataclasses.replace(config, **overrides)
-    model = task.load_prior()
-    metric_name, metric = task.metric if task.metric else ("metric", None)
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        return model.predict(obs, deterministic=True)[0]
-
-    print(f"task: {task.name} — {task.description}")
-    print(f"planner: K={config.samples} T={config.horizon} σ={config.noise_std} λ={config.temperature} ω′={config.prior_weight}")
+    try:
+        task = get_task(args.task)
+        episodes, samples = DEMO_DEFAULTS.get(task.name, (3, None))
+        episodes = args.episodes if args.episodes is not None else episodes
+        samples = args.samples if args.samples is not None else samples
+        spec = EvalSpec(task.name, samples=samples, horizon=args.horizon, max_steps=args.max_steps)
+        config = planner_config(task, METHODS["residual"], samples=samples, horizon=args.horizon)
+        if episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    except (ValueError, KeyError) as exc:
+        return _error("demo", exc)
+    previous = torch.get_num_threads()
+    print(f"task: {task.name} ({task.env_id}) — {task.description}")
+    print(
+        f"planner: Residual-MPPI with K={config.samples} samples, T={config.horizon}, σ={config.noise_std[0]:.3g}, "
+        f"λ={config.temperature:g}, ω′={config.prior_weight:g}; prior: {task.prior}"
+    )
     started = time.time()
-    results = {}
-    for name in ("prior", "residual-mppi"):
-        env: gym.Env = task.make_env()
-        if name != "prior":
-            env = ResidualMPPIWrapper(env, model, task.addon_reward, task.dynamics(), config=config)
-        rows = []
-        for seed in tqdm(range(args.episodes), desc=name, leave=False):
-            rows.append(run_episode(env, act, task.addon_reward, seed=seed, basic_weight=task.basic_weight, metric=metric))
-        env.close()
-        results[name] = rows
-    header = f"| {'policy':<16} | {'total':>16} | {'basic':>16} | {'add-on':>16} | {metric_name:>14} | {'ms/step':>8} |"
-    print(header)
-    print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
-    for name, rows in results.items():
-        print(_summary(rows, name, metric_name))
-    print(f"{args.episodes} episodes each (seeds 0..{args.episodes - 1}), {time.time() - started:.0f} s")
+    seeds = range(args.seed0, args.seed0 + episodes)
+    episodes_by_method: dict[str, list[dict]] = {"prior": [], "residual": []}
+    try:
+        with tqdm(total=2 * episodes, desc="demo", unit="episode", leave=False) as bar:
+            for method, records in episodes_by_method.items():
+                for seed in seeds:
+                    records.append(episode_job(spec, method, seed, threads=args.threads))
+                    bar.set_postfix_str(f"{method}/{seed} total {records[-1]['result']['total']:.1f}")
+                    bar.update(1)
+    except FileNotFoundError as exc:
+        return _error("demo", exc)
+    finally:
+        torch.set_num_threads(previous)
+    metric_name = task.metric[0] if task.metric else "metric"
+    columns = ("total", "basic", "addon", "metric", "planning_ms")
+    labels = {"prior": "prior", "residual": "residual-mppi"}
+    print(markdown_table(summarize(episodes_by_method), metric_name, columns=columns, labels=labels, n=False))
+    print(
+        f"{episodes} episodes each (seeds {seeds[0]}..{seeds[-1]}), K={config.samples}, "
+        f"{args.threads} torch thread(s), {time.time() - started:.0f} s"
+    )
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``residual-mppi``."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    commands = {"demo": demo, "train-prior": _train_prior}
-    if not argv or argv[0] not in commands:
-        print("usage: residual-mppi {demo,train-prior} [options]  (--help on each)")
-        return 2
-    return commands[argv[0]](argv[1:]) or 0
+def evaluate(argv: Sequence[str] | None = None) -> int:
+    """Run the paper's Table 1 study for one task: every (method, seed) episode, resumable, then the report."""
+    from residual_mppi_gym.eval.harness import EvalConfig, evaluate, failed_summary
+    from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
+    from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, TABLE1
+
+    parser = argparse.ArgumentParser(
+        prog="residual-mppi evaluate",
+        description=evaluate.__doc__,
+        epilog="methods: " + "; ".join(f"{m.name}: {m.description}" for m in METHODS.values()),
+    )
+    parser.add_argument("--task", required=True, help="halfcheetah, hopper, swimmer, ant or pendulum")
+    parser.add_argument("--methods", default=",".join(TABLE1), help=f"comma-separated (default: {','.join(TABLE1)})")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per method (default: 10)")
+    parser.add_argument("--seed0", type=int, default=0, help="first reset seed; seeds seed0..seed0+episodes-1 (default: 0)")
+    parser.add_argument("--samples", type=int, default=None, help="K instead of the task's")
+    parser.add_argument("--horizon", type=int, default=None, help="T instead of the task's")
+    parser.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the env's, 1000 for MuJoCo)")
+    parser.add_argument("--dynamics", choices=DYNAMICS_CHOICES, default="learned", help="planning model (default: learned)")
+    parser.add_argument("--workers", type=int, default=0, help="Ray workers (0: serially in this process; default)")
+    parser.add_argument("--address", default=None, help="join an existing Ray cluster at this address instead")
+    parser.add_argument("--out", default=None, help="run directory (default: runs/table1/<task>-K<K>-T<T>-<dynamics>)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads with --workers 0 (Ray workers use 1)")
+    parser.add_argument("--fewshot-collect-steps", type=int, default=3000, help="residual-fewshot: prior transitions")
+    parser.add_argument("--fewshot-episodes", type=int, default=3, help="residual-fewshot: planner episodes, each fine-tuned on")
+    parser.add_argument("--fewshot-train-steps", type=int, default=300, help="residual-fewshot: gradient steps per round")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    try:
+        fewshot = FewShotConfig(args.fewshot_collect_steps, args.fewshot_episodes, args.fewshot_train_steps)
+        spec = EvalSpec(args.task, args.samples, args.horizon, args.max_steps, args.dynamics, fewshot)
+        config = EvalConfig(spec, args.methods, args.episodes, args.seed0)
+        out = Path(args.out) if args.out else default_out(spec)
+        print(f"run directory: {out}")
+        outcome = evaluate(
+            config, out, workers=args.workers, address=args.address, threads=args.threads, progress=not args.no_progress
+        )
+    except (ValueError, KeyError, FileNotFoundError, ImportError) as exc:
+        return _error("evaluate", exc)
+    except KeyboardInterrupt:
+        print("\ninterrupted: finished episodes are kept; rerun the same command to resume", file=sys.stderr)
+        return 130
+    print(f"episodes run now: {len(outcome.ran)}, already there: {len(outcome.skipped)}")
+    print((out / "results.md").read_text())
+    if outcome.failed:
+        print(
+            f"jobs failed: {len(outcome.failed)} (rerun the same command to retry them)\n{failed_summary(outcome.failed)}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def default_out(spec: EvalSpec) -> Path:
+    """``runs/table1/<task>-K<K>-T<T>-<dynamics>[-steps<M>]`` for an :class:`~residual_mppi_gym.eval.jobs.EvalSpec`."""
+    from residual_mppi_gym.eval.methods import METHODS, planner_config
+    from residual_mppi_gym.tasks import get_task
+
+    task = get_task(spec.task)
+    cfg = planner_config(task, METHODS["residual"], samples=spec.samples, horizon=spec.horizon)
+    name = f"{task.name}-K{cfg.samples}-T{cfg.horizon}-{spec.dynamics}"
+    if spec.max_steps is not None:
+        name += f"-steps{spec.max_steps}"
+    return Path("runs") / "table1" / name
+
+
+def report(argv: Sequence[str] | None = None) -> int:
+    """Rebuild results.json, results.md and the figures of a run directory from its episode files."""
+    from residual_mppi_gym.eval.report import write_report
+
+    parser = argparse.ArgumentParser(prog="residual-mppi report", description=report.__doc__)
+    parser.add_argument("out", help="the run directory (made by `residual-mppi evaluate`)")
+    parser.add_argument("--no-figures", action="store_true", help="tables only")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    try:
+        write_report(out, figures=not args.no_figures)
+    except (FileNotFoundError, ValueError) as exc:
+        return _error("report", exc)
+    print((out / "results.md").read_text())
+    return 0
 
 
 def _train_prior(argv: Sequence[str]) -> int:
@@ -96,6 +188,23 @@ def _train_prior(argv: Sequence[str]) -> int:
 
     train_main(argv)
     return 0
+
+
+COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "train-prior": _train_prior}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``residual-mppi``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0
+    if not argv or argv[0] not in COMMANDS:
+        if argv:
+            print(f"residual-mppi: unknown command {argv[0]!r}", file=sys.stderr)
+        print(USAGE, file=sys.stderr)
+        return 2
+    return COMMANDS[argv[0]](argv[1:]) or 0
 
 
 if __name__ == "__main__":
