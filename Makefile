@@ -1,5 +1,5 @@
 # Two entry points, each doing its own idempotent set-up on a fresh machine:
-#   make demo   -- customize the shipped Pendulum prior with Residual-MPPI (about a minute)
+#   make demo   -- customize the shipped HalfCheetah prior with Residual-MPPI (about 3 minutes)
 #   make test   -- the whole test suite (what .ci/run calls)
 PYTHON ?= python3
 VENV   ?= .venv
