@@ -57,7 +57,8 @@ class EvalConfig:
 
     Attributes:
         spec: What every job shares (task, ``K``, ``T``, episode length, dynamics, few-shot).
-        methods: Method names (:data:`~residual_mppi_gym.eval.methods.METHODS`), in table order.
+        methods: Method names (:data:`~residual_mppi_gym.eval.methods.METHODS`) or one
+            comma-separated string, in table order.
         episodes: Episodes per method.
         seed0: The first reset seed; every method runs seeds ``seed0 .. seed0 + episodes − 1``.
     """

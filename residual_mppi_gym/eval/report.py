@@ -205,7 +205,7 @@ def plot_trace(
     trace: Any,
     path: str | Path,
     title: str = "",
-    first_steps: int | None = 200,
+    first_steps: int | None = 100,
 ) -> Path | None:
     """The task's visualisation figure: ``trace.x`` vs ``trace.y`` of one seed, one line per method.
 
