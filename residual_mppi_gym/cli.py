@@ -4,6 +4,7 @@
 ``demo``                    prior vs Residual-MPPI on HalfCheetah (``--task pendulum``: the quick one)
 ``evaluate``                the paper's Table 1 study of a task: resumable, serial or on Ray
 ``report DIR``              rebuild a run directory's tables and figures from its episode files
+``ablate``                  the paper's planning ablations: one hyperparameter varied, a figure
 ``train-prior``             train a prior (:mod:`residual_mppi_gym.priors.training`)
 ==========================  ========================================================================
 """
@@ -26,6 +27,7 @@ commands:
   demo          customize the shipped HalfCheetah SAC prior; prints prior vs Residual-MPPI (a few minutes)
   evaluate      rerun the paper's Table 1 study for a task (resumable, --workers N on Ray)
   report DIR    rebuild a run directory's results.json, results.md and figures from its episodes
+  ablate        vary one planning hyperparameter (the paper's ablations): JSON and a figure
   train-prior   train a prior with checkpoints and a manifest
 """
 
@@ -117,6 +119,9 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed0", type=int, default=0, help="first reset seed; seeds seed0..seed0+episodes-1 (default: 0)")
     parser.add_argument("--samples", type=int, default=None, help="K instead of the task's")
     parser.add_argument("--horizon", type=int, default=None, help="T instead of the task's")
+    parser.add_argument("--temperature", type=float, default=None, help="λ instead of the task's")
+    parser.add_argument("--noise-std", type=float, default=None, help="σ instead of the task's (every action dimension)")
+    parser.add_argument("--prior-weight", type=float, default=None, help="ω′ instead of the task's")
     parser.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the env's, 1000 for MuJoCo)")
     parser.add_argument("--dynamics", choices=DYNAMICS_CHOICES, default="learned", help="planning model (default: learned)")
     parser.add_argument("--workers", type=int, default=0, help="Ray workers (0: serially in this process; default)")
@@ -130,7 +135,17 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         fewshot = FewShotConfig(args.fewshot_collect_steps, args.fewshot_episodes, args.fewshot_train_steps)
-        spec = EvalSpec(args.task, args.samples, args.horizon, args.max_steps, args.dynamics, fewshot)
+        spec = EvalSpec(
+            args.task,
+            args.samples,
+            args.horizon,
+            args.max_steps,
+            args.dynamics,
+            fewshot,
+            temperature=args.temperature,
+            noise_std=args.noise_std,
+            prior_weight=args.prior_weight,
+        )
         config = EvalConfig(spec, args.methods, args.episodes, args.seed0)
         out = Path(args.out) if args.out else default_out(spec)
         print(f"run directory: {out}")
@@ -159,8 +174,11 @@ def default_out(spec: EvalSpec) -> Path:
     from residual_mppi_gym.tasks import get_task
 
     task = get_task(spec.task)
-    cfg = planner_config(task, METHODS["residual"], samples=spec.samples, horizon=spec.horizon)
+    cfg = planner_config(task, METHODS["residual"], **spec.planner_overrides)
     name = f"{task.name}-K{cfg.samples}-T{cfg.horizon}-{spec.dynamics}"
+    for key, short in (("temperature", "lam"), ("noise_std", "sigma"), ("prior_weight", "w")):
+        if getattr(spec, key) is not None:
+            name += f"-{short}{getattr(spec, key):g}"
     if spec.max_steps is not None:
         name += f"-steps{spec.max_steps}"
     return Path("runs") / "table1" / name
@@ -183,6 +201,52 @@ def report(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def ablate(argv: Sequence[str] | None = None) -> int:
+    """The paper's planning ablation: one hyperparameter varied, Guided- vs Residual-MPPI; a JSON and a figure."""
+    from residual_mppi_gym.eval.ablation import AXES, parse_values, run_ablation
+    from residual_mppi_gym.eval.jobs import EvalSpec
+
+    parser = argparse.ArgumentParser(prog="residual-mppi ablate", description=ablate.__doc__)
+    parser.add_argument("--task", required=True, help="halfcheetah, hopper, swimmer, ant or pendulum")
+    parser.add_argument("--axis", required=True, choices=list(AXES), help="the hyperparameter to vary")
+    parser.add_argument("--values", required=True, help="comma-separated values of the axis")
+    parser.add_argument("--methods", default="guided,residual", help="comma-separated (default: guided,residual)")
+    parser.add_argument("--episodes", type=int, default=3, help="episodes per method and value (default: 3)")
+    parser.add_argument("--seed0", type=int, default=0)
+    parser.add_argument("--samples", type=int, default=None, help="K of the other runs instead of the task's")
+    parser.add_argument("--max-steps", type=int, default=None, help="episode length limit")
+    parser.add_argument("--dynamics", choices=("learned", "simulator"), default="learned")
+    parser.add_argument("--workers", type=int, default=0)
+    parser.add_argument("--address", default=None)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default=None, help="default: runs/ablation/<task>-<axis>")
+    args = parser.parse_args(argv)
+    try:
+        values = parse_values(args.axis, args.values)
+        base = EvalSpec(args.task, samples=args.samples, max_steps=args.max_steps, dynamics=args.dynamics)
+        out = Path(args.out) if args.out else Path("runs") / "ablation" / f"{args.task}-{args.axis}"
+        print(f"ablation folder: {out}")
+        summary = run_ablation(
+            base,
+            args.axis,
+            values,
+            out,
+            methods=args.methods.split(","),
+            episodes=args.episodes,
+            seed0=args.seed0,
+            workers=args.workers,
+            address=args.address,
+            threads=args.threads,
+        )
+    except (ValueError, KeyError, FileNotFoundError, ImportError, RuntimeError) as exc:
+        return _error("ablate", exc)
+    for method, fields in summary["results"].items():
+        cells = ", ".join(f"{v:g}: {s['mean']:.1f} ± {s['std']:.1f}" for v, s in zip(summary["values"], fields["total"]))
+        print(f"{method:<10} total by {summary['label']}: {cells}")
+    print(f"figure: {out / (args.axis + '.png')}")
+    return 0
+
+
 def _train_prior(argv: Sequence[str]) -> int:
     from residual_mppi_gym.priors.training import main as train_main
 
@@ -190,7 +254,7 @@ def _train_prior(argv: Sequence[str]) -> int:
     return 0
 
 
-COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "train-prior": _train_prior}
+COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "ablate": ablate, "train-prior": _train_prior}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -143,7 +143,7 @@ def run_identity(config: EvalConfig, task: Task, learned_model: Any | None) -> d
     from residual_mppi_gym.assets import prior_path
 
     spec, methods = config.spec, config.method_objects
-    resolved = planner_config(task, METHODS["residual"], samples=spec.samples, horizon=spec.horizon)
+    resolved = planner_config(task, METHODS["residual"], **spec.planner_overrides)
     planner = dataclasses.asdict(resolved)
     for key in ("objective", "samples", "horizon"):  # samples and horizon sit at the top
         planner.pop(key)
@@ -454,7 +454,7 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
                         f"method {method.name!r} plans with the true simulator, which task {task.name!r} lacks: {exc}"
                     ) from exc
             model = dynamics if dynamics is not None else learned
-            cfg = planner_config(task, method, samples=spec.samples, horizon=spec.horizon, simulator=dynamics is not None)
+            cfg = planner_config(task, method, **spec.planner_overrides, simulator=dynamics is not None)
             try:
                 build_env(method, task, env, prior, model, cfg)
             except (ValueError, TypeError) as exc:

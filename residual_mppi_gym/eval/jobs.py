@@ -72,6 +72,9 @@ class EvalSpec:
         dynamics: ``"learned"`` (the task's model) or ``"simulator"`` (the true simulator)
             for the planner methods that take the run's model.
         fewshot: The few-shot preparation.
+        temperature: ``λ`` instead of the task's.
+        noise_std: ``σ`` instead of the task's (the same for every action dimension).
+        prior_weight: ``ω′`` instead of the task's.
     """
 
     task: str
@@ -80,6 +83,14 @@ class EvalSpec:
     max_steps: int | None = None
     dynamics: str = "learned"
     fewshot: FewShotConfig = FewShotConfig()
+    temperature: float | None = None
+    noise_std: float | None = None
+    prior_weight: float | None = None
+
+    @property
+    def planner_overrides(self) -> dict[str, Any]:
+        """The planning hyperparameters this run sets instead of the task's (``planner_config`` keywords)."""
+        return {name: getattr(self, name) for name in ("samples", "horizon", "temperature", "noise_std", "prior_weight")}
 
     def __post_init__(self) -> None:
         get_task(self.task)  # a clear KeyError listing the tasks
@@ -87,6 +98,10 @@ class EvalSpec:
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
+        for name in ("temperature", "noise_std", "prior_weight"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0):
+                raise ValueError(f"{name} must be None or a positive number, got {value!r}")
         if self.dynamics not in DYNAMICS_CHOICES:
             raise ValueError(f"dynamics must be one of {DYNAMICS_CHOICES}, got {self.dynamics!r}")
 
@@ -213,11 +228,7 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
     try:
         prior = load_prior(task) if method.needs_prior else None
         dynamics, simulator = planning_model(method, task, base, spec, model_bytes)
-        config = (
-            planner_config(task, method, samples=spec.samples, horizon=spec.horizon, simulator=simulator)
-            if method.plans
-            else None
-        )
+        config = planner_config(task, method, **spec.planner_overrides, simulator=simulator) if method.plans else None
         env = build_env(method, task, base, prior, dynamics, config)
         result, trace = _run(task, env, method, prior, seed)
     finally:
@@ -289,7 +300,7 @@ def finetune_job(
     model = model_from_bytes(model_bytes, base)
     dataset = _dataset_from_bytes(data_bytes, base, capacity=fewshot.collect_steps + (fewshot.episodes + 1) * limit + 1)
     prior = load_prior(task)
-    config = planner_config(task, method, samples=spec.samples, horizon=spec.horizon)
+    config = planner_config(task, method, **spec.planner_overrides)
     train = dataclasses.replace(
         FINETUNE_DEFAULTS, max_steps=fewshot.train_steps, eval_every=min(100, fewshot.train_steps), seed=round_index
     )

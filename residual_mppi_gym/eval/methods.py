@@ -133,8 +133,20 @@ def parse_methods(methods: str | Iterable[str]) -> tuple[Method, ...]:
     return tuple(METHODS[n] for n in dict.fromkeys(names))
 
 
+#: The planning hyperparameters a run may set instead of the task's (the paper's ablation axes).
+PLANNER_OVERRIDES: tuple[str, ...] = ("samples", "horizon", "temperature", "noise_std", "prior_weight")
+
+
 def planner_config(
-    task: Task, method: Method, *, samples: int | None = None, horizon: int | None = None, simulator: bool = False
+    task: Task,
+    method: Method,
+    *,
+    samples: int | None = None,
+    horizon: int | None = None,
+    temperature: float | None = None,
+    noise_std: float | None = None,
+    prior_weight: float | None = None,
+    simulator: bool = False,
 ) -> MPPIConfig:
     """The task's planning row with ``method``'s objective, the task's ``ω`` and the run's overrides.
 
@@ -143,15 +155,17 @@ def planner_config(
         method: A planning method.
         samples: ``K`` instead of the task's.
         horizon: ``T`` instead of the task's.
+        temperature: ``λ`` instead of the task's.
+        noise_std: ``σ`` (every action dimension) instead of the task's.
+        prior_weight: ``ω′`` instead of the task's.
         simulator: Plan in ``float64`` (an exact simulator model).
     """
     if method.objective is None:
         raise ValueError(f"method {method.name!r} does not plan")
     overrides: dict[str, Any] = {"objective": method.objective, "basic_weight": task.basic_weight}
-    if samples is not None:
-        overrides["samples"] = samples
-    if horizon is not None:
-        overrides["horizon"] = horizon
+    given = {"samples": samples, "horizon": horizon, "temperature": temperature, "noise_std": noise_std}
+    given["prior_weight"] = prior_weight
+    overrides.update({k: v for k, v in given.items() if v is not None})
     if simulator:
         overrides["dtype"] = torch.float64
     return dataclasses.replace(task.config, **overrides)
