@@ -62,7 +62,7 @@ def test_task_preset_is_usable_on_its_own():
 
 
 def test_demo_runs_and_prints_both_policies(capsys):
-    assert cli_main(["demo", "--episodes", "1", "--samples", "16", "--horizon", "3"]) == 0
+    assert cli_main(["demo", "--episodes", "1", "--samples", "16", "--horizon", "3", "--max-steps", "20"]) == 0
     out = capsys.readouterr().out
     assert "| prior" in out and "| residual-mppi" in out
 
