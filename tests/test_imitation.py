@@ -1,0 +1,186 @@
+"""Behaviour cloning: a known-answer fit, HalfCheetah on a tiny budget, the files, the shipped clone."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO, SAC
+
+from residual_mppi_gym.assets import load_prior, prior_manifest
+from residual_mppi_gym.dynamics import TransitionDataset
+from residual_mppi_gym.priors import SB3Prior
+from residual_mppi_gym.priors.imitation import (
+    BehaviourCloningConfig,
+    ImitationConfig,
+    behaviour_cloning,
+    clone_expert,
+    clone_log_prob,
+    collect_demonstrations,
+    episode_returns,
+    main,
+    make_clone,
+)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small nets train fastest on one thread (and the machine's other core may be busy)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def expert():
+    return load_prior("halfcheetah_sac")
+
+
+def short_cheetah(steps=100):
+    return gym.make("HalfCheetah-v5", max_episode_steps=steps)
+
+
+@torch.no_grad()
+def squashed_mode(model, obs):
+    mean, _, _ = model.policy.actor.get_action_dist_params(torch.as_tensor(obs, dtype=torch.float32))
+    return torch.tanh(mean)
+
+
+# -- a known answer -------------------------------------------------------------------------------
+def synthetic(episodes, length, rng, sigma=0.3):
+    """Pendulum spaces; the 'expert' acts a = 2·tanh(x₀ + σε) (actions in [-2, 2])."""
+    env = gym.make("Pendulum-v1")
+    data = TransitionDataset(env.observation_space, env.action_space)
+    for _ in range(episodes):
+        for t in range(length):
+            x = rng.normal(size=3).astype(np.float32)
+            a = 2.0 * np.tanh([x[0] + sigma * rng.normal()])
+            data.add(x, a, x, 0.0, False, t == length - 1)
+    return env, data
+
+
+def test_cloning_recovers_a_known_squashed_gaussian():
+    rng = np.random.default_rng(0)
+    env, data = synthetic(20, 150, rng, sigma=0.3)
+    clone = SAC("MlpPolicy", env, seed=0)
+    config = BehaviourCloningConfig(max_steps=600, eval_every=100, patience=4, learning_rate=1e-3, progress=False)
+    history = behaviour_cloning(clone, data, config)
+    x = torch.as_tensor(rng.normal(size=(2000, 3)), dtype=torch.float32)
+    with torch.no_grad():
+        mean, log_std, _ = clone.policy.actor.get_action_dist_params(x)
+    # The pre-squash mean is x₀ and the std 0.3, in SB3's [-1, 1] scale (the env's ±2 is unscaled away).
+    assert torch.mean((mean[:, 0] - x[:, 0]) ** 2).item() < 0.02
+    assert abs(log_std.exp().mean().item() - 0.3) < 0.05
+    # The held-out log-likelihood approaches the true model's (it cannot beat it by much).
+    arrays = data.arrays()
+    obs, act = torch.as_tensor(arrays["obs"]), torch.as_tensor(arrays["action"] / 2.0)
+    from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+
+    dist = SquashedDiagGaussianDistribution(1).proba_distribution(obs[:, :1], torch.full((len(obs), 1), np.log(0.3)))
+    truth = dist.log_prob(act.clamp(-0.999, 0.999)).mean().item()
+    best = max(v for _, v in history.val_log_likelihood)
+    assert history.val_log_likelihood[0][1] < truth - 0.5  # the untrained clone is far off
+    assert truth - 0.1 < best < truth + 0.1
+    assert history.best_step > 0 and history.train_pairs + history.val_pairs == len(data)
+
+
+def test_clone_log_prob_matches_sb3s_own():
+    env = gym.make("Pendulum-v1")
+    model = SAC("MlpPolicy", env, seed=1)
+    obs = torch.randn(64, 3)
+    with torch.no_grad():
+        actions, expected = model.policy.actor.action_log_prob(obs)
+        got = clone_log_prob(model.policy.actor, obs, actions.clamp(-1 + 1e-6, 1 - 1e-6))
+    torch.testing.assert_close(got, expected, atol=1e-3, rtol=1e-4)
+
+
+# -- HalfCheetah on a tiny budget -------------------------------------------------------------------
+def test_demonstrations_sample_the_expert(expert):
+    env = short_cheetah(40)
+    data = collect_demonstrations(expert, env, 3, seed=5, progress=False)
+    arrays = data.arrays()
+    assert len(data) == 120 and list(data.episode_ids()) == [0, 1, 2]
+    assert np.all(np.abs(arrays["action"]) <= 1.0)
+    gap = np.abs(arrays["action"] - squashed_mode(expert, arrays["obs"]).numpy()).mean()
+    assert gap > 0.02  # samples, not the mode
+    returns = episode_returns(data)
+    np.testing.assert_allclose(returns.sum(), arrays["reward"].astype(np.float64).sum(), rtol=1e-6)
+    again = collect_demonstrations(expert, short_cheetah(40), 3, seed=5, progress=False)
+    np.testing.assert_array_equal(again.arrays()["action"], arrays["action"])  # seeded
+
+
+def test_tiny_clone_gains_likelihood_and_approaches_the_expert_mean(expert):
+    env = short_cheetah(100)
+    data = collect_demonstrations(expert, env, 6, seed=0, progress=False)
+    heldout = collect_demonstrations(expert, short_cheetah(100), 1, seed=100, progress=False).arrays()["obs"]
+    clone = make_clone(expert, env, seed=0)
+    target = squashed_mode(expert, heldout)
+    before = torch.mean((squashed_mode(clone, heldout) - target) ** 2).item()
+    history = behaviour_cloning(clone, data, BehaviourCloningConfig(max_steps=300, eval_every=100, progress=False))
+    after = torch.mean((squashed_mode(clone, heldout) - target) ** 2).item()
+    initial = history.val_log_likelihood[0][1]
+    assert max(v for _, v in history.val_log_likelihood) > initial + 2.0
+    assert after < 0.5 * before
+    assert clone.policy.actor.latent_pi[0].weight.shape == expert.policy.actor.latent_pi[0].weight.shape
+
+
+def test_pipeline_writes_a_model_sb3prior_loads(tmp_path, expert, capsys):
+    out = tmp_path / "bc"
+    argv = ["--expert", "halfcheetah_sac", "--episodes", "3", "--episode-steps", "50", "--out", str(out),
+            "--max-steps", "40", "--eval-every", "20", "--eval-episodes", "1", "--no-progress"]  # fmt: skip
+    main(argv)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["algo"] == "SAC" and manifest["env_id"] == "HalfCheetah-v5" and manifest["critic_trained"] is False
+    assert manifest["demonstrations"]["transitions"] == 150 and manifest["training"]["steps"] == 40
+    assert manifest["reproduce"].startswith("python -m residual_mppi_gym.priors.imitation --expert halfcheetah_sac")
+    assert np.isfinite(manifest["eval_return_mean"]) and set(manifest["versions"]) >= {"torch", "stable_baselines3"}
+    prior = SB3Prior(SAC.load(out / "model.zip", device="cpu"))
+    obs = torch.randn(8, 17, dtype=torch.float64)
+    mode = prior.mode(obs)
+    edge = torch.ones(8, 6, dtype=torch.float64)  # at the bound: clamped, still finite
+    assert torch.all(mode.abs() <= 1.0)
+    assert torch.isfinite(prior.log_prob(obs, mode)).all() and torch.isfinite(prior.log_prob(obs, edge)).all()
+    # A rerun reuses the demonstrations; one asking for others is refused.
+    capsys.readouterr()
+    main(argv)
+    assert "reusing" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="delete the demonstrations"):
+        main([*argv[:3], "4", *argv[4:]])
+
+
+def test_clear_errors(expert):
+    env = short_cheetah(20)
+    with pytest.raises(TypeError, match="must be a SAC model, got PPO"):
+        make_clone(PPO("MlpPolicy", env), env)
+    with pytest.raises(ValueError, match="at least 2 demonstration episodes"):
+        behaviour_cloning(make_clone(expert, env), collect_demonstrations(expert, env, 1, progress=False))
+    with pytest.raises(ValueError, match="shape"):
+        make_clone(expert, gym.make("Pendulum-v1"))
+    with pytest.raises(ValueError, match="val_fraction"):
+        BehaviourCloningConfig(val_fraction=0.0)
+    with pytest.raises(ValueError, match="episodes"):
+        ImitationConfig(expert="halfcheetah_sac", episodes=1)
+    with pytest.raises(TypeError, match="must be a SAC prior"):
+        clone_expert(ImitationConfig(expert="swimmer_ppo", episodes=2), "/nonexistent/never-written")
+    with pytest.raises(FileNotFoundError, match="shipped"):
+        clone_expert(ImitationConfig(expert="no_such_prior", episodes=2), "/nonexistent/never-written")
+
+
+# -- the shipped clone ------------------------------------------------------------------------------
+def test_shipped_halfcheetah_bc_loads_and_acts():
+    model = load_prior("halfcheetah_bc")
+    manifest = prior_manifest("halfcheetah_bc")
+    assert manifest["expert"] == "halfcheetah_sac" and manifest["critic_trained"] is False
+    assert manifest["eval_episodes"] == 10 and manifest["eval_return_mean"] > 1000
+    prior = SB3Prior(model)
+    env = gym.make("HalfCheetah-v5")
+    obs, _ = env.reset(seed=0)
+    total = 0.0
+    for _ in range(50):
+        action = prior.mode(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
+        assert torch.isfinite(prior.log_prob(torch.as_tensor(obs[None]), torch.as_tensor(action[None]))).all()
+        obs, reward, *_ = env.step(action)
+        total += reward
+    assert total > 0  # it runs forward
