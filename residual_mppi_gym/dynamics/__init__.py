@@ -2,6 +2,7 @@
 
 from residual_mppi_gym.dynamics.analytic import PendulumDynamics, PendulumStateDynamics
 from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
+from residual_mppi_gym.dynamics.build import DynamicsBuildConfig, build_dynamics
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
@@ -29,3 +30,4 @@ __all__ = [
     "open_loop_error",
     "train_dynamics",
 ]
+__all__ += ["DynamicsBuildConfig", "build_dynamics"]

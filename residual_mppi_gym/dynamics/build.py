@@ -1,0 +1,381 @@
+"""Build a task's shipped learned dynamics model, resumably, with a manifest of how it was made.
+
+Run as a module::
+
+    python -m residual_mppi_gym.dynamics.build --task swimmer --steps 20000 --train-steps 3000 --out runs/swimmer_mlp
+
+The paper's offline pipeline (Appendix "Offline Dynamics Training"), for one task preset
+(:func:`residual_mppi_gym.tasks.get_task`):
+
+1. **Data.** ``--steps`` transitions of the task's shipped prior with exploration noise: the
+   executed action is *sampled* from the prior's own distribution, as the paper does
+   (:class:`~residual_mppi_gym.wrappers.ExplorationNoiseCollector` with ``prior=``), collection
+   seed ``--collect-seed``; plus ``--heldout-steps`` transitions collected the same way with
+   another seed (``--heldout-seed``), never trained on. Envs come from ``task.make_env()`` (so
+   Ant gets its kwargs).
+2. **Model.** :class:`~residual_mppi_gym.dynamics.MLPDynamics` (4×256 Mish, predicting ``Δobs``),
+   trained by :func:`~residual_mppi_gym.dynamics.train_dynamics` with the multi-step loss
+   (``H=8``, ``γ=0.9``); the best weights on 10% validation episodes of the training data are kept.
+3. **Evidence.** The open-loop error over ``H`` steps on the held-out episodes
+   (:func:`~residual_mppi_gym.dynamics.open_loop_error`).
+
+``--out`` receives ``model.pt`` and ``manifest.json`` (the format of the shipped
+``assets/dynamics/*/manifest.json``); ``--data`` (default: ``--out``) the datasets ``train.npz`` /
+``heldout.npz`` with ``data.json`` (how they were collected). The datasets are saved atomically every 5000 steps and
+reused by a rerun: an interrupted collection resumes where its last save stopped (the resumed
+part uses reset and sampling seeds offset by the steps already there, so it differs from an
+uninterrupted run's). A rerun that asks for other data in the same ``--out`` is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, open_loop_error, train_dynamics
+from residual_mppi_gym.utils.io import atomic_write_json
+
+SAVE_EVERY = 5000
+
+
+@dataclass(frozen=True)
+class DynamicsBuildConfig:
+    """What data to collect for a task's model and how to train it.
+
+    Attributes:
+        task: Task preset name (``halfcheetah``, ``hopper``, ``swimmer``, ``ant``, ...).
+        steps: Training transitions to collect.
+        heldout_steps: Held-out transitions (other seed) for the open-loop error.
+        train_steps: Gradient steps at most.
+        episode_steps: Time limit of the collection episodes (``None``: the env's own).
+        collect_seed: Seed of the training data (resets and the prior's sampling).
+        heldout_seed: Seed of the held-out data.
+        horizon: ``H`` of the multi-step loss and of the reported open-loop error (paper: 8).
+        discount: ``γ`` of the multi-step loss (paper: 0.9).
+        batch_size: Windows per gradient step (paper: 256).
+        learning_rate: Adam's learning rate.
+        eval_every: Gradient steps between validation evaluations.
+        patience: Evaluations without improvement before stopping early.
+        val_fraction: Share of training episodes held out for validation (weights selection).
+        hidden: Hidden widths of the MLP (paper: 4×256).
+        activation: Activation of the MLP (paper: Mish).
+        seed: Seed of the model's initial weights and of the training.
+        torch_threads: ``torch.set_num_threads`` for the run.
+        progress: Show tqdm progress bars.
+    """
+
+    task: str
+    steps: int = 20_000
+    heldout_steps: int = 5_000
+    train_steps: int = 3_000
+    episode_steps: int | None = None
+    collect_seed: int = 1
+    heldout_seed: int = 3
+    horizon: int = 8
+    discount: float = 0.9
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    eval_every: int = 250
+    patience: int = 100
+    val_fraction: float = 0.1
+    hidden: tuple[int, ...] = (256, 256, 256, 256)
+    activation: str = "mish"
+    seed: int = 0
+    torch_threads: int = 1
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "heldout_steps", "train_steps", "horizon", "torch_threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"DynamicsBuildConfig.{name} must be an integer >= 1, got {value!r}")
+        if self.episode_steps is not None and self.episode_steps < self.horizon:
+            raise ValueError(
+                f"DynamicsBuildConfig.episode_steps ({self.episode_steps}) must be >= horizon ({self.horizon}): "
+                "windows of H steps never cross an episode boundary"
+            )
+        if self.collect_seed == self.heldout_seed:
+            raise ValueError(f"collect_seed and heldout_seed must differ (held-out episodes), both are {self.collect_seed}")
+        self.training_config()  # validates the training fields
+
+    def training_config(self) -> DynamicsTrainingConfig:
+        """The :class:`DynamicsTrainingConfig` these settings describe."""
+        return DynamicsTrainingConfig(
+            horizon=self.horizon,
+            discount=self.discount,
+            batch_size=self.batch_size,
+            learning_rate=self.learning_rate,
+            max_steps=self.train_steps,
+            eval_every=self.eval_every,
+            patience=self.patience,
+            val_fraction=self.val_fraction,
+            seed=self.seed,
+            progress=self.progress,
+        )
+
+    def data_plan(self, env_id: str, prior: str) -> dict[str, Any]:
+        """What the collected datasets depend on (a rerun must agree with it to reuse them)."""
+        return {
+            "task": self.task,
+            "env_id": env_id,
+            "prior": prior,
+            "steps": self.steps,
+            "heldout_steps": self.heldout_steps,
+            "episode_steps": self.episode_steps,
+            "collect_seed": self.collect_seed,
+            "heldout_seed": self.heldout_seed,
+            "actions": "sampled from the prior's own distribution",
+        }
+
+
+def collect_dataset(
+    task: Any,
+    prior: Any,
+    path: Path,
+    steps: int,
+    seed: int,
+    *,
+    episode_steps: int | None = None,
+    progress: bool = True,
+) -> TransitionDataset:
+    """``steps`` transitions of ``prior`` sampled from its own distribution, saved to ``path`` and reused.
+
+    Args:
+        task: The task (its ``make_env`` builds the env).
+        prior: An SB3 model (sampled with ``predict(deterministic=False)``).
+        path: The ``.npz`` the dataset is saved to (atomically, every 5000 steps and at the end)
+            and read back from when it exists.
+        steps: Transitions wanted in all.
+        seed: Seed of the first reset and of the prior's sampling (a resumed collection offsets
+            both by the transitions already there).
+        episode_steps: Time limit of the episodes (``None``: the env's own).
+        progress: Show a tqdm progress bar.
+
+    Raises:
+        ValueError: ``path`` holds more transitions than ``steps``.
+    """
+    from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
+
+    env = task.make_env(**({} if episode_steps is None else {"max_episode_steps": episode_steps}))
+    dataset = None
+    if path.exists():
+        dataset = TransitionDataset.load(path, env.observation_space, env.action_space, capacity=steps)
+        if len(dataset) > steps:
+            raise ValueError(f"{path} holds {len(dataset)} transitions, more than the {steps} asked for")
+        if len(dataset) == steps:
+            env.close()
+            return dataset
+        print(f"resuming {path}: {len(dataset)} of {steps} transitions", flush=True)
+    else:
+        dataset = TransitionDataset(env.observation_space, env.action_space, capacity=steps)
+    done = len(dataset)
+    collector = ExplorationNoiseCollector(env, dataset, noise_std=None, prior=prior, save_path=path, save_every=SAVE_EVERY)
+    prior.set_random_seed(seed + done)
+    zeros = np.zeros(env.action_space.shape, env.action_space.dtype)
+    # The collector executes a sample of the prior; the action collect() passes is ignored.
+    collect(collector, lambda obs: zeros, steps - done, seed=seed + done, progress=progress)
+    collector.close()
+    return dataset
+
+
+@torch.no_grad()
+def median_open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray) -> np.ndarray:
+    """Median over windows of ``‖(s_t − ŝ_t)/σ_s‖²/n`` at each open-loop step, ``(H,)``.
+
+    :func:`open_loop_error` reports the mean, which a few large errors can dominate; the
+    median shows the typical window.
+    """
+    batch = dataset.windows(starts, horizon)
+    pred, medians = batch.obs, []
+    for t in range(horizon):
+        pred = model(pred, batch.actions[:, t])
+        medians.append(((pred - batch.next_obs[:, t]) / model.obs_std).pow(2).mean(-1).median().item())
+    return np.array(medians)
+
+
+def _machine() -> str:
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{os.cpu_count()}-core {platform.machine()} CPU, {gpu}, torch {torch.__version__}"
+
+
+def _describe(data: TransitionDataset) -> str:
+    return f"{len(data):,} transitions ({len(data.episode_ids())} episodes)"
+
+
+def build_dynamics(
+    config: DynamicsBuildConfig,
+    out_dir: str | os.PathLike,
+    *,
+    data_dir: str | os.PathLike | None = None,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Collect (or reuse) the data, train the model, measure it, write ``model.pt`` and ``manifest.json``.
+
+    Args:
+        config: What to build.
+        out_dir: Folder of ``model.pt`` and ``manifest.json``.
+        data_dir: Folder of the datasets (default ``out_dir``; see the module docstring).
+        command: The command line to record in the manifest.
+
+    Returns:
+        The manifest written to ``out_dir / "manifest.json"``.
+
+    Raises:
+        ValueError: ``data_dir`` holds datasets collected another way.
+        KeyError: unknown task.
+        FileNotFoundError: the task's prior is not shipped.
+    """
+    import stable_baselines3
+
+    from residual_mppi_gym import __version__
+    from residual_mppi_gym.tasks import get_task
+
+    torch.set_num_threads(config.torch_threads)
+    task = get_task(config.task)
+    prior = task.load_prior()  # before anything is written: a task whose prior is not shipped stops here
+    out = Path(out_dir)
+    data = Path(data_dir) if data_dir is not None else out
+    out.mkdir(parents=True, exist_ok=True)
+    data.mkdir(parents=True, exist_ok=True)
+    plan = config.data_plan(task.env_id, task.prior)
+    plan_path = data / "data.json"
+    earlier = 0.0  # seconds earlier runs spent collecting (recorded once their collection finished)
+    if plan_path.exists():
+        found = json.loads(plan_path.read_text())
+        earlier = found.pop("collect_seconds", 0.0)
+        if found != plan:
+            raise ValueError(
+                f"{data} holds datasets collected with {found}; this run asks for {plan}. Use another --data/--out or "
+                f"delete {data / 'train.npz'}, {data / 'heldout.npz'} and {plan_path}"
+            )
+    atomic_write_json(plan_path, {**plan, "collect_seconds": earlier})
+    started = time.time()
+    kwargs = {"episode_steps": config.episode_steps, "progress": config.progress}
+    train = collect_dataset(task, prior, data / "train.npz", config.steps, config.collect_seed, **kwargs)
+    heldout = collect_dataset(task, prior, data / "heldout.npz", config.heldout_steps, config.heldout_seed, **kwargs)
+    collect_seconds = earlier + round(time.time() - started, 1)
+    atomic_write_json(plan_path, {**plan, "collect_seconds": collect_seconds})
+
+    env = task.make_env()
+    torch.manual_seed(config.seed)
+    model = MLPDynamics(env.observation_space, env.action_space, hidden=config.hidden, activation=config.activation)
+    started = time.time()
+    history: TrainingHistory = train_dynamics(model, train, config.training_config())
+    train_seconds = time.time() - started
+    starts = heldout.window_starts(config.horizon)
+    if len(starts) == 0:
+        raise ValueError(f"the held-out data ({_describe(heldout)}) holds no window of {config.horizon} steps")
+    error = open_loop_error(model, heldout, config.horizon, starts)
+    median = median_open_loop_error(model, heldout, config.horizon, starts)
+    model.save(out / "model.pt", task=config.task, env_id=task.env_id, prior=task.prior, horizon=config.horizon,
+               train_steps=history.steps, best_step=history.best_step, open_loop_error=error.tolist())  # fmt: skip
+    env.close()
+
+    widths = config.hidden
+    hidden = f"{len(widths)}x{widths[0]}" if len(set(widths)) == 1 else "-".join(str(h) for h in widths)
+    manifest = {
+        "data": f"{_describe(train)} of the shipped {task.prior} prior with actions sampled from its own distribution "
+        f"(exploration noise as in the paper), collection seed {config.collect_seed}",
+        "env_id": task.env_id,
+        "machine": f"{_machine()}; {train_seconds:.0f} s of training",
+        "model": f"MLPDynamics, {hidden} {config.activation.capitalize()}, predicts \u0394obs with stored normalisation",
+        "open_loop_error_heldout": f"normalised MSE per step over {config.horizon} open-loop steps on "
+        f"{len(heldout.episode_ids())} held-out noisy episodes (seed {config.heldout_seed}): "
+        f"{[float(f'{e:.3g}') for e in error]}",
+        "reproduce": command or "",
+        "training": {
+            "batch_size": config.batch_size,
+            "gradient_steps": history.steps,
+            "learning_rate": config.learning_rate,
+            "loss": f"multi-step, H={config.horizon}, gamma={config.discount}",
+            "seed": config.seed,
+            "val_fraction": config.val_fraction,
+            "best_step": history.best_step,
+            "stopped_early": history.stopped_early,
+            "val_loss": history.val_loss,
+        },
+        "task": config.task,
+        "prior": task.prior,
+        "open_loop_error_per_step": error.tolist(),
+        "open_loop_error_median_per_step": median.tolist(),
+        "heldout": {"transitions": len(heldout), "episodes": len(heldout.episode_ids()), "seed": config.heldout_seed},
+        "config": asdict(config),
+        "collect_seconds": round(collect_seconds, 1),
+        "train_seconds": round(train_seconds, 1),
+        "versions": {
+            "residual_mppi_gym": __version__,
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "gymnasium": gym.__version__,
+            "stable_baselines3": stable_baselines3.__version__,
+            "numpy": np.__version__,
+        },
+    }
+    atomic_write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Command-line entry point."""
+    defaults = DynamicsBuildConfig(task="-")
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--task", required=True, help="task preset (swimmer, halfcheetah, hopper, ant)")
+    parser.add_argument("--out", required=True, help="folder of model.pt and manifest.json")
+    parser.add_argument("--data", default=None, help="folder of the collected datasets (default: --out)")
+    parser.add_argument("--steps", type=int, default=defaults.steps, help="training transitions")
+    parser.add_argument("--heldout-steps", type=int, default=defaults.heldout_steps, help="held-out transitions")
+    parser.add_argument("--train-steps", type=int, default=defaults.train_steps, help="gradient steps at most")
+    parser.add_argument("--episode-steps", type=int, default=None, help="time limit of the collection episodes")
+    parser.add_argument("--collect-seed", type=int, default=defaults.collect_seed)
+    parser.add_argument("--heldout-seed", type=int, default=defaults.heldout_seed)
+    parser.add_argument("--horizon", type=int, default=defaults.horizon)
+    parser.add_argument("--discount", type=float, default=defaults.discount)
+    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
+    parser.add_argument("--lr", type=float, default=defaults.learning_rate)
+    parser.add_argument("--eval-every", type=int, default=defaults.eval_every)
+    parser.add_argument("--patience", type=int, default=defaults.patience)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--torch-threads", type=int, default=defaults.torch_threads)
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    config = DynamicsBuildConfig(
+        task=args.task,
+        steps=args.steps,
+        heldout_steps=args.heldout_steps,
+        train_steps=args.train_steps,
+        episode_steps=args.episode_steps,
+        collect_seed=args.collect_seed,
+        heldout_seed=args.heldout_seed,
+        horizon=args.horizon,
+        discount=args.discount,
+        batch_size=args.batch_size,
+        learning_rate=args.lr,
+        eval_every=args.eval_every,
+        patience=args.patience,
+        seed=args.seed,
+        torch_threads=args.torch_threads,
+        progress=not args.no_progress,
+    )
+    argv_list = list(argv) if argv is not None else sys.argv[1:]
+    command = "python -m residual_mppi_gym.dynamics.build " + shlex.join(argv_list)
+    manifest = build_dynamics(config, args.out, data_dir=args.data, command=command)
+    print(json.dumps({k: manifest[k] for k in ("env_id", "open_loop_error_per_step", "train_seconds", "collect_seconds")}))
+
+
+if __name__ == "__main__":
+    main()
