@@ -96,7 +96,7 @@ def test_an_interrupted_collection_resumes(tmp_path):
         collect_dataset(task, prior, path, 80, seed=1, episode_steps=50, progress=False)
 
 
-def test_config_errors_say_what_is_wrong():
+def test_config_errors_say_what_is_wrong(tmp_path):
     with pytest.raises(ValueError, match="must differ"):
         DynamicsBuildConfig(task="swimmer", collect_seed=3, heldout_seed=3)
     with pytest.raises(ValueError, match="episode_steps"):
@@ -104,7 +104,7 @@ def test_config_errors_say_what_is_wrong():
     with pytest.raises(ValueError, match="steps"):
         DynamicsBuildConfig(task="swimmer", steps=0)
     with pytest.raises(KeyError, match="unknown task"):
-        build_dynamics(DynamicsBuildConfig(task="nope"), "/nonexistent/never-written")
+        build_dynamics(DynamicsBuildConfig(task="nope"), tmp_path / "nope")
 
 
 def test_a_task_without_a_shipped_prior_stops_before_writing(tmp_path):

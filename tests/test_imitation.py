@@ -150,7 +150,7 @@ def test_pipeline_writes_a_model_sb3prior_loads(tmp_path, expert, capsys):
         main([*argv[:3], "4", *argv[4:]])
 
 
-def test_clear_errors(expert):
+def test_clear_errors(expert, tmp_path):
     env = short_cheetah(20)
     with pytest.raises(TypeError, match="must be a SAC model, got PPO"):
         make_clone(PPO("MlpPolicy", env), env)
@@ -163,9 +163,10 @@ def test_clear_errors(expert):
     with pytest.raises(ValueError, match="episodes"):
         ImitationConfig(expert="halfcheetah_sac", episodes=1)
     with pytest.raises(TypeError, match="must be a SAC prior"):
-        clone_expert(ImitationConfig(expert="swimmer_ppo", episodes=2), "/nonexistent/never-written")
+        clone_expert(ImitationConfig(expert="swimmer_ppo", episodes=2), tmp_path / "a")
     with pytest.raises(FileNotFoundError, match="shipped"):
-        clone_expert(ImitationConfig(expert="no_such_prior", episodes=2), "/nonexistent/never-written")
+        clone_expert(ImitationConfig(expert="no_such_prior", episodes=2), tmp_path / "b")
+    assert not any(tmp_path.iterdir())  # refused before writing anything
 
 
 # -- the shipped clone ------------------------------------------------------------------------------

@@ -453,10 +453,10 @@ def clone_expert(
     from residual_mppi_gym.priors.training import evaluate
 
     torch.set_num_threads(config.torch_threads)
+    expert, env_id, env_kwargs, expert_manifest = load_expert(config)  # before anything is written
+    _check_sac(expert, "expert")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    expert, env_id, env_kwargs, expert_manifest = load_expert(config)
-    _check_sac(expert, "expert")
     limit = {} if config.episode_steps is None else {"max_episode_steps": config.episode_steps}
     env = gym.make(env_id, **env_kwargs, **limit)
     data_path = Path(demonstrations) if demonstrations is not None else out / "demonstrations.npz"
