@@ -146,3 +146,16 @@ def test_traces_record_what_the_papers_figure_plots():
     _, _, next_obs, _, _, info, _, after = rows[-1]
     # info's positions are the free joint's qpos (the torso xpos lags one physics substep).
     assert ANT.trace.values(next_obs, info) == pytest.approx({"x": after["qpos"][0], "y": after["qpos"][1]})
+
+
+def test_imitation_prior_task_refuses_the_valued_baseline():
+    from residual_mppi_gym.eval.harness import EvalConfig, check_components
+    from residual_mppi_gym.eval.jobs import EvalSpec
+    from residual_mppi_gym.tasks import HALFCHEETAH_BC
+
+    assert HALFCHEETAH_BC.prior == "halfcheetah_bc" and HALFCHEETAH_BC.addon_reward is HALFCHEETAH.addon_reward
+    for row in HALFCHEETAH_BC.paper.values():  # the paper's IL table, ω = 1
+        assert row["total"][0] == pytest.approx(row["basic"][0] + row["addon"][0], abs=0.25)
+    config = EvalConfig(EvalSpec("halfcheetah-bc", samples=8, max_steps=2), ("prior", "valued"), 1)
+    with pytest.raises(ValueError, match="'halfcheetah_bc' has none trained"):
+        check_components(config, HALFCHEETAH_BC)

@@ -440,6 +440,14 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
         prior = jobs.load_prior(task) if any(m.needs_prior for m in methods) else None
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"task {task.name!r} has no shipped prior yet: {exc}") from None
+    if "valued" in config.methods:
+        from residual_mppi_gym.assets import prior_manifest
+
+        if prior_manifest(task.prior).get("critic_trained", True) is False:
+            raise ValueError(
+                f"method 'valued' uses the prior's critic as a terminal value, and {task.prior!r} has none trained "
+                "(an imitation-learned prior): drop valued from --methods"
+            )
     for method in methods:
         if not method.plans:
             continue

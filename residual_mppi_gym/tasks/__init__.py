@@ -1,14 +1,15 @@
 """Task presets: a customization problem each, usable on its own.
 
 ``pendulum`` (a quick demo with an exact model) and the paper's MuJoCo tasks ``halfcheetah``,
-``hopper``, ``swimmer``, ``ant`` (:mod:`residual_mppi_gym.tasks.mujoco`).
+``hopper``, ``swimmer``, ``ant`` (:mod:`residual_mppi_gym.tasks.mujoco`), and ``halfcheetah-bc``
+(HalfCheetah customizing an imitation-learned prior, the paper's IL appendix).
 """
 
 from residual_mppi_gym.tasks.base import Task, Trace
-from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HOPPER, MUJOCO_TASKS, SWIMMER
+from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HALFCHEETAH_BC, HOPPER, MUJOCO_TASKS, SWIMMER
 from residual_mppi_gym.tasks.pendulum import PENDULUM
 
-TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS)}
+TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC)}
 
 
 def get_task(name: str) -> Task:
@@ -19,4 +20,16 @@ def get_task(name: str) -> Task:
         raise KeyError(f"unknown task {name!r}; available: {sorted(TASKS)}") from None
 
 
-__all__ = ["ANT", "HALFCHEETAH", "HOPPER", "MUJOCO_TASKS", "PENDULUM", "SWIMMER", "TASKS", "Task", "Trace", "get_task"]
+__all__ = [
+    "ANT",
+    "HALFCHEETAH",
+    "HALFCHEETAH_BC",
+    "HOPPER",
+    "MUJOCO_TASKS",
+    "PENDULUM",
+    "SWIMMER",
+    "TASKS",
+    "Task",
+    "Trace",
+    "get_task",
+]

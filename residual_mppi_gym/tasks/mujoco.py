@@ -27,6 +27,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -197,6 +198,23 @@ ANT = Task(
         "guided": _row((5160.9, 1963.0), (4999.8, 1887.9), (0.16, 0.22), (161.2, 217.7)),
         "valued": _row((6437.0, 1021.9), (6230.7, 959.0), (0.21, 0.20), (206.3, 196.3)),
         "residual": _row((6846.7, 647.8), (5984.8, 541.5), (0.86, 0.19), (861.8, 189.8)),
+    },
+)
+
+#: HalfCheetah with the imitation-learned prior (behaviour cloning of ``halfcheetah_sac``), the
+#: paper's IL appendix; its ``paper`` rows are the paper's GAIL-prior table (no critic: no valued).
+HALFCHEETAH_BC = dataclasses.replace(
+    HALFCHEETAH,
+    name="halfcheetah-bc",
+    prior="halfcheetah_bc",
+    description="HalfCheetah's hind-leg task customizing an imitation-learned (behaviour-cloned) prior",
+    paper={
+        "prior": _row((-971.3, 689.1), (2288.9, 725.5), (0.33, 0.01), (-3260.3, 93.5)),
+        "greedy": _row((-408.5, 247.4), (2397.9, 285.3), (0.28, 0.01), (-2806.4, 141.3)),
+        "full": _row((-3569.7, 353.9), (-1164.4, 152.0), (0.24, 0.03), (-2415.2, 341.3)),
+        "guided": _row((-620.3, 217.6), (2236.3, 219.2), (0.29, 0.01), (-2856.6, 93.6)),
+        "valued": _row((-643.7, 224.3), (2231.7, 202.9), (0.29, 0.01), (-2875.5, 79.9)),
+        "residual": _row((-415.2, 265.5), (2383.7, 303.6), (0.28, 0.01), (-2798.9, 145.1)),
     },
 )
 
