@@ -154,8 +154,10 @@ def test_imitation_prior_task_refuses_the_valued_baseline():
     from residual_mppi_gym.tasks import HALFCHEETAH_BC
 
     assert HALFCHEETAH_BC.prior == "halfcheetah_bc" and HALFCHEETAH_BC.addon_reward is HALFCHEETAH.addon_reward
-    for row in HALFCHEETAH_BC.paper.values():  # the paper's IL table, ω = 1
-        assert row["total"][0] == pytest.approx(row["basic"][0] + row["addon"][0], abs=0.25)
+    for method, row in HALFCHEETAH_BC.paper.items():  # the paper's IL table, ω = 1
+        # Its Full-MPPI row does not add up in the paper itself (−1164.4 − 2415.2 = −3579.6, printed −3569.7).
+        tolerance = 10.0 if method == "full" else 0.25
+        assert row["total"][0] == pytest.approx(row["basic"][0] + row["addon"][0], abs=tolerance)
     config = EvalConfig(EvalSpec("halfcheetah-bc", samples=8, max_steps=2), ("prior", "valued"), 1)
     with pytest.raises(ValueError, match="'halfcheetah_bc' has none trained"):
         check_components(config, HALFCHEETAH_BC)
