@@ -235,17 +235,32 @@ def plot_trace(
     if not lines:
         return None
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8.0, 3.8), dpi=120)
-    for method, (x, y, seed) in lines.items():
-        ax.plot(x, y, label=f"{label(method)} (seed {seed})" if not common else label(method), linewidth=1.2)
-    ax.set_xlabel(trace.xlabel)
-    ax.set_ylabel(trace.ylabel)
     seeds = {seed for _, _, seed in lines.values()}
     longest = max(len(y) for _, y, _ in lines.values())
     window = f", first {longest} steps" if trace.x == "step" and first_steps is not None and longest == first_steps else ""
-    ax.set_title(title + (f", seed {seeds.pop()}" if len(seeds) == 1 else "") + window)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    heading = title + (f", seed {seeds.pop()}" if len(seeds) == 1 else "") + window
+    reference = lines.get("prior")
+    if trace.x == "step" and reference is not None and len(lines) > 2:
+        # A signal against time: one small panel per method over the prior in grey (8 lines in one are a blur).
+        others = [m for m in lines if m != "prior"]
+        fig, axes = plt.subplots(len(others), 1, figsize=(8.0, 1.35 * len(others) + 0.8), dpi=120, sharex=True, sharey=True)
+        for ax, method in zip(np.atleast_1d(axes), others):
+            ax.plot(reference[0], reference[1], color="0.6", linewidth=1.0, label=label("prior"))
+            ax.plot(lines[method][0], lines[method][1], color="C3", linewidth=1.2, label=label(method))
+            ax.legend(fontsize=7, loc="upper right", ncol=2, frameon=False)
+            ax.grid(alpha=0.3)
+        np.atleast_1d(axes)[-1].set_xlabel(trace.xlabel)
+        fig.supylabel(trace.ylabel, fontsize=9)
+        fig.suptitle(heading, fontsize=10)
+    else:
+        fig, ax = plt.subplots(figsize=(8.0, 3.8), dpi=120)
+        for method, (x, y, seed) in lines.items():
+            ax.plot(x, y, label=f"{label(method)} (seed {seed})" if not common else label(method), linewidth=1.2)
+        ax.set_xlabel(trace.xlabel)
+        ax.set_ylabel(trace.ylabel)
+        ax.set_title(heading)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     try:
         return _save(fig, Path(path))
