@@ -509,6 +509,8 @@ def clone_expert(
             "train_seconds": round(train_seconds, 1),
         },
         "seed": config.seed,
+        # Environment steps the prior was made from (the demonstrations), as an RL prior's manifest counts them.
+        "total_steps": len(data),
         "config": {k: v for k, v in asdict(config).items() if k != "training"},
         "eval_return_mean": mean,
         "eval_return_std": std,
