@@ -161,3 +161,17 @@ def test_imitation_prior_task_refuses_the_valued_baseline():
     config = EvalConfig(EvalSpec("halfcheetah-bc", samples=8, max_steps=2), ("prior", "valued"), 1)
     with pytest.raises(ValueError, match="'halfcheetah_bc' has none trained"):
         check_components(config, HALFCHEETAH_BC)
+
+
+def test_train_prior_takes_a_task_presets_env(tmp_path):
+    import json
+
+    from residual_mppi_gym.priors.training import main as train_main
+
+    argv = ["--task", "ant", "--algo", "PPO", "--steps", "64", "--checkpoint-every", "64", "--eval-episodes", "1"]
+    train_main([*argv, "--algo-kwargs", '{"n_steps": 64, "batch_size": 64}', "--out", str(tmp_path)])
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["env_id"] == "Ant-v5"
+    assert manifest["config"]["env_kwargs"]["include_cfrc_ext_in_observation"] is False
+    assert manifest["config"]["env_kwargs"]["healthy_z_range"] == [0.2, float("inf")]
+    assert "--task ant" in manifest["reproduce"]

@@ -203,7 +203,9 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--env-id", required=True)
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--env-id", help="Gymnasium id")
+    where.add_argument("--task", help="a task preset: its env id and env kwargs (e.g. ant: the paper's 27-dim Ant)")
     parser.add_argument("--algo", default="SAC", choices=_ALGOS)
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--seed", type=int, default=0)
@@ -215,15 +217,21 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
+    env_id, env_kwargs = args.env_id, args.env_kwargs
+    if args.task is not None:
+        from residual_mppi_gym.tasks import get_task
+
+        task = get_task(args.task)
+        env_id, env_kwargs = task.env_id, {**task.env_kwargs, **args.env_kwargs}
     config = PriorTrainingConfig(
-        env_id=args.env_id,
+        env_id=env_id,
         algo=args.algo,
         total_steps=args.steps,
         seed=args.seed,
         checkpoint_every=args.checkpoint_every,
         eval_episodes=args.eval_episodes,
         n_envs=args.n_envs,
-        env_kwargs=args.env_kwargs,
+        env_kwargs=env_kwargs,
         algo_kwargs=args.algo_kwargs,
         torch_threads=args.torch_threads,
     )
