@@ -115,6 +115,9 @@ class LocomotionReward:
         angle_range: Open interval of healthy angles.
         state_slice: Observation entries that must lie in ``(-100, 100)`` (Hopper's state check).
         forward_weight: The env's ``forward_reward_weight``.
+        closed: Check ``z_range`` and ``angle_range`` as closed intervals (Ant) instead of open ones (Hopper).
+
+    Actions are clipped to ``[-1, 1]``, the action box of all four tasks, before the control cost.
 
     Example:
         >>> r = LocomotionReward(velocity_index=0, ctrl_weight=0.1)
