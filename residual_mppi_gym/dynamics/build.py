@@ -49,6 +49,7 @@ from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, open_loop_error, train_dynamics
 from residual_mppi_gym.utils.io import atomic_write_json
+from residual_mppi_gym.utils.provenance import machine_description
 
 SAVE_EVERY = 5000
 
@@ -208,11 +209,6 @@ def median_open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horiz
     return np.array(medians)
 
 
-def _machine() -> str:
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{os.cpu_count()}-core {platform.machine()} CPU, {gpu}, torch {torch.__version__}"
-
-
 def _describe(data: TransitionDataset) -> str:
     return f"{len(data):,} transitions ({len(data.episode_ids())} episodes)"
 
@@ -292,7 +288,7 @@ def build_dynamics(
         "data": f"{_describe(train)} of the shipped {task.prior} prior with actions sampled from its own distribution "
         f"(exploration noise as in the paper), collection seed {config.collect_seed}",
         "env_id": task.env_id,
-        "machine": f"{_machine()}; {train_seconds:.0f} s of training",
+        "machine": f"{machine_description()}; {train_seconds:.0f} s of training",
         "model": f"MLPDynamics, {hidden} {config.activation.capitalize()}, predicts \u0394obs with stored normalisation",
         "open_loop_error_heldout": f"normalised MSE per step over {config.horizon} open-loop steps on "
         f"{len(heldout.episode_ids())} held-out noisy episodes (seed {config.heldout_seed}): "

@@ -50,6 +50,7 @@ from tqdm.auto import tqdm
 
 from residual_mppi_gym.priors.base import check_same_box, require_box
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
+from residual_mppi_gym.utils.provenance import machine_description
 
 if TYPE_CHECKING:  # the dynamics package imports priors.base: import it lazily, not at module load
     from residual_mppi_gym.dynamics.dataset import TransitionDataset
@@ -422,11 +423,6 @@ def _demonstrations(
     return data, seconds
 
 
-def _machine() -> str:
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{os.cpu_count()}-core {platform.machine()} CPU, {gpu}, torch {torch.__version__}"
-
-
 def clone_expert(
     config: ImitationConfig,
     out_dir: str | os.PathLike,
@@ -526,7 +522,7 @@ def clone_expert(
             "stable_baselines3": stable_baselines3.__version__,
             "numpy": np.__version__,
         },
-        "machine": _machine(),
+        "machine": machine_description(),
     }
     atomic_write_json(out / "manifest.json", manifest)
     return manifest
