@@ -15,3 +15,12 @@ def pendulum_sac():
     from residual_mppi_gym.assets import load_prior
 
     return load_prior("pendulum_sac")
+
+
+@pytest.fixture
+def one_thread():
+    """Small nets train fastest on one thread (and the machine's other core may be busy); restored after."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -17,12 +17,7 @@ TINY = ["--task", "swimmer", "--steps", "100", "--heldout-steps", "50", "--episo
         "--eval-every", "10", "--no-progress"]  # fmt: skip
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -23,14 +23,7 @@ from residual_mppi_gym.priors.imitation import (
     make_clone,
 )
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small nets train fastest on one thread (and the machine's other core may be busy)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
