@@ -3,6 +3,14 @@
 Every transition keeps its episode id and its step within the episode, so windows of ``H``
 consecutive steps never cross an episode boundary (a reset, a termination or a
 truncation), even after the ring buffer wraps.
+
+Dict observations (goal-conditioned envs) are stored as flat rows in the layout of an
+:class:`~residual_mppi_gym.spaces.ObservationCodec`, and the codec is saved with them.
+
+File format: an ``.npz`` with a JSON ``meta`` entry and one array per field. Box datasets are
+written as ``TransitionDataset/1`` exactly as before; Dict datasets as ``TransitionDataset/2``,
+whose ``meta`` adds ``observation_codec`` (the Dict and its static keys) while
+``observation_space`` stays the flat Box of the rows. Both versions load.
 """
 
 from __future__ import annotations
@@ -20,10 +28,12 @@ import torch
 
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
+from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
 from residual_mppi_gym.utils.io import atomic_write_bytes
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
 
 FORMAT = "residual_mppi_gym.TransitionDataset/1"
+FORMAT_DICT = "residual_mppi_gym.TransitionDataset/2"
 _FIELDS = ("obs", "action", "next_obs", "reward", "terminated", "truncated", "episode", "step")
 
 
@@ -55,13 +65,24 @@ class TransitionDataset:
         (5, 3)
 
     Args:
-        observation_space: Box of the observations.
+        observation_space: Box of the observations, or a Dict of Boxes (or an
+            :class:`~residual_mppi_gym.spaces.ObservationCodec`): :meth:`add` then takes dict
+            observations and stores them flattened.
         action_space: Box of the actions.
         capacity: Most transitions kept; the oldest are overwritten first.
+
+    Attributes:
+        observation_space: The Box of the stored rows (for a Dict, the flat Box).
+        observation_codec: The codec of a Dict observation space, ``None`` for a Box.
     """
 
-    def __init__(self, observation_space: gym.Space, action_space: gym.Space, capacity: int = 1_000_000) -> None:
-        self.observation_space = require_box(observation_space, "dataset observation space")
+    def __init__(
+        self, observation_space: gym.Space | ObservationCodec, action_space: gym.Space, capacity: int = 1_000_000
+    ) -> None:
+        if isinstance(observation_space, gym.spaces.Box):
+            self.observation_space, self.observation_codec = observation_space, None
+        else:
+            self.observation_space, self.observation_codec = observation_codec(observation_space, "dataset observation space")
         self.action_space = require_box(action_space, "dataset action space")
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be a positive int, got {capacity!r}")
@@ -83,6 +104,21 @@ class TransitionDataset:
         self._step = 0
         self._starts_cache: dict[int, np.ndarray] = {}
 
+    def check_env_observations(self, space: gym.Space, source: str = "the dataset") -> None:
+        """Raise ``SpaceMismatchError`` unless an env of observation ``space`` can add to this dataset."""
+        if isinstance(space, gym.spaces.Dict):
+            if self.observation_codec is None:
+                raise SpaceMismatchError(
+                    f"the env has Dict observations (keys {list(space.spaces)}) but {source} stores Box observations; "
+                    "make it with the env's observation space"
+                )
+            self.observation_codec.check_space(space, "observations", source)
+        elif self.observation_codec is not None:
+            raise SpaceMismatchError(
+                f"{source} stores Dict observations (keys {list(self.observation_codec.keys)}), "
+                f"the env has a {type(space).__name__} observation space"
+            )
+
     # -- adding -------------------------------------------------------------------------
     def __len__(self) -> int:
         return self._size
@@ -99,8 +135,15 @@ class TransitionDataset:
             self._step = 0
 
     def add(self, obs: Any, action: Any, next_obs: Any, reward: float, terminated: bool, truncated: bool) -> None:
-        """Append one transition; a terminated or truncated one closes the episode."""
+        """Append one transition; a terminated or truncated one closes the episode.
+
+        With a Dict observation space, ``obs`` and ``next_obs`` are dicts (or already flat rows).
+        """
         n, m = self.observation_space.shape[0], self.action_space.shape[0]
+        codec = self.observation_codec
+        if codec is not None:
+            obs = codec.flatten(obs) if isinstance(obs, dict) else obs
+            next_obs = codec.flatten(next_obs) if isinstance(next_obs, dict) else next_obs
         obs, action, next_obs = np.asarray(obs), np.asarray(action), np.asarray(next_obs)
         if obs.shape != (n,) or next_obs.shape != (n,) or action.shape != (m,):
             raise SpaceMismatchError(
@@ -121,7 +164,15 @@ class TransitionDataset:
 
     def extend(self, other: TransitionDataset) -> None:
         """Append every transition of ``other`` (same spaces), as new episodes."""
-        check_space_dict(self.observation_space, space_to_dict(other.observation_space), "observations", "the other dataset")
+        codec = self.observation_codec
+        if other.observation_codec is not None:
+            check_stored_observations(
+                codec.space if codec else self.observation_space, {}, other.observation_codec.to_dict(), "the other dataset"
+            )
+        elif codec is not None:
+            codec.check_space(other.observation_space, "observations", "the other dataset")
+        else:
+            check_space_dict(self.observation_space, space_to_dict(other.observation_space), "observations", "the other dataset")
         check_space_dict(self.action_space, space_to_dict(other.action_space), "actions", "the other dataset")
         self.end_episode()
         arrays = other.arrays()
@@ -204,6 +255,8 @@ class TransitionDataset:
             "episode": self._episode,
             "step": self._step,
         }
+        if self.observation_codec is not None:
+            meta.update(format=FORMAT_DICT, observation_codec=self.observation_codec.to_dict())
         from residual_mppi_gym import __version__
 
         meta["package_version"] = __version__
@@ -215,7 +268,7 @@ class TransitionDataset:
     def load(
         cls,
         path: str | os.PathLike,
-        observation_space: gym.Space | None = None,
+        observation_space: gym.Space | ObservationCodec | None = None,
         action_space: gym.Space | None = None,
         capacity: int | None = None,
     ) -> TransitionDataset:
@@ -223,7 +276,8 @@ class TransitionDataset:
 
         Args:
             path: The ``.npz`` file.
-            observation_space: If given, the file must have been made for it.
+            observation_space: If given, the file must have been made for it (a Dict, or an
+                ``ObservationCodec``, for a Dict dataset).
             action_space: If given, the file must have been made for it.
             capacity: New capacity (default: the saved one; never below the saved size).
 
@@ -239,14 +293,23 @@ class TransitionDataset:
             raise
         except (zipfile.BadZipFile, OSError, KeyError, ValueError, EOFError) as exc:
             raise CorruptFileError(f"{path} is not a readable TransitionDataset file ({type(exc).__name__}: {exc})") from exc
-        if meta.get("format") != FORMAT:
-            raise CorruptFileError(f"{path} has format {meta.get('format')!r}, expected {FORMAT!r}")
+        if meta.get("format") not in (FORMAT, FORMAT_DICT):
+            raise CorruptFileError(f"{path} has format {meta.get('format')!r}, expected {FORMAT!r} or {FORMAT_DICT!r}")
         obs_d, act_d = meta["observation_space"], meta["action_space"]
+        codec_d = meta.get("observation_codec")
+        if (codec_d is None) != (meta["format"] == FORMAT):
+            raise CorruptFileError(
+                f"{path}: format {meta['format']!r} but observation_codec is {'absent' if codec_d is None else 'present'}"
+            )
         if observation_space is not None:
-            check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", str(path))
+            if isinstance(observation_space, (gym.spaces.Dict, ObservationCodec)) or codec_d is not None:
+                check_stored_observations(observation_space, obs_d, codec_d, str(path))
+            else:
+                check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", str(path))
         if action_space is not None:
             check_space_dict(require_box(action_space, "action space"), act_d, "actions", str(path))
-        obs_space, act_space = space_from_dict(obs_d), space_from_dict(act_d)
+        obs_space = space_from_dict(obs_d) if codec_d is None else ObservationCodec.from_dict(codec_d)
+        act_space = space_from_dict(act_d)
         size = len(arrays["obs"])
         if any(len(a) != size for a in arrays.values()):
             raise CorruptFileError(f"{path}: fields have different lengths")

@@ -1,4 +1,10 @@
-"""``MLPDynamics``: a normalised MLP predicting ``Δobs`` (the paper's 4×256 Mish model by default)."""
+"""``MLPDynamics``: a normalised MLP predicting ``Δobs`` (the paper's 4×256 Mish model by default).
+
+File format: ``torch.save`` of a dict (weights only). Box models are written as
+``MLPDynamics/1`` exactly as before; Dict models as ``MLPDynamics/2``, which adds
+``observation_codec`` (the Dict and its static keys) while ``observation_space`` stays the
+flat Box the model reads. Both versions load.
+"""
 
 from __future__ import annotations
 
@@ -13,12 +19,14 @@ import torch
 from torch import nn
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
-from residual_mppi_gym.errors import CorruptFileError
+from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
+from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
 from residual_mppi_gym.utils.io import atomic_write_bytes
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
 
 FORMAT = "residual_mppi_gym.MLPDynamics/1"
+FORMAT_DICT = "residual_mppi_gym.MLPDynamics/2"
 _ACTIVATIONS = {"mish": nn.Mish, "relu": nn.ReLU, "silu": nn.SiLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
@@ -29,6 +37,13 @@ class MLPDynamics(nn.Module):
     fitted on data (:meth:`fit_normalization`) and stored with the weights, so a saved model
     predicts exactly as the one that was saved.
 
+    **Dict observations** (goal-conditioned envs): the model reads and returns flat ``(N, n)``
+    rows in the layout of its :attr:`observation_codec`. Only the *dynamic* keys (e.g.
+    ``observation``, ``achieved_goal``) are the network's input and output, ``x`` above
+    being their ``n_dyn`` values; the *static* keys (default ``desired_goal``) are copied
+    from input to output bit for bit and are not an input of the network (a goal does
+    not drive the physics).
+
     Example:
         >>> import gymnasium as gym, torch
         >>> obs_space, act_space = gym.spaces.Box(-1.0, 1.0, (3,)), gym.spaces.Box(-2.0, 2.0, (1,))
@@ -37,21 +52,34 @@ class MLPDynamics(nn.Module):
         torch.Size([5, 3])
 
     Args:
-        observation_space: Box the model predicts in.
+        observation_space: Box the model predicts in, or a Dict of Boxes (or an
+            :class:`~residual_mppi_gym.spaces.ObservationCodec`).
         action_space: Box of the actions.
         hidden: Hidden layer widths (paper: 4×256).
         activation: ``"mish"`` (paper), ``"relu"``, ``"silu"``, ``"tanh"`` or ``"elu"``.
+        static_keys: For a Dict space: the keys carried through unchanged (default: those
+            of ``("desired_goal",)`` present).
+
+    Attributes:
+        observation_space: The Box of the rows the model reads (for a Dict, the flat Box).
+        observation_codec: The codec of a Dict space, ``None`` for a Box.
     """
 
     def __init__(
         self,
-        observation_space: gym.Space,
+        observation_space: gym.Space | ObservationCodec,
         action_space: gym.Space,
         hidden: Sequence[int] = (256, 256, 256, 256),
         activation: str = "mish",
+        static_keys: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
-        self.observation_space = require_box(observation_space, "model observation space")
+        if isinstance(observation_space, gym.spaces.Box) and static_keys is None:
+            self.observation_space, self.observation_codec = observation_space, None
+        else:
+            self.observation_space, self.observation_codec = observation_codec(
+                observation_space, "model observation space", static_keys
+            )
         self.action_space = require_box(action_space, "model action space")
         if activation not in _ACTIVATIONS:
             raise ValueError(f"activation must be one of {tuple(_ACTIVATIONS)}, got {activation!r}")
@@ -61,21 +89,36 @@ class MLPDynamics(nn.Module):
         self.activation = activation
         n, m = self.observation_space.shape[0], self.action_space.shape[0]
         self.n, self.m = n, m
+        codec = self.observation_codec
+        n_dyn = n if codec is None else len(codec.dynamic_index)
+        if codec is not None:  # not in the state_dict: the codec in the file says where the keys lie
+            self.register_buffer("dynamic_index", torch.as_tensor(codec.dynamic_index), persistent=False)
         layers: list[nn.Module] = []
-        width = n + m
+        width = n_dyn + m
         for h in self.hidden:
             layers += [nn.Linear(width, h), _ACTIVATIONS[activation]()]
             width = h
-        layers.append(nn.Linear(width, n))
+        layers.append(nn.Linear(width, n_dyn))
         self.net = nn.Sequential(*layers)
-        for name, size in (("obs", n), ("act", m), ("delta", n)):
+        for name, size in (("obs", n_dyn), ("act", m), ("delta", n_dyn)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))
         self.eval()
 
     # -- prediction -----------------------------------------------------------------------
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``(N, n), (N, m) -> (N, n)`` next observations (in the input's dtype)."""
+        """``(N, n), (N, m) -> (N, n)`` next observations (in the input's dtype).
+
+        With a Dict codec, the static keys' columns of the output are those of ``obs``.
+        """
+        if self.observation_codec is not None:
+            index = self.dynamic_index
+            dynamic = self._predict(obs.index_select(-1, index), action)
+            return obs.index_copy(-1, index, dynamic)
+        return self._predict(obs, action)
+
+    def _predict(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``(N, n_dyn), (N, m) -> (N, n_dyn)``: the network on the predicted columns."""
         dtype = obs.dtype
         param = self.obs_mean
         x = obs.to(param.dtype)
@@ -90,15 +133,31 @@ class MLPDynamics(nn.Module):
         arrays = dataset.arrays()
         if len(dataset) == 0:
             raise ValueError("cannot fit normalisation on an empty dataset")
+        if arrays["obs"].shape[1] != self.n:
+            raise SpaceMismatchError(f"the dataset holds observations of size {arrays['obs'].shape[1]}, the model reads {self.n}")
+        obs, next_obs = arrays["obs"], arrays["next_obs"]
+        if self.observation_codec is not None:
+            index = self.observation_codec.dynamic_index
+            obs, next_obs = obs[:, index], next_obs[:, index]
         stats = {
-            "obs": arrays["obs"],
+            "obs": obs,
             "act": arrays["action"],
-            "delta": arrays["next_obs"] - arrays["obs"],
+            "delta": next_obs - obs,
         }
         for name, values in stats.items():
             values = values.astype(np.float64)
             getattr(self, f"{name}_mean").copy_(torch.as_tensor(values.mean(0)))
             getattr(self, f"{name}_std").copy_(torch.as_tensor(np.maximum(values.std(0), min_std)))
+
+    def scaled_error(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """``(..., n), (..., n) -> (..., n_dyn)``: ``(x − x̂)/σ_x`` on the predicted columns.
+
+        The static keys of a Dict model are copied, not predicted, so they are left out.
+        """
+        diff = pred - target
+        if self.observation_codec is not None:
+            diff = diff.index_select(-1, self.dynamic_index)
+        return diff / self.obs_std
 
     # -- files ----------------------------------------------------------------------------
     def save(self, path: str | os.PathLike, **extra: Any) -> None:
@@ -119,6 +178,8 @@ class MLPDynamics(nn.Module):
             "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
             "extra": extra,
         }
+        if self.observation_codec is not None:
+            payload.update(format=FORMAT_DICT, observation_codec=self.observation_codec.to_dict())
         buffer = io.BytesIO()
         torch.save(payload, buffer)
         atomic_write_bytes(path, buffer.getvalue())
@@ -127,7 +188,7 @@ class MLPDynamics(nn.Module):
     def load(
         cls,
         path: str | os.PathLike,
-        observation_space: gym.Space | None = None,
+        observation_space: gym.Space | ObservationCodec | None = None,
         action_space: gym.Space | None = None,
         env: gym.Env | None = None,
         map_location: str | torch.device = "cpu",
@@ -136,7 +197,7 @@ class MLPDynamics(nn.Module):
 
         Args:
             path: The file.
-            observation_space: Expected observation Box (or give ``env``).
+            observation_space: Expected observation Box or Dict (or give ``env``).
             action_space: Expected action Box (or give ``env``).
             env: An env whose spaces the model must match.
             map_location: Device to load onto.
@@ -153,15 +214,22 @@ class MLPDynamics(nn.Module):
             raise
         except Exception as exc:  # torch raises many types for a damaged file
             raise CorruptFileError(f"{path} is not a readable MLPDynamics file ({type(exc).__name__}: {exc})") from exc
-        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        if not isinstance(payload, dict) or payload.get("format") not in (FORMAT, FORMAT_DICT):
             got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-            raise CorruptFileError(f"{path} has format {got!r}, expected {FORMAT!r}")
+            raise CorruptFileError(f"{path} has format {got!r}, expected {FORMAT!r} or {FORMAT_DICT!r}")
         obs_d, act_d = payload["observation_space"], payload["action_space"]
+        codec_d = payload.get("observation_codec")
+        if (codec_d is None) != (payload["format"] == FORMAT):
+            raise CorruptFileError(f"{path}: format {payload['format']!r} does not fit its observation_codec entry")
         if observation_space is not None:
-            check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", f"model {path}")
+            if isinstance(observation_space, (gym.spaces.Dict, ObservationCodec)) or codec_d is not None:
+                check_stored_observations(observation_space, obs_d, codec_d, f"model {path}")
+            else:
+                check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", f"model {path}")
         if action_space is not None:
             check_space_dict(require_box(action_space, "action space"), act_d, "actions", f"model {path}")
-        model = cls(space_from_dict(obs_d), space_from_dict(act_d), **payload["kwargs"])
+        obs_space = space_from_dict(obs_d) if codec_d is None else ObservationCodec.from_dict(codec_d)
+        model = cls(obs_space, space_from_dict(act_d), **payload["kwargs"])
         try:
             model.load_state_dict(payload["state_dict"])
         except RuntimeError as exc:

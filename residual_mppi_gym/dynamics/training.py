@@ -17,6 +17,7 @@ from tqdm.auto import tqdm
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.errors import SpaceMismatchError
 
 
 @dataclass(frozen=True)
@@ -93,16 +94,35 @@ class TrainingHistory:
 
 
 def multi_step_loss(model: MLPDynamics, batch: WindowBatch, discount: float) -> torch.Tensor:
-    """``Σ_{t=1}^{H} γ^{t-1} mean‖(s_t − ŝ_t)/σ_s‖²`` with ``ŝ`` rolled from ``s_0`` on the model's own predictions."""
+    """``Σ_{t=1}^{H} γ^{t-1} mean‖(s_t − ŝ_t)/σ_s‖²`` with ``ŝ`` rolled from ``s_0`` on the model's own predictions.
+
+    For a Dict model the norm runs over the predicted (dynamic) keys only.
+    """
     horizon = batch.actions.shape[1]
-    scale = model.obs_std
     pred = batch.obs
     total = batch.obs.new_zeros(())
     for t in range(horizon):
         pred = model(pred, batch.actions[:, t])
-        err = ((pred - batch.next_obs[:, t]) / scale).pow(2).sum(-1).mean()
+        err = model.scaled_error(pred, batch.next_obs[:, t]).pow(2).sum(-1).mean()
         total = total + discount**t * err
     return total
+
+
+def check_fits(model: MLPDynamics, dataset: TransitionDataset) -> None:
+    """Raise ``SpaceMismatchError`` unless the dataset's rows are laid out as the model reads them."""
+    codec, data_codec = model.observation_codec, dataset.observation_codec
+    if codec is not None:
+        codec.check_space(data_codec.space if data_codec else dataset.observation_space, "observations", "the dataset")
+    elif data_codec is not None:
+        raise SpaceMismatchError(
+            f"the dataset holds Dict observations (keys {list(data_codec.keys)}), the model reads Box observations; "
+            "build the model with the env's Dict observation space"
+        )
+    elif dataset.observation_space.shape != model.observation_space.shape:
+        raise SpaceMismatchError(
+            f"the dataset holds observations of shape {dataset.observation_space.shape}, "
+            f"the model reads {model.observation_space.shape}"
+        )
 
 
 def split_episodes(dataset: TransitionDataset, horizon: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -127,7 +147,7 @@ def open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int
     errors = []
     for t in range(horizon):
         pred = model(pred, batch.actions[:, t])
-        errors.append(((pred - batch.next_obs[:, t]) / model.obs_std).pow(2).mean().item())
+        errors.append(model.scaled_error(pred, batch.next_obs[:, t]).pow(2).mean().item())
     return np.array(errors)
 
 
@@ -169,6 +189,7 @@ def train_dynamics(
     config = config or DynamicsTrainingConfig()
     if not isinstance(model, MLPDynamics):
         raise TypeError(f"train_dynamics trains an MLPDynamics, got {type(model).__name__}")
+    check_fits(model, dataset)
     if config.fit_normalization:
         model.fit_normalization(dataset)
     train_starts, val_starts = split_episodes(dataset, config.horizon, config.val_fraction, config.seed)
