@@ -8,14 +8,18 @@ Everything is batched torch: ``(N, n)`` observations, ``(N, m)`` actions in the 
 from __future__ import annotations
 
 import abc
+from collections.abc import Mapping
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from residual_mppi_gym.errors import MissingComponentError, SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.spaces.codec import ObservationCodec
 
 Tensor = torch.Tensor
+Observation = Tensor | Mapping[str, Tensor]
+"""A batch of observations: flat ``(N, n)`` rows, or (Dict priors) ``{key: (N, *shape_k)}``."""
 
 
 def require_box(space: gym.Space, what: str) -> gym.spaces.Box:
@@ -49,10 +53,14 @@ class PriorPolicy(abc.ABC):
     Attributes:
         action_space: Box of the actions the prior emits, in the env's units.
         observation_space: Box of the observations it reads, or ``None`` if unknown.
+        observation_codec: For a prior of a Dict observation space, how its flat
+            ``(N, n)`` rows split into keys (``observation_space`` is then the flat Box);
+            ``None`` for a Box prior.
     """
 
     action_space: gym.spaces.Box
     observation_space: gym.spaces.Space | None = None
+    observation_codec: ObservationCodec | None = None
 
     @abc.abstractmethod
     def mode(self, obs: Tensor) -> Tensor:

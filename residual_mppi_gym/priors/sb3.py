@@ -18,6 +18,12 @@ Supported algorithms and how each one's ``log π(u|x)`` is computed:
 Jacobian of that affine map is a constant, so it is left out of ``log_prob`` (it cancels in
 the MPPI weights).
 
+**Dict observations.** Models with a ``Dict`` observation space (``MultiInputPolicy``, e.g.
+SAC with ``HerReplayBuffer``) are supported: every method takes either flat ``(N, n)`` rows
+in the layout of :attr:`SB3Prior.observation_codec` (what the planner passes) or a dict
+``{key: (N, *shape_k)}`` of tensors, and feeds the networks the dict (SB3's
+``preprocess_obs`` and ``CombinedExtractor`` run as in SB3's own calls).
+
 **Gradients.** The adapter evaluates the networks under ``torch.no_grad``: priors are
 frozen during planning.
 
@@ -32,13 +38,15 @@ neighbours.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import torch
 
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
-from residual_mppi_gym.priors.base import PriorPolicy, require_box
+from residual_mppi_gym.priors.base import Observation, PriorPolicy, require_box
+from residual_mppi_gym.spaces.codec import ObservationCodec
 
 Tensor = torch.Tensor
 
@@ -76,13 +84,19 @@ class SB3Prior(PriorPolicy):
         (torch.Size([4, 1]), torch.Size([4]))
 
     Args:
-        model: A trained SAC, TQC, PPO, A2C, TD3 or DDPG model with a ``Box`` action space.
+        model: A trained SAC, TQC, PPO, A2C, TD3 or DDPG model with a ``Box`` action space
+            and a ``Box`` or ``Dict``-of-``Box`` observation space.
         deterministic_std: For TD3/DDPG, the std of the Gaussian placed around the actor's
             action, in SB3's [-1, 1] scale. Ignored for stochastic policies.
         boundary_eps: Squashed actions are clamped to ``±(1 − boundary_eps)`` before their
             log-prob (see the module docstring).
         vec_normalize: Optional ``VecNormalize`` whose observation statistics the model
-            was trained with; observations are normalized the same way before the networks.
+            was trained with; observations are normalized the same way before the networks
+            (for a Dict model, the keys in its ``norm_obs_keys``).
+
+    Attributes:
+        observation_space: The Box of the rows the prior reads (for a Dict model, the flat Box).
+        observation_codec: For a Dict model, how flat rows split into its keys; else ``None``.
     """
 
     def __init__(
@@ -97,11 +111,15 @@ class SB3Prior(PriorPolicy):
         self.model = model
         self.policy = model.policy
         self.action_space = require_box(model.action_space, "prior (SB3 model) action space")
-        self.observation_space = model.observation_space
-        if not isinstance(self.observation_space, gym.spaces.Box):
+        space = model.observation_space
+        if isinstance(space, gym.spaces.Dict):
+            self.observation_codec: ObservationCodec | None = ObservationCodec(space, what="prior (SB3 model) observation space")
+            self.observation_space = self.observation_codec.flat_space
+        elif isinstance(space, gym.spaces.Box):
+            self.observation_codec, self.observation_space = None, space
+        else:
             raise UnsupportedSpaceError(
-                f"SB3Prior needs a Box observation space, got {type(self.observation_space).__name__}; "
-                "flatten Dict observations first"
+                f"SB3Prior needs a Box or Dict-of-Box observation space, got {type(space).__name__} ({space})"
             )
         if not 0.0 < boundary_eps < 1.0:
             raise ValueError(f"boundary_eps must be in (0, 1), got {boundary_eps}")
@@ -125,13 +143,20 @@ class SB3Prior(PriorPolicy):
         self._low, self._high = low, high
         self._half_range = (high - low) / 2.0
         self._mid = (high + low) / 2.0
+        self._key_stats: dict[str, tuple[Tensor, Tensor]] = {}
         if self._vec_normalize is not None:
-            rms = self._vec_normalize.obs_rms
-            self._obs_mean = torch.as_tensor(rms.mean, device=self.device, dtype=self._dtype)
-            self._obs_std = torch.sqrt(
-                torch.as_tensor(rms.var, device=self.device, dtype=self._dtype) + self._vec_normalize.epsilon
-            )
-            self._obs_clip = float(self._vec_normalize.clip_obs)
+            vec = self._vec_normalize
+
+            def stats(rms: Any) -> tuple[Tensor, Tensor]:
+                mean = torch.as_tensor(rms.mean, device=self.device, dtype=self._dtype)
+                return mean, torch.sqrt(torch.as_tensor(rms.var, device=self.device, dtype=self._dtype) + vec.epsilon)
+
+            if self.observation_codec is None:
+                self._obs_mean, self._obs_std = stats(vec.obs_rms)
+            else:
+                keys = list(vec.norm_obs_keys or []) if getattr(vec, "norm_obs", True) else []
+                self._key_stats = {k: stats(vec.obs_rms[k]) for k in keys}
+            self._obs_clip = float(vec.clip_obs)
 
     def to(self, device: torch.device | str | None = None) -> SB3Prior:
         """Move the SB3 policy to ``device``; returns ``self``."""
@@ -141,11 +166,29 @@ class SB3Prior(PriorPolicy):
         return self
 
     # -- conversions -------------------------------------------------------------------
-    def _obs(self, obs: Tensor) -> Tensor:
-        obs = obs.to(device=self.device, dtype=self._dtype)
-        if self._vec_normalize is not None:
-            obs = torch.clamp((obs - self._obs_mean) / self._obs_std, -self._obs_clip, self._obs_clip)
-        return obs
+    def _obs(self, obs: Observation) -> Tensor | dict[str, Tensor]:
+        """What the networks read: a normalized ``(N, n)`` tensor, or a dict for a Dict model."""
+        codec = self.observation_codec
+        if codec is None:
+            if isinstance(obs, Mapping):
+                raise SpaceMismatchError(f"this prior reads (N, {self.observation_space.shape[0]}) tensors, got a dict")
+            obs = obs.to(device=self.device, dtype=self._dtype)
+            if self._vec_normalize is not None:
+                obs = torch.clamp((obs - self._obs_mean) / self._obs_std, -self._obs_clip, self._obs_clip)
+            return obs
+        parts = obs if isinstance(obs, Mapping) else codec.unflatten_batch(obs)
+        missing = [k for k in codec.keys if k not in parts]
+        if missing:
+            raise SpaceMismatchError(f"the observations lack key(s) {missing}; the prior reads keys {list(codec.keys)}")
+        out = {k: parts[k].to(device=self.device, dtype=self._dtype) for k in codec.keys}
+        for key, (mean, std) in self._key_stats.items():
+            out[key] = torch.clamp((out[key] - mean) / std, -self._obs_clip, self._obs_clip)
+        return out
+
+    @staticmethod
+    def _like(obs: Observation) -> Tensor:
+        """A tensor whose device and dtype the outputs take."""
+        return next(iter(obs.values())) if isinstance(obs, Mapping) else obs
 
     def to_sb3(self, action: Tensor) -> Tensor:
         """Env-unit actions -> the scale the SB3 networks use (``[-1, 1]`` when scaled)."""
@@ -157,7 +200,7 @@ class SB3Prior(PriorPolicy):
         return action * self._half_range + self._mid if self.scaled else action
 
     # -- distributions -----------------------------------------------------------------
-    def _params(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+    def _params(self, obs: Tensor | dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """``(N, m)`` mean (pre-squash for SAC/TQC) and ``(N, m)`` or ``(m,)`` log-std."""
         from stable_baselines3.common.policies import BasePolicy
 
@@ -188,24 +231,26 @@ class SB3Prior(PriorPolicy):
         return a
 
     @torch.no_grad()
-    def mode(self, obs: Tensor) -> Tensor:
-        """``(N, n) -> (N, m)``: the deterministic action SB3's ``predict`` would take."""
+    def mode(self, obs: Observation) -> Tensor:
+        """``(N, n)`` (or a dict of ``(N, *shape_k)``) ``-> (N, m)``: the action SB3's deterministic ``predict`` takes."""
         mean, log_std = self._params(self._obs(obs))
         action = self._distribution(mean, log_std).mode()
         action = torch.clamp(self.from_sb3(action), self._low, self._high)
-        return action.to(device=obs.device, dtype=obs.dtype)
+        ref = self._like(obs)
+        return action.to(device=ref.device, dtype=ref.dtype)
 
     @torch.no_grad()
-    def log_prob(self, obs: Tensor, action: Tensor) -> Tensor:
-        """``(N, n), (N, m) -> (N,)``: SB3's own log-likelihood of env-unit actions."""
+    def log_prob(self, obs: Observation, action: Tensor) -> Tensor:
+        """``(N, n)`` (or a dict of ``(N, *shape_k)``), ``(N, m) -> (N,)``: SB3's log-likelihood of env-unit actions."""
         a = self._sb3_actions_for_log_prob(action)
         mean, log_std = self._params(self._obs(obs))
         lp = self._distribution(mean, log_std).log_prob(a)
-        return lp.to(device=obs.device, dtype=obs.dtype)
+        ref = self._like(obs)
+        return lp.to(device=ref.device, dtype=ref.dtype)
 
     @torch.no_grad()
-    def log_prob_shared(self, obs: Tensor, action: Tensor) -> Tensor:
-        """``(B, n), (B, K, m) -> (B, K)``: one network forward per observation, not per sample."""
+    def log_prob_shared(self, obs: Observation, action: Tensor) -> Tensor:
+        """``(B, n)`` (or a dict of ``(B, *shape_k)``), ``(B, K, m) -> (B, K)``: one forward per observation."""
         batch, samples, m = action.shape
         a = self._sb3_actions_for_log_prob(action).reshape(batch * samples, m)
         mean, log_std = self._params(self._obs(obs))
@@ -213,7 +258,8 @@ class SB3Prior(PriorPolicy):
         if log_std.dim() == 2:
             log_std = log_std.repeat_interleave(samples, dim=0)
         lp = self._distribution(mean, log_std).log_prob(a)
-        return lp.view(batch, samples).to(device=obs.device, dtype=obs.dtype)
+        ref = self._like(obs)
+        return lp.view(batch, samples).to(device=ref.device, dtype=ref.dtype)
 
     # -- value -----------------------------------------------------------------------------
     @property
@@ -221,8 +267,8 @@ class SB3Prior(PriorPolicy):
         return True
 
     @torch.no_grad()
-    def value(self, obs: Tensor) -> Tensor:
-        """``(N, n) -> (N,)``: the prior's critic at its own action.
+    def value(self, obs: Observation) -> Tensor:
+        """``(N, n)`` (or a dict of ``(N, *shape_k)``) ``-> (N,)``: the prior's critic at its own action.
 
         SAC/TD3/DDPG: ``min_i Q_i(x, π(x))`` over the critic heads; TQC: each head's mean
         over its quantiles, then the min over heads; PPO/A2C: the value head ``V(x)``.
@@ -237,4 +283,5 @@ class SB3Prior(PriorPolicy):
                 v = torch.cat(q, dim=1).min(dim=1).values
             else:  # TQC: (N, n_critics, n_quantiles)
                 v = q.mean(dim=2).min(dim=1).values
-        return v.to(device=obs.device, dtype=obs.dtype)
+        ref = self._like(obs)
+        return v.to(device=ref.device, dtype=ref.dtype)
