@@ -6,6 +6,7 @@ observation size, ``m`` the action size, ``d`` a dynamics model's internal state
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import torch
@@ -27,6 +28,24 @@ class RewardFn(Protocol):
     """
 
     def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+        """Evaluate the reward on a batch of transitions."""
+        ...
+
+
+@runtime_checkable
+class DictRewardFn(Protocol):
+    """A batched reward on Dict observations (goal-conditioned envs), as the wrapper calls it.
+
+    Args:
+        obs: ``{key: (N, *shape_k)}`` observations ``x_t``, e.g. ``obs["achieved_goal"]``.
+        action: ``(N, m)`` actions ``u_t`` in the env's units.
+        next_obs: ``{key: (N, *shape_k)}`` observations ``x_{t+1}``.
+
+    Returns:
+        ``(N,)`` rewards.
+    """
+
+    def __call__(self, obs: Mapping[str, Tensor], action: Tensor, next_obs: Mapping[str, Tensor]) -> Tensor:
         """Evaluate the reward on a batch of transitions."""
         ...
 

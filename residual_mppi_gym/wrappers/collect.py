@@ -31,7 +31,8 @@ class ExplorationNoiseCollector(TransitionWrapper, gym.utils.RecordConstructorAr
     that is interrupted loses at most ``save_every`` steps.
 
     Args:
-        env: The env (Box action space).
+        env: The env (Box action space; Box or Dict-of-Box observations: dicts are stored
+            flattened, with the dataset's :class:`~residual_mppi_gym.spaces.ObservationCodec`).
         dataset: Where transitions go (a new one if ``None``).
         noise_std: Std of the Gaussian noise, scalar or per action dimension, in action units.
         prior: An SB3 model sampled for the action instead (mutually exclusive with ``noise_std``).
@@ -62,6 +63,8 @@ class ExplorationNoiseCollector(TransitionWrapper, gym.utils.RecordConstructorAr
             raise ValueError(f"noise_std must be >= 0, got {noise_std}")
         self.noise_std = std
         self.prior = prior
+        if dataset is not None and (isinstance(env.observation_space, gym.spaces.Dict) or dataset.observation_codec):
+            dataset.check_env_observations(env.observation_space, "the dataset given")
         self.dataset = dataset if dataset is not None else TransitionDataset(env.observation_space, env.action_space)
         self.rng = np.random.default_rng(seed)
         self.save_path, self.save_every = save_path, int(save_every)

@@ -2,32 +2,42 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 
+def remember(obs: Any) -> np.ndarray | dict[str, np.ndarray]:
+    """An observation to keep between steps: an array, or for Dict envs a dict of array copies."""
+    if isinstance(obs, Mapping):
+        return {key: np.array(value) for key, value in obs.items()}
+    return np.asarray(obs)
+
+
 class TransitionWrapper(gym.Wrapper):
     """Keeps ``self.last_obs``, the observation the next ``step`` starts from.
+
+    For a Dict observation space it is a dict of array copies (``{key: array}``).
 
     Subclasses read :meth:`step_start` at the top of ``step`` (it raises ``ResetNeeded``
     before the first reset) and call :meth:`step_end` with the new observation.
     """
 
-    last_obs: np.ndarray | None = None
+    last_obs: np.ndarray | dict[str, np.ndarray] | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         """Reset the env and remember its first observation (``on_reset`` runs first)."""
         obs, info = self.env.reset(seed=seed, options=options)
         self.on_reset(seed)
-        self.last_obs = np.asarray(obs)
+        self.last_obs = remember(obs)
         return obs, info
 
     def on_reset(self, seed: int | None) -> None:
         """Hook: called on every reset, before the first observation is stored."""
 
-    def step_start(self) -> np.ndarray:
+    def step_start(self) -> np.ndarray | dict[str, np.ndarray]:
         """The observation this step starts from; ``ResetNeeded`` before the first reset."""
         if self.last_obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
@@ -35,4 +45,4 @@ class TransitionWrapper(gym.Wrapper):
 
     def step_end(self, next_obs: Any) -> None:
         """Remember the observation the next step starts from."""
-        self.last_obs = np.asarray(next_obs)
+        self.last_obs = remember(next_obs)

@@ -31,7 +31,8 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         env: The (planning) env.
         model: The model to fine-tune (the one the planner uses).
         dataset: Where executed transitions go; may already hold the offline data, so
-            fine-tuning mixes old and new.
+            fine-tuning mixes old and new. In a Dict env, one made for its Dict space
+            (dict observations are stored flattened).
         every: ``"episode"`` (train at each episode end) or a number of steps.
         config: Fine-tuning settings (default: 300 steps at lr 3e-4, normalisation kept).
         min_windows: Skip an update until the dataset holds this many windows.
@@ -57,6 +58,8 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         gym.Wrapper.__init__(self, env)
         if every != "episode" and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
             raise ValueError(f"every must be 'episode' or a positive number of steps, got {every!r}")
+        if isinstance(env.observation_space, gym.spaces.Dict) or dataset.observation_codec is not None:
+            dataset.check_env_observations(env.observation_space, "the dataset given")
         self.model, self.dataset, self.every = model, dataset, every
         self.config, self.min_windows, self.on_update = config, int(min_windows), on_update
         self.focus_fraction = float(focus_fraction)

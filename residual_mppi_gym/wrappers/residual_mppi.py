@@ -15,7 +15,8 @@ from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.core import ResidualMPPI
 from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
 from residual_mppi_gym.rewards.base import transition_reward
-from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
+from residual_mppi_gym.types import DictRewardFn, RewardFn
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 RewardMode = Literal["env", "addon", "total"]
@@ -48,6 +49,29 @@ def probe_components(
         raise ShapeError(f"addon_reward(obs, action, next_obs) must return shape (N,) = (2,) for N=2 rows, got {got}")
 
 
+def check_dict_components(codec: ObservationCodec, prior: PriorPolicy | None, dynamics: Any) -> None:
+    """For a Dict env: the prior and a model that know their codec must share the env's keys.
+
+    Raises:
+        UnsupportedSpaceError: a Box prior on a Dict env (it was trained on other observations).
+        SpaceMismatchError: a Dict prior or model of other keys, shapes or bounds.
+    """
+    if prior is not None:
+        prior_codec = prior.observation_codec
+        if prior_codec is None and prior.observation_space is not None:
+            raise UnsupportedSpaceError(
+                f"the env has Dict observations (keys {list(codec.keys)}) but the prior reads Box observations of shape "
+                f"{prior.observation_space.shape}; if it was trained on flattened observations, wrap the env in "
+                "gymnasium.wrappers.FlattenObservation (and plan with a model of the flat space); else use a prior "
+                "trained on the Dict space (e.g. SB3 MultiInputPolicy)"
+            )
+        if prior_codec is not None:
+            prior_codec.check_space(codec.space, "observations", "the prior")
+    model_codec = getattr(dynamics, "observation_codec", None)
+    if isinstance(model_codec, ObservationCodec):
+        model_codec.check_space(codec.space, "observations", "the dynamics model")
+
+
 class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     """Customize a policy online: ``step(action)`` executes a Residual-MPPI plan instead.
 
@@ -70,14 +94,29 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         >>> info["plan"].planning_ms > 0
         True
 
+    **Dict observations** (goal-conditioned envs such as PointMaze): the env's dicts are
+    flattened by an :class:`~residual_mppi_gym.spaces.ObservationCodec` (the layout of
+    ``gymnasium.spaces.flatten``; :attr:`observation_codec`) before planning, so the planner,
+    the prior and the model work on flat ``(N, n)`` rows, while ``addon_reward`` and
+    ``basic_reward`` receive dicts ``{key: (N, *shape_k)}`` of tensors, e.g.
+    ``next_obs["achieved_goal"]``. The prior must read the same Dict (an SB3
+    ``MultiInputPolicy`` model, or a prior with no stated observation space, which then
+    reads flat rows); an :class:`~residual_mppi_gym.dynamics.MLPDynamics` built on the
+    env's Dict predicts the changing keys and carries ``desired_goal`` through. ``step``
+    returns the env's dicts unchanged.
+
     Args:
-        env: The env to customize; needs ``Box`` observation and action spaces.
+        env: The env to customize; needs a ``Box`` action space and a ``Box`` or
+            ``Dict``-of-``Box`` observation space.
         prior: A :class:`~residual_mppi_gym.priors.PriorPolicy` or an SB3 model.
-        addon_reward: ``r_R(obs, action, next_obs) -> (N,)``, batched torch.
+        addon_reward: ``r_R(obs, action, next_obs) -> (N,)``, batched torch (dicts of
+            tensors for ``obs`` and ``next_obs`` in a Dict env).
         dynamics: ``f(obs, action) -> next_obs`` batched, or a stateful model; a stateful
-            model's ``initial_state(obs, env)`` receives this wrapper's inner env.
+            model's ``initial_state(obs, env)`` receives this wrapper's inner env. In a
+            Dict env it maps flat ``(N, n)`` rows to flat rows.
         config: Planning hyperparameters.
-        basic_reward: ``r(obs, action, next_obs) -> (N,)`` for guided/full/valued objectives.
+        basic_reward: ``r(obs, action, next_obs) -> (N,)`` for guided/full/valued objectives
+            (dicts of tensors in a Dict env, like ``addon_reward``).
         nominal_from_action: If True, the action passed to ``step`` becomes the nominal's
             first action (so any policy's actions can be customized); by default it is only
             recorded in ``info["incoming_action"]``.
@@ -90,10 +129,10 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self,
         env: gym.Env,
         prior: PriorPolicy | Any,
-        addon_reward: RewardFn,
+        addon_reward: RewardFn | DictRewardFn,
         dynamics: Any,
         config: MPPIConfig | None = None,
-        basic_reward: RewardFn | None = None,
+        basic_reward: RewardFn | DictRewardFn | None = None,
         *,
         nominal_from_action: bool = False,
         reward: RewardMode = "env",
@@ -113,18 +152,29 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             basic_weight=basic_weight,
         )
         gym.Wrapper.__init__(self, env)
-        if isinstance(env.observation_space, (gym.spaces.Dict, gym.spaces.Tuple)):
+        if isinstance(env.observation_space, gym.spaces.Tuple):
             raise UnsupportedSpaceError(
-                f"ResidualMPPIWrapper needs a Box observation space, got {type(env.observation_space).__name__}; "
+                "ResidualMPPIWrapper needs a Box or Dict-of-Box observation space, got Tuple; "
                 "flatten it first (e.g. gymnasium.wrappers.FlattenObservation)"
             )
-        obs_space = require_box(env.observation_space, "env observation space")
+        codec = None
+        if isinstance(env.observation_space, gym.spaces.Dict):
+            codec = ObservationCodec(env.observation_space, what="env observation space")
+            obs_space = codec.flat_space
+        else:
+            obs_space = require_box(env.observation_space, "env observation space")
         act_space = require_box(env.action_space, "env action space")
         if reward not in ("env", "addon", "total"):
             raise ValueError(f"reward must be 'env', 'addon' or 'total', got {reward!r}")
         config = config if config is not None else MPPIConfig()
+        prior_policy = None if config.objective == "full" and prior is None else as_prior(prior)
+        if codec is not None:
+            check_dict_components(codec, prior_policy, dynamics)
+            addon_reward = DictObservationReward(addon_reward, codec)
+            basic_reward = None if basic_reward is None else DictObservationReward(basic_reward, codec)
+        self.observation_codec = codec
         self.planner = ResidualMPPI(
-            prior=None if config.objective == "full" and prior is None else as_prior(prior),
+            prior=prior_policy,
             dynamics=dynamics,
             addon_reward=addon_reward,
             action_space=act_space,
@@ -154,6 +204,9 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         """
         obs = self.step_start()
         planner = self.planner
+        codec = self.observation_codec
+        if codec is not None:
+            obs = codec.flatten(obs)
         executed = planner.plan(obs, env=self.env, first_action=action if self.nominal_from_action else None)
         plan = planner.last_info.row(0)  # type: ignore[union-attr]
         if not np.all(np.isfinite(executed)):  # belt and braces: a plan never reaches the env with NaN
@@ -162,7 +215,8 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         executed = executed.astype(self.action_space.dtype, copy=False)
 
         next_obs, env_reward, terminated, truncated, info = self.env.step(executed)
-        addon = transition_reward(self.addon_reward, obs, executed, next_obs, dtype=planner.dtype, device=planner.device)
+        flat_next = next_obs if codec is None else codec.flatten(next_obs)
+        addon = transition_reward(self.addon_reward, obs, executed, flat_next, dtype=planner.dtype, device=planner.device)
         self.step_end(next_obs)
         info = dict(info)
         info.update(
