@@ -1,0 +1,86 @@
+"""The ego car: highway-env's vehicle models without their per-sub-step lane search.
+
+``Vehicle.on_state_update`` searches every lane of the road after each 15 Hz sub-step (~60% of
+a step's time). The ego cars here skip it; the env sets ``lane_index`` from its own
+projection once per policy step (what highway-env's opponents and renderer read).
+
+Two models:
+
+* :class:`KinematicCar`: highway-env's kinematic bicycle (no grip limit: full lock gives a
+  ~5.6 m radius at any speed).
+* :class:`DynamicCar`: highway-env's dynamic bicycle (``BicycleVehicle``) with each axle's
+  lateral tyre force saturated at ``±grip·m/2``; without a limit its linear tyres let a car
+  slide sideways at any speed. Meant for a sim-to-sim shift of a policy trained on the
+  kinematic car.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from highway_env.vehicle.dynamics import BicycleVehicle
+from highway_env.vehicle.kinematics import Vehicle
+
+
+class KinematicCar(Vehicle):
+    """highway-env's kinematic ``Vehicle`` whose lane is set by the env, not searched."""
+
+    def on_state_update(self) -> None:  # noqa: D102
+        pass
+
+    def body_rates(self) -> tuple[float, float]:
+        """``(lateral_speed, yaw_rate)`` implied by the current steering: ``v·sin β``, ``v·sin β/(L/2)``."""
+        beta = math.atan(0.5 * math.tan(float(self.action["steering"])))
+        lateral = self.speed * math.sin(beta)
+        return float(lateral), float(lateral / (self.LENGTH / 2))
+
+
+class DynamicCar(BicycleVehicle):
+    """highway-env's ``BicycleVehicle`` with saturating lateral tyre forces.
+
+    Args:
+        road: The road.
+        position: ``(2,)`` position [m].
+        heading: Heading [rad].
+        speed: Longitudinal speed [m/s].
+        grip: Largest lateral acceleration the tyres can give [m/s²] (each axle ``grip·m/2``).
+    """
+
+    def __init__(self, road, position, heading: float = 0.0, speed: float = 0.0, grip: float = 30.0) -> None:
+        super().__init__(road, position, heading, speed)
+        self.grip = float(grip)
+
+    def on_state_update(self) -> None:  # noqa: D102
+        pass
+
+    def body_rates(self) -> tuple[float, float]:
+        """``(lateral_speed, yaw_rate)`` of the bicycle state."""
+        return float(self.lateral_speed), float(self.yaw_rate)
+
+    def derivative_func(self, time: float, state: np.ndarray, **kwargs) -> np.ndarray:
+        """highway-env's (Rajamani, ch. 2) bicycle derivative with each tyre force clipped to ``±grip·m/2``."""
+        del time
+        heading, speed, lateral_speed, yaw_rate = state[2:, 0]
+        delta_f = self.action["steering"]
+        theta_vf = np.arctan2(lateral_speed + self.LENGTH_A * yaw_rate, speed)
+        theta_vr = np.arctan2(lateral_speed - self.LENGTH_B * yaw_rate, speed)
+        limit = 0.5 * self.grip * self.MASS
+        f_yf = np.clip(2 * self.FRICTION_FRONT * (delta_f - theta_vf), -limit, limit)
+        f_yr = np.clip(2 * self.FRICTION_REAR * (0.0 - theta_vr), -limit, limit)
+        if abs(speed) < 1:  # highway-env's low-speed damping of lateral speed and yaw rate
+            f_yf = -self.MASS * lateral_speed - self.INERTIA_Z / self.LENGTH_A * yaw_rate
+            f_yr = -self.MASS * lateral_speed + self.INERTIA_Z / self.LENGTH_A * yaw_rate
+        d_lateral_speed = (f_yf + f_yr) / self.MASS - yaw_rate * speed
+        d_yaw_rate = (self.LENGTH_A * f_yf - self.LENGTH_B * f_yr) / self.INERTIA_Z
+        c, s = math.cos(heading), math.sin(heading)
+        return np.array(
+            [
+                [c * speed - s * lateral_speed],
+                [s * speed + c * lateral_speed],
+                [yaw_rate],
+                [self.action["acceleration"]],
+                [d_lateral_speed],
+                [d_yaw_rate],
+            ]
+        )
