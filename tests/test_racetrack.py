@@ -49,7 +49,7 @@ def drive(env, policy, seed=0, steps=10_000):
         states.append(env.unwrapped.car_state())
         if terminated or truncated:
             break
-    return infos, np.array(observations), np.array(states), terminated
+    return infos, np.array(observations), np.array(states), (terminated, truncated)
 
 
 # ---------------------------------------------------------------------- the map against highway-env's lanes
@@ -71,6 +71,15 @@ def test_centre_line_matches_highway_lane_geometry(env):
                         psi = track.heading[segment] + t * (track.heading_next[segment] - track.heading[segment])
                         heading_err.append(abs((psi - lane.heading_at(s) + math.pi) % (2 * math.pi) - math.pi))
                     assert track.half_width[segment] == pytest.approx(5.0)
+    for u, v in track.edge_names:  # curvature mid-edge: ±1/(centre radius) on arcs, 0 on straights
+        first, last = graph[u][v][0], graph[u][v][-1]
+        middle = 0.5 * (first.position(0.5 * first.length, 0.0) + last.position(0.5 * last.length, 0.0))
+        kappa = track.curvature[track.locate(middle)[0]]
+        if hasattr(first, "radius"):
+            turn = math.copysign(1.0, first.heading_at(0.5 * first.length + 0.1) - first.heading_at(0.5 * first.length))
+            assert kappa == pytest.approx(turn / (0.5 * (first.radius + last.radius)), rel=0.01)
+        else:
+            assert abs(kappa) < 2e-3
     assert max(interior) < 0.1  # the smoothing's σ²/2R and the ~1 m overlap of the last arc
     assert max(everywhere) < 0.25  # lane joints: highway-env's lanes do not meet (gaps up to 2.6 m)
     assert max(heading_err) < 0.06
@@ -156,9 +165,9 @@ def test_addon_reward_on_env_transitions():
 # ---------------------------------------------------------------------- laps and off-course steps
 def test_scripted_lap_time_is_length_over_speed():
     env = gym.make(ENV_ID, laps=1, start_speed=20.0)
-    infos, _, _, terminated = drive(env, lambda o: follow(o, 20.0))
+    infos, _, _, (terminated, truncated) = drive(env, lambda o: follow(o, 20.0))
     final, length = infos[-1], env.unwrapped.track.length
-    assert terminated and final["laps_completed"] == 1
+    assert truncated and not terminated and final["laps_completed"] == 1  # the race is over: truncation
     assert final["lap_time"] == pytest.approx(length / 20.0, rel=1e-2)  # the driver runs ≤ 0.4 m wide
     assert max(abs(i["d_center"]) for i in infos) < 0.4
     # the crossing is interpolated within the last step: lap time = length / mean progress rate
@@ -189,13 +198,13 @@ def test_off_course_steps_are_counted_per_lap():
 def test_run_off_strip_terminates():
     """Full left lock leaves the track: off-course steps, then termination beyond half_width + runoff."""
     env = RacetrackEnv(runoff=3.0)
-    infos, _, _, terminated = drive(env, lambda o: np.array([0.0, 1.0], dtype=np.float32))
+    infos, _, _, (terminated, _) = drive(env, lambda o: np.array([0.0, 1.0], dtype=np.float32))
     assert terminated
     assert abs(infos[-1]["d_center"]) > 8.0
     assert all(abs(i["d_center"]) <= 8.0 for i in infos[:-1])
     assert any(i["off_course"] for i in infos[:-1])
-    _, _, _, terminated = drive(RacetrackEnv(runoff=math.inf), lambda o: np.array([0.0, 1.0], dtype=np.float32), steps=50)
-    assert not terminated
+    _, _, _, ended = drive(RacetrackEnv(runoff=math.inf), lambda o: np.array([0.0, 1.0], dtype=np.float32), steps=50)
+    assert ended == (False, False)
 
 
 def test_lap_stats_validation():
@@ -237,7 +246,7 @@ def test_opponent_is_observed_and_collisions_terminate():
     obs, _ = env.reset(seed=0)
     gap, d_opponent, speed = obs[layout.OBS_DIM :]
     assert gap == pytest.approx(25.0, abs=0.5) and abs(d_opponent) == pytest.approx(2.5, abs=0.1) and speed == 0.0
-    infos, _, _, terminated = drive(env, lambda o: follow(o, 10.0, offset=float(d_opponent)))
+    infos, _, _, (terminated, _) = drive(env, lambda o: follow(o, 10.0, offset=float(d_opponent)))
     assert terminated and infos[-1]["crashed"] and infos[-1]["progress"] < 25.0
 
 
@@ -270,3 +279,13 @@ def test_step_rejects_bad_actions(env):
     env.reset(seed=0)
     with pytest.raises(ValueError, match="expected a finite action of shape"):
         env.step(np.zeros(3))
+
+
+def test_render_rgb_array():
+    env = gym.make(ENV_ID, render_mode="rgb_array", opponent=True)
+    env.reset(seed=0)
+    env.step(np.array([1.0, 0.0], dtype=np.float32))
+    frame = env.render()
+    assert frame.shape == (600, 600, 3) and frame.dtype == np.uint8
+    assert env.unwrapped.car.lane_index[:2] == ("a", "b")  # set from the projection, read by the opponent and viewer
+    env.close()

@@ -26,7 +26,7 @@ class RacetrackConfig:
             bicycle with saturating tyres, see :class:`~residual_mppi_gym.envs.racetrack.vehicles.DynamicCar`).
         policy_frequency: Actions per second [Hz].
         simulation_frequency: Integration steps per second [Hz]; a multiple of ``policy_frequency``.
-        laps: The episode terminates once this many laps are completed.
+        laps: The episode is truncated once this many laps are completed.
         runoff: Width of the run-off strip beyond each track edge [m]: the episode terminates
             once the car's centre is further than ``half_width + runoff`` from the centre line.
             ``inf`` never terminates off course.
@@ -59,7 +59,7 @@ class RacetrackConfig:
     max_acceleration: float = 5.0
     max_steering: float = math.pi / 4
     grip: float = 30.0
-    search_window: float = 30.0
+    search_window: float = 20.0
 
     def __post_init__(self) -> None:
         def choice(name: str, options: tuple[str, ...]) -> None:

@@ -10,8 +10,9 @@ reward or lane search runs (see :mod:`~residual_mppi_gym.envs.racetrack.vehicles
   :mod:`~residual_mppi_gym.envs.racetrack.layout`; ``track.observe(car_state)`` rebuilds it.
 * **Reward**: progress along the centre line [m] minus ``action_cost·‖a‖²``; no penalty for
   leaving the course, so a racing policy cuts corners as far as the run-off strip allows.
-* **Termination**: the car's centre beyond ``half_width + runoff``, a collision, or ``laps``
-  laps completed. Truncation comes from the registered ``max_episode_steps``.
+* **Termination**: the car's centre beyond ``half_width + runoff``, or a collision.
+  **Truncation**: ``laps`` laps completed (the race is over, the MDP is not: a learner should
+  bootstrap there, as at the registered ``max_episode_steps``).
 * **Laps** are counted from the start position: lap ``k`` ends when the progress since reset
   first reaches ``k·length``; the crossing time is interpolated within the policy step.
 """
@@ -242,8 +243,9 @@ class RacetrackEnv(gym.Env):
             car.lane = self.road.network.get_lane(car.lane_index)
         reward = delta - cfg.action_cost * float(a @ a)
         beyond = abs(self._d_center) > half_width + cfg.runoff
-        terminated = bool(beyond or car.crashed or self.laps_completed >= cfg.laps)
-        return obs, float(reward), terminated, False, info
+        terminated = bool(beyond or car.crashed)
+        truncated = bool(self.laps_completed >= cfg.laps and not terminated)
+        return obs, float(reward), terminated, truncated, info
 
     def _observe(self) -> np.ndarray:
         state = self.car_state()
@@ -267,7 +269,7 @@ class RacetrackEnv(gym.Env):
             "d_center": self._d_center,
             "half_width": half_width,
             "position": self.car.position.copy(),
-            "heading": float(self.car.heading),
+            "heading": float((self.car.heading + math.pi) % (2 * math.pi) - math.pi),
             "speed": float(self.car.speed),
             "time": self._time,
             "crashed": bool(self.car.crashed),

@@ -239,7 +239,7 @@ class Track:
         )
 
     # ------------------------------------------------------------------ numpy, one car
-    def locate(self, xy: np.ndarray, hint: int | None = None, window: float = 30.0) -> tuple[int, float, float]:
+    def locate(self, xy: np.ndarray, hint: int | None = None, window: float = 20.0) -> tuple[int, float, float]:
         """Project one position onto the centre line.
 
         Args:
@@ -319,10 +319,14 @@ class Track:
         if key not in self._torch:
             names = ("points", "segments", "seg_length", "seg_length2", "normals", "station", "heading")
             names += ("heading_next", "half_width", "half_width_next", "curvature", "curvature_next", "lookahead")
-            self._torch[key] = {n: torch.as_tensor(getattr(self, n), dtype=dtype, device=device) for n in names}
+            arrays = {n: torch.as_tensor(getattr(self, n), dtype=dtype, device=device) for n in names}
+            # one gather per candidate: vertex x, y, segment x, y, 1/|segment|²
+            packed = [arrays["points"].T, arrays["segments"].T, 1.0 / arrays["seg_length2"][None, :]]
+            arrays["packed"] = torch.cat(packed, 0).contiguous()  # (5, M)
+            self._torch[key] = arrays
         return self._torch[key]
 
-    def project(self, xy: Tensor, station_hint: Tensor | None = None, window: float = 30.0) -> tuple[Tensor, Tensor, Tensor]:
+    def project(self, xy: Tensor, station_hint: Tensor | None = None, window: float = 20.0) -> tuple[Tensor, Tensor, Tensor]:
         """Project a batch of positions onto the centre line.
 
         Args:
@@ -331,7 +335,10 @@ class Track:
                 metres; ``None`` searches the whole loop (exact only while ``|d_center|`` stays
                 below :attr:`clearance`, 7.5 m on racetrack-v1: inside a 3 m run-off strip
                 the two can differ, so carry the station of the last match as the hint).
-            window: Half-size of the search window [m].
+            window: Half-size of the search window [m]: at least the distance a car covers
+                between the hint and now (≤ 8 m per 5 Hz step at 40 m/s), and no larger than
+                needed: the cost grows with it (N = 10,000 on 1 thread: ~20 ms at 12 m,
+                ~40 ms at 20 m, ~250 ms for the whole loop).
 
         Returns:
             ``(segment, t, d_center)``: ``(N,)`` long segment indices, ``(N,)`` fractions and
@@ -340,27 +347,42 @@ class Track:
         tr = self.tensors(xy.dtype, xy.device)
         m = tr["points"].shape[0]
         if station_hint is None:
-            index = torch.arange(m, device=xy.device).expand(xy.shape[0], m)
+            half, candidates = 0, tr["packed"][:, None, :]  # (5, 1, M), broadcast over the batch
         else:
-            rem = torch.remainder(station_hint.to(xy.dtype), self.length)
-            hint = torch.searchsorted(tr["station"], rem.contiguous(), right=True) - 1
             half = math.ceil(window / (self.length / m))
-            offsets = torch.arange(-half, half + 1, device=xy.device)
-            index = torch.remainder(hint.clamp(0, m - 1)[:, None] + offsets[None, :], m)
-        rel = xy[:, None, :] - tr["points"][index]
-        seg = tr["segments"][index]
-        t = ((rel * seg).sum(-1) / tr["seg_length2"][index]).clamp(0.0, 1.0)
-        off = rel - t[..., None] * seg
-        dist2 = (off * off).sum(-1)
+            packed, _ = self._wrapped(tr, half)
+            rem = torch.remainder(station_hint.to(xy.dtype), self.length)
+            hint = (torch.searchsorted(tr["station"], rem.contiguous(), right=True) - 1).clamp(0, m - 1)
+            index = hint[:, None] + torch.arange(2 * half + 1, device=xy.device)[None, :]  # into the wrapped table
+            candidates = packed[:, index]  # (5, N, 2·half + 1), each component contiguous
+        rel_x = xy[:, 0:1] - candidates[0]
+        rel_y = xy[:, 1:2] - candidates[1]
+        seg_x, seg_y = candidates[2], candidates[3]
+        t = ((rel_x * seg_x + rel_y * seg_y) * candidates[4]).clamp(0.0, 1.0)
+        off_x, off_y = rel_x - t * seg_x, rel_y - t * seg_y
+        dist2 = off_x * off_x + off_y * off_y
         k = dist2.argmin(dim=1, keepdim=True)
-        segment = index.gather(1, k)[:, 0]
+        if station_hint is None:
+            segment = k[:, 0]
+        else:
+            segment = self._wrapped(tr, half)[1][index.gather(1, k)[:, 0]]
         t_best = t.gather(1, k)[:, 0]
-        off_best = off.gather(1, k[..., None].expand(-1, 1, 2))[:, 0]
-        side = (off_best * tr["normals"][segment]).sum(-1)
+        normal = tr["normals"][segment]
+        side = off_x.gather(1, k)[:, 0] * normal[:, 0] + off_y.gather(1, k)[:, 0] * normal[:, 1]
         d_center = torch.copysign(dist2.gather(1, k)[:, 0].sqrt(), side)
         return segment, t_best, d_center
 
-    def features(self, state: Tensor, station_hint: Tensor | None = None, window: float = 30.0) -> Tensor:
+    @staticmethod
+    def _wrapped(tr: dict[str, Tensor], half: int) -> tuple[Tensor, Tensor]:
+        """The ``(5, M + 2·half)`` packed table wrapped ``half`` columns round each end, and each column's segment."""
+        key = f"wrapped_{half}"
+        if key not in tr:
+            m = tr["packed"].shape[1]
+            segment = torch.remainder(torch.arange(-half, m + half, device=tr["packed"].device), m)
+            tr[key], tr[f"{key}_segment"] = tr["packed"][:, segment].contiguous(), segment
+        return tr[key], tr[f"{key}_segment"]
+
+    def features(self, state: Tensor, station_hint: Tensor | None = None, window: float = 20.0) -> Tensor:
         """Batched map features of car states, as the env computes them.
 
         Args:
@@ -375,7 +397,7 @@ class Track:
         return self.features_and_station(state, station_hint, window)[0]
 
     def features_and_station(
-        self, state: Tensor, station_hint: Tensor | None = None, window: float = 30.0
+        self, state: Tensor, station_hint: Tensor | None = None, window: float = 20.0
     ) -> tuple[Tensor, Tensor]:
         """:meth:`features` and the ``(N,)`` stations in ``[0, length)`` of the projections."""
         if state.ndim != 2 or state.shape[1] < layout.SIN_HEADING + 1:
@@ -401,7 +423,7 @@ class Track:
         columns = [d_center, half, s * cp - c * sp, c * cp + s * sp, kappa]
         return torch.cat([torch.stack(columns, dim=1), psi_ahead - psi[:, None]], dim=1), station
 
-    def observe(self, state: Tensor, station_hint: Tensor | None = None, window: float = 30.0) -> Tensor:
+    def observe(self, state: Tensor, station_hint: Tensor | None = None, window: float = 20.0) -> Tensor:
         """``(N, STATE_DIM)`` car states -> ``(N, OBS_DIM)`` observations (state, then features)."""
         return torch.cat([state[:, : layout.STATE_DIM], self.features(state, station_hint, window)], dim=1)
 
