@@ -289,3 +289,30 @@ def test_render_rgb_array():
     assert frame.shape == (600, 600, 3) and frame.dtype == np.uint8
     assert env.unwrapped.car.lane_index[:2] == ("a", "b")  # set from the projection, read by the opponent and viewer
     env.close()
+
+
+# ---------------------------------------------------------------------- the split-state reference model
+def test_kinematic_model_reproduces_env_observations():
+    """Car state stepped by the batched kinematic bicycle + the known map = the env's observations."""
+    from residual_mppi_gym.envs.racetrack.model import KinematicCarModel
+    from residual_mppi_gym.types import StatefulDynamics
+
+    env = gym.make(ENV_ID, start="random", start_speed=(10.0, 35.0), runoff=math.inf)
+    model = KinematicCarModel.from_env(env)
+    assert isinstance(model, StatefulDynamics)
+    rng = np.random.default_rng(1)
+    obs, _ = env.reset(seed=5)
+    state = model.initial_state(torch.tensor(obs[None], dtype=torch.float64), env)
+    first = torch.tensor(obs[None], dtype=torch.float64)
+    torch.testing.assert_close(model.initial_state(first)[:, -1], state[:, -1], atol=1e-3, rtol=0)  # global search
+    errors = []
+    for k in range(80):
+        action = np.clip(follow(obs, 38.0, offset=6.0 * math.sin(k / 6)) + rng.normal(0, 0.1, 2), -1, 1).astype(np.float32)
+        obs, _, terminated, truncated, _ = env.step(action)
+        state = model.step(state, torch.tensor(action[None], dtype=torch.float64))
+        errors.append(np.abs(model.observe(state)[0].numpy() - obs).max())
+        if terminated or truncated:
+            break
+    assert k > 40 and max(errors) < 1e-3  # float32 observations; the model itself is float64
+    batch = model.step(state.repeat(4, 1), torch.zeros(4, 2, dtype=torch.float64))
+    assert batch.shape == (4, layout.STATE_DIM + 1) and model.observe(batch).shape == (4, layout.OBS_DIM)

@@ -15,11 +15,12 @@ _LAZY = {
     "RacetrackConfig": "residual_mppi_gym.envs.racetrack.config",
     "RacetrackEnv": "residual_mppi_gym.envs.racetrack.env",
     "Track": "residual_mppi_gym.envs.racetrack.track",
+    "get_track": "residual_mppi_gym.envs.racetrack.env",
     "LapStats": "residual_mppi_gym.envs.racetrack.metrics",
     "lap_stats": "residual_mppi_gym.envs.racetrack.metrics",
 }
 
-__all__ = ["LapStats", "RacetrackConfig", "RacetrackEnv", "Track", "lap_stats", "layout"]
+__all__ = ["LapStats", "RacetrackConfig", "RacetrackEnv", "Track", "get_track", "lap_stats", "layout"]
 
 
 def __getattr__(name: str) -> Any:

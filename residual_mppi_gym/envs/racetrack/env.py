@@ -42,6 +42,22 @@ def _highway_env(path: str, config: dict[str, Any], render_mode: str | None) -> 
     return getattr(importlib.import_module(module), name)(config=config, render_mode=render_mode)
 
 
+def get_track(name: str = "racetrack") -> Track:
+    """The known map of a track (``RacetrackConfig.track``), built once per process.
+
+    Example:
+        >>> get_track().length > 350
+        True
+    """
+    if name not in TRACKS:
+        raise ValueError(f"track must be one of {tuple(TRACKS)}, got {name!r}")
+    if name not in _TRACKS:
+        highway = _highway_env(TRACKS[name], {"observation": {"type": "Kinematics"}, "other_vehicles": 0}, None)
+        _TRACKS[name] = Track.from_road(highway.road.network)
+        highway.close()
+    return _TRACKS[name]
+
+
 def _number(value: float) -> float | int:
     return int(value) if float(value).is_integer() else float(value)
 
@@ -89,7 +105,7 @@ class RacetrackEnv(gym.Env):
         self.road = self._highway.road
         if cfg.track not in _TRACKS:
             _TRACKS[cfg.track] = Track.from_road(self.road.network)
-        self.track = _TRACKS[cfg.track]
+        self.track = get_track(cfg.track)
         size = layout.OBS_DIM + (len(layout.OPPONENT_COLUMNS) if cfg.opponent else 0)
         high = np.full(size, _BOUND, dtype=np.float32)
         unit = [layout.COS_HEADING, layout.SIN_HEADING, layout.PREV_THROTTLE, layout.PREV_STEERING]
