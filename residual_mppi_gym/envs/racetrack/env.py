@@ -30,7 +30,7 @@ from gymnasium import spaces
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.envs.racetrack.config import TRACKS, RacetrackConfig
 from residual_mppi_gym.envs.racetrack.track import Track
-from residual_mppi_gym.envs.racetrack.vehicles import DynamicCar, KinematicCar
+from residual_mppi_gym.envs.racetrack.vehicles import DynamicCar, KinematicCar, LoopIDMVehicle
 
 _TRACKS: dict[str, Track] = {}
 #: Bound of the observation entries that have no natural one (positions, speeds, distances).
@@ -154,8 +154,6 @@ class RacetrackEnv(gym.Env):
         return KinematicCar(self.road, position, heading, speed)
 
     def _spawn_opponent(self, station: float, rng: np.random.Generator) -> Any:
-        from highway_env.vehicle.behavior import IDMVehicle
-
         track = self.track
         side = float(rng.choice([-1.0, 1.0])) * 0.5 * track.lane_width  # a lane next to the centre line
         position, _ = track.pose_at(station, side)
@@ -164,7 +162,7 @@ class RacetrackEnv(gym.Env):
         lane = self.road.network.get_lane(lane_index)
         longitudinal, _ = lane.local_coordinates(position)
         speed = self.config.opponent_speed
-        vehicle = IDMVehicle.make_on_lane(self.road, lane_index, longitudinal=longitudinal, speed=speed)
+        vehicle = LoopIDMVehicle.make_on_lane(self.road, lane_index, longitudinal=longitudinal, speed=speed)
         vehicle.target_speed = speed
         return vehicle
 

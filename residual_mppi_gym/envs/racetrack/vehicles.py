@@ -12,6 +12,9 @@ Two models:
   lateral tyre force saturated at ``±grip·m/2``; without a limit its linear tyres let a car
   slide sideways at any speed. Meant for a sim-to-sim shift of a policy trained on the
   kinematic car.
+
+The opponent, :class:`LoopIDMVehicle`, is highway-env's IDM car whose lane search looks at the
+lanes of its current and next edge only (the same answer on a loop, ~4× cheaper).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.dynamics import BicycleVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
@@ -84,3 +88,21 @@ class DynamicCar(BicycleVehicle):
                 [d_yaw_rate],
             ]
         )
+
+
+class LoopIDMVehicle(IDMVehicle):
+    """highway-env's ``IDMVehicle`` searching its closest lane among the current and next edge's lanes."""
+
+    def on_state_update(self) -> None:  # noqa: D102
+        if not self.road:
+            return
+        network = self.road.network
+        u, v, _ = self.lane_index
+        w = next(iter(network.graph[v]))
+        candidates = [(u, v, i) for i in range(len(network.graph[u][v]))]
+        candidates += [(v, w, i) for i in range(len(network.graph[v][w]))]
+        distances = [network.get_lane(index).distance_with_heading(self.position, self.heading) for index in candidates]
+        self.lane_index = candidates[int(np.argmin(distances))]
+        self.lane = network.get_lane(self.lane_index)
+        if self.road.record_history:
+            self.history.appendleft(self.create_from(self))
