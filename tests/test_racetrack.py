@@ -316,3 +316,12 @@ def test_kinematic_model_reproduces_env_observations():
     assert k > 40 and max(errors) < 1e-3  # float32 observations; the model itself is float64
     batch = model.step(state.repeat(4, 1), torch.zeros(4, 2, dtype=torch.float64))
     assert batch.shape == (4, layout.STATE_DIM + 1) and model.observe(batch).shape == (4, layout.OBS_DIM)
+
+
+def test_opponent_lane_search_matches_highway_global_search():
+    env = RacetrackEnv(opponent=True, opponent_speed=30.0, opponent_gap=20.0)
+    env.reset(seed=2)
+    for _ in range(150):
+        env.step(np.array([-0.2, 0.0], dtype=np.float32))
+        opponent = env.opponent
+        assert opponent.lane_index == env.road.network.get_closest_lane_index(opponent.position, opponent.heading)

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
+
+import numpy as np
 
 #: highway-env classes of the tracks (the ``-v1`` ids: neighbours found through connected lanes).
 TRACKS: dict[str, str] = {
@@ -68,11 +71,14 @@ class RacetrackConfig:
 
         def positive(name: str, allow_zero: bool = False, allow_inf: bool = False) -> None:
             value = getattr(self, name)
-            ok = isinstance(value, int | float) and not math.isnan(value) and (value >= 0 if allow_zero else value > 0)
+            real = isinstance(value, numbers.Real) and not isinstance(value, bool)
+            ok = real and not math.isnan(value) and (value >= 0 if allow_zero else value > 0)
             if not ok or (math.isinf(value) and not allow_inf):
                 kind = "non-negative" if allow_zero else "positive"
                 raise ValueError(f"{name} must be a {kind}{'' if allow_inf else ' finite'} number, got {value!r}")
 
+        if not isinstance(self.opponent, bool | np.bool_):
+            raise ValueError(f"opponent must be True or False, got {self.opponent!r}")
         choice("track", tuple(TRACKS))
         choice("vehicle", VEHICLES)
         choice("start", STARTS)
@@ -88,10 +94,11 @@ class RacetrackConfig:
                 "simulation_frequency must be a whole multiple of policy_frequency, got "
                 f"{self.simulation_frequency} and {self.policy_frequency}"
             )
-        if not isinstance(self.laps, int) or isinstance(self.laps, bool) or self.laps < 1:
+        if not isinstance(self.laps, numbers.Integral) or isinstance(self.laps, bool) or self.laps < 1:
             raise ValueError(f"laps must be an integer >= 1, got {self.laps!r}")
+        object.__setattr__(self, "laps", int(self.laps))
         low, high = self.speed_range
-        if not isinstance(self.start_speed, int | float):
+        if not isinstance(self.start_speed, numbers.Real):
             object.__setattr__(self, "start_speed", (low, high))
         if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high <= 40.0):
             raise ValueError(f"start_speed must be a speed or (low, high) range within [0, 40] m/s, got {self.start_speed!r}")
@@ -110,7 +117,7 @@ class RacetrackConfig:
     @property
     def speed_range(self) -> tuple[float, float]:
         """``start_speed`` as a ``(low, high)`` range."""
-        if isinstance(self.start_speed, int | float):
+        if isinstance(self.start_speed, numbers.Real):
             return float(self.start_speed), float(self.start_speed)
         try:
             low, high = self.start_speed

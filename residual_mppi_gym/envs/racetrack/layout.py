@@ -31,6 +31,8 @@ col    name                meaning
 =====  ==================  =====================================================================
 
 The car is *off course* when ``|d_center| > half_width`` (its centre leaves the tarmac).
+"Left" and "+ turning left" are in the world frame (x right, y up, headings counter-clockwise),
+highway-env's own convention; its renderer draws y downwards, so on screen they are mirrored.
 """
 
 from __future__ import annotations

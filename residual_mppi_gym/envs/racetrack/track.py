@@ -205,8 +205,10 @@ class Track:
             mid_index = count // 2
             sign = 1.0 if len(lanes) == 1 or np.dot(p_last[mid_index] - p_first[mid_index], normal0) >= 0 else -1.0
             raw.append(middle)
-            headings = [0.5 * (first.heading_at(f * first.length) + last.heading_at(f * last.length)) for f in fractions]
-            raw_tangent.append(np.stack([np.cos(headings), np.sin(headings)], axis=1))
+            h_first = np.array([first.heading_at(f * first.length) for f in fractions])
+            h_last = np.array([last.heading_at(f * last.length) for f in fractions])
+            tangent = np.stack([np.cos(h_first) + np.cos(h_last), np.sin(h_first) + np.sin(h_last)], axis=1)
+            raw_tangent.append(tangent / np.linalg.norm(tangent, axis=1, keepdims=True))
             raw_edge.append(np.full(count, k))
             raw_half.append(np.full(count, 0.5 * len(lanes) * width))
             raw_sign.append(np.full(count, sign))
