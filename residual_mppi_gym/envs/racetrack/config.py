@@ -44,7 +44,8 @@ class RacetrackConfig:
         max_steering: Steering ±1 maps to ± this front-wheel angle [rad] (highway-env: π/4).
         grip: The dynamical car's largest lateral acceleration [m/s²].
         search_window: Half-size of the projection window around the last match [m]; at least
-            twice the distance covered in one policy step at top speed.
+            twice the distance covered in one policy step at top speed. ``None``:
+            ``max(20, 2·40/policy_frequency + 4)`` (20 m at 5 Hz).
     """
 
     track: str = "racetrack"
@@ -62,7 +63,7 @@ class RacetrackConfig:
     max_acceleration: float = 5.0
     max_steering: float = math.pi / 4
     grip: float = 30.0
-    search_window: float = 20.0
+    search_window: float | None = None
 
     def __post_init__(self) -> None:
         def choice(name: str, options: tuple[str, ...]) -> None:
@@ -103,7 +104,9 @@ class RacetrackConfig:
         if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high <= 40.0):
             raise ValueError(f"start_speed must be a speed or (low, high) range within [0, 40] m/s, got {self.start_speed!r}")
         reach = 40.0 / self.policy_frequency
-        if self.search_window < 2 * reach:
+        if self.search_window is None:
+            object.__setattr__(self, "search_window", max(20.0, 2 * reach + 4.0))
+        if not isinstance(self.search_window, numbers.Real) or self.search_window < 2 * reach:
             raise ValueError(
                 f"search_window must be at least twice the distance of one policy step at 40 m/s ({2 * reach:.1f} m), "
                 f"got {self.search_window}"
