@@ -9,7 +9,19 @@ The output folder holds ``checkpoints/`` (model + replay buffer every ``--checkp
 steps, so an interrupted run resumes where it stopped), the final ``model.zip`` and
 ``manifest.json`` (env id, algorithm, steps, seed, hyperparameters, evaluation return, the
 command that reproduces it, package versions). Only ``model.zip`` and ``manifest.json``
-are meant to be committed.
+(and ``vecnormalize.pkl``, see below) are meant to be committed.
+
+**Observation normalization** (``--normalize``): the training envs are wrapped in SB3's
+``VecNormalize`` (observations only, unless ``--normalize-reward`` also scales rewards by a
+running return std). Its statistics are saved next to every checkpoint
+(``checkpoints/vecnormalize_<steps>_steps.pkl``) and the final model (``vecnormalize.pkl``,
+frozen: ``training=False``), restored on resume, and recorded in the manifest
+(``"vec_normalize": "vecnormalize.pkl"``). The policy only ever sees normalized observations,
+so whoever loads it must normalize too: :func:`residual_mppi_gym.assets.load_prior` does.
+
+**Lap metrics**: when the env reports finished laps in its step infos (``lap_time``,
+``lap_off_course_steps``, as the racetrack env does), the manifest also records them
+(``eval_laps``: every lap and the flying laps, those after each episode's first).
 """
 
 from __future__ import annotations
@@ -50,6 +62,10 @@ class PriorTrainingConfig:
         env_kwargs: Keyword arguments of ``gym.make``.
         algo_kwargs: Keyword arguments of the algorithm's constructor.
         torch_threads: ``torch.set_num_threads`` for the training process.
+        normalize: Wrap the training envs in SB3's ``VecNormalize`` (observations) and save
+            its statistics as ``vecnormalize.pkl`` beside the model.
+        normalize_reward: With ``normalize``, also scale rewards by a running std of the
+            discounted return (training only: it does not change what the policy reads).
     """
 
     env_id: str
@@ -62,6 +78,8 @@ class PriorTrainingConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
     torch_threads: int = 1
+    normalize: bool = False
+    normalize_reward: bool = False
 
     def __post_init__(self) -> None:
         if self.algo.upper() not in _ALGOS:
@@ -70,6 +88,8 @@ class PriorTrainingConfig:
             raise ValueError(
                 f"total_steps and checkpoint_every must be positive, got {self.total_steps} and {self.checkpoint_every}"
             )
+        if self.normalize_reward and not self.normalize:
+            raise ValueError("normalize_reward needs normalize=True (both are VecNormalize settings), got normalize=False")
 
 
 def algo_class(name: str) -> type:
@@ -86,6 +106,14 @@ def algo_class(name: str) -> type:
     return getattr(sb3, name)
 
 
+def _gamma(cls: type, config: PriorTrainingConfig) -> float:
+    """The discount the algorithm will use (``VecNormalize``'s reward scaling tracks that return)."""
+    import inspect
+
+    default = inspect.signature(cls.__init__).parameters["gamma"].default
+    return float(config.algo_kwargs.get("gamma", default))
+
+
 def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
     found = []
     for p in ckpt_dir.glob("model_*_steps.zip"):
@@ -95,18 +123,75 @@ def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
     return max(found) if found else None
 
 
-def evaluate(model: Any, env_id: str, env_kwargs: dict[str, Any], episodes: int, seed: int) -> tuple[float, float]:
-    """Mean and std of the deterministic policy's undiscounted return over ``episodes``."""
+VEC_NORMALIZE = "vecnormalize.pkl"
+
+
+def _vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
+    return ckpt_dir / f"vecnormalize_{steps}_steps.pkl"
+
+
+def save_vec_normalize(vec_normalize: Any, path: str | Path) -> None:
+    """Write a ``VecNormalize``'s statistics and settings to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        vec_normalize.save(str(tmp))
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values))} if len(values) else {"mean": None, "std": None}
+
+
+def lap_summary(laps: Sequence[tuple[int, float, int]]) -> dict[str, Any]:
+    """Mean and std (ddof=0) of lap time and off-course steps, over all laps and the flying ones.
+
+    Args:
+        laps: ``(lap index in its episode, lap time [s], off-course steps)`` of each finished lap.
+    """
+    out: dict[str, Any] = {}
+    for name, chosen in (("all", laps), ("flying", [lap for lap in laps if lap[0] > 0])):
+        out[name] = {
+            "laps": len(chosen),
+            "lap_time": _stats([lap[1] for lap in chosen]),
+            "off_course_steps": _stats([lap[2] for lap in chosen]),
+        }
+    return out
+
+
+def evaluate(
+    model: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    seed: int,
+    vec_normalize: Any | None = None,
+    laps: list[tuple[int, float, int]] | None = None,
+) -> tuple[float, float]:
+    """Mean and std of the deterministic policy's undiscounted return over ``episodes``.
+
+    Args:
+        model: An SB3 model.
+        env_id: Gymnasium id.
+        env_kwargs: Keyword arguments of ``gym.make``.
+        episodes: Episodes, reset seeds ``seed + 10_000 + i``.
+        seed: The training seed.
+        vec_normalize: The ``VecNormalize`` the model was trained with; observations are
+            normalized with it (frozen) before ``model.predict``.
+        laps: If given, receives ``(lap index, lap time, off-course steps)`` of every lap the
+            env reports in its infos (``lap_time``, ``lap_off_course_steps``).
+    """
     env = gym.make(env_id, **env_kwargs)
     returns = []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + 10_000 + i)
-        done, total = False, 0.0
+        done, total, lap = False, 0.0, 0
         while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action)
+            seen = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
+            action, _ = model.predict(seen, deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action)
             total += float(reward)
             done = terminated or truncated
+            if laps is not None and "lap_time" in info:
+                laps.append((lap, float(info["lap_time"]), int(info["lap_off_course_steps"])))
+                lap += 1
         returns.append(total)
     env.close()
     return float(np.mean(returns)), float(np.std(returns))
@@ -136,6 +221,20 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
     off_policy = hasattr(cls, "load_replay_buffer")
 
     latest = _latest_checkpoint(ckpt_dir)
+    if config.normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        stats = _vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
+        if stats is not None and stats.exists():
+            venv = VecNormalize.load(str(stats), venv)
+            venv.training = True
+        elif stats is not None:
+            raise FileNotFoundError(
+                f"expected {stats} beside checkpoint {latest[1].name} (this run normalizes observations), got none: "
+                "a checkpoint without its statistics cannot be resumed; remove the checkpoints or train without --normalize"
+            )
+        else:
+            venv = VecNormalize(venv, norm_obs=True, norm_reward=config.normalize_reward, gamma=_gamma(cls, config))
     if latest is None:
         model = cls("MlpPolicy", venv, seed=config.seed, verbose=0, **config.algo_kwargs)
         done_steps = 0
@@ -154,6 +253,8 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
             return True
 
         def _save(self, steps: int) -> None:
+            if config.normalize:  # first: a checkpoint is only resumed once its model is there
+                save_vec_normalize(venv, _vec_normalize_checkpoint(ckpt_dir, steps))
             with atomic_path(ckpt_dir / f"model_{steps}_steps.zip") as tmp:
                 self.model.save(tmp)
             if off_policy:
@@ -169,9 +270,17 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=_Checkpoint(), reset_num_timesteps=False, progress_bar=True)
     elapsed = time.time() - started
+    vec_normalize = None
+    if config.normalize:
+        venv.training, venv.norm_reward = False, False  # frozen statistics: what the policy reads from now on
+        vec_normalize = venv
+        save_vec_normalize(venv, out / VEC_NORMALIZE)
     with atomic_path(out / "model.zip") as tmp:
         model.save(tmp)
-    mean, std = evaluate(model, config.env_id, config.env_kwargs, config.eval_episodes, config.seed)
+    laps: list[tuple[int, float, int]] = []
+    mean, std = evaluate(
+        model, config.env_id, config.env_kwargs, config.eval_episodes, config.seed, vec_normalize=vec_normalize, laps=laps
+    )
 
     import gymnasium
     import stable_baselines3
@@ -185,6 +294,7 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
         "eval_return_mean": mean,
         "eval_return_std": std,
         "eval_episodes": config.eval_episodes,
+        "vec_normalize": VEC_NORMALIZE if config.normalize else None,
         "train_seconds_last_run": round(elapsed, 1),
         "reproduce": command or "",
         "versions": {
@@ -195,6 +305,8 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
         },
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
     }
+    if laps:
+        manifest["eval_laps"] = lap_summary(laps)
     atomic_write_json(out / "manifest.json", manifest)
     venv.close()
     return manifest
@@ -215,6 +327,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON dict for gym.make")
     parser.add_argument("--algo-kwargs", type=json.loads, default={}, help="JSON dict for the algorithm")
     parser.add_argument("--torch-threads", type=int, default=1)
+    parser.add_argument("--normalize", action="store_true", help="VecNormalize observations; saves vecnormalize.pkl")
+    parser.add_argument("--normalize-reward", action="store_true", help="with --normalize, also scale rewards (training only)")
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
     env_id, env_kwargs = args.env_id, args.env_kwargs
@@ -234,6 +348,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         env_kwargs=env_kwargs,
         algo_kwargs=args.algo_kwargs,
         torch_threads=args.torch_threads,
+        normalize=args.normalize,
+        normalize_reward=args.normalize_reward,
     )
     argv_list = list(argv) if argv is not None else sys.argv[1:]
     manifest = train_prior(config, args.out, command="python -m residual_mppi_gym.priors.training " + shlex.join(argv_list))
