@@ -134,14 +134,23 @@ def _jsonable(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=str))
 
 
+def _prior_identity(name: str) -> dict[str, Any]:
+    """The prior's name and file hashes (its ``VecNormalize`` statistics too, when it has them)."""
+    from residual_mppi_gym.assets import prior_files
+
+    model, *stats = prior_files(name)
+    identity = {"name": name, "sha256": _sha256(model)}
+    if stats:
+        identity["vec_normalize_sha256"] = _sha256(stats[0])
+    return identity
+
+
 def run_identity(config: EvalConfig, task: Task, learned_model: Any | None) -> dict[str, Any]:
     """Everything an episode's numbers depend on besides its method and seed.
 
     Entries a run does not use are ``None`` (the learned model's hash when no method needs it,
     the few-shot settings without ``residual-fewshot``); a later run may fill them in.
     """
-    from residual_mppi_gym.assets import prior_path
-
     spec, methods = config.spec, config.method_objects
     resolved = planner_config(task, METHODS["residual"], **spec.planner_overrides)
     planner = dataclasses.asdict(resolved)
@@ -159,7 +168,7 @@ def run_identity(config: EvalConfig, task: Task, learned_model: Any | None) -> d
         "dynamics": spec.dynamics,
         "planner": planner,
         "basic_weight": task.basic_weight,
-        "prior": {"name": task.prior, "sha256": _sha256(prior_path(task.prior))} if needs_prior else None,
+        "prior": _prior_identity(task.prior) if needs_prior else None,
         "learned_model": model_fingerprint(learned_model) if learned_model is not None else None,
         "fewshot": dataclasses.asdict(spec.fewshot) if "residual-fewshot" in config.methods else None,
         "versions": versions(),
@@ -430,11 +439,10 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
                 "(prior, residual-sim)"
             ) from None
     if "residual-fewshot" in config.methods:
-        from residual_mppi_gym.dynamics import MLPDynamics
-
-        if not isinstance(learned, MLPDynamics):
+        if not (isinstance(learned, torch.nn.Module) and callable(getattr(learned, "save", None))):
             raise ValueError(
-                f"residual-fewshot fine-tunes an MLPDynamics; task {task.name!r}'s model is a {type(learned).__name__}"
+                "residual-fewshot fine-tunes a learned torch model (MLPDynamics, SplitStateDynamics); "
+                f"task {task.name!r}'s model is a {type(learned).__name__}"
             )
     try:
         prior = jobs.load_prior(task) if any(m.needs_prior for m in methods) else None
@@ -469,7 +477,7 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
                 raise ValueError(f"method {method.name!r} cannot be built for task {task.name!r}: {exc}") from exc
         finally:
             env.close()
-            if dynamics is not None:
+            if hasattr(dynamics, "close"):
                 dynamics.close()
     return learned
 

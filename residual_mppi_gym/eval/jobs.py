@@ -112,17 +112,22 @@ class EvalSpec:
 
 # -- the pieces every job needs ---------------------------------------------------------------
 @functools.lru_cache(maxsize=4)
-def _cached_prior(name: str, mtime_ns: int) -> Any:
+def _cached_prior(name: str, mtimes_ns: tuple[int, ...]) -> Any:
     from residual_mppi_gym.assets import load_prior
 
     return load_prior(name)
 
 
 def load_prior(task: Task) -> Any:
-    """The task's shipped SB3 prior, loaded once per worker process (reloaded if the file changes)."""
-    from residual_mppi_gym.assets import prior_path
+    """The task's shipped prior, loaded once per worker process (reloaded if its files change).
 
-    return _cached_prior(task.prior, prior_path(task.prior).stat().st_mtime_ns)
+    An SB3 model, or for a prior trained on normalized observations a
+    :class:`~residual_mppi_gym.assets.NormalizedSB3Model` (normalizing in ``predict`` and in
+    the planner's batched calls).
+    """
+    from residual_mppi_gym.assets import prior_files
+
+    return _cached_prior(task.prior, tuple(path.stat().st_mtime_ns for path in prior_files(task.prior)))
 
 
 @contextmanager
@@ -139,12 +144,22 @@ def model_to_bytes(model: Any, **extra: Any) -> bytes:
 
 
 def model_from_bytes(data: bytes, env: gym.Env) -> Any:
-    """An :class:`~residual_mppi_gym.dynamics.MLPDynamics` from its file's bytes, checked against ``env``."""
+    """A learned model from its file's bytes, checked against ``env``.
+
+    An :class:`~residual_mppi_gym.dynamics.MLPDynamics`, or a
+    :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics` when the file says so.
+    """
     from residual_mppi_gym.dynamics import MLPDynamics
 
     with _scratch() as tmp:
-        (tmp / "model.pt").write_bytes(data)
-        return MLPDynamics.load(tmp / "model.pt", env=env)
+        path = tmp / "model.pt"
+        path.write_bytes(data)
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if isinstance(payload, dict) and str(payload.get("format", "")).startswith("residual_mppi_gym.SplitStateDynamics"):
+            from residual_mppi_gym.dynamics.split import SplitStateDynamics
+
+            return SplitStateDynamics.load(path, env=env)
+        return MLPDynamics.load(path, env=env)
 
 
 def _dataset_to_bytes(dataset: Any) -> bytes:
@@ -186,8 +201,20 @@ def _on_step_trace(task: Task, trace: dict[str, list[float]]) -> Callable[[Any, 
     return record
 
 
-def _run(task: Task, env: gym.Env, method: Method, prior: Any, seed: int) -> tuple[dict[str, Any], dict[str, list[float]]]:
+def _run(
+    task: Task, env: gym.Env, method: Method, prior: Any, seed: int, episode_metrics: dict[str, list[float]] | None = None
+) -> tuple[dict[str, Any], dict[str, list[float]]]:
+    """One episode: its result fields and per-step trace; ``episode_metrics`` receives the task's, if it has them."""
     trace: dict[str, list[float]] = {}
+    record = _on_step_trace(task, trace)
+    infos: list[dict[str, Any]] = []
+
+    def on_step(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> None:
+        if record is not None:
+            record(obs, action, next_obs, info)
+        infos.append(info)
+
+    wanted = task.episode_metrics is not None and episode_metrics is not None
     result = run_episode(
         env,
         actor(method, env, prior),
@@ -196,8 +223,10 @@ def _run(task: Task, env: gym.Env, method: Method, prior: Any, seed: int) -> tup
         basic_weight=task.basic_weight,
         metric=task.metric[1] if task.metric is not None else None,
         step_addon=task.step_addon,
-        on_step=_on_step_trace(task, trace),
+        on_step=on_step if wanted else record,
     )
+    if wanted:
+        episode_metrics.update({k: [float(v) for v in values] for k, values in task.episode_metrics.compute(infos).items()})
     return result.as_dict(), trace
 
 
@@ -218,7 +247,8 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
         threads: Torch threads (0: leave as is).
 
     Returns:
-        ``{"method", "seed", "result": EpisodeResult fields, "trace": {key: [per step]}, "wall_s", "host"}``.
+        ``{"method", "seed", "result": EpisodeResult fields, "trace": {key: [per step]}, "wall_s", "host"}``,
+        and ``"episode_metrics": {key: [values]}`` for a task with :attr:`~residual_mppi_gym.tasks.Task.episode_metrics`.
     """
     _set_threads(threads)
     started = time.perf_counter()
@@ -230,16 +260,19 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
         dynamics, simulator = planning_model(method, task, base, spec, model_bytes)
         config = planner_config(task, method, **spec.planner_overrides, simulator=simulator) if method.plans else None
         env = build_env(method, task, base, prior, dynamics, config)
-        result, trace = _run(task, env, method, prior, seed)
+        metrics: dict[str, list[float]] = {}
+        result, trace = _run(task, env, method, prior, seed, metrics)
     finally:
         env.close()
         if hasattr(dynamics, "close"):
             dynamics.close()
+    extra = {"episode_metrics": metrics} if task.episode_metrics is not None else {}
     return {
         "method": method_name,
         "seed": seed,
         "result": result,
         "trace": trace,
+        **extra,
         "wall_s": round(time.perf_counter() - started, 3),
         "host": socket.gethostname(),
         "pid": os.getpid(),

@@ -1,10 +1,11 @@
 r"""The report of a run directory, rebuilt from its episode files alone: tables and figures.
 
 ``write_report(out)`` writes ``results.json`` (per method: ``n``, mean and std of total,
-basic, metric, add-on and planning time), ``results.md`` (the paper's Table 1 shape, and its
-numbers beside when the task has them), ``trace.png`` (the paper's visualisation figure for
-the task, first common seed, one line per method) and ``rewards.png`` (mean ± std bars).
-Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
+basic, metric, add-on and planning time, and a task's episode metrics pooled over episodes),
+``results.md`` (the paper's Table 1 shape, and its numbers beside when the task has them; a
+task's episode metrics such as lap time and off-course steps per lap, the paper's Table 2
+beside), ``trace.png`` (the paper's visualisation figure for the task, first common seed, one
+line per method) and ``rewards.png`` (mean ± std bars). Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
 
 Example:
     >>> summary = summarize({"prior": [{"seed": 0, "result": {"total": 1.0, "basic": 2.0, "metric": 0.5,
@@ -80,15 +81,63 @@ def load_episodes(out: str | Path) -> dict[str, list[dict[str, Any]]]:
 
 
 def summarize(episodes: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, dict[str, Any]]:
-    """Per method: label, ``n``, seeds and ``{"mean", "std"}`` of each of :data:`STAT_FIELDS`."""
+    """Per method: label, ``n``, seeds and ``{"mean", "std"}`` of each of :data:`STAT_FIELDS`.
+
+    Episodes that carry ``episode_metrics`` (a task's :class:`~residual_mppi_gym.tasks.EpisodeMetrics`,
+    e.g. per-lap times) add ``"episode_metrics": {key: {"mean", "std", "n"}}``, each key's
+    values pooled over the episodes (``n`` values; mean and std ``nan`` when there are none).
+    """
     summary: dict[str, dict[str, Any]] = {}
     for method, records in episodes.items():
         row: dict[str, Any] = {"label": label(method), "n": len(records), "seeds": [r["seed"] for r in records]}
         for name in STAT_FIELDS:
             values = np.array([float(r["result"][name]) for r in records])
             row[name] = {"mean": float(np.mean(values)), "std": float(np.std(values))}
+        pooled: dict[str, list[float]] = {}
+        for record in records:
+            for key, values in (record.get("episode_metrics") or {}).items():
+                pooled.setdefault(key, []).extend(float(v) for v in values)
+        if pooled:
+            row["episode_metrics"] = {key: _pooled(values) for key, values in pooled.items()}
         summary[method] = row
     return summary
+
+
+def _pooled(values: Sequence[float]) -> dict[str, Any]:
+    if not values:
+        return {"mean": math.nan, "std": math.nan, "n": 0}
+    return {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values)}
+
+
+def episode_metrics_table(summary: Mapping[str, Mapping[str, Any]], metrics: Any) -> str:
+    """The task's episode metrics per method (mean ± std, pooled), with the paper's beside when it has them.
+
+    Args:
+        summary: From :func:`summarize`.
+        metrics: The task's :class:`~residual_mppi_gym.tasks.EpisodeMetrics`.
+
+    Returns:
+        A Markdown table, or ``""`` when no method has episode metrics.
+    """
+    rows = {m: row for m, row in summary.items() if row.get("episode_metrics")}
+    if not rows:
+        return ""
+    keys, paper = list(metrics.labels), metrics.paper or {}
+    paper_keys = [k for k in keys if any(k in numbers for numbers in paper.values())]
+    first = keys[0]
+    headers = ["Policy", "episodes", metrics.count_label, *(metrics.labels[k] for k in keys)]
+    headers += [f"paper: {metrics.labels[k]}" for k in paper_keys]
+    lines = ["| " + " | ".join(_escape(h) for h in headers) + " |", "|" + "---|" * len(headers)]
+    for method, row in rows.items():
+        stats = row["episode_metrics"]
+        cells = [row.get("label", label(method)), str(row["n"]), str(stats.get(first, {}).get("n", 0))]
+        cells += [_cell(stats.get(k, {"mean": None, "std": None}), metrics.digits.get(k, 2)) for k in keys]
+        for k in paper_keys:
+            mean, std = paper.get(method, {}).get(k, (None, None))
+            given = method in paper and k in paper[method]
+            cells.append(_cell({"mean": mean, "std": std}, metrics.digits.get(k, 2)) if given else "")
+        lines.append("| " + " | ".join(_escape(c) for c in cells) + " |")
+    return "\n".join(lines)
 
 
 def _escape(text: str) -> str:
@@ -171,6 +220,10 @@ def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping
         "",
         markdown_table(summary, metric_name),
     ]
+    if task is not None and task.episode_metrics is not None:
+        table = episode_metrics_table(summary, task.episode_metrics)
+        if table:
+            lines += ["", "## Per lap", "", task.episode_metrics.note + ".", "", table]
     if task is not None and task.paper:
         table = paper_table(task.paper, list(summary), metric_name)
         if table:

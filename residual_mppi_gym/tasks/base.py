@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,6 +35,29 @@ class Trace:
 
 
 @dataclass(frozen=True)
+class EpisodeMetrics:
+    """Metrics of a whole episode from its step infos (lap times), pooled over episodes in reports.
+
+    Attributes:
+        compute: ``infos -> {key: [values]}`` from the infos of one episode's steps, in order;
+            a report pools each key's values over every episode of a method (mean ± std).
+        labels: Column header of each key, in table order.
+        digits: Decimals of each key in tables (default 2).
+        count_label: Header of the column counting the first key's pooled values.
+        paper: The paper's numbers per method (``{method name: {key: (mean, std)}}``; ``nan``:
+            the paper reports a failure), shown beside the run's.
+        note: One line for the report: what is pooled, and how the paper measured it.
+    """
+
+    compute: Callable[[Sequence[dict[str, Any]]], dict[str, list[float]]]
+    labels: dict[str, str]
+    digits: dict[str, int] = field(default_factory=dict)
+    count_label: str = "n"
+    paper: dict[str, dict[str, tuple[float, float]]] | None = None
+    note: str = ""
+
+
+@dataclass(frozen=True)
 class Task:
     """A customization task: env, add-on, basic reward, model and planning defaults.
 
@@ -59,6 +82,8 @@ class Task:
         basic_note: How exact :attr:`basic_reward` is, for humans.
         trace: What to plot per step in the visualisation figure.
         paper: The paper's numbers for this task (Table 1 rows), for reports.
+        episode_metrics: Whole-episode metrics (e.g. lap time and off-course steps per lap),
+            computed from each episode's step infos and reported pooled over episodes.
     """
 
     name: str
@@ -76,6 +101,7 @@ class Task:
     basic_note: str = ""
     trace: Trace | None = None
     paper: dict[str, dict[str, tuple[float, float]]] | None = None
+    episode_metrics: EpisodeMetrics | None = None
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """``gym.make(env_id, **env_kwargs, **kwargs)``."""
@@ -96,7 +122,7 @@ class Task:
         return MuJoCoSimulatorDynamics(env)
 
     def load_prior(self, device: str = "cpu") -> Any:
-        """The shipped prior as an SB3 model."""
+        """The shipped prior: its SB3 model, or a normalizing one (:func:`~residual_mppi_gym.assets.load_prior`)."""
         from residual_mppi_gym.assets import load_prior
 
         return load_prior(self.prior, device=device)
