@@ -2,14 +2,16 @@
 
 ``pendulum`` (a quick demo with an exact model) and the paper's MuJoCo tasks ``halfcheetah``,
 ``hopper``, ``swimmer``, ``ant`` (:mod:`residual_mppi_gym.tasks.mujoco`), and ``halfcheetah-bc``
-(HalfCheetah customizing an imitation-learned prior, the paper's IL appendix).
+(HalfCheetah customizing an imitation-learned prior, the paper's IL appendix), and ``racetrack``
+(the paper's GTS racing task on highway-env's racetrack, :mod:`residual_mppi_gym.tasks.racetrack`).
 """
 
-from residual_mppi_gym.tasks.base import Task, Trace
+from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace
 from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HALFCHEETAH_BC, HOPPER, MUJOCO_TASKS, SWIMMER
 from residual_mppi_gym.tasks.pendulum import PENDULUM
+from residual_mppi_gym.tasks.racetrack import RACETRACK
 
-TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC)}
+TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK)}
 
 
 def get_task(name: str) -> Task:
@@ -27,8 +29,10 @@ __all__ = [
     "HOPPER",
     "MUJOCO_TASKS",
     "PENDULUM",
+    "RACETRACK",
     "SWIMMER",
     "TASKS",
+    "EpisodeMetrics",
     "Task",
     "Trace",
     "get_task",

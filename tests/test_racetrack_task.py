@@ -1,0 +1,133 @@
+"""The racing task preset: basic reward against the env, the shipped normalizing prior, laps in the harness."""
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from residual_mppi_gym.assets import ASSETS, NormalizedSB3Model, load_prior, prior_manifest
+from residual_mppi_gym.envs.racetrack import layout
+from residual_mppi_gym.envs.racetrack.model import KinematicCarModel
+from residual_mppi_gym.eval.harness import EvalConfig, episode_path, evaluate, read_episode
+from residual_mppi_gym.eval.jobs import EvalSpec
+from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
+from residual_mppi_gym.tasks import get_task
+from residual_mppi_gym.tasks.racetrack import LEARNED_MODEL, ProgressReward, lap_metrics
+
+
+@pytest.fixture(scope="module")
+def task():
+    return get_task("racetrack")
+
+
+@pytest.fixture(scope="module")
+def prior():
+    return load_prior("racetrack_ppo")
+
+
+def test_the_task_builds_with_the_papers_gts_planning_row(task):
+    cfg = task.config
+    assert (cfg.horizon, cfg.samples, cfg.temperature, cfg.prior_weight, cfg.discount) == (15, 500, 0.5, 3.0, 0.8)
+    assert cfg.top_ratio == 0.048 and cfg.noise_std == pytest.approx((0.035**0.5,))  # the column read as σ²
+    env = task.make_env()
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (layout.OBS_DIM,) and task.prior == "racetrack_ppo"
+    model = task.simulator(env)
+    assert isinstance(model, KinematicCarModel)
+    x = torch.as_tensor(obs[None])
+    state = model.initial_state(x, env)
+    assert model.observe(model.step(state, torch.zeros(1, 2))).shape == (1, layout.OBS_DIM)
+    assert task.addon_reward(x, torch.zeros(1, 2), x).shape == (1,)
+    if not (ASSETS / "dynamics" / LEARNED_MODEL / "model.pt").exists():
+        with pytest.raises(FileNotFoundError, match="--dynamics simulator"):
+            task.dynamics()
+    with pytest.raises(TypeError, match="kinematic"):
+        task.simulator(task.make_env(vehicle="dynamical"))
+    env.close()
+
+
+def test_basic_reward_matches_the_env_reward_on_real_transitions(task, prior):
+    """Prior actions with noise, random starts: lap-line crossings and off-course steps included."""
+    env = task.make_env(start="random", start_speed=(5.0, 40.0))
+    rng = np.random.default_rng(0)
+    rows, rewards, off = [], [], 0
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        for _ in range(60):
+            action = np.clip(prior.predict(obs, deterministic=True)[0] + rng.normal(0.0, 0.3, 2), -1.0, 1.0)
+            nxt, reward, terminated, truncated, info = env.step(action)
+            rows.append((obs, action, nxt))
+            rewards.append(reward)
+            off += info["off_course"]
+            obs = nxt
+            if terminated or truncated:
+                break
+    obs, act, nxt = (torch.as_tensor(np.array(c), dtype=torch.float32) for c in zip(*rows))
+    predicted = task.basic_reward(obs, act, nxt)
+    np.testing.assert_allclose(predicted.numpy(), np.array(rewards), atol=5e-4)  # measured: 4e-5
+    assert off > 0 and float(np.max(rewards)) > 5.0
+    with pytest.raises(ValueError, match="expected obs and next_obs"):
+        ProgressReward()(obs[:, :5], act, nxt[:, :5])
+    env.close()
+
+
+def test_the_shipped_prior_normalizes_everywhere_and_completes_laps(task, prior):
+    manifest = prior_manifest("racetrack_ppo")
+    assert manifest["vec_normalize"] == "vecnormalize.pkl" and manifest["reproduce"]
+    assert isinstance(prior, NormalizedSB3Model)
+    env = task.make_env()
+    obs, _ = env.reset(seed=0)
+    raw = np.asarray(obs, dtype=np.float32)
+    normalized = prior.vec_normalize.normalize_obs(raw).astype(np.float32)
+    np.testing.assert_allclose(prior.predict(raw, deterministic=True)[0], prior.model.predict(normalized, deterministic=True)[0])
+    # the planner's batched path normalizes too: its mode is predict's action
+    mode = prior.mode(torch.as_tensor(raw[None]))[0].numpy()
+    np.testing.assert_allclose(mode, prior.predict(raw, deterministic=True)[0], atol=1e-5)
+    infos, done = [], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(prior.predict(obs, deterministic=True)[0])
+        infos.append(info)
+        done = terminated or truncated
+    laps = lap_metrics(infos)
+    assert truncated and laps["laps"] == [3.0] and len(laps["lap_time"]) == 2
+    assert all(5.0 < t < 15.0 for t in laps["lap_time"])
+    env.close()
+
+
+def test_the_harness_reports_laps_beside_table_2(tmp_path):
+    spec = EvalSpec("racetrack", samples=8, horizon=3, max_steps=100, dynamics="simulator")
+    outcome = evaluate(EvalConfig(spec, ("prior", "residual"), episodes=1), tmp_path, progress=False)
+    assert not outcome.failed and sorted(outcome.ran) == [("prior", 0), ("residual", 0)]
+    record = read_episode(episode_path(tmp_path, "prior", 0), "prior", 0)
+    assert record["episode_metrics"]["laps"][0] >= 2 and len(record["episode_metrics"]["lap_time"]) >= 1
+    assert len(record["trace"]["x"]) == record["result"]["steps"]
+    laps = outcome.summary["prior"]["episode_metrics"]
+    assert laps["lap_time"]["n"] >= 1 and 5.0 < laps["lap_time"]["mean"] < 15.0
+    table = (tmp_path / "results.md").read_text()
+    assert "## Per lap" in table and "| Lap time (s) | Off-course steps/lap |" in table
+    assert "117.77 ± 0.08" in table and "123.34 ± 0.22" in table  # the paper's Table 2 beside
+    identity = json.loads((tmp_path / "run.json").read_text())["identity"]
+    assert identity["prior"]["vec_normalize_sha256"]
+
+
+def test_prior_training_normalizes_checkpoints_and_resumes(tmp_path):
+    cfg = PriorTrainingConfig(
+        env_id="Pendulum-v1",
+        algo="PPO",
+        total_steps=128,
+        checkpoint_every=64,
+        eval_episodes=1,
+        algo_kwargs={"n_steps": 64, "batch_size": 64},
+        normalize=True,
+    )
+    manifest = train_prior(cfg, tmp_path)
+    assert manifest["vec_normalize"] == "vecnormalize.pkl" and (tmp_path / "vecnormalize.pkl").exists()
+    assert (tmp_path / "checkpoints" / "vecnormalize_128_steps.pkl").exists()
+    train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 192}), tmp_path)  # resumes at 128
+    with open(tmp_path / "vecnormalize.pkl", "rb") as f:
+        stats = pickle.load(f)
+    assert stats.obs_rms.count > 192 and not stats.training  # restored, then 64 more steps
+    with pytest.raises(ValueError, match="normalize_reward needs normalize"):
+        PriorTrainingConfig(env_id="Pendulum-v1", normalize_reward=True)
