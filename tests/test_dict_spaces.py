@@ -295,6 +295,14 @@ def test_wrapper_refuses_priors_and_models_of_other_spaces(maze_data, her_sac, p
     with pytest.raises(SpaceMismatchError, match=r"the dynamics model was made for observations\['achieved_goal'\]"):
         planning_env(her_sac, other)
     flat = TorchPrior(lambda x: torch.distributions.Normal(torch.zeros(len(x), 2), 0.5), action_space=Box(-1.0, 1.0, (2,)))
+    stated = TorchPrior(flat._fn, action_space=flat.action_space, observation_space=space)
+    with pytest.raises(UnsupportedSpaceError, match="no observation_codec"):
+        ResidualMPPIWrapper(maze(), stated, goal_reward, model)
+    pendulum = gym.make("Pendulum-v1")
+    mixed = gym.spaces.Dict({"state": pendulum.observation_space, "mode": gym.spaces.Discrete(2)})
+    with pytest.raises(UnsupportedSpaceError, match="env observation space: key 'mode' is a Discrete"):
+        ResidualMPPIWrapper(gym.wrappers.TransformObservation(pendulum, lambda o: {"state": o, "mode": 0}, mixed),
+                            pendulum_sac, goal_reward, model)  # fmt: skip
     env = ResidualMPPIWrapper(maze(), flat, goal_reward, model, config=MPPIConfig(horizon=2, samples=8))
     env.reset(seed=0)
     env.step(env.action_space.sample())  # a prior with no stated space reads the flat rows

@@ -58,6 +58,12 @@ def check_dict_components(codec: ObservationCodec, prior: PriorPolicy | None, dy
     """
     if prior is not None:
         prior_codec = prior.observation_codec
+        if prior_codec is None and isinstance(prior.observation_space, gym.spaces.Dict):
+            raise UnsupportedSpaceError(
+                f"the prior states a Dict observation space but no observation_codec, so it cannot say how it reads the "
+                f"planner's flat rows; give it observation_space=None (it then reads flat (N, {codec.size}) rows, keys "
+                f"{list(codec.keys)} in order)"
+            )
         if prior_codec is None and prior.observation_space is not None:
             raise UnsupportedSpaceError(
                 f"the env has Dict observations (keys {list(codec.keys)}) but the prior reads Box observations of shape "
