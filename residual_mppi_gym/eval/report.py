@@ -109,12 +109,18 @@ def _pooled(values: Sequence[float]) -> dict[str, Any]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values)}
 
 
-def episode_metrics_table(summary: Mapping[str, Mapping[str, Any]], metrics: Any) -> str:
+def episode_metrics_table(
+    summary: Mapping[str, Mapping[str, Any]],
+    metrics: Any,
+    paper: Mapping[str, Mapping[str, tuple[float, float]]] | None = None,
+) -> str:
     """The task's episode metrics per method (mean ± std, pooled), with the paper's beside when it has them.
 
     Args:
         summary: From :func:`summarize`.
         metrics: The task's :class:`~residual_mppi_gym.tasks.EpisodeMetrics`.
+        paper: The task's ``paper`` rows, ``{method name: {key: (mean, std)}}``; the keys of
+            ``metrics`` it has are shown beside (``nan``: the paper reports a failure, "—").
 
     Returns:
         A Markdown table, or ``""`` when no method has episode metrics.
@@ -122,7 +128,7 @@ def episode_metrics_table(summary: Mapping[str, Mapping[str, Any]], metrics: Any
     rows = {m: row for m, row in summary.items() if row.get("episode_metrics")}
     if not rows:
         return ""
-    keys, paper = list(metrics.labels), metrics.paper or {}
+    keys, paper = list(metrics.labels), paper or {}
     paper_keys = [k for k in keys if any(k in numbers for numbers in paper.values())]
     first = keys[0]
     headers = ["Policy", "episodes", metrics.count_label, *(metrics.labels[k] for k in keys)]
@@ -186,7 +192,7 @@ def paper_table(paper: Mapping[str, Mapping[str, tuple[float, float]]], methods:
     rows = {}
     for method in methods:
         key = METHODS[method].paper_key if method in METHODS else None
-        if key is not None and key in paper:
+        if key is not None and key in paper and set(TABLE1_COLUMNS[:4]) <= set(paper[key]):  # not Table 2's lap rows
             numbers = paper[key]
             rows[method] = {"label": label(method), **{k: {"mean": v[0], "std": v[1]} for k, v in numbers.items()}}
     if not rows:
@@ -221,7 +227,7 @@ def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping
         markdown_table(summary, metric_name),
     ]
     if task is not None and task.episode_metrics is not None:
-        table = episode_metrics_table(summary, task.episode_metrics)
+        table = episode_metrics_table(summary, task.episode_metrics, task.paper)
         if table:
             lines += ["", "## Per lap", "", task.episode_metrics.note + ".", "", table]
     if task is not None and task.paper:

@@ -44,8 +44,6 @@ class EpisodeMetrics:
         labels: Column header of each key, in table order.
         digits: Decimals of each key in tables (default 2).
         count_label: Header of the column counting the first key's pooled values.
-        paper: The paper's numbers per method (``{method name: {key: (mean, std)}}``; ``nan``:
-            the paper reports a failure), shown beside the run's.
         note: One line for the report: what is pooled, and how the paper measured it.
     """
 
@@ -53,7 +51,6 @@ class EpisodeMetrics:
     labels: dict[str, str]
     digits: dict[str, int] = field(default_factory=dict)
     count_label: str = "n"
-    paper: dict[str, dict[str, tuple[float, float]]] | None = None
     note: str = ""
 
 
@@ -81,7 +78,9 @@ class Task:
             observations (Ant's ``Δy/Δt``); ``None`` when :attr:`addon_reward` is exact.
         basic_note: How exact :attr:`basic_reward` is, for humans.
         trace: What to plot per step in the visualisation figure.
-        paper: The paper's numbers for this task (Table 1 rows), for reports.
+        paper: The paper's numbers for this task, for reports: Table 1 rows
+            (``{paper_key: {"total", "basic", "metric", "addon": (mean, std)}}``), or rows of
+            :attr:`episode_metrics` keys by method name (the racetrack's Table 2; ``nan``: failed).
         episode_metrics: Whole-episode metrics (e.g. lap time and off-course steps per lap),
             computed from each episode's step infos and reported pooled over episodes.
     """

@@ -171,19 +171,21 @@ def lap_metrics(infos: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
 
 _FAILED = (math.nan, math.nan)
 
+#: The paper's Table 2 (GTS, Lago Maggiore, 10 Hz), by method: GT Sophy 1.0, zero-/few-shot Residual-MPPI; ``nan``: failed.
+TABLE2: dict[str, dict[str, tuple[float, float]]] = {
+    "prior": {"lap_time": (117.77, 0.08), "off_course_steps": (93.13, 1.98)},
+    "residual": {"lap_time": (123.34, 0.22), "off_course_steps": (9.03, 3.33)},
+    "residual-fewshot": {"lap_time": (122.93, 0.14), "off_course_steps": (4.43, 2.39)},
+    "greedy": {"lap_time": _FAILED, "off_course_steps": _FAILED},
+    "guided": {"lap_time": _FAILED, "off_course_steps": _FAILED},
+    "full": {"lap_time": _FAILED, "off_course_steps": _FAILED},
+}
+
 LAP_METRICS = EpisodeMetrics(
     compute=lap_metrics,
     labels={"lap_time": "Lap time (s)", "off_course_steps": "Off-course steps/lap", "laps": "Laps/episode"},
     digits={"lap_time": 2, "off_course_steps": 1, "laps": 1},
     count_label="flying laps",
-    paper={  # Table 2 (GTS, Lago Maggiore, 10 Hz): GT Sophy 1.0, zero-shot and few-shot Residual-MPPI
-        "prior": {"lap_time": (117.77, 0.08), "off_course_steps": (93.13, 1.98)},
-        "residual": {"lap_time": (123.34, 0.22), "off_course_steps": (9.03, 3.33)},
-        "residual-fewshot": {"lap_time": (122.93, 0.14), "off_course_steps": (4.43, 2.39)},
-        "greedy": {"lap_time": _FAILED, "off_course_steps": _FAILED},
-        "guided": {"lap_time": _FAILED, "off_course_steps": _FAILED},
-        "full": {"lap_time": _FAILED, "off_course_steps": _FAILED},
-    },
     note=(
         "Flying laps (each episode's standing-start first lap left out), pooled over episodes: mean ± std over laps "
         "(ddof=0); laps/episode over episodes. The paper's Table 2 is GTS (~118 s laps at 10 Hz, GT Sophy 1.0 as "
@@ -245,5 +247,6 @@ RACETRACK = RacetrackTask(
         "(at most 4e-5 m) while |d_center| < 7.5 m (the track's clearance; the run-off strip ends at 8 m); action cost exact"
     ),
     trace=Trace("x", "y", "x (m)", "y (m)", _xy),
+    paper=TABLE2,
     episode_metrics=LAP_METRICS,
 )
