@@ -3,6 +3,12 @@
 The model is rolled on its own predictions over windows of ``H`` steps and penalised with
 ``Σ_{t=1}^{H} γ^{t-1} ‖(s_t − ŝ_t)/σ_s‖²`` (``σ_s``: the model's observation std, so every
 observation dimension counts alike). ``horizon=1`` is the usual one-step loss.
+
+Besides :class:`~residual_mppi_gym.dynamics.MLPDynamics`, any ``nn.Module`` with
+``fit_normalization(dataset)`` and ``rollout_errors(batch) -> (B, H, k)`` (scaled open-loop
+errors) trains here, e.g. :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`; its
+``context`` attribute (default 0) is the number of transitions before each window it reads as
+history, so windows of ``context + H`` steps are drawn for it.
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -93,11 +100,21 @@ class TrainingHistory:
     stopped_early: bool = False
 
 
+def context_of(model: Any) -> int:
+    """Transitions a model reads as history before each training window (``model.context``, default 0)."""
+    return int(getattr(model, "context", 0))
+
+
 def multi_step_loss(model: MLPDynamics, batch: WindowBatch, discount: float) -> torch.Tensor:
     """``Σ_{t=1}^{H} γ^{t-1} mean‖(s_t − ŝ_t)/σ_s‖²`` with ``ŝ`` rolled from ``s_0`` on the model's own predictions.
 
-    For a Dict model the norm runs over the predicted (dynamic) keys only.
+    For a Dict model the norm runs over the predicted (dynamic) keys only. A model with
+    ``rollout_errors`` computes the scaled errors itself (its windows include its context).
     """
+    if hasattr(model, "rollout_errors"):
+        per_step = model.rollout_errors(batch).pow(2).sum(-1).mean(0)  # (H,)
+        weights = discount ** torch.arange(per_step.shape[0], dtype=per_step.dtype, device=per_step.device)
+        return (weights * per_step).sum()
     horizon = batch.actions.shape[1]
     pred = batch.obs
     total = batch.obs.new_zeros(())
@@ -110,6 +127,9 @@ def multi_step_loss(model: MLPDynamics, batch: WindowBatch, discount: float) -> 
 
 def check_fits(model: MLPDynamics, dataset: TransitionDataset) -> None:
     """Raise ``SpaceMismatchError`` unless the dataset's rows are laid out as the model reads them."""
+    if hasattr(model, "check_dataset"):
+        model.check_dataset(dataset)
+        return
     codec, data_codec = model.observation_codec, dataset.observation_codec
     if codec is not None:
         codec.check_space(data_codec.space if data_codec else dataset.observation_space, "observations", "the dataset")
@@ -140,8 +160,14 @@ def split_episodes(dataset: TransitionDataset, horizon: int, val_fraction: float
 
 @torch.no_grad()
 def open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray | None = None) -> np.ndarray:
-    """Mean normalised squared error ``‖(s_t − ŝ_t)/σ_s‖²/n`` at each of ``horizon`` open-loop steps, ``(H,)``."""
-    starts = dataset.window_starts(horizon) if starts is None else starts
+    """Mean normalised squared error ``‖(s_t − ŝ_t)/σ_s‖²/n`` at each of ``horizon`` open-loop steps, ``(H,)``.
+
+    ``starts`` are window starts of ``context + horizon`` steps for a model with a context.
+    """
+    span = horizon + context_of(model)
+    starts = dataset.window_starts(span) if starts is None else starts
+    if hasattr(model, "rollout_errors"):
+        return model.rollout_errors(dataset.windows(starts, span)).pow(2).mean(-1).mean(0).cpu().numpy()
     batch = dataset.windows(starts, horizon)
     pred = batch.obs
     errors = []
@@ -187,15 +213,16 @@ def train_dynamics(
         The :class:`TrainingHistory`.
     """
     config = config or DynamicsTrainingConfig()
-    if not isinstance(model, MLPDynamics):
-        raise TypeError(f"train_dynamics trains an MLPDynamics, got {type(model).__name__}")
+    if not (isinstance(model, MLPDynamics) or hasattr(model, "rollout_errors")):
+        raise TypeError(f"train_dynamics trains an MLPDynamics or a model with rollout_errors, got {type(model).__name__}")
     check_fits(model, dataset)
     if config.fit_normalization:
         model.fit_normalization(dataset)
-    train_starts, val_starts = split_episodes(dataset, config.horizon, config.val_fraction, config.seed)
+    span = config.horizon + context_of(model)  # window length: the model's history, then H predicted steps
+    train_starts, val_starts = split_episodes(dataset, span, config.val_fraction, config.seed)
     if len(train_starts) == 0:
         raise ValueError(
-            f"no training window of {config.horizon} consecutive steps in {len(dataset)} transitions; "
+            f"no training window of {span} consecutive steps in {len(dataset)} transitions; "
             "collect more data or lower the horizon"
         )
     if not 0 <= focus_fraction <= 1:
@@ -210,8 +237,8 @@ def train_dynamics(
         chosen = (
             val_starts if len(val_starts) <= config.val_windows else rng.choice(val_starts, config.val_windows, replace=False)
         )
-        val_batch = dataset.windows(chosen, config.horizon)
-    device = model.obs_mean.device
+        val_batch = dataset.windows(chosen, span)
+    device = next(model.parameters()).device
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     history = TrainingHistory()
     best, best_state, bad = math.inf, copy.deepcopy(model.state_dict()), 0
@@ -220,9 +247,9 @@ def train_dynamics(
     bar = tqdm(range(1, config.max_steps + 1), desc="dynamics", disable=not config.progress, leave=False)
     try:
         for step in bar:
-            batch = dataset.sample_windows(config.batch_size - n_focus, config.horizon, rng, starts=train_starts)
+            batch = dataset.sample_windows(config.batch_size - n_focus, span, rng, starts=train_starts)
             if n_focus:
-                extra = dataset.sample_windows(n_focus, config.horizon, rng, starts=focus_starts)
+                extra = dataset.sample_windows(n_focus, span, rng, starts=focus_starts)
                 batch = WindowBatch(*(torch.cat(pair) for pair in zip(batch.__dict__.values(), extra.__dict__.values())))
             batch = WindowBatch(batch.obs.to(device), batch.actions.to(device), batch.next_obs.to(device))
             loss = multi_step_loss(model, batch, config.discount)

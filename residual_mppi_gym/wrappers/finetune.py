@@ -11,7 +11,7 @@ import numpy as np
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
-from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, train_dynamics
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, context_of, train_dynamics
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 FINETUNE_DEFAULTS = DynamicsTrainingConfig(
@@ -29,7 +29,9 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
 
     Args:
         env: The (planning) env.
-        model: The model to fine-tune (the one the planner uses).
+        model: The model to fine-tune (the one the planner uses): an ``MLPDynamics`` or another
+            model :func:`~residual_mppi_gym.dynamics.train_dynamics` trains (e.g.
+            :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`).
         dataset: Where executed transitions go; may already hold the offline data, so
             fine-tuning mixes old and new. In a Dict env, one made for its Dict space
             (dict observations are stored flattened).
@@ -85,7 +87,7 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
 
     def update(self) -> TrainingHistory | None:
         """Fine-tune now; returns the history (``None`` if there was too little data)."""
-        if self.dataset.num_windows(self.config.horizon) < self.min_windows:
+        if self.dataset.num_windows(self.config.horizon + context_of(self.model)) < self.min_windows:  # + its history
             return None
         config = dataclasses.replace(self.config, seed=self.config.seed + len(self.histories))
         focus = np.array(sorted(self.online_episodes), dtype=np.int64)
