@@ -5,6 +5,7 @@ from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+from residual_mppi_gym.dynamics.split import SplitStateDynamics
 from residual_mppi_gym.dynamics.training import (
     DynamicsTrainingConfig,
     TrainingHistory,
@@ -20,6 +21,7 @@ __all__ = [
     "ObservationDynamics",
     "PendulumDynamics",
     "PendulumStateDynamics",
+    "SplitStateDynamics",
     "TrainingHistory",
     "TransitionDataset",
     "WindowBatch",

@@ -1,0 +1,343 @@
+r"""Build the shipped racetrack split-state model: collect, train, measure, write ``model.pt`` + ``manifest.json``.
+
+Run as a module::
+
+    python -m residual_mppi_gym.dynamics.build_split --out residual_mppi_gym/assets/dynamics/racetrack_split \\
+        --data runs/racing_dynamics --policy prior --steps 60000
+
+1. **Data.** ``--steps`` transitions on ``Racetrack-v0`` with ``start="random"`` (the whole loop)
+   and the default 3 m run-off, episodes of at most ``--episode-steps``: the shipped
+   ``racetrack_ppo`` prior's mode (``--policy prior``) or a scripted centre-line follower with
+   a random target speed and a wandering lateral offset (``--policy scripted``), plus Gaussian
+   exploration noise ``--noise-std`` (:class:`~residual_mppi_gym.wrappers.ExplorationNoiseCollector`).
+   Held-out data: the same with other seeds, on the kinematic car and on ``vehicle="dynamical"``
+   (the sim-to-sim check). Datasets are reused by a rerun that asks for the same data.
+2. **Model.** :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics` trained by
+   :func:`~residual_mppi_gym.dynamics.train_dynamics` (multi-step loss, ``H=8``, ``γ=0.9``).
+3. **Evidence.** Open-loop errors of the dynamic state (position [m], heading [rad], speeds) at
+   1, 5 and 15 steps on the held-out kinematic and dynamical episodes, with the exact kinematic
+   model (:class:`~residual_mppi_gym.envs.racetrack.model.KinematicCarModel`) as the reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.split import SplitStateDynamics
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, train_dynamics
+from residual_mppi_gym.envs import RACETRACK_ID
+from residual_mppi_gym.envs.racetrack import layout
+from residual_mppi_gym.utils.io import atomic_write_json
+from residual_mppi_gym.utils.provenance import machine_description
+
+ENV_ID = f"residual_mppi_gym.envs:{RACETRACK_ID}"
+PRIOR = "racetrack_ppo"
+REPORT_STEPS = (1, 5, 15)
+_CURVATURE = layout.OBS_COLUMNS.index("curvature")
+_SIN_ERR, _COS_ERR = layout.OBS_COLUMNS.index("sin_heading_err"), layout.OBS_COLUMNS.index("cos_heading_err")
+
+
+@dataclass(frozen=True)
+class SplitBuildConfig:
+    """What data to collect for the racetrack split model and how to train it.
+
+    Attributes:
+        policy: ``"prior"`` (the shipped ``racetrack_ppo``, its mode) or ``"scripted"``.
+        steps: Training transitions.
+        heldout_steps: Held-out transitions on the kinematic car, and again on the dynamical one.
+        episode_steps: Time limit of the collection episodes [policy steps].
+        noise_std: Std of the Gaussian exploration noise on both actions.
+        collect_seed: Seed of the training data; held-out data use ``+1`` (kinematic) and ``+2`` (dynamical).
+        horizon: ``H`` of the multi-step loss.
+        discount: ``γ`` of the multi-step loss.
+        train_steps: Gradient steps at most.
+        batch_size: Windows per gradient step.
+        learning_rate: Adam's learning rate.
+        patience: Evaluations without improvement before stopping early.
+        hidden: Hidden widths.
+        history: Past states the network reads.
+        frame: ``"body"`` or ``"world"`` (see :class:`SplitStateDynamics`).
+        seed: Seed of the weights and of the training.
+        init: A saved model to continue training (its architecture and normalisation are kept;
+            ``hidden``, ``history`` and ``frame`` are then ignored): a second stage at a lower
+            learning rate, Adam's stand-in for a decaying one.
+    """
+
+    policy: str = "prior"
+    steps: int = 60_000
+    heldout_steps: int = 10_000
+    episode_steps: int = 200
+    noise_std: float = 0.3
+    collect_seed: int = 11
+    horizon: int = 8
+    discount: float = 0.9
+    train_steps: int = 4000
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    patience: int = 8
+    hidden: tuple[int, ...] = (256, 256, 256)
+    history: int = 0
+    frame: str = "body"
+    seed: int = 0
+    init: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.policy not in ("prior", "scripted"):
+            raise ValueError(f"policy must be 'prior' or 'scripted', got {self.policy!r}")
+        if self.episode_steps < self.horizon + self.history + max(REPORT_STEPS):
+            raise ValueError(f"episode_steps must leave room for {max(REPORT_STEPS)}-step windows, got {self.episode_steps}")
+
+    def data_plan(self) -> dict[str, Any]:
+        """What the datasets depend on (a rerun must agree to reuse them)."""
+        keys = ("policy", "steps", "heldout_steps", "episode_steps", "noise_std", "collect_seed")
+        return {k: getattr(self, k) for k in keys} | {"env_id": ENV_ID, "start": "random", "runoff": 3.0}
+
+
+def centreline_driver(rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+    """A scripted driver reading the observation: a target speed and a wandering offset, new each lap-quarter.
+
+    The kinematic bicycle's velocity points ``β`` off its heading; ``β`` is chosen so the
+    velocity follows the offset line, corrected by ``−atan(2.5·lateral error / v)``.
+    """
+    plan = {"speed": 25.0, "offset": 0.0, "left": 0}
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        if plan["left"] <= 0:
+            plan.update(speed=rng.uniform(8.0, 40.0), offset=rng.uniform(-7.0, 7.0), left=int(rng.integers(5, 25)))
+        plan["left"] -= 1
+        d, offset = float(obs[layout.D_CENTER]), plan["offset"]
+        err = math.atan2(obs[_SIN_ERR], obs[_COS_ERR])
+        v = max(float(obs[layout.SPEED]), 1.0)
+        kappa = float(obs[_CURVATURE]) / max(1.0 - float(obs[_CURVATURE]) * offset, 0.2)
+        beta = (-err + 0.1 * kappa * v - math.atan(2.5 * (d - offset) / v)) / (1.0 + 0.04 * v)
+        steering = math.atan(2.0 * math.tan(float(np.clip(beta, -0.6, 0.6)))) / (math.pi / 4)
+        throttle = (plan["speed"] - float(obs[layout.SPEED])) / 5.0
+        return np.clip(np.array([throttle, steering]), -1.0, 1.0).astype(np.float32)
+
+    return act
+
+
+def make_env(vehicle: str, episode_steps: int) -> gym.Env:
+    """The collection env: random starts over the loop, start speeds 5–38 m/s, 3 m run-off."""
+    return gym.make(ENV_ID, vehicle=vehicle, start="random", start_speed=(5.0, 38.0), laps=3, max_episode_steps=episode_steps)
+
+
+def collect_racing(config: SplitBuildConfig, path: Path, steps: int, seed: int, vehicle: str) -> TransitionDataset:
+    """``steps`` noisy transitions of the configured policy, saved to (and reused from) ``path``."""
+    from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
+
+    env = make_env(vehicle, config.episode_steps)
+    if path.exists():
+        data = TransitionDataset.load(path, env.observation_space, env.action_space)
+        if len(data) == steps:
+            return data
+    if config.policy == "prior":
+        from residual_mppi_gym.assets import load_prior
+
+        policy = load_prior(PRIOR)
+    else:
+        policy = centreline_driver(np.random.default_rng(seed))
+    data = TransitionDataset(env.observation_space, env.action_space, capacity=steps)
+    collector = ExplorationNoiseCollector(env, data, noise_std=config.noise_std, seed=seed, save_path=path, save_every=steps)
+    collect(collector, policy, steps, seed=seed, progress=False)
+    collector.close()
+    return data
+
+
+@torch.no_grad()
+def state_errors(model: Any, dataset: TransitionDataset, horizon: int) -> dict[str, list[float]]:
+    """Open-loop errors of the dynamic state at each of ``horizon`` steps, on all windows of ``dataset``.
+
+    ``model`` is a :class:`SplitStateDynamics` or a stepper ``(states (N, 9), actions) -> (N, 9)``.
+
+    Returns:
+        ``position_m`` (mean and ``position_median_m`` median Euclidean error), ``heading_rad``,
+        ``speed_mps``, ``lateral_speed_mps``, ``yaw_rate_radps`` (mean absolute errors), each ``(H,)``.
+    """
+    if isinstance(model, SplitStateDynamics):
+        split = model
+    else:
+        split = SplitStateDynamics(dataset.observation_space, dataset.action_space)
+    context = split.context
+    batch = dataset.windows(dataset.window_starts(context + horizon), context + horizon)
+    if isinstance(model, SplitStateDynamics):
+        raw = model.rollout_errors(batch) * model.error_std
+    else:
+        current, _, actions, targets = split._split_window(batch)
+        rows = []
+        for t in range(horizon):
+            current = model(current.double(), actions[:, t].double()).float()
+            rows.append(split.state_error(current, targets[:, t]))
+        raw = torch.stack(rows, dim=1)
+    position = raw[..., :2].norm(dim=-1)
+    out = {"position_m": position.mean(0), "position_median_m": position.median(0).values}
+    for k, name in ((2, "heading_rad"), (3, "speed_mps"), (4, "lateral_speed_mps"), (5, "yaw_rate_radps")):
+        out[name] = raw[..., k].abs().mean(0)
+    return {k: [round(float(x), 4) for x in v] for k, v in out.items()}
+
+
+def kinematic_stepper(env: gym.Env) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """The exact kinematic car (:class:`KinematicCarModel`) as ``(N, 9), (N, 2) -> (N, 9)``."""
+    from residual_mppi_gym.envs.racetrack.model import KinematicCarModel
+
+    car = KinematicCarModel.from_env(env)
+
+    def step(current: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        state = torch.cat([current, torch.zeros(len(current), 1, dtype=current.dtype)], dim=1)
+        return car.step(state, action)[:, : layout.STATE_DIM]
+
+    return step
+
+
+def _at(errors: dict[str, list[float]]) -> dict[str, dict[str, float]]:
+    return {f"{t}_step": {k: v[t - 1] for k, v in errors.items()} for t in REPORT_STEPS}
+
+
+def prior_fingerprint() -> dict[str, Any]:
+    """The shipped prior's manifest and the sha256 of its files (the data depend on which prior it was)."""
+    import hashlib
+
+    from residual_mppi_gym.assets import prior_files, prior_manifest
+
+    digest = hashlib.sha256(b"".join(path.read_bytes() for path in prior_files(PRIOR))).hexdigest()
+    return {"name": PRIOR, "sha256": digest[:16], "manifest": prior_manifest(PRIOR)}
+
+
+def build(
+    config: SplitBuildConfig, out_dir: str, data_dir: str, command: str = "", eval_data: Sequence[str] = ()
+) -> dict[str, Any]:
+    """Collect (or reuse) the data, train, measure; write ``model.pt`` and ``manifest.json`` to ``out_dir``.
+
+    Args:
+        config: What to build.
+        out_dir: Folder of ``model.pt`` and ``manifest.json``.
+        data_dir: Folder of the datasets (``train.npz``, ``heldout.npz``, ``heldout_dynamical.npz``, ``data.json``).
+        command: The command line recorded in the manifest.
+        eval_data: Further held-out ``.npz`` datasets (e.g. another policy's) whose errors are recorded too.
+    """
+    torch.set_num_threads(1)
+    out, data = Path(out_dir), Path(data_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data.mkdir(parents=True, exist_ok=True)
+    plan, plan_path = config.data_plan(), data / "data.json"
+    if config.policy == "prior":
+        plan["prior"] = prior_fingerprint()
+    if plan_path.exists() and json.loads(plan_path.read_text()) != plan:
+        raise ValueError(f"{data} holds datasets collected with {json.loads(plan_path.read_text())}; this run asks for {plan}")
+    atomic_write_json(plan_path, plan)
+    started = time.time()
+    seed = config.collect_seed
+    train = collect_racing(config, data / "train.npz", config.steps, seed, "kinematic")
+    heldout = collect_racing(config, data / "heldout.npz", config.heldout_steps, seed + 1, "kinematic")
+    dynamical = collect_racing(config, data / "heldout_dynamical.npz", config.heldout_steps, seed + 2, "dynamical")
+    collect_seconds = time.time() - started
+
+    env = make_env("kinematic", config.episode_steps)
+    torch.manual_seed(config.seed)
+    if config.init is None:
+        model = SplitStateDynamics.for_env(env, hidden=config.hidden, history=config.history, frame=config.frame)
+        earlier = None
+    else:
+        model = SplitStateDynamics.load(config.init, env=env)
+        earlier = {"init": config.init, **{k: model.extra.get(k) for k in ("train_steps", "best_step")}}
+        found = Path(config.init).with_name("manifest.json")
+        lr = json.loads(found.read_text())["config"]["learning_rate"] if found.exists() else None
+        earlier["stages"] = model.extra.get("stages") or [{"lr": lr, "steps": model.extra.get("train_steps")}]
+    training = DynamicsTrainingConfig(
+        horizon=config.horizon, discount=config.discount, batch_size=config.batch_size, learning_rate=config.learning_rate,
+        max_steps=config.train_steps, eval_every=250, patience=config.patience, seed=config.seed, progress=False,
+        fit_normalization=config.init is None,
+    )  # fmt: skip
+    started = time.time()
+    history = train_dynamics(model, train, training)
+    train_seconds = time.time() - started
+    horizon = max(REPORT_STEPS)
+    errors = {"kinematic": state_errors(model, heldout, horizon), "dynamical": state_errors(model, dynamical, horizon)}
+    reference = state_errors(kinematic_stepper(env), dynamical, horizon)
+    others = {}
+    for path in eval_data:
+        other = TransitionDataset.load(path, env.observation_space, env.action_space)
+        others[str(path)] = {"transitions": len(other), **_at(state_errors(model, other, horizon))}
+    stages = [*(earlier["stages"] if earlier else []), {"lr": config.learning_rate, "steps": history.steps}]
+    model.save(out / "model.pt", env_id=ENV_ID, track=model.track_name, train_steps=history.steps,
+               best_step=history.best_step, stages=stages, heldout_errors=_at(errors["kinematic"]))  # fmt: skip
+    source = "the shipped racetrack_ppo prior's mode" if config.policy == "prior" else "a scripted centre-line follower"
+    manifest = {
+        "model": f"SplitStateDynamics: MLP {'x'.join(map(str, config.hidden))} {model.activation}, frame={config.frame}, "
+        f"history={config.history}; predicts the change of (x, y, heading, speed, lateral speed, yaw rate), displacement in "
+        "the car's body frame; previous-action columns copied from the action; map features from the known track",
+        "env_id": ENV_ID,
+        "track": model.track_name,
+        "data": f"{len(train):,} transitions ({len(train.episode_ids())} episodes) of {source} plus Gaussian noise "
+        f"std {config.noise_std} on both actions, start='random', start_speed 5-38 m/s, 3 m run-off, episodes of at most "
+        f"{config.episode_steps} steps, seed {seed}",
+        "heldout": f"{len(heldout):,} kinematic transitions (seed {seed + 1}) and {len(dynamical):,} on vehicle='dynamical' "
+        f"(seed {seed + 2}), same policy and noise; errors are means over every window",
+        "heldout_errors": _at(errors["kinematic"]),
+        "heldout_errors_dynamical": _at(errors["dynamical"]),
+        "kinematic_reference_on_dynamical": _at(reference),
+        "heldout_errors_other_data": others,
+        "prior": plan.get("prior"),
+        "heldout_errors_per_step": errors,
+        "training": {
+            "loss": f"multi-step, H={config.horizon}, gamma={config.discount}, errors scaled by the one-step change's std",
+            "gradient_steps": history.steps,
+            "best_step": history.best_step,
+            "stopped_early": history.stopped_early,
+            "batch_size": config.batch_size,
+            "stages": stages,
+            "continued_from": earlier,
+            "learning_rate": config.learning_rate,
+            "val_loss": history.val_loss,
+        },
+        "machine": f"{machine_description()}; {train_seconds:.0f} s of training, {collect_seconds:.0f} s of collection",
+        "train_seconds": round(train_seconds, 1),
+        "collect_seconds": round(collect_seconds, 1),
+        "config": asdict(config),
+        "reproduce": command,
+    }
+    atomic_write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Command-line entry point."""
+    defaults = SplitBuildConfig()
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", required=True, help="folder of model.pt and manifest.json")
+    parser.add_argument("--data", required=True, help="folder of the datasets")
+    parser.add_argument("--policy", choices=("prior", "scripted"), default=defaults.policy)
+    for name in ("steps", "heldout_steps", "episode_steps", "collect_seed", "horizon", "train_steps", "batch_size",
+                 "patience", "history", "seed"):  # fmt: skip
+        parser.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
+    for name in ("noise_std", "discount", "learning_rate"):
+        parser.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(defaults, name))
+    parser.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden))
+    parser.add_argument("--frame", choices=("body", "world"), default=defaults.frame)
+    parser.add_argument("--init", default=None, help="a saved model.pt to continue training (keeps its normalisation)")
+    parser.add_argument("--eval-data", nargs="*", default=[], help="further held-out .npz datasets to measure on")
+    args = vars(parser.parse_args(argv))
+    out, data, eval_data = args.pop("out"), args.pop("data"), args.pop("eval_data")
+    config = SplitBuildConfig(**{**args, "hidden": tuple(args["hidden"])})
+    argv_list = list(argv) if argv is not None else sys.argv[1:]
+    command = "python -m residual_mppi_gym.dynamics.build_split " + shlex.join(argv_list)
+    manifest = build(config, out, data, command, eval_data)
+    print(json.dumps({k: manifest[k] for k in ("heldout_errors", "heldout_errors_dynamical", "train_seconds")}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
