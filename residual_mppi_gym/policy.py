@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -10,7 +11,8 @@ import numpy as np
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.core import ResidualMPPI
 from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
-from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
+from residual_mppi_gym.types import DictRewardFn, RewardFn
 
 
 class ResidualMPPIPolicy:
@@ -39,17 +41,20 @@ class ResidualMPPIPolicy:
         action_space: The env's action ``Box`` (defaults to the prior's).
         config: Planning hyperparameters.
         basic_reward: For guided/full/valued objectives.
-        observation_space: The env's observation ``Box`` (defaults to the prior's).
+        observation_space: The env's observation ``Box`` or ``Dict`` of Boxes (defaults to the
+            prior's). With a Dict (given, or read from a ``MultiInputPolicy`` prior), ``predict``
+            takes SB3's dict observations ``{key: (B, *shape_k)}`` and the rewards receive
+            dicts of tensors, as in :class:`~residual_mppi_gym.wrappers.ResidualMPPIWrapper`.
     """
 
     def __init__(
         self,
         prior: PriorPolicy | Any,
         dynamics: Any,
-        addon_reward: RewardFn,
+        addon_reward: RewardFn | DictRewardFn,
         action_space: gym.Space | None = None,
         config: MPPIConfig | None = None,
-        basic_reward: RewardFn | None = None,
+        basic_reward: RewardFn | DictRewardFn | None = None,
         observation_space: gym.Space | None = None,
     ) -> None:
         prior_policy = None if prior is None else as_prior(prior)
@@ -57,10 +62,21 @@ class ResidualMPPIPolicy:
             if prior_policy is None:
                 raise ValueError("pass action_space when there is no prior")
             action_space = prior_policy.action_space
-        if observation_space is None and prior_policy is not None:
+        codec = None
+        if isinstance(observation_space, gym.spaces.Dict):
+            codec = ObservationCodec(observation_space, what="observation space")
+        elif observation_space is None and prior_policy is not None:
+            codec = prior_policy.observation_codec
             observation_space = prior_policy.observation_space
+        if codec is not None:
+            if prior_policy is not None and prior_policy.observation_codec is not None:
+                prior_policy.observation_codec.check_space(codec.space, "observations", "the prior")
+            observation_space = codec.flat_space
+            addon_reward = DictObservationReward(addon_reward, codec)
+            basic_reward = None if basic_reward is None else DictObservationReward(basic_reward, codec)
         self.action_space = require_box(action_space, "action space")
         self.observation_space = observation_space
+        self.observation_codec = codec
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
@@ -77,7 +93,7 @@ class ResidualMPPIPolicy:
 
     def predict(
         self,
-        observation: np.ndarray,
+        observation: np.ndarray | Mapping[str, np.ndarray],
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
@@ -85,7 +101,8 @@ class ResidualMPPIPolicy:
         """Plan actions for one observation ``(n,)`` or a batch ``(B, n)``.
 
         Args:
-            observation: ``(n,)`` or ``(B, n)``.
+            observation: ``(n,)`` or ``(B, n)``; with a Dict space, ``{key: (*shape_k)}`` or
+                ``{key: (B, *shape_k)}`` (a VecEnv's dict observations).
             state: Unused (the planner is memoryless between steps); returned as is.
             episode_start: Unused, for SB3 compatibility.
             deterministic: Unused: planning always samples (seeded by the config).
@@ -93,9 +110,19 @@ class ResidualMPPIPolicy:
         Returns:
             ``((m,) or (B, m)`` actions, ``state)``.
         """
-        obs = np.asarray(observation)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
+        codec = self.observation_codec
+        if isinstance(observation, Mapping):
+            if codec is None:
+                raise TypeError("got a dict observation, but this policy was built for Box observations")
+            first = codec.keys[0]
+            single = np.asarray(observation[first]).shape == tuple(codec.space[first].shape)
+            count = 1 if single else len(observation[first])
+            rows = [observation] if single else [{k: v[i] for k, v in observation.items()} for i in range(count)]
+            batch = np.stack([codec.flatten(row) for row in rows])
+        else:
+            obs = np.asarray(observation)
+            single = obs.ndim == 1
+            batch = obs[None] if single else obs
         sequence = self.planner.plan_batch(batch)
         actions = sequence[:, 0].cpu().numpy().astype(self.action_space.dtype, copy=False)
         return (actions[0] if single else actions), state

@@ -330,3 +330,34 @@ def test_model_files_written_before_dict_support_still_load():
     assert torch.load(path, weights_only=True)["format"] == "residual_mppi_gym.MLPDynamics/1"
     model = MLPDynamics.load(path, env=gym.make("Swimmer-v5"))
     assert model.observation_codec is None and model(torch.zeros(2, 8), torch.zeros(2, 2)).shape == (2, 8)
+
+
+def test_addon_reward_wrapper_on_a_dict_env_gives_the_reward_dicts():
+    from residual_mppi_gym import AddonRewardWrapper
+
+    env = AddonRewardWrapper(maze(), goal_reward, weight=1.0)
+    env.reset(seed=0)
+    obs, total, _, _, info = env.step(np.array([0.5, -0.5], np.float32))
+    expected = -np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"])
+    assert info["addon_reward"] == pytest.approx(expected, rel=1e-5)
+    assert total == pytest.approx(info["basic_reward"] + expected, rel=1e-5)
+
+
+def test_policy_predict_takes_vecenv_dict_observations(maze_data, her_sac, pendulum_sac, one_thread):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from residual_mppi_gym import ResidualMPPIPolicy
+
+    space, _ = maze_data
+    model = MLPDynamics(space, Box(-1.0, 1.0, (2,)), hidden=(16,))
+    policy = ResidualMPPIPolicy(her_sac, model, goal_reward, config=MPPIConfig(horizon=2, samples=16, noise_std=0.3))
+    assert policy.observation_codec is not None and policy.observation_codec.keys == tuple(space.spaces)
+    venv = make_vec_env(lambda: maze(), n_envs=2, seed=0)
+    obs = venv.reset()
+    actions, _ = policy.predict(obs)
+    assert actions.shape == (2, 2) and np.all(np.abs(actions) <= 1.0)
+    one, _ = policy.predict({k: v[1] for k, v in obs.items()})
+    assert one.shape == (2,)
+    box_policy = ResidualMPPIPolicy(pendulum_sac, lambda x, u: x, lambda x, u, x1: x1[:, 0], config=MPPIConfig(samples=8))
+    with pytest.raises(TypeError, match="dict observation"):
+        box_policy.predict(obs)

@@ -7,7 +7,8 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 
 from residual_mppi_gym.rewards.base import transition_reward
-from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
+from residual_mppi_gym.types import DictRewardFn, RewardFn
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 
@@ -26,22 +27,30 @@ class AddonRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: The env.
         addon_reward: ``r_R(obs, action, next_obs) -> (N,)``, batched torch; evaluated here on
-            one transition at a time.
+            one transition at a time. In a Dict env it receives dicts ``{key: (N, *shape_k)}``
+            of tensors, as in :class:`~residual_mppi_gym.wrappers.ResidualMPPIWrapper`.
         weight: ``ω``, the weight of the env's own reward.
     """
 
-    def __init__(self, env: gym.Env, addon_reward: RewardFn, weight: float = 1.0) -> None:
+    def __init__(self, env: gym.Env, addon_reward: RewardFn | DictRewardFn, weight: float = 1.0) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, addon_reward=addon_reward, weight=weight)
         gym.Wrapper.__init__(self, env)
         if not callable(addon_reward):
             raise TypeError(f"addon_reward must be callable (obs, action, next_obs) -> (N,), got {type(addon_reward).__name__}")
+        self.observation_codec = None
+        if isinstance(env.observation_space, gym.spaces.Dict):
+            self.observation_codec = ObservationCodec(env.observation_space, what="env observation space")
+            addon_reward = DictObservationReward(addon_reward, self.observation_codec)
         self.addon_reward = addon_reward
         self.weight = float(weight)
+
+    def _flat(self, obs: Any) -> Any:
+        return obs if self.observation_codec is None else self.observation_codec.flatten(obs)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs = self.step_start()
         next_obs, reward, terminated, truncated, info = self.env.step(action)
-        addon = transition_reward(self.addon_reward, obs, action, next_obs)
+        addon = transition_reward(self.addon_reward, self._flat(obs), action, self._flat(next_obs))
         self.step_end(next_obs)
         info = dict(info)
         info.update(basic_reward=float(reward), addon_reward=addon)
