@@ -35,6 +35,9 @@ commands:
 DEMO_DEFAULTS: dict[str, tuple[int, int | None]] = {"halfcheetah": (5, 1000), "pendulum": (5, None)}
 
 
+TASK_HELP = "a task preset: halfcheetah, halfcheetah-bc, hopper, swimmer, ant, racetrack or pendulum"
+
+
 def _error(command: str, exc: BaseException) -> int:
     message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
     print(f"residual-mppi {command}: error: {message}", file=sys.stderr)
@@ -113,7 +116,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         description=evaluate.__doc__,
         epilog="methods: " + "; ".join(f"{m.name}: {m.description}" for m in METHODS.values()),
     )
-    parser.add_argument("--task", required=True, help="halfcheetah, hopper, swimmer, ant or pendulum")
+    parser.add_argument("--task", required=True, help=TASK_HELP)
     parser.add_argument("--methods", default=",".join(TABLE1), help=f"comma-separated (default: {','.join(TABLE1)})")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per method (default: 10)")
     parser.add_argument("--seed0", type=int, default=0, help="first reset seed; seeds seed0..seed0+episodes-1 (default: 0)")
@@ -207,7 +210,7 @@ def ablate(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.jobs import EvalSpec
 
     parser = argparse.ArgumentParser(prog="residual-mppi ablate", description=ablate.__doc__)
-    parser.add_argument("--task", required=True, help="halfcheetah, hopper, swimmer, ant or pendulum")
+    parser.add_argument("--task", required=True, help=TASK_HELP)
     parser.add_argument("--axis", required=True, choices=list(AXES), help="the hyperparameter to vary")
     parser.add_argument("--values", required=True, help="comma-separated values of the axis")
     parser.add_argument("--methods", default="guided,residual", help="comma-separated (default: guided,residual)")

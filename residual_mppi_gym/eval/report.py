@@ -215,7 +215,8 @@ def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping
     metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
     steps = identity.get("max_steps")
     length = f"Episodes of at most {steps} steps" if steps else "Full-length episodes (the env's time limit)"
-    title = f"# Table 1: {identity.get('task')} ({identity.get('env_id')})"
+    table = "Table 2" if task is not None and task.episode_metrics is not None else "Table 1"
+    title = f"# {table}: {identity.get('task')} ({identity.get('env_id')})"
     lines = [title, ""]
     if task is not None and task.description:
         lines += [f"Task: {task.description}.", ""]
