@@ -252,3 +252,14 @@ def test_residual_mppi_wrapper_plans_with_the_split_model(env, dataset):
         if terminated or truncated:
             break
     assert obs.shape == (layout.OBS_DIM,)
+
+
+def test_shipped_model_loads_and_predicts_the_env(env, dataset):
+    """The shipped racetrack_split model: 5 open-loop steps within ~0.5 m on fresh scripted transitions."""
+    from residual_mppi_gym.assets import ASSETS
+
+    model = SplitStateDynamics.load(ASSETS / "dynamics" / "racetrack_split" / "model.pt", env=env)
+    assert (model.frame, model.history, model.track_name) == ("body", 0, "racetrack")
+    batch = dataset.windows(dataset.window_starts(5), 5)
+    position = (model.rollout_errors(batch) * model.error_std)[..., :2].norm(dim=-1)
+    assert position[:, 0].mean() < 0.1 and position[:, -1].mean() < 0.5
