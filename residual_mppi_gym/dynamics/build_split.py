@@ -255,7 +255,8 @@ def build(
         model = SplitStateDynamics.load(config.init, env=env)
         earlier = {"init": config.init, **{k: model.extra.get(k) for k in ("train_steps", "best_step")}}
         found = Path(config.init).with_name("manifest.json")
-        lr = json.loads(found.read_text())["config"]["learning_rate"] if found.exists() else None
+        made = json.loads(found.read_text()) if found.exists() else {}
+        lr, earlier["reproduce"] = made.get("config", {}).get("learning_rate"), made.get("reproduce")
         earlier["stages"] = model.extra.get("stages") or [{"lr": lr, "steps": model.extra.get("train_steps")}]
     training = DynamicsTrainingConfig(
         horizon=config.horizon, discount=config.discount, batch_size=config.batch_size, learning_rate=config.learning_rate,
