@@ -256,10 +256,22 @@ def test_residual_mppi_wrapper_plans_with_the_split_model(env, dataset):
 
 def test_shipped_model_loads_and_predicts_the_env(env, dataset):
     """The shipped racetrack_split model: 5 open-loop steps within ~0.5 m on fresh scripted transitions."""
-    from residual_mppi_gym.assets import ASSETS
+    from residual_mppi_gym.assets import load_dynamics
 
-    model = SplitStateDynamics.load(ASSETS / "dynamics" / "racetrack_split" / "model.pt", env=env)
+    model = load_dynamics("racetrack_split", env=env)  # the loader is picked by the file's format
+    assert isinstance(model, SplitStateDynamics)
     assert (model.frame, model.history, model.track_name) == ("body", 0, "racetrack")
     batch = dataset.windows(dataset.window_starts(5), 5)
     position = (model.rollout_errors(batch) * model.error_std)[..., :2].norm(dim=-1)
     assert position[:, 0].mean() < 0.1 and position[:, -1].mean() < 0.5
+
+
+def test_load_dynamics_refuses_an_unreadable_file(tmp_path, monkeypatch):
+    import residual_mppi_gym.assets as assets
+    from residual_mppi_gym.errors import CorruptFileError
+
+    (tmp_path / "dynamics" / "broken").mkdir(parents=True)
+    (tmp_path / "dynamics" / "broken" / "model.pt").write_bytes(b"not a torch file")
+    monkeypatch.setattr(assets, "ASSETS", tmp_path)
+    with pytest.raises(CorruptFileError, match="not a readable dynamics model file"):
+        assets.load_dynamics("broken")

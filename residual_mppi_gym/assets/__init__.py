@@ -139,7 +139,28 @@ def dynamics_path(name: str) -> Path:
 
 
 def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any:
-    """Load a shipped dynamics model; with ``env``, check it was made for the env's spaces."""
+    """Load a shipped dynamics model; with ``env``, check it was made for the env's spaces.
+
+    The class is read from the file's format: :class:`~residual_mppi_gym.dynamics.MLPDynamics`
+    or, for the racetrack, :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`.
+
+    Raises:
+        FileNotFoundError: with the list of shipped models, if ``name`` is not one.
+        CorruptFileError: the file is unreadable or of an unknown format.
+    """
+    import torch
+
+    from residual_mppi_gym.errors import CorruptFileError
+
+    path = dynamics_path(name)
+    try:
+        fmt = torch.load(path, map_location="cpu", weights_only=True).get("format", "")
+    except Exception as exc:  # torch raises many types for a damaged file
+        raise CorruptFileError(f"{path} is not a readable dynamics model file ({type(exc).__name__}: {exc})") from exc
+    if str(fmt).startswith("residual_mppi_gym.SplitStateDynamics/"):
+        from residual_mppi_gym.dynamics.split import SplitStateDynamics
+
+        return SplitStateDynamics.load(path, env=env, map_location=device)
     from residual_mppi_gym.dynamics.mlp import MLPDynamics
 
-    return MLPDynamics.load(dynamics_path(name), env=env, map_location=device)
+    return MLPDynamics.load(path, env=env, map_location=device)
