@@ -131,3 +131,35 @@ def test_prior_training_normalizes_checkpoints_and_resumes(tmp_path):
     assert stats.obs_rms.count > 192 and not stats.training  # restored, then 64 more steps
     with pytest.raises(ValueError, match="normalize_reward needs normalize"):
         PriorTrainingConfig(env_id="Pendulum-v1", normalize_reward=True)
+
+
+def test_racing_figures_from_traces(tmp_path):
+    """Racing lines and additive actions are drawn from the traces the task records."""
+    from residual_mppi_gym.envs.racetrack.env import get_track
+    from residual_mppi_gym.eval.racing import lap_slice, racing_figures
+
+    track = get_track("racetrack")
+    steps = 90
+    station = np.linspace(0.0, 2.0 * track.length, steps, endpoint=False)
+    xy = np.stack([track.pose_at(s % track.length)[0] for s in station])
+    lap = np.floor(station / track.length)
+
+    def record(method, delta):
+        trace = {
+            "x": xy[:, 0].tolist(),
+            "y": xy[:, 1].tolist(),
+            "off_course": (np.arange(steps) % 7 == 0).astype(float).tolist(),
+            "lap": lap.tolist(),
+            "lap_progress": (station / track.length - lap).tolist(),
+            "d_throttle": [delta] * steps,
+            "d_steering": [-delta] * steps,
+        }
+        return {"seed": 0, "method": method, "trace": trace}
+
+    episodes = {"prior": [record("prior", 0.0)], "residual": [record("residual", 0.1)]}
+    assert lap_slice(episodes["prior"][0]["trace"]).tolist() == np.flatnonzero(lap == 1).tolist()
+    paths = racing_figures(episodes, tmp_path)
+    assert sorted(p.name for p in paths) == ["additive_action.png", "racing_lines.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)
+    # The prior alone has no additive action to draw.
+    assert [p.name for p in racing_figures({"prior": episodes["prior"]}, tmp_path / "only")] == ["racing_lines.png"]

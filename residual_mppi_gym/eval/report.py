@@ -390,4 +390,6 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
         if task is not None and task.trace is not None:
             plot_trace(episodes, task.trace, out / "trace.png", title=f"{name}: {task.trace.ylabel}")
         plot_rewards(summary, out / "rewards.png", title=f"{name}: K={identity.get('samples')}, T={identity.get('horizon')}")
+        if task is not None and task.figures is not None:
+            task.figures(episodes, out)
     return summary

@@ -83,6 +83,9 @@ class Task:
             :attr:`episode_metrics` keys by method name (the racetrack's Table 2; ``nan``: failed).
         episode_metrics: Whole-episode metrics (e.g. lap time and off-course steps per lap),
             computed from each episode's step infos and reported pooled over episodes.
+        figures: Task-specific figures of a run directory, ``(episodes, out_dir) -> [paths]``
+            (``episodes``: :func:`residual_mppi_gym.eval.report.load_episodes`), drawn by the
+            report after the generic ones (the racetrack's racing lines and additive actions).
     """
 
     name: str
@@ -101,6 +104,7 @@ class Task:
     trace: Trace | None = None
     paper: dict[str, dict[str, tuple[float, float]]] | None = None
     episode_metrics: EpisodeMetrics | None = None
+    figures: Callable[[Any, Any], list[Any]] | None = None
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """``gym.make(env_id, **env_kwargs, **kwargs)``."""

@@ -38,6 +38,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 
 from residual_mppi_gym.envs.racetrack import layout
@@ -144,7 +145,26 @@ def _off_course(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> f
 
 
 def _xy(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
-    return {"x": float(next_obs[layout.X]), "y": float(next_obs[layout.Y]), "off_course": float(info["off_course"])}
+    """Per step: position, off course, lap and lap progress, and the additive action (executed − prior; 0 for the prior)."""
+    values = {
+        "x": float(next_obs[layout.X]),
+        "y": float(next_obs[layout.Y]),
+        "off_course": float(info["off_course"]),
+        "lap": float(info.get("laps_completed", 0)),
+        "lap_progress": float(info.get("lap_progress", 0.0)),
+        "d_throttle": 0.0,
+        "d_steering": 0.0,
+    }
+    if "executed_action" in info and "prior_action" in info:
+        delta = np.asarray(info["executed_action"], dtype=float) - np.asarray(info["prior_action"], dtype=float)
+        values["d_throttle"], values["d_steering"] = float(delta[0]), float(delta[1])
+    return values
+
+
+def _figures(episodes: Any, out: Any) -> list[Any]:
+    from residual_mppi_gym.eval.racing import racing_figures
+
+    return racing_figures(episodes, out)
 
 
 def lap_metrics(infos: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
@@ -249,4 +269,5 @@ RACETRACK = RacetrackTask(
     trace=Trace("x", "y", "x (m)", "y (m)", _xy),
     paper=TABLE2,
     episode_metrics=LAP_METRICS,
+    figures=_figures,
 )

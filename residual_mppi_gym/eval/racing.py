@@ -1,0 +1,157 @@
+"""The racing case's figures: racing lines over the track, and the additive action along a lap.
+
+* ``racing_lines.png`` — the paper's trajectory figure: the track (tarmac edges solid, the end of
+  the run-off strip dashed), one panel per method with its racing line over one flying lap and
+  the off-course steps in red.
+* ``additive_action.png`` — executed minus prior throttle and steering against lap progress over
+  the same lap, one line per planner method: what the customization adds to the champion.
+
+Both read the per-step traces the racetrack task records (``x``, ``y``, ``off_course``,
+``lap``, ``lap_progress``, ``d_throttle``, ``d_steering``) from a run directory's episodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from residual_mppi_gym.eval.report import _pyplot, _save, label
+
+#: The lap drawn: the first flying lap (lap index 1; lap 0 starts from the grid).
+FLYING_LAP = 1
+
+
+def _seed_record(records: Sequence[Mapping[str, Any]], seed: int | None) -> Mapping[str, Any]:
+    return next((r for r in records if r["seed"] == seed), records[0])
+
+
+def _common_seed(episodes: Mapping[str, Sequence[Mapping[str, Any]]]) -> int | None:
+    seeds = [set(r["seed"] for r in recs) for recs in episodes.values() if recs]
+    common = set.intersection(*seeds) if seeds else set()
+    return min(common) if common else None
+
+
+def lap_slice(trace: Mapping[str, Sequence[float]], lap: int = FLYING_LAP) -> np.ndarray:
+    """Indices of the steps of lap ``lap`` in one episode's trace (all steps if it has no lap key).
+
+    Example:
+        >>> lap_slice({"lap": [0, 0, 1, 1, 1, 2]}).tolist()
+        [2, 3, 4]
+    """
+    laps = np.asarray(trace.get("lap", []), dtype=float)
+    if laps.size == 0:
+        return np.arange(len(trace.get("x", [])))
+    chosen = np.flatnonzero(laps == lap)
+    return chosen if chosen.size else np.flatnonzero(laps == laps.max())
+
+
+def _draw_track(ax: Any, track: Any, runoff: float) -> None:
+    points, heading, half = track.points, track.heading, track.half_width
+    normal = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+    for side in (1.0, -1.0):
+        for width, style in ((half, "-"), (half + runoff, "--")):
+            edge = points + side * width[:, None] * normal
+            edge = np.vstack([edge, edge[:1]])
+            ax.plot(edge[:, 0], edge[:, 1], style, color="0.35" if style == "-" else "0.7", linewidth=0.8)
+
+
+def plot_racing_lines(
+    episodes: Mapping[str, Sequence[Mapping[str, Any]]], track: Any, path: str | Path, runoff: float = 3.0
+) -> Path | None:
+    """One panel per method: its racing line over the first flying lap, off-course steps in red.
+
+    Args:
+        episodes: ``{method: [episode records]}`` (:func:`~residual_mppi_gym.eval.report.load_episodes`).
+        track: The known map (:class:`~residual_mppi_gym.envs.racetrack.track.Track`).
+        path: Output PNG.
+        runoff: Width of the run-off strip [m], drawn dashed.
+
+    Returns:
+        ``path``, or ``None`` if no episode has an ``x``–``y`` trace.
+    """
+    seed = _common_seed(episodes)
+    lines = {}
+    for method, records in episodes.items():
+        if not records:
+            continue
+        trace = _seed_record(records, seed).get("trace") or {}
+        if "x" in trace and "y" in trace:
+            idx = lap_slice(trace)
+            xy = np.stack([np.asarray(trace["x"])[idx], np.asarray(trace["y"])[idx]], axis=1)
+            off = np.asarray(trace.get("off_course", np.zeros(len(trace["x"]))))[idx] > 0.5
+            lines[method] = (xy, off)
+    if not lines:
+        return None
+    plt = _pyplot()
+    cols = min(3, len(lines))
+    rows = -(-len(lines) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows + 0.5), dpi=120, squeeze=False)
+    for ax, (method, (xy, off)) in zip(axes.flat, lines.items()):
+        _draw_track(ax, track, runoff)
+        ax.plot(xy[:, 0], xy[:, 1], color="C0", linewidth=1.2)
+        ax.scatter(xy[off, 0], xy[off, 1], s=9, color="red", zorder=3, label=f"off course ({int(off.sum())} steps)")
+        ax.set_title(label(method), fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.legend(fontsize=7, loc="lower left", frameon=False)
+    for ax in list(axes.flat)[len(lines) :]:
+        ax.axis("off")
+    fig.suptitle(f"racing lines, first flying lap{'' if seed is None else f', seed {seed}'}", fontsize=10)
+    fig.tight_layout()
+    try:
+        return _save(fig, Path(path))
+    finally:
+        plt.close(fig)
+
+
+def plot_additive_action(episodes: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path) -> Path | None:
+    """Executed minus prior throttle and steering along the first flying lap, one line per planner method.
+
+    Returns:
+        ``path``, or ``None`` if no planner method recorded its additive action.
+    """
+    seed = _common_seed(episodes)
+    lines = {}
+    for method, records in episodes.items():
+        if method == "prior" or not records:
+            continue
+        trace = _seed_record(records, seed).get("trace") or {}
+        if "d_throttle" in trace and "lap_progress" in trace:
+            idx = lap_slice(trace)
+            lines[method] = tuple(np.asarray(trace[k])[idx] for k in ("lap_progress", "d_throttle", "d_steering"))
+    if not lines:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(8.0, 4.6), dpi=120, sharex=True)
+    for method, (progress, throttle, steering) in lines.items():
+        axes[0].plot(progress, throttle, linewidth=1.1, label=label(method))
+        axes[1].plot(progress, steering, linewidth=1.1, label=label(method))
+    axes[0].set_ylabel("Δ throttle")
+    axes[1].set_ylabel("Δ steering")
+    axes[1].set_xlabel("lap progress (fraction of the lap)")
+    for ax in axes:
+        ax.axhline(0.0, color="black", linewidth=0.6)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.suptitle(f"additive action (executed − prior), first flying lap{'' if seed is None else f', seed {seed}'}", fontsize=10)
+    fig.tight_layout()
+    try:
+        return _save(fig, Path(path))
+    finally:
+        plt.close(fig)
+
+
+def racing_figures(episodes: Mapping[str, Sequence[Mapping[str, Any]]], out: str | Path) -> list[Path]:
+    """Both figures of a racetrack run directory (the task's ``figures`` hook)."""
+    from residual_mppi_gym.envs.racetrack.env import get_track
+
+    out = Path(out)
+    drawn = [
+        plot_racing_lines(episodes, get_track("racetrack"), out / "racing_lines.png"),
+        plot_additive_action(episodes, out / "additive_action.png"),
+    ]
+    return [p for p in drawn if p is not None]
