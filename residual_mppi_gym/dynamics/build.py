@@ -205,7 +205,7 @@ def median_open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horiz
     pred, medians = batch.obs, []
     for t in range(horizon):
         pred = model(pred, batch.actions[:, t])
-        medians.append(((pred - batch.next_obs[:, t]) / model.obs_std).pow(2).mean(-1).median().item())
+        medians.append(model.scaled_error(pred, batch.next_obs[:, t]).pow(2).mean(-1).median().item())
     return np.array(medians)
 
 
