@@ -82,18 +82,19 @@ def plot_racing_lines(
             idx = lap_slice(trace)
             xy = np.stack([np.asarray(trace["x"])[idx], np.asarray(trace["y"])[idx]], axis=1)
             off = np.asarray(trace.get("off_course", np.zeros(len(trace["x"]))))[idx] > 0.5
-            lines[method] = (xy, off)
+            flying = max(trace.get("lap", [FLYING_LAP]), default=FLYING_LAP) >= FLYING_LAP
+            lines[method] = (xy, off, flying)
     if not lines:
         return None
     plt = _pyplot()
     cols = min(3, len(lines))
     rows = -(-len(lines) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows + 0.5), dpi=120, squeeze=False)
-    for ax, (method, (xy, off)) in zip(axes.flat, lines.items()):
+    for ax, (method, (xy, off, flying)) in zip(axes.flat, lines.items()):
         _draw_track(ax, track, runoff)
         ax.plot(xy[:, 0], xy[:, 1], color="C0", linewidth=1.2)
         ax.scatter(xy[off, 0], xy[off, 1], s=9, color="red", zorder=3, label=f"off course ({int(off.sum())} steps)")
-        ax.set_title(label(method), fontsize=9)
+        ax.set_title(label(method) + ("" if flying else " (no flying lap: its standing lap)"), fontsize=9)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
@@ -111,13 +112,15 @@ def plot_racing_lines(
 def plot_additive_action(episodes: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path) -> Path | None:
     """Executed minus prior throttle and steering along the first flying lap, one line per planner method.
 
+    Full-MPPI is left out: it plans without the prior, so its difference from the prior is no residual.
+
     Returns:
         ``path``, or ``None`` if no planner method recorded its additive action.
     """
     seed = _common_seed(episodes)
     lines = {}
     for method, records in episodes.items():
-        if method == "prior" or not records:
+        if method in ("prior", "full") or not records:  # Full-MPPI plans without the prior: no residual to show
             continue
         trace = _seed_record(records, seed).get("trace") or {}
         if "d_throttle" in trace and "lap_progress" in trace:
