@@ -163,3 +163,16 @@ def test_racing_figures_from_traces(tmp_path):
     assert all(p.stat().st_size > 10_000 for p in paths)
     # The prior alone has no additive action to draw.
     assert [p.name for p in racing_figures({"prior": episodes["prior"]}, tmp_path / "only")] == ["racing_lines.png"]
+
+
+def test_a_corrupt_normalizer_file_is_refused(tmp_path):
+    from residual_mppi_gym.assets import load_vec_normalize
+    from residual_mppi_gym.errors import CorruptFileError
+
+    (tmp_path / "vecnormalize.pkl").write_bytes(b"\x80\x04 truncated")
+    with pytest.raises(CorruptFileError, match="not a readable VecNormalize"):
+        load_vec_normalize(tmp_path / "vecnormalize.pkl")
+    with open(tmp_path / "other.pkl", "wb") as f:
+        pickle.dump({"mean": 0.0}, f)
+    with pytest.raises(CorruptFileError, match="should hold an SB3 VecNormalize"):
+        load_vec_normalize(tmp_path / "other.pkl")

@@ -71,9 +71,24 @@ class NormalizedSB3Model(SB3Prior):
 
 
 def load_vec_normalize(path: str | Path) -> Any:
-    """A saved SB3 ``VecNormalize`` without an env (its statistics), frozen: ``training=False``."""
-    with open(path, "rb") as f:
-        vec = pickle.load(f)
+    """A saved SB3 ``VecNormalize`` without an env (its statistics), frozen: ``training=False``.
+
+    Raises:
+        CorruptFileError: the file is unreadable or holds no ``VecNormalize``.
+    """
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from residual_mppi_gym.errors import CorruptFileError
+
+    try:
+        with open(path, "rb") as f:
+            vec = pickle.load(f)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # a damaged pickle raises many types
+        raise CorruptFileError(f"{path} is not a readable VecNormalize file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(vec, VecNormalize):
+        raise CorruptFileError(f"{path} should hold an SB3 VecNormalize, got {type(vec).__name__}")
     vec.training, vec.norm_reward = False, False
     return vec
 
