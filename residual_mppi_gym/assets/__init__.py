@@ -163,15 +163,10 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
         FileNotFoundError: with the list of shipped models, if ``name`` is not one.
         CorruptFileError: the file is unreadable or of an unknown format.
     """
-    import torch
-
-    from residual_mppi_gym.errors import CorruptFileError
+    from residual_mppi_gym.utils.torch_files import load_payload
 
     path = dynamics_path(name)
-    try:
-        fmt = torch.load(path, map_location="cpu", weights_only=True).get("format", "")
-    except Exception as exc:  # torch raises many types for a damaged file
-        raise CorruptFileError(f"{path} is not a readable dynamics model file ({type(exc).__name__}: {exc})") from exc
+    fmt = load_payload(path, "dynamics model").get("format", "")
     if str(fmt).startswith("residual_mppi_gym.SplitStateDynamics/"):
         from residual_mppi_gym.dynamics.split import SplitStateDynamics
 

@@ -8,7 +8,6 @@ flat Box the model reads. Both versions load.
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -22,8 +21,8 @@ from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
-from residual_mppi_gym.utils.io import atomic_write_bytes
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
+from residual_mppi_gym.utils.torch_files import load_payload, save_payload
 
 FORMAT = "residual_mppi_gym.MLPDynamics/1"
 FORMAT_DICT = "residual_mppi_gym.MLPDynamics/2"
@@ -180,9 +179,7 @@ class MLPDynamics(nn.Module):
         }
         if self.observation_codec is not None:
             payload.update(format=FORMAT_DICT, observation_codec=self.observation_codec.to_dict())
-        buffer = io.BytesIO()
-        torch.save(payload, buffer)
-        atomic_write_bytes(path, buffer.getvalue())
+        save_payload(path, payload)
 
     @classmethod
     def load(
@@ -208,15 +205,7 @@ class MLPDynamics(nn.Module):
         """
         if env is not None:
             observation_space, action_space = env.observation_space, env.action_space
-        try:
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # torch raises many types for a damaged file
-            raise CorruptFileError(f"{path} is not a readable MLPDynamics file ({type(exc).__name__}: {exc})") from exc
-        if not isinstance(payload, dict) or payload.get("format") not in (FORMAT, FORMAT_DICT):
-            got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-            raise CorruptFileError(f"{path} has format {got!r}, expected {FORMAT!r} or {FORMAT_DICT!r}")
+        payload = load_payload(path, "MLPDynamics", (FORMAT, FORMAT_DICT), map_location)
         obs_d, act_d = payload["observation_space"], payload["action_space"]
         codec_d = payload.get("observation_codec")
         if (codec_d is None) != (payload["format"] == FORMAT):

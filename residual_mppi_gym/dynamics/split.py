@@ -31,7 +31,6 @@ name and fingerprint, all checked on load.
 from __future__ import annotations
 
 import hashlib
-import io
 import math
 import os
 from collections.abc import Sequence
@@ -47,8 +46,8 @@ from residual_mppi_gym.dynamics.mlp import _ACTIVATIONS
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
-from residual_mppi_gym.utils.io import atomic_write_bytes
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
+from residual_mppi_gym.utils.torch_files import load_payload, save_payload
 
 Tensor = torch.Tensor
 FORMAT = "residual_mppi_gym.SplitStateDynamics/1"
@@ -365,9 +364,7 @@ class SplitStateDynamics(nn.Module):
             "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
             "extra": extra,
         }
-        buffer = io.BytesIO()
-        torch.save(payload, buffer)
-        atomic_write_bytes(path, buffer.getvalue())
+        save_payload(path, payload)
 
     @classmethod
     def load(
@@ -394,15 +391,7 @@ class SplitStateDynamics(nn.Module):
         """
         if env is not None:
             observation_space, action_space = env.observation_space, env.action_space
-        try:
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # torch raises many types for a damaged file
-            raise CorruptFileError(f"{path} is not a readable SplitStateDynamics file ({type(exc).__name__}: {exc})") from exc
-        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-            got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-            raise CorruptFileError(f"{path} has format {got!r}, expected {FORMAT!r}")
+        payload = load_payload(path, "SplitStateDynamics", (FORMAT,), map_location)
         missing = {"kwargs", "observation_space", "action_space", "observation_columns", "track_fingerprint", "state_dict"}
         missing -= set(payload)
         if missing:
