@@ -38,6 +38,19 @@ DEMO_DEFAULTS: dict[str, tuple[int, int | None]] = {"halfcheetah": (5, 1000), "p
 TASK_HELP = "a task preset: halfcheetah, halfcheetah-bc, hopper, swimmer, ant, racetrack or pendulum"
 
 
+def _json_dict(text: str) -> dict:
+    """The ``--env-kwargs`` type: a JSON object (``'{"vehicle": "dynamical"}'``)."""
+    import json
+
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {type(value).__name__} {text!r}")
+    return value
+
+
 def _error(command: str, exc: BaseException) -> int:
     message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
     print(f"residual-mppi {command}: error: {message}", file=sys.stderr)
@@ -127,6 +140,12 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--prior-weight", type=float, default=None, help="ω′ instead of the task's")
     parser.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the env's, 1000 for MuJoCo)")
     parser.add_argument("--dynamics", choices=DYNAMICS_CHOICES, default="learned", help="planning model (default: learned)")
+    parser.add_argument(
+        "--env-kwargs",
+        type=_json_dict,
+        default={},
+        help='JSON gym.make keywords over the task\'s, a shifted simulator (\'{"vehicle": "dynamical"}\'); same prior and model',
+    )
     parser.add_argument("--workers", type=int, default=0, help="Ray workers (0: serially in this process; default)")
     parser.add_argument("--address", default=None, help="join an existing Ray cluster at this address instead")
     parser.add_argument("--out", default=None, help="run directory (default: runs/table1/<task>-K<K>-T<T>-<dynamics>)")
@@ -148,6 +167,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
             temperature=args.temperature,
             noise_std=args.noise_std,
             prior_weight=args.prior_weight,
+            env_kwargs=args.env_kwargs,
         )
         config = EvalConfig(spec, args.methods, args.episodes, args.seed0)
         out = Path(args.out) if args.out else default_out(spec)
@@ -184,6 +204,8 @@ def default_out(spec: EvalSpec) -> Path:
             name += f"-{short}{getattr(spec, key):g}"
     if spec.max_steps is not None:
         name += f"-steps{spec.max_steps}"
+    for key, value in sorted(spec.env_kwargs.items()):
+        name += f"-{key}{value}".replace("/", "_").replace(" ", "")
     return Path("runs") / "table1" / name
 
 

@@ -198,3 +198,26 @@ def test_demo_prints_prior_and_residual_mppi_with_k(capsys):
     assert "| Policy | Total | Basic | Add-on | \\|θ\\| | ms/step |" in out
     assert cli_main(["demo", "--task", "pendulum", "--episodes", "1", "--max-steps", "5"]) == 0
     assert "K=256 samples" in capsys.readouterr().out
+
+
+def test_env_kwargs_shift_the_simulator_and_belong_to_the_run(tmp_path, capsys):
+    spec = EvalSpec("halfcheetah", samples=32, max_steps=5, env_kwargs={"forward_reward_weight": 0.0})
+    env = spec.make_env(get_task("halfcheetah"))
+    assert env.unwrapped._forward_reward_weight == 0.0 and env.spec.max_episode_steps == 5
+    env.close()
+    shifted = episode_job(spec, "prior", 0)["result"]
+    nominal = episode_job(TINY_SPEC, "prior", 0)["result"]
+    assert shifted["addon"] == pytest.approx(nominal["addon"])  # the same actions and states
+    assert shifted["basic"] != pytest.approx(nominal["basic"])  # a reward without the forward term
+    args = ["evaluate", *TINY, "--methods", "prior", "--out", str(tmp_path)]
+    assert cli_main([*args, "--env-kwargs", '{"forward_reward_weight": 0.0}']) == 0
+    identity = json.loads((tmp_path / "run.json").read_text())["identity"]
+    assert identity["env_kwargs"]["forward_reward_weight"] == 0.0
+    capsys.readouterr()
+    assert cli_main(args) == 2  # the nominal env is another run
+    assert "env_kwargs.forward_reward_weight" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_main([*args, "--env-kwargs", "[1, 2]"])
+    assert "expected a JSON object, got list" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="max_steps"):
+        EvalSpec("halfcheetah", env_kwargs={"max_episode_steps": 3})

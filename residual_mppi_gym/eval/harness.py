@@ -161,7 +161,7 @@ def run_identity(config: EvalConfig, task: Task, learned_model: Any | None) -> d
     identity = {
         "task": task.name,
         "env_id": task.env_id,
-        "env_kwargs": task.env_kwargs,
+        "env_kwargs": spec.env_make_kwargs(task),
         "max_steps": spec.max_steps,
         "samples": resolved.samples,
         "horizon": resolved.horizon,

@@ -14,9 +14,9 @@ import os
 import socket
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +75,9 @@ class EvalSpec:
         temperature: ``λ`` instead of the task's.
         noise_std: ``σ`` instead of the task's (the same for every action dimension).
         prior_weight: ``ω′`` instead of the task's.
+        env_kwargs: ``gym.make`` keywords over the task's own (a shifted simulator for a
+            sim-to-sim check: ``{"vehicle": "dynamical"}``); the prior and the learned model
+            stay the task's.
     """
 
     task: str
@@ -86,6 +89,7 @@ class EvalSpec:
     temperature: float | None = None
     noise_std: float | None = None
     prior_weight: float | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     @property
     def planner_overrides(self) -> dict[str, Any]:
@@ -104,10 +108,20 @@ class EvalSpec:
                 raise ValueError(f"{name} must be None or a positive number, got {value!r}")
         if self.dynamics not in DYNAMICS_CHOICES:
             raise ValueError(f"dynamics must be one of {DYNAMICS_CHOICES}, got {self.dynamics!r}")
+        if not isinstance(self.env_kwargs, Mapping) or not all(isinstance(k, str) for k in self.env_kwargs):
+            raise TypeError(f"env_kwargs must be a dict of gym.make keywords, got {self.env_kwargs!r}")
+        if "max_episode_steps" in self.env_kwargs:
+            raise ValueError("set the episode length with max_steps, not env_kwargs['max_episode_steps']")
+        object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+
+    def env_make_kwargs(self, task: Task) -> dict[str, Any]:
+        """The ``gym.make`` keywords of this run's env: the task's, then :attr:`env_kwargs` over them."""
+        return {**task.env_kwargs, **self.env_kwargs}
 
     def make_env(self, task: Task) -> gym.Env:
-        """The task's env, limited to ``max_steps`` when set."""
-        return task.make_env(**({"max_episode_steps": self.max_steps} if self.max_steps is not None else {}))
+        """The task's env with :attr:`env_kwargs`, limited to ``max_steps`` when set."""
+        limit = {"max_episode_steps": self.max_steps} if self.max_steps is not None else {}
+        return task.make_env(**self.env_kwargs, **limit)
 
 
 # -- the pieces every job needs ---------------------------------------------------------------
@@ -293,7 +307,7 @@ def collect_job(spec: EvalSpec, *, threads: int = 1) -> bytes:
     task, fewshot = get_task(spec.task), spec.fewshot
     prior = load_prior(task)
     prior.set_random_seed(fewshot.seed)
-    collector = ExplorationNoiseCollector(task.make_env(), prior=prior, noise_std=None, seed=fewshot.seed)
+    collector = ExplorationNoiseCollector(task.make_env(**spec.env_kwargs), prior=prior, noise_std=None, seed=fewshot.seed)
     try:
         dataset = collect(collector, prior, fewshot.collect_steps, seed=fewshot.seed, progress=False)
         return _dataset_to_bytes(dataset)
