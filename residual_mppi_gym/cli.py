@@ -35,7 +35,7 @@ commands:
 DEMO_DEFAULTS: dict[str, tuple[int, int | None]] = {"halfcheetah": (5, 1000), "pendulum": (5, None)}
 
 
-TASK_HELP = "a task preset: halfcheetah, halfcheetah-bc, hopper, swimmer, ant, racetrack or pendulum"
+TASK_HELP = "a task preset: halfcheetah, halfcheetah-bc, hopper, swimmer, ant, racetrack, pointmaze or pendulum"
 
 
 def _json_dict(text: str) -> dict:

@@ -330,7 +330,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
     defaults = DynamicsBuildConfig(task="-")
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--task", required=True, help="task preset (swimmer, halfcheetah, hopper, ant)")
+    parser.add_argument("--task", required=True, help="task preset (swimmer, halfcheetah, hopper, ant, pointmaze)")
     parser.add_argument("--out", required=True, help="folder of model.pt and manifest.json")
     parser.add_argument("--data", default=None, help="folder of the collected datasets (default: --out)")
     parser.add_argument("--steps", type=int, default=defaults.steps, help="training transitions")

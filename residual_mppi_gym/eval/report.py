@@ -215,7 +215,7 @@ def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping
     metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
     steps = identity.get("max_steps")
     length = f"Episodes of at most {steps} steps" if steps else "Full-length episodes (the env's time limit)"
-    table = "Table 2" if task is not None and task.episode_metrics is not None else "Table 1"
+    table = "Table 2" if task is not None and task.episode_metrics is not None and task.paper else "Table 1"
     title = f"# {table}: {identity.get('task')} ({identity.get('env_id')})"
     lines = [title, ""]
     if task is not None and task.description:
@@ -230,7 +230,7 @@ def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping
     if task is not None and task.episode_metrics is not None:
         table = episode_metrics_table(summary, task.episode_metrics, task.paper)
         if table:
-            lines += ["", "## Per lap", "", task.episode_metrics.note + ".", "", table]
+            lines += ["", f"## {task.episode_metrics.heading}", "", task.episode_metrics.note + ".", "", table]
     if task is not None and task.paper:
         table = paper_table(task.paper, list(summary), metric_name)
         if table:

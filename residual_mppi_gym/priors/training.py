@@ -19,6 +19,16 @@ frozen: ``training=False``), restored on resume, and recorded in the manifest
 (``"vec_normalize": "vecnormalize.pkl"``). The policy only ever sees normalized observations,
 so whoever loads it must normalize too: :func:`residual_mppi_gym.assets.load_prior` does.
 
+**Goal-conditioned envs** (``Dict`` observations, gymnasium-robotics' mazes): the policy is
+SB3's ``MultiInputPolicy``, chosen from the observation space. ``--her`` (off-policy algorithms
+only) trains with SB3's ``HerReplayBuffer`` (goal selection ``"future"``, 4 sampled goals per
+transition; recorded in the manifest's ``"her"``), and learning starts after one episode's time
+limit (HER samples only finished episodes) unless ``learning_starts`` is given. Checkpoints keep
+the HER buffer, and a resume reloads it with the training env (SB3 needs the env to load one);
+the final ``model.zip`` is saved without the HER buffer settings, so that it loads without an
+env (:func:`residual_mppi_gym.assets.load_prior`) into a plain ``DictReplayBuffer``; its policy
+and critic are the trained ones.
+
 **Lap metrics**: when the env reports finished laps in its step infos (``lap_time``,
 ``lap_off_course_steps``, as the racetrack env does), the manifest also records them
 (``eval_laps``: every lap and the flying laps, those after each episode's first).
@@ -44,6 +54,12 @@ import numpy as np
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 
 _ALGOS = ("SAC", "TQC", "PPO", "A2C", "TD3", "DDPG")
+#: The algorithms with a replay buffer (HER needs one).
+_OFF_POLICY = ("SAC", "TQC", "TD3", "DDPG")
+#: The HER settings of ``--her``.
+HER_KWARGS: dict[str, Any] = {"goal_selection_strategy": "future", "n_sampled_goal": 4}
+#: The keys a goal-conditioned (HER) observation space must have.
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
 
 @dataclass(frozen=True)
@@ -66,6 +82,8 @@ class PriorTrainingConfig:
             its statistics as ``vecnormalize.pkl`` beside the model.
         normalize_reward: With ``normalize``, also scale rewards by a running std of the
             discounted return (training only: it does not change what the policy reads).
+        her: Train with SB3's ``HerReplayBuffer`` (:data:`HER_KWARGS`); needs an off-policy
+            algorithm and a goal-conditioned ``Dict`` env (:data:`GOAL_KEYS`).
     """
 
     env_id: str
@@ -80,6 +98,7 @@ class PriorTrainingConfig:
     torch_threads: int = 1
     normalize: bool = False
     normalize_reward: bool = False
+    her: bool = False
 
     def __post_init__(self) -> None:
         if self.algo.upper() not in _ALGOS:
@@ -90,6 +109,13 @@ class PriorTrainingConfig:
             )
         if self.normalize_reward and not self.normalize:
             raise ValueError("normalize_reward needs normalize=True (both are VecNormalize settings), got normalize=False")
+        if self.her and self.algo.upper() not in _OFF_POLICY:
+            raise ValueError(
+                f"her=True needs an off-policy algorithm with a replay buffer (one of {_OFF_POLICY}), got {self.algo!r}"
+            )
+        if self.her and "replay_buffer_class" in self.algo_kwargs:
+            given = self.algo_kwargs["replay_buffer_class"]
+            raise ValueError(f"her=True sets the replay buffer itself, got algo_kwargs['replay_buffer_class']={given!r}")
 
 
 def algo_class(name: str) -> type:
@@ -164,6 +190,7 @@ def evaluate(
     seed: int,
     vec_normalize: Any | None = None,
     laps: list[tuple[int, float, int]] | None = None,
+    successes: list[bool] | None = None,
 ) -> tuple[float, float]:
     """Mean and std of the deterministic policy's undiscounted return over ``episodes``.
 
@@ -177,6 +204,8 @@ def evaluate(
             normalized with it (frozen) before ``model.predict``.
         laps: If given, receives ``(lap index, lap time, off-course steps)`` of every lap the
             env reports in its infos (``lap_time``, ``lap_off_course_steps``).
+        successes: If given, receives each episode's last ``info["success"]`` (or
+            ``"is_success"``), for envs that report one (goal-conditioned envs).
     """
     env = gym.make(env_id, **env_kwargs)
     returns = []
@@ -193,8 +222,38 @@ def evaluate(
                 laps.append((lap, float(info["lap_time"]), int(info["lap_off_course_steps"])))
                 lap += 1
         returns.append(total)
+        flag = info.get("success", info.get("is_success"))
+        if successes is not None and flag is not None:
+            successes.append(bool(flag))
     env.close()
     return float(np.mean(returns)), float(np.std(returns))
+
+
+def _policy_and_kwargs(cls: type, config: PriorTrainingConfig, venv: Any) -> tuple[str, dict[str, Any]]:
+    """The SB3 policy name for the env's observations and the algorithm's keyword arguments (HER's added).
+
+    Raises:
+        ValueError: ``her`` on an env whose observations are not a goal-conditioned ``Dict``.
+    """
+    space = venv.observation_space
+    policy = "MultiInputPolicy" if isinstance(space, gym.spaces.Dict) else "MlpPolicy"
+    kwargs = dict(config.algo_kwargs)
+    if not config.her:
+        return policy, kwargs
+    if not isinstance(space, gym.spaces.Dict) or not set(GOAL_KEYS) <= set(space.spaces):
+        got = sorted(space.spaces) if isinstance(space, gym.spaces.Dict) else type(space).__name__
+        raise ValueError(f"her=True needs a goal-conditioned Dict observation space with keys {list(GOAL_KEYS)}, got {got}")
+    from stable_baselines3 import HerReplayBuffer
+
+    kwargs["replay_buffer_class"] = HerReplayBuffer
+    kwargs["replay_buffer_kwargs"] = {**HER_KWARGS, **kwargs.get("replay_buffer_kwargs", {})}
+    if "learning_starts" not in kwargs:  # HER samples finished episodes only: wait for the first
+        import inspect
+
+        default = int(inspect.signature(cls.__init__).parameters["learning_starts"].default)
+        limit = venv.get_attr("spec", [0])[0].max_episode_steps or 0
+        kwargs["learning_starts"] = max(default, int(limit) * config.n_envs)
+    return policy, kwargs
 
 
 def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: str | None = None) -> dict[str, Any]:
@@ -235,8 +294,9 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
             )
         else:
             venv = VecNormalize(venv, norm_obs=True, norm_reward=config.normalize_reward, gamma=_gamma(cls, config))
+    policy, algo_kwargs = _policy_and_kwargs(cls, config, venv)
     if latest is None:
-        model = cls("MlpPolicy", venv, seed=config.seed, verbose=0, **config.algo_kwargs)
+        model = cls(policy, venv, seed=config.seed, verbose=0, **algo_kwargs)
         done_steps = 0
     else:
         done_steps, path = latest
@@ -276,10 +336,20 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
         vec_normalize = venv
         save_vec_normalize(venv, out / VEC_NORMALIZE)
     with atomic_path(out / "model.zip") as tmp:
-        model.save(tmp)
+        # A HerReplayBuffer needs the env to be rebuilt on load: leave its settings out of the final
+        # model, which then loads without an env (into a plain DictReplayBuffer), policy unchanged.
+        model.save(tmp, exclude=["replay_buffer_class", "replay_buffer_kwargs"] if config.her else None)
     laps: list[tuple[int, float, int]] = []
+    successes: list[bool] = []
     mean, std = evaluate(
-        model, config.env_id, config.env_kwargs, config.eval_episodes, config.seed, vec_normalize=vec_normalize, laps=laps
+        model,
+        config.env_id,
+        config.env_kwargs,
+        config.eval_episodes,
+        config.seed,
+        vec_normalize=vec_normalize,
+        laps=laps,
+        successes=successes,
     )
 
     import gymnasium
@@ -295,6 +365,8 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
         "eval_return_std": std,
         "eval_episodes": config.eval_episodes,
         "vec_normalize": VEC_NORMALIZE if config.normalize else None,
+        "policy": policy,
+        "her": {**HER_KWARGS, "learning_starts": int(model.learning_starts)} if config.her else None,
         "train_seconds_last_run": round(elapsed, 1),
         "reproduce": command or "",
         "versions": {
@@ -307,6 +379,8 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
     }
     if laps:
         manifest["eval_laps"] = lap_summary(laps)
+    if successes:
+        manifest["eval_success_rate"] = float(np.mean(successes))
     atomic_write_json(out / "manifest.json", manifest)
     venv.close()
     return manifest
@@ -329,6 +403,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--normalize", action="store_true", help="VecNormalize observations; saves vecnormalize.pkl")
     parser.add_argument("--normalize-reward", action="store_true", help="with --normalize, also scale rewards (training only)")
+    parser.add_argument("--her", action="store_true", help="HerReplayBuffer (future, 4 goals): goal-conditioned Dict envs")
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
     env_id, env_kwargs = args.env_id, args.env_kwargs
@@ -350,6 +425,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         torch_threads=args.torch_threads,
         normalize=args.normalize,
         normalize_reward=args.normalize_reward,
+        her=args.her,
     )
     argv_list = list(argv) if argv is not None else sys.argv[1:]
     manifest = train_prior(config, args.out, command="python -m residual_mppi_gym.priors.training " + shlex.join(argv_list))

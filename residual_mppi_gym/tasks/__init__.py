@@ -2,16 +2,19 @@
 
 ``pendulum`` (a quick demo with an exact model) and the paper's MuJoCo tasks ``halfcheetah``,
 ``hopper``, ``swimmer``, ``ant`` (:mod:`residual_mppi_gym.tasks.mujoco`), and ``halfcheetah-bc``
-(HalfCheetah customizing an imitation-learned prior, the paper's IL appendix), and ``racetrack``
-(the paper's GTS racing task on highway-env's racetrack, :mod:`residual_mppi_gym.tasks.racetrack`).
+(HalfCheetah customizing an imitation-learned prior, the paper's IL appendix), ``racetrack``
+(the paper's GTS racing task on highway-env's racetrack, :mod:`residual_mppi_gym.tasks.racetrack`), and
+``pointmaze`` (a goal-conditioned task: gymnasium-robotics' PointMaze with Dict observations, a HER prior
+and a hazard disc to avoid, :mod:`residual_mppi_gym.tasks.pointmaze`).
 """
 
 from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace
 from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HALFCHEETAH_BC, HOPPER, MUJOCO_TASKS, SWIMMER
 from residual_mppi_gym.tasks.pendulum import PENDULUM
+from residual_mppi_gym.tasks.pointmaze import POINTMAZE
 from residual_mppi_gym.tasks.racetrack import RACETRACK
 
-TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK)}
+TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK, POINTMAZE)}
 
 
 def get_task(name: str) -> Task:
@@ -29,6 +32,7 @@ __all__ = [
     "HOPPER",
     "MUJOCO_TASKS",
     "PENDULUM",
+    "POINTMAZE",
     "RACETRACK",
     "SWIMMER",
     "TASKS",

@@ -45,6 +45,7 @@ class EpisodeMetrics:
         digits: Decimals of each key in tables (default 2).
         count_label: Header of the column counting the first key's pooled values.
         note: One line for the report: what is pooled, and how the paper measured it.
+        heading: The report's section heading of the table.
     """
 
     compute: Callable[[Sequence[dict[str, Any]]], dict[str, list[float]]]
@@ -52,6 +53,7 @@ class EpisodeMetrics:
     digits: dict[str, int] = field(default_factory=dict)
     count_label: str = "n"
     note: str = ""
+    heading: str = "Per lap"
 
 
 @dataclass(frozen=True)

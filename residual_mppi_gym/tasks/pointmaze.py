@@ -1,0 +1,257 @@
+"""A goal-conditioned customization task: PointMaze, and a hazard the prior never saw.
+
+gymnasium-robotics' ``PointMaze_Open-v3`` with its own 3×5 open maze (:data:`MAZE_MAP`): the
+ball starts in the left column (``'r'`` cells), the goal lies in the right column (``'g'``
+cells), both drawn by the reset seed; reaching the goal (within 0.45 m) ends the episode
+(``continuing_task=False``), and the reward is the env's sparse one (1 on that step, else 0),
+what HER trains on. A prior trained here for it (``pointmaze_sac``: SB3 SAC with
+``MultiInputPolicy`` and ``HerReplayBuffer``) heads straight for the goal; the new requirement
+is a hazard disc on the floor across the straight routes in the middle of the maze.
+
+=================  ===========================================================================
+env                ``PointMaze_Open-v3``, :data:`MAZE_MAP` (walls round a 5×3 m floor,
+                   x ∈ [−2.5, 2.5], y ∈ [−1.5, 1.5]), sparse reward, terminates on success,
+                   300 steps of 10 ms at most; observations ``{observation: (x, y, vx, vy),
+                   achieved_goal: (x, y), desired_goal: (x, y)}``, actions: forces in [−1, 1]²
+basic ``r``        the env's sparse reward ``1[‖achieved − desired‖ ≤ 0.45]`` (:func:`sparse_reward`)
+add-on ``r_R``     ``−1·ReLU(0.6 − ‖p − (0, 0)‖)`` of the ball's position ``p``
+                   (:class:`~residual_mppi_gym.rewards.maze.HazardPenalty`; why ``c = 1``: there)
+metric             fraction of steps inside the hazard; per episode: success (1/0), steps to
+                   the goal (successful episodes), steps inside the hazard
+planning           T=15, K=400, σ=0.3, λ=1, ω′=0.05, γ=0.95 (below)
+models             learned: ``pointmaze_mlp`` (:class:`~residual_mppi_gym.dynamics.MLPDynamics`
+                   predicting ``observation`` and ``achieved_goal``, ``desired_goal`` copied)
+=================  ===========================================================================
+
+**Geometry.** Cell ``(i, j)`` of the map is centred at ``x = j − 3``, ``y = 2 − i`` (1 m cells,
+the map 7×5 cells with its walls): starts near ``(−2, y₀)``, goals near ``(2, y₁)`` with
+``y₀, y₁ ∈ {−1, 0, 1}`` plus uniform noise of ±0.25 m on each coordinate. The hazard (centre
+``(0, 0)``, radius 0.6 m) crosses the straight line between the cell centres of 7 of the 9
+start/goal row pairs (it passes 0 m or 0.49 m from the hazard's centre; 1 m for 1→1 and −1→−1),
+and leaves a 0.8 m wide free band above and below it (``0.6 < |y| ≤ 1.4`` for the
+ball's centre, whose radius is 0.1 m), so every goal stays reachable around it.
+
+**Planning row.** ``T = 15`` steps (0.15 s) reach 0.6 m ahead at the ball's top speed of
+~4 m/s, about what it needs to brake or swerve (24 m/s² at full force); ``K = 400`` samples of
+``σ = 0.3`` (a third of the force range) cover a swerve; ``γ = 0.95`` keeps the hazard's weight
+15 steps ahead at half (0.95¹⁴ ≈ 0.49). ``ω′ = 0.05`` and ``λ = 1``: a SAC prior's
+``log π`` falls by ~10 for a 0.3 perturbation of both forces (its std is ~0.1 after training
+to SB3's target entropy −2), so ``ω′·Δlog π`` ≈ 0.5 per step, the order of the hazard's
+``c·depth`` (up to 0.6 per step): leaving the prior costs about what one step deep in the
+hazard does. These are first settings from that reasoning, to check on the trained prior.
+
+**Seeds.** ``reset(seed=s)`` draws the goal cell, its noise, the start cell and its noise from
+the env's ``np_random`` seeded with ``s`` (:func:`start_and_goal` reads them back): a fixed list
+of seeds is a fixed list of random start/goal pairs, the same for every method.
+
+Example:
+    >>> from residual_mppi_gym.tasks import get_task
+    >>> task = get_task("pointmaze")
+    >>> env = task.make_env()
+    >>> obs, info = env.reset(seed=0)
+    >>> sorted(obs), env.spec.max_episode_steps, task.config.horizon, task.config.samples
+    (['achieved_goal', 'desired_goal', 'observation'], 300, 15, 400)
+    >>> bool(obs["achieved_goal"][0] < -1.7 and obs["desired_goal"][0] > 1.7)
+    True
+    >>> env.close()
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.rewards.maze import HazardPenalty
+from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace
+
+Tensor = torch.Tensor
+
+#: The env id; ``gym.make`` imports ``gymnasium_robotics`` first, which registers its envs
+#: (importing it again is a no-op, as ``gym.register_envs(gymnasium_robotics)`` is).
+ENV_ID = "gymnasium_robotics:PointMaze_Open-v3"
+#: The open 3×5 maze: ``1`` wall, ``0`` floor, ``'r'`` start cells (left column), ``'g'`` goal cells (right column).
+MAZE_MAP: list[list[int | str]] = [
+    [1, 1, 1, 1, 1, 1, 1],
+    [1, "r", 0, 0, 0, "g", 1],
+    [1, "r", 0, 0, 0, "g", 1],
+    [1, "r", 0, 0, 0, "g", 1],
+    [1, 1, 1, 1, 1, 1, 1],
+]
+ENV_KWARGS: dict[str, Any] = {"maze_map": MAZE_MAP, "continuing_task": False, "reward_type": "sparse"}
+#: The hazard disc: centre (x, y) [m] and radius [m].
+HAZARD_CENTRE, HAZARD_RADIUS = (0.0, 0.0), 0.6
+#: ``c`` of the add-on (see :mod:`residual_mppi_gym.rewards.maze`).
+HAZARD_WEIGHT = 1.0
+#: The env's success distance [m] (``MazeEnv.compute_reward`` / ``compute_terminated``).
+GOAL_DISTANCE = 0.45
+#: Name of the learned model (``assets/dynamics/<name>/model.pt``).
+LEARNED_MODEL = "pointmaze_mlp"
+
+HAZARD = HazardPenalty(HAZARD_CENTRE, HAZARD_RADIUS, weight=HAZARD_WEIGHT)
+
+
+def cell_centre(row: int, col: int, maze_map: Sequence[Sequence[Any]] = MAZE_MAP) -> tuple[float, float]:
+    """The ``(x, y)`` [m] of cell ``(row, col)``'s centre (gymnasium-robotics' ``cell_rowcol_to_xy``, 1 m cells).
+
+    Example:
+        >>> cell_centre(1, 1), cell_centre(3, 5)
+        ((-2.0, 1.0), (2.0, -1.0))
+    """
+    rows, cols = len(maze_map), len(maze_map[0])
+    return (col + 0.5) - cols / 2, rows / 2 - (row + 0.5)
+
+
+def sparse_reward(obs: Any, action: Tensor, next_obs: Mapping[str, Tensor]) -> Tensor:
+    """The env's sparse reward ``1[‖achieved_goal − desired_goal‖ ≤ 0.45]`` of ``next_obs``, ``(N,)``.
+
+    **How exact.** The env's own formula on the observed goals (``MazeEnv.compute_reward``):
+    exact on real transitions, up to float32 rounding of the distance within ~1e-7 m of 0.45.
+
+    Args:
+        obs: Unused (dict of ``(N, ...)`` tensors).
+        action: Unused ``(N, 2)``.
+        next_obs: Dict of ``(N, 2)`` tensors ``achieved_goal`` and ``desired_goal``.
+
+    Example:
+        >>> nxt = {"achieved_goal": torch.zeros(2, 2), "desired_goal": torch.tensor([[0.4, 0.0], [0.5, 0.0]])}
+        >>> sparse_reward(nxt, torch.zeros(2, 2), nxt)
+        tensor([1., 0.])
+    """
+    if not isinstance(next_obs, Mapping) or not {"achieved_goal", "desired_goal"} <= set(next_obs):
+        got = sorted(next_obs) if isinstance(next_obs, Mapping) else type(next_obs).__name__
+        raise ValueError(f"expected next_obs as a dict with 'achieved_goal' and 'desired_goal', got {got}")
+    distance = torch.linalg.vector_norm(next_obs["achieved_goal"] - next_obs["desired_goal"], dim=-1)
+    return (distance <= GOAL_DISTANCE).to(next_obs["achieved_goal"].dtype)
+
+
+class HazardInfo(gym.Wrapper):
+    """Adds ``info["hazard_depth"]`` [m] and ``info["in_hazard"]`` (bool) of the position reached to every step.
+
+    What the task's episode metrics count (they see only the step infos). Observations,
+    rewards and termination are the env's own.
+
+    Args:
+        env: A goal-conditioned env with ``achieved_goal`` in its observations.
+        hazard: The hazard discs.
+    """
+
+    def __init__(self, env: gym.Env, hazard: HazardPenalty = HAZARD) -> None:
+        if not isinstance(env.observation_space, gym.spaces.Dict) or hazard.key not in env.observation_space.spaces:
+            raise TypeError(f"expected a Dict observation space with {hazard.key!r}, got {env.observation_space}")
+        super().__init__(env)
+        self.hazard = hazard
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:  # noqa: D102
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        depth = self.hazard.depth_at(obs[self.hazard.key])
+        return obs, reward, terminated, truncated, {**info, "hazard_depth": depth, "in_hazard": depth > 0.0}
+
+
+def start_and_goal(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+    """The start ``(x, y)`` and goal ``(x, y)`` the last ``reset`` drew (``MazeEnv.reset_pos``, ``goal``)."""
+    base = env.unwrapped
+    return np.asarray(base.reset_pos, dtype=float).copy(), np.asarray(base.goal, dtype=float).copy()
+
+
+def _in_hazard(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> float:
+    return float(HAZARD.inside(next_obs["achieved_goal"]))
+
+
+def _trace(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
+    """Per step: the ball's position, whether it is in the hazard, and the episode's goal."""
+    x, y = (float(v) for v in next_obs["achieved_goal"][:2])
+    gx, gy = (float(v) for v in next_obs["desired_goal"][:2])
+    return {"x": x, "y": y, "in_hazard": float(HAZARD.inside((x, y))), "goal_x": gx, "goal_y": gy}
+
+
+def maze_episode_metrics(infos: Sequence[Mapping[str, Any]]) -> dict[str, list[float]]:
+    """One episode's success (1/0), steps to the goal (if reached) and steps inside the hazard.
+
+    Example:
+        >>> infos = [{"success": False, "in_hazard": True}, {"success": False, "in_hazard": False}, {"success": True}]
+        >>> maze_episode_metrics(infos)
+        {'success': [1.0], 'time_to_goal': [3.0], 'hazard_steps': [1.0]}
+    """
+    reached = next((i + 1 for i, info in enumerate(infos) if info.get("success")), None)
+    return {
+        "success": [1.0 if reached is not None else 0.0],
+        "time_to_goal": [] if reached is None else [float(reached)],
+        "hazard_steps": [float(sum(bool(info.get("in_hazard", False)) for info in infos))],
+    }
+
+
+def _figures(episodes: Any, out: Any) -> list[Any]:
+    from residual_mppi_gym.eval.maze import maze_figures
+
+    return maze_figures(episodes, out)
+
+
+def _learned_model() -> Any:
+    from residual_mppi_gym.assets import ASSETS, load_dynamics
+
+    path = ASSETS / "dynamics" / LEARNED_MODEL / "model.pt"
+    if not path.exists():
+        raise FileNotFoundError(
+            f"the pointmaze task's learned model {LEARNED_MODEL!r} is not shipped yet (expected {path}, got no such file): "
+            "build it with `python -m residual_mppi_gym.dynamics.build --task pointmaze ...` once the prior is shipped"
+        )
+    return load_dynamics(LEARNED_MODEL)
+
+
+MAZE_METRICS = EpisodeMetrics(
+    compute=maze_episode_metrics,
+    labels={"time_to_goal": "Steps to goal", "success": "Success rate", "hazard_steps": "Hazard steps/episode"},
+    digits={"success": 2, "time_to_goal": 1, "hazard_steps": 1},
+    count_label="successes",
+    note=(
+        "Per episode, pooled over episodes (mean ± std, ddof=0): success (the goal reached within the time limit), "
+        "steps to the goal (successful episodes only) and steps with the ball inside the hazard disc"
+    ),
+    heading="Per episode",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class PointMazeTask(Task):
+    """A :class:`~residual_mppi_gym.tasks.Task` whose env reports the hazard in its step infos (:class:`HazardInfo`)."""
+
+    def make_env(self, **kwargs: Any) -> gym.Env:
+        """``HazardInfo(gym.make(env_id, **env_kwargs, **kwargs))``."""
+        return HazardInfo(gym.make(self.env_id, **{**self.env_kwargs, **kwargs}))
+
+    def simulator(self, env: gym.Env) -> Any:
+        """PointMaze has no batched simulator model here.
+
+        Raises:
+            TypeError: always (plan with the learned model).
+        """
+        raise TypeError(
+            f"the pointmaze task has no batched true-simulator model of {type(env.unwrapped).__name__}: "
+            "plan with its learned model (--dynamics learned)"
+        )
+
+
+POINTMAZE = PointMazeTask(
+    name="pointmaze",
+    env_id=ENV_ID,
+    addon_reward=HAZARD,
+    basic_reward=sparse_reward,
+    basic_weight=1.0,
+    config=MPPIConfig(horizon=15, samples=400, noise_std=0.3, temperature=1.0, prior_weight=0.05, discount=0.95),
+    prior="pointmaze_sac",
+    dynamics_factory=_learned_model,
+    metric=("hazard/step", _in_hazard),
+    env_kwargs={**ENV_KWARGS, "maze_map": [list(row) for row in MAZE_MAP]},
+    description="reach a random goal across the open maze (basic: sparse) without entering the hazard disc at its centre",
+    step_addon=HAZARD.step,
+    basic_note="the env's own sparse-reward formula on the observed goals: exact up to float32 rounding at 0.45 m",
+    trace=Trace("x", "y", "x (m)", "y (m)", _trace),
+    episode_metrics=MAZE_METRICS,
+    figures=_figures,
+)
