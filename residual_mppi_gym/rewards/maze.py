@@ -9,12 +9,13 @@ planner gets a gradient of cost towards the nearest rim.
 **The weight.** ``c = 1`` per metre of depth by default. The prior was trained on PointMaze's
 sparse reward: 1 on the one step that reaches the goal (the episode then ends), 0 otherwise,
 so its returns and critic values lie in ``[0, 1]``. One step at the centre of the task's 0.6 m
-disc costs 0.6, the same order as the prior's whole success reward; a straight crossing of the
-disc at the prior's ~4 m/s (0.04 m per 10 ms step, ~30 steps inside at a mean depth ~0.3)
-costs ~10. So the full task ``ω·r + r_R`` ranks a detour that still reaches the goal (basic 1,
-add-on ~0) above the straight route (basic 1, add-on ~−10), and the straight route below giving
-up (basic 0): the hazard is a hard requirement, as the paper's add-ons are, while the
-per-step values stay of order one beside ``ω′·log π`` in the planner's objective.
+disc costs 0.6, the same order as the prior's whole success reward; a straight crossing through
+the disc's centre at the ball's top speed of ~5 m/s (0.05 m per 10 ms step: 24 steps inside
+at a mean depth of 0.3) costs ~7, and more at lower speed. So the full task ``ω·r + r_R`` ranks a detour that still
+reaches the goal (basic 1, add-on ~0) above the straight route (basic 1, add-on ~−7), and the
+straight route below giving up (basic 0): the hazard is a hard requirement, as the paper's
+add-ons are, while the per-step values stay of order one beside ``ω′·log π`` in the planner's
+objective (see :mod:`residual_mppi_gym.tasks.pointmaze` for ``ω′``).
 """
 
 from __future__ import annotations

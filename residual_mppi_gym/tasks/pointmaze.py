@@ -18,7 +18,7 @@ add-on ``r_R``     ``−1·ReLU(0.6 − ‖p − (0, 0)‖)`` of the ball's posi
                    (:class:`~residual_mppi_gym.rewards.maze.HazardPenalty`; why ``c = 1``: there)
 metric             fraction of steps inside the hazard; per episode: success (1/0), steps to
                    the goal (successful episodes), steps inside the hazard
-planning           T=15, K=400, σ=0.3, λ=1, ω′=0.05, γ=0.95 (below)
+planning           T=30, K=400, σ=0.6, λ=0.01, ω′=0.001, γ=0.95, no control cost (below)
 models             learned: ``pointmaze_mlp`` (:class:`~residual_mppi_gym.dynamics.MLPDynamics`
                    predicting ``observation`` and ``achieved_goal``, ``desired_goal`` copied)
 =================  ===========================================================================
@@ -31,14 +31,24 @@ start/goal row pairs (it passes 0 m or 0.49 m from the hazard's centre; 1 m for 
 and leaves a 0.8 m wide free band above and below it (``0.6 < |y| ≤ 1.4`` for the
 ball's centre, whose radius is 0.1 m), so every goal stays reachable around it.
 
-**Planning row.** ``T = 15`` steps (0.15 s) reach 0.6 m ahead at the ball's top speed of
-~4 m/s, about what it needs to brake or swerve (24 m/s² at full force); ``K = 400`` samples of
-``σ = 0.3`` (a third of the force range) cover a swerve; ``γ = 0.95`` keeps the hazard's weight
-15 steps ahead at half (0.95¹⁴ ≈ 0.49). ``ω′ = 0.05`` and ``λ = 1``: a SAC prior's
-``log π`` falls by ~10 for a 0.3 perturbation of both forces (its std is ~0.1 after training
-to SB3's target entropy −2), so ``ω′·Δlog π`` ≈ 0.5 per step, the order of the hazard's
-``c·depth`` (up to 0.6 per step): leaving the prior costs about what one step deep in the
-hazard does. These are first settings from that reasoning, to check on the trained prior.
+**Planning row**, checked with a throwaway prior (SB3 SAC + HER, 30k steps: 20 of 20 goals
+reached in 103 steps, 16.6 steps inside the hazard per episode) and a throwaway 2×256 model
+(10k of its noisy transitions). ``T = 30`` steps (0.3 s, 1.5 m at the ball's top speed of
+~5 m/s, which takes ~0.8 m to brake and more to swerve round the 1.2 m disc: at ``T = 15``
+even Greedy-MPPI, which plans on the add-on alone, left the hazard steps as they were).
+``K = 400`` samples of ``σ = 0.6``: MPPI's independent per-step noise has to add up to a
+sustained sideways push. ``λ = 0.01``: the samples' hazard costs differ by tenths to a few
+units. ``control_cost="none"``: the quadratic importance-sampling term enters the weights as
+``ûᵀΣ⁻¹ε`` whatever ``λ``, with a spread of ~13 over 30 steps for the prior's near-saturated
+forces (``|û| ≈ 1``), and drowns the hazard (on seed 1 at λ=0.05, Greedy-MPPI kept all 22 hazard
+steps with it, 12 without it; 0 at λ=0.01). ``ω′ = 0.001``: that prior's ``log π`` falls by a
+mean 7.5 (median 2.0) per step under ``σ = 0.6`` perturbations of both forces, so
+``ω′·Δlog π`` sums to ~0.1 over a discounted horizon, below the ~1–3 of a horizon through
+the hazard; on seed 1, ``ω′`` = 0.1, 0.01, 0.003, 0.001 left 22, 16, 10, 3 hazard steps
+(the prior: 22). ``γ = 0.95``. On seeds 0–5 Residual-MPPI then cut the hazard steps per episode from 17.2 ± 7.9 (the prior) to
+4.5 ± 5.5, reaching every goal in 112 ± 19 steps instead of 102 ± 10 (119 ms per step on
+the busy 2-core CPU). A longer-trained prior is more certain (larger ``log π`` drops):
+re-check ``ω′`` on the shipped one.
 
 **Seeds.** ``reset(seed=s)`` draws the goal cell, its noise, the start cell and its noise from
 the env's ``np_random`` seeded with ``s`` (:func:`start_and_goal` reads them back): a fixed list
@@ -50,7 +60,7 @@ Example:
     >>> env = task.make_env()
     >>> obs, info = env.reset(seed=0)
     >>> sorted(obs), env.spec.max_episode_steps, task.config.horizon, task.config.samples
-    (['achieved_goal', 'desired_goal', 'observation'], 300, 15, 400)
+    (['achieved_goal', 'desired_goal', 'observation'], 300, 30, 400)
     >>> bool(obs["achieved_goal"][0] < -1.7 and obs["desired_goal"][0] > 1.7)
     True
     >>> env.close()
@@ -243,7 +253,9 @@ POINTMAZE = PointMazeTask(
     addon_reward=HAZARD,
     basic_reward=sparse_reward,
     basic_weight=1.0,
-    config=MPPIConfig(horizon=15, samples=400, noise_std=0.3, temperature=1.0, prior_weight=0.05, discount=0.95),
+    config=MPPIConfig(
+        horizon=30, samples=400, noise_std=0.6, temperature=0.01, prior_weight=0.001, discount=0.95, control_cost="none"
+    ),
     prior="pointmaze_sac",
     dynamics_factory=_learned_model,
     metric=("hazard/step", _in_hazard),
