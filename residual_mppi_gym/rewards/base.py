@@ -7,7 +7,7 @@ the wrappers call it on the single transition the env actually made.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -55,18 +55,25 @@ def transition_reward(
 
     Args:
         reward: The batched reward.
-        obs: ``(n,)`` observation before the step.
+        obs: ``(n,)`` observation before the step, or a ``Dict`` observation
+            ``{key: (*shape_k,)}`` (the reward then gets ``{key: (1, *shape_k)}`` tensors).
         action: ``(m,)`` action executed.
-        next_obs: ``(n,)`` observation after the step.
+        next_obs: ``(n,)`` observation after the step (a dict like ``obs``).
         name: The reward's name for error messages.
         dtype: Torch dtype to evaluate in.
         device: Torch device to evaluate on.
 
     Returns:
         The reward as a Python float.
+
+    Example:
+        >>> transition_reward(lambda x, u, x1: -x1["achieved_goal"].norm(dim=-1), {}, [0.0], {"achieved_goal": [3.0, 4.0]})
+        -5.0
     """
 
-    def row(x: Any) -> Tensor:
+    def row(x: Any) -> Any:
+        if isinstance(x, Mapping):
+            return {key: torch.as_tensor(np.asarray(v), dtype=dtype, device=device).unsqueeze(0) for key, v in x.items()}
         return torch.as_tensor(np.asarray(x), dtype=dtype, device=device).reshape(1, -1)
 
     with torch.inference_mode():
