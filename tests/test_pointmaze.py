@@ -305,3 +305,22 @@ def test_evaluate_runs_prior_and_residual_mppi_and_reports_the_maze(fake_assets,
         assert (out / figure).read_bytes()[:4] == b"\x89PNG"
     identity = json.loads((out / "run.json").read_text())["identity"]
     assert identity["env_kwargs"]["maze_map"] == MAZE_MAP and identity["learned_model"]["class"] == "MLPDynamics"
+
+
+def test_the_shipped_prior_reaches_its_goals_and_its_log_likelihood_peaks_at_its_mode():
+    prior = SB3Prior(TASK.load_prior())
+    env = TASK.make_env()
+    reached = []
+    for seed in (0, 1):
+        obs, _ = env.reset(seed=seed)
+        steps, done = 0, False
+        while not done:
+            batch = {k: torch.as_tensor(v, dtype=torch.float32).unsqueeze(0) for k, v in obs.items()}
+            obs, _, terminated, truncated, info = env.step(prior.mode(batch)[0].numpy())
+            steps, done = steps + 1, terminated or truncated
+        reached.append((bool(info["success"]), steps))
+    env.close()
+    assert all(success and steps < 200 for success, steps in reached), reached  # its manifest: 40 of 40 goals, ~106 steps
+    mode = prior.mode(batch)
+    shifted = (mode + 0.3 * torch.tensor([[1.0, -1.0]])).clamp(-1, 1)
+    assert prior.log_prob(batch, mode).item() > prior.log_prob(batch, shifted).item()
