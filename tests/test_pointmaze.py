@@ -298,7 +298,7 @@ def test_evaluate_runs_prior_and_residual_mppi_and_reports_the_maze(fake_assets,
         assert len(record["trace"]["x"]) == 20 and set(record["episode_metrics"]) == {"success", "time_to_goal", "hazard_steps"}
         assert record["result"]["addon"] <= 0.0 and 0.0 <= record["result"]["metric"] <= 1.0
     table = (out / "results.md").read_text()
-    assert "# Table 1: pointmaze" in table and "## Per episode" in table
+    assert "# Results: pointmaze" in table and "## Per episode" in table
     assert "| Policy | episodes | successes | Steps to goal | Success rate | Hazard steps/episode |" in table
     assert "| Policy | n | Total | Basic | hazard/step | Add-on | ms/step |" in table
     for figure in ("maze.png", "trace.png", "rewards.png"):

@@ -215,7 +215,10 @@ def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping
     metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
     steps = identity.get("max_steps")
     length = f"Episodes of at most {steps} steps" if steps else "Full-length episodes (the env's time limit)"
-    table = "Table 2" if task is not None and task.episode_metrics is not None and task.paper else "Table 1"
+    if task is not None and task.paper:  # the paper's table this task reruns; else a table of its own
+        table = "Table 2" if task.episode_metrics is not None else "Table 1"
+    else:
+        table = "Results"
     title = f"# {table}: {identity.get('task')} ({identity.get('env_id')})"
     lines = [title, ""]
     if task is not None and task.description:
