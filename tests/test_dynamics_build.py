@@ -102,8 +102,12 @@ def test_config_errors_say_what_is_wrong(tmp_path):
         build_dynamics(DynamicsBuildConfig(task="nope"), tmp_path / "nope")
 
 
-def test_a_task_without_a_shipped_prior_stops_before_writing(tmp_path):
-    with pytest.raises(FileNotFoundError, match="no shipped prior called 'ant_sac'"):
+def test_a_task_without_a_shipped_prior_stops_before_writing(tmp_path, monkeypatch):
+    import residual_mppi_gym.assets as assets
+
+    (tmp_path / "empty" / "priors").mkdir(parents=True)
+    monkeypatch.setattr(assets, "ASSETS", tmp_path / "empty")
+    with pytest.raises(FileNotFoundError, match="no shipped prior called 'ant_ppo'"):
         build_dynamics(DynamicsBuildConfig(task="ant"), tmp_path / "ant")
     assert not (tmp_path / "ant").exists()
 

@@ -118,6 +118,21 @@ def test_halfcheetah_prior_is_shipped_and_runs():
     assert total > 200  # it runs forward (~500 per 100 steps at its 5082 episode return)
 
 
+def test_ant_prior_is_shipped_normalizes_and_walks_forward():
+    from residual_mppi_gym.tasks import get_task
+
+    task = get_task("ant")
+    manifest = prior_manifest(task.prior)
+    assert manifest["env_id"] == "Ant-v5" and manifest["vec_normalize"] == "vecnormalize.pkl"
+    model = task.load_prior()  # normalizes the 27-dim observation with the shipped statistics
+    env = task.make_env()
+    obs, _ = env.reset(seed=0)
+    for _ in range(200):
+        obs, _, terminated, _, info = env.step(model.predict(obs, deterministic=True)[0])
+        assert not terminated
+    assert info["x_position"] > 3.0  # ~1.6 m/s forward in its manifest's evaluation: ~16 m in these 10 s
+
+
 @pytest.mark.slow
 def test_dynamics_study_end_to_end_on_a_tiny_budget(tmp_path):
     from residual_mppi_gym.eval.dynamics_study import main as study
@@ -138,6 +153,6 @@ def test_every_shipped_prior_has_a_manifest_and_loads():
         for key in ("env_id", "algo", "total_steps", "seed", "eval_return_mean", "reproduce"):
             assert key in manifest, (name, key)
         model = load_prior(name)
-        env = gym.make(manifest["env_id"])
+        env = gym.make(manifest["env_id"], **manifest.get("config", {}).get("env_kwargs", {}))
         obs, _ = env.reset(seed=0)
         assert env.action_space.contains(model.predict(obs, deterministic=True)[0])

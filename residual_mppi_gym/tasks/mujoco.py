@@ -183,7 +183,7 @@ ANT = Task(
     basic_reward=ANT_REWARD,
     basic_weight=1.0,
     config=_planning(horizon=5, samples=5_000, noise_variance=0.005, prior_weight=1e-2, temperature=5e-3),
-    prior="ant_sac",
+    prior="ant_ppo",
     dynamics_factory=functools.partial(_shipped_dynamics, "ant_mlp"),
     metric=("v_y", _y_velocity),
     env_kwargs={"include_cfrc_ext_in_observation": False, "healthy_z_range": (0.2, float("inf"))},
