@@ -47,8 +47,8 @@ mean 7.5 (median 2.0) per step under ``σ = 0.6`` perturbations of both forces, 
 the hazard; on seed 1, ``ω′`` = 0.1, 0.01, 0.003, 0.001 left 22, 16, 10, 3 hazard steps
 (the prior: 22). ``γ = 0.95``. On seeds 0–5 Residual-MPPI then cut the hazard steps per episode from 17.2 ± 7.9 (the prior) to
 4.5 ± 5.5, reaching every goal in 112 ± 19 steps instead of 102 ± 10 (119 ms per step on
-the busy 2-core CPU). A longer-trained prior is more certain (larger ``log π`` drops):
-re-check ``ω′`` on the shipped one.
+the busy 2-core CPU). On the shipped prior (seeds 100–119, 20 episodes, ``docs/goal_conditioned.md``):
+ω′ = 0.001 cut the hazard steps 14.9 → 7.0 per episode with every goal reached, ω′ = 0.01 only to 13.8.
 
 **Seeds.** ``reset(seed=s)`` draws the goal cell, its noise, the start cell and its noise from
 the env's ``np_random`` seeded with ``s`` (:func:`start_and_goal` reads them back): a fixed list
