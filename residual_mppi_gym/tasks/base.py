@@ -15,6 +15,25 @@ from residual_mppi_gym.types import RewardFn
 StepFn = Callable[[Any, Any, Any, dict[str, Any]], float]
 
 
+def shipped_model(name: str, what: str, remedy: str) -> Any:
+    """The shipped planning model ``name`` (:func:`~residual_mppi_gym.assets.load_dynamics`), for a task's factory.
+
+    Args:
+        name: Folder under ``assets/dynamics``.
+        what: What the model is, for the error (``"the racetrack's learned split-state model"``).
+        remedy: What to do when it is missing.
+
+    Raises:
+        FileNotFoundError: saying which file was expected, and ``remedy``.
+    """
+    from residual_mppi_gym.assets import ASSETS, load_dynamics
+
+    path = ASSETS / "dynamics" / name / "model.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"{what} {name!r} is not shipped yet (expected {path}, got no such file): {remedy}")
+    return load_dynamics(name)
+
+
 @dataclass(frozen=True)
 class Trace:
     """What the paper's visualisation figure plots for a task, one line per method.

@@ -78,7 +78,7 @@ import torch
 
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.maze import HazardPenalty
-from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace
+from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace, shipped_model
 
 Tensor = torch.Tensor
 
@@ -203,15 +203,11 @@ def _figures(episodes: Any, out: Any) -> list[Any]:
 
 
 def _learned_model() -> Any:
-    from residual_mppi_gym.assets import ASSETS, load_dynamics
-
-    path = ASSETS / "dynamics" / LEARNED_MODEL / "model.pt"
-    if not path.exists():
-        raise FileNotFoundError(
-            f"the pointmaze task's learned model {LEARNED_MODEL!r} is not shipped yet (expected {path}, got no such file): "
-            "build it with `python -m residual_mppi_gym.dynamics.build --task pointmaze ...` once the prior is shipped"
-        )
-    return load_dynamics(LEARNED_MODEL)
+    return shipped_model(
+        LEARNED_MODEL,
+        "the pointmaze task's learned model",
+        "build it with `python -m residual_mppi_gym.dynamics.build --task pointmaze ...` once the prior is shipped",
+    )
 
 
 MAZE_METRICS = EpisodeMetrics(

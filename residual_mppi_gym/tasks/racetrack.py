@@ -44,7 +44,7 @@ import torch
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.highway import OffCoursePenalty
-from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace
+from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace, shipped_model
 
 Tensor = torch.Tensor
 
@@ -127,17 +127,11 @@ class ProgressReward:
 
 
 def _learned_model() -> Any:
-    from residual_mppi_gym.assets import ASSETS
-
-    path = ASSETS / "dynamics" / LEARNED_MODEL / "model.pt"
-    if not path.exists():
-        raise FileNotFoundError(
-            f"the racetrack's learned split-state model {LEARNED_MODEL!r} is not shipped (expected {path}): "
-            "plan with the exact simulator meanwhile (--dynamics simulator, or the residual-sim method)"
-        )
-    from residual_mppi_gym.dynamics.split import SplitStateDynamics
-
-    return SplitStateDynamics.load(path)
+    return shipped_model(
+        LEARNED_MODEL,
+        "the racetrack's learned split-state model",
+        "plan with the exact simulator meanwhile (--dynamics simulator, or the residual-sim method)",
+    )
 
 
 def _off_course(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> float:
