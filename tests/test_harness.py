@@ -221,3 +221,9 @@ def test_env_kwargs_shift_the_simulator_and_belong_to_the_run(tmp_path, capsys):
     assert "expected a JSON object, got list" in capsys.readouterr().err
     with pytest.raises(ValueError, match="max_steps"):
         EvalSpec("halfcheetah", env_kwargs={"max_episode_steps": 3})
+
+
+def test_a_spec_with_env_kwargs_stays_hashable_and_compares_by_them():
+    shifted, nominal = EvalSpec("halfcheetah", env_kwargs={"forward_reward_weight": 0.0}), EvalSpec("halfcheetah")
+    assert shifted != nominal and shifted == EvalSpec("halfcheetah", env_kwargs={"forward_reward_weight": 0.0})
+    assert len({shifted, nominal}) == 2

@@ -89,7 +89,7 @@ class EvalSpec:
     temperature: float | None = None
     noise_std: float | None = None
     prior_weight: float | None = None
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)  # a spec stays hashable
 
     @property
     def planner_overrides(self) -> dict[str, Any]:
