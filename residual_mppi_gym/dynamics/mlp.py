@@ -21,8 +21,8 @@ from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
-from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
-from residual_mppi_gym.utils.torch_files import load_payload, save_payload
+from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
+from residual_mppi_gym.utils.torch_files import load_payload, save_model
 
 FORMAT = "residual_mppi_gym.MLPDynamics/1"
 FORMAT_DICT = "residual_mppi_gym.MLPDynamics/2"
@@ -166,20 +166,11 @@ class MLPDynamics(nn.Module):
             path: Destination (``.pt``).
             **extra: JSON-able metadata to keep with the model (e.g. how it was trained).
         """
-        from residual_mppi_gym import __version__
-
-        payload = {
-            "format": FORMAT,
-            "package_version": __version__,
-            "kwargs": {"hidden": list(self.hidden), "activation": self.activation},
-            "observation_space": space_to_dict(self.observation_space),
-            "action_space": space_to_dict(self.action_space),
-            "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
-            "extra": extra,
-        }
-        if self.observation_codec is not None:
-            payload.update(format=FORMAT_DICT, observation_codec=self.observation_codec.to_dict())
-        save_payload(path, payload)
+        kwargs = {"hidden": list(self.hidden), "activation": self.activation}
+        if self.observation_codec is None:
+            save_model(path, self, FORMAT, kwargs, extra)
+        else:
+            save_model(path, self, FORMAT_DICT, kwargs, extra, observation_codec=self.observation_codec.to_dict())
 
     @classmethod
     def load(

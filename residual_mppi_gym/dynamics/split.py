@@ -46,8 +46,8 @@ from residual_mppi_gym.dynamics.mlp import _ACTIVATIONS
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
-from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
-from residual_mppi_gym.utils.torch_files import load_payload, save_payload
+from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
+from residual_mppi_gym.utils.torch_files import load_payload, save_model
 
 Tensor = torch.Tensor
 FORMAT = "residual_mppi_gym.SplitStateDynamics/1"
@@ -351,20 +351,15 @@ class SplitStateDynamics(nn.Module):
             path: Destination (``.pt``).
             **extra: JSON-able metadata to keep with the model.
         """
-        from residual_mppi_gym import __version__
-
-        payload = {
-            "format": FORMAT,
-            "package_version": __version__,
-            "kwargs": self._kwargs(),
-            "observation_space": space_to_dict(self.observation_space),
-            "action_space": space_to_dict(self.action_space),
-            "observation_columns": list(layout.OBS_COLUMNS),
-            "track_fingerprint": track_fingerprint(self.track),
-            "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
-            "extra": extra,
-        }
-        save_payload(path, payload)
+        save_model(
+            path,
+            self,
+            FORMAT,
+            self._kwargs(),
+            extra,
+            observation_columns=list(layout.OBS_COLUMNS),
+            track_fingerprint=track_fingerprint(self.track),
+        )
 
     @classmethod
     def load(

@@ -13,6 +13,33 @@ from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.utils.io import atomic_write_bytes
 
 
+def save_model(path: str | os.PathLike, model: Any, fmt: str, kwargs: dict[str, Any], extra: dict[str, Any], **more: Any) -> None:
+    """Save a planning model's file atomically: what every model file holds, plus ``more``.
+
+    Args:
+        path: Destination (``.pt``).
+        model: A ``torch.nn.Module`` with ``observation_space`` and ``action_space``.
+        fmt: The file format tag.
+        kwargs: Constructor parameters to rebuild it with.
+        extra: JSON-able metadata kept with the model.
+        **more: Class-specific entries (a layout, a track fingerprint, ...).
+    """
+    from residual_mppi_gym import __version__
+    from residual_mppi_gym.utils.spaces import space_to_dict
+
+    payload = {
+        "format": fmt,
+        "package_version": __version__,
+        "kwargs": kwargs,
+        "observation_space": space_to_dict(model.observation_space),
+        "action_space": space_to_dict(model.action_space),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "extra": extra,
+        **more,
+    }
+    save_payload(path, payload)
+
+
 def save_payload(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     """``torch.save`` a dict to ``path`` atomically (a crash never leaves half a file)."""
     buffer = io.BytesIO()
