@@ -48,10 +48,12 @@ def test_top_k_gain_share_known_values() -> None:
 def test_perfect_model_matches_the_simulator_and_noise_breaks_it() -> None:
     task = get_task("halfcheetah")
     config = FidelityConfig(episodes=1, every=10, max_steps=30, samples=64, top_k=5)
-    rows = measure_fidelity(
+    result = measure_fidelity(
         task, {"exact": ObservationSimulator(), "noisy": ObservationSimulator(noise=3.0)}, config, progress=False
     )
-    assert rows["exact"]["states"] == 3
+    rows = result["models"]
+    assert result["states"] == 3
+    assert result["addon_spread"] > 0 and result["prior_term_spread"] > 0
     assert rows["exact"]["correlation"] > 0.999
     assert rows["exact"]["top_k_gain_share"] > 0.99
     assert rows["exact"]["abs_bias"] < 1e-3
@@ -62,3 +64,15 @@ def test_perfect_model_matches_the_simulator_and_noise_breaks_it() -> None:
 def test_config_rejects_bad_counts() -> None:
     with pytest.raises(ValueError, match="episodes"):
         FidelityConfig(episodes=0)
+
+
+def test_prior_term_spread_scales_with_prior_weight() -> None:
+    task = get_task("halfcheetah")
+    small = measure_fidelity(
+        task, {}, FidelityConfig(episodes=1, every=10, max_steps=20, samples=32, prior_weight=1e-3), progress=False
+    )
+    large = measure_fidelity(
+        task, {}, FidelityConfig(episodes=1, every=10, max_steps=20, samples=32, prior_weight=1e-1), progress=False
+    )
+    assert large["prior_term_spread"] == pytest.approx(100 * small["prior_term_spread"], rel=1e-9)
+    assert large["addon_spread"] == pytest.approx(small["addon_spread"], rel=1e-12)

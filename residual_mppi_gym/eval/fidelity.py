@@ -51,6 +51,7 @@ class FidelityConfig:
         top_k: ``k`` of the top-k gain share.
         max_steps: Steps per episode at most (``None``: the env's limit).
         sample_seed: Seed of the action noise.
+        prior_weight: ``ω′`` of the prior-term spread (``None``: the task's).
     """
 
     episodes: int = 3
@@ -62,6 +63,7 @@ class FidelityConfig:
     top_k: int = 10
     max_steps: int | None = None
     sample_seed: int = 0
+    prior_weight: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("episodes", "every", "top_k"):
@@ -133,7 +135,7 @@ def _dtype_of(model: Any) -> torch.dtype:
 
 def measure_fidelity(
     task: Task, models: dict[str, Any], config: FidelityConfig | None = None, progress: bool = True
-) -> dict[str, dict[str, float]]:
+) -> dict[str, Any]:
     """Correlation and top-k gain share of each model against the true simulator (module docstring).
 
     Args:
@@ -143,11 +145,17 @@ def measure_fidelity(
         progress: Show a tqdm bar over the kept states.
 
     Returns:
-        ``{name: {"states", "correlation", "top_k_gain_share", "abs_bias"}}``: means over kept
-        states (``abs_bias``: ``|mean R_model − mean R_true|``).
+        ``{"states", "addon_spread", "prior_term_spread", "models": {name: {"correlation",
+        "top_k_gain_share", "abs_bias"}}}``: means over the kept states (``abs_bias``:
+        ``|mean R_model − mean R_true|``; the spreads: std over the samples, see step 4).
     """
+    from residual_mppi_gym.priors.base import as_prior
+
     config = config or FidelityConfig()
     prior = task.load_prior()
+    prior_policy = as_prior(prior)
+    prior_weight = config.prior_weight if config.prior_weight is not None else task.config.prior_weight
+    spreads: list[tuple[float, float]] = []
     horizon = config.horizon or task.config.horizon
     samples = config.samples or task.config.samples
     sigma = config.noise_std if config.noise_std is not None else float(np.ravel(task.config.noise_std)[0])
@@ -162,11 +170,15 @@ def measure_fidelity(
         state = start.expand(samples, -1).clone()
         x = torch.as_tensor(obs, dtype=torch.float64)[None].expand(samples, -1)
         true = torch.zeros(samples, dtype=torch.float64)
+        prior_term = torch.zeros(samples, dtype=torch.float64)
         for t in range(horizon):
+            with torch.no_grad():
+                prior_term += gamma**t * prior_policy.log_prob(x, actions[:, t]).to(torch.float64)
             state = sim.step(state, actions[:, t])
             nxt = sim.observe(state)
             true += gamma**t * task.addon_reward(x, actions[:, t], nxt).to(torch.float64)
             x = nxt
+        spreads.append((float(true.std()), float(prior_weight * prior_term.std())))
         true_np = true.numpy()
         for name, model in models.items():
             dtype = _dtype_of(model)
@@ -183,16 +195,21 @@ def measure_fidelity(
             rows[name].append((corr, top_k_gain_share(r, true_np, config.top_k), abs(r.mean() - true_np.mean())))
     for sim in {id(s[0]): s[0] for s in states}.values():
         sim.close()
-    out = {}
+    per_model = {}
     for name, values in rows.items():
         arr = np.array(values, dtype=np.float64).reshape(-1, 3)
-        out[name] = {
-            "states": len(arr),
+        per_model[name] = {
             "correlation": float(np.nanmean(arr[:, 0])) if len(arr) else float("nan"),
             "top_k_gain_share": float(np.nanmean(arr[:, 1])) if len(arr) else float("nan"),
             "abs_bias": float(arr[:, 2].mean()) if len(arr) else float("nan"),
         }
-    return out
+    spread = np.array(spreads, dtype=np.float64).reshape(-1, 2)
+    return {
+        "states": len(states),
+        "addon_spread": float(spread[:, 0].mean()) if len(spread) else float("nan"),
+        "prior_term_spread": float(spread[:, 1].mean()) if len(spread) else float("nan"),
+        "models": per_model,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -209,6 +226,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=None, help="K instead of the task's")
     parser.add_argument("--horizon", type=int, default=None, help="T instead of the task's")
     parser.add_argument("--noise-std", type=float, default=None, help="σ instead of the task's")
+    parser.add_argument("--prior-weight", type=float, default=None, help="ω′ of the prior-term spread instead of the task's")
     parser.add_argument("--top-k", type=int, default=defaults.top_k)
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--no-progress", action="store_true")
@@ -222,11 +240,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         noise_std=args.noise_std,
         top_k=args.top_k,
         max_steps=args.max_steps,
+        prior_weight=args.prior_weight,
     )
     task = get_task(args.task)
     models = {path: MLPDynamics.load(path) for path in args.models}
-    for name, row in measure_fidelity(task, models, config, progress=not args.no_progress).items():
-        print(json.dumps({"model": name, **{k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}}))
+    result = measure_fidelity(task, models, config, progress=not args.no_progress)
+    print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in result.items() if k != "models"}))
+    for name, row in result["models"].items():
+        print(json.dumps({"model": name, **{k: round(v, 4) for k, v in row.items()}}))
 
 
 if __name__ == "__main__":
