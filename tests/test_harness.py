@@ -47,6 +47,15 @@ def test_ray_run_writes_everything_and_a_rerun_resumes(tmp_path, capsys):
     table = (ray_dir / "results.md").read_text()
     assert "| Policy | n | Total | Basic | \\|θ\\| | Add-on | ms/step |" in table
     assert "## The paper's Table 1" in table and "1936.2 ± 109.3" in table  # the paper's Residual-MPPI row beside
+    totals = {
+        m: [read_episode(episode_path(ray_dir, m, seed), m, seed)["result"]["total"] for seed in (0, 1)]
+        for m in ("prior", "residual")
+    }
+    diffs = [r - p for r, p in zip(totals["residual"], totals["prior"])]
+    paired = summary["paired_vs_prior"]["residual"]
+    assert paired["n"] == 2 and paired["mean"] == pytest.approx(sum(diffs) / 2)
+    assert paired["se"] == pytest.approx(abs(diffs[0] - diffs[1]) / 2)  # std(ddof=1)/√2 of two values
+    assert "## Paired differences against the prior" in table and f"| Residual-MPPI | 2 | {sum(diffs) / 2:+.1f} |" in table
     for figure in ("trace.png", "rewards.png"):
         assert (ray_dir / figure).read_bytes()[:4] == b"\x89PNG"
 

@@ -103,6 +103,46 @@ def summarize(episodes: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, 
     return summary
 
 
+def paired_differences(
+    episodes: Mapping[str, Sequence[Mapping[str, Any]]], baseline: str = "prior", field: str = "total"
+) -> dict[str, dict[str, float]]:
+    """Per method: ``field`` minus the baseline's on the seeds both ran, ``{"n", "mean", "se"}``.
+
+    Episode noise that both methods share (a seed's hard start) cancels in a paired difference,
+    so its standard error (``std(ddof=1)/√n``) is what says whether two rows differ.
+
+    Example:
+        >>> eps = {"prior": [{"seed": 0, "result": {"total": 1.0}}, {"seed": 1, "result": {"total": 3.0}}],
+        ...        "residual": [{"seed": 0, "result": {"total": 2.0}}, {"seed": 1, "result": {"total": 6.0}},
+        ...                     {"seed": 2, "result": {"total": 9.0}}]}
+        >>> paired_differences(eps)["residual"]
+        {'n': 2, 'mean': 2.0, 'se': 1.0}
+    """
+    if baseline not in episodes:
+        return {}
+    base = {r["seed"]: float(r["result"][field]) for r in episodes[baseline]}
+    out: dict[str, dict[str, float]] = {}
+    for method, records in episodes.items():
+        if method == baseline:
+            continue
+        diffs = np.array([float(r["result"][field]) - base[r["seed"]] for r in records if r["seed"] in base])
+        if len(diffs) == 0:
+            continue
+        se = float(np.std(diffs, ddof=1) / math.sqrt(len(diffs))) if len(diffs) > 1 else math.nan
+        out[method] = {"n": len(diffs), "mean": float(np.mean(diffs)), "se": se}
+    return out
+
+
+def paired_table(paired: Mapping[str, Mapping[str, float]], baseline: str = "prior") -> str:
+    """Markdown rows of :func:`paired_differences` (empty string when there are none)."""
+    if not paired:
+        return ""
+    lines = [f"| Policy | n | Total − {_escape(label(baseline))} | SE |", "|---|---|---|---|"]
+    for method, row in paired.items():
+        lines.append(f"| {_escape(label(method))} | {row['n']} | {row['mean']:+.1f} | {row['se']:.1f} |")
+    return "\n".join(lines)
+
+
 def _pooled(values: Sequence[float]) -> dict[str, Any]:
     if not values:
         return {"mean": math.nan, "std": math.nan, "n": 0}
@@ -209,8 +249,12 @@ def _task(name: str | None) -> Any:
         return None
 
 
-def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping[str, Any]) -> str:
-    """``results.md``: the run's settings, its table, and the paper's numbers beside when the task has them."""
+def results_markdown(
+    summary: Mapping[str, Mapping[str, Any]],
+    identity: Mapping[str, Any],
+    paired: Mapping[str, Mapping[str, float]] | None = None,
+) -> str:
+    """``results.md``: the run's settings, its table, the paired differences against the prior, and the paper's numbers."""
     task = _task(identity.get("task"))
     metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
     steps = identity.get("max_steps")
@@ -230,6 +274,15 @@ def results_markdown(summary: Mapping[str, Mapping[str, Any]], identity: Mapping
         "",
         markdown_table(summary, metric_name),
     ]
+    if paired:
+        lines += [
+            "",
+            "## Paired differences against the prior",
+            "",
+            "Total minus the prior's on the same seeds: mean and standard error (std with ddof=1 over √n).",
+            "",
+            paired_table(paired),
+        ]
     if task is not None and task.episode_metrics is not None:
         table = episode_metrics_table(summary, task.episode_metrics, task.paper)
         if table:
@@ -380,8 +433,11 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     identity = json.loads(run_file.read_text()).get("identity", {})
     episodes = load_episodes(out)
     summary = summarize(episodes)
-    atomic_write_json(out / "results.json", _finite({"identity": identity, "methods": summary}), default=None)
-    atomic_write_bytes(out / "results.md", results_markdown(summary, identity).encode())
+    paired = paired_differences(episodes)
+    atomic_write_json(
+        out / "results.json", _finite({"identity": identity, "methods": summary, "paired_vs_prior": paired}), default=None
+    )
+    atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired).encode())
     if figures and summary:
         try:
             _pyplot()
