@@ -133,38 +133,25 @@ def _dtype_of(model: Any) -> torch.dtype:
     return first.dtype if first is not None else getattr(model, "dtype", torch.float32)
 
 
-def measure_fidelity(
-    task: Task, models: dict[str, Any], config: FidelityConfig | None = None, progress: bool = True
-) -> dict[str, Any]:
-    """Correlation and top-k gain share of each model against the true simulator (module docstring).
-
-    Args:
-        task: A MuJoCo task preset (its prior, add-on, env and planning row).
-        models: Name to Box dynamics model ``(obs (N, n), action (N, m)) -> next_obs (N, n)``.
-        config: Where and how to sample.
-        progress: Show a tqdm bar over the kept states.
-
-    Returns:
-        ``{"states", "addon_spread", "prior_term_spread", "models": {name: {"correlation",
-        "top_k_gain_share", "abs_bias"}}}``: means over the kept states (``abs_bias``:
-        ``|mean R_model − mean R_true|``; the spreads: std over the samples, see step 4).
-    """
-    from residual_mppi_gym.priors.base import as_prior
-
-    config = config or FidelityConfig()
-    prior = task.load_prior()
-    prior_policy = as_prior(prior)
-    prior_weight = config.prior_weight if config.prior_weight is not None else task.config.prior_weight
-    spreads: list[tuple[float, float]] = []
-    horizon = config.horizon or task.config.horizon
-    samples = config.samples or task.config.samples
-    sigma = config.noise_std if config.noise_std is not None else float(np.ravel(task.config.noise_std)[0])
+def _score(
+    task: Task,
+    models: dict[str, Any],
+    states: list[tuple[Any, Any, np.ndarray, np.ndarray]],
+    prior_policy: Any,
+    prior_weight: float,
+    samples: int,
+    sigma: float,
+    space: Any,
+    config: FidelityConfig,
+    progress: bool,
+) -> tuple[list[tuple[float, float]], dict[str, list[tuple[float, float, float]]]]:
+    """Per kept state: the two spreads, and per model ``(correlation, top-k gain share, |bias|)``."""
     gamma = task.config.discount
     rng = np.random.default_rng(config.sample_seed)
+    spreads: list[tuple[float, float]] = []
     rows: dict[str, list[tuple[float, float, float]]] = {name: [] for name in models}
-    states = _states(task, prior, config, horizon)
-    space = task.make_env().action_space
     for sim, start, obs, nominal in tqdm(states, desc="fidelity", disable=not progress, leave=False):
+        horizon = nominal.shape[0]
         u = np.clip(nominal[None] + sigma * rng.standard_normal((samples, *nominal.shape)), space.low, space.high)
         actions = torch.as_tensor(u, dtype=torch.float64)
         state = start.expand(samples, -1).clone()
@@ -193,8 +180,43 @@ def measure_fidelity(
             r = ret.numpy()
             corr = float(np.corrcoef(r, true_np)[0, 1]) if r.std() > 0 and true_np.std() > 0 else float("nan")
             rows[name].append((corr, top_k_gain_share(r, true_np, config.top_k), abs(r.mean() - true_np.mean())))
-    for sim in {id(s[0]): s[0] for s in states}.values():
-        sim.close()
+    return spreads, rows
+
+
+def measure_fidelity(
+    task: Task, models: dict[str, Any], config: FidelityConfig | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Correlation and top-k gain share of each model against the true simulator (module docstring).
+
+    Args:
+        task: A MuJoCo task preset (its prior, add-on, env and planning row).
+        models: Name to Box dynamics model ``(obs (N, n), action (N, m)) -> next_obs (N, n)``.
+        config: Where and how to sample.
+        progress: Show a tqdm bar over the kept states.
+
+    Returns:
+        ``{"states", "addon_spread", "prior_term_spread", "models": {name: {"correlation",
+        "top_k_gain_share", "abs_bias"}}}``: means over the kept states (``abs_bias``:
+        ``|mean R_model − mean R_true|``; the spreads: std over the samples, see step 4).
+    """
+    from residual_mppi_gym.priors.base import as_prior
+
+    config = config or FidelityConfig()
+    prior = task.load_prior()
+    prior_policy = as_prior(prior)
+    prior_weight = config.prior_weight if config.prior_weight is not None else task.config.prior_weight
+    horizon = config.horizon or task.config.horizon
+    samples = config.samples or task.config.samples
+    sigma = config.noise_std if config.noise_std is not None else float(np.ravel(task.config.noise_std)[0])
+    env = task.make_env()
+    space = env.action_space
+    env.close()
+    states = _states(task, prior, config, horizon)
+    try:
+        spreads, rows = _score(task, models, states, prior_policy, prior_weight, samples, sigma, space, config, progress)
+    finally:
+        for sim in {id(s[0]): s[0] for s in states}.values():
+            sim.close()
     per_model = {}
     for name, values in rows.items():
         arr = np.array(values, dtype=np.float64).reshape(-1, 3)
