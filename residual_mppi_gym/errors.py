@@ -30,3 +30,19 @@ class MissingComponentError(ResidualMPPIError, ValueError):
 
 class CorruptFileError(ResidualMPPIError, ValueError):
     """A saved model or dataset cannot be read or was written for something else."""
+
+
+class PriorError(ResidualMPPIError, ValueError):
+    """The prior gave a non-finite action or distribution (e.g. NaN weights) for a real observation."""
+
+
+class NonFiniteActionError(ResidualMPPIError, ValueError):
+    """An action about to be executed, or handed to a wrapper, is not finite (NaN or inf)."""
+
+
+class UntrustedFileError(ResidualMPPIError, PermissionError):
+    """Loading this file could execute code (an SB3 zip's pickled entries, a pickle) and it was not marked trusted."""
+
+
+class ResidualMPPIWarning(UserWarning):
+    """Something worked but probably not as meant (e.g. a safe action was executed instead of a plan)."""

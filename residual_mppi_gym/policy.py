@@ -7,12 +7,15 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
+from residual_mppi_gym.errors import PriorError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.core import ResidualMPPI
 from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
 from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
 from residual_mppi_gym.types import DictRewardFn, RewardFn
+from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
 
 
 class ResidualMPPIPolicy:
@@ -45,6 +48,10 @@ class ResidualMPPIPolicy:
             prior's). With a Dict (given, or read from a ``MultiInputPolicy`` prior), ``predict``
             takes SB3's dict observations ``{key: (B, *shape_k)}`` and the rewards receive
             dicts of tensors, as in :class:`~residual_mppi_gym.wrappers.ResidualMPPIWrapper`.
+        safe_action: Opt-in: the action returned for an observation where the prior's own action
+            is not finite (a broken prior); by default :meth:`predict` raises
+            :class:`~residual_mppi_gym.errors.PriorError` then. Either way ``predict`` never
+            returns a non-finite action.
     """
 
     def __init__(
@@ -56,6 +63,7 @@ class ResidualMPPIPolicy:
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | DictRewardFn | None = None,
         observation_space: gym.Space | None = None,
+        safe_action: Any | None = None,
     ) -> None:
         prior_policy = None if prior is None else as_prior(prior)
         if action_space is None:
@@ -77,6 +85,7 @@ class ResidualMPPIPolicy:
         self.action_space = require_box(action_space, "action space")
         self.observation_space = observation_space
         self.observation_codec = codec
+        self.safe_action = check_safe_action(safe_action, self.action_space)
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
@@ -123,6 +132,22 @@ class ResidualMPPIPolicy:
             obs = np.asarray(observation)
             single = obs.ndim == 1
             batch = obs[None] if single else obs
-        sequence = self.planner.plan_batch(batch)
-        actions = sequence[:, 0].cpu().numpy().astype(self.action_space.dtype, copy=False)
+        actions = self._plan(np.asarray(batch))
+        actions = require_finite_action(actions, "ResidualMPPIPolicy.predict's action")
         return (actions[0] if single else actions), state
+
+    def _plan(self, batch: np.ndarray) -> np.ndarray:
+        """``(B, n) -> (B, m)`` first planned actions; rows with a broken prior get ``safe_action`` if stated."""
+        try:
+            sequence = self.planner.plan_batch(batch)
+        except PriorError:
+            if self.safe_action is None or self.planner.prior is None:
+                raise
+            with torch.inference_mode():
+                mode = self.planner.prior.mode(torch.as_tensor(batch, dtype=self.planner.dtype, device=self.planner.device))
+                ok = torch.isfinite(mode).all(dim=-1).cpu().numpy()
+            actions = np.broadcast_to(self.safe_action, (len(batch), *self.safe_action.shape)).copy()
+            if ok.any():
+                actions[ok] = self.planner.plan_batch(batch[ok])[:, 0].cpu().numpy()
+            return actions.astype(self.action_space.dtype, copy=False)
+        return sequence[:, 0].cpu().numpy().astype(self.action_space.dtype, copy=False)

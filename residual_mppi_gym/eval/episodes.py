@@ -11,6 +11,7 @@ import numpy as np
 
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.utils.finite import require_finite_action
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,7 @@ def run_episode(
     metric_sum, steps, planning = 0.0, 0, 0.0
     done = False
     while not done:
-        action = act(obs)
+        action = require_finite_action(act(obs), "the evaluated policy's action")
         next_obs, reward, terminated, truncated, info = env.step(action)
         executed = info.get("executed_action", action)
         basic += float(info.get("basic_reward", reward))

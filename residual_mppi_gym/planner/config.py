@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
 import torch
 
 Objective = Literal["residual", "greedy", "guided", "full", "valued"]
@@ -77,12 +79,27 @@ class MPPIConfig:
 
         for name in ("horizon", "samples"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
                 fail(name, "an integer >= 1")
-        std = (self.noise_std,) if isinstance(self.noise_std, (int, float)) else tuple(self.noise_std)
-        if not std or not all(isinstance(s, (int, float)) and math.isfinite(s) and s > 0 for s in std):
+            object.__setattr__(self, name, int(value))  # numpy integers (np.int64(16)) become plain ints
+        std = (self.noise_std,) if isinstance(self.noise_std, numbers.Real) else tuple(np.ravel(self.noise_std).tolist())
+        if not std or not all(isinstance(s, numbers.Real) and math.isfinite(s) and s > 0 for s in std):
             fail("noise_std", "a positive float or a non-empty sequence of positive floats")
         object.__setattr__(self, "noise_std", tuple(float(s) for s in std))
+        for name, expected in (
+            ("temperature", "a finite float > 0"),
+            ("prior_weight", "a finite float >= 0"),
+            ("discount", "in (0, 1]"),
+            ("basic_weight", "a finite float"),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                fail(name, expected)
+            object.__setattr__(self, name, float(value))
+        if self.top_ratio is not None:
+            if isinstance(self.top_ratio, (bool, np.bool_)) or not isinstance(self.top_ratio, numbers.Real):
+                fail("top_ratio", "None or in (0, 1]")
+            object.__setattr__(self, "top_ratio", float(self.top_ratio))
         if not (math.isfinite(self.temperature) and self.temperature > 0):
             fail("temperature", "a finite float > 0")
         if not (math.isfinite(self.prior_weight) and self.prior_weight >= 0):
@@ -97,8 +114,10 @@ class MPPIConfig:
             fail("control_cost", f"one of {CONTROL_COSTS}")
         if self.top_ratio is not None and not (0 < self.top_ratio <= 1):
             fail("top_ratio", "None or in (0, 1]")
-        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)):
+        if self.seed is not None and (isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, numbers.Integral)):
             fail("seed", "an int or None")
+        if self.seed is not None:
+            object.__setattr__(self, "seed", int(self.seed))
         if isinstance(self.dtype, str):
             if self.dtype not in _DTYPES:
                 fail("dtype", f"a torch floating dtype or one of {tuple(_DTYPES)}")

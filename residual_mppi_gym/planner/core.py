@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.base import as_stateful
-from residual_mppi_gym.errors import ShapeError, SpaceMismatchError
+from residual_mppi_gym.errors import NonFiniteActionError, PriorError, ShapeError, SpaceMismatchError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.objectives import Objective, build_objective
 from residual_mppi_gym.priors.base import PriorPolicy, check_same_box, require_box
@@ -332,11 +332,32 @@ class ResidualMPPI:
                 u = self.prior.mode(x)  # type: ignore[union-attr]
                 if u.shape != (obs.shape[0], self.m):
                     raise ShapeError(f"prior.mode returned shape {tuple(u.shape)}, expected {(obs.shape[0], self.m)}")
+                u = u.to(self.dtype)
+                finite = torch.isfinite(u).all(dim=-1)
+                if not bool(finite.all()):
+                    if t == 0:
+                        raise self._prior_error(obs, u, finite)
+                    # At a model-predicted state the nominal holds its previous action (those samples are
+                    # still scored; the executed first action comes from the real observation).
+                    u = torch.where(finite.unsqueeze(-1), u, actions[-1])
             u = torch.clamp(u.to(self.dtype), self._low, self._high)
             actions.append(u)
             if t < horizon - 1:
                 s, x, _ = self._step(s, x, u)
         return torch.stack(actions)
+
+    @staticmethod
+    def _prior_error(obs: Tensor, action: Tensor, finite: Tensor) -> PriorError:
+        """A :class:`PriorError` naming the observation rows whose prior mode is not finite."""
+        rows = torch.nonzero(~finite).flatten().tolist()
+        first = rows[0]
+        shown = rows[:10] + (["..."] if len(rows) > 10 else [])
+        return PriorError(
+            f"the prior's action (its mode) is not finite for observation row(s) {shown} of {obs.shape[0]}: "
+            f"row {first} observation {obs[first].cpu().numpy()} gave {action[first].cpu().numpy()}. The observation is "
+            "finite, so the prior itself is broken (NaN/inf weights, or normalisation statistics with zero variance). "
+            "Nothing was executed; to execute a stated safe action instead, pass safe_action= to the wrapper or policy"
+        )
 
     def _log_prob(self, obs: Tensor, x: Tensor, u: Tensor, first_actions: Tensor, first: bool) -> Tensor:
         """``log π(u_t|x_t)`` for all rows, ``(B·K,)``; at ``t = 0`` one prior forward per observation."""
@@ -400,4 +421,8 @@ class ResidualMPPI:
         act = act.to(device=self.device, dtype=self.dtype).reshape(batch, -1)
         if act.shape[1] != self.m:
             raise SpaceMismatchError(f"first_action has {act.shape[1]} dimensions, the action space {self.m}")
+        if not bool(torch.isfinite(act).all()):
+            raise NonFiniteActionError(
+                f"first_action (the incoming action that becomes the nominal's first) is not finite: {act.cpu().numpy()}"
+            )
         return act

@@ -219,7 +219,15 @@ class SB3Prior(PriorPolicy):
         from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
 
         cls = SquashedDiagGaussianDistribution if self.kind == "squashed" else DiagGaussianDistribution
-        return cls(self.m).proba_distribution(mean, log_std)
+        # torch's argument validation is off here, as under ``python -O``: a non-finite network output
+        # then yields NaN actions / log-probs, which the planner reports (PriorError) or masks, the
+        # same with and without -O, instead of an obscure "Expected parameter loc ..." ValueError.
+        previous = torch.distributions.Distribution._validate_args
+        torch.distributions.Distribution.set_default_validate_args(False)
+        try:
+            return cls(self.m).proba_distribution(mean, log_std)
+        finally:
+            torch.distributions.Distribution.set_default_validate_args(previous)
 
     def _sb3_actions_for_log_prob(self, action: Tensor) -> Tensor:
         if action.shape[-1] != self.m:

@@ -55,7 +55,14 @@ class TorchPrior(PriorPolicy):
         self._high = torch.as_tensor(self.action_space.high)
 
     def _dist(self, obs: Tensor) -> torch.distributions.Distribution:
-        dist = self._fn(obs)
+        # Argument validation off, as under ``python -O``: a broken network's NaN parameters give NaN
+        # actions that the planner reports as a PriorError (with the row), instead of torch's ValueError.
+        previous = torch.distributions.Distribution._validate_args
+        torch.distributions.Distribution.set_default_validate_args(False)
+        try:
+            dist = self._fn(obs)
+        finally:
+            torch.distributions.Distribution.set_default_validate_args(previous)
         if not isinstance(dist, torch.distributions.Distribution):
             raise TypeError(f"TorchPrior's fn must return a torch.distributions.Distribution, got {type(dist).__name__}")
         return dist

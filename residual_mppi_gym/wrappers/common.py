@@ -16,6 +16,20 @@ def remember(obs: Any) -> np.ndarray | dict[str, np.ndarray]:
     return np.asarray(obs)
 
 
+def finite_transition(obs: Any, next_obs: Any, reward: Any) -> bool:
+    """Whether a transition is fit to store: both observations (every key of a dict) and the reward finite."""
+
+    def finite(value: Any) -> bool:
+        if isinstance(value, Mapping):
+            return all(finite(v) for v in value.values())
+        try:
+            return bool(np.all(np.isfinite(np.asarray(value, dtype=np.float64))))
+        except (TypeError, ValueError):
+            return False
+
+    return finite(obs) and finite(next_obs) and finite(reward)
+
+
 class TransitionWrapper(gym.Wrapper):
     """Keeps ``self.last_obs``, the observation the next ``step`` starts from.
 

@@ -3,20 +3,39 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Callable
 from typing import Any, Literal, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, context_of, train_dynamics
-from residual_mppi_gym.wrappers.common import TransitionWrapper
+from residual_mppi_gym.errors import ResidualMPPIWarning, SpaceMismatchError
+from residual_mppi_gym.utils.finite import require_finite_action
+from residual_mppi_gym.wrappers.common import TransitionWrapper, finite_transition
 
 FINETUNE_DEFAULTS = DynamicsTrainingConfig(
     max_steps=300, eval_every=100, learning_rate=3e-4, fit_normalization=False, progress=False
 )
+
+
+def check_box_shapes(component: Any, env: gym.Env, what: str) -> None:
+    """A model or dataset that states Box spaces must match the env's shapes (else it fails only at training).
+
+    Raises:
+        SpaceMismatchError: naming both shapes.
+    """
+    for kind in ("observation", "action"):
+        space, expected = getattr(component, f"{kind}_space", None), getattr(env, f"{kind}_space")
+        if isinstance(space, gym.spaces.Box) and isinstance(expected, gym.spaces.Box) and space.shape != expected.shape:
+            raise SpaceMismatchError(
+                f"{what} was made for {kind}s of shape {space.shape}, but the env's {kind} space has shape "
+                f"{expected.shape}: is it for another env?"
+            )
 
 
 class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs):
@@ -43,6 +62,17 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
             planner's data is soon a small part of a large offline dataset: uniform sampling
             would barely see it.
         on_update: Called with each :class:`TrainingHistory`.
+
+    **Safety.** Transitions whose observations or reward are not finite are never stored (they
+    would poison the model): they are counted in ``stats["skipped_nonfinite"]`` and flagged in
+    ``info["transition_skipped"]``. A fine-tuning round that leaves any weight non-finite is
+    rolled back to the weights before it, counted in ``stats["rollbacks"]`` and reported with
+    a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning`. ``info["finetune"]`` holds a copy
+    of :attr:`stats` after every step. A non-finite incoming action is refused
+    (:class:`~residual_mppi_gym.errors.NonFiniteActionError`).
+
+    Attributes:
+        stats: ``{"updates", "rollbacks", "skipped_nonfinite"}`` counts.
     """
 
     def __init__(
@@ -62,27 +92,44 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
             raise ValueError(f"every must be 'episode' or a positive number of steps, got {every!r}")
         if isinstance(env.observation_space, gym.spaces.Dict) or dataset.observation_codec is not None:
             dataset.check_env_observations(env.observation_space, "the dataset given")
+        else:
+            check_box_shapes(model, env, "the model to fine-tune")
+            check_box_shapes(dataset, env, "the dataset given")
+        if not hasattr(model, "state_dict"):
+            raise TypeError(
+                f"model must be a torch model train_dynamics can train (e.g. MLPDynamics), got {type(model).__name__}"
+            )
         self.model, self.dataset, self.every = model, dataset, every
         self.config, self.min_windows, self.on_update = config, int(min_windows), on_update
         self.focus_fraction = float(focus_fraction)
         self.histories: list[TrainingHistory] = []
         self.online_episodes: set[int] = set()
         self._steps = 0
+        self.stats = {"updates": 0, "rollbacks": 0, "skipped_nonfinite": 0}
 
     def on_reset(self, seed: int | None) -> None:  # noqa: D102
         self.dataset.end_episode()
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs = self.step_start()
+        if action is not None:
+            require_finite_action(action, "the action given to OnlineDynamicsFinetuner.step")
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         executed = np.asarray(info.get("executed_action", action))
-        self.online_episodes.add(self.dataset.episode)
-        self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+        stored = finite_transition(obs, next_obs, reward) and bool(np.all(np.isfinite(executed)))
+        if stored:
+            self.online_episodes.add(self.dataset.episode)
+            self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+        else:
+            self.stats["skipped_nonfinite"] += 1
         self.step_end(next_obs)
         self._steps += 1
         due = (terminated or truncated) if self.every == "episode" else self._steps % self.every == 0
         if due:
             self.update()
+        info = dict(info)
+        info["transition_skipped"] = not stored
+        info["finetune"] = dict(self.stats)
         return next_obs, reward, terminated, truncated, info
 
     def update(self) -> TrainingHistory | None:
@@ -91,7 +138,19 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
             return None
         config = dataclasses.replace(self.config, seed=self.config.seed + len(self.histories))
         focus = np.array(sorted(self.online_episodes), dtype=np.int64)
+        before = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
         history = train_dynamics(self.model, self.dataset, config, focus_episodes=focus, focus_fraction=self.focus_fraction)
+        self.stats["updates"] += 1
+        broken = [k for k, v in self.model.state_dict().items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        if broken:
+            self.model.load_state_dict(before)
+            self.stats["rollbacks"] += 1
+            warnings.warn(
+                f"fine-tuning round {self.stats['updates']} left non-finite weights ({broken[:3]}); rolled back to the "
+                "weights before it (stats['rollbacks'])",
+                ResidualMPPIWarning,
+                stacklevel=2,
+            )
         self.histories.append(history)
         if self.on_update is not None:
             self.on_update(history)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any, Literal, SupportsFloat
 
 import gymnasium as gym
@@ -10,13 +11,14 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.base import is_stateful
-from residual_mppi_gym.errors import ShapeError, UnsupportedSpaceError
+from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, ShapeError, SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.core import ResidualMPPI
+from residual_mppi_gym.planner.core import PlanDiagnostics, ResidualMPPI
 from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
 from residual_mppi_gym.types import DictRewardFn, RewardFn
+from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 RewardMode = Literal["env", "addon", "total"]
@@ -47,6 +49,22 @@ def probe_components(
     if not isinstance(reward, torch.Tensor) or reward.shape != (2,):
         got = tuple(reward.shape) if isinstance(reward, torch.Tensor) else type(reward).__name__
         raise ShapeError(f"addon_reward(obs, action, next_obs) must return shape (N,) = (2,) for N=2 rows, got {got}")
+
+
+def check_model_spaces(dynamics: Any, observation_space: gym.spaces.Box, action_space: gym.spaces.Box) -> None:
+    """A model that states its spaces (``MLPDynamics``, ...) must have been made for the env's shapes.
+
+    Raises:
+        SpaceMismatchError: naming both shapes (e.g. a shipped model of another env).
+    """
+    for what, expected in (("observation", observation_space), ("action", action_space)):
+        space = getattr(dynamics, f"{what}_space", None)
+        shape = getattr(space, "shape", None)
+        if isinstance(space, gym.spaces.Box) and shape is not None and tuple(shape) != tuple(expected.shape):
+            raise SpaceMismatchError(
+                f"the dynamics model ({type(dynamics).__name__}) was made for {what}s of shape {tuple(shape)}, but the "
+                f"env's {what} space has shape {tuple(expected.shape)}: is it a model of another env?"
+            )
 
 
 def check_dict_components(codec: ObservationCodec, prior: PriorPolicy | None, dynamics: Any) -> None:
@@ -129,6 +147,16 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         reward: What ``step`` returns: ``"env"`` (the env's reward), ``"addon"`` (``r_R``)
             or ``"total"`` (``ω·r + r_R``).
         basic_weight: ``ω`` for ``reward="total"``; defaults to ``config.basic_weight``.
+        safe_action: Opt-in: an action (inside the bounds) to execute when the prior's own action
+            is not finite at the real observation (a broken prior). By default that raises a
+            :class:`~residual_mppi_gym.errors.PriorError` and nothing is executed. When used,
+            ``info["safe_action_executed"]`` is True and a
+            :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` is issued once per episode.
+
+    Raises (in ``step``):
+        PriorError: the prior's action at the current observation is not finite (and no
+            ``safe_action`` was given).
+        NonFiniteActionError: the incoming action is not finite (NaN or inf).
     """
 
     def __init__(
@@ -143,6 +171,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         nominal_from_action: bool = False,
         reward: RewardMode = "env",
         basic_weight: float | None = None,
+        safe_action: Any | None = None,
     ) -> None:
         # The prior, the model and the rewards are shared, not copied, by an env rebuilt from its spec.
         gym.utils.RecordConstructorArgs.__init__(
@@ -156,6 +185,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             nominal_from_action=nominal_from_action,
             reward=reward,
             basic_weight=basic_weight,
+            safe_action=safe_action,
         )
         gym.Wrapper.__init__(self, env)
         if isinstance(env.observation_space, gym.spaces.Tuple):
@@ -173,12 +203,19 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         if reward not in ("env", "addon", "total"):
             raise ValueError(f"reward must be 'env', 'addon' or 'total', got {reward!r}")
         config = config if config is not None else MPPIConfig()
+        if not isinstance(config, MPPIConfig):
+            hint = " (build one with MPPIConfig(**your_dict))" if isinstance(config, dict) else ""
+            raise TypeError(f"config must be an MPPIConfig, got {type(config).__name__}{hint}")
         prior_policy = None if config.objective == "full" and prior is None else as_prior(prior)
         if codec is not None:
             check_dict_components(codec, prior_policy, dynamics)
             addon_reward = DictObservationReward(addon_reward, codec)
             basic_reward = None if basic_reward is None else DictObservationReward(basic_reward, codec)
+        else:
+            check_model_spaces(dynamics, obs_space, act_space)
         self.observation_codec = codec
+        self.safe_action = check_safe_action(safe_action, act_space)
+        self._warned_safe_action = False
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
@@ -198,6 +235,21 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         """A seeded reset also reseeds the planner, so seeded runs repeat exactly."""
         if seed is not None:
             self.planner.reset(seed)
+        self._warned_safe_action = False
+
+    def _safe_plan(self) -> PlanDiagnostics:
+        """The diagnostics of a step that executed the safe action (no plan was made)."""
+        m = self.action_space.shape[0]
+        return PlanDiagnostics(
+            planning_ms=0.0,
+            effective_sample_size=0.0,
+            best_score=-np.inf,
+            mean_score=np.nan,
+            valid_fraction=0.0,
+            fallback=True,
+            prior_action=np.full(m, np.nan),
+            action=self.safe_action.copy(),  # type: ignore[union-attr]
+        )
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Plan from the current observation, execute the plan's first action.
@@ -213,12 +265,31 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         codec = self.observation_codec
         if codec is not None:
             obs = codec.flatten(obs)
-        executed = planner.plan(obs, env=self.env, first_action=action if self.nominal_from_action else None)
-        plan = planner.last_info.row(0)  # type: ignore[union-attr]
-        if not np.all(np.isfinite(executed)):  # belt and braces: a plan never reaches the env with NaN
-            executed = plan.prior_action
+        if action is not None:
+            require_finite_action(action, "the incoming action given to ResidualMPPIWrapper.step")
+        safe_used = False
+        try:
+            executed = planner.plan(obs, env=self.env, first_action=action if self.nominal_from_action else None)
+            plan = planner.last_info.row(0)  # type: ignore[union-attr]
+        except PriorError:
+            if self.safe_action is None:
+                raise
+            executed, plan, safe_used = self.safe_action.copy(), self._safe_plan(), True
+        if not np.all(np.isfinite(executed)):  # belt and braces: the planner's output is finite by construction
+            if np.all(np.isfinite(plan.prior_action)):
+                executed = plan.prior_action
+            elif self.safe_action is not None:
+                executed, safe_used = self.safe_action.copy(), True
             plan = dataclasses.replace(plan, fallback=True, action=executed)
-        executed = executed.astype(self.action_space.dtype, copy=False)
+        executed = require_finite_action(executed, "the planned action").astype(self.action_space.dtype, copy=False)
+        if safe_used and not self._warned_safe_action:
+            warnings.warn(
+                "the prior's action was not finite; the stated safe_action was executed instead "
+                "(info['safe_action_executed']); warned once per episode",
+                ResidualMPPIWarning,
+                stacklevel=2,
+            )
+            self._warned_safe_action = True
 
         next_obs, env_reward, terminated, truncated, info = self.env.step(executed)
         flat_next = next_obs if codec is None else codec.flatten(next_obs)
@@ -232,6 +303,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             addon_reward=addon,
             basic_reward=float(env_reward),
             plan=plan,
+            safe_action_executed=safe_used,
         )
         if self.reward_mode == "env":
             out_reward: SupportsFloat = env_reward

@@ -1,0 +1,158 @@
+"""Content checksums: every file the package writes carries a SHA-256 of what it holds.
+
+:func:`content_digest` hashes nested data (dicts, lists, strings, numbers, numpy arrays,
+torch tensors) in a canonical order, so a payload can carry the digest of the rest of itself:
+:func:`seal` adds it, :func:`verify` checks it on load and raises
+:class:`~residual_mppi_gym.errors.CorruptFileError` naming the file on a mismatch.
+
+Example:
+    >>> import numpy as np
+    >>> sealed = seal({"weights": np.arange(3.0), "format": "demo/1"})
+    >>> verify(sealed, "demo.npz", "demo")  # passes: the file carries a checksum and it matches
+    True
+    >>> sealed["weights"][1] = 7.0
+    >>> verify(sealed, "demo.npz", "demo")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    residual_mppi_gym.errors.CorruptFileError: demo.npz: its content does not match its SHA-256 checksum (...); ...
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import struct
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from residual_mppi_gym.errors import CorruptFileError
+
+CHECKSUM_KEY = "sha256"
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    """The SHA-256 hex digest of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _feed(h: Any, obj: Any) -> None:
+    """Feed ``obj`` to hash ``h`` with a type tag and length, so distinct contents never collide by concatenation."""
+    if obj is None or isinstance(obj, (bool, np.bool_)):
+        h.update(b"N" if obj is None else (b"T" if obj else b"F"))
+    elif isinstance(obj, (int, np.integer)):
+        data = str(int(obj)).encode()
+        h.update(b"i" + struct.pack("<Q", len(data)) + data)
+    elif isinstance(obj, (float, np.floating)):
+        value = float(obj)  # every NaN hashes alike: JSON keeps no NaN payload or sign
+        h.update(b"f" + struct.pack("<d", math.nan if math.isnan(value) else value))
+    elif isinstance(obj, str):
+        data = obj.encode()
+        h.update(b"s" + struct.pack("<Q", len(data)) + data)
+    elif isinstance(obj, bytes):
+        h.update(b"b" + struct.pack("<Q", len(obj)) + obj)
+    elif isinstance(obj, Mapping):
+        h.update(b"d" + struct.pack("<Q", len(obj)))
+        for key in sorted(obj, key=str):
+            _feed(h, str(key))
+            _feed(h, obj[key])
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"l" + struct.pack("<Q", len(obj)))
+        for item in obj:
+            _feed(h, item)
+    elif isinstance(obj, np.ndarray) or _is_tensor(obj):
+        arr = _as_numpy(obj)
+        header = f"{arr.dtype.str}{arr.shape}".encode()
+        h.update(b"a" + struct.pack("<Q", len(header)) + header)
+        h.update(np.ascontiguousarray(arr).tobytes())
+    else:
+        raise TypeError(f"cannot checksum an object of type {type(obj).__name__}")
+
+
+def _is_tensor(obj: Any) -> bool:
+    return type(obj).__module__.startswith("torch") and hasattr(obj, "detach")
+
+
+def _as_numpy(obj: Any) -> np.ndarray:
+    if isinstance(obj, np.ndarray):
+        return obj
+    tensor = obj.detach().cpu()
+    if str(tensor.dtype) == "torch.bfloat16":  # numpy has no bfloat16: hash its raw 16-bit patterns
+        import torch
+
+        return tensor.contiguous().view(torch.int16).numpy()
+    return tensor.numpy()
+
+
+def content_digest(obj: Any) -> str:
+    """The SHA-256 hex digest of nested data, independent of dict order.
+
+    Args:
+        obj: ``None``, bools, ints, floats, strings, bytes, dicts, lists/tuples, numpy arrays
+            and torch tensors, nested.
+    """
+    h = hashlib.sha256()
+    _feed(h, obj)
+    return h.hexdigest()
+
+
+def seal(payload: Mapping[str, Any], key: str = CHECKSUM_KEY) -> dict[str, Any]:
+    """A copy of ``payload`` with ``payload[key]`` = the digest of everything else in it."""
+    body = {k: v for k, v in payload.items() if k != key}
+    return {**body, key: content_digest(body)}
+
+
+def jsonable(obj: Any, default: Callable[[Any], Any] | None = str) -> Any:
+    """``obj`` as it reads back from JSON (tuples as lists, keys as strings, ``default`` applied).
+
+    Sealing this, not ``obj``, makes the digest match what a reader of the JSON file computes.
+    """
+    return json.loads(json.dumps(obj, default=default))
+
+
+def seal_json(payload: Mapping[str, Any], default: Callable[[Any], Any] | None = str) -> dict[str, Any]:
+    """:func:`seal` of ``payload`` as it will read back from JSON (see :func:`jsonable`)."""
+    return seal(jsonable(dict(payload), default))
+
+
+def verify(payload: Mapping[str, Any], path: str | os.PathLike, what: str, key: str = CHECKSUM_KEY) -> bool:
+    """Check the digest a payload carries; ``False`` if it carries none (a file of an older version).
+
+    Raises:
+        CorruptFileError: the digest does not match (naming ``path``).
+    """
+    stored = payload.get(key)
+    if stored is None:
+        return False
+    body = {k: v for k, v in payload.items() if k != key}
+    try:
+        actual = content_digest(body)
+    except TypeError as exc:
+        raise CorruptFileError(f"{path}: not a {what} file ({exc})") from exc
+    if not isinstance(stored, str) or stored != actual:
+        raise CorruptFileError(
+            f"{path}: its content does not match its SHA-256 checksum (the file was altered or damaged after it "
+            "was written); remake or re-download it"
+        )
+    return True
+
+
+def verify_file(path: str | os.PathLike, expected: str, what: str) -> None:
+    """Check a file's bytes against a SHA-256 recorded elsewhere (e.g. in a manifest).
+
+    Raises:
+        CorruptFileError: the file's digest differs from ``expected``.
+    """
+    actual = sha256_file(path)
+    if actual != expected:
+        raise CorruptFileError(
+            f"{path}: SHA-256 {actual[:16]}… does not match the {expected[:16]}… its manifest records for this {what}; "
+            "the file was altered or damaged"
+        )
