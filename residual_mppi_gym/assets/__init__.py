@@ -2,17 +2,25 @@
 
 A prior trained on normalized observations (``--normalize``, see
 :mod:`residual_mppi_gym.priors.training`) ships its SB3 ``VecNormalize`` statistics as
-``vecnormalize.pkl`` beside ``model.zip`` (named by the manifest's ``"vec_normalize"``).
+``vecnormalize.npz`` beside ``model.zip`` (named by the manifest's ``"vec_normalize"``).
 :func:`load_prior` then returns a :class:`NormalizedSB3Model`: a
 :class:`~residual_mppi_gym.priors.SB3Prior` (batched torch, normalizing) that also has the SB3
 model's ``predict`` and ``set_random_seed``, normalizing there too, so every caller — the
 planner, the ``prior`` baseline, collectors — feeds the networks what they were trained on.
+
+**Trust.** A shipped prior loads with nothing unpickled
+(:mod:`residual_mppi_gym.priors.sb3_files`: the zip's pickled ``data`` entries are rebuilt from
+the manifest's plain ``"sb3"`` section, the statistics are arrays) after its files' SHA-256s are
+checked against the manifest's ``"files"``. A prior from any other path goes through SB3's own
+loader, which unpickles (can execute code): ``load_prior(path=..., trusted=True)``, only for
+files you made or trust; without ``trusted=True`` it raises
+:class:`~residual_mppi_gym.errors.UntrustedFileError`.
 """
 
 from __future__ import annotations
 
 import json
-import pickle
+import os
 from pathlib import Path
 from typing import Any
 
@@ -70,27 +78,21 @@ class NormalizedSB3Model(SB3Prior):
         return f"NormalizedSB3Model({type(self.model).__name__}, clip_obs={self.vec_normalize.clip_obs})"
 
 
-def load_vec_normalize(path: str | Path) -> Any:
-    """A saved SB3 ``VecNormalize`` without an env (its statistics), frozen: ``training=False``.
+def load_vec_normalize(path: str | Path, *, trusted: bool = False) -> Any:
+    """Saved SB3 ``VecNormalize`` statistics without an env, frozen: ``training=False``.
+
+    A ``vecnormalize.npz`` (what shipped and newly trained priors have) is read as arrays and
+    needs no trust; any other file is an SB3 ``VecNormalize`` pickle, which can execute code
+    when loaded: it needs ``trusted=True``
+    (:func:`residual_mppi_gym.priors.sb3_files.load_vec_normalize`).
 
     Raises:
+        UntrustedFileError: a pickle without ``trusted=True``.
         CorruptFileError: the file is unreadable or holds no ``VecNormalize``.
     """
-    from stable_baselines3.common.vec_env import VecNormalize
+    from residual_mppi_gym.priors.sb3_files import load_vec_normalize as load
 
-    from residual_mppi_gym.errors import CorruptFileError
-
-    try:
-        with open(path, "rb") as f:
-            vec = pickle.load(f)
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # a damaged pickle raises many types
-        raise CorruptFileError(f"{path} is not a readable VecNormalize file ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(vec, VecNormalize):
-        raise CorruptFileError(f"{path} should hold an SB3 VecNormalize, got {type(vec).__name__}")
-    vec.training, vec.norm_reward = False, False
-    return vec
+    return load(path, trusted=trusted)
 
 
 def available_priors() -> list[str]:
@@ -98,20 +100,48 @@ def available_priors() -> list[str]:
     return sorted(p.name for p in (ASSETS / "priors").iterdir() if (p / "model.zip").exists())
 
 
+def _check_name(name: Any) -> str:
+    """``name`` if it can name a shipped prior; a path raises :class:`UntrustedFileError` (use ``path=``)."""
+    from residual_mppi_gym.errors import UntrustedFileError
+
+    text = os.fspath(name) if isinstance(name, (str, os.PathLike)) else None
+    if not isinstance(name, str) or not text or text in (".", "..") or any(sep in text for sep in ("/", "\\", os.sep)):
+        raise UntrustedFileError(
+            f"{text if text is not None else name!r} is not the name of a shipped prior ({available_priors()}); to load "
+            "a prior from a path, call load_prior(path=..., trusted=True): its SB3 model zip (pickled 'data' entries) "
+            "and a VecNormalize pickle can execute code when loaded, so pass trusted=True only for files you made or trust"
+        )
+    return name
+
+
+def shipped_prior_name(path: str | os.PathLike) -> str | None:
+    """The shipped prior a path points at (its folder or its ``model.zip``), else ``None``."""
+    try:
+        target = Path(path).resolve()
+        shipped = (ASSETS / "priors").resolve()
+    except (OSError, RuntimeError):
+        return None
+    folder = target.parent if target.name == "model.zip" else target
+    if folder.parent == shipped and folder.name in available_priors():
+        return folder.name
+    return None
+
+
 def prior_path(name: str) -> Path:
     """Path of a shipped prior's ``model.zip``.
 
     Raises:
         FileNotFoundError: with the list of shipped priors, if ``name`` is not one.
+        UntrustedFileError: ``name`` is a path (load those with ``load_prior(path=..., trusted=True)``).
     """
-    path = ASSETS / "priors" / name / "model.zip"
+    path = ASSETS / "priors" / _check_name(name) / "model.zip"
     if not path.exists():
         raise FileNotFoundError(f"no shipped prior called {name!r}; shipped: {available_priors()}")
     return path
 
 
 def prior_manifest(name: str) -> dict[str, Any]:
-    """The manifest (how it was trained, its evaluation return) of a shipped prior."""
+    """The manifest (how it was trained, its evaluation return, its files' hashes) of a shipped prior."""
     return json.loads((prior_path(name).parent / "manifest.json").read_text())
 
 
@@ -122,8 +152,71 @@ def prior_files(name: str) -> list[Path]:
     return [path, path.parent / stats] if stats else [path]
 
 
-def load_prior(name: str, device: str = "cpu") -> Any:
-    """Load a shipped prior (the algorithm is read from its manifest).
+def _load_shipped(name: str, device: str) -> tuple[Any, Any | None]:
+    """A shipped prior's model and statistics, hash-checked, with nothing unpickled."""
+    from residual_mppi_gym.errors import CorruptFileError
+    from residual_mppi_gym.priors import sb3_files
+    from residual_mppi_gym.priors.training import algo_class
+
+    path = prior_path(name)
+    manifest = prior_manifest(name)
+    stats_name = manifest.get("vec_normalize")
+    stats = path.parent / stats_name if stats_name else None
+    if stats is not None and not stats.exists():
+        raise FileNotFoundError(f"prior {name!r} was trained on normalized observations: expected {stats}, got no such file")
+    if stats is not None and stats.suffix != ".npz":
+        raise CorruptFileError(f"shipped prior {name!r}: its statistics {stats.name} should be a pickle-free .npz")
+    names = [path.name, *([stats.name] if stats is not None else [])]
+    sb3_files.verify_files(path.parent, manifest, names, required=True, source=f"shipped prior {name!r}")
+    if "sb3" not in manifest:
+        raise CorruptFileError(f"shipped prior {name!r}: its manifest has no 'sb3' section to load model.zip without pickle")
+    sha = manifest["files"][path.name]["sha256"]
+    model = sb3_files.load_model_safely(path, algo_class(manifest["algo"]), manifest["sb3"], device=device, sha256=sha)
+    return model, (sb3_files.load_vec_normalize(stats) if stats is not None else None)
+
+
+def load_prior_files(
+    path: str | os.PathLike, *, algo: str | None = None, trusted: bool = False, device: str = "cpu"
+) -> tuple[Any, Any | None]:
+    """The SB3 model and (or ``None``) the frozen ``VecNormalize`` of a prior at ``path``.
+
+    A path into the shipped assets loads as the shipped prior (safe, hash-checked); any other
+    needs ``trusted=True`` (:func:`residual_mppi_gym.priors.sb3_files.load_user_files`).
+
+    Raises:
+        UntrustedFileError: a user path without ``trusted=True``.
+    """
+    from residual_mppi_gym.priors import sb3_files
+
+    name = shipped_prior_name(path)
+    if name is not None:
+        return _load_shipped(name, device)
+    model, vec, _ = sb3_files.load_user_files(path, algo, trusted=trusted, device=device)
+    return model, vec
+
+
+def load_prior(
+    name: str | None = None,
+    device: str = "cpu",
+    *,
+    path: str | os.PathLike | None = None,
+    trusted: bool = False,
+    algo: str | None = None,
+) -> Any:
+    """Load a shipped prior by name, or (``trusted=True``) a prior from a path.
+
+    A shipped prior (``load_prior("halfcheetah_sac")``) loads with nothing unpickled, after its
+    files' SHA-256s are checked against its manifest. ``load_prior(path=..., trusted=True)``
+    loads a folder with ``model.zip`` (and ``manifest.json``: ``"algo"``, ``"vec_normalize"``,
+    ``"files"`` hashes), or a bare ``model.zip`` with ``algo=``, through SB3's own loader, which
+    unpickles the zip's serialized entries: only for files you made or trust.
+
+    Args:
+        name: A shipped prior (:func:`available_priors`).
+        device: Torch device.
+        path: A prior folder or ``model.zip`` instead of a name.
+        trusted: Allow loading ``path`` with code-executing loaders (SB3's zip loader, pickle).
+        algo: The algorithm of a ``path`` without a manifest naming it.
 
     Returns:
         The SB3 model, or for a prior trained on normalized observations a
@@ -131,17 +224,16 @@ def load_prior(name: str, device: str = "cpu") -> Any:
 
     Raises:
         FileNotFoundError: if the prior, or the statistics its manifest names, are missing.
+        UntrustedFileError: ``path`` (or a path given as ``name``) without ``trusted=True``.
+        CorruptFileError: a file differs from its manifest's hash, or cannot be rebuilt.
     """
-    from residual_mppi_gym.priors.training import algo_class
-
-    manifest = prior_manifest(name)
-    model = algo_class(manifest["algo"]).load(prior_path(name), device=device)
-    if not manifest.get("vec_normalize"):
-        return model
-    stats = prior_path(name).parent / manifest["vec_normalize"]
-    if not stats.exists():
-        raise FileNotFoundError(f"prior {name!r} was trained on normalized observations: expected {stats}, got no such file")
-    return NormalizedSB3Model(model, load_vec_normalize(stats))
+    if (name is None) == (path is None):
+        raise TypeError(f"load_prior: give a shipped prior's name or path=, exactly one; got name={name!r}, path={path!r}")
+    if path is not None:
+        model, vec = load_prior_files(path, algo=algo, trusted=trusted, device=device)
+    else:
+        model, vec = _load_shipped(_check_name(name), device)
+    return model if vec is None else NormalizedSB3Model(model, vec)
 
 
 def dynamics_path(name: str) -> Path:
@@ -159,13 +251,29 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
     The class is read from the file's format: :class:`~residual_mppi_gym.dynamics.MLPDynamics`
     or, for the racetrack, :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`.
 
+    The file's SHA-256 is checked against the one its ``manifest.json`` records under
+    ``"files": {"model.pt": {"sha256": ...}}`` (when it records one), and its content against
+    the checksum it carries.
+
     Raises:
         FileNotFoundError: with the list of shipped models, if ``name`` is not one.
-        CorruptFileError: the file is unreadable or of an unknown format.
+        CorruptFileError: the file is unreadable, of an unknown format, or differs from what its
+            manifest records (altered or damaged); the manifest is unreadable.
     """
+    from residual_mppi_gym.errors import CorruptFileError
+    from residual_mppi_gym.utils.integrity import verify_file
     from residual_mppi_gym.utils.torch_files import load_payload
 
     path = dynamics_path(name)
+    manifest_path = path.parent / "manifest.json"
+    if manifest_path.exists():
+        try:
+            manifest = json.loads(manifest_path.read_text())
+            expected = ((manifest.get("files") or {}).get(path.name) or {}).get("sha256")
+        except (ValueError, AttributeError) as exc:
+            raise CorruptFileError(f"{manifest_path} is not a readable manifest ({type(exc).__name__}: {exc})") from exc
+        if expected is not None:
+            verify_file(path, str(expected), f"shipped dynamics model {name!r}")
     fmt = load_payload(path, "dynamics model").get("format", "")
     if str(fmt).startswith("residual_mppi_gym.SplitStateDynamics/"):
         from residual_mppi_gym.dynamics.split import SplitStateDynamics

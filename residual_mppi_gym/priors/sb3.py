@@ -38,6 +38,7 @@ neighbours.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -133,6 +134,38 @@ class SB3Prior(PriorPolicy):
         self.scaled = self.kind in ("squashed", "deterministic") or bool(getattr(self.policy, "squash_output", False))
         self._vec_normalize = vec_normalize
         self._sync()
+
+    @classmethod
+    def from_file(
+        cls,
+        path: str | os.PathLike,
+        algo: str | None = None,
+        *,
+        trusted: bool = False,
+        device: str = "cpu",
+        **kwargs: Any,
+    ) -> SB3Prior:
+        """A prior from an SB3 ``model.zip``, or a prior folder (``model.zip``, ``manifest.json``, statistics).
+
+        SB3's loader unpickles a zip's serialized entries and a ``.pkl`` of statistics is a
+        pickle: both can execute code, so a path needs ``trusted=True`` (only for files you made
+        or trust). A path into the package's shipped priors loads pickle-free and hash-checked
+        without it (:func:`residual_mppi_gym.assets.load_prior_files`).
+
+        Args:
+            path: The zip or the folder.
+            algo: ``"SAC"``, ``"PPO"``, ... (read from a folder's manifest when it names one).
+            trusted: Allow the code-executing loaders for ``path``.
+            device: Torch device of the policy.
+            **kwargs: The constructor's other arguments (``deterministic_std``, ``boundary_eps``).
+
+        Raises:
+            UntrustedFileError: a user path without ``trusted=True``.
+        """
+        from residual_mppi_gym.assets import load_prior_files
+
+        model, vec_normalize = load_prior_files(path, algo=algo, trusted=trusted, device=device)
+        return cls(model, vec_normalize=vec_normalize, **kwargs)
 
     def _sync(self) -> None:
         """Cache device, dtype and scaling tensors of the policy's current placement."""

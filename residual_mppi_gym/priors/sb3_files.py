@@ -1,0 +1,797 @@
+"""SB3 model files and ``VecNormalize`` statistics, loaded without running code from them.
+
+**Why.** An SB3 ``model.zip`` stores some of its class parameters (the policy class, the
+spaces, schedules, buffers, ...) as base64 *cloudpickle* inside its ``data`` JSON, and SB3's
+``load`` unpickles every such entry; a ``VecNormalize`` ``.pkl`` is a pickle. Unpickling runs
+whatever the file says, so loading either from an untrusted source executes its code.
+
+**The safe path** (every shipped prior):
+
+* :func:`load_model_safely` reads the zip's ``data`` JSON itself (``zipfile`` + ``json``, no
+  pickle) and hands SB3's ``load`` a ``custom_objects`` entry for *every* serialized entry, so SB3
+  unpickles none of them. The values are rebuilt from plain data (the prior manifest's ``"sb3"``
+  section, written by :func:`describe_model`): the spaces (:func:`space_description`), the
+  policy class (by its alias in the algorithm's ``policy_aliases``), ``policy_kwargs`` in JSON
+  form (classes named from allowlists: :data:`ACTIVATION_FUNCTIONS`, :data:`OPTIMIZERS`,
+  :data:`FEATURES_EXTRACTORS`), constant schedules as numbers, buffer classes from
+  :data:`BUFFER_CLASSES`, ``train_freq`` as ``[n, unit]``; anything else serialized (the last
+  observation, episode-info deques, action noise: not needed to act) becomes ``None``. The zip
+  is read once into memory, so SB3 parses the very bytes that were checked. The ``.pth``
+  entries (weights, optimizer states) are loaded by SB3 with ``torch.load(weights_only=True)``
+  (SB3 >= 2.3; checked in 2.9.2's ``save_util.load_from_zip_file``), which unpickles no code.
+* :func:`save_vec_normalize_npz` / :func:`read_vec_normalize_npz`: the statistics as arrays in
+  an ``.npz`` (``obs_rms`` mean/var/count, ``ret_rms``, ``clip_obs``, ``clip_reward``, ``gamma``,
+  ``epsilon``, ``norm_obs``, ``norm_reward``, ``norm_obs_keys``, the spaces), read with
+  ``np.load(allow_pickle=False)`` and rebuilt into a real SB3 ``VecNormalize`` (over a
+  ``DummyVecEnv`` of stub envs with the right spaces), so code written for the pickled one keeps
+  working. The file carries a SHA-256 of its content (:mod:`residual_mppi_gym.utils.integrity`).
+
+**User paths.** Loading an SB3 zip or a ``.pkl`` from a path the package does not ship goes
+through SB3's own loader or ``pickle``; it needs ``trusted=True`` and raises
+:class:`~residual_mppi_gym.errors.UntrustedFileError` otherwise (:func:`require_trusted`).
+An ``.npz`` of statistics never needs it: it cannot execute code.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import io
+import json
+import os
+import zipfile
+from collections import OrderedDict
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.utils.integrity import seal, verify, verify_file
+from residual_mppi_gym.utils.io import atomic_path
+from residual_mppi_gym.utils.spaces import space_to_dict
+
+#: The format tag of a manifest's ``"sb3"`` section (:func:`describe_model`).
+SB3_FORMAT = "residual_mppi_gym.sb3_model/1"
+#: The format tag of a statistics ``.npz`` (:func:`save_vec_normalize_npz`).
+STATS_FORMAT = "residual_mppi_gym.vec_normalize/1"
+#: The file name of a prior's statistics.
+STATS_FILE = "vecnormalize.npz"
+
+_TRUST_HINT = (
+    "SB3 model zips (their pickled 'data' entries) and pickles such as a VecNormalize .pkl can execute "
+    "arbitrary code when loaded; pass trusted=True (--trusted on the command line) only for files you made or trust"
+)
+
+
+# -- trust -------------------------------------------------------------------------------------
+def require_trusted(path: str | os.PathLike, what: str, trusted: bool) -> None:
+    """Raise :class:`UntrustedFileError` naming ``path`` unless ``trusted``.
+
+    Args:
+        path: The file (or folder) about to be loaded.
+        what: What it is, for the message (``"SB3 model"``, ``"VecNormalize pickle"``, ...).
+        trusted: The caller's explicit permission.
+    """
+    if trusted is not True:
+        raise UntrustedFileError(f"refusing to load the {what} {os.fspath(path)!r} without trusted=True: {_TRUST_HINT}")
+
+
+# -- spaces ------------------------------------------------------------------------------------
+def space_description(space: gym.spaces.Box | gym.spaces.Dict) -> dict[str, Any]:
+    """A JSON-able description of a Box or Dict-of-Box space, dtype included (:func:`space_to_dict`)."""
+    return space_to_dict(space)
+
+
+def space_from_description(stored: Mapping[str, Any], what: str = "space") -> gym.spaces.Box | gym.spaces.Dict:
+    """The space :func:`space_description` describes, in its recorded dtype (a Dict keeps its key order).
+
+    Raises:
+        CorruptFileError: ``stored`` describes no Box or Dict of Boxes.
+    """
+    try:
+        if str(stored.get("type", "Box")) == "Dict":
+            parts = stored["spaces"]
+            if not isinstance(parts, Mapping):
+                raise TypeError(f"'spaces' should be a dict, got {type(parts).__name__}")
+            return gym.spaces.Dict(OrderedDict((str(k), space_from_description(v, f"{what}[{k!r}]")) for k, v in parts.items()))
+        dtype = np.dtype(str(stored.get("dtype", "float32")))
+        if dtype.kind != "f":
+            raise TypeError(f"only floating Boxes are stored, got dtype {dtype}")
+        low, high = np.array(stored["low"], dtype=dtype), np.array(stored["high"], dtype=dtype)
+        if list(low.shape) != list(stored["shape"]) or low.shape != high.shape:
+            raise ValueError(f"bounds of shape {low.shape}/{high.shape} for a Box of shape {stored['shape']}")
+        return gym.spaces.Box(low, high, dtype=dtype)
+    except CorruptFileError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise CorruptFileError(
+            f"the stored {what} is not a Box or Dict-of-Box description ({type(exc).__name__}: {exc})"
+        ) from exc
+
+
+# -- allowlists of the classes plain data may name -----------------------------------------------
+def _named(*classes: type) -> dict[str, type]:
+    return {f"{c.__module__}.{c.__qualname__}": c for c in classes}
+
+
+@functools.cache
+def _activation_functions() -> dict[str, type]:
+    import torch.nn as nn
+
+    names = ("ReLU", "ReLU6", "LeakyReLU", "ELU", "SELU", "CELU", "GELU", "SiLU", "Mish", "Tanh", "Sigmoid",
+             "Softplus", "Softsign", "Hardtanh", "Hardswish", "Hardsigmoid", "Tanhshrink", "Identity")  # fmt: skip
+    return {f"torch.nn.{n}": getattr(nn, n) for n in names}
+
+
+@functools.cache
+def _optimizers() -> dict[str, type]:
+    import torch.optim as optim
+
+    out = {f"torch.optim.{n}": getattr(optim, n) for n in ("Adam", "AdamW", "RMSprop", "SGD", "Adamax", "NAdam", "RAdam")}
+    from stable_baselines3.common.sb2_compat.rmsprop_tf_like import RMSpropTFLike
+
+    return {**out, **_named(RMSpropTFLike)}
+
+
+@functools.cache
+def _features_extractors() -> dict[str, type]:
+    from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
+
+    return _named(FlattenExtractor, CombinedExtractor, NatureCNN)
+
+
+@functools.cache
+def _buffer_classes() -> dict[str, type]:
+    from stable_baselines3.common.buffers import DictReplayBuffer, DictRolloutBuffer, ReplayBuffer, RolloutBuffer
+
+    out = {c.__name__: c for c in (ReplayBuffer, DictReplayBuffer, RolloutBuffer, DictRolloutBuffer)}
+    try:
+        from stable_baselines3.common.buffers import NStepReplayBuffer
+    except ImportError:  # pragma: no cover - older SB3
+        return out
+    return {**out, "NStepReplayBuffer": NStepReplayBuffer}
+
+
+class _Allowlist(Mapping):
+    """A read-only name -> class mapping built on first use (SB3 and torch are imported lazily)."""
+
+    def __init__(self, build: Any) -> None:
+        self._build = build
+
+    def __getitem__(self, key: str) -> type:
+        return self._build()[key]
+
+    def __iter__(self):
+        return iter(self._build())
+
+    def __len__(self) -> int:
+        return len(self._build())
+
+
+#: ``policy_kwargs["activation_fn"]`` values plain data may name (``"torch.nn.ReLU"``, ...).
+ACTIVATION_FUNCTIONS: Mapping[str, type] = _Allowlist(_activation_functions)
+#: ``policy_kwargs["optimizer_class"]`` values (``"torch.optim.Adam"``, ...).
+OPTIMIZERS: Mapping[str, type] = _Allowlist(_optimizers)
+#: ``policy_kwargs["features_extractor_class"]`` values (SB3's own extractors).
+FEATURES_EXTRACTORS: Mapping[str, type] = _Allowlist(_features_extractors)
+#: ``replay_buffer_class`` / ``rollout_buffer_class`` values, by class name.
+BUFFER_CLASSES: Mapping[str, type] = _Allowlist(_buffer_classes)
+
+_CLASS_KWARGS = {"activation_fn": ACTIVATION_FUNCTIONS, "optimizer_class": OPTIMIZERS,
+                 "features_extractor_class": FEATURES_EXTRACTORS}  # fmt: skip
+
+
+def _plain(value: Any, where: str) -> Any:
+    """``value`` as JSON data (tuples become lists); raises ``ValueError`` for anything else."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, Mapping):
+        if not all(isinstance(k, str) for k in value):
+            raise ValueError(f"{where} has non-string keys {list(value)}: it cannot be stored as plain data")
+        return {k: _plain(v, f"{where}[{k!r}]") for k, v in value.items()}
+    raise ValueError(f"{where} = {value!r} ({type(value).__name__}) cannot be stored as plain data")
+
+
+def policy_kwargs_to_plain(kwargs: Mapping[str, Any] | None) -> dict[str, Any]:
+    """SB3 ``policy_kwargs`` in JSON form: classes by allowlisted name, everything else plain.
+
+    Raises:
+        ValueError: a class outside the allowlists, or a value that is not plain data.
+    """
+    out: dict[str, Any] = {}
+    for key, value in dict(kwargs or {}).items():
+        if key in _CLASS_KWARGS and isinstance(value, type):
+            names = [name for name, cls in _CLASS_KWARGS[key].items() if cls is value]
+            if not names:
+                raise ValueError(
+                    f"policy_kwargs[{key!r}] = {value.__module__}.{value.__qualname__} is not one of the classes plain data "
+                    f"may name: {sorted(_CLASS_KWARGS[key])}"
+                )
+            out[key] = names[0]
+        else:
+            out[key] = _plain(value, f"policy_kwargs[{key!r}]")
+    return out
+
+
+def policy_kwargs_from_plain(plain: Mapping[str, Any], source: str = "the manifest") -> dict[str, Any]:
+    """Inverse of :func:`policy_kwargs_to_plain`.
+
+    Raises:
+        CorruptFileError: a class name outside the allowlists, or a malformed ``net_arch``.
+    """
+    if not isinstance(plain, Mapping):
+        raise CorruptFileError(f"{source}: policy_kwargs should be a dict, got {type(plain).__name__}")
+    out: dict[str, Any] = {}
+    for key, value in plain.items():
+        if key in _CLASS_KWARGS:
+            if value not in _CLASS_KWARGS[key]:
+                raise CorruptFileError(f"{source}: policy_kwargs[{key!r}] = {value!r} is not one of {sorted(_CLASS_KWARGS[key])}")
+            out[key] = _CLASS_KWARGS[key][value]
+        else:
+            out[key] = value
+    arch = out.get("net_arch")
+    ints = lambda v: isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v)  # noqa: E731
+    if arch is not None and not (ints(arch) or (isinstance(arch, Mapping) and all(ints(v) for v in arch.values()))):
+        raise CorruptFileError(f"{source}: policy_kwargs['net_arch'] should be a list of ints or a dict of them, got {arch!r}")
+    return out
+
+
+# -- the zip's data JSON -------------------------------------------------------------------------
+def read_zip_data(blob: bytes, source: str) -> dict[str, Any]:
+    """The ``data`` JSON of an SB3 zip held in memory, parsed with ``json`` (nothing unpickled).
+
+    Raises:
+        CorruptFileError: not a zip, no ``data`` entry, or not a JSON object.
+    """
+    try:
+        with zipfile.ZipFile(io.BytesIO(blob)) as archive:
+            data = json.loads(archive.read("data").decode())
+    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError, OSError) as exc:
+        raise CorruptFileError(f"{source} is not a readable SB3 model zip ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(data, dict):
+        raise CorruptFileError(f"{source}: the zip's 'data' should be a JSON object, got {type(data).__name__}")
+    return data
+
+
+def serialized_keys(data: Mapping[str, Any]) -> list[str]:
+    """The entries of a zip's ``data`` JSON that SB3 would unpickle (those with a ``":serialized:"`` field)."""
+    return [key for key, item in data.items() if isinstance(item, Mapping) and ":serialized:" in item]
+
+
+def _policy_alias(algo_cls: type, policy_class: type) -> str:
+    for name, cls in getattr(algo_cls, "policy_aliases", {}).items():
+        if cls is policy_class:
+            return name
+    raise ValueError(
+        f"{algo_cls.__name__}'s policy class {policy_class.__module__}.{policy_class.__qualname__} is not one of its "
+        f"policy aliases {sorted(getattr(algo_cls, 'policy_aliases', {}))}: it cannot be named in plain data"
+    )
+
+
+def _constant(schedule: Any, what: str) -> float | None:
+    """A constant schedule (or number) as its value; ``None`` stays ``None``."""
+    if schedule is None:
+        return None
+    if isinstance(schedule, (int, float)):
+        return float(schedule)
+    values = {float(schedule(p)) for p in (1.0, 0.5, 0.0)}
+    if len(values) != 1:
+        raise ValueError(f"{what} is not a constant schedule (values {sorted(values)}): it cannot be stored as plain data")
+    return values.pop()
+
+
+def _buffer_name(cls: type | None, what: str) -> str | None:
+    if cls is None:
+        return None
+    for name, known in BUFFER_CLASSES.items():
+        if known is cls:
+            return name
+    raise ValueError(f"{what} = {cls.__module__}.{cls.__qualname__} is not one of {sorted(BUFFER_CLASSES)}")
+
+
+def _train_freq(freq: Any) -> list[Any]:
+    return [int(freq.frequency), str(getattr(freq.unit, "value", freq.unit))]
+
+
+_ENCODERS: dict[str, Any] = {
+    "learning_rate": lambda model, v: _constant(v, "learning_rate"),
+    "lr_schedule": lambda model, v: _constant(v, "lr_schedule"),
+    "clip_range": lambda model, v: _constant(v, "clip_range"),
+    "clip_range_vf": lambda model, v: _constant(v, "clip_range_vf"),
+    "replay_buffer_class": lambda model, v: _buffer_name(v, "replay_buffer_class"),
+    "rollout_buffer_class": lambda model, v: _buffer_name(v, "rollout_buffer_class"),
+    "replay_buffer_kwargs": lambda model, v: _plain(v, "replay_buffer_kwargs"),
+    "rollout_buffer_kwargs": lambda model, v: _plain(v, "rollout_buffer_kwargs"),
+    "train_freq": lambda model, v: _train_freq(v),
+}
+
+
+def describe_model(model: Any, zip_file: str | os.PathLike | bytes) -> dict[str, Any]:
+    """The plain data that rebuilds every pickled entry of ``zip_file``'s ``data`` (a manifest's ``"sb3"``).
+
+    Args:
+        model: The SB3 model the zip was saved from (or a trusted load of it).
+        zip_file: Its ``model.zip`` (path or bytes): which entries are serialized is read from it.
+
+    Returns:
+        ``{"format", "policy_class", "observation_space", "action_space", "policy_kwargs", ...}``:
+        the policy alias, the spaces, ``policy_kwargs`` in JSON form and, for each other
+        serialized entry :func:`load_model_safely` rebuilds, its plain value.
+
+    Raises:
+        ValueError: something the zip pickles cannot be named in plain data (a custom policy or
+            activation class, a non-constant schedule, ...).
+    """
+    blob = zip_file if isinstance(zip_file, bytes) else Path(zip_file).read_bytes()
+    data = read_zip_data(blob, "the model zip")
+    out: dict[str, Any] = {
+        "format": SB3_FORMAT,
+        "policy_class": _policy_alias(type(model), model.policy_class),
+        "observation_space": space_description(model.observation_space),
+        "action_space": space_description(model.action_space),
+        "policy_kwargs": policy_kwargs_to_plain(model.policy_kwargs),
+    }
+    for key in serialized_keys(data):
+        if key in _ENCODERS:
+            out[key] = _ENCODERS[key](model, getattr(model, key, None))
+    return out
+
+
+# -- rebuilding the serialized entries -------------------------------------------------------------
+def _decode_buffer(name: Any, source: str) -> type | None:
+    if name is None:
+        return None
+    if name not in BUFFER_CLASSES:
+        raise CorruptFileError(f"{source}: buffer class {name!r} is not one of {sorted(BUFFER_CLASSES)}")
+    return BUFFER_CLASSES[name]
+
+
+def _decode_number(value: Any, source: str, key: str) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CorruptFileError(f"{source}: {key} should be a number, got {value!r}")
+    return float(value)
+
+
+def _decode_train_freq(value: Any, source: str) -> Any:
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+    try:
+        freq, unit = value
+        if isinstance(freq, bool) or not isinstance(freq, int):
+            raise ValueError(f"frequency {freq!r} is not an integer")
+        return TrainFreq(freq, TrainFrequencyUnit(unit))
+    except (TypeError, ValueError) as exc:
+        raise CorruptFileError(f"{source}: train_freq should be [n, 'step' | 'episode'], got {value!r} ({exc})") from exc
+
+
+def _decode_schedule(value: Any, source: str, key: str) -> Any:
+    from stable_baselines3.common.utils import FloatSchedule
+
+    number = _decode_number(value, source, key)
+    return None if number is None else FloatSchedule(number)
+
+
+def _decode_plain_dict(value: Any, source: str, key: str) -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise CorruptFileError(f"{source}: {key} should be a dict, got {value!r}")
+    return dict(value)
+
+
+#: Entries SB3 cannot rebuild a model without; the manifest must give them when the zip pickles them.
+_REQUIRED = ("policy_class", "observation_space", "action_space", "policy_kwargs", "learning_rate", "clip_range", "train_freq")
+
+
+def _decode(key: str, value: Any, algo_cls: type, source: str) -> Any:
+    if key == "policy_class":
+        aliases = getattr(algo_cls, "policy_aliases", {})
+        if value not in aliases:
+            raise CorruptFileError(f"{source}: policy_class {value!r} is not one of {algo_cls.__name__}'s {sorted(aliases)}")
+        return aliases[value]
+    if key in ("observation_space", "action_space"):
+        return space_from_description(value, f"{source}'s {key}")
+    if key == "policy_kwargs":
+        return policy_kwargs_from_plain(value, source)
+    if key in ("learning_rate", "clip_range", "clip_range_vf"):
+        return _decode_number(value, source, key)  # SB3's _setup_model makes the schedules of these numbers
+    if key == "lr_schedule":
+        return _decode_schedule(value, source, key)
+    if key in ("replay_buffer_class", "rollout_buffer_class"):
+        return _decode_buffer(value, source)
+    if key in ("replay_buffer_kwargs", "rollout_buffer_kwargs"):
+        return _decode_plain_dict(value, source, key)
+    if key == "train_freq":
+        return _decode_train_freq(value, source)
+    return None  # not needed to act: the last observation, episode-info deques, action noise, ...
+
+
+def _check_space_fields(data: Mapping[str, Any], key: str, space: Any, source: str) -> None:
+    """The shape and dtype the zip's JSON shows for a serialized Box must be the manifest's."""
+    item = data.get(key)
+    if not isinstance(space, gym.spaces.Box) or not isinstance(item, Mapping):
+        return
+    shape, dtype = item.get("_shape"), item.get("dtype")
+    if (shape is not None and list(shape) != list(space.shape)) or (dtype is not None and str(dtype) != str(space.dtype)):
+        raise CorruptFileError(
+            f"{source}: the zip's {key} is a Box of shape {shape} and dtype {dtype}, its manifest describes one of shape "
+            f"{list(space.shape)} and dtype {space.dtype}: they were written for different models"
+        )
+
+
+def safe_custom_objects(data: Mapping[str, Any], description: Mapping[str, Any], algo_cls: type, source: str) -> dict[str, Any]:
+    """``custom_objects`` for SB3's ``load`` replacing *every* serialized entry of ``data``.
+
+    Args:
+        data: The zip's ``data`` JSON (:func:`read_zip_data`).
+        description: The plain data (:func:`describe_model`, a manifest's ``"sb3"``).
+        algo_cls: The SB3 algorithm class (its ``policy_aliases`` name the policy class).
+        source: The file, for messages.
+
+    Raises:
+        CorruptFileError: the description is of another format, lacks an entry SB3 needs, or
+            names something outside the allowlists.
+    """
+    if not isinstance(description, Mapping) or description.get("format") != SB3_FORMAT:
+        got = description.get("format") if isinstance(description, Mapping) else type(description).__name__
+        raise CorruptFileError(f"{source}: its manifest's 'sb3' section should have format {SB3_FORMAT!r}, got {got!r}")
+    objects: dict[str, Any] = {}
+    for key in serialized_keys(data):
+        if key in description:
+            objects[key] = _decode(key, description[key], algo_cls, source)
+        elif key in _REQUIRED:
+            raise CorruptFileError(
+                f"{source}: the zip pickles {key!r} and its manifest's 'sb3' section gives no plain value for it; "
+                "rewrite the manifest with describe_model(), or load the file with trusted=True"
+            )
+        else:
+            objects[key] = None
+        _check_space_fields(data, key, objects[key], source)
+    if "policy_kwargs" in data and "policy_kwargs" not in objects and "policy_kwargs" in description:
+        if data["policy_kwargs"] != description["policy_kwargs"]:
+            raise CorruptFileError(
+                f"{source}: the zip's policy_kwargs {data['policy_kwargs']!r} differ from its manifest's "
+                f"{description['policy_kwargs']!r}: they were written for different models"
+            )
+    return objects
+
+
+def load_model_safely(
+    path: str | os.PathLike,
+    algo_cls: type,
+    description: Mapping[str, Any],
+    *,
+    device: str = "cpu",
+    sha256: str | None = None,
+) -> Any:
+    """Load an SB3 ``model.zip`` with nothing unpickled (see the module docstring).
+
+    Args:
+        path: The zip.
+        algo_cls: Its SB3 algorithm class.
+        description: Plain data for every serialized entry (:func:`describe_model`).
+        device: Torch device of the policy.
+        sha256: If given, the zip's bytes must have this SHA-256.
+
+    Raises:
+        CorruptFileError: the zip is damaged, altered (``sha256``), or does not match ``description``.
+    """
+    path = Path(path)
+    if sha256 is not None:
+        verify_file(path, sha256, "SB3 model")
+    blob = path.read_bytes()
+    if sha256 is not None and hashlib.sha256(blob).hexdigest() != sha256:  # the bytes SB3 will parse
+        raise CorruptFileError(f"{path}: changed while it was being loaded; its SHA-256 no longer matches its manifest")
+    objects = safe_custom_objects(read_zip_data(blob, str(path)), description, algo_cls, str(path))
+    try:
+        return algo_cls.load(io.BytesIO(blob), device=device, custom_objects=objects)
+    except (ValueError, RuntimeError, KeyError, AssertionError) as exc:
+        raise CorruptFileError(f"{path}: SB3 could not rebuild the model ({type(exc).__name__}: {exc})") from exc
+
+
+def load_model_trusted(path: str | os.PathLike, algo_cls: type, *, trusted: bool, device: str = "cpu") -> Any:
+    """SB3's own ``load`` of a zip the caller trusts (it unpickles the zip's serialized entries).
+
+    Raises:
+        UntrustedFileError: without ``trusted=True``.
+        FileNotFoundError: no such file.
+    """
+    require_trusted(path, "SB3 model", trusted)
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"expected an SB3 model zip at {os.fspath(path)!r}, got no such file")
+    return algo_cls.load(path, device=device)
+
+
+# -- VecNormalize statistics ---------------------------------------------------------------------
+class StatsOnlyEnv(gym.Env):
+    """An env with only spaces: what a ``VecNormalize`` rebuilt from saved statistics wraps.
+
+    Args:
+        observation_space: The observation space the statistics were gathered in.
+        action_space: The action space of that env.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        self.observation_space, self.action_space = observation_space, action_space
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:  # noqa: D102
+        raise RuntimeError("this VecNormalize holds saved statistics only; give it a real env with VecNormalize.set_venv")
+
+    def step(self, action: Any) -> Any:  # noqa: D102
+        raise RuntimeError("this VecNormalize holds saved statistics only; give it a real env with VecNormalize.set_venv")
+
+
+def _rms_payload(rms: Any) -> tuple[dict[str, np.ndarray], float]:
+    return {"mean": np.asarray(rms.mean, np.float64), "var": np.asarray(rms.var, np.float64)}, float(rms.count)
+
+
+def save_vec_normalize_npz(vec_normalize: Any, path: str | os.PathLike) -> None:
+    """Write a ``VecNormalize``'s statistics and settings as arrays (no pickle), atomically.
+
+    Args:
+        vec_normalize: An SB3 ``VecNormalize`` (trained or frozen: its ``training`` is kept).
+        path: The ``.npz`` to write.
+    """
+    obs_space = vec_normalize.observation_space
+    keys: list[str] | None = None
+    arrays: dict[str, np.ndarray] = {}
+    counts: list[float] = []
+    if vec_normalize.norm_obs:
+        if isinstance(vec_normalize.obs_rms, Mapping):
+            keys = list(vec_normalize.obs_rms)
+            for i, key in enumerate(keys):
+                parts, count = _rms_payload(vec_normalize.obs_rms[key])
+                arrays |= {f"obs_{name}_{i}": value for name, value in parts.items()}
+                counts.append(count)
+        else:
+            parts, count = _rms_payload(vec_normalize.obs_rms)
+            arrays |= {f"obs_{name}": value for name, value in parts.items()}
+            counts.append(count)
+    ret, ret_count = _rms_payload(vec_normalize.ret_rms)
+    meta = {
+        "format": STATS_FORMAT,
+        "observation_space": space_description(obs_space),
+        "action_space": space_description(vec_normalize.action_space),
+        "num_envs": int(vec_normalize.num_envs),
+        "norm_obs": bool(vec_normalize.norm_obs),
+        "norm_reward": bool(vec_normalize.norm_reward),
+        "norm_obs_keys": None if vec_normalize.norm_obs_keys is None else list(vec_normalize.norm_obs_keys),
+        "obs_rms_keys": keys,
+        "obs_rms_count": counts,
+        "ret_rms": {"mean": float(ret["mean"]), "var": float(ret["var"]), "count": ret_count},
+        "clip_obs": float(vec_normalize.clip_obs),
+        "clip_reward": float(vec_normalize.clip_reward),
+        "gamma": float(vec_normalize.gamma),
+        "epsilon": float(vec_normalize.epsilon),
+        "training": bool(vec_normalize.training),
+    }
+    meta_json = json.dumps(meta, sort_keys=True)
+    sealed = seal({"meta": meta_json, **arrays})
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **{k: np.asarray(v) for k, v in sealed.items()})
+
+
+def read_vec_normalize_npz(path: str | os.PathLike, venv: Any | None = None) -> Any:
+    """A real SB3 ``VecNormalize`` rebuilt from :func:`save_vec_normalize_npz`'s file, as saved.
+
+    Args:
+        path: The ``.npz``.
+        venv: The vectorized env to wrap (spaces checked); default a ``DummyVecEnv`` of
+            :class:`StatsOnlyEnv` stubs with the saved spaces (enough to normalize).
+
+    Raises:
+        CorruptFileError: the file is unreadable, altered, of another format, or inconsistent.
+        FileNotFoundError: no such file.
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            payload = {key: f[key] for key in f.files}
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # a damaged zip or a pickled array raise many types
+        raise CorruptFileError(f"{path} is not a readable VecNormalize statistics file ({type(exc).__name__}: {exc})") from exc
+    if "meta" not in payload or "sha256" not in payload:
+        raise CorruptFileError(
+            f"{path}: expected VecNormalize statistics with 'meta' and 'sha256' entries, got {sorted(payload)}"
+        )
+    body = {k: (str(v[()]) if k in ("meta", "sha256") else v) for k, v in payload.items()}
+    verify(body, path, "VecNormalize statistics")
+    try:
+        meta = json.loads(body["meta"])
+        if meta.get("format") != STATS_FORMAT:
+            raise ValueError(f"format {meta.get('format')!r}, expected {STATS_FORMAT!r}")
+        obs_space = space_from_description(meta["observation_space"], f"{path}'s observation space")
+        act_space = space_from_description(meta["action_space"], f"{path}'s action space")
+        if venv is None:
+            venv = DummyVecEnv([functools.partial(StatsOnlyEnv, obs_space, act_space) for _ in range(int(meta["num_envs"]))])
+        elif venv.observation_space != obs_space:
+            raise CorruptFileError(
+                f"{path}: statistics for observations in {obs_space}, got an env observing {venv.observation_space}"
+            )
+        vec = VecNormalize(
+            venv,
+            training=bool(meta["training"]),
+            norm_obs=bool(meta["norm_obs"]),
+            norm_reward=bool(meta["norm_reward"]),
+            clip_obs=float(meta["clip_obs"]),
+            clip_reward=float(meta["clip_reward"]),
+            gamma=float(meta["gamma"]),
+            epsilon=float(meta["epsilon"]),
+            norm_obs_keys=meta["norm_obs_keys"],
+        )
+        if vec.norm_obs:
+            keys, counts = meta["obs_rms_keys"], meta["obs_rms_count"]
+            targets = [(vec.obs_rms, "")] if keys is None else [(vec.obs_rms[k], f"_{i}") for i, k in enumerate(keys)]
+            if keys is not None and sorted(keys) != sorted(vec.obs_rms):
+                raise ValueError(f"statistics for keys {keys}, the space normalizes {list(vec.obs_rms)}")
+            for (rms, suffix), count in zip(targets, counts, strict=True):
+                for name in ("mean", "var"):
+                    value = np.asarray(body[f"obs_{name}{suffix}"], dtype=np.float64)
+                    if value.shape != rms.mean.shape:
+                        raise ValueError(f"obs_{name}{suffix} has shape {value.shape}, the space needs {rms.mean.shape}")
+                    setattr(rms, name, value.copy())
+                rms.count = float(count)
+        vec.ret_rms.mean = np.float64(meta["ret_rms"]["mean"])
+        vec.ret_rms.var = np.float64(meta["ret_rms"]["var"])
+        vec.ret_rms.count = float(meta["ret_rms"]["count"])
+    except CorruptFileError:
+        raise
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError, AssertionError) as exc:
+        raise CorruptFileError(f"{path} is not a VecNormalize statistics file ({type(exc).__name__}: {exc})") from exc
+    return vec
+
+
+def load_vec_normalize(path: str | os.PathLike, *, trusted: bool = False) -> Any:
+    """Saved ``VecNormalize`` statistics, frozen (``training=False``, ``norm_reward=False``).
+
+    An ``.npz`` (:func:`save_vec_normalize_npz`) loads without pickle and needs no trust; any
+    other file is read as an SB3 ``VecNormalize`` pickle, which needs ``trusted=True``.
+
+    Raises:
+        UntrustedFileError: a pickle without ``trusted=True``.
+        CorruptFileError: the file is unreadable or holds no ``VecNormalize``.
+        FileNotFoundError: no such file.
+    """
+    path = Path(path)
+    if path.suffix == ".npz":
+        vec = read_vec_normalize_npz(path)
+    else:
+        require_trusted(path, "VecNormalize pickle", trusted)
+        vec = _load_vec_normalize_pickle(path)
+    vec.training, vec.norm_reward = False, False
+    return vec
+
+
+def _load_vec_normalize_pickle(path: Path) -> Any:
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    try:
+        with open(path, "rb") as f:
+            vec = pickle.load(f)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # a damaged pickle raises many types
+        raise CorruptFileError(f"{path} is not a readable VecNormalize file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(vec, VecNormalize):
+        raise CorruptFileError(f"{path} should hold an SB3 VecNormalize, got {type(vec).__name__}")
+    return vec
+
+
+# -- manifests -------------------------------------------------------------------------------------
+def file_hashes(folder: str | os.PathLike, names: list[str]) -> dict[str, dict[str, str]]:
+    """``{name: {"sha256": ...}}`` of files in ``folder`` (a manifest's ``"files"``)."""
+    from residual_mppi_gym.utils.integrity import sha256_file
+
+    return {name: {"sha256": sha256_file(Path(folder) / name)} for name in names}
+
+
+def verify_files(folder: Path, manifest: Mapping[str, Any], names: list[str], *, required: bool, source: str) -> None:
+    """Check ``names`` in ``folder`` against the manifest's ``"files"`` hashes.
+
+    Args:
+        folder: Where the files are.
+        manifest: The prior's manifest.
+        names: The files about to be loaded.
+        required: Every name must have a recorded hash (shipped priors); otherwise unrecorded
+            files are not checked.
+        source: What the manifest belongs to, for messages.
+
+    Raises:
+        CorruptFileError: a file's hash differs, or (``required``) is not recorded.
+    """
+    files = manifest.get("files") or {}
+    for name in names:
+        entry = files.get(name)
+        if not isinstance(entry, Mapping) or not isinstance(entry.get("sha256"), str):
+            if required:
+                raise CorruptFileError(
+                    f"{source}: its manifest records no SHA-256 for {name} (expected files[{name!r}]['sha256'])"
+                )
+            continue
+        verify_file(folder / name, entry["sha256"], f"{source} file {name}")
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """A manifest JSON file as a dict.
+
+    Raises:
+        CorruptFileError: not a JSON object.
+    """
+    try:
+        manifest = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(f"{path} is not a readable manifest ({exc})") from exc
+    if not isinstance(manifest, dict):
+        raise CorruptFileError(f"{path} should hold a JSON object, got {type(manifest).__name__}")
+    return manifest
+
+
+def load_user_files(
+    path: str | os.PathLike, algo: str | None = None, *, trusted: bool = False, device: str = "cpu"
+) -> tuple[Any, Any | None, dict[str, Any] | None]:
+    """A prior from a user path: a ``model.zip``, or a folder with ``model.zip`` and ``manifest.json``.
+
+    The files load with SB3's own ``load`` (and ``pickle`` for a ``.pkl`` of statistics), so
+    ``trusted=True`` is required. A folder's manifest names the algorithm (``"algo"``) and the
+    statistics (``"vec_normalize"``); the hashes it records (``"files"``) are checked.
+
+    Args:
+        path: The zip or the folder.
+        algo: The algorithm (``"SAC"``, ``"PPO"``, ...); needed for a bare zip or a manifest without one.
+        trusted: The caller's statement that the files are theirs or trusted.
+        device: Torch device.
+
+    Returns:
+        ``(model, vec_normalize or None, manifest or None)``.
+
+    Raises:
+        UntrustedFileError: without ``trusted=True`` (nothing is read).
+        FileNotFoundError: no model where expected.
+        ValueError: no algorithm known, or ``algo`` contradicts the manifest.
+    """
+    from residual_mppi_gym.priors.training import algo_class
+
+    path = Path(path)
+    require_trusted(path, "prior", trusted)
+    manifest: dict[str, Any] | None = None
+    if path.is_dir():
+        folder, model_path = path, path / "model.zip"
+        if (folder / "manifest.json").exists():
+            manifest = read_manifest(folder / "manifest.json")
+    else:
+        folder, model_path = path.parent, path
+    if not model_path.is_file():
+        raise FileNotFoundError(f"expected an SB3 model zip at {model_path}, got no such file")
+    stated = manifest.get("algo") if manifest else None
+    if algo is not None and stated is not None and str(algo).upper() != str(stated).upper():
+        raise ValueError(f"{path}: algo={algo!r} was given, its manifest says {stated!r}")
+    name = algo or stated
+    if name is None:
+        raise ValueError(f"{path}: which SB3 algorithm saved it is unknown; pass algo= ('SAC', 'PPO', ...)")
+    stats_name = manifest.get("vec_normalize") if manifest else None
+    if manifest is not None:
+        verify_files(folder, manifest, [model_path.name, *([stats_name] if stats_name else [])], required=False, source=str(path))
+    model = load_model_trusted(model_path, algo_class(str(name)), trusted=trusted, device=device)
+    if not stats_name:
+        return model, None, manifest
+    stats = folder / stats_name
+    if not stats.exists():
+        raise FileNotFoundError(f"{path} was trained on normalized observations: expected {stats}, got no such file")
+    return model, load_vec_normalize(stats, trusted=trusted), manifest
