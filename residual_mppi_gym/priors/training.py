@@ -8,16 +8,30 @@ Run as a module::
 The output folder holds ``checkpoints/`` (model + replay buffer every ``--checkpoint-every``
 steps, so an interrupted run resumes where it stopped), the final ``model.zip`` and
 ``manifest.json`` (env id, algorithm, steps, seed, hyperparameters, evaluation return, the
-command that reproduces it, package versions). Only ``model.zip`` and ``manifest.json``
-(and ``vecnormalize.pkl``, see below) are meant to be committed.
+command that reproduces it, package versions, the plain data that loads ``model.zip`` without
+unpickling (``"sb3"``, :func:`residual_mppi_gym.priors.sb3_files.describe_model`) and the
+SHA-256 of each file (``"files"``)). Only ``model.zip`` and ``manifest.json`` (and
+``vecnormalize.npz``, see below) are meant to be committed: such a folder can be shipped as an
+asset, which then loads with nothing unpickled.
 
 **Observation normalization** (``--normalize``): the training envs are wrapped in SB3's
 ``VecNormalize`` (observations only, unless ``--normalize-reward`` also scales rewards by a
-running return std). Its statistics are saved next to every checkpoint
-(``checkpoints/vecnormalize_<steps>_steps.pkl``) and the final model (``vecnormalize.pkl``,
+running return std). Its statistics are saved as arrays (no pickle,
+:func:`residual_mppi_gym.priors.sb3_files.save_vec_normalize_npz`) next to every checkpoint
+(``checkpoints/vecnormalize_<steps>_steps.npz``) and the final model (``vecnormalize.npz``,
 frozen: ``training=False``), restored on resume, and recorded in the manifest
-(``"vec_normalize": "vecnormalize.pkl"``). The policy only ever sees normalized observations,
+(``"vec_normalize": "vecnormalize.npz"``). The policy only ever sees normalized observations,
 so whoever loads it must normalize too: :func:`residual_mppi_gym.assets.load_prior` does.
+
+**Resume and trust.** Resuming loads the latest checkpoint with SB3's own loader and its replay
+buffer with ``pickle``: both can execute code. The trainer lists every checkpoint file it
+writes, with its SHA-256, in ``checkpoints/record.json``; a resume without ``trusted=True``
+(``--trusted``) only loads checkpoints listed there, hash-checked (a newer checkpoint whose
+save was interrupted is skipped), and refuses a ``checkpoints/`` folder without a record
+(made by an older version, or not by this trainer) with
+:class:`~residual_mppi_gym.errors.UntrustedFileError`. The record marks the files as this
+trainer's and catches damaged ones; it is no defence against someone who can write into your
+output folder: resume only output folders you made.
 
 **Goal-conditioned envs** (``Dict`` observations, gymnasium-robotics' mazes): the policy is
 SB3's ``MultiInputPolicy``, chosen from the observation space. ``--her`` (off-policy algorithms
@@ -51,6 +65,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 
 _ALGOS = ("SAC", "TQC", "PPO", "A2C", "TD3", "DDPG")
@@ -79,7 +94,7 @@ class PriorTrainingConfig:
         algo_kwargs: Keyword arguments of the algorithm's constructor.
         torch_threads: ``torch.set_num_threads`` for the training process.
         normalize: Wrap the training envs in SB3's ``VecNormalize`` (observations) and save
-            its statistics as ``vecnormalize.pkl`` beside the model.
+            its statistics as ``vecnormalize.npz`` beside the model.
         normalize_reward: With ``normalize``, also scale rewards by a running std of the
             discounted return (training only: it does not change what the policy reads).
         her: Train with SB3's ``HerReplayBuffer`` (:data:`HER_KWARGS`); needs an off-policy
@@ -149,17 +164,105 @@ def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
     return max(found) if found else None
 
 
-VEC_NORMALIZE = "vecnormalize.pkl"
+VEC_NORMALIZE = "vecnormalize.npz"
+#: The list of checkpoint files (and their SHA-256) the trainer wrote, in ``checkpoints/``.
+CHECKPOINT_RECORD = "record.json"
+_RECORD_FORMAT = "residual_mppi_gym.prior_checkpoints/1"
 
 
 def _vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
-    return ckpt_dir / f"vecnormalize_{steps}_steps.pkl"
+    return ckpt_dir / f"vecnormalize_{steps}_steps.npz"
+
+
+def _legacy_vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
+    return ckpt_dir / f"vecnormalize_{steps}_steps.pkl"  # written by earlier versions (a pickle)
 
 
 def save_vec_normalize(vec_normalize: Any, path: str | Path) -> None:
-    """Write a ``VecNormalize``'s statistics and settings to ``path`` atomically."""
+    """Write a ``VecNormalize``'s statistics and settings to ``path`` atomically.
+
+    A ``.npz`` path gets arrays (no pickle, :func:`residual_mppi_gym.priors.sb3_files.save_vec_normalize_npz`);
+    any other gets SB3's own pickle (``VecNormalize.save``), which needs ``trusted=True`` to load.
+    """
+    if Path(path).suffix == ".npz":
+        from residual_mppi_gym.priors.sb3_files import save_vec_normalize_npz
+
+        save_vec_normalize_npz(vec_normalize, path)
+        return
     with atomic_path(path) as tmp:
         vec_normalize.save(str(tmp))
+
+
+def _read_record(ckpt_dir: Path) -> dict[str, str] | None:
+    """``{file name: sha256}`` of the checkpoint files this trainer wrote, ``None`` without a record."""
+    from residual_mppi_gym.errors import CorruptFileError
+
+    path = ckpt_dir / CHECKPOINT_RECORD
+    if not path.exists():
+        return None
+    try:
+        record = json.loads(path.read_text())
+        files = record["files"] if record.get("format") == _RECORD_FORMAT else None
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, AttributeError, TypeError) as exc:
+        raise CorruptFileError(f"{path} is not a readable checkpoint record ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
+        raise CorruptFileError(f"{path} should be a checkpoint record of format {_RECORD_FORMAT!r} with a 'files' dict")
+    return files
+
+
+def _write_record(ckpt_dir: Path, files: dict[str, str]) -> None:
+    note = ("the checkpoint files residual_mppi_gym.priors.training wrote here, with their SHA-256: a resume "
+            "without --trusted loads only these")  # fmt: skip
+    atomic_write_json(
+        ckpt_dir / CHECKPOINT_RECORD, {"format": _RECORD_FORMAT, "note": note, "files": dict(sorted(files.items()))}
+    )
+
+
+def _resume_point(ckpt_dir: Path, normalize: bool, trusted: bool) -> tuple[int, Path] | None:
+    """The checkpoint to resume from: the latest one, or without ``trusted`` the latest one the record lists.
+
+    Raises:
+        UntrustedFileError: without ``trusted``, checkpoints but no record, none listed, or an
+            unlisted statistics pickle or replay buffer beside the chosen one.
+        CorruptFileError: a listed file's SHA-256 differs from the record's.
+    """
+    from residual_mppi_gym.errors import UntrustedFileError
+    from residual_mppi_gym.utils.integrity import verify_file
+
+    latest = _latest_checkpoint(ckpt_dir)
+    if latest is None or trusted:
+        return latest
+    hint = (
+        "resuming loads SB3 checkpoints and pickled replay buffers, which can execute code; pass trusted=True "
+        "(--trusted) to resume from them if you made them"
+    )
+    record = _read_record(ckpt_dir)
+    if record is None:
+        raise UntrustedFileError(
+            f"{ckpt_dir} holds checkpoints (latest {latest[1].name}) but no {CHECKPOINT_RECORD} of this trainer: {hint}"
+        )
+    found = []
+    for p in ckpt_dir.glob("model_*_steps.zip"):
+        m = re.fullmatch(r"model_(\d+)_steps\.zip", p.name)
+        if m and p.name in record:
+            found.append((int(m.group(1)), p))
+    if not found:
+        raise UntrustedFileError(f"{ckpt_dir}: none of its checkpoints is listed in {CHECKPOINT_RECORD}: {hint}")
+    steps, path = max(found)
+    if steps != latest[0]:
+        print(
+            f"{latest[1].name} is not in {CHECKPOINT_RECORD} (its save was interrupted?): resuming from {path.name}", flush=True
+        )
+    files = [path, ckpt_dir / f"replay_buffer_{steps}_steps.pkl"]
+    if normalize:
+        files += [_vec_normalize_checkpoint(ckpt_dir, steps), _legacy_vec_normalize_checkpoint(ckpt_dir, steps)]
+    for file in files:
+        if not file.exists():
+            continue
+        if file.name not in record:
+            raise UntrustedFileError(f"{file} is not listed in {ckpt_dir / CHECKPOINT_RECORD}: {hint}")
+        verify_file(file, record[file.name], "prior checkpoint file")
+    return steps, path
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
@@ -256,16 +359,24 @@ def _policy_and_kwargs(cls: type, config: PriorTrainingConfig, venv: Any) -> tup
     return policy, kwargs
 
 
-def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: str | None = None) -> dict[str, Any]:
+def train_prior(
+    config: PriorTrainingConfig, out_dir: str | Path, *, command: str | None = None, trusted: bool = False
+) -> dict[str, Any]:
     """Train (or resume training) a prior and write ``model.zip`` and ``manifest.json``.
 
     Args:
         config: What to train.
         out_dir: Output folder; an existing ``checkpoints/`` inside it is resumed from.
         command: The command line to record in the manifest.
+        trusted: Resume from any checkpoint in ``out_dir/checkpoints`` (SB3's loader and
+            ``pickle``: they can execute code), not only those this trainer's record lists
+            (see the module docstring).
 
     Returns:
         The manifest written to ``out_dir / "manifest.json"``.
+
+    Raises:
+        UntrustedFileError: checkpoints to resume that the record does not list, without ``trusted``.
     """
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -279,13 +390,20 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
     venv = make_vec_env(config.env_id, n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs)
     off_policy = hasattr(cls, "load_replay_buffer")
 
-    latest = _latest_checkpoint(ckpt_dir)
+    latest = _resume_point(ckpt_dir, config.normalize, trusted)
+    record = _read_record(ckpt_dir) or {}
     if config.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
+        from residual_mppi_gym.priors.sb3_files import read_vec_normalize_npz
+
         stats = _vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
+        legacy = _legacy_vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
         if stats is not None and stats.exists():
-            venv = VecNormalize.load(str(stats), venv)
+            venv = read_vec_normalize_npz(stats, venv=venv)
+            venv.training = True
+        elif legacy is not None and legacy.exists():  # trusted (or listed): _resume_point checked it
+            venv = VecNormalize.load(str(legacy), venv)
             venv.training = True
         elif stats is not None:
             raise FileNotFoundError(
@@ -313,17 +431,28 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
             return True
 
         def _save(self, steps: int) -> None:
+            from residual_mppi_gym.utils.integrity import sha256_file
+
+            written = []
             if config.normalize:  # first: a checkpoint is only resumed once its model is there
-                save_vec_normalize(venv, _vec_normalize_checkpoint(ckpt_dir, steps))
-            with atomic_path(ckpt_dir / f"model_{steps}_steps.zip") as tmp:
+                written.append(_vec_normalize_checkpoint(ckpt_dir, steps))
+                save_vec_normalize(venv, written[-1])
+            written.append(ckpt_dir / f"model_{steps}_steps.zip")
+            with atomic_path(written[-1]) as tmp:
                 self.model.save(tmp)
             if off_policy:
-                with atomic_path(ckpt_dir / f"replay_buffer_{steps}_steps.pkl") as tmp:
+                written.append(ckpt_dir / f"replay_buffer_{steps}_steps.pkl")
+                with atomic_path(written[-1]) as tmp:
                     self.model.save_replay_buffer(tmp)
-                # Keep only the newest buffer: they are large.
+            # Listed once all are written: an interrupted save leaves the previous checkpoint the resumable one.
+            record.update({path.name: sha256_file(path) for path in written})
+            _write_record(ckpt_dir, record)
+            if off_policy:  # keep only the newest buffer: they are large
                 for old in ckpt_dir.glob("replay_buffer_*_steps.pkl"):
                     if old.name != f"replay_buffer_{steps}_steps.pkl":
                         old.unlink()
+                        record.pop(old.name, None)
+                _write_record(ckpt_dir, record)
 
     started = time.time()
     remaining = config.total_steps - done_steps
@@ -339,6 +468,13 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
         # A HerReplayBuffer needs the env to be rebuilt on load: leave its settings out of the final
         # model, which then loads without an env (into a plain DictReplayBuffer), policy unchanged.
         model.save(tmp, exclude=["replay_buffer_class", "replay_buffer_kwargs"] if config.her else None)
+    from residual_mppi_gym.priors import sb3_files
+
+    try:
+        plain: dict[str, Any] | None = sb3_files.describe_model(model, out / "model.zip")
+        plain_note = None
+    except ValueError as exc:  # e.g. a custom activation: this model.zip loads only with trusted=True
+        plain, plain_note = None, f"model.zip cannot be loaded without unpickling: {exc}"
     laps: list[tuple[int, float, int]] = []
     successes: list[bool] = []
     mean, std = evaluate(
@@ -367,6 +503,8 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
         "vec_normalize": VEC_NORMALIZE if config.normalize else None,
         "policy": policy,
         "her": {**HER_KWARGS, "learning_starts": int(model.learning_starts)} if config.her else None,
+        "sb3": plain,
+        "files": sb3_files.file_hashes(out, ["model.zip", *([VEC_NORMALIZE] if config.normalize else [])]),
         "train_seconds_last_run": round(elapsed, 1),
         "reproduce": command or "",
         "versions": {
@@ -381,6 +519,8 @@ def train_prior(config: PriorTrainingConfig, out_dir: str | Path, *, command: st
         manifest["eval_laps"] = lap_summary(laps)
     if successes:
         manifest["eval_success_rate"] = float(np.mean(successes))
+    if plain_note:
+        manifest["sb3_note"] = plain_note
     atomic_write_json(out / "manifest.json", manifest)
     venv.close()
     return manifest
@@ -401,10 +541,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON dict for gym.make")
     parser.add_argument("--algo-kwargs", type=json.loads, default={}, help="JSON dict for the algorithm")
     parser.add_argument("--torch-threads", type=int, default=1)
-    parser.add_argument("--normalize", action="store_true", help="VecNormalize observations; saves vecnormalize.pkl")
+    parser.add_argument("--normalize", action="store_true", help="VecNormalize observations; saves vecnormalize.npz")
     parser.add_argument("--normalize-reward", action="store_true", help="with --normalize, also scale rewards (training only)")
     parser.add_argument("--her", action="store_true", help="HerReplayBuffer (future, 4 goals): goal-conditioned Dict envs")
     parser.add_argument("--out", required=True)
+    parser.add_argument(
+        "--trusted",
+        action="store_true",
+        help="resume from any checkpoint in OUT/checkpoints, also those the trainer's record does not list (SB3 checkpoints "
+        "and pickled replay buffers can execute code: only for folders you made)",
+    )
     args = parser.parse_args(argv)
     env_id, env_kwargs = args.env_id, args.env_kwargs
     if args.task is not None:
@@ -428,7 +574,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         her=args.her,
     )
     argv_list = list(argv) if argv is not None else sys.argv[1:]
-    manifest = train_prior(config, args.out, command="python -m residual_mppi_gym.priors.training " + shlex.join(argv_list))
+    command = "python -m residual_mppi_gym.priors.training " + shlex.join(argv_list)
+    try:
+        manifest = train_prior(config, args.out, command=command, trusted=args.trusted)
+    except UntrustedFileError as exc:
+        parser.error(str(exc))
     print(json.dumps({k: manifest[k] for k in ("env_id", "algo", "total_steps", "eval_return_mean", "eval_return_std")}))
 
 
