@@ -13,6 +13,7 @@ from residual_mppi_gym.envs import RACETRACK_ID
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.types import StatefulDynamics
+from residual_mppi_gym.utils.integrity import seal
 
 ENV_ID = f"residual_mppi_gym.envs:{RACETRACK_ID}"
 S = layout.STATE_DIM
@@ -202,8 +203,8 @@ def test_load_refuses_corrupt_and_mismatched_files(env, dataset, tmp_path):
     model.save(path)
     payload = torch.load(path, weights_only=True)
 
-    def write(name, **changes):
-        torch.save({**payload, **changes}, tmp_path / name)
+    def write(name, **changes):  # sealed: a file of that content, not a damaged one
+        torch.save(seal({**payload, **changes}), tmp_path / name)
         return tmp_path / name
 
     (tmp_path / "cut.pt").write_bytes(path.read_bytes()[:500])

@@ -10,7 +10,9 @@ Dict observations (goal-conditioned envs) are stored as flat rows in the layout 
 File format: an ``.npz`` with a JSON ``meta`` entry and one array per field. Box datasets are
 written as ``TransitionDataset/1`` exactly as before; Dict datasets as ``TransitionDataset/2``,
 whose ``meta`` adds ``observation_codec`` (the Dict and its static keys) while
-``observation_space`` stays the flat Box of the rows. Both versions load.
+``observation_space`` stays the flat Box of the rows. Both versions load. ``meta["sha256"]``
+is the :func:`~residual_mppi_gym.utils.integrity.content_digest` of the rest of ``meta`` and
+the arrays, checked on load (files without it, of older versions, still load).
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import zipfile
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +30,7 @@ import torch
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, content_digest, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
 
@@ -260,8 +262,10 @@ class TransitionDataset:
         from residual_mppi_gym import __version__
 
         meta["package_version"] = __version__
+        arrays = self.arrays()
+        meta[CHECKSUM_KEY] = content_digest({"meta": json.loads(json.dumps(meta)), "arrays": arrays})
         buffer = io.BytesIO()
-        np.savez(buffer, meta=np.array(json.dumps(meta)), **self.arrays())
+        np.savez(buffer, meta=np.array(json.dumps(meta)), **arrays)
         atomic_write_bytes(path, buffer.getvalue())
 
     @classmethod
@@ -282,7 +286,8 @@ class TransitionDataset:
             capacity: New capacity (default: the saved one; never below the saved size).
 
         Raises:
-            CorruptFileError: the file is unreadable, truncated or not a dataset.
+            CorruptFileError: the file is unreadable, truncated, altered after it was written (its
+                checksum does not match) or not a dataset.
             SpaceMismatchError: it was made for other spaces.
         """
         try:
@@ -291,10 +296,18 @@ class TransitionDataset:
                 arrays = {k: f[k] for k in _FIELDS}
         except FileNotFoundError:
             raise
-        except (zipfile.BadZipFile, OSError, KeyError, ValueError, EOFError) as exc:
+        except Exception as exc:  # a damaged .npz raises many types (BadZipFile, ValueError, tokenize.TokenError, ...)
             raise CorruptFileError(f"{path} is not a readable TransitionDataset file ({type(exc).__name__}: {exc})") from exc
+        if not isinstance(meta, dict):
+            raise CorruptFileError(f"{path}: its meta entry should be a JSON object, got {type(meta).__name__}")
+        stored = meta.pop(CHECKSUM_KEY, None)
+        if stored is not None:
+            verify({"meta": meta, "arrays": arrays, CHECKSUM_KEY: stored}, path, "TransitionDataset")
         if meta.get("format") not in (FORMAT, FORMAT_DICT):
             raise CorruptFileError(f"{path} has format {meta.get('format')!r}, expected {FORMAT!r} or {FORMAT_DICT!r}")
+        missing = [k for k in ("observation_space", "action_space", "capacity", "episode", "step") if k not in meta]
+        if missing:
+            raise CorruptFileError(f"{path}: the TransitionDataset file's meta lacks the entries {missing}")
         obs_d, act_d = meta["observation_space"], meta["action_space"]
         codec_d = meta.get("observation_codec")
         if (codec_d is None) != (meta["format"] == FORMAT):

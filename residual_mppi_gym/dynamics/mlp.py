@@ -191,14 +191,18 @@ class MLPDynamics(nn.Module):
             map_location: Device to load onto.
 
         Raises:
-            CorruptFileError: unreadable, truncated or not an ``MLPDynamics`` file.
+            CorruptFileError: unreadable, truncated, altered after it was written (its checksum
+                does not match), lacking entries (named) or not an ``MLPDynamics`` file.
             SpaceMismatchError: made for other spaces.
         """
         if env is not None:
             observation_space, action_space = env.observation_space, env.action_space
-        payload = load_payload(path, "MLPDynamics", (FORMAT, FORMAT_DICT), map_location)
+        required = ["kwargs", "observation_space", "action_space", "state_dict"]
+        payload = load_payload(path, "MLPDynamics", (FORMAT, FORMAT_DICT), map_location, required)
         obs_d, act_d = payload["observation_space"], payload["action_space"]
         codec_d = payload.get("observation_codec")
+        if codec_d is None and payload["format"] == FORMAT_DICT:
+            raise CorruptFileError(f"{path}: the {FORMAT_DICT} file lacks the entries ['observation_codec']")
         if (codec_d is None) != (payload["format"] == FORMAT):
             raise CorruptFileError(f"{path}: format {payload['format']!r} does not fit its observation_codec entry")
         if observation_space is not None:
@@ -209,7 +213,12 @@ class MLPDynamics(nn.Module):
         if action_space is not None:
             check_space_dict(require_box(action_space, "action space"), act_d, "actions", f"model {path}")
         obs_space = space_from_dict(obs_d) if codec_d is None else ObservationCodec.from_dict(codec_d)
-        model = cls(obs_space, space_from_dict(act_d), **payload["kwargs"])
+        if not isinstance(payload["kwargs"], dict):
+            raise CorruptFileError(f"{path}: kwargs should be a dict, got {type(payload['kwargs']).__name__}")
+        try:
+            model = cls(obs_space, space_from_dict(act_d), **payload["kwargs"])
+        except TypeError as exc:
+            raise CorruptFileError(f"{path}: its kwargs {payload['kwargs']} do not build an MLPDynamics ({exc})") from exc
         try:
             model.load_state_dict(payload["state_dict"])
         except RuntimeError as exc:

@@ -380,17 +380,17 @@ class SplitStateDynamics(nn.Module):
             map_location: Device to load onto.
 
         Raises:
-            CorruptFileError: unreadable, truncated, not a ``SplitStateDynamics`` file, or weights
-                that do not fit.
+            CorruptFileError: unreadable, truncated, altered after it was written (its checksum
+                does not match), lacking entries (named), not a ``SplitStateDynamics`` file, or
+                weights that do not fit.
             SpaceMismatchError: made for other spaces, another observation layout or another track.
         """
         if env is not None:
             observation_space, action_space = env.observation_space, env.action_space
-        payload = load_payload(path, "SplitStateDynamics", (FORMAT,), map_location)
-        missing = {"kwargs", "observation_space", "action_space", "observation_columns", "track_fingerprint", "state_dict"}
-        missing -= set(payload)
-        if missing:
-            raise CorruptFileError(f"{path} lacks the entries {sorted(missing)}")
+        required = ["kwargs", "observation_space", "action_space", "observation_columns", "track_fingerprint", "state_dict"]
+        payload = load_payload(path, "SplitStateDynamics", (FORMAT,), map_location, required)
+        if not isinstance(payload["kwargs"], dict):
+            raise CorruptFileError(f"{path}: kwargs should be a dict, got {type(payload['kwargs']).__name__}")
         columns, kwargs = list(payload["observation_columns"]), dict(payload["kwargs"])
         if columns != list(layout.OBS_COLUMNS):
             raise SpaceMismatchError(
@@ -405,7 +405,10 @@ class SplitStateDynamics(nn.Module):
                              "observations", f"model {path}")  # fmt: skip
         if action_space is not None:
             check_space_dict(require_box(action_space, "action space"), payload["action_space"], "actions", f"model {path}")
-        model = cls(space_from_dict(payload["observation_space"]), space_from_dict(payload["action_space"]), **kwargs)
+        try:
+            model = cls(space_from_dict(payload["observation_space"]), space_from_dict(payload["action_space"]), **kwargs)
+        except TypeError as exc:
+            raise CorruptFileError(f"{path}: its kwargs {kwargs} do not build a SplitStateDynamics ({exc})") from exc
         if track_fingerprint(model.track) != payload["track_fingerprint"]:
             raise SpaceMismatchError(
                 f"model {path} was made for another version of track {model.track_name!r} "

@@ -1,14 +1,28 @@
-"""Atomic file writes: a crash mid-write never leaves a half-written file behind."""
+"""Atomic file writes: a crash mid-write never leaves a half-written file behind.
+
+A write goes to a temporary file ``.<name>.<pid>.<random><suffix>.tmp`` beside the target,
+renamed onto it once complete. A writer killed mid-write leaves that temporary file behind;
+the next write to the same target removes it once its writer process ``<pid>`` is gone
+(temporary files of live writers, other processes saving the same target concurrently, are
+left alone), and removes the pid-less ``.<name>.<random><suffix>.tmp`` of older versions
+once they are an hour old.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+#: Pid-less temporary files (of older versions) older than this many seconds are removed.
+STALE_SECONDS = 3600.0
+_RANDOM = r"[a-z0-9_]{8}"  # tempfile.mkstemp's random part
 
 
 @contextmanager
@@ -17,7 +31,8 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
 
     The temporary file lives in the same directory, so the final ``os.replace`` is atomic
     on POSIX and Windows. On any exception the temporary file is removed and ``path`` is
-    left untouched.
+    left untouched. Temporary files that killed writers left for ``path`` are removed first
+    (:func:`remove_orphaned_temporaries`).
 
     Args:
         path: Destination file.
@@ -29,7 +44,8 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix + ".tmp", dir=target.parent)
+    remove_orphaned_temporaries(target, suffix)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=suffix + ".tmp", dir=target.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -40,6 +56,79 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (a zombie counts; on Windows every pid counts as alive)."""
+    if pid == os.getpid():
+        return True
+    if os.name != "posix" or pid <= 0:
+        return True  # os.kill(pid, 0) would terminate the process on Windows
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # PermissionError: it exists, owned by another user
+        return True
+    return True
+
+
+def orphaned_temporaries(path: str | os.PathLike, suffix: str = "", now: float | None = None) -> list[Path]:
+    """Temporary files of :func:`atomic_path` for ``path`` whose writer is gone.
+
+    A ``.<name>.<pid>.<random><suffix>.tmp`` whose process ``<pid>`` no longer exists (never
+    this process's own, which may be another thread's write in progress), and a pid-less
+    ``.<name>.<random><suffix>.tmp`` of an older version last modified over
+    :data:`STALE_SECONDS` ago. A pid reused by an unrelated process keeps its file (it is
+    left, never wrongly removed).
+
+    Args:
+        path: The target file.
+        suffix: The ``suffix`` its writers give :func:`atomic_path`.
+        now: The current time (``time.time()``), for tests.
+    """
+    target = Path(path)
+    prefix, end = f".{target.name}.", f"{suffix}.tmp"
+    with_pid = re.compile(rf"(\d+)\.{_RANDOM}{re.escape(end)}")
+    without_pid = re.compile(rf"{_RANDOM}{re.escape(end)}")
+    now = time.time() if now is None else now
+    found = []
+    try:
+        entries = list(os.scandir(target.parent))
+    except OSError:
+        return []
+    for entry in entries:
+        if not entry.name.startswith(prefix):
+            continue
+        rest = entry.name[len(prefix) :]
+        try:
+            if not entry.is_file(follow_symlinks=False):
+                continue
+            if match := with_pid.fullmatch(rest):
+                orphan = not _pid_alive(int(match.group(1)))
+            elif without_pid.fullmatch(rest):
+                orphan = now - entry.stat(follow_symlinks=False).st_mtime > STALE_SECONDS
+            else:
+                continue
+        except OSError:  # removed meanwhile
+            continue
+        if orphan:
+            found.append(Path(entry.path))
+    return sorted(found)
+
+
+def remove_orphaned_temporaries(path: str | os.PathLike, suffix: str = "") -> list[Path]:
+    """Remove :func:`orphaned_temporaries` of ``path``; returns those removed."""
+    removed = []
+    for tmp in orphaned_temporaries(path, suffix):
+        try:
+            tmp.unlink()
+        except FileNotFoundError:  # another writer removed it first
+            continue
+        except OSError:
+            continue  # e.g. a read-only directory: the save itself will report the problem
+        removed.append(tmp)
+    return removed
 
 
 def _umask() -> int:
@@ -57,6 +146,23 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             os.fsync(f.fileno())
 
 
-def atomic_write_json(path: str | os.PathLike, obj: Any, *, default: Callable[[Any], Any] | None = str) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
+def atomic_write_json(
+    path: str | os.PathLike, obj: Any, *, default: Callable[[Any], Any] | None = str, sealed: bool = False
+) -> None:
+    """Write ``obj`` as indented JSON to ``path`` atomically.
+
+    Args:
+        path: Destination.
+        obj: JSON-able data (``default`` converts the rest).
+        default: ``json.dumps``'s ``default``.
+        sealed: Add ``"sha256"``, the checksum of the rest of the dict ``obj`` as it reads
+            back (:func:`~residual_mppi_gym.utils.integrity.seal_json`; check it with
+            :func:`~residual_mppi_gym.utils.integrity.verify`).
+    """
+    if sealed:
+        from residual_mppi_gym.utils.integrity import seal_json
+
+        if not isinstance(obj, dict):
+            raise TypeError(f"sealed=True needs a dict to add the checksum to, got {type(obj).__name__}")
+        obj = seal_json(obj, default)
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True, default=default) + "\n").encode())

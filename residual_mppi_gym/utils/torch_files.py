@@ -1,4 +1,10 @@
-"""Model files as ``torch.save`` dicts: written atomically, read back with clear errors."""
+"""Model files as ``torch.save`` dicts: written atomically and sealed, read back with clear errors.
+
+Every payload carries ``"sha256"``, the :func:`~residual_mppi_gym.utils.integrity.content_digest`
+of the rest of it, checked on every load: a file damaged or altered after it was written
+raises :class:`~residual_mppi_gym.errors.CorruptFileError` instead of loading other weights.
+Files of older versions (no ``"sha256"``) still load.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +16,7 @@ from typing import Any
 import torch
 
 from residual_mppi_gym.errors import CorruptFileError
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, seal, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes
 
 
@@ -41,26 +48,43 @@ def save_model(path: str | os.PathLike, model: Any, fmt: str, kwargs: dict[str, 
 
 
 def save_payload(path: str | os.PathLike, payload: dict[str, Any]) -> None:
-    """``torch.save`` a dict to ``path`` atomically (a crash never leaves half a file)."""
+    """``torch.save`` a dict to ``path`` atomically (a crash never leaves half a file), sealed.
+
+    The file holds ``payload`` plus ``"sha256"`` (:func:`~residual_mppi_gym.utils.integrity.seal`),
+    which :func:`load_payload` checks.
+
+    Raises:
+        TypeError: ``payload`` holds something the checksum cannot cover (not a dict, list,
+            string, number, ``None``, array or tensor).
+    """
     buffer = io.BytesIO()
-    torch.save(payload, buffer)
+    torch.save(seal(payload), buffer)
     atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_payload(
-    path: str | os.PathLike, what: str, formats: Sequence[str] | None = None, map_location: str | torch.device = "cpu"
+    path: str | os.PathLike,
+    what: str,
+    formats: Sequence[str] | None = None,
+    map_location: str | torch.device = "cpu",
+    required: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Read a dict written by :func:`save_payload` (weights only), checking its ``"format"``.
+    """Read a dict written by :func:`save_payload` (weights only), checking its checksum and ``"format"``.
 
     Args:
         path: The file.
         what: What the file should hold, for messages (``"MLPDynamics"``).
         formats: The accepted ``payload["format"]`` values; ``None`` accepts any dict.
         map_location: Device to load tensors onto.
+        required: Entries the payload must have.
+
+    Returns:
+        The payload without its ``"sha256"``.
 
     Raises:
         FileNotFoundError: no such file.
-        CorruptFileError: unreadable or truncated, not a dict, or of another format.
+        CorruptFileError: unreadable or truncated, its content does not match its checksum,
+            not a dict, of another format, or lacking a ``required`` entry (named).
     """
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
@@ -68,8 +92,14 @@ def load_payload(
         raise
     except Exception as exc:  # torch raises many types for a damaged file
         raise CorruptFileError(f"{path} is not a readable {what} file ({type(exc).__name__}: {exc})") from exc
+    if isinstance(payload, dict):
+        verify(payload, path, what)
+        payload.pop(CHECKSUM_KEY, None)
     if not isinstance(payload, dict) or (formats is not None and payload.get("format") not in formats):
         got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         expected = " or ".join(repr(f) for f in formats) if formats is not None else "a dict"
         raise CorruptFileError(f"{path} has format {got!r}, expected {expected}")
+    missing = [key for key in required if key not in payload]
+    if missing:
+        raise CorruptFileError(f"{path}: the {what} file lacks the entries {missing} (written incompletely or edited)")
     return payload
