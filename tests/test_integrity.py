@@ -1,0 +1,365 @@
+"""Integrity of the files the package writes: checksums, kills mid-save, missing entries, run identity.
+
+Each bit-flip test flips one random bit of a saved file at a time (seeded) and loads it: every
+load must either raise ``CorruptFileError`` or give back exactly what was saved. The kill tests
+SIGKILL a process that saves in a loop at random moments: the target always loads intact (an
+old or a new version) and the next save removes the temporary file the killed writer left.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from residual_mppi_gym.cli import main as cli_main
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.errors import CorruptFileError
+from residual_mppi_gym.eval.harness import (
+    EvalConfig,
+    RunDirMismatchError,
+    episode_path,
+    evaluate,
+    merge_identity,
+    read_episode,
+)
+from residual_mppi_gym.eval.jobs import EvalSpec
+from residual_mppi_gym.utils.integrity import seal
+from residual_mppi_gym.utils.io import STALE_SECONDS, atomic_write_bytes, orphaned_temporaries
+from residual_mppi_gym.utils.torch_files import load_payload
+
+BOX2, BOX1 = gym.spaces.Box(-1.0, 1.0, (2,)), gym.spaces.Box(-1.0, 1.0, (1,))
+FLIPS = 1000  # per file: about 1.6 s for the model, 0.7 s for the dataset
+
+
+def flipped(data: bytes, bit: int) -> bytes:
+    out = bytearray(data)
+    out[bit // 8] ^= 1 << (bit % 8)
+    return bytes(out)
+
+
+def flip_tally(original: Path, load, same, seed: int) -> dict[str, int]:
+    """Load ``FLIPS`` one-bit variants of ``original``: refused, identical, or silently altered."""
+    data, target = original.read_bytes(), original.with_name("flipped" + original.suffix)
+    rng = np.random.default_rng(seed)
+    tally = {"refused": 0, "identical": 0, "altered": 0}
+    for bit in rng.integers(0, len(data) * 8, FLIPS):
+        target.write_bytes(flipped(data, int(bit)))
+        try:
+            loaded = load(target)
+        except CorruptFileError as exc:
+            assert str(target) in str(exc)  # the message names the file
+            tally["refused"] += 1
+            continue
+        tally["identical" if same(loaded) else "altered"] += 1
+    return tally
+
+
+def state_bytes(model: torch.nn.Module) -> dict[str, tuple]:
+    return {k: (v.dtype, tuple(v.shape), v.numpy().tobytes()) for k, v in model.state_dict().items()}
+
+
+def small_dataset(n: int = 40, capacity: int = 64) -> TransitionDataset:
+    rng = np.random.default_rng(0)
+    data = TransitionDataset(BOX2, BOX1, capacity=capacity)
+    for t in range(n):
+        data.add(rng.normal(size=2), rng.normal(size=1), rng.normal(size=2), float(t), terminated=t % 13 == 12, truncated=False)
+    return data
+
+
+def array_bytes(data: TransitionDataset) -> dict[str, tuple]:
+    return {k: (v.dtype.str, v.shape, v.tobytes()) for k, v in data.arrays().items()}
+
+
+# -- (a) bit flips --------------------------------------------------------------------------
+def test_no_bit_flip_in_a_model_file_loads_other_weights(tmp_path):
+    torch.manual_seed(0)
+    model = MLPDynamics(BOX2, BOX1, hidden=(16, 16))
+    path = tmp_path / "model.pt"
+    model.save(path, note="flip test")
+    expected = state_bytes(MLPDynamics.load(path))
+
+    def same(loaded):
+        return state_bytes(loaded) == expected and loaded.hidden == (16, 16) and loaded.extra == {"note": "flip test"}
+
+    tally = flip_tally(path, MLPDynamics.load, same, seed=0)
+    print(f"MLPDynamics file of {path.stat().st_size} bytes, {FLIPS} single-bit flips: {tally}")
+    assert tally["altered"] == 0 and tally["refused"] > 0
+
+
+def test_no_bit_flip_in_a_dataset_file_loads_other_data(tmp_path):
+    data = small_dataset()
+    path = tmp_path / "data.npz"
+    data.save(path)
+    expected = array_bytes(data)
+
+    def same(loaded):
+        fields = (loaded.capacity, loaded.episode, loaded._step, loaded.observation_space, loaded.action_space)
+        return array_bytes(loaded) == expected and fields == (data.capacity, data.episode, data._step, BOX2, BOX1)
+
+    tally = flip_tally(path, TransitionDataset.load, same, seed=1)
+    print(f"TransitionDataset file of {path.stat().st_size} bytes, {FLIPS} single-bit flips: {tally}")
+    assert tally["altered"] == 0 and tally["refused"] > 0
+
+
+def test_an_altered_value_with_a_valid_layout_is_refused_and_old_files_still_load(tmp_path):
+    model = MLPDynamics(BOX2, BOX1, hidden=(8,))
+    path = tmp_path / "model.pt"
+    model.save(path)
+    payload = torch.load(path, weights_only=True)
+    payload["state_dict"]["net.0.weight"][0, 0] += 1.0  # a well-formed file of other weights, old checksum
+    torch.save(payload, tmp_path / "edited.pt")
+    with pytest.raises(CorruptFileError, match=r"edited\.pt: its content does not match its SHA-256 checksum"):
+        MLPDynamics.load(tmp_path / "edited.pt")
+    del payload["sha256"]  # a file of a version before checksums
+    torch.save(payload, tmp_path / "old.pt")
+    assert MLPDynamics.load(tmp_path / "old.pt").state_dict()["net.0.weight"][0, 0] == payload["state_dict"]["net.0.weight"][0, 0]
+
+    data = small_dataset(10)
+    data.save(tmp_path / "data.npz")
+    with np.load(tmp_path / "data.npz") as f:
+        arrays, meta = {k: f[k] for k in f.files if k != "meta"}, json.loads(str(f["meta"]))
+    arrays["reward"][3] = 99.0
+    np.savez(tmp_path / "edited.npz", meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(CorruptFileError, match=r"edited\.npz: its content does not match"):
+        TransitionDataset.load(tmp_path / "edited.npz")
+    del meta["sha256"]
+    np.savez(tmp_path / "old.npz", meta=np.array(json.dumps(meta)), **arrays)
+    assert TransitionDataset.load(tmp_path / "old.npz").arrays()["reward"][3] == 99.0
+
+
+# -- (b) kills mid-save ---------------------------------------------------------------------
+SAVER = r"""
+import os, sys
+import torch
+torch.set_num_threads(1)  # no thread pool in this process: forking it is safe
+import gymnasium as gym
+import numpy as np
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+
+box2, box1 = gym.spaces.Box(-1.0, 1.0, (2,)), gym.spaces.Box(-1.0, 1.0, (1,))
+model = MLPDynamics(box2, box1, hidden=(256, 256))
+data = TransitionDataset(box2, box1, capacity=8000)
+for t in range(4000):
+    data.add(np.zeros(2), np.zeros(1), np.zeros(2), 0.0, terminated=t % 100 == 99, truncated=False)
+
+
+def save(kind, target, i):
+    if kind == "model":
+        with torch.no_grad():
+            for p in model.parameters():
+                p.fill_(float(i))
+        model.save(target, version=i)
+    else:
+        for key in ("obs", "action", "next_obs", "reward"):  # every transition holds i
+            data._data[key][:] = i
+        data.save(target)
+
+
+os.write(1, b"started\n")
+for line in sys.stdin:
+    kind, target, first = line.split()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            i = int(first)
+            save(kind, target, i)
+            os.write(1, f"ready {os.getpid()}\n".encode())
+            while True:
+                i += 1
+                save(kind, target, i)
+        finally:
+            os._exit(1)
+    os.waitpid(pid, 0)  # reaped: its pid no longer exists
+    os.write(1, f"dead {pid}\n".encode())
+"""
+
+
+def expect(process, word):
+    line = process.stdout.readline().decode().split()
+    assert line and line[0] == word, f"saver process: expected {word!r}, got {line!r}"
+    return line[1:]
+
+
+@pytest.mark.skipif(os.name != "posix", reason="fork and SIGKILL")
+def test_a_writer_killed_mid_save_leaves_an_intact_file_and_its_temporary_is_removed_next_time(tmp_path):
+    rng = np.random.default_rng(0)
+    saver = subprocess.Popen([sys.executable, "-c", SAVER], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    orphans = {"model": 0, "dataset": 0}
+    versions = {"model": [], "dataset": []}
+    try:
+        expect(saver, "started")
+        for trial in range(40):
+            kind = ("model", "dataset")[trial % 2]
+            target = tmp_path / ("model.pt" if kind == "model" else "data.npz")
+            first = 1000 * trial
+            saver.stdin.write(f"{kind} {target} {first}\n".encode())
+            saver.stdin.flush()
+            (pid,) = expect(saver, "ready")
+            time.sleep(rng.uniform(0.0, 0.04))
+            os.kill(int(pid), signal.SIGKILL)
+            assert expect(saver, "dead") == [pid]
+
+            left = [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+            assert all(f".{pid}." in name for name in left)  # only the killed writer's
+            orphans[kind] += len(left)
+            if kind == "model":
+                loaded = MLPDynamics.load(target)
+                version = loaded.extra["version"]
+                assert all(torch.all(p == float(version)) for p in loaded.parameters())
+                loaded.save(target, version=version)  # the next save ...
+            else:
+                loaded = TransitionDataset.load(target)
+                version = int(loaded.arrays()["reward"][0])
+                arrays = loaded.arrays()
+                assert len(loaded) == 4000 and all(np.all(arrays[k] == version) for k in ("obs", "action", "next_obs", "reward"))
+                loaded.save(target)
+            assert version >= first
+            versions[kind].append(version - first)
+            assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # ... removed the orphan
+    finally:
+        saver.kill()
+        saver.wait()
+    print(f"20 kills each: temporary files left by the killed writer {orphans}, saves completed before the kill {versions}")
+
+
+def test_only_orphaned_temporaries_of_the_same_target_are_removed(tmp_path):
+    done = subprocess.Popen([sys.executable, "-c", "pass"])
+    done.wait()
+    dead, alive = done.pid, os.getppid()
+    target = tmp_path / "model.pt"
+    names = {
+        f".model.pt.{dead}.abcd1234.tmp": "removed",  # its writer is gone
+        f".model.pt.{alive}.abcd1234.tmp": "kept",  # another process is writing it now
+        f".model.pt.{os.getpid()}.abcd1234.tmp": "kept",  # this process (another thread) is writing it
+        ".model.pt.old_1234.tmp": "removed",  # an older version's, untouched for over an hour
+        ".model.pt.new_1234.tmp": "kept",  # an older version's, recent: perhaps still being written
+        f".model.pt.1.{dead}.abcd1234.tmp": "kept",  # model.pt.1's
+        f".model.pt.{dead}.abcd1234.zip.tmp": "kept",  # written with another suffix
+    }
+    for name in names:
+        (tmp_path / name).write_bytes(b"partial")
+    old = time.time() - STALE_SECONDS - 60
+    os.utime(tmp_path / ".model.pt.old_1234.tmp", (old, old))
+    assert sorted(p.name for p in orphaned_temporaries(target)) == sorted(n for n, fate in names.items() if fate == "removed")
+    atomic_write_bytes(target, b"new")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["model.pt", *(n for n, fate in names.items() if fate == "kept")])
+    mask = os.umask(0)
+    os.umask(mask)
+    assert target.read_bytes() == b"new" and target.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+# -- (c) missing entries ---------------------------------------------------------------------
+def test_a_model_file_of_the_right_format_lacking_entries_names_them(tmp_path):
+    model = MLPDynamics(BOX2, BOX1, hidden=(8,))
+    model.save(tmp_path / "model.pt")
+    payload = torch.load(tmp_path / "model.pt", weights_only=True)
+    for key in ("kwargs", "state_dict"):
+        del payload[key]
+    torch.save(seal(payload), tmp_path / "sealed.pt")  # written so by a faulty writer
+    del payload["sha256"]
+    torch.save(payload, tmp_path / "unsealed.pt")  # or by an older version
+    for name in ("sealed.pt", "unsealed.pt"):
+        with pytest.raises(CorruptFileError, match=rf"{name}: the MLPDynamics file lacks the entries \['kwargs', 'state_dict'\]"):
+            MLPDynamics.load(tmp_path / name)
+    with pytest.raises(CorruptFileError, match=r"lacks the entries \['track_fingerprint'\]"):
+        load_payload(tmp_path / "sealed.pt", "SplitStateDynamics", required=["observation_space", "track_fingerprint"])
+
+    codec_payload = torch.load(tmp_path / "model.pt", weights_only=True)
+    torch.save(seal({**codec_payload, "format": "residual_mppi_gym.MLPDynamics/2"}), tmp_path / "dict.pt")
+    with pytest.raises(CorruptFileError, match=r"lacks the entries \['observation_codec'\]"):
+        MLPDynamics.load(tmp_path / "dict.pt")
+
+    small_dataset(5).save(tmp_path / "data.npz")
+    with np.load(tmp_path / "data.npz") as f:
+        arrays, meta = {k: f[k] for k in f.files if k != "meta"}, json.loads(str(f["meta"]))
+    for key in ("sha256", "capacity", "episode"):
+        del meta[key]
+    np.savez(tmp_path / "lacking.npz", meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(
+        CorruptFileError, match=r"lacking\.npz: the TransitionDataset file's meta lacks the entries \['capacity', 'episode'\]"
+    ):
+        TransitionDataset.load(tmp_path / "lacking.npz")
+    del arrays["step"]
+    np.savez(tmp_path / "nostep.npz", meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(CorruptFileError, match=r"nostep\.npz is not a readable TransitionDataset file \(KeyError"):
+        TransitionDataset.load(tmp_path / "nostep.npz")
+
+
+# -- (d) run directories ---------------------------------------------------------------------
+def test_merge_identity_treats_none_as_a_setting_except_for_entries_a_run_does_not_use():
+    stored = {"max_steps": None, "samples": 32, "learned_model": None, "prior": {"sha256": "p"}, "fewshot": None}
+    with pytest.raises(RunDirMismatchError, match="max_steps: run dir has None, this run asks for 50"):
+        merge_identity(stored, {**stored, "max_steps": 50}, "run")
+    with pytest.raises(RunDirMismatchError, match="max_steps: run dir has 50, this run asks for None"):
+        merge_identity({**stored, "max_steps": 50}, stored, "run")
+    with pytest.raises(RunDirMismatchError, match=r"env_kwargs: run dir has nothing \(no such entry\), this run asks for \{\}"):
+        merge_identity(stored, {**stored, "env_kwargs": {}}, "run")  # made by a version that did not record it
+    learned = {"class": "MLPDynamics", "sha256": "abc"}
+    merged = merge_identity(stored, {**stored, "learned_model": learned}, "run")  # a later run uses the model
+    assert merged["learned_model"] == learned
+    assert merge_identity(merged, {**merged, "learned_model": None, "prior": None}, "run") == merged  # one that does not
+    with pytest.raises(RunDirMismatchError, match=r"learned_model\.sha256: run dir has 'abc', this run asks for 'def'"):
+        merge_identity(merged, {**merged, "learned_model": {**learned, "sha256": "def"}}, "run")
+
+
+def test_a_run_dir_of_the_envs_episode_length_refuses_another_and_an_edited_episode_is_reported(tmp_path, capsys):
+    config = EvalConfig(EvalSpec("pendulum"), ("prior",), episodes=1)  # max_steps=None: Pendulum's own 200 steps
+    evaluate(config, tmp_path, progress=False)
+    episode = episode_path(tmp_path, "prior", 0)
+    record = json.loads(episode.read_text())
+    assert record["result"]["steps"] == 200 and "sha256" in record
+    run_json = (tmp_path / "run.json").read_bytes()
+    tiny = ["--task", "pendulum", "--methods", "prior", "--episodes", "1", "--no-progress", "--out", str(tmp_path)]
+    assert cli_main(["evaluate", *tiny, "--max-steps", "50"]) == 2
+    assert "max_steps: run dir has None, this run asks for 50" in capsys.readouterr().err
+    assert (tmp_path / "run.json").read_bytes() == run_json  # not rewritten
+
+    record["result"]["total"] += 100.0  # hand-edited, still a valid episode file
+    episode.write_text(json.dumps(record, indent=2))
+    with pytest.raises(CorruptFileError, match=rf"{episode}: this episode file does not match its SHA-256 checksum"):
+        read_episode(episode, "prior", 0)
+    assert cli_main(["evaluate", *tiny]) == 2
+    assert f"{episode}: this episode file does not match its SHA-256 checksum" in capsys.readouterr().err
+    assert cli_main(["report", str(tmp_path), "--no-figures"]) == 2
+    assert f"{episode}: this episode file does not match" in capsys.readouterr().err
+    episode.unlink()  # deleted: the episode is run again
+    assert evaluate(config, tmp_path, progress=False, report=False).ran == [("prior", 0)]
+
+    stored = json.loads((tmp_path / "run.json").read_text())
+    stored["identity"]["samples"] = 1  # run.json hand-edited
+    (tmp_path / "run.json").write_text(json.dumps(stored))
+    with pytest.raises(CorruptFileError, match=r"run\.json: its content does not match its SHA-256 checksum"):
+        evaluate(config, tmp_path, progress=False, report=False)
+
+
+# -- shipped dynamics models ------------------------------------------------------------------
+def test_shipped_dynamics_models_carry_checksums_their_manifests_record(tmp_path, monkeypatch):
+    import residual_mppi_gym.assets as assets
+    from residual_mppi_gym.utils.integrity import sha256_file
+
+    shipped = sorted(p.parent for p in (assets.ASSETS / "dynamics").glob("*/model.pt"))
+    assert len(shipped) >= 6
+    for folder in shipped:
+        manifest = json.loads((folder / "manifest.json").read_text())
+        assert manifest["files"]["model.pt"]["sha256"] == sha256_file(folder / "model.pt"), folder.name
+        assert "sha256" in torch.load(folder / "model.pt", weights_only=True), folder.name
+
+    copy = tmp_path / "dynamics" / "pointmaze_mlp"
+    shutil.copytree(assets.ASSETS / "dynamics" / "pointmaze_mlp", copy)
+    monkeypatch.setattr(assets, "ASSETS", tmp_path)
+    assert isinstance(assets.load_dynamics("pointmaze_mlp"), MLPDynamics)
+    data = (copy / "model.pt").read_bytes()
+    (copy / "model.pt").write_bytes(flipped(data, 8 * (len(data) // 2)))
+    with pytest.raises(CorruptFileError, match=r"model\.pt: SHA-256 .* does not match the .* its manifest records"):
+        assets.load_dynamics("pointmaze_mlp")
