@@ -1,6 +1,12 @@
 """The dynamics issue's evidence on HalfCheetah-v5, in one resumable command.
 
-    python -m residual_mppi_gym.eval.dynamics_study --prior models/halfcheetah_sac/model.zip --out runs/dynamics_study
+    python -m residual_mppi_gym.eval.dynamics_study --prior halfcheetah_sac --out runs/dynamics_study
+    python -m residual_mppi_gym.eval.dynamics_study --prior models/halfcheetah_sac/model.zip --trusted --out runs/dynamics_study
+
+``--prior`` is a shipped prior's name (loaded pickle-free and hash-checked) or a SAC
+``model.zip`` / prior folder: SB3's loader unpickles a zip's serialized entries, which can
+execute code, so a path needs ``--trusted`` (only for files you made or trust). A path into the
+shipped assets counts as the shipped prior.
 
 1. **Data.** Transitions from the SAC prior with exploration noise (actions sampled from the
    prior's own distribution, as the paper) and without (its deterministic actions), plus
@@ -32,6 +38,7 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics import DynamicsTrainingConfig, MLPDynamics, TransitionDataset, open_loop_error, train_dynamics
+from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.wrappers import ExplorationNoiseCollector, OnlineDynamicsFinetuner, ResidualMPPIWrapper, collect
@@ -97,10 +104,35 @@ def customized(prior: Any, dynamics: Any, samples: int, env: gym.Env | None = No
     return ResidualMPPIWrapper(env or gym.make(ENV_ID), prior, hind_leg_penalty, dynamics, config=planner_config(samples))
 
 
+def load_study_prior(prior: str, *, trusted: bool = False) -> Any:
+    """The study's HalfCheetah prior: a shipped prior's name, or (``trusted``) a SAC ``model.zip`` / prior folder.
+
+    Raises:
+        UntrustedFileError: a path outside the shipped assets without ``trusted=True``.
+        FileNotFoundError: neither a shipped name nor an existing path.
+    """
+    from residual_mppi_gym import assets
+
+    if prior in assets.available_priors():
+        return assets.load_prior(prior)
+    if not Path(prior).exists():
+        raise FileNotFoundError(
+            f"--prior {prior!r} is neither a shipped prior ({assets.available_priors()}) nor an existing path"
+        )
+    return assets.load_prior(path=prior, trusted=trusted, algo="SAC")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--prior", required=True, help="SB3 SAC model.zip for HalfCheetah-v5")
+    parser.add_argument(
+        "--prior", required=True, help="HalfCheetah-v5 SAC prior: a shipped name (halfcheetah_sac) or a model.zip"
+    )
+    parser.add_argument(
+        "--trusted",
+        action="store_true",
+        help="allow a --prior path: SB3 model zips unpickle entries and can execute code (only for files you made or trust)",
+    )
     parser.add_argument("--out", default="runs/dynamics_study")
     parser.add_argument("--steps", type=int, default=20_000, help="transitions per training dataset")
     parser.add_argument("--train-steps", type=int, default=3000, help="gradient steps per model")
@@ -113,9 +145,10 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    from stable_baselines3 import SAC
-
-    prior = SAC.load(args.prior, device="cpu")
+    try:
+        prior = load_study_prior(args.prior, trusted=args.trusted)
+    except UntrustedFileError as exc:
+        parser.error(str(exc))
     env = gym.make(ENV_ID)
     noisy = dataset(out, "data_noisy", prior, args.steps, True, seed=1)
     clean = dataset(out, "data_clean", prior, args.steps, False, seed=2)

@@ -14,13 +14,21 @@ by maximum likelihood instead:
    Whole episodes are held out for validation; the best validation weights are kept and
    training stops early when they stop improving.
 3. **Files.** The clone is saved as an ordinary SAC ``model.zip`` (load it with
-   ``SAC.load``, ``residual_mppi_gym.assets.load_prior`` or wrap it in ``SB3Prior``). Only the
+   ``residual_mppi_gym.assets.load_prior(path=..., trusted=True)`` or
+   ``SB3Prior.from_file(..., trusted=True)``); the manifest carries the plain data that loads it
+   with nothing unpickled once shipped (``"sb3"``) and the files' SHA-256s (``"files"``). Only the
    actor is trained: **the critic is untrained**, so the ``"valued"`` objective (which reads
    the prior's critic) must not be used with a clone. The manifest says so.
+
+**Trust.** An expert given as a path (a SAC ``model.zip`` or a prior folder) is loaded with
+SB3's own loader, which unpickles the zip's serialized entries and can execute code: it needs
+``trusted=True`` (``--trusted``), only for files you made or trust. A shipped expert (by name)
+loads pickle-free and hash-checked.
 
 Run as a module::
 
     python -m residual_mppi_gym.priors.imitation --expert halfcheetah_sac --episodes 50 --out runs/halfcheetah_bc
+    python -m residual_mppi_gym.priors.imitation --expert models/my_sac/model.zip --trusted --env-id HalfCheetah-v5 --out runs/bc
 
 ``--out`` receives ``model.zip`` and ``manifest.json``; the demonstrations go to
 ``--demonstrations`` (default ``OUT/demonstrations.npz``, with a ``.json`` of how they were
@@ -48,6 +56,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.priors.base import check_same_box, require_box
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.provenance import machine_description
@@ -341,7 +350,8 @@ class ImitationConfig:
     """One behaviour-cloned prior: the expert, its demonstrations and the fit.
 
     Attributes:
-        expert: Name of a shipped prior (``residual_mppi_gym.assets``) or a path to a SAC ``model.zip``.
+        expert: Name of a shipped prior (``residual_mppi_gym.assets``), or a path to a SAC ``model.zip``
+            or a prior folder (loading a path needs ``trusted=True``, see the module docstring).
         env_id: Gymnasium id; read from the shipped prior's manifest when ``None``.
         env_kwargs: Keyword arguments of ``gym.make`` (a shipped prior's are used when empty).
         episodes: Demonstration episodes.
@@ -372,25 +382,40 @@ class ImitationConfig:
             raise ValueError(f"ImitationConfig.eval_episodes must be >= 0, got {self.eval_episodes}")
 
 
-def load_expert(config: ImitationConfig) -> tuple[Any, str, dict[str, Any], dict[str, Any] | None]:
-    """The expert model, its env id and env kwargs, and its manifest (``None`` for a path)."""
-    from stable_baselines3 import SAC
+def load_expert(config: ImitationConfig, *, trusted: bool = False) -> tuple[Any, str, dict[str, Any], dict[str, Any] | None]:
+    """The expert model, its env id and env kwargs, and its manifest (``None`` for a bare zip).
 
+    Args:
+        config: Names the expert: a shipped prior, or a path (zip or prior folder).
+        trusted: Allow loading an expert path with SB3's loader (it unpickles: can execute code).
+
+    Raises:
+        UntrustedFileError: an expert path without ``trusted=True``.
+        FileNotFoundError: no such path, or no shipped prior of that name.
+    """
     from residual_mppi_gym import assets
+    from residual_mppi_gym.priors.sb3_files import load_user_files
 
     path = Path(config.expert)
-    if path.suffix == ".zip":
-        if not path.exists():
-            raise FileNotFoundError(f"expert model {path} does not exist")
-        if config.env_id is None:
-            raise ValueError("an expert given as a path needs env_id (--env-id): the model file does not name its env")
-        return SAC.load(path, device="cpu"), config.env_id, dict(config.env_kwargs), None
-    manifest = assets.prior_manifest(config.expert)  # raises with the list of shipped priors
+    name = config.expert
+    if path.suffix == ".zip" or path.is_dir() or any(sep in config.expert for sep in ("/", "\\", os.sep)):
+        shipped = assets.shipped_prior_name(path)
+        if shipped is None:
+            if not path.exists():
+                raise FileNotFoundError(f"expert model {path} does not exist")
+            model, _, manifest = load_user_files(path, "SAC", trusted=trusted)
+            env_id = config.env_id or (manifest or {}).get("env_id")
+            if env_id is None:
+                raise ValueError("an expert given as a path needs env_id (--env-id): the model file does not name its env")
+            stored = dict((manifest or {}).get("config", {}).get("env_kwargs", {}))
+            return model, env_id, dict(config.env_kwargs) or stored, manifest
+        name = shipped
+    manifest = assets.prior_manifest(name)  # raises with the list of shipped priors
     if manifest.get("algo") != "SAC":
-        raise TypeError(f"the expert must be a SAC prior; shipped prior {config.expert!r} is {manifest.get('algo')}")
+        raise TypeError(f"the expert must be a SAC prior; shipped prior {name!r} is {manifest.get('algo')}")
     env_id = config.env_id or manifest["env_id"]
     env_kwargs = dict(config.env_kwargs) or dict(manifest.get("config", {}).get("env_kwargs", {}))
-    return assets.load_prior(config.expert), env_id, env_kwargs, manifest
+    return assets.load_prior(name), env_id, env_kwargs, manifest
 
 
 def _demonstrations(
@@ -429,6 +454,7 @@ def clone_expert(
     *,
     demonstrations: str | os.PathLike | None = None,
     command: str | None = None,
+    trusted: bool = False,
 ) -> dict[str, Any]:
     """Collect demonstrations, clone the expert, evaluate it, write ``model.zip`` and ``manifest.json``.
 
@@ -438,6 +464,7 @@ def clone_expert(
         demonstrations: Where the demonstrations are cached (``.npz``; default
             ``out_dir/demonstrations.npz``); reused when made the same way.
         command: The command line to record in the manifest.
+        trusted: Allow an expert given as a path (:func:`load_expert`).
 
     Returns:
         The manifest written to ``out_dir / "manifest.json"``.
@@ -449,7 +476,7 @@ def clone_expert(
     from residual_mppi_gym.priors.training import evaluate
 
     torch.set_num_threads(config.torch_threads)
-    expert, env_id, env_kwargs, expert_manifest = load_expert(config)  # before anything is written
+    expert, env_id, env_kwargs, expert_manifest = load_expert(config, trusted=trusted)  # before anything is written
     _check_sac(expert, "expert")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -466,6 +493,9 @@ def clone_expert(
     expert_val = _mean_log_prob(expert.policy.actor, *_pairs(clone, data, val_starts, config.training.boundary_eps))
     with atomic_path(out / "model.zip") as tmp:
         clone.save(tmp)
+    from residual_mppi_gym.priors import sb3_files
+
+    plain = sb3_files.describe_model(clone, out / "model.zip")  # the clone has the expert's (plain) policy_kwargs
     mean, std = (evaluate(clone, env_id, env_kwargs, config.eval_episodes, config.seed) if config.eval_episodes
                  else (float("nan"), float("nan")))  # fmt: skip
     env.close()
@@ -523,6 +553,8 @@ def clone_expert(
             "numpy": np.__version__,
         },
         "machine": machine_description(),
+        "sb3": plain,
+        "files": sb3_files.file_hashes(out, ["model.zip"]),
     }
     atomic_write_json(out / "manifest.json", manifest)
     return manifest
@@ -531,7 +563,14 @@ def clone_expert(
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--expert", required=True, help="shipped prior name (e.g. halfcheetah_sac) or a SAC model.zip")
+    parser.add_argument(
+        "--expert", required=True, help="shipped prior name (e.g. halfcheetah_sac), a SAC model.zip or prior folder"
+    )
+    parser.add_argument(
+        "--trusted",
+        action="store_true",
+        help="allow an --expert path: SB3 model zips unpickle entries and can execute code (only for files you made or trust)",
+    )
     parser.add_argument("--episodes", type=int, default=50, help="demonstration episodes")
     parser.add_argument("--out", required=True)
     parser.add_argument("--demonstrations", default=None, help="demonstrations cache (.npz), default OUT/demonstrations.npz")
@@ -572,7 +611,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     argv_list = list(argv) if argv is not None else sys.argv[1:]
     command = "python -m residual_mppi_gym.priors.imitation " + shlex.join(argv_list)
-    manifest = clone_expert(config, args.out, demonstrations=args.demonstrations, command=command)
+    try:
+        manifest = clone_expert(config, args.out, demonstrations=args.demonstrations, command=command, trusted=args.trusted)
+    except UntrustedFileError as exc:
+        parser.error(str(exc))
     keys = ("env_id", "expert", "eval_return_mean", "eval_return_std", "expert_eval_return_mean")
     print(json.dumps({k: manifest[k] for k in keys} | {"train_seconds": manifest["training"]["train_seconds"]}))
 
