@@ -65,7 +65,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from residual_mppi_gym.errors import UntrustedFileError
+from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 
 _ALGOS = ("SAC", "TQC", "PPO", "A2C", "TD3", "DDPG")
@@ -195,8 +195,6 @@ def save_vec_normalize(vec_normalize: Any, path: str | Path) -> None:
 
 def _read_record(ckpt_dir: Path) -> dict[str, str] | None:
     """``{file name: sha256}`` of the checkpoint files this trainer wrote, ``None`` without a record."""
-    from residual_mppi_gym.errors import CorruptFileError
-
     path = ckpt_dir / CHECKPOINT_RECORD
     if not path.exists():
         return None
@@ -391,7 +389,12 @@ def train_prior(
     off_policy = hasattr(cls, "load_replay_buffer")
 
     latest = _resume_point(ckpt_dir, config.normalize, trusted)
-    record = _read_record(ckpt_dir) or {}
+    try:
+        record = _read_record(ckpt_dir) or {}
+    except CorruptFileError:
+        if not trusted:
+            raise
+        record = {}  # trusted: the damaged record is rewritten with the next checkpoint
     if config.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
