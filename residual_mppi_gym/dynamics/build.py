@@ -20,11 +20,13 @@ The paper's offline pipeline (Appendix "Offline Dynamics Training"), for one tas
    (:func:`~residual_mppi_gym.dynamics.open_loop_error`).
 
 ``--out`` receives ``model.pt`` and ``manifest.json`` (the format of the shipped
-``assets/dynamics/*/manifest.json``); ``--data`` (default: ``--out``) the datasets ``train.npz`` /
-``heldout.npz`` with ``data.json`` (how they were collected). The datasets are saved atomically every 5000 steps and
-reused by a rerun: an interrupted collection resumes where its last save stopped (the resumed
-part uses reset and sampling seeds offset by the steps already there, so it differs from an
-uninterrupted run's). A rerun that asks for other data in the same ``--out`` is refused.
+``assets/dynamics/*/manifest.json``, whose ``"files"`` records ``model.pt``'s SHA-256, checked by
+:func:`~residual_mppi_gym.assets.load_dynamics`); ``--data`` (default: ``--out``) the datasets
+``train.npz`` / ``heldout.npz`` with ``data.json`` (how they were collected, with the SHA-256 of
+its content). The datasets are saved atomically every 5000 steps and reused by a rerun: an
+interrupted collection resumes where its last save stopped (the resumed part uses reset and
+sampling seeds offset by the steps already there, so it differs from an uninterrupted run's).
+A rerun that asks for other data in the same ``--out`` is refused.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ import torch
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, open_loop_error, train_dynamics
+from residual_mppi_gym.errors import CorruptFileError
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, sha256_file, verify
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.provenance import machine_description
 
@@ -209,6 +213,37 @@ def median_open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horiz
     return np.array(medians)
 
 
+def read_data_plan(path: str | os.PathLike) -> dict[str, Any]:
+    """The content of a data folder's ``data.json`` (how its datasets were collected), its checksum checked.
+
+    ``data.json`` carries the SHA-256 of its content (``"sha256"``, removed from what is
+    returned). One written by an older version, without it, is read as it is: a data folder
+    may hold datasets collected before checksums existed.
+
+    Args:
+        path: The ``data.json`` file.
+
+    Raises:
+        CorruptFileError: it is not a JSON object, or its content does not match its checksum
+            (it was edited or damaged after it was written; naming the file).
+    """
+    try:
+        plan = json.loads(Path(path).read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(f"{path}: not a readable data plan ({type(exc).__name__}: {exc}); delete it") from exc
+    if not isinstance(plan, dict):
+        raise CorruptFileError(f"{path}: not a data plan (a JSON object), got {type(plan).__name__}; delete it")
+    try:
+        verify(plan, path, "data plan")
+    except CorruptFileError as exc:
+        raise CorruptFileError(
+            f"{exc}. It records how the datasets beside it were collected: restore it, or delete it together with "
+            "the datasets to collect them again"
+        ) from exc
+    plan.pop(CHECKSUM_KEY, None)
+    return plan
+
+
 def _describe(data: TransitionDataset) -> str:
     return f"{len(data):,} transitions ({len(data.episode_ids())} episodes)"
 
@@ -233,6 +268,7 @@ def build_dynamics(
 
     Raises:
         ValueError: ``data_dir`` holds datasets collected another way.
+        CorruptFileError: ``data_dir``'s ``data.json`` (or a dataset) does not match its checksum.
         KeyError: unknown task.
         FileNotFoundError: the task's prior is not shipped.
     """
@@ -252,20 +288,20 @@ def build_dynamics(
     plan_path = data / "data.json"
     earlier = 0.0  # seconds earlier runs spent collecting (recorded once their collection finished)
     if plan_path.exists():
-        found = json.loads(plan_path.read_text())
+        found = read_data_plan(plan_path)
         earlier = found.pop("collect_seconds", 0.0)
         if found != plan:
             raise ValueError(
                 f"{data} holds datasets collected with {found}; this run asks for {plan}. Use another --data/--out or "
                 f"delete {data / 'train.npz'}, {data / 'heldout.npz'} and {plan_path}"
             )
-    atomic_write_json(plan_path, {**plan, "collect_seconds": earlier})
+    atomic_write_json(plan_path, {**plan, "collect_seconds": earlier}, sealed=True)
     started = time.time()
     kwargs = {"episode_steps": config.episode_steps, "progress": config.progress}
     train = collect_dataset(task, prior, data / "train.npz", config.steps, config.collect_seed, **kwargs)
     heldout = collect_dataset(task, prior, data / "heldout.npz", config.heldout_steps, config.heldout_seed, **kwargs)
     collect_seconds = earlier + round(time.time() - started, 1)
-    atomic_write_json(plan_path, {**plan, "collect_seconds": collect_seconds})
+    atomic_write_json(plan_path, {**plan, "collect_seconds": collect_seconds}, sealed=True)
 
     env = task.make_env()
     torch.manual_seed(config.seed)
@@ -293,6 +329,7 @@ def build_dynamics(
         "open_loop_error_heldout": f"normalised MSE per step over {config.horizon} open-loop steps on "
         f"{len(heldout.episode_ids())} held-out noisy episodes (seed {config.heldout_seed}): "
         f"{[float(f'{e:.3g}') for e in error]}",
+        "files": {"model.pt": {"sha256": sha256_file(out / "model.pt")}},
         "reproduce": command or "",
         "training": {
             "batch_size": config.batch_size,

@@ -36,11 +36,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from residual_mppi_gym.dynamics.build import read_data_plan
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.split import SplitStateDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, train_dynamics
 from residual_mppi_gym.envs import RACETRACK_ID
 from residual_mppi_gym.envs.racetrack import layout
+from residual_mppi_gym.utils.integrity import sha256_file
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.provenance import machine_description
 
@@ -228,6 +230,13 @@ def build(
         data_dir: Folder of the datasets (``train.npz``, ``heldout.npz``, ``heldout_dynamical.npz``, ``data.json``).
         command: The command line recorded in the manifest.
         eval_data: Further held-out ``.npz`` datasets (e.g. another policy's) whose errors are recorded too.
+
+    Returns:
+        The manifest written to ``out_dir / "manifest.json"`` (its ``"files"`` records ``model.pt``'s SHA-256).
+
+    Raises:
+        ValueError: ``data_dir`` holds datasets collected another way.
+        CorruptFileError: ``data_dir``'s ``data.json`` (or a dataset) does not match its checksum.
     """
     torch.set_num_threads(1)
     out, data = Path(out_dir), Path(data_dir)
@@ -236,9 +245,9 @@ def build(
     plan, plan_path = config.data_plan(), data / "data.json"
     if config.policy == "prior":
         plan["prior"] = prior_fingerprint()
-    if plan_path.exists() and json.loads(plan_path.read_text()) != plan:
-        raise ValueError(f"{data} holds datasets collected with {json.loads(plan_path.read_text())}; this run asks for {plan}")
-    atomic_write_json(plan_path, plan)
+    if plan_path.exists() and (found := read_data_plan(plan_path)) != plan:
+        raise ValueError(f"{data} holds datasets collected with {found}; this run asks for {plan}")
+    atomic_write_json(plan_path, plan, sealed=True)
     started = time.time()
     seed = config.collect_seed
     train = collect_racing(config, data / "train.npz", config.steps, seed, "kinematic")
@@ -309,6 +318,7 @@ def build(
         "train_seconds": round(train_seconds, 1),
         "collect_seconds": round(collect_seconds, 1),
         "config": asdict(config),
+        "files": {"model.pt": {"sha256": sha256_file(out / "model.pt")}},
         "reproduce": command,
     }
     atomic_write_json(out / "manifest.json", manifest)

@@ -3,8 +3,10 @@
 ``run_ablation`` evaluates each value of one of :data:`AXES` (horizon, samples, temperature,
 noise std, ω′) as its own resumable run directory ``<out>/<axis>=<value>`` through the Table 1
 harness (:func:`residual_mppi_gym.eval.harness.evaluate`), then writes ``<out>/<axis>.json``
-(per value and method: mean ± std of total, basic, metric, add-on) and ``<out>/<axis>.png``
-(total, basic and add-on reward against the value, one line per method, the paper's figure).
+(per value and method: mean ± std of total, basic, metric, add-on; with the SHA-256 of its
+content, ``"sha256"``, as :func:`~residual_mppi_gym.utils.integrity.verify` checks) and
+``<out>/<axis>.png`` (total, basic and add-on reward against the value, one line per method, the
+paper's figure).
 
     residual-mppi ablate --task halfcheetah --axis horizon --values 1,2,4,8 --methods guided,residual
 
@@ -93,7 +95,8 @@ def run_ablation(
 
     Returns:
         ``{"axis", "label", "task", "values", "results": {method: {field: [{"mean", "std"}, ...]}}}``,
-        also written to ``<out>/<axis>.json``; the figure goes to ``<out>/<axis>.png``.
+        also written to ``<out>/<axis>.json`` (with ``"sha256"``, the checksum of the rest); the
+        figure goes to ``<out>/<axis>.png``.
     """
     from residual_mppi_gym.eval.harness import EvalConfig, evaluate
 
@@ -113,7 +116,7 @@ def run_ablation(
             for name in (*FIELDS, "metric"):
                 results.setdefault(method, {}).setdefault(name, []).append(dict(row[name]))
     summary = {"axis": axis, "label": axis_label, "task": base.task, "values": list(values), "log": log, "results": results}
-    atomic_write_json(out / f"{axis}.json", summary)
+    atomic_write_json(out / f"{axis}.json", summary, sealed=True)
     plot_ablation(summary, out / f"{axis}.png")
     return summary
 

@@ -418,7 +418,8 @@ class _FewShotPreparation:
     """The stages of ``residual-fewshot``'s preparation, each one resumable from its files.
 
     ``fewshot/data.npz`` (collected), then ``fewshot/round_<i>/{model.pt,data.npz,done.json}``
-    per round (``done.json`` last), then ``fewshot_model.pt``.
+    per round (``done.json`` last, with the SHA-256 of its content; the model and data files
+    carry their own), then ``fewshot_model.pt``.
     """
 
     def __init__(self, out: Path, spec: EvalSpec, task: Task) -> None:
@@ -449,7 +450,7 @@ class _FewShotPreparation:
             else:
                 last = self.dir / f"round_{done - 1}"
                 model_bytes, data = (last / "model.pt").read_bytes(), (last / "data.npz").read_bytes()
-                episodes = json.loads((last / "done.json").read_text())["planner_episodes"]
+                episodes = self._read_done(last / "done.json")["planner_episodes"]
             return f"few-shot: round {done}", jobs.finetune_job, (self.spec, done, model_bytes, data, episodes)
         last = self.dir / f"round_{done - 1}"
         atomic_write_bytes(self.final, (last / "model.pt").read_bytes())
@@ -465,7 +466,37 @@ class _FewShotPreparation:
         atomic_write_bytes(folder / "model.pt", result["model"])
         atomic_write_bytes(folder / "data.npz", result["data"])
         record = {k: result[k] for k in ("result", "history", "planner_episodes", "wall_s")}
-        atomic_write_json(folder / "done.json", record)
+        atomic_write_json(folder / "done.json", record, sealed=True)
+
+    @staticmethod
+    def _read_done(path: Path) -> dict[str, Any]:
+        """A round's ``done.json`` (its checksum checked and removed).
+
+        It carries the SHA-256 of its content; one without it (in a run directory begun before
+        checksums existed) is read as it is, as episode files are (:func:`read_episode`).
+
+        Raises:
+            CorruptFileError: it is not the record a round writes, or does not match its checksum
+                (naming the file).
+        """
+        redo = f"delete {path.parent} to run that round again"
+        try:
+            record = json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise CorruptFileError(f"{path}: not a readable few-shot round record ({exc}); {redo}") from exc
+        if not isinstance(record, dict):
+            raise CorruptFileError(f"{path}: not a few-shot round record (a JSON object); {redo}")
+        try:
+            verify(record, path, "few-shot round record")
+        except CorruptFileError as exc:
+            raise CorruptFileError(
+                f"{path}: this few-shot round record does not match its SHA-256 checksum, so it was edited or damaged "
+                f"after the run wrote it; restore it, or {redo}"
+            ) from exc
+        record.pop(CHECKSUM_KEY, None)
+        if not isinstance(record.get("planner_episodes"), list):
+            raise CorruptFileError(f"{path}: not a few-shot round record (no 'planner_episodes' list); {redo}")
+        return record
 
 
 # -- the run --------------------------------------------------------------------------------

@@ -6,6 +6,8 @@ basic, metric, add-on and planning time, and a task's episode metrics pooled ove
 task's episode metrics such as lap time and off-course steps per lap, the paper's Table 2
 beside), ``trace.png`` (the paper's visualisation figure for the task, first common seed, one
 line per method) and ``rewards.png`` (mean ± std bars). Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
+``results.json`` carries the SHA-256 of its content (``"sha256"``), checked by :func:`read_results`;
+the run's ``run.json`` is checked against its own as it is read.
 
 Example:
     >>> summary = summarize({"prior": [{"seed": 0, "result": {"total": 1.0, "basic": 2.0, "metric": 0.5,
@@ -30,7 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval.methods import METHODS
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_bytes, atomic_write_json
 
 STAT_FIELDS: tuple[str, ...] = ("total", "basic", "metric", "addon", "planning_ms")
@@ -409,6 +413,38 @@ def plot_rewards(summary: Mapping[str, Mapping[str, Any]], path: str | Path, tit
         plt.close(fig)
 
 
+def read_results(path: str | Path) -> dict[str, Any]:
+    """The content of a ``results.json`` written by :func:`write_report`, its checksum checked and removed.
+
+    A ``results.json`` of an older version, without a checksum, is read as it is.
+
+    Args:
+        path: The ``results.json`` file (or the run directory holding it).
+
+    Raises:
+        FileNotFoundError: there is no such file.
+        CorruptFileError: it is not a JSON object, or does not match its checksum (it was edited
+            or damaged after it was written; ``residual-mppi report DIR`` rebuilds it from the
+            episode files).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "results.json"
+    redo = f"rebuild it with `residual-mppi report {path.parent}`"
+    try:
+        results = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(f"{path}: not a readable results file ({exc}); {redo}") from exc
+    if not isinstance(results, dict):
+        raise CorruptFileError(f"{path}: not a results file (a JSON object), got {type(results).__name__}; {redo}")
+    try:
+        verify(results, path, "results")
+    except CorruptFileError as exc:
+        raise CorruptFileError(f"{exc}; or {redo}") from exc
+    results.pop(CHECKSUM_KEY, None)
+    return results
+
+
 def _finite(obj: Any) -> Any:
     """NaN and infinities as ``None``, so ``results.json`` is strict JSON."""
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -423,19 +459,28 @@ def _finite(obj: Any) -> Any:
 def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, Any]]:
     """Write ``results.json``, ``results.md`` and the figures of run directory ``out``; returns the summary.
 
+    ``results.json`` carries the SHA-256 of its content (read it back with :func:`read_results`).
+
     Raises:
         FileNotFoundError: if ``out`` has no ``run.json`` (it is not a run directory).
+        RunDirMismatchError: ``run.json`` is not a run description.
+        CorruptFileError: ``run.json`` or an episode file does not match its checksum (naming it).
     """
+    from residual_mppi_gym.eval.harness import read_run
+
     out = Path(out)
     run_file = out / "run.json"
     if not run_file.exists():
         raise FileNotFoundError(f"{out} is not a run directory: it has no run.json (made by `residual-mppi evaluate`)")
-    identity = json.loads(run_file.read_text()).get("identity", {})
+    identity = read_run(run_file)["identity"]
     episodes = load_episodes(out)
     summary = summarize(episodes)
     paired = paired_differences(episodes)
     atomic_write_json(
-        out / "results.json", _finite({"identity": identity, "methods": summary, "paired_vs_prior": paired}), default=None
+        out / "results.json",
+        _finite({"identity": identity, "methods": summary, "paired_vs_prior": paired}),
+        default=None,
+        sealed=True,
     )
     atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired).encode())
     if figures and summary:
