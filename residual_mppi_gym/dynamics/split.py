@@ -45,6 +45,7 @@ from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import _ACTIVATIONS
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
+from residual_mppi_gym.nn import mlp_forward
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
 from residual_mppi_gym.utils.torch_files import load_payload, save_model
@@ -205,7 +206,7 @@ class SplitStateDynamics(nn.Module):
                 raise ValueError(f"expected past states of shape (N, {self.history}, {_S}), got {got}")
             past = past.to(param)
         z = (self._inputs(x, u, past) - self.input_mean) / self.input_std
-        delta = self.net(z) * self.delta_std + self.delta_mean
+        delta = mlp_forward(self.net, z) * self.delta_std + self.delta_mean  # blocked; bf16 under precision("bf16")
         dx, dy, dpsi = delta[:, 0], delta[:, 1], delta[:, 2]
         c, s = x[:, layout.COS_HEADING], x[:, layout.SIN_HEADING]
         if self.frame == "body":

@@ -11,12 +11,16 @@ from typing import Literal
 import numpy as np
 import torch
 
+from residual_mppi_gym.nn.scope import PRECISIONS, Precision
+
 Objective = Literal["residual", "greedy", "guided", "full", "valued"]
 ControlCost = Literal["quadratic", "abs", "none"]
 
 OBJECTIVES: tuple[str, ...] = ("residual", "greedy", "guided", "full", "valued")
 CONTROL_COSTS: tuple[str, ...] = ("quadratic", "abs", "none")
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "float16": torch.float16, "bfloat16": torch.bfloat16}
+#: Dtypes the planner's own arithmetic refuses: its noise, actions, scores and update need a wide float.
+_NARROW_DTYPES = (torch.float16, torch.bfloat16)
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,16 @@ class MPPIConfig:
             ``λ Σ_t û_tᵀΣ⁻¹|ε_t|`` (pytorch_mppi's ``noise_abs_cost``); ``"none"``.
         seed: Seed of the planner's own ``torch.Generator``; ``None`` draws one from the OS.
         device: Torch device for planning (``"cpu"``, ``"cuda"``, ...).
-        dtype: Torch dtype for planning (``torch.float32`` or its name).
+        dtype: Torch dtype of the planner's own arithmetic (noise, actions, rewards, ``log π``,
+            scores, weights, update): ``torch.float32`` (default) or ``torch.float64``, or their
+            names. ``bfloat16`` and ``float16`` are refused: for bfloat16 networks set ``precision``.
+        precision: How the networks multiply (:mod:`residual_mppi_gym.nn.scope`):
+            ``"fp32"`` (default: exact, the same plans as ever) or ``"bf16"``, bfloat16 matmuls
+            in the dynamics model, the prior and its value (``MLPDynamics``,
+            ``SplitStateDynamics``, ``SB3Prior``, ``TorchPrior``), everything else in ``dtype``.
+            ~2–3× faster on CPUs with AMX-BF16 at the paper's K (docs/benchmarks.md), slower on
+            CPUs without bfloat16 units; the sample scores agree with fp32's to a Pearson
+            correlation ≥ 0.99 (docs/benchmarks.md, "bf16 fidelity").
     """
 
     horizon: int = 5
@@ -72,6 +85,7 @@ class MPPIConfig:
     seed: int | None = 0
     device: str = "cpu"
     dtype: torch.dtype | str = field(default=torch.float32)
+    precision: Precision = "fp32"
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
@@ -124,6 +138,14 @@ class MPPIConfig:
             object.__setattr__(self, "dtype", _DTYPES[self.dtype])
         if not (isinstance(self.dtype, torch.dtype) and self.dtype.is_floating_point):
             fail("dtype", "a torch floating dtype")
+        if self.dtype in _NARROW_DTYPES:
+            raise ValueError(
+                f"MPPIConfig.dtype={self.dtype} is refused: dtype is the planner's own arithmetic (noise, actions, scores, "
+                "weights, update), which needs float32 or float64. For bfloat16 network forwards keep dtype=torch.float32 "
+                "and set MPPIConfig(precision='bf16')"
+            )
+        if not isinstance(self.precision, str) or self.precision not in PRECISIONS:
+            fail("precision", f"one of {PRECISIONS}")
         try:
             torch.device(self.device)
         except (RuntimeError, TypeError):

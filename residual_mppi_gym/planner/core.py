@@ -19,6 +19,7 @@ has none left, its nominal (the prior's own actions) is returned and ``info.fall
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -29,12 +30,25 @@ import torch
 
 from residual_mppi_gym.dynamics.base import as_stateful
 from residual_mppi_gym.errors import NonFiniteActionError, PriorError, ShapeError, SpaceMismatchError
+from residual_mppi_gym.nn.scope import precision as network_precision
+from residual_mppi_gym.nn.scope import warn_if_slow
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.objectives import Objective, build_objective
 from residual_mppi_gym.priors.base import PriorPolicy, check_same_box, require_box
 from residual_mppi_gym.types import RewardFn
 
 Tensor = torch.Tensor
+
+
+def _in_config_precision(method: Any) -> Any:
+    """Run a planning method with the network forwards in ``self.config.precision`` (``MPPIConfig.precision``)."""
+
+    @functools.wraps(method)
+    def wrapped(self: ResidualMPPI, *args: Any, **kwargs: Any) -> Any:
+        with network_precision(self.config.precision):
+            return method(self, *args, **kwargs)
+
+    return wrapped
 
 
 @dataclass(frozen=True)
@@ -181,6 +195,7 @@ class ResidualMPPI:
                 f"MPPIConfig.noise_std has {len(config.noise_std)} values; expected 1 or one per action dimension ({self.m})"
             )
         self.device = torch.device(config.device)
+        warn_if_slow(config.precision, self.device)
         self.dtype = config.dtype
         if prior is not None:
             prior.to(self.device)
@@ -222,6 +237,7 @@ class ResidualMPPI:
         sequence = self.plan_batch(obs_t, env=env, state=state, first_action=first)
         return sequence[0].cpu().numpy()
 
+    @_in_config_precision
     @torch.inference_mode()
     def plan_batch(
         self, obs: Any, *, env: Any | None = None, state: Tensor | None = None, first_action: Any | None = None

@@ -33,6 +33,14 @@ clamps samples to the bounds, so samples *at* the bound are common. Before the l
 squashed actions are clamped to ``±(1 − boundary_eps)`` (default 1e-3): a sample at the
 bound is scored as if it were ``boundary_eps`` inside it — finite, and ordered like its
 neighbours.
+
+**Precision.** Under ``precision("bf16")`` (:mod:`residual_mppi_gym.nn.scope`; the planner
+with ``MPPIConfig(precision="bf16")``) the networks' hidden layers multiply in bfloat16
+(:func:`~residual_mppi_gym.nn.mlp_forward`: the actor's ``latent_pi`` / ``policy_net`` / ``mu``,
+the critics' ``q_networks``, the value trunk; features extractors under ``torch.autocast``)
+while the output heads (``mu``, ``log_std``, ``action_net``, ``value_net``, each Q network's last
+layer) and the distributions run in float32: ``mode``, ``log_prob`` and ``value`` are float32
+from bfloat16-rounded hidden activations. ``"fp32"`` runs SB3's own calls unchanged.
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ import gymnasium as gym
 import torch
 
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.nn import current_precision, linear_heads, mlp_forward
 from residual_mppi_gym.priors.base import Observation, PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec
 
@@ -237,6 +246,8 @@ class SB3Prior(PriorPolicy):
         """``(N, m)`` mean (pre-squash for SAC/TQC) and ``(N, m)`` or ``(m,)`` log-std."""
         from stable_baselines3.common.policies import BasePolicy
 
+        if current_precision() == "bf16":
+            return self._params_bf16(obs)
         if self.kind == "squashed":
             mean, log_std, _ = self.policy.actor.get_action_dist_params(obs)
             return mean, log_std
@@ -246,6 +257,47 @@ class SB3Prior(PriorPolicy):
             return self.policy.action_net(latent_pi), self.policy.log_std
         mean = self.policy.actor(obs)
         return mean, torch.full_like(mean, math.log(self.deterministic_std))
+
+    def _features_bf16(self, owner: Any, obs: Tensor | dict[str, Tensor], extractor: Any) -> Tensor:
+        """SB3's ``extract_features`` with any matmul of the extractor (a CNN, a custom one) in bfloat16; float32 out."""
+        from stable_baselines3.common.policies import BaseModel
+
+        with torch.autocast(self.device.type, dtype=torch.bfloat16):
+            features = BaseModel.extract_features(owner, obs, extractor)
+        return features.to(self._dtype)
+
+    def _params_bf16(self, obs: Tensor | dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """:meth:`_params` with bfloat16 hidden layers and float32 heads (the module docstring's *Precision*)."""
+        from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
+
+        if self.kind == "squashed":  # SAC/TQC Actor.get_action_dist_params without gSDE (refused in __init__)
+            actor = self.policy.actor
+            latent = mlp_forward(actor.latent_pi, self._features_bf16(actor, obs, actor.features_extractor), "bf16",
+                                 head_fp32=False)  # fmt: skip
+            mean, log_std = linear_heads(latent, actor.mu, actor.log_std)
+            return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
+        if self.kind == "gaussian":
+            policy = self.policy
+            features = self._features_bf16(policy, obs, policy.pi_features_extractor)
+            latent = mlp_forward(policy.mlp_extractor.policy_net, features, "bf16", head_fp32=False)
+            return policy.action_net(latent), policy.log_std
+        actor = self.policy.actor  # TD3/DDPG: mu = [Linear, ReLU, …, Linear, Tanh]; its last Linear in float32
+        mean = mlp_forward(actor.mu, self._features_bf16(actor, obs, actor.features_extractor), "bf16")
+        return mean, torch.full_like(mean, math.log(self.deterministic_std))
+
+    def _value_bf16(self, obs: Tensor | dict[str, Tensor]) -> Tensor:
+        """:meth:`value` with bfloat16 hidden layers, float32 heads; ``(N,)``."""
+        policy = self.policy
+        if self.kind == "gaussian":
+            features = self._features_bf16(policy, obs, policy.vf_features_extractor)
+            latent = mlp_forward(policy.mlp_extractor.value_net, features, "bf16", head_fp32=False)
+            return policy.value_net(latent).squeeze(-1)
+        action = self._distribution(*self._params_bf16(obs)).mode()
+        critic = policy.critic
+        x = torch.cat([self._features_bf16(critic, obs, critic.features_extractor), action], dim=1)
+        # SAC/TD3: (N, 1) per network; TQC: (N, n_quantiles). The min over networks of each one's mean.
+        heads = [mlp_forward(q_net, x, "bf16").mean(dim=1) for q_net in critic.q_networks]
+        return torch.stack(heads, dim=1).min(dim=1).values
 
     def _distribution(self, mean: Tensor, log_std: Tensor):
         """A fresh SB3 distribution (never the policy's shared, stateful ``action_dist``)."""
@@ -315,7 +367,9 @@ class SB3Prior(PriorPolicy):
         over its quantiles, then the min over heads; PPO/A2C: the value head ``V(x)``.
         """
         o = self._obs(obs)
-        if self.kind == "gaussian":
+        if current_precision() == "bf16":
+            v = self._value_bf16(o)
+        elif self.kind == "gaussian":
             v = self.policy.predict_values(o).squeeze(-1)
         else:
             a = self._distribution(*self._params(o)).mode()

@@ -1,13 +1,22 @@
-"""A prior from any torch function that returns a ``torch.distributions.Distribution``."""
+"""A prior from any torch function that returns a ``torch.distributions.Distribution``.
+
+**Precision.** Under ``precision("bf16")`` (the planner with ``MPPIConfig(precision="bf16")``)
+``fn``, ``mode`` and ``value`` run under ``torch.autocast(bfloat16)``: their matmuls multiply in
+bfloat16. ``log_prob`` is then evaluated outside autocast on the (float32) actions, so it is
+computed in float32 from the distribution's bfloat16-rounded parameters; every result is
+returned in the observations' dtype.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import torch
 
 from residual_mppi_gym.errors import ShapeError
+from residual_mppi_gym.nn import current_precision
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 
 Tensor = torch.Tensor
@@ -54,13 +63,21 @@ class TorchPrior(PriorPolicy):
         self._low = torch.as_tensor(self.action_space.low)
         self._high = torch.as_tensor(self.action_space.high)
 
+    @staticmethod
+    def _run(fn: Callable[[Tensor], Any], obs: Tensor) -> Any:
+        """``fn(obs)``, under ``torch.autocast(bfloat16)`` when the precision is ``"bf16"``."""
+        if current_precision() != "bf16":
+            return fn(obs)
+        with torch.autocast(obs.device.type, dtype=torch.bfloat16):
+            return fn(obs)
+
     def _dist(self, obs: Tensor) -> torch.distributions.Distribution:
         # Argument validation off, as under ``python -O``: a broken network's NaN parameters give NaN
         # actions that the planner reports as a PriorError (with the row), instead of torch's ValueError.
         previous = torch.distributions.Distribution._validate_args
         torch.distributions.Distribution.set_default_validate_args(False)
         try:
-            dist = self._fn(obs)
+            dist = self._run(self._fn, obs)
         finally:
             torch.distributions.Distribution.set_default_validate_args(previous)
         if not isinstance(dist, torch.distributions.Distribution):
@@ -69,7 +86,7 @@ class TorchPrior(PriorPolicy):
 
     def mode(self, obs: Tensor) -> Tensor:  # noqa: D102
         if self._mode is not None:
-            action = self._mode(obs)
+            action = self._run(self._mode, obs)
         else:
             try:
                 action = self._dist(obs).mean
@@ -77,6 +94,7 @@ class TorchPrior(PriorPolicy):
                 raise NotImplementedError(
                     "this distribution has no closed-form mean; pass TorchPrior(..., mode=fn) with its mode"
                 ) from exc
+        action = action.to(obs.dtype)
         low, high = self._low.to(action), self._high.to(action)
         return torch.clamp(action, low, high)
 
@@ -86,7 +104,7 @@ class TorchPrior(PriorPolicy):
             lp = lp.sum(-1)
         if lp.shape != (obs.shape[0],):
             raise ShapeError(f"TorchPrior log_prob must have shape (N,) or (N, m) with N={obs.shape[0]}, got {tuple(lp.shape)}")
-        return lp
+        return lp.to(obs.dtype)
 
     @property
     def has_value(self) -> bool:  # noqa: D102
@@ -95,4 +113,4 @@ class TorchPrior(PriorPolicy):
     def value(self, obs: Tensor) -> Tensor:  # noqa: D102
         if self._value is None:
             return super().value(obs)
-        return self._value(obs)
+        return self._run(self._value, obs).to(obs.dtype)

@@ -1,0 +1,275 @@
+"""Fast inference forwards of ``Linear``/activation stacks: row blocks, cheap Mish, optional bfloat16 matmuls.
+
+:func:`mlp_forward` runs an ``nn.Sequential`` of ``nn.Linear`` layers and elementwise
+activations (Mish, ReLU, SiLU, Tanh, ELU, Identity) for inference:
+
+* **Row blocks** (CPU): the rows go through *all* layers in blocks of :data:`BLOCK_BYTES`
+  of activations (1,024 rows of 256 float32), so each layer's output is still in the L2 cache
+  when its activation and the next matmul read it. Mish is computed in place
+  (:func:`~residual_mppi_gym.nn.mish.mish_`). On other devices the whole batch goes at once.
+* **bf16**: hidden layers multiply in bfloat16 (AMX/AVX512-BF16 on CPU, tensor cores on
+  CUDA) with bfloat16 copies of the weights, cached per layer and rebuilt whenever a weight
+  changes (its version counter or storage; e.g. after an optimiser step). Activations other
+  than ReLU are computed in float32 from the bfloat16 matmul output and rounded to bfloat16
+  for the next matmul. The output layer (``head_fp32``) reads those float32 activations and
+  runs in float32: it has few columns, so it costs little, and it keeps the output's own
+  rounding at float32. The result is in the input's dtype.
+
+Autograd (training) and networks of other modules take the plain path, ``net(x)`` (under
+:func:`torch.autocast` for bf16), so a training step sees ordinary modules.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import torch
+from torch import nn
+
+from residual_mppi_gym.nn.mish import Mish, mish_
+from residual_mppi_gym.nn.scope import MATMUL_DTYPES, check_precision, current_precision
+
+Tensor = torch.Tensor
+F = nn.functional
+
+#: Activations of one row block, in bytes (the widest layer's float32 rows): 1,024 rows of 256 (1 MiB, in L2).
+BLOCK_BYTES = 1024 * 256 * 4
+
+#: Elementwise activations the fast path applies itself (exact types: a subclass may compute otherwise).
+ACTIVATIONS: tuple[type, ...] = (Mish, nn.Mish, nn.ReLU, nn.SiLU, nn.Tanh, nn.ELU, nn.Identity)
+
+_Layer = tuple[nn.Linear, list[nn.Module]]
+_plans: weakref.WeakKeyDictionary[nn.Module, tuple[tuple[int, ...], list[_Layer] | None]] = weakref.WeakKeyDictionary()
+_bf16: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple, Tensor, Tensor | None]] = weakref.WeakKeyDictionary()
+_stacked: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple, Tensor, Tensor]] = weakref.WeakKeyDictionary()
+
+
+def _plan(net: nn.Module) -> list[_Layer] | None:
+    """``[(linear, [activations after it])]`` of a supported Sequential, else ``None`` (cached per module list)."""
+    if not isinstance(net, nn.Sequential):
+        return None
+    modules = list(net)
+    key = tuple(id(m) for m in modules)
+    cached = _plans.get(net)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    layers: list[_Layer] | None = []
+    for module in modules:
+        if isinstance(module, nn.Linear):
+            layers.append((module, []))
+        elif type(module) in ACTIVATIONS and layers:
+            layers[-1][1].append(module)
+        elif type(module) is nn.Identity:
+            continue
+        else:
+            layers = None
+            break
+    if layers is not None and not layers:
+        layers = None
+    _plans[net] = (key, layers)
+    return layers
+
+
+def _activate_(module: nn.Module, x: Tensor) -> Tensor:
+    """Apply an elementwise activation in place (CPU, float32/float64 ``x``)."""
+    kind = type(module)
+    if kind is Mish or kind is nn.Mish:
+        return mish_(x)
+    if kind is nn.ReLU:
+        return x.relu_()
+    if kind is nn.SiLU:
+        return F.silu(x, inplace=True)
+    if kind is nn.Tanh:
+        return x.tanh_()
+    if kind is nn.ELU:
+        return F.elu_(x, module.alpha)
+    return x
+
+
+def _activate(module: nn.Module, x: Tensor) -> Tensor:
+    """Apply an elementwise activation out of place (other devices: their fused kernels)."""
+    kind = type(module)
+    if kind is Mish or kind is nn.Mish:
+        return F.mish(x)
+    return x if kind is nn.Identity else module(x)
+
+
+def _version(t: Tensor) -> int:
+    try:
+        return t._version
+    except RuntimeError:  # an inference tensor has no version counter (and cannot be changed in place outside one)
+        return -1
+
+
+def _bf16_weights(layer: nn.Linear) -> tuple[Tensor, Tensor | None]:
+    """Cached bfloat16 copies of a layer's weight and bias, rebuilt when either changes."""
+    w, b = layer.weight, layer.bias
+    key = (w.data_ptr(), _version(w), w.device) + ((b.data_ptr(), _version(b)) if b is not None else ())
+    cached = _bf16.get(layer)
+    if cached is not None and cached[0] == key:
+        return cached[1], cached[2]
+    with torch.inference_mode(False), torch.no_grad():  # normal tensors, usable outside inference mode too
+        wb = w.detach().to(torch.bfloat16)
+        bb = b.detach().to(torch.bfloat16) if b is not None else None
+    _bf16[layer] = (key, wb, bb)
+    return wb, bb
+
+
+def _param_key(layer: nn.Linear) -> tuple:
+    w, b = layer.weight, layer.bias
+    return (id(layer), w.data_ptr(), _version(w), w.device) + ((b.data_ptr(), _version(b)) if b is not None else ())
+
+
+def linear_heads(x: Tensor, *layers: nn.Linear) -> tuple[Tensor, ...]:
+    """``tuple(layer(x) for layer in layers)`` as one matmul (their weights stacked, cached while unchanged).
+
+    For several small output heads on one trunk (SAC's ``mu`` and ``log_std``): a skinny
+    float32 matmul costs about the same for 6 or 12 outputs, so two heads cost one.
+
+    Args:
+        x: ``(N, d)`` trunk output.
+        *layers: ``nn.Linear`` layers of input width ``d`` (same dtype and device as ``x``).
+
+    Returns:
+        One ``(N, out_i)`` tensor per layer (column views of one result).
+    """
+    if len(layers) == 1 or _needs_autograd(nn.ModuleList(layers), x):
+        return tuple(layer(x) for layer in layers)
+    key = tuple(_param_key(layer) for layer in layers)
+    cached = _stacked.get(layers[0])
+    if cached is None or cached[0] != key:
+        with torch.inference_mode(False), torch.no_grad():
+            weight = torch.cat([layer.weight.detach() for layer in layers])
+            zeros = [layer.weight.new_zeros(layer.out_features) for layer in layers]
+            bias = torch.cat([z if layer.bias is None else layer.bias.detach() for z, layer in zip(zeros, layers)])
+        cached = (key, weight, bias)
+        _stacked[layers[0]] = cached
+    out = F.linear(x, cached[1].to(x.dtype), cached[2].to(x.dtype))
+    return tuple(out.split([layer.out_features for layer in layers], dim=1))
+
+
+def _needs_autograd(net: nn.Module, x: Tensor) -> bool:
+    if not torch.is_grad_enabled():
+        return False
+    return x.requires_grad or any(p.requires_grad for p in net.parameters())
+
+
+def _block_rows(layers: list[_Layer]) -> int | None:
+    """Rows per CPU block, or ``None`` (no blocks) for a net whose activations are all one pass (ReLU).
+
+    Blocks pay where an activation makes several passes over a layer's output (Mish: five;
+    SiLU, Tanh, ELU, and every non-ReLU activation of the bf16 path, which adds two casts).
+    A ReLU net measured faster in one piece (10,000 rows of 256: 4.6 ms unblocked, 6.3 ms in
+    blocks of 1,024, bf16), so it is not blocked.
+    """
+    if all(type(a) in (nn.ReLU, nn.Identity) for _, acts in layers for a in acts):
+        return None
+    widest = max(max(layer.in_features, layer.out_features) for layer, _ in layers)
+    return max(16, BLOCK_BYTES // (4 * widest))
+
+
+def _run_fp(layers: list[_Layer], h: Tensor) -> Tensor:
+    """One block in the input's dtype, activations in place."""
+    for layer, acts in layers:
+        h = F.linear(h, layer.weight, layer.bias)
+        for act in acts:
+            h = _activate_(act, h)
+    return h
+
+
+def _run_bf16(layers: list[_Layer], h: Tensor, head_fp32: bool) -> Tensor:
+    """One block with bfloat16 matmuls, in ``h``'s dtype (float32/float64) out.
+
+    Activations are computed in ``h``'s dtype from the bfloat16 matmul output and rounded to
+    bfloat16 only for the next matmul; ReLU between bfloat16 layers stays in bfloat16 (exact).
+    """
+    dtype = h.dtype
+    wide: Tensor | None = h  # the current activations in ``dtype`` (None: only the bfloat16 copy exists)
+    narrow: Tensor | None = None  # … in bfloat16, made when a bfloat16 matmul needs them
+    last = len(layers) - 1
+    for i, (layer, acts) in enumerate(layers):
+        if i == last and head_fp32:
+            x = wide if wide is not None else narrow.to(dtype)  # type: ignore[union-attr]
+            out = F.linear(x, layer.weight.to(dtype), None if layer.bias is None else layer.bias.to(dtype))
+            for act in acts:
+                out = _activate_(act, out)
+            return out
+        if narrow is None:
+            narrow = wide.to(torch.bfloat16)  # type: ignore[union-attr]
+        y = F.linear(narrow, *_bf16_weights(layer))
+        if i < last and all(type(a) in (nn.ReLU, nn.Identity) for a in acts):  # exact in bfloat16
+            for act in acts:
+                y = _activate_(act, y)
+            narrow, wide = y, None
+            continue
+        wide, narrow = y.to(dtype), None  # the last layer's output is cast anyway: its ReLU is cheaper in float32
+        for act in acts:
+            wide = _activate_(act, wide)
+    return wide  # type: ignore[return-value]
+
+
+def _run_device(layers: list[_Layer], h: Tensor, bf16: bool, head_fp32: bool) -> Tensor:
+    """Whole batch on a non-CPU device (fused activation kernels; bf16 activations in bf16)."""
+    dtype = h.dtype
+    last = len(layers) - 1
+    h = h.to(torch.bfloat16) if bf16 else h
+    for i, (layer, acts) in enumerate(layers):
+        if bf16 and not (i == last and head_fp32):
+            weight, bias = _bf16_weights(layer)
+        else:
+            h = h.to(dtype)
+            weight, bias = layer.weight.to(dtype), None if layer.bias is None else layer.bias.to(dtype)
+        h = F.linear(h, weight, bias)
+        for act in acts:
+            h = _activate(act, h)
+    return h.to(dtype)
+
+
+def mlp_forward(
+    net: nn.Module, x: Tensor, precision: str | None = None, *, head_fp32: bool = True, block_rows: int | None = None
+) -> Tensor:
+    """``net(x)`` for inference, blocked and (for ``"bf16"``) with bfloat16 matmuls.
+
+    Args:
+        net: Usually an ``nn.Sequential`` of ``nn.Linear`` and elementwise activations; any
+            other module runs as ``net(x)`` (under :func:`torch.autocast` for ``"bf16"``).
+        x: ``(N, d_in)`` inputs (float32 or float64).
+        precision: ``"fp32"`` or ``"bf16"``; ``None``: :func:`~residual_mppi_gym.nn.scope.current_precision`.
+        head_fp32: For ``"bf16"``, run the last ``Linear`` in float32 (right for an output
+            layer; pass ``False`` for a trunk whose heads are separate modules).
+        block_rows: Rows per block on CPU (``None``: :data:`BLOCK_BYTES` of the widest layer, or
+            no blocks for a ReLU-only net).
+
+    Returns:
+        ``(N, d_out)`` in ``x``'s dtype: the same values as ``net(x)`` up to float32 rounding
+        for ``"fp32"``; bfloat16-rounded hidden activations for ``"bf16"``.
+
+    Example:
+        >>> import torch
+        >>> from torch import nn
+        >>> net = nn.Sequential(nn.Linear(3, 64), nn.Mish(), nn.Linear(64, 2))
+        >>> x = torch.randn(1000, 3)
+        >>> with torch.no_grad():
+        ...     torch.allclose(mlp_forward(net, x), net(x), atol=1e-6)
+        True
+    """
+    value = check_precision(current_precision() if precision is None else precision)
+    bf16 = value == "bf16"
+    layers = _plan(net)
+    if layers is None or _needs_autograd(net, x) or x.dim() != 2 or x.dtype not in (torch.float32, torch.float64):
+        if not bf16:
+            return net(x)
+        with torch.autocast(x.device.type, dtype=MATMUL_DTYPES[value]):
+            out = net(x)
+        return out.to(x.dtype)
+    if x.device.type != "cpu":
+        return _run_device(layers, x, bf16, head_fp32)
+    rows = x.shape[0]
+    step = block_rows if block_rows is not None else _block_rows(layers)
+    if step is None or rows <= step:
+        return _run_bf16(layers, x, head_fp32).to(x.dtype) if bf16 else _run_fp(layers, x)
+    out = torch.empty((rows, layers[-1][0].out_features), dtype=x.dtype, device=x.device)
+    for start in range(0, rows, step):
+        block = x[start : start + step]
+        out[start : start + step] = _run_bf16(layers, block, head_fp32) if bf16 else _run_fp(layers, block)
+    return out
