@@ -262,13 +262,17 @@ def fake_assets(tmp_path, monkeypatch):
 
     import residual_mppi_gym.assets as assets
     from residual_mppi_gym.dynamics import MLPDynamics
+    from residual_mppi_gym.priors.sb3_files import describe_model, file_hashes
 
     root = tmp_path / "assets"
     (root / "priors" / "pointmaze_sac").mkdir(parents=True)
     (root / "dynamics" / "pointmaze_mlp").mkdir(parents=True)
     env = TASK.make_env()
-    SAC("MultiInputPolicy", env, seed=0, **TINY_NET).save(root / "priors" / "pointmaze_sac" / "model.zip")
-    (root / "priors" / "pointmaze_sac" / "manifest.json").write_text(json.dumps({"algo": "SAC"}))
+    folder = root / "priors" / "pointmaze_sac"
+    model = SAC("MultiInputPolicy", env, seed=0, **TINY_NET)
+    model.save(folder / "model.zip")
+    manifest = {"algo": "SAC", "sb3": describe_model(model, folder / "model.zip"), "files": file_hashes(folder, ["model.zip"])}
+    (folder / "manifest.json").write_text(json.dumps(manifest))
     torch.manual_seed(0)
     MLPDynamics(env.observation_space, env.action_space, hidden=(16, 16)).save(root / "dynamics" / "pointmaze_mlp" / "model.pt")
     env.close()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from residual_mppi_gym.assets import ASSETS, NormalizedSB3Model, load_prior, prior_manifest
+from residual_mppi_gym.assets import ASSETS, NormalizedSB3Model, load_prior, load_vec_normalize, prior_manifest
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.envs.racetrack.model import KinematicCarModel
 from residual_mppi_gym.eval.harness import EvalConfig, episode_path, evaluate, read_episode
@@ -75,7 +75,7 @@ def test_basic_reward_matches_the_env_reward_on_real_transitions(task, prior):
 
 def test_the_shipped_prior_normalizes_everywhere_and_completes_laps(task, prior):
     manifest = prior_manifest("racetrack_ppo")
-    assert manifest["vec_normalize"] == "vecnormalize.pkl" and manifest["reproduce"]
+    assert manifest["vec_normalize"] == "vecnormalize.npz" and manifest["reproduce"]
     assert isinstance(prior, NormalizedSB3Model)
     env = task.make_env()
     obs, _ = env.reset(seed=0)
@@ -123,11 +123,10 @@ def test_prior_training_normalizes_checkpoints_and_resumes(tmp_path):
         normalize=True,
     )
     manifest = train_prior(cfg, tmp_path)
-    assert manifest["vec_normalize"] == "vecnormalize.pkl" and (tmp_path / "vecnormalize.pkl").exists()
-    assert (tmp_path / "checkpoints" / "vecnormalize_128_steps.pkl").exists()
+    assert manifest["vec_normalize"] == "vecnormalize.npz" and (tmp_path / "vecnormalize.npz").exists()
+    assert (tmp_path / "checkpoints" / "vecnormalize_128_steps.npz").exists()
     train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 192}), tmp_path)  # resumes at 128
-    with open(tmp_path / "vecnormalize.pkl", "rb") as f:
-        stats = pickle.load(f)
+    stats = load_vec_normalize(tmp_path / "vecnormalize.npz")  # arrays: no pickle needed
     assert stats.obs_rms.count > 192 and not stats.training  # restored, then 64 more steps
     with pytest.raises(ValueError, match="normalize_reward needs normalize"):
         PriorTrainingConfig(env_id="Pendulum-v1", normalize_reward=True)
@@ -171,8 +170,8 @@ def test_a_corrupt_normalizer_file_is_refused(tmp_path):
 
     (tmp_path / "vecnormalize.pkl").write_bytes(b"\x80\x04 truncated")
     with pytest.raises(CorruptFileError, match="not a readable VecNormalize"):
-        load_vec_normalize(tmp_path / "vecnormalize.pkl")
+        load_vec_normalize(tmp_path / "vecnormalize.pkl", trusted=True)
     with open(tmp_path / "other.pkl", "wb") as f:
         pickle.dump({"mean": 0.0}, f)
     with pytest.raises(CorruptFileError, match="should hold an SB3 VecNormalize"):
-        load_vec_normalize(tmp_path / "other.pkl")
+        load_vec_normalize(tmp_path / "other.pkl", trusted=True)

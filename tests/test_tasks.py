@@ -123,7 +123,7 @@ def test_ant_prior_is_shipped_normalizes_and_walks_forward():
 
     task = get_task("ant")
     manifest = prior_manifest(task.prior)
-    assert manifest["env_id"] == "Ant-v5" and manifest["vec_normalize"] == "vecnormalize.pkl"
+    assert manifest["env_id"] == "Ant-v5" and manifest["vec_normalize"] == "vecnormalize.npz"
     model = task.load_prior()  # normalizes the 27-dim observation with the shipped statistics
     env = task.make_env()
     obs, _ = env.reset(seed=0)
