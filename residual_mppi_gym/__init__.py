@@ -5,11 +5,10 @@ The method is *Residual-MPPI: Online Policy Customization for Continuous Control
 and executes an action serving both a new add-on reward and the prior's own goals.
 """
 
+from residual_mppi_gym._version import __version__
 from residual_mppi_gym.planner import MPPIConfig, PlanInfo, ResidualMPPI
 from residual_mppi_gym.policy import ResidualMPPIPolicy
 from residual_mppi_gym.wrappers import AddonRewardWrapper, ResidualMPPIWrapper
-
-__version__ = "0.1.0"
 
 __all__ = [
     "AddonRewardWrapper",

@@ -47,6 +47,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from residual_mppi_gym._version import __version__
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, open_loop_error, train_dynamics
@@ -274,7 +275,6 @@ def build_dynamics(
     """
     import stable_baselines3
 
-    from residual_mppi_gym import __version__
     from residual_mppi_gym.tasks import get_task
 
     torch.set_num_threads(config.torch_threads)

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from residual_mppi_gym._version import __version__
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
@@ -259,8 +260,6 @@ class TransitionDataset:
         }
         if self.observation_codec is not None:
             meta.update(format=FORMAT_DICT, observation_codec=self.observation_codec.to_dict())
-        from residual_mppi_gym import __version__
-
         meta["package_version"] = __version__
         arrays = self.arrays()
         meta[CHECKSUM_KEY] = content_digest({"meta": json.loads(json.dumps(meta)), "arrays": arrays})

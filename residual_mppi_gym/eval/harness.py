@@ -36,6 +36,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
+from residual_mppi_gym._version import __version__
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval import jobs
 from residual_mppi_gym.eval.episodes import EpisodeResult
@@ -120,8 +121,6 @@ def model_fingerprint(model: Any) -> dict[str, Any]:
 def versions() -> dict[str, str]:
     """Versions of the packages an episode's numbers depend on."""
     from importlib.metadata import PackageNotFoundError, version
-
-    from residual_mppi_gym import __version__
 
     out = {"residual-mppi-gym": __version__}
     for name in ("torch", "gymnasium", "stable-baselines3", "mujoco"):

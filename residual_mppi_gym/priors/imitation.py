@@ -56,6 +56,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from residual_mppi_gym._version import __version__
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.priors.base import check_same_box, require_box
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
@@ -471,7 +472,6 @@ def clone_expert(
     """
     import stable_baselines3
 
-    from residual_mppi_gym import __version__
     from residual_mppi_gym.dynamics.training import split_episodes
     from residual_mppi_gym.priors.training import evaluate
 

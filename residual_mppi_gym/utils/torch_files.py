@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 
+from residual_mppi_gym._version import __version__
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, seal, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes
@@ -31,7 +32,6 @@ def save_model(path: str | os.PathLike, model: Any, fmt: str, kwargs: dict[str, 
         extra: JSON-able metadata kept with the model.
         **more: Class-specific entries (a layout, a track fingerprint, ...).
     """
-    from residual_mppi_gym import __version__
     from residual_mppi_gym.utils.spaces import space_to_dict
 
     payload = {
