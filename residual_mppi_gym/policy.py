@@ -10,8 +10,8 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.errors import PriorError
+from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.core import ResidualMPPI
 from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
 from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
 from residual_mppi_gym.types import DictRewardFn, RewardFn

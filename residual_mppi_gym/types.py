@@ -63,9 +63,16 @@ class DynamicsFn(Protocol):
 class StatefulDynamics(Protocol):
     """A model whose internal state differs from the observation (a simulator, the racing model).
 
-    The planner calls ``initial_state`` once per plan (with the env when a wrapper plans,
-    so a simulator can copy the env's full physics state), then alternates ``step`` and
-    ``observe``. States are tensors so the planner can repeat them ``K`` times.
+    A wrapper calls ``initial_state(obs, env)`` once per plan with its live env (so a
+    simulator can copy the env's full physics state) and hands the state to the planner
+    (``plan(obs, state=...)``); the planner itself, given no state, calls
+    ``initial_state(obs, None)``. It then alternates ``step`` and ``observe``. States are
+    tensors so the planner can repeat them ``K`` times.
+
+    Optionally, a model sets ``state_is_observation = True`` when its states are its
+    observations and ``observe`` is the identity
+    (:class:`~residual_mppi_gym.dynamics.ObservationDynamics` does); the planner then rolls
+    the observation rows themselves. Without the attribute, states are the model's own.
     """
 
     def initial_state(self, obs: Tensor, env: Any | None = None) -> Tensor:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeGuard, cast
 
 import torch
 
-from residual_mppi_gym.types import StatefulDynamics
+from residual_mppi_gym.types import DynamicsFn, StatefulDynamics
 
 Tensor = torch.Tensor
 
@@ -16,13 +15,17 @@ class ObservationDynamics:
     """A plain ``f(obs, act) -> next_obs`` model seen as a :class:`StatefulDynamics`.
 
     Its state *is* the observation: ``initial_state`` returns the observation, ``observe``
-    is the identity.
+    is the identity, and :attr:`state_is_observation` says so to the planner (which then rolls
+    the observation rows themselves).
 
     Args:
         fn: ``(N, n), (N, m) -> (N, n)``.
     """
 
-    def __init__(self, fn: Callable[[Tensor, Tensor], Tensor]) -> None:
+    #: The planner's flag (:func:`state_is_observation`): states are observations, ``observe`` the identity.
+    state_is_observation = True
+
+    def __init__(self, fn: DynamicsFn) -> None:
         self.fn = fn
 
     def initial_state(self, obs: Tensor, env: Any | None = None) -> Tensor:  # noqa: D102
@@ -38,17 +41,26 @@ class ObservationDynamics:
         return f"ObservationDynamics({self.fn!r})"
 
 
-def is_stateful(obj: Any) -> bool:
+def is_stateful(obj: object) -> TypeGuard[StatefulDynamics]:
     """Whether ``obj`` implements ``initial_state``, ``step`` and ``observe``."""
     return all(callable(getattr(obj, name, None)) for name in ("initial_state", "step", "observe"))
 
 
-def as_stateful(dynamics: Any) -> StatefulDynamics:
+def state_is_observation(dynamics: StatefulDynamics) -> bool:
+    """Whether a model's states are its observations (its ``state_is_observation`` is ``True``).
+
+    The flag is optional: a :class:`~residual_mppi_gym.types.StatefulDynamics` without it
+    has states of its own. :class:`ObservationDynamics` sets it.
+    """
+    return getattr(dynamics, "state_is_observation", False) is True
+
+
+def as_stateful(dynamics: DynamicsFn | StatefulDynamics) -> StatefulDynamics:
     """Return ``dynamics`` itself if stateful, else wrap a callable in :class:`ObservationDynamics`."""
     if is_stateful(dynamics):
         return dynamics
     if callable(dynamics):
-        return ObservationDynamics(dynamics)
+        return ObservationDynamics(cast(DynamicsFn, dynamics))
     raise TypeError(
         "dynamics must be a callable (obs, action) -> next_obs or an object with "
         f"initial_state/step/observe methods, got {type(dynamics).__name__}"

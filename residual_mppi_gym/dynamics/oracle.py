@@ -242,8 +242,8 @@ class MuJoCoSimulatorDynamics:
 
         Args:
             obs: ``(B, n)`` (or ``(n,)``) current observations.
-            env: The live env (wrapped or not) whose state to copy; the planner passes it as
-                ``plan(obs, env=env)``, and the wrappers pass their inner env.
+            env: The live env (wrapped or not) whose state to copy; the wrappers pass their
+                inner env and plan from the state (``plan(obs, state=...)``).
 
         Returns:
             ``(B, d)`` states, each a copy of the env's (``d`` is :attr:`state_size`), in
@@ -256,8 +256,8 @@ class MuJoCoSimulatorDynamics:
         if env is None:
             raise ValueError(
                 "MuJoCoSimulatorDynamics needs the live env to copy its physics state: call "
-                "planner.plan(obs, env=env) (the ResidualMPPI wrappers pass it themselves), "
-                "or give the planner a state= from initial_state(obs, env)"
+                "planner.plan(obs, state=planner.initial_state(obs, env)) (the ResidualMPPI wrappers "
+                "do it themselves), or give the planner a state= from this model's initial_state(obs, env)"
             )
         unwrapped = self._mujoco_env(env)
         self._check_compatible(unwrapped)

@@ -1,9 +1,11 @@
-"""Residual-MPPI (the paper's Algorithm 1), batched over samples and observations.
+"""Residual-MPPI (the paper's Algorithm 1) on tensors, batched over samples and observations.
 
-The planner knows nothing of Gymnasium environments: it takes an action ``Box`` for the
-bounds and batched torch callables for the prior, the model and the rewards.
+The core knows nothing of Gymnasium: the action bounds are tensors ``low``/``high`` ``(m,)``,
+the prior, the model and the rewards batched torch callables, and a model's state comes in as
+``state=`` (a wrapper asks a stateful model for it). :class:`~residual_mppi_gym.planner.box.ResidualMPPI`
+builds a :class:`ResidualMPPICore` from the env's action ``Box`` and adds NumPy I/O.
 
-One call of :meth:`ResidualMPPI.plan_batch`, for ``B`` observations at once:
+One call of :meth:`ResidualMPPICore.plan_batch`, for ``B`` observations at once:
 
 1. **Nominal** (Alg. 1 l.1–3): ``û_t = argmax π(·|x_t)``, ``x_{t+1} = F(x_t, û_t)``.
 2. **Sample** (l.5): ``ε ~ N(0, Σ)``, shape ``(T, B, K, m)``; sample 0 is the nominal
@@ -21,34 +23,58 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Concatenate, ParamSpec, Protocol, TypeVar, cast
 
-import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 import torch
 
-from residual_mppi_gym.dynamics.base import as_stateful
-from residual_mppi_gym.errors import NonFiniteActionError, PriorError, ShapeError, SpaceMismatchError
+from residual_mppi_gym.dynamics.base import as_stateful, state_is_observation
+from residual_mppi_gym.errors import MissingComponentError, NonFiniteActionError, PriorError, ShapeError, SpaceMismatchError
 from residual_mppi_gym.nn.scope import precision as network_precision
 from residual_mppi_gym.nn.scope import warn_if_slow
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.objectives import Objective, build_objective
-from residual_mppi_gym.priors.base import PriorPolicy, check_same_box, require_box
-from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.priors.base import PriorPolicy
+from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics
+
+if TYPE_CHECKING:  # at run time through __getattr__ (box.py imports this module)
+    from residual_mppi_gym.planner.box import ResidualMPPI as ResidualMPPI
 
 Tensor = torch.Tensor
+Batch = Tensor | npt.ArrayLike
+"""Rows the planner converts to ``(B, n)`` or ``(B, m)`` tensors: a tensor, an array or nested lists."""
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 
 
-def _in_config_precision(method: Any) -> Any:
+class _Configured(Protocol):
+    config: MPPIConfig
+
+
+_C = TypeVar("_C", bound=_Configured)
+
+
+def in_config_precision(method: Callable[Concatenate[_C, _P], _R]) -> Callable[Concatenate[_C, _P], _R]:
     """Run a planning method with the network forwards in ``self.config.precision`` (``MPPIConfig.precision``)."""
 
     @functools.wraps(method)
-    def wrapped(self: ResidualMPPI, *args: Any, **kwargs: Any) -> Any:
+    def wrapped(self: _C, /, *args: _P.args, **kwargs: _P.kwargs) -> _R:
         with network_precision(self.config.precision):
             return method(self, *args, **kwargs)
 
     return wrapped
+
+
+def checked_config(config: MPPIConfig | None) -> MPPIConfig:
+    """``config``, or the default :class:`MPPIConfig` for ``None``; a ``TypeError`` for anything else."""
+    config = config if config is not None else MPPIConfig()
+    if not isinstance(config, MPPIConfig):
+        raise TypeError(f"config must be an MPPIConfig, got {type(config).__name__}")
+    return config
 
 
 @dataclass(frozen=True)
@@ -121,66 +147,69 @@ class PlanInfo:
         )
 
 
-class ResidualMPPI:
-    """The Residual-MPPI planner.
+class ResidualMPPICore:
+    """The Residual-MPPI planner on tensors: bounds as tensors, states passed in, no Gymnasium.
+
+    :class:`~residual_mppi_gym.planner.box.ResidualMPPI` is this planner built from an
+    action ``Box``, with NumPy I/O; use this class to plan where there is no env (a fleet
+    of batched models, a test on a linear system).
 
     Example:
         >>> import torch, gymnasium as gym
-        >>> from residual_mppi_gym import MPPIConfig, ResidualMPPI
+        >>> from residual_mppi_gym import MPPIConfig
+        >>> from residual_mppi_gym.planner import ResidualMPPICore
         >>> from residual_mppi_gym.priors import TorchPrior
-        >>> space = gym.spaces.Box(-1.0, 1.0, (1,))
-        >>> prior = TorchPrior(lambda x: torch.distributions.Normal(-0.5 * x, 0.3), action_space=space)
-        >>> planner = ResidualMPPI(
-        ...     prior=prior,
+        >>> prior = TorchPrior(lambda x: torch.distributions.Normal(-0.5 * x, 0.3), action_space=gym.spaces.Box(-1.0, 1.0, (1,)))
+        >>> planner = ResidualMPPICore(
+        ...     prior,
         ...     dynamics=lambda x, u: x + 0.1 * u,
         ...     addon_reward=lambda x, u, x1: -((x1 - 1.0) ** 2).sum(-1),
-        ...     action_space=space,
+        ...     low=torch.tensor([-1.0]),
+        ...     high=torch.tensor([1.0]),
         ...     config=MPPIConfig(horizon=4, samples=256, noise_std=0.3, temperature=0.1, prior_weight=0.1),
         ... )
-        >>> planner.plan([0.0]).shape, planner.plan_sequence([0.0]).shape
-        ((1,), (4, 1))
+        >>> planner.plan_batch(torch.zeros(3, 1)).shape, planner.last_info.fallback.tolist()
+        (torch.Size([3, 4, 1]), [False, False, False])
 
     Args:
-        prior: The prior policy (``None`` only for ``objective="full"``).
+        prior: The prior policy (``None`` only for ``objective="full"``); its action bounds
+            are not checked here (:class:`~residual_mppi_gym.planner.box.ResidualMPPI` does).
         dynamics: ``f(obs, act) -> next_obs`` on ``(N, n), (N, m)``, or a
             :class:`~residual_mppi_gym.types.StatefulDynamics`.
         addon_reward: ``r_R(obs, act, next_obs) -> (N,)``.
-        action_space: The env's action ``Box``; samples are clipped to its bounds.
+        low: ``(m,)`` lower action bounds; samples and plans are clipped to them (``-inf`` allowed).
+        high: ``(m,)`` upper action bounds (``inf`` allowed), ``high >= low``.
         config: Planning hyperparameters.
         basic_reward: ``r(obs, act, next_obs) -> (N,)``, needed by guided/full/valued.
-        observation_space: Optional observation ``Box`` to check observations against.
+        observation_size: ``n``, if known: observations of another size are refused.
+
+    Attributes:
+        m: The action size.
+        dynamics: The model, seen as a :class:`~residual_mppi_gym.types.StatefulDynamics`
+            (a plain callable wrapped in :class:`~residual_mppi_gym.dynamics.ObservationDynamics`).
+        last_info: The diagnostics of the last :meth:`plan_batch` (``None`` before the first).
     """
 
     def __init__(
         self,
         prior: PriorPolicy | None,
-        dynamics: Any,
+        dynamics: DynamicsFn | StatefulDynamics,
         addon_reward: RewardFn,
-        action_space: gym.Space,
+        low: Batch,
+        high: Batch,
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | None = None,
-        observation_space: gym.Space | None = None,
+        observation_size: int | None = None,
     ) -> None:
-        self.config = config = config if config is not None else MPPIConfig()
-        if not isinstance(config, MPPIConfig):
-            raise TypeError(f"config must be an MPPIConfig, got {type(config).__name__}")
-        self.action_space = require_box(action_space, "env action space")
-        if len(self.action_space.shape) != 1:
-            raise SpaceMismatchError(f"the action space must be 1-D (m,), got shape {self.action_space.shape}")
-        if prior is not None:
-            if not isinstance(prior, PriorPolicy):
-                raise TypeError(
-                    f"prior must be a PriorPolicy (e.g. SB3Prior(model), TorchPrior(fn, ...)), got {type(prior).__name__}"
-                )
-            check_same_box(self.action_space, prior.action_space, "prior action space vs env action space")
-            prior_obs = prior.observation_space
-            if observation_space is not None and prior_obs is not None and prior_obs.shape != observation_space.shape:
-                raise SpaceMismatchError(
-                    f"prior observation space has shape {prior_obs.shape} but the env's has {observation_space.shape}"
-                )
-        self.observation_space = observation_space
+        self.config = config = checked_config(config)
+        if prior is not None and not isinstance(prior, PriorPolicy):
+            raise TypeError(
+                f"prior must be a PriorPolicy (e.g. SB3Prior(model), TorchPrior(fn, ...)), got {type(prior).__name__}"
+            )
         self.prior = prior
-        self.dynamics = as_stateful(dynamics)
+        self.dynamics: StatefulDynamics = as_stateful(dynamics)
+        # A plain model's state is its observation: it rolls the observation rows themselves.
+        self._state_is_observation = state_is_observation(self.dynamics)
         self.objective: Objective = build_objective(
             config.objective,
             addon_reward=addon_reward,
@@ -189,20 +218,23 @@ class ResidualMPPI:
             prior_weight=config.prior_weight,
             basic_weight=config.basic_weight,
         )
-        self.m = int(self.action_space.shape[0])
-        if len(config.noise_std) not in (1, self.m):
-            raise SpaceMismatchError(
-                f"MPPIConfig.noise_std has {len(config.noise_std)} values; expected 1 or one per action dimension ({self.m})"
-            )
         self.device = torch.device(config.device)
         warn_if_slow(config.precision, self.device)
-        self.dtype = config.dtype
+        self.dtype = cast(torch.dtype, config.dtype)  # MPPIConfig turns a dtype's name into the dtype
+        factory: dict[str, Any] = {"device": self.device, "dtype": self.dtype}
+        self._low, self._high = _bounds(low, high, factory)
+        self.m = int(self._low.shape[0])
+        noise_std = cast(tuple[float, ...], config.noise_std)  # MPPIConfig makes every noise_std a tuple
+        if len(noise_std) not in (1, self.m):
+            raise SpaceMismatchError(
+                f"MPPIConfig.noise_std has {len(noise_std)} values; expected 1 or one per action dimension ({self.m})"
+            )
+        if observation_size is not None and (isinstance(observation_size, bool) or not isinstance(observation_size, int)):
+            raise TypeError(f"observation_size must be an int or None, got {observation_size!r}")
+        self.observation_size = observation_size
         if prior is not None:
             prior.to(self.device)
-        factory = {"device": self.device, "dtype": self.dtype}
-        self._low = torch.as_tensor(self.action_space.low, **factory)
-        self._high = torch.as_tensor(self.action_space.high, **factory)
-        sigma = torch.as_tensor(config.noise_std, **factory).expand(self.m).clone()
+        sigma = torch.as_tensor(noise_std, **factory).expand(self.m).clone()
         self.noise_std = sigma
         self._sigma_inv = sigma.pow(-2)  # diagonal of Σ⁻¹
         self._discounts = [config.discount**t for t in range(config.horizon)]
@@ -210,6 +242,16 @@ class ResidualMPPI:
         self._generator = torch.Generator(device=self.device)
         self.reset(config.seed)
         self.last_info: PlanInfo | None = None
+
+    @property
+    def low(self) -> Tensor:
+        """``(m,)`` lower action bounds, in the planner's device and dtype."""
+        return self._low
+
+    @property
+    def high(self) -> Tensor:
+        """``(m,)`` upper action bounds, in the planner's device and dtype."""
+        return self._high
 
     # -- public API ----------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
@@ -219,36 +261,16 @@ class ResidualMPPI:
         else:
             self._generator.manual_seed(int(seed))
 
-    def plan(
-        self, obs: Any, *, env: Any | None = None, state: Tensor | None = None, first_action: Any | None = None
-    ) -> np.ndarray:
-        """Plan from one observation ``(n,)``; return the action to execute, ``(m,)``.
-
-        Keyword arguments are those of :meth:`plan_batch`, for one row.
-        """
-        return self.plan_sequence(obs, env=env, state=state, first_action=first_action)[0]
-
-    def plan_sequence(
-        self, obs: Any, *, env: Any | None = None, state: Tensor | None = None, first_action: Any | None = None
-    ) -> np.ndarray:
-        """Plan from one observation ``(n,)``; return the updated sequence ``Û``, ``(T, m)``."""
-        obs_t = self._as_batch(obs, single=True)
-        first = None if first_action is None else self._as_actions(first_action, 1)
-        sequence = self.plan_batch(obs_t, env=env, state=state, first_action=first)
-        return sequence[0].cpu().numpy()
-
-    @_in_config_precision
+    @in_config_precision
     @torch.inference_mode()
-    def plan_batch(
-        self, obs: Any, *, env: Any | None = None, state: Tensor | None = None, first_action: Any | None = None
-    ) -> Tensor:
+    def plan_batch(self, obs: Batch, *, state: Batch | None = None, first_action: Batch | None = None) -> Tensor:
         """Plan from ``B`` observations at once.
 
         Args:
             obs: ``(B, n)`` observations.
-            env: Passed to a stateful model's ``initial_state(obs, env)`` (a simulator
-                copies the live env's physics state from it); ignored by plain models.
-            state: Optional ``(B, d)`` model states, overriding ``initial_state``.
+            state: Optional ``(B, d)`` model states; by default a stateful model's
+                ``initial_state(obs)`` (a model whose state is the observation uses ``obs``).
+                A wrapper passes the state its model read from the live env.
             first_action: Optional ``(B, m)`` actions replacing the nominal's first action.
 
         Returns:
@@ -259,15 +281,17 @@ class ResidualMPPI:
         obs = self._as_batch(obs)
         batch, samples, horizon, m = obs.shape[0], cfg.samples, cfg.horizon, self.m
         rows = batch * samples
-        if first_action is not None:
-            first_action = self._as_actions(first_action, batch)
-        if state is None:
-            state = self.dynamics.initial_state(obs, env)
-        state = torch.as_tensor(state).to(device=self.device, dtype=self.dtype)
-        if state.shape[0] != batch:
-            raise ShapeError(f"state has {state.shape[0]} rows but {batch} observations were given")
+        first = None if first_action is None else self._as_actions(first_action, batch)
+        rolls_observations = state is None and self._state_is_observation
+        if rolls_observations:
+            state = obs
+        elif state is None:
+            state = self.dynamics.initial_state(obs, None)
+        state_t = torch.as_tensor(state).to(device=self.device, dtype=self.dtype)
+        if state_t.shape[0] != batch:
+            raise ShapeError(f"state has {state_t.shape[0]} rows but {batch} observations were given")
 
-        nominal = self._nominal(obs, state, first_action)  # (T, B, m)
+        nominal = self._nominal(obs, state_t, first)  # (T, B, m)
 
         # Sample ε ~ N(0, Σ), keep sample 0 as the nominal, clip to bounds, recompute ε.
         eps = torch.randn((horizon, batch, samples, m), generator=self._generator, device=self.device, dtype=self.dtype)
@@ -280,7 +304,7 @@ class ResidualMPPI:
 
         # Roll all B·K sequences through the model, scoring as we go.
         x = obs.repeat_interleave(samples, dim=0)
-        s = x if state is obs else state.repeat_interleave(samples, dim=0)  # a plain model's state is its observation
+        s = x if rolls_observations else state_t.repeat_interleave(samples, dim=0)
         score = torch.zeros(rows, device=self.device, dtype=self.dtype)
         valid = torch.ones(rows, device=self.device, dtype=torch.bool)
         step_reward = self.objective.step_reward
@@ -333,7 +357,8 @@ class ResidualMPPI:
     def _nominal(self, obs: Tensor, state: Tensor, first_action: Tensor | None) -> Tensor:
         """Algorithm 1 lines 1–3: ``(T, B, m)`` prior modes rolled through the model."""
         horizon = self.config.horizon
-        if not self.objective.prior_nominal:
+        prior = self.prior
+        if not self.objective.prior_nominal or prior is None:  # build_objective gives a prior nominal only with a prior
             zero = torch.zeros((horizon, obs.shape[0], self.m), device=self.device, dtype=self.dtype)
             nominal = torch.clamp(zero, self._low, self._high)
             if first_action is not None:
@@ -345,7 +370,7 @@ class ResidualMPPI:
             if t == 0 and first_action is not None:
                 u = first_action
             else:
-                u = self.prior.mode(x)  # type: ignore[union-attr]
+                u = prior.mode(x)
                 if u.shape != (obs.shape[0], self.m):
                     raise ShapeError(f"prior.mode returned shape {tuple(u.shape)}, expected {(obs.shape[0], self.m)}")
                 u = u.to(self.dtype)
@@ -378,18 +403,29 @@ class ResidualMPPI:
     def _log_prob(self, obs: Tensor, x: Tensor, u: Tensor, first_actions: Tensor, first: bool) -> Tensor:
         """``log π(u_t|x_t)`` for all rows, ``(B·K,)``; at ``t = 0`` one prior forward per observation."""
         prior = self.prior
+        if prior is None:  # build_objective gives a log π weight only with a prior
+            raise MissingComponentError("the log π term of the residual objective needs a prior")
         if first:
-            lp = prior.log_prob_shared(obs, first_actions)  # type: ignore[union-attr]
-            expected: tuple[int, ...] = first_actions.shape[:2]
+            lp = prior.log_prob_shared(obs, first_actions)
+            expected: tuple[int, ...] = tuple(first_actions.shape[:2])
         else:
-            lp = prior.log_prob(x, u)  # type: ignore[union-attr]
+            lp = prior.log_prob(x, u)
             expected = (x.shape[0],)
         if lp.shape != expected:
             raise ShapeError(f"prior log-prob returned shape {tuple(lp.shape)}, expected {expected}")
         return lp.reshape(-1)
 
     def _step(self, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """One model step; rows that turn non-finite keep their previous state and are flagged."""
+        """One model step; rows that turn non-finite keep their previous state and are flagged.
+
+        Args:
+            s: ``(N, d)`` model states (the observations for a model whose state is the observation).
+            x: ``(N, n)`` observations of ``s``.
+            u: ``(N, m)`` actions.
+
+        Returns:
+            ``(N, d)`` next states, ``(N, n)`` next observations and ``(N,)`` whether each row stayed finite.
+        """
         s_next = self.dynamics.step(s, u)
         x_next = self.dynamics.observe(s_next)
         if x_next.shape != x.shape:
@@ -398,7 +434,7 @@ class ResidualMPPI:
                 "(N rows × the env's observation size)"
             )
         finite = torch.isfinite(x_next).all(dim=-1)
-        if s_next is x_next:  # the state is the observation
+        if self._state_is_observation:  # one tensor: s_next is x_next
             x_next = torch.where(finite.unsqueeze(-1), x_next, x)
             return x_next, x_next, finite
         finite &= torch.isfinite(s_next.reshape(s_next.shape[0], -1)).all(dim=-1)
@@ -415,7 +451,8 @@ class ResidualMPPI:
         return self.config.temperature * torch.einsum("tbkm,tbkm->bk", (nominal * self._sigma_inv).expand_as(noise), noise)
 
     # -- conversions -----------------------------------------------------------------------
-    def _as_batch(self, obs: Any, single: bool = False) -> Tensor:
+    def _as_batch(self, obs: Batch, single: bool = False) -> Tensor:
+        """``(B, n)`` (or, with ``single``, ``(n,)``) finite observations -> a ``(B, n)`` tensor of the planner's."""
         obs_t = torch.as_tensor(np.asarray(obs) if not isinstance(obs, torch.Tensor) else obs)
         obs_t = obs_t.to(device=self.device, dtype=self.dtype)
         if single:
@@ -424,15 +461,16 @@ class ResidualMPPI:
             obs_t = obs_t.unsqueeze(0)
         if obs_t.dim() != 2:
             raise ShapeError(f"observations must have shape (B, n), got {tuple(obs_t.shape)}")
-        if self.observation_space is not None and obs_t.shape[1:] != self.observation_space.shape:
+        if self.observation_size is not None and obs_t.shape[1] != self.observation_size:
             raise SpaceMismatchError(
-                f"observations have shape {tuple(obs_t.shape[1:])}, the observation space {self.observation_space.shape}"
+                f"observations have shape {tuple(obs_t.shape[1:])}, the observation space {(self.observation_size,)}"
             )
         if not torch.isfinite(obs_t).all():
             raise ValueError("the observation given to the planner contains NaN or inf")
         return obs_t
 
-    def _as_actions(self, action: Any, batch: int) -> Tensor:
+    def _as_actions(self, action: Batch, batch: int) -> Tensor:
+        """``batch`` finite actions (any shape of ``batch·m`` values) -> a ``(batch, m)`` tensor of the planner's."""
         act = torch.as_tensor(np.asarray(action) if not isinstance(action, torch.Tensor) else action)
         act = act.to(device=self.device, dtype=self.dtype).reshape(batch, -1)
         if act.shape[1] != self.m:
@@ -442,3 +480,25 @@ class ResidualMPPI:
                 f"first_action (the incoming action that becomes the nominal's first) is not finite: {act.cpu().numpy()}"
             )
         return act
+
+
+def _bounds(low: Batch, high: Batch, factory: dict[str, Any]) -> tuple[Tensor, Tensor]:
+    """Validated ``(m,)`` action bounds as tensors of the planner's device and dtype."""
+    low_t = torch.as_tensor(np.asarray(low) if not isinstance(low, torch.Tensor) else low).to(**factory)
+    high_t = torch.as_tensor(np.asarray(high) if not isinstance(high, torch.Tensor) else high).to(**factory)
+    if low_t.dim() != 1 or high_t.shape != low_t.shape or low_t.shape[0] == 0:
+        raise SpaceMismatchError(
+            f"the action bounds must be 1-D (m,) of one shape, got low {tuple(low_t.shape)} and high {tuple(high_t.shape)}"
+        )
+    if bool(torch.isnan(low_t).any() | torch.isnan(high_t).any()) or not bool((low_t <= high_t).all()):
+        raise ValueError(f"the action bounds must satisfy low <= high (no NaN), got low={low_t.tolist()}, high={high_t.tolist()}")
+    return low_t, high_t
+
+
+def __getattr__(name: str) -> Any:
+    """``ResidualMPPI`` (the ``Box`` adapter, :mod:`residual_mppi_gym.planner.box`), still importable from here."""
+    if name == "ResidualMPPI":
+        from residual_mppi_gym.planner.box import ResidualMPPI
+
+        return ResidualMPPI
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

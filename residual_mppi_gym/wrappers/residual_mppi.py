@@ -12,8 +12,9 @@ import torch
 
 from residual_mppi_gym.dynamics.base import is_stateful
 from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, ShapeError, SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.core import PlanDiagnostics, ResidualMPPI
+from residual_mppi_gym.planner.core import PlanDiagnostics
 from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
@@ -135,9 +136,10 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         prior: A :class:`~residual_mppi_gym.priors.PriorPolicy` or an SB3 model.
         addon_reward: ``r_R(obs, action, next_obs) -> (N,)``, batched torch (dicts of
             tensors for ``obs`` and ``next_obs`` in a Dict env).
-        dynamics: ``f(obs, action) -> next_obs`` batched, or a stateful model; a stateful
-            model's ``initial_state(obs, env)`` receives this wrapper's inner env. In a
-            Dict env it maps flat ``(N, n)`` rows to flat rows.
+        dynamics: ``f(obs, action) -> next_obs`` batched, or a stateful model; every step
+            the wrapper asks a stateful model for its state, ``initial_state(obs, env)`` with
+            this wrapper's inner env, and plans from it. In a Dict env it maps flat ``(N, n)``
+            rows to flat rows.
         config: Planning hyperparameters.
         basic_reward: ``r(obs, action, next_obs) -> (N,)`` for guided/full/valued objectives
             (dicts of tensors in a Dict env, like ``addon_reward``).
@@ -269,8 +271,11 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             require_finite_action(action, "the incoming action given to ResidualMPPIWrapper.step")
         safe_used = False
         try:
-            executed = planner.plan(obs, env=self.env, first_action=action if self.nominal_from_action else None)
-            plan = planner.last_info.row(0)  # type: ignore[union-attr]
+            state = planner.initial_state(obs, self.env)  # a stateful model reads the live env; None for a plain one
+            executed = planner.plan(obs, state=state, first_action=action if self.nominal_from_action else None)
+            if planner.last_info is None:  # plan() always sets it
+                raise RuntimeError("the planner returned no diagnostics (ResidualMPPI.last_info)")
+            plan = planner.last_info.row(0)
         except PriorError:
             if self.safe_action is None:
                 raise
