@@ -12,7 +12,8 @@ import torch
 from residual_mppi_gym.errors import PriorError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
+from residual_mppi_gym.priors.adapt import as_prior
+from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
 from residual_mppi_gym.types import DictRewardFn, RewardFn
 from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action

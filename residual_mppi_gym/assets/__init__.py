@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from residual_mppi_gym.priors import loading
 from residual_mppi_gym.priors.sb3 import SB3Prior
 
 ASSETS = Path(__file__).resolve().parent
@@ -116,15 +117,7 @@ def _check_name(name: Any) -> str:
 
 def shipped_prior_name(path: str | os.PathLike) -> str | None:
     """The shipped prior a path points at (its folder or its ``model.zip``), else ``None``."""
-    try:
-        target = Path(path).resolve()
-        shipped = (ASSETS / "priors").resolve()
-    except (OSError, RuntimeError):
-        return None
-    folder = target.parent if target.name == "model.zip" else target
-    if folder.parent == shipped and folder.name in available_priors():
-        return folder.name
-    return None
+    return loading.shipped_prior_name(path, ASSETS / "priors")
 
 
 def prior_path(name: str) -> Path:
@@ -154,25 +147,7 @@ def prior_files(name: str) -> list[Path]:
 
 def _load_shipped(name: str, device: str) -> tuple[Any, Any | None]:
     """A shipped prior's model and statistics, hash-checked, with nothing unpickled."""
-    from residual_mppi_gym.errors import CorruptFileError
-    from residual_mppi_gym.priors import sb3_files
-    from residual_mppi_gym.priors.training import algo_class
-
-    path = prior_path(name)
-    manifest = prior_manifest(name)
-    stats_name = manifest.get("vec_normalize")
-    stats = path.parent / stats_name if stats_name else None
-    if stats is not None and not stats.exists():
-        raise FileNotFoundError(f"prior {name!r} was trained on normalized observations: expected {stats}, got no such file")
-    if stats is not None and stats.suffix != ".npz":
-        raise CorruptFileError(f"shipped prior {name!r}: its statistics {stats.name} should be a pickle-free .npz")
-    names = [path.name, *([stats.name] if stats is not None else [])]
-    sb3_files.verify_files(path.parent, manifest, names, required=True, source=f"shipped prior {name!r}")
-    if "sb3" not in manifest:
-        raise CorruptFileError(f"shipped prior {name!r}: its manifest has no 'sb3' section to load model.zip without pickle")
-    sha = manifest["files"][path.name]["sha256"]
-    model = sb3_files.load_model_safely(path, algo_class(manifest["algo"]), manifest["sb3"], device=device, sha256=sha)
-    return model, (sb3_files.load_vec_normalize(stats) if stats is not None else None)
+    return loading.load_shipped_files(prior_path(name).parent, name, device)
 
 
 def load_prior_files(
@@ -181,18 +156,12 @@ def load_prior_files(
     """The SB3 model and (or ``None``) the frozen ``VecNormalize`` of a prior at ``path``.
 
     A path into the shipped assets loads as the shipped prior (safe, hash-checked); any other
-    needs ``trusted=True`` (:func:`residual_mppi_gym.priors.sb3_files.load_user_files`).
+    needs ``trusted=True`` (:func:`residual_mppi_gym.priors.loading.load_prior_files`).
 
     Raises:
         UntrustedFileError: a user path without ``trusted=True``.
     """
-    from residual_mppi_gym.priors import sb3_files
-
-    name = shipped_prior_name(path)
-    if name is not None:
-        return _load_shipped(name, device)
-    model, vec, _ = sb3_files.load_user_files(path, algo, trusted=trusted, device=device)
-    return model, vec
+    return loading.load_prior_files(path, algo=algo, trusted=trusted, device=device, shipped=ASSETS / "priors")
 
 
 def load_prior(

@@ -13,6 +13,7 @@ from residual_mppi_gym.dynamics.training import (
     open_loop_error,
     train_dynamics,
 )
+from residual_mppi_gym.utils.deprecation import moved
 
 __all__ = [
     "DynamicsTrainingConfig",
@@ -31,14 +32,5 @@ __all__ = [
     "open_loop_error",
     "train_dynamics",
 ]
-__all__ += ["DynamicsBuildConfig", "build_dynamics"]
-
-_LAZY = {"DynamicsBuildConfig": "build", "build_dynamics": "build"}
-
-
-def __getattr__(name: str):  # the builder is a runnable module: import it only when asked (python -m ... .build)
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# The builder's names were re-exported here; a core package does not import a pipeline.
+__getattr__ = moved(__name__, "residual_mppi_gym.dynamics.build", {"DynamicsBuildConfig", "build_dynamics"})

@@ -199,7 +199,7 @@ def measure_fidelity(
         "top_k_gain_share", "abs_bias"}}}``: means over the kept states (``abs_bias``:
         ``|mean R_model − mean R_true|``; the spreads: std over the samples, see step 4).
     """
-    from residual_mppi_gym.priors.base import as_prior
+    from residual_mppi_gym.priors.adapt import as_prior
 
     config = config or FidelityConfig()
     prior = task.load_prior()

@@ -1,16 +1,16 @@
 """Prior policies: the interface and adapters for SB3 models and torch distributions."""
 
+from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.priors.sb3 import SB3Prior
 from residual_mppi_gym.priors.torch import TorchPrior
+from residual_mppi_gym.utils.deprecation import moved
 
-__all__ = ["PriorPolicy", "SB3Prior", "TorchPrior"]
-__all__ += ["BehaviourCloningConfig", "ImitationConfig", "behaviour_cloning", "clone_expert", "collect_demonstrations"]
+__all__ = ["PriorPolicy", "SB3Prior", "TorchPrior", "as_prior"]
 
-
-def __getattr__(name: str):  # imitation is a runnable module: import it only when asked (python -m ... .imitation)
-    if name in __all__[3:]:
-        from residual_mppi_gym.priors import imitation
-
-        return getattr(imitation, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# The imitation pipeline's names were re-exported here; a core package does not import a pipeline.
+__getattr__ = moved(
+    __name__,
+    "residual_mppi_gym.priors.imitation",
+    {"BehaviourCloningConfig", "ImitationConfig", "behaviour_cloning", "clone_expert", "collect_demonstrations"},
+)

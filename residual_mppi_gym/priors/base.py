@@ -16,6 +16,7 @@ import torch
 
 from residual_mppi_gym.errors import MissingComponentError, SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.spaces.codec import ObservationCodec
+from residual_mppi_gym.utils.deprecation import moved
 
 Tensor = torch.Tensor
 Observation = Tensor | Mapping[str, Tensor]
@@ -121,16 +122,5 @@ class PriorPolicy(abc.ABC):
         return self
 
 
-def as_prior(prior: object) -> PriorPolicy:
-    """Return a :class:`PriorPolicy`: ``prior`` itself, or an SB3 model wrapped in ``SB3Prior``."""
-    if isinstance(prior, PriorPolicy):
-        return prior
-    from stable_baselines3.common.base_class import BaseAlgorithm
-
-    if isinstance(prior, BaseAlgorithm):
-        from residual_mppi_gym.priors.sb3 import SB3Prior
-
-        return SB3Prior(prior)
-    raise TypeError(
-        f"prior must be a PriorPolicy (SB3Prior, TorchPrior, ...) or a Stable-Baselines3 model, got {type(prior).__name__}"
-    )
+# Moved to residual_mppi_gym.priors.adapt (it needs the SB3 adapter, which imports this module).
+__getattr__ = moved(__name__, "residual_mppi_gym.priors.adapt", {"as_prior"})

@@ -171,7 +171,7 @@ class SB3Prior(PriorPolicy):
         Raises:
             UntrustedFileError: a user path without ``trusted=True``.
         """
-        from residual_mppi_gym.assets import load_prior_files
+        from residual_mppi_gym.priors.loading import load_prior_files
 
         model, vec_normalize = load_prior_files(path, algo=algo, trusted=trusted, device=device)
         return cls(model, vec_normalize=vec_normalize, **kwargs)

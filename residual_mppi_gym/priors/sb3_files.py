@@ -49,6 +49,7 @@ import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.priors.algorithms import algo_class
 from residual_mppi_gym.utils.integrity import seal, verify, verify_file
 from residual_mppi_gym.utils.io import atomic_path
 from residual_mppi_gym.utils.spaces import space_to_dict
@@ -766,8 +767,6 @@ def load_user_files(
         FileNotFoundError: no model where expected.
         ValueError: no algorithm known, or ``algo`` contradicts the manifest.
     """
-    from residual_mppi_gym.priors.training import algo_class
-
     path = Path(path)
     require_trusted(path, "prior", trusted)
     manifest: dict[str, Any] | None = None

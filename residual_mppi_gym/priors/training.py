@@ -66,9 +66,10 @@ import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 
-_ALGOS = ("SAC", "TQC", "PPO", "A2C", "TD3", "DDPG")
+_ALGOS = ALGOS
 #: The algorithms with a replay buffer (HER needs one).
 _OFF_POLICY = ("SAC", "TQC", "TD3", "DDPG")
 #: The HER settings of ``--her``.
@@ -131,20 +132,6 @@ class PriorTrainingConfig:
         if self.her and "replay_buffer_class" in self.algo_kwargs:
             given = self.algo_kwargs["replay_buffer_class"]
             raise ValueError(f"her=True sets the replay buffer itself, got algo_kwargs['replay_buffer_class']={given!r}")
-
-
-def algo_class(name: str) -> type:
-    """Return the SB3 / sb3-contrib class called ``name`` (case-insensitive)."""
-    name = name.upper()
-    if name == "TQC":
-        from sb3_contrib import TQC
-
-        return TQC
-    import stable_baselines3 as sb3
-
-    if not hasattr(sb3, name):
-        raise ValueError(f"unknown algorithm {name!r}; expected one of {_ALGOS}")
-    return getattr(sb3, name)
 
 
 def _gamma(cls: type, config: PriorTrainingConfig) -> float:

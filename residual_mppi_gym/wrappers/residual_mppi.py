@@ -15,7 +15,8 @@ from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, ShapeError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.core import PlanDiagnostics
-from residual_mppi_gym.priors.base import PriorPolicy, as_prior, require_box
+from residual_mppi_gym.priors.adapt import as_prior
+from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
 from residual_mppi_gym.types import DictRewardFn, RewardFn
