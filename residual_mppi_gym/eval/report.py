@@ -34,6 +34,7 @@ import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval.methods import METHODS
+from residual_mppi_gym.eval.rundir import read_episode, read_run
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_bytes, atomic_write_json
 
@@ -64,8 +65,6 @@ def load_episodes(out: str | Path) -> dict[str, list[dict[str, Any]]]:
 
     Unreadable files are left out with a warning (a rerun of the run replaces them).
     """
-    from residual_mppi_gym.eval.harness import read_episode
-
     root = Path(out) / "episodes"
     found: dict[str, list[dict[str, Any]]] = {}
     if not root.is_dir():
@@ -466,8 +465,6 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
         RunDirMismatchError: ``run.json`` is not a run description.
         CorruptFileError: ``run.json`` or an episode file does not match its checksum (naming it).
     """
-    from residual_mppi_gym.eval.harness import read_run
-
     out = Path(out)
     run_file = out / "run.json"
     if not run_file.exists():
