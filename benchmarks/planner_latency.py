@@ -1,69 +1,68 @@
-"""Planner latency at the paper's (K, T): Residual-MPPI vs its bare network forwards vs pytorch_mppi.
+"""Planner latency at the paper's (K, T), fp32 and bf16: Residual-MPPI vs its bare forwards vs pytorch_mppi.
 
-For each setting the three are timed in interleaved rounds (so background load hits all of
-them alike) and the medians and their ratios are printed as a Markdown table:
+For each torch thread count and setting, these are timed in interleaved rounds (the order
+rotates every round, so background load hits all of them alike) and the medians and their
+ratios printed as a Markdown table, one row per precision:
 
-* **planner** — one ``ResidualMPPI.plan`` (nominal, sampling, rollout with ``r_R`` and
-  ``ω′ log π``, weighting, update);
-* **bare** — exactly the network forwards that plan makes: the nominal's ``T`` prior modes
-  and ``T−1`` model steps at batch 1, then ``T`` model forwards at batch ``K`` and the
-  prior's log-prob: once at batch 1 for the shared ``x_0`` (evaluated for ``K`` actions),
-  then ``T−1`` times at batch ``K``;
-* **pytorch_mppi** — its plain ``MPPI.command`` with the same model, ``K`` and ``T`` (no
-  ``log π``), under ``torch.inference_mode`` (it never disables autograd itself);
-* **pytorch_mppi + log π** — the same, doing Residual-MPPI's extra work: its running cost
-  only sees the post-transition state, so the model call is wrapped to evaluate
-  ``log π(u_t|x_t)`` on the pre-transition state and hand it to the running cost.
+* **residual**, **greedy** — one ``ResidualMPPI.plan`` with ``MPPIConfig(precision=p)``, the
+  residual objective (``r_R + ω′ log π``) and the greedy one (``r_R`` only, prior nominal);
+  a precision written ``bf16+compile`` (or ``fp32+compile``) also sets ``compile=True``
+  (``torch.compile`` of the MLP blocks; compiled before timing, in the warm-up);
+* **bare** — exactly the network forwards the residual plan makes, in precision ``p``: the
+  nominal's ``T`` prior modes and ``T−1`` model steps at batch 1, then ``T`` model forwards at
+  batch ``K`` and the prior's log-prob, once at batch 1 for the shared ``x_0`` and ``T−1``
+  times at batch ``K``;
+* **pytorch_mppi fp32 (user)** — pytorch_mppi 0.9.1's plain ``MPPI.command`` as a user runs
+  it: float32, the same weights written in plain torch (``nn.Mish``, whole batch;
+  ``_shared.UserModel``), under ``torch.inference_mode`` (it never disables autograd itself);
+  no ``log π``;
+* **pytorch_mppi (same model)** — the same, handed our model in precision ``p``
+  (``residual_mppi_gym.nn.with_precision(model, p)``; for fp32 that is our fast-Mish model);
+* **before** — the residual planner as it was before issue 15 (fp32, the ``UserModel``: torch's
+  ``nn.Mish`` on the whole batch), for the speed-up of the fp32 row; the first table checks that
+  the fp32 planner plans the same as it, up to float32 rounding.
+
+Settings: the shipped HalfCheetah SAC prior (2×256 ReLU) everywhere; the shipped HalfCheetah
+model (4×256 Mish, 17 observations, 6 actions) at the paper's HalfCheetah, Ant/Swimmer and
+Hopper ``(K, T)``; a 3×2048 Mish model of the same sizes (random weights) at the racing
+``(500, 15)``.
 
 Usage::
 
-    python benchmarks/planner_latency.py [--device cuda] [--rounds 7] [--threads 2]
+    python benchmarks/planner_latency.py [--precision fp32,bf16,bf16+compile] [--threads 1,2] [--rounds 7] \
+        [--device cuda] [--only 0 3] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
-import platform
+import dataclasses
+import json
 import statistics
+import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
-from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _shared import UserModel, machine_line, shipped_halfcheetah
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPI
-from residual_mppi_gym.priors import SB3Prior
+from residual_mppi_gym.dynamics import MLPDynamics
+from residual_mppi_gym.nn import precision, with_precision
 
 N_OBS, N_ACT = 17, 6  # HalfCheetah's sizes
 
 SETTINGS = [
-    # (K, T, hidden layers, label)
-    (10_000, 2, (256,) * 4, "HalfCheetah (10000, 2), 4×256 Mish"),
-    (5_000, 5, (256,) * 4, "Ant/Swimmer (5000, 5), 4×256 Mish"),
-    (10_000, 8, (256,) * 4, "Hopper (10000, 8), 4×256 Mish"),
+    # (K, T, hidden layers (None: the shipped model), label)
+    (10_000, 2, None, "HalfCheetah (10000, 2), shipped 4×256 Mish"),
+    (5_000, 5, None, "Ant/Swimmer (5000, 5), 4×256 Mish"),
+    (10_000, 8, None, "Hopper (10000, 8), 4×256 Mish"),
     (500, 15, (2048,) * 3, "racing (500, 15), 3×2048 Mish"),
 ]
-
-
-def mlp(hidden: tuple[int, ...], device: torch.device) -> nn.Module:
-    layers: list[nn.Module] = []
-    width = N_OBS + N_ACT
-    for h in hidden:
-        layers += [nn.Linear(width, h), nn.Mish()]
-        width = h
-    layers.append(nn.Linear(width, N_OBS))
-    return nn.Sequential(*layers).to(device).eval()
-
-
-class DeltaModel:
-    """``x + net([x, u])``: the paper's Δobs model."""
-
-    def __init__(self, net: nn.Module) -> None:
-        self.net = net
-
-    def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return x + self.net(torch.cat([x, u], dim=-1))
 
 
 def addon(x: torch.Tensor, u: torch.Tensor, x1: torch.Tensor) -> torch.Tensor:
@@ -75,7 +74,7 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def timed(fn, device: torch.device) -> float:
+def timed(fn: Callable[[], object], device: torch.device) -> float:
     sync(device)
     start = time.perf_counter()
     fn()
@@ -83,112 +82,165 @@ def timed(fn, device: torch.device) -> float:
     return (time.perf_counter() - start) * 1e3
 
 
-def bench_setting(samples, horizon, hidden, label, prior, x0, space, device, rounds) -> str:
-    """Time one setting; return its Markdown table row."""
+def pytorch_mppi_available() -> bool:
+    try:
+        import pytorch_mppi  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def make_pytorch_mppi(dynamics, samples: int, horizon: int, device: torch.device):
     from pytorch_mppi import MPPI
-
-    dev = "cuda" if device.type == "cuda" else "cpu"
-    model = DeltaModel(mlp(hidden, device))
-    cfg = MPPIConfig(horizon=horizon, samples=samples, noise_std=0.1, temperature=5e-3, prior_weight=1e-2, device=dev)
-    planner = ResidualMPPI(prior, model, addon, space, cfg)
-    xb = torch.as_tensor(x0, device=device).expand(samples, N_OBS).contiguous()
-    ub = torch.zeros(samples, N_ACT, device=device)
-    x1 = xb[:1]
-
-    @torch.inference_mode()
-    def bare() -> None:
-        x = x1
-        for t in range(horizon):
-            u = prior.mode(x)
-            if t < horizon - 1:
-                x = model(x, u)
-        prior.log_prob_shared(x1, ub[None])
-        for t in range(horizon):
-            model(xb, ub)
-            if t > 0:
-                prior.log_prob(xb, ub)
 
     def running_cost(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return 10.0 * state[:, 2].abs()
 
-    stash: dict[str, torch.Tensor] = {}
-
-    def model_with_log_prob(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        stash["log_prob"] = prior.log_prob(x, u)
-        return model(x, u)
-
-    def running_cost_with_log_prob(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return 10.0 * state[:, 2].abs() - 1e-2 * stash["log_prob"]
-
-    def make_ref(dynamics, cost) -> MPPI:
-        return MPPI(
-            dynamics,
-            cost,
-            N_OBS,
-            noise_sigma=0.01 * torch.eye(N_ACT, device=device),
-            num_samples=samples,
-            horizon=horizon,
-            device=dev,
-            lambda_=5e-3,
-            u_min=torch.full((N_ACT,), -1.0, device=device),
-            u_max=torch.full((N_ACT,), 1.0, device=device),
-        )
-
-    ref, ref_lp = make_ref(model, running_cost), make_ref(model_with_log_prob, running_cost_with_log_prob)
-    state0 = torch.as_tensor(x0, device=device)
-    runs = {
-        "planner": lambda: planner.plan(x0),
-        "bare": bare,
-        "pytorch_mppi": torch.inference_mode()(lambda: ref.command(state0)),
-        "pytorch_mppi + log π": torch.inference_mode()(lambda: ref_lp.command(state0)),
-    }
-    for fn in runs.values():  # warm-up
-        fn()
-    times: dict[str, list[float]] = {name: [] for name in runs}
-    for _ in range(rounds):
-        for name, fn in runs.items():
-            times[name].append(timed(fn, device))
-    med = {k: statistics.median(v) for k, v in times.items()}
-    p = med["planner"]
-    return (
-        f"| {label} | {p:.1f} | {med['bare']:.1f} | {med['pytorch_mppi']:.1f} | {med['pytorch_mppi + log π']:.1f} | "
-        f"{p / med['bare']:.2f} | {p / med['pytorch_mppi']:.2f} | {p / med['pytorch_mppi + log π']:.2f} |"
+    ref = MPPI(
+        dynamics,
+        running_cost,
+        N_OBS,
+        noise_sigma=0.01 * torch.eye(N_ACT, device=device),
+        num_samples=samples,
+        horizon=horizon,
+        device=str(device),
+        lambda_=5e-3,
+        u_min=torch.full((N_ACT,), -1.0, device=device),
+        u_max=torch.full((N_ACT,), 1.0, device=device),
     )
+    return ref
+
+
+def split_precision(label: str) -> tuple[str, bool]:
+    """``"bf16+compile"`` -> ``("bf16", True)``; ``"fp32"`` -> ``("fp32", False)``."""
+    prec, _, extra = label.partition("+")
+    if extra not in ("", "compile"):
+        raise ValueError(f"a precision is fp32 or bf16, optionally +compile; got {label!r}")
+    return prec, extra == "compile"
+
+
+def build_runs(setting, prior, shipped, space, x0, device, precisions, with_pm):
+    """``{name: fn}`` of one setting, and the fp32-vs-before plan difference."""
+    samples, horizon, hidden, _ = setting
+    if hidden is None:
+        model = shipped
+    else:
+        torch.manual_seed(0)
+        model = MLPDynamics(shipped.observation_space, shipped.action_space, hidden=hidden).to(device)
+    user = UserModel(model).to(device)
+    base = MPPIConfig(horizon=horizon, samples=samples, noise_std=0.1, temperature=5e-3, prior_weight=1e-2,
+                      device=str(device))  # fmt: skip
+    xb = torch.as_tensor(x0, device=device).expand(samples, N_OBS).contiguous()
+    ub = torch.zeros(samples, N_ACT, device=device)
+    x1 = xb[:1]
+    runs: dict[str, Callable[[], object]] = {}
+    for p in precisions:
+        prec, compiled = split_precision(p)
+        for objective in ("residual", "greedy"):
+            cfg = dataclasses.replace(base, objective=objective, precision=prec, compile=compiled)
+            planner = ResidualMPPI(prior, model, addon, space, cfg)
+            runs[f"{objective} {p}"] = lambda planner=planner: planner.plan(x0)
+
+        def bare(prec=prec, compiled=compiled) -> None:
+            with precision(prec, compile=compiled), torch.inference_mode():
+                x = x1
+                for t in range(horizon):
+                    u = prior.mode(x)
+                    if t < horizon - 1:
+                        x = model(x, u)
+                prior.log_prob_shared(x1, ub[None])
+                for t in range(horizon):
+                    model(xb, ub)
+                    if t > 0:
+                        prior.log_prob(xb, ub)
+
+        runs[f"bare {p}"] = bare
+        if with_pm:
+            ref = make_pytorch_mppi(with_precision(model, prec, compile=compiled), samples, horizon, device)
+            state0 = torch.as_tensor(x0, device=device)
+            runs[f"pytorch_mppi {p}"] = torch.inference_mode()(lambda ref=ref, s=state0: ref.command(s))
+    before = ResidualMPPI(prior, user, addon, space, base)
+    runs["before"] = lambda: before.plan(x0)
+    if with_pm:
+        ref_user = make_pytorch_mppi(user, samples, horizon, device)
+        state0 = torch.as_tensor(x0, device=device)
+        runs["pytorch_mppi user"] = torch.inference_mode()(lambda: ref_user.command(state0))
+    now = ResidualMPPI(prior, model, addon, space, base)
+    diff = float(np.abs(now.plan_sequence(x0) - ResidualMPPI(prior, user, addon, space, base).plan_sequence(x0)).max())
+    return runs, diff
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", default="fp32,bf16", help="comma-separated: fp32, bf16, fp32+compile, bf16+compile")
+    parser.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
     parser.add_argument("--rounds", type=int, default=7)
-    parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--only", type=int, nargs="*", help="indices of SETTINGS to run")
+    parser.add_argument("--json", type=Path, default=None, help="also write every time measured here")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
     device = torch.device(args.device)
+    precisions = [p.strip() for p in args.precision.split(",") if p.strip()]
+    threads = [int(t) for t in args.threads.split(",")]
+    with_pm = pytorch_mppi_available()
 
-    from stable_baselines3 import SAC
+    import gymnasium as gym
 
+    prior, shipped, _ = shipped_halfcheetah(str(device))
     space = gym.spaces.Box(-1.0, 1.0, (N_ACT,), dtype=np.float32)
-    obs_space = gym.spaces.Box(-np.inf, np.inf, (N_OBS,), dtype=np.float32)
-
-    class Dummy(gym.Env):
-        observation_space, action_space = obs_space, space
-
-    sac = SAC("MlpPolicy", Dummy(), device=device, seed=0)
-    prior = SB3Prior(sac)
     x0 = torch.randn(N_OBS, generator=torch.Generator().manual_seed(0)).numpy()
-    dev = "cuda" if device.type == "cuda" else "cpu"
-    print(
-        f"machine: {platform.machine()} {platform.processor()}, torch {torch.__version__}, device {dev}, threads {args.threads}"
-    )
-    print(
-        "| setting | planner ms | bare forwards ms | pytorch_mppi ms | pytorch_mppi + log π ms | "
-        "planner / bare | planner / pytorch_mppi | planner / (pytorch_mppi + log π) |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
     chosen = [SETTINGS[i] for i in args.only] if args.only else SETTINGS
-    for samples, horizon, hidden, label in chosen:
-        print(bench_setting(samples, horizon, hidden, label, prior, x0, space, device, args.rounds), flush=True)
+    print(machine_line(str(device), f", {args.rounds} rounds, medians"))
+    if not with_pm:
+        print("pytorch_mppi is not installed (pip install pytorch_mppi==0.9.1): its columns are n/a")
+
+    results: list[dict] = []
+    diffs: dict[str, float] = {}
+    for n_threads in threads:
+        torch.set_num_threads(n_threads)
+        for setting in chosen:
+            runs, diff = build_runs(setting, prior, shipped, space, x0, device, precisions, with_pm)
+            diffs[setting[3]] = diff
+            for fn in runs.values():  # warm-up (bf16 weight copies, allocator)
+                fn()
+                fn()
+            names = list(runs)
+            times: dict[str, list[float]] = {name: [] for name in names}
+            for r in range(args.rounds):
+                order = names[r % len(names) :] + names[: r % len(names)]
+                for name in order:
+                    times[name].append(timed(runs[name], device))
+            med = {k: statistics.median(v) for k, v in times.items()}
+            results.append({"setting": setting[3], "threads": n_threads, "median_ms": med, "times_ms": times})
+            print(f"  measured {setting[3]} at {n_threads} thread(s)", file=sys.stderr, flush=True)
+
+    print("\nfp32 planner vs before (same seed): max |ΔÛ| over the plan")
+    print("| setting | max abs difference |\n|---|---|")
+    for label, diff in diffs.items():
+        print(f"| {label} | {diff:.2e} |")
+
+    def cell(value: float | None, digits: int = 1) -> str:
+        return "n/a" if value is None else f"{value:.{digits}f}"
+
+    print(
+        "\n| setting | threads | precision | residual ms | greedy ms | bare ms | pytorch_mppi fp32 (user) ms | "
+        "pytorch_mppi (same model) ms | before ms | residual / bare | residual / pytorch_mppi fp32 | "
+        "residual / pytorch_mppi (same model) | before / residual |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for row in results:
+        med = row["median_ms"]
+        user = med.get("pytorch_mppi user")
+        for p in precisions:
+            res, same = med[f"residual {p}"], med.get(f"pytorch_mppi {p}")
+            print(
+                f"| {row['setting']} | {row['threads']} | {p} | {res:.1f} | {med[f'greedy {p}']:.1f} | {med[f'bare {p}']:.1f} | "
+                f"{cell(user)} | {cell(same)} | {med['before']:.1f} | {res / med[f'bare {p}']:.2f} | "
+                f"{cell(None if user is None else res / user, 2)} | {cell(None if same is None else res / same, 2)} | "
+                f"{med['before'] / res:.2f} |"
+            )
+    if args.json is not None:
+        args.json.write_text(json.dumps({"machine": machine_line(str(device)), "plan_diff": diffs, "results": results}, indent=1))
 
 
 if __name__ == "__main__":

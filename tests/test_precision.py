@@ -206,9 +206,9 @@ def test_precision_scope_nests_restores_and_is_per_thread():
 def test_bf16_warns_on_a_cpu_without_bf16_units(monkeypatch):
     monkeypatch.setattr(precision_module, "cpu_has_bf16_units", lambda: False)
     with pytest.warns(RuntimeWarning, match="AMX-BF16"):
-        precision_module.warn_if_slow("bf16", torch.device("cpu"))
+        precision_module.check_network_setting("bf16", torch.device("cpu"))
     monkeypatch.setattr(precision_module, "cpu_has_bf16_units", lambda: True)
-    precision_module.warn_if_slow("bf16", torch.device("cpu"))  # no warning
+    precision_module.check_network_setting("bf16", torch.device("cpu"))  # no warning
 
 
 # -- the planner ------------------------------------------------------------------------------
@@ -373,3 +373,76 @@ def test_cuda_planner(prec):
     assert plan.shape == (5, 1) and np.isfinite(plan).all()
     reference = ResidualMPPI(prior, model, lambda x, u, x1: -x1[:, 0].abs(), space, dataclasses.replace(cfg, precision="fp32"))
     np.testing.assert_allclose(plan, reference.plan_sequence(np.zeros(3, dtype=np.float32)), atol=BF16_PLAN_ABS)
+
+
+def test_sb3_dict_prior_bf16_close_to_fp32():
+    from stable_baselines3 import SAC
+
+    class DictEnv(gym.Env):
+        observation_space = gym.spaces.Dict(
+            {"observation": gym.spaces.Box(-5, 5, (4,), dtype=np.float32), "goal": gym.spaces.Box(-5, 5, (2,), dtype=np.float32)}
+        )
+        action_space = gym.spaces.Box(-1, 1, (2,), dtype=np.float32)
+
+    prior = SB3Prior(SAC("MultiInputPolicy", DictEnv(), seed=0))
+    obs = torch.randn(500, prior.observation_space.shape[0], generator=torch.Generator().manual_seed(0))
+    act = torch.rand(500, 2, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    with precision("bf16"):
+        lp16, v16 = prior.log_prob(obs, act), prior.value(obs)
+    lp32, v32 = prior.log_prob(obs, act), prior.value(obs)
+    assert lp16.dtype == v16.dtype == torch.float32
+    assert (lp16 - lp32).abs().max().item() < 0.05 and (v16 - v32).abs().max().item() < 0.02
+
+
+# -- torch.compile (opt-in) -------------------------------------------------------------------
+def test_compile_config_values():
+    assert MPPIConfig().compile is False and MPPIConfig(compile=np.bool_(True)).compile is True
+    with pytest.raises(ValueError, match="compile must be True or False"):
+        MPPIConfig(compile="yes")
+
+
+@pytest.mark.parametrize("prec", ["fp32", "bf16"])
+def test_compiled_forward_equals_eager(prec, caplog):
+    from residual_mppi_gym.nn import compiled
+
+    torch.manual_seed(0)
+    net, x = _net(Mish, (5, 32, 32, 3)), torch.randn(700, 5)
+    with torch.no_grad(), caplog.at_level("WARNING", logger="residual_mppi_gym.nn"):
+        eager = mlp_forward(net, x, prec, block_rows=256)
+        out = mlp_forward(net, x, prec, block_rows=256, compile=True)
+        small = mlp_forward(net, x[:3], prec, compile=True)  # below MIN_ROWS: eager, no recompile
+        small_eager = mlp_forward(net, x[:3], prec)
+    if any(key[0] for key in compiled._failed):
+        pytest.skip("torch.compile is not available here")
+    torch.testing.assert_close(out, eager, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(small, small_eager)
+    assert any("torch.compile of MLP 5→32→32→3" in r.getMessage() for r in caplog.records)
+
+
+def test_compile_failure_falls_back_to_eager(monkeypatch):
+    from residual_mppi_gym.nn import compiled
+
+    def broken(fn, **kwargs):
+        def run(*args):
+            raise RuntimeError("no C++ compiler")
+
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    compiled.reset()
+    try:
+        net, x = _net(nn.ReLU, (5, 16, 2)), torch.randn(300, 5)
+        with torch.no_grad(), pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+            out = mlp_forward(net, x, "fp32", compile=True)
+        with torch.no_grad():
+            torch.testing.assert_close(out, net(x))
+            torch.testing.assert_close(mlp_forward(net, x, "fp32", compile=True), net(x))  # no second warning
+    finally:
+        compiled.reset()
+
+
+def test_planner_announces_compile(caplog):
+    model, prior, addon, space = _small_problem()
+    with caplog.at_level("WARNING", logger="residual_mppi_gym.nn"):
+        ResidualMPPI(prior, model, addon, space, MPPIConfig(horizon=2, samples=16, compile=True))
+    assert any("compile=True: the first plan compiles" in r.getMessage() for r in caplog.records)

@@ -4,7 +4,7 @@
 activations (Mish, ReLU, SiLU, Tanh, ELU, Identity) for inference:
 
 * **Row blocks** (CPU): the rows go through *all* layers in blocks of :data:`BLOCK_BYTES`
-  of activations (1,024 rows of 256 float32), so each layer's output is still in the L2 cache
+  of activations (2,048 rows of 256 float32), so each layer's output is still in the L2 cache
   when its activation and the next matmul read it. Mish is computed in place
   (:func:`~residual_mppi_gym.nn.mish.mish_`). On other devices the whole batch goes at once.
 * **bf16**: hidden layers multiply in bfloat16 (AMX/AVX512-BF16 on CPU, tensor cores on
@@ -15,6 +15,10 @@ activations (Mish, ReLU, SiLU, Tanh, ELU, Identity) for inference:
   runs in float32: it has few columns, so it costs little, and it keeps the output's own
   rounding at float32. The result is in the input's dtype.
 
+* **compile** (opt-in, CPU): each block's whole stack through ``torch.compile``
+  (:mod:`residual_mppi_gym.nn.compiled`: measured ~0.7× the eager bf16 time; a few seconds of
+  compilation on first use, announced; eager if compilation fails).
+
 Autograd (training) and networks of other modules take the plain path, ``net(x)`` (under
 :func:`torch.autocast` for bf16), so a training step sees ordinary modules.
 """
@@ -22,21 +26,29 @@ Autograd (training) and networks of other modules take the plain path, ``net(x)`
 from __future__ import annotations
 
 import weakref
+from typing import cast
 
 import torch
 from torch import nn
 
+from residual_mppi_gym.nn.compiled import MIN_ROWS, Signature, run_compiled
 from residual_mppi_gym.nn.mish import Mish, mish_
-from residual_mppi_gym.nn.scope import MATMUL_DTYPES, check_precision, current_precision
+from residual_mppi_gym.nn.scope import MATMUL_DTYPES, check_precision, current_compile, current_precision
 
 Tensor = torch.Tensor
 F = nn.functional
 
-#: Activations of one row block, in bytes (the widest layer's float32 rows): 1,024 rows of 256 (1 MiB, in L2).
-BLOCK_BYTES = 1024 * 256 * 4
+#: Activations of one row block, in bytes (float32 rows of the widest layer): 2,048 rows of 256.
+#: Measured on the development CPU (2 MiB of L2 per core), interleaved, 10,000 rows, 4×256 Mish
+#: model, bf16: 1 thread 27.7 / 26.8 / 39.9 ms in blocks of 1,024 / 2,048 / unblocked; 2 threads
+#: 20.7 / 18.7 / 27.1 ms. The SAC actor's 2×256 ReLU trunk gains too (bf16, 1 thread: 6.7 vs 9.7 ms).
+BLOCK_BYTES = 2048 * 256 * 4
 
 #: Elementwise activations the fast path applies itself (exact types: a subclass may compute otherwise).
 ACTIVATIONS: tuple[type, ...] = (Mish, nn.Mish, nn.ReLU, nn.SiLU, nn.Tanh, nn.ELU, nn.Identity)
+
+_KINDS: dict[type, str] = {Mish: "mish", nn.Mish: "mish", nn.ReLU: "relu", nn.SiLU: "silu", nn.Tanh: "tanh",
+                           nn.ELU: "elu", nn.Identity: "identity"}  # fmt: skip
 
 _Layer = tuple[nn.Linear, list[nn.Module]]
 _plans: weakref.WeakKeyDictionary[nn.Module, tuple[tuple[int, ...], list[_Layer] | None]] = weakref.WeakKeyDictionary()
@@ -53,7 +65,8 @@ def _plan(net: nn.Module) -> list[_Layer] | None:
     cached = _plans.get(net)
     if cached is not None and cached[0] == key:
         return cached[1]
-    layers: list[_Layer] | None = []
+    layers: list[_Layer] = []
+    supported = True
     for module in modules:
         if isinstance(module, nn.Linear):
             layers.append((module, []))
@@ -62,12 +75,11 @@ def _plan(net: nn.Module) -> list[_Layer] | None:
         elif type(module) is nn.Identity:
             continue
         else:
-            layers = None
+            supported = False
             break
-    if layers is not None and not layers:
-        layers = None
-    _plans[net] = (key, layers)
-    return layers
+    plan = layers if supported and layers else None
+    _plans[net] = (key, plan)
+    return plan
 
 
 def _activate_(module: nn.Module, x: Tensor) -> Tensor:
@@ -82,7 +94,7 @@ def _activate_(module: nn.Module, x: Tensor) -> Tensor:
     if kind is nn.Tanh:
         return x.tanh_()
     if kind is nn.ELU:
-        return F.elu_(x, module.alpha)
+        return F.elu_(x, cast(nn.ELU, module).alpha)
     return x
 
 
@@ -154,16 +166,8 @@ def _needs_autograd(net: nn.Module, x: Tensor) -> bool:
     return x.requires_grad or any(p.requires_grad for p in net.parameters())
 
 
-def _block_rows(layers: list[_Layer]) -> int | None:
-    """Rows per CPU block, or ``None`` (no blocks) for a net whose activations are all one pass (ReLU).
-
-    Blocks pay where an activation makes several passes over a layer's output (Mish: five;
-    SiLU, Tanh, ELU, and every non-ReLU activation of the bf16 path, which adds two casts).
-    A ReLU net measured faster in one piece (10,000 rows of 256: 4.6 ms unblocked, 6.3 ms in
-    blocks of 1,024, bf16), so it is not blocked.
-    """
-    if all(type(a) in (nn.ReLU, nn.Identity) for _, acts in layers for a in acts):
-        return None
+def _block_rows(layers: list[_Layer]) -> int:
+    """Rows per CPU block: :data:`BLOCK_BYTES` of float32 activations of the widest layer."""
     widest = max(max(layer.in_features, layer.out_features) for layer, _ in layers)
     return max(16, BLOCK_BYTES // (4 * widest))
 
@@ -225,8 +229,38 @@ def _run_device(layers: list[_Layer], h: Tensor, bf16: bool, head_fp32: bool) ->
     return h.to(dtype)
 
 
+def _signature(layers: list[_Layer]) -> Signature:
+    return tuple(tuple((_KINDS[type(a)], float(getattr(a, "alpha", 0.0))) for a in acts) for _, acts in layers)
+
+
+def _describe(layers: list[_Layer]) -> str:
+    widths = [layers[0][0].in_features] + [layer.out_features for layer, _ in layers]
+    return "MLP " + "→".join(map(str, widths))
+
+
+def _block_weights(layers: list[_Layer], bf16: bool, head_fp32: bool, dtype: torch.dtype) -> tuple[list, list]:
+    """The weights and biases each layer of a compiled block multiplies with (bfloat16 copies where it runs bf16)."""
+    weights, biases = [], []
+    last = len(layers) - 1
+    for i, (layer, _) in enumerate(layers):
+        if bf16 and not (i == last and head_fp32):
+            w, b = _bf16_weights(layer)
+        else:
+            w = layer.weight.detach().to(dtype)
+            b = None if layer.bias is None else layer.bias.detach().to(dtype)
+        weights.append(w)
+        biases.append(b)
+    return weights, biases
+
+
 def mlp_forward(
-    net: nn.Module, x: Tensor, precision: str | None = None, *, head_fp32: bool = True, block_rows: int | None = None
+    net: nn.Module,
+    x: Tensor,
+    precision: str | None = None,
+    *,
+    head_fp32: bool = True,
+    block_rows: int | None = None,
+    compile: bool | None = None,
 ) -> Tensor:
     """``net(x)`` for inference, blocked and (for ``"bf16"``) with bfloat16 matmuls.
 
@@ -237,8 +271,9 @@ def mlp_forward(
         precision: ``"fp32"`` or ``"bf16"``; ``None``: :func:`~residual_mppi_gym.nn.scope.current_precision`.
         head_fp32: For ``"bf16"``, run the last ``Linear`` in float32 (right for an output
             layer; pass ``False`` for a trunk whose heads are separate modules).
-        block_rows: Rows per block on CPU (``None``: :data:`BLOCK_BYTES` of the widest layer, or
-            no blocks for a ReLU-only net).
+        block_rows: Rows per block on CPU (``None``: :data:`BLOCK_BYTES` of the widest layer).
+        compile: Run each CPU block through ``torch.compile`` (:mod:`residual_mppi_gym.nn.compiled`);
+            ``None``: :func:`~residual_mppi_gym.nn.scope.current_compile`.
 
     Returns:
         ``(N, d_out)`` in ``x``'s dtype: the same values as ``net(x)`` up to float32 rounding
@@ -266,10 +301,20 @@ def mlp_forward(
         return _run_device(layers, x, bf16, head_fp32)
     rows = x.shape[0]
     step = block_rows if block_rows is not None else _block_rows(layers)
-    if step is None or rows <= step:
-        return _run_bf16(layers, x, head_fp32).to(x.dtype) if bf16 else _run_fp(layers, x)
+    compiled = (current_compile() if compile is None else compile) and rows >= MIN_ROWS
+    if compiled:
+        signature, (weights, biases) = _signature(layers), _block_weights(layers, bf16, head_fp32, x.dtype)
+
+    def run(block: Tensor) -> Tensor:
+        if compiled and block.shape[0] >= MIN_ROWS:
+            out = run_compiled(signature, bf16, head_fp32, block, weights, biases, _describe(layers))
+            if out is not None:
+                return out
+        return _run_bf16(layers, block, head_fp32) if bf16 else _run_fp(layers, block)
+
+    if rows <= step:
+        return run(x)
     out = torch.empty((rows, layers[-1][0].out_features), dtype=x.dtype, device=x.device)
     for start in range(0, rows, step):
-        block = x[start : start + step]
-        out[start : start + step] = _run_bf16(layers, block, head_fp32) if bf16 else _run_fp(layers, block)
+        out[start : start + step] = run(x[start : start + step])
     return out

@@ -20,6 +20,9 @@ same ``q``; it saves only the input. It is differentiable once (no double backwa
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
@@ -66,13 +69,13 @@ class _MishFunction(torch.autograd.Function):
     """Exact Mish with the closed-form backward; saves only the input."""
 
     @staticmethod
-    def forward(ctx, x: Tensor) -> Tensor:
+    def forward(ctx: Any, x: Tensor) -> Tensor:
         ctx.save_for_backward(x)
         return _mish_value(x)
 
     @staticmethod
     @once_differentiable
-    def backward(ctx, grad: Tensor) -> Tensor:
+    def backward(ctx: Any, grad: Tensor) -> Tensor:
         (x,) = ctx.saved_tensors
         n = torch.clamp(x, max=_CLAMP).exp_()
         q = torch.addcmul(n, n, n, value=0.5)
@@ -82,6 +85,10 @@ class _MishFunction(torch.autograd.Function):
         # t + x·σ·(1 − t)(1 + t)
         slope = (t + 1.0).mul_(inv).mul_(sigmoid).mul_(x).add_(t)
         return grad * slope
+
+
+#: ``_MishFunction.apply`` with its type (torch leaves ``Function.apply`` unannotated).
+_mish_autograd: Callable[[Tensor], Tensor] = _MishFunction.apply
 
 
 def mish(x: Tensor) -> Tensor:
@@ -108,7 +115,7 @@ def mish(x: Tensor) -> Tensor:
     if x.dtype not in _WIDE:
         return mish(x.float()).to(x.dtype)
     if torch.is_grad_enabled() and x.requires_grad:
-        return _MishFunction.apply(x)
+        return _mish_autograd(x)
     return _mish_value(x)
 
 

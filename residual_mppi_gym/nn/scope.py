@@ -13,6 +13,9 @@ scope only tells networks how to multiply, it does not turn on autocast around t
 A model of your own (a plain callable) runs as written; read :func:`current_precision` in it,
 or wrap it in :func:`torch.autocast`, to make it follow the setting.
 
+The scope also carries ``MPPIConfig.compile`` (:func:`current_compile`): whether those MLP
+forwards run through ``torch.compile`` on CPU (:mod:`residual_mppi_gym.nn.compiled`).
+
 The setting is per thread (a planner in one thread does not change another's).
 
 Example:
@@ -28,6 +31,7 @@ Example:
 from __future__ import annotations
 
 import functools
+import logging
 import threading
 import warnings
 from collections.abc import Callable, Iterator
@@ -57,27 +61,37 @@ def current_precision() -> str:
     return getattr(_local, "value", "fp32")
 
 
+def current_compile() -> bool:
+    """Whether the package's CPU forwards run ``torch.compile``-d on this thread (``False`` outside any scope)."""
+    return getattr(_local, "compile", False)
+
+
 @contextmanager
-def precision(value: str) -> Iterator[None]:
+def precision(value: str, *, compile: bool | None = None) -> Iterator[None]:
     """Run the package's network forwards in ``value`` (``"fp32"`` or ``"bf16"``) inside the block.
 
     Args:
         value: One of :data:`PRECISIONS`.
+        compile: Run the package's MLP forwards on CPU through ``torch.compile``
+            (:func:`~residual_mppi_gym.nn.forward.mlp_forward`); ``None`` keeps the current setting.
 
     Raises:
         ValueError: for another value.
     """
     check_precision(value)
-    previous = current_precision()
+    if compile is not None and not isinstance(compile, bool):
+        raise ValueError(f"compile must be True, False or None, got {compile!r}")
+    previous, previous_compile = current_precision(), current_compile()
     _local.value = value
+    _local.compile = previous_compile if compile is None else compile
     try:
         yield
     finally:
-        _local.value = previous
+        _local.value, _local.compile = previous, previous_compile
 
 
-def with_precision(fn: F, value: str) -> F:
-    """``fn`` that runs in :func:`precision` ``(value)``: e.g. a bf16 model for another planner.
+def with_precision(fn: F, value: str, *, compile: bool | None = None) -> F:
+    """``fn`` that runs in :func:`precision` ``(value, compile=compile)``: e.g. a bf16 model for another planner.
 
     Example:
         >>> step = with_precision(lambda x, u: current_precision(), "bf16")
@@ -88,7 +102,7 @@ def with_precision(fn: F, value: str) -> F:
 
     @functools.wraps(fn)
     def wrapped(*args: Any, **kwargs: Any) -> Any:
-        with precision(value):
+        with precision(value, compile=compile):
             return fn(*args, **kwargs)
 
     return wrapped  # type: ignore[return-value]
@@ -111,16 +125,23 @@ def cpu_has_bf16_units() -> bool | None:
     return None
 
 
-def warn_if_slow(value: str, device: torch.device) -> None:
-    """Warn when ``"bf16"`` is asked for on a CPU without bfloat16 units (emulated there: slower than fp32).
+def check_network_setting(value: str, device: torch.device, compile: bool = False) -> None:
+    """Warn about a precision that is slow here; announce a ``compile=True`` warm-up (a planner calls this once).
 
-    Python shows the warning once per call site.
+    * ``"bf16"`` on a CPU without bfloat16 units (AMX-BF16, AVX512-BF16) is emulated there and
+      usually slower than ``"fp32"``: a ``RuntimeWarning`` (Python shows it once per call site).
+    * ``compile=True`` on CPU: a ``logging`` warning that the first plan compiles the networks
+      (:mod:`residual_mppi_gym.nn.compiled`), so that time does not land in a first step unannounced.
     """
-    if value != "bf16" or device.type != "cpu" or cpu_has_bf16_units() is not False:
-        return
-    warnings.warn(
-        "precision='bf16' on a CPU without AMX-BF16 or AVX512-BF16: bfloat16 matmuls are emulated and usually "
-        "slower than float32 here; precision='fp32' is likely faster",
-        RuntimeWarning,
-        stacklevel=3,
-    )
+    if value == "bf16" and device.type == "cpu" and cpu_has_bf16_units() is False:
+        warnings.warn(
+            "precision='bf16' on a CPU without AMX-BF16 or AVX512-BF16: bfloat16 matmuls are emulated and usually "
+            "slower than float32 here; precision='fp32' is likely faster",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    if compile and device.type == "cpu":
+        logging.getLogger("residual_mppi_gym.nn").warning(
+            "residual_mppi_gym: compile=True: the first plan compiles the model's and the prior's MLP forwards with "
+            "torch.compile (a few seconds per network, once per process); later plans run the compiled code"
+        )

@@ -69,6 +69,10 @@ class MPPIConfig:
             ~2–3× faster on CPUs with AMX-BF16 at the paper's K (docs/benchmarks.md), slower on
             CPUs without bfloat16 units; the sample scores agree with fp32's to a Pearson
             correlation ≥ 0.99 (docs/benchmarks.md, "bf16 fidelity").
+        compile: Run the package's MLP forwards on CPU through ``torch.compile``
+            (:mod:`residual_mppi_gym.nn.compiled`): faster (~0.7× the eager bf16 model forward
+            here), but the first plan compiles for a few seconds (announced when the planner is
+            built); if compilation fails, a warning and the eager forwards. Off by default.
     """
 
     horizon: int = 5
@@ -86,6 +90,7 @@ class MPPIConfig:
     device: str = "cpu"
     dtype: torch.dtype | str = field(default=torch.float32)
     precision: Precision = "fp32"
+    compile: bool = False
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
@@ -146,6 +151,9 @@ class MPPIConfig:
             )
         if not isinstance(self.precision, str) or self.precision not in PRECISIONS:
             fail("precision", f"one of {PRECISIONS}")
+        if not isinstance(self.compile, (bool, np.bool_)):
+            fail("compile", "True or False")
+        object.__setattr__(self, "compile", bool(self.compile))
         try:
             torch.device(self.device)
         except (RuntimeError, TypeError):

@@ -33,8 +33,8 @@ import torch
 
 from residual_mppi_gym.dynamics.base import as_stateful, state_is_observation
 from residual_mppi_gym.errors import MissingComponentError, NonFiniteActionError, PriorError, ShapeError, SpaceMismatchError
+from residual_mppi_gym.nn.scope import check_network_setting
 from residual_mppi_gym.nn.scope import precision as network_precision
-from residual_mppi_gym.nn.scope import warn_if_slow
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.objectives import Objective, build_objective
 from residual_mppi_gym.priors.base import PriorPolicy
@@ -63,7 +63,7 @@ def in_config_precision(method: Callable[Concatenate[_C, _P], _R]) -> Callable[C
 
     @functools.wraps(method)
     def wrapped(self: _C, /, *args: _P.args, **kwargs: _P.kwargs) -> _R:
-        with network_precision(self.config.precision):
+        with network_precision(self.config.precision, compile=self.config.compile):
             return method(self, *args, **kwargs)
 
     return wrapped
@@ -219,7 +219,7 @@ class ResidualMPPICore:
             basic_weight=config.basic_weight,
         )
         self.device = torch.device(config.device)
-        warn_if_slow(config.precision, self.device)
+        check_network_setting(config.precision, self.device, config.compile)
         self.dtype = cast(torch.dtype, config.dtype)  # MPPIConfig turns a dtype's name into the dtype
         factory: dict[str, Any] = {"device": self.device, "dtype": self.dtype}
         self._low, self._high = _bounds(low, high, factory)
