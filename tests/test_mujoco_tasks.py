@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from residual_mppi_gym.eval.task_reports import task_report
 from residual_mppi_gym.tasks import ANT, HALFCHEETAH, HOPPER, MUJOCO_TASKS, SWIMMER, get_task
 
 pytest.importorskip("mujoco")
@@ -130,22 +131,22 @@ def test_presets_are_complete_and_follow_the_papers_planning_table(task):
     assert (c.horizon, c.samples, c.prior_weight, c.temperature, c.discount) == (paper[0], paper[1], paper[3], paper[4], 0.9)
     assert c.noise_std[0] ** 2 == pytest.approx(paper[2])
     assert get_task(task.name) is task and task.basic_weight == 1.0
-    assert task.metric is not None and task.trace is not None and task.basic_note
-    assert set(task.paper) == {"prior", "greedy", "full", "guided", "valued", "residual"}
-    for row in task.paper.values():  # the paper's totals are basic + add-on (ω = 1)
+    assert task.metric is not None and task_report(task.name).trace is not None and task.basic_note
+    assert set(task_report(task.name).paper) == {"prior", "greedy", "full", "guided", "valued", "residual"}
+    for row in task_report(task.name).paper.values():  # the paper's totals are basic + add-on (ω = 1)
         assert row["total"][0] == pytest.approx(row["basic"][0] + row["addon"][0], abs=0.25)
 
 
 def test_traces_record_what_the_papers_figure_plots():
     rows = _rollout(HOPPER, 3, scale=0.1)
     _, _, next_obs, _, _, info, _, after = rows[-1]
-    values = HOPPER.trace.values(next_obs, info)
+    values = task_report(HOPPER.name).trace.values(next_obs, info)
     assert values == pytest.approx({"x": after["qpos"][0], "z": after["qpos"][1]})
-    assert {HOPPER.trace.x, HOPPER.trace.y} <= set(values)
+    assert {task_report(HOPPER.name).trace.x, task_report(HOPPER.name).trace.y} <= set(values)
     rows = _rollout(ANT, 3, scale=0.1)
     _, _, next_obs, _, _, info, _, after = rows[-1]
     # info's positions are the free joint's qpos (the torso xpos lags one physics substep).
-    assert ANT.trace.values(next_obs, info) == pytest.approx({"x": after["qpos"][0], "y": after["qpos"][1]})
+    assert task_report(ANT.name).trace.values(next_obs, info) == pytest.approx({"x": after["qpos"][0], "y": after["qpos"][1]})
 
 
 def test_imitation_prior_task_refuses_the_valued_baseline():
@@ -154,7 +155,7 @@ def test_imitation_prior_task_refuses_the_valued_baseline():
     from residual_mppi_gym.tasks import HALFCHEETAH_BC
 
     assert HALFCHEETAH_BC.prior == "halfcheetah_bc" and HALFCHEETAH_BC.addon_reward is HALFCHEETAH.addon_reward
-    for method, row in HALFCHEETAH_BC.paper.items():  # the paper's IL table, ω = 1
+    for method, row in task_report(HALFCHEETAH_BC.name).paper.items():  # the paper's IL table, ω = 1
         # Its Full-MPPI row does not add up in the paper itself (−1164.4 − 2415.2 = −3579.6, printed −3569.7).
         tolerance = 10.0 if method == "full" else 0.25
         assert row["total"][0] == pytest.approx(row["basic"][0] + row["addon"][0], abs=tolerance)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from residual_mppi_gym.eval.maze import maze_episode_metrics
 from residual_mppi_gym.priors import SB3Prior
 from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
 from residual_mppi_gym.rewards.maze import HazardPenalty
@@ -18,7 +19,6 @@ from residual_mppi_gym.tasks.pointmaze import (
     MAZE_MAP,
     HazardInfo,
     cell_centre,
-    maze_episode_metrics,
     sparse_reward,
     start_and_goal,
 )

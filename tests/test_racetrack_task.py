@@ -12,9 +12,10 @@ from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.envs.racetrack.model import KinematicCarModel
 from residual_mppi_gym.eval.harness import EvalConfig, episode_path, evaluate, read_episode
 from residual_mppi_gym.eval.jobs import EvalSpec
+from residual_mppi_gym.eval.racing import lap_metrics
 from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
 from residual_mppi_gym.tasks import get_task
-from residual_mppi_gym.tasks.racetrack import LEARNED_MODEL, ProgressReward, lap_metrics
+from residual_mppi_gym.tasks.racetrack import LEARNED_MODEL, ProgressReward
 
 
 @pytest.fixture(scope="module")

@@ -123,9 +123,10 @@ def run_ablation(
 
 def plot_ablation(summary: dict[str, Any], path: str | Path) -> Path:
     """Total, basic and add-on reward (mean ± std) against the axis' values, one line per method."""
-    from residual_mppi_gym.eval.report import _pyplot, _save, label
+    from residual_mppi_gym.eval.methods import label
+    from residual_mppi_gym.utils.figures import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(FIELDS), figsize=(4.0 * len(FIELDS), 3.4), dpi=120)
     names = {"total": "total reward", "basic": "basic reward", "addon": "add-on reward"}
     x = summary["values"]
@@ -143,6 +144,6 @@ def plot_ablation(summary: dict[str, Any], path: str | Path) -> Path:
     fig.suptitle(f"{summary['task']}: ablation of {summary['label']}")
     fig.tight_layout()
     try:
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
     finally:
         plt.close(fig)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,7 @@ import torch
 from residual_mppi_gym.dynamics import DynamicsTrainingConfig, MLPDynamics, TransitionDataset, open_loop_error, train_dynamics
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.utils.figures import pyplot
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.wrappers import ExplorationNoiseCollector, OnlineDynamicsFinetuner, ResidualMPPIWrapper, collect
 
@@ -214,8 +216,6 @@ def main(argv: list[str] | None = None) -> None:
 
     results["learned_vs_simulator"] = stage(out, "learned_vs_simulator", learned_vs_simulator)
     atomic_write_json(out / "summary.json", results)
-    from residual_mppi_gym.eval.plots import plot_open_loop_errors
-
     labels = {
         "multistep_noisy": "multi-step (H=8), noisy data",
         "onestep_noisy": "one-step, noisy data",
@@ -224,6 +224,31 @@ def main(argv: list[str] | None = None) -> None:
     }
     curves = {label: results[key]["open_loop_error"] for key, label in labels.items()}
     print("figure:", plot_open_loop_errors(curves, out / "open_loop_error.png", f"{ENV_ID}, held-out episodes"))
+
+
+def plot_open_loop_errors(curves: Mapping[str, Sequence[float]], path: str | Path, title: str = "") -> Path:
+    """Open-loop prediction error vs step, one line per model; saved to ``path`` (PNG).
+
+    Args:
+        curves: Model name -> error at steps 1..H.
+        path: Output file.
+        title: Figure title.
+    """
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=120)
+    for name, errors in curves.items():
+        ax.plot(range(1, len(errors) + 1), errors, marker="o", label=name)
+    ax.set_xlabel("open-loop step")
+    ax.set_ylabel("normalised squared error per dimension")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 class _Scored(gym.Wrapper):

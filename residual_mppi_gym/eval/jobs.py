@@ -24,7 +24,9 @@ import gymnasium as gym
 import torch
 
 from residual_mppi_gym.eval.episodes import run_episode
+from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, Method, actor, build_env, planner_config
+from residual_mppi_gym.eval.task_reports import task_report
 from residual_mppi_gym.tasks import Task, get_task
 
 #: The first seed of the few-shot preparation's planner episodes; evaluation seeds stay below it.
@@ -203,10 +205,10 @@ def planning_model(method: Method, task: Task, env: gym.Env, spec: EvalSpec, mod
     return task.dynamics(), False
 
 
-def _on_step_trace(task: Task, trace: dict[str, list[float]]) -> Callable[[Any, Any, Any, dict[str, Any]], None] | None:
-    if task.trace is None:
+def _on_step_trace(report: TaskReport, trace: dict[str, list[float]]) -> Callable[[Any, Any, Any, dict[str, Any]], None] | None:
+    if report.trace is None:
         return None
-    values = task.trace.values
+    values = report.trace.values
 
     def record(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> None:
         for key, value in values(next_obs, info).items():
@@ -219,8 +221,9 @@ def _run(
     task: Task, env: gym.Env, method: Method, prior: Any, seed: int, episode_metrics: dict[str, list[float]] | None = None
 ) -> tuple[dict[str, Any], dict[str, list[float]]]:
     """One episode: its result fields and per-step trace; ``episode_metrics`` receives the task's, if it has them."""
+    report = task_report(task.name)
     trace: dict[str, list[float]] = {}
-    record = _on_step_trace(task, trace)
+    record = _on_step_trace(report, trace)
     infos: list[dict[str, Any]] = []
 
     def on_step(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> None:
@@ -228,7 +231,7 @@ def _run(
             record(obs, action, next_obs, info)
         infos.append(info)
 
-    wanted = task.episode_metrics is not None and episode_metrics is not None
+    wanted = report.episode_metrics is not None and episode_metrics is not None
     result = run_episode(
         env,
         actor(method, env, prior),
@@ -240,7 +243,7 @@ def _run(
         on_step=on_step if wanted else record,
     )
     if wanted:
-        episode_metrics.update({k: [float(v) for v in values] for k, values in task.episode_metrics.compute(infos).items()})
+        episode_metrics.update({k: [float(v) for v in values] for k, values in report.episode_metrics.compute(infos).items()})
     return result.as_dict(), trace
 
 
@@ -262,7 +265,8 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
 
     Returns:
         ``{"method", "seed", "result": EpisodeResult fields, "trace": {key: [per step]}, "wall_s", "host"}``,
-        and ``"episode_metrics": {key: [values]}`` for a task with :attr:`~residual_mppi_gym.tasks.Task.episode_metrics`.
+        and ``"episode_metrics": {key: [values]}`` for a task whose report has
+        :attr:`~residual_mppi_gym.eval.hooks.TaskReport.episode_metrics`.
     """
     _set_threads(threads)
     started = time.perf_counter()
@@ -280,7 +284,7 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
         env.close()
         if hasattr(dynamics, "close"):
             dynamics.close()
-    extra = {"episode_metrics": metrics} if task.episode_metrics is not None else {}
+    extra = {"episode_metrics": metrics} if task_report(task.name).episode_metrics is not None else {}
     return {
         "method": method_name,
         "seed": seed,

@@ -6,7 +6,9 @@
   end marked (a dot where it reached the goal, a cross where it ran out of time).
 
 It reads the per-step traces the pointmaze task records (``x``, ``y``, ``goal_x``, ``goal_y``,
-``in_hazard``) from a run directory's episodes, and is written atomically.
+``in_hazard``: :data:`REPORT`'s trace) from a run directory's episodes, and is written atomically.
+:data:`REPORT` is the task's report hooks: that trace, its episode metrics (success, steps to
+the goal, hazard steps) and this figure.
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from residual_mppi_gym.eval.report import _pyplot, _save, label
+from residual_mppi_gym.eval.hooks import EpisodeMetrics, TaskReport, Trace
+from residual_mppi_gym.eval.methods import label
+from residual_mppi_gym.tasks.pointmaze import GOAL_DISTANCE, HAZARD, MAZE_MAP
+from residual_mppi_gym.utils.figures import pyplot, save_figure
 
 
 def _draw_maze(ax: Any, maze_map: Sequence[Sequence[Any]], hazard: Any) -> None:
@@ -68,7 +73,7 @@ def plot_maze_trajectories(
                 lines.setdefault(method, []).append({k: np.asarray(v, dtype=float) for k, v in trace.items()})
     if not lines:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     cols = min(3, len(lines))
     rows = -(-len(lines) // cols)
     width = len(maze_map[0]) / len(maze_map)
@@ -93,14 +98,51 @@ def plot_maze_trajectories(
     fig.suptitle("ball trajectories (hazard red, goals dashed green)", fontsize=10)
     fig.tight_layout()
     try:
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
     finally:
         plt.close(fig)
 
 
 def maze_figures(episodes: Mapping[str, Sequence[Mapping[str, Any]]], out: str | Path) -> list[Path]:
     """The pointmaze task's figures of a run directory (its ``figures`` hook): ``maze.png``."""
-    from residual_mppi_gym.tasks.pointmaze import GOAL_DISTANCE, HAZARD, MAZE_MAP
-
     drawn = plot_maze_trajectories(episodes, Path(out) / "maze.png", MAZE_MAP, HAZARD, GOAL_DISTANCE)
     return [drawn] if drawn is not None else []
+
+
+def _trace(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
+    """Per step: the ball's position, whether it is in the hazard, and the episode's goal."""
+    x, y = (float(v) for v in next_obs["achieved_goal"][:2])
+    gx, gy = (float(v) for v in next_obs["desired_goal"][:2])
+    return {"x": x, "y": y, "in_hazard": float(HAZARD.inside((x, y))), "goal_x": gx, "goal_y": gy}
+
+
+def maze_episode_metrics(infos: Sequence[Mapping[str, Any]]) -> dict[str, list[float]]:
+    """One episode's success (1/0), steps to the goal (if reached) and steps inside the hazard.
+
+    Example:
+        >>> infos = [{"success": False, "in_hazard": True}, {"success": False, "in_hazard": False}, {"success": True}]
+        >>> maze_episode_metrics(infos)
+        {'success': [1.0], 'time_to_goal': [3.0], 'hazard_steps': [1.0]}
+    """
+    reached = next((i + 1 for i, info in enumerate(infos) if info.get("success")), None)
+    return {
+        "success": [1.0 if reached is not None else 0.0],
+        "time_to_goal": [] if reached is None else [float(reached)],
+        "hazard_steps": [float(sum(bool(info.get("in_hazard", False)) for info in infos))],
+    }
+
+
+MAZE_METRICS = EpisodeMetrics(
+    compute=maze_episode_metrics,
+    labels={"time_to_goal": "Steps to goal", "success": "Success rate", "hazard_steps": "Hazard steps/episode"},
+    digits={"success": 2, "time_to_goal": 1, "hazard_steps": 1},
+    count_label="successes",
+    note=(
+        "Per episode, pooled over episodes (mean ± std, ddof=0): success (the goal reached within the time limit), "
+        "steps to the goal (successful episodes only) and steps with the ball inside the hazard disc"
+    ),
+    heading="Per episode",
+)
+
+#: The pointmaze task's report hooks (:mod:`residual_mppi_gym.eval.task_reports`).
+REPORT = TaskReport(trace=Trace("x", "y", "x (m)", "y (m)", _trace), episode_metrics=MAZE_METRICS, figures=maze_figures)

@@ -56,7 +56,8 @@ class Method:
         label: The row label, as the paper names it (``"Residual-MPPI"``).
         objective: The planner objective, or ``None`` for the prior acting alone.
         model: Where the planning model comes from (see :data:`ModelSource`).
-        paper_key: The row of ``Task.paper`` to compare with, or ``None``.
+        paper_key: The row of the task's paper numbers to compare with, or ``None``
+            (:attr:`~residual_mppi_gym.eval.hooks.TaskReport.paper`).
         description: One line for humans.
     """
 
@@ -114,6 +115,11 @@ METHODS: dict[str, Method] = {
 
 #: The paper's Table 1 rows, in its order.
 TABLE1: tuple[str, ...] = ("prior", "greedy", "full", "guided", "valued", "residual")
+
+
+def label(method: str) -> str:
+    """The row label of a method (the paper's name), or the name itself if it is not registered."""
+    return METHODS[method].label if method in METHODS else method
 
 
 def parse_methods(methods: str | Iterable[str]) -> tuple[Method, ...]:

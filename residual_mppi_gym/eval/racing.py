@@ -7,18 +7,24 @@
   the same lap, one line per planner method: what the customization adds to the champion.
 
 Both read the per-step traces the racetrack task records (``x``, ``y``, ``off_course``,
-``lap``, ``lap_progress``, ``d_throttle``, ``d_steering``) from a run directory's episodes.
+``lap``, ``lap_progress``, ``d_throttle``, ``d_steering``: :data:`REPORT`'s trace) from a run
+directory's episodes. :data:`REPORT` is the task's report hooks: that trace, the paper's Table 2
+(:data:`TABLE2`), the per-lap metrics (:data:`LAP_METRICS`) and these figures.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from residual_mppi_gym.eval.report import _pyplot, _save, label
+from residual_mppi_gym.envs.racetrack import layout
+from residual_mppi_gym.eval.hooks import EpisodeMetrics, TaskReport, Trace
+from residual_mppi_gym.eval.methods import label
+from residual_mppi_gym.utils.figures import pyplot, save_figure
 
 #: The lap drawn: the first flying lap (lap index 1; lap 0 starts from the grid).
 FLYING_LAP = 1
@@ -86,7 +92,7 @@ def plot_racing_lines(
             lines[method] = (xy, off, flying)
     if not lines:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     cols = min(3, len(lines))
     rows = -(-len(lines) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows + 0.5), dpi=120, squeeze=False)
@@ -104,7 +110,7 @@ def plot_racing_lines(
     fig.suptitle(f"racing lines, first flying lap{'' if seed is None else f', seed {seed}'}", fontsize=10)
     fig.tight_layout()
     try:
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
     finally:
         plt.close(fig)
 
@@ -128,7 +134,7 @@ def plot_additive_action(episodes: Mapping[str, Sequence[Mapping[str, Any]]], pa
             lines[method] = tuple(np.asarray(trace[k])[idx] for k in ("lap_progress", "d_throttle", "d_steering"))
     if not lines:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(8.0, 4.6), dpi=120, sharex=True)
     for method, (progress, throttle, steering) in lines.items():
         axes[0].plot(progress, throttle, linewidth=1.1, label=label(method))
@@ -143,7 +149,7 @@ def plot_additive_action(episodes: Mapping[str, Sequence[Mapping[str, Any]]], pa
     fig.suptitle(f"additive action (executed − prior), first flying lap{'' if seed is None else f', seed {seed}'}", fontsize=10)
     fig.tight_layout()
     try:
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
     finally:
         plt.close(fig)
 
@@ -158,3 +164,72 @@ def racing_figures(episodes: Mapping[str, Sequence[Mapping[str, Any]]], out: str
         plot_additive_action(episodes, out / "additive_action.png"),
     ]
     return [p for p in drawn if p is not None]
+
+
+def _xy(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
+    """Per step: position, off course, lap and lap progress, and the additive action (executed − prior; 0 for the prior)."""
+    values = {
+        "x": float(next_obs[layout.X]),
+        "y": float(next_obs[layout.Y]),
+        "off_course": float(info["off_course"]),
+        "lap": float(info.get("laps_completed", 0)),
+        "lap_progress": float(info.get("lap_progress", 0.0)),
+        "d_throttle": 0.0,
+        "d_steering": 0.0,
+    }
+    if "executed_action" in info and "prior_action" in info:
+        delta = np.asarray(info["executed_action"], dtype=float) - np.asarray(info["prior_action"], dtype=float)
+        values["d_throttle"], values["d_steering"] = float(delta[0]), float(delta[1])
+    return values
+
+
+def lap_metrics(infos: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
+    """One episode's laps: flying laps' time and off-course steps, and the laps completed.
+
+    The first lap starts from the grid at ~10 m/s (a standing start), so it is left out of
+    ``lap_time`` and ``off_course_steps``; ``laps`` counts every completed lap (fewer than the
+    env's ``laps`` means the episode ended early: beyond the run-off, or the time limit).
+
+    Example:
+        >>> infos = [{"lap_time": 9.0, "lap_off_course_steps": 3}, {}, {"lap_time": 7.4, "lap_off_course_steps": 20}]
+        >>> lap_metrics(infos)
+        {'lap_time': [7.4], 'off_course_steps': [20.0], 'laps': [2.0]}
+    """
+    from residual_mppi_gym.envs.racetrack.metrics import lap_stats
+
+    every = lap_stats(infos)
+    return {
+        "lap_time": [float(t) for t in every.lap_times[1:]],
+        "off_course_steps": [float(c) for c in every.off_course_steps[1:]],
+        "laps": [float(every.laps)],
+    }
+
+
+_FAILED = (math.nan, math.nan)
+
+#: The paper's Table 2 (GTS, Lago Maggiore, 10 Hz), by method: GT Sophy 1.0, zero-/few-shot Residual-MPPI; ``nan``: failed.
+TABLE2: dict[str, dict[str, tuple[float, float]]] = {
+    "prior": {"lap_time": (117.77, 0.08), "off_course_steps": (93.13, 1.98)},
+    "residual": {"lap_time": (123.34, 0.22), "off_course_steps": (9.03, 3.33)},
+    "residual-fewshot": {"lap_time": (122.93, 0.14), "off_course_steps": (4.43, 2.39)},
+    "greedy": {"lap_time": _FAILED, "off_course_steps": _FAILED},
+    "guided": {"lap_time": _FAILED, "off_course_steps": _FAILED},
+    "full": {"lap_time": _FAILED, "off_course_steps": _FAILED},
+}
+
+LAP_METRICS = EpisodeMetrics(
+    compute=lap_metrics,
+    labels={"lap_time": "Lap time (s)", "off_course_steps": "Off-course steps/lap", "laps": "Laps/episode"},
+    digits={"lap_time": 2, "off_course_steps": 1, "laps": 1},
+    count_label="flying laps",
+    note=(
+        "Flying laps (each episode's standing-start first lap left out), pooled over episodes: mean ± std over laps "
+        "(ddof=0); laps/episode over episodes. The paper's Table 2 is GTS (~118 s laps at 10 Hz, GT Sophy 1.0 as "
+        "the prior), so compare relative changes; its Greedy-, Guided- and Full-MPPI failed to finish a lap (—)"
+    ),
+)
+
+#: The racetrack task's report hooks (:mod:`residual_mppi_gym.eval.task_reports`).
+REPORT = TaskReport(
+    trace=Trace("x", "y", "x (m)", "y (m)", _xy), paper=TABLE2, episode_metrics=LAP_METRICS, figures=racing_figures
+)

@@ -33,10 +33,13 @@ from typing import Any
 import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError
-from residual_mppi_gym.eval.methods import METHODS
+from residual_mppi_gym.eval.hooks import TaskReport
+from residual_mppi_gym.eval.methods import METHODS, label
 from residual_mppi_gym.eval.rundir import read_episode, read_run
+from residual_mppi_gym.eval.task_reports import task_report
+from residual_mppi_gym.utils.figures import pyplot, save_figure
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
-from residual_mppi_gym.utils.io import atomic_path, atomic_write_bytes, atomic_write_json
+from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
 
 STAT_FIELDS: tuple[str, ...] = ("total", "basic", "metric", "addon", "planning_ms")
 #: Column key -> (header, digits); ``metric``'s header is the task's metric name.
@@ -53,11 +56,6 @@ TABLE1_COLUMNS: tuple[str, ...] = ("total", "basic", "metric", "addon", "plannin
 def _order(names: Sequence[str]) -> list[str]:
     known = [m for m in METHODS if m in names]
     return known + sorted(n for n in names if n not in METHODS)
-
-
-def label(method: str) -> str:
-    """The row label of a method (the paper's name), or the name itself if it is not registered."""
-    return METHODS[method].label if method in METHODS else method
 
 
 def load_episodes(out: str | Path) -> dict[str, list[dict[str, Any]]]:
@@ -86,7 +84,7 @@ def load_episodes(out: str | Path) -> dict[str, list[dict[str, Any]]]:
 def summarize(episodes: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, dict[str, Any]]:
     """Per method: label, ``n``, seeds and ``{"mean", "std"}`` of each of :data:`STAT_FIELDS`.
 
-    Episodes that carry ``episode_metrics`` (a task's :class:`~residual_mppi_gym.tasks.EpisodeMetrics`,
+    Episodes that carry ``episode_metrics`` (a task's :class:`~residual_mppi_gym.eval.hooks.EpisodeMetrics`,
     e.g. per-lap times) add ``"episode_metrics": {key: {"mean", "std", "n"}}``, each key's
     values pooled over the episodes (``n`` values; mean and std ``nan`` when there are none).
     """
@@ -161,9 +159,10 @@ def episode_metrics_table(
 
     Args:
         summary: From :func:`summarize`.
-        metrics: The task's :class:`~residual_mppi_gym.tasks.EpisodeMetrics`.
-        paper: The task's ``paper`` rows, ``{method name: {key: (mean, std)}}``; the keys of
-            ``metrics`` it has are shown beside (``nan``: the paper reports a failure, "—").
+        metrics: The task's :class:`~residual_mppi_gym.eval.hooks.EpisodeMetrics`.
+        paper: The task's paper rows (:attr:`~residual_mppi_gym.eval.hooks.TaskReport.paper`),
+            ``{method name: {key: (mean, std)}}``; the keys of ``metrics`` it has are shown
+            beside (``nan``: the paper reports a failure, "—").
 
     Returns:
         A Markdown table, or ``""`` when no method has episode metrics.
@@ -259,11 +258,12 @@ def results_markdown(
 ) -> str:
     """``results.md``: the run's settings, its table, the paired differences against the prior, and the paper's numbers."""
     task = _task(identity.get("task"))
+    hooks = task_report(task.name) if task is not None else TaskReport()
     metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
     steps = identity.get("max_steps")
     length = f"Episodes of at most {steps} steps" if steps else "Full-length episodes (the env's time limit)"
-    if task is not None and task.paper:  # the paper's table this task reruns; else a table of its own
-        table = "Table 2" if task.episode_metrics is not None else "Table 1"
+    if task is not None and hooks.paper:  # the paper's table this task reruns; else a table of its own
+        table = "Table 2" if hooks.episode_metrics is not None else "Table 1"
     else:
         table = "Results"
     title = f"# {table}: {identity.get('task')} ({identity.get('env_id')})"
@@ -286,12 +286,12 @@ def results_markdown(
             "",
             paired_table(paired),
         ]
-    if task is not None and task.episode_metrics is not None:
-        table = episode_metrics_table(summary, task.episode_metrics, task.paper)
+    if task is not None and hooks.episode_metrics is not None:
+        table = episode_metrics_table(summary, hooks.episode_metrics, hooks.paper)
         if table:
-            lines += ["", f"## {task.episode_metrics.heading}", "", task.episode_metrics.note + ".", "", table]
-    if task is not None and task.paper:
-        table = paper_table(task.paper, list(summary), metric_name)
+            lines += ["", f"## {hooks.episode_metrics.heading}", "", hooks.episode_metrics.note + ".", "", table]
+    if task is not None and hooks.paper:
+        table = paper_table(hooks.paper, list(summary), metric_name)
         if table:
             lines += [
                 "",
@@ -302,21 +302,6 @@ def results_markdown(
                 table,
             ]
     return "\n".join(lines) + "\n"
-
-
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> Path:
-    with atomic_path(path, suffix=path.suffix) as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip("."))
-    return path
 
 
 def plot_trace(
@@ -333,7 +318,7 @@ def plot_trace(
 
     Args:
         episodes: From :func:`load_episodes`.
-        trace: The task's :class:`~residual_mppi_gym.tasks.Trace`.
+        trace: The task's :class:`~residual_mppi_gym.eval.hooks.Trace`.
         path: Output file (PNG).
         title: Figure title.
         first_steps: Against ``"step"``, plot only the first steps (1000 steps of a joint
@@ -353,7 +338,7 @@ def plot_trace(
             lines[method] = (x[:cut], y[:cut], record["seed"])
     if not lines:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     seeds = {seed for _, _, seed in lines.values()}
     longest = max(len(y) for _, y, _ in lines.values())
     window = f", first {longest} steps" if trace.x == "step" and first_steps is not None and longest == first_steps else ""
@@ -382,14 +367,14 @@ def plot_trace(
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     try:
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
     finally:
         plt.close(fig)
 
 
 def plot_rewards(summary: Mapping[str, Mapping[str, Any]], path: str | Path, title: str = "") -> Path:
     """Grouped bars of mean ± std total, basic and add-on reward per method."""
-    plt = _pyplot()
+    plt = pyplot()
     fields = ("total", "basic", "addon")
     methods = list(summary)
     width = 0.8 / len(fields)
@@ -407,7 +392,7 @@ def plot_rewards(summary: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     ax.legend(fontsize=8)
     fig.tight_layout()
     try:
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
     finally:
         plt.close(fig)
 
@@ -482,15 +467,16 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired).encode())
     if figures and summary:
         try:
-            _pyplot()
+            pyplot()
         except ImportError:
             warnings.warn("matplotlib is not installed: no figures (pip install 'residual-mppi-gym[eval]')", stacklevel=2)
             return summary
         task = _task(identity.get("task"))
+        hooks = task_report(task.name) if task is not None else TaskReport()
         name = identity.get("task", "")
-        if task is not None and task.trace is not None:
-            plot_trace(episodes, task.trace, out / "trace.png", title=f"{name}: {task.trace.ylabel}")
+        if hooks.trace is not None:
+            plot_trace(episodes, hooks.trace, out / "trace.png", title=f"{name}: {hooks.trace.ylabel}")
         plot_rewards(summary, out / "rewards.png", title=f"{name}: K={identity.get('samples')}, T={identity.get('horizon')}")
-        if task is not None and task.figures is not None:
-            task.figures(episodes, out)
+        if hooks.figures is not None:
+            hooks.figures(episodes, out)
     return summary

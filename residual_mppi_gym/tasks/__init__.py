@@ -8,13 +8,17 @@
 and a hazard disc to avoid, :mod:`residual_mppi_gym.tasks.pointmaze`).
 """
 
-from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace
+from residual_mppi_gym.tasks.base import Task
 from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HALFCHEETAH_BC, HOPPER, MUJOCO_TASKS, SWIMMER
 from residual_mppi_gym.tasks.pendulum import PENDULUM
 from residual_mppi_gym.tasks.pointmaze import POINTMAZE
 from residual_mppi_gym.tasks.racetrack import RACETRACK
+from residual_mppi_gym.utils.deprecation import moved
 
 TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK, POINTMAZE)}
+
+# Trace and EpisodeMetrics are report hooks: they moved to eval (a task is only the problem).
+__getattr__ = moved(__name__, "residual_mppi_gym.eval.hooks", {"EpisodeMetrics", "Trace"})
 
 
 def get_task(name: str) -> Task:
@@ -36,8 +40,6 @@ __all__ = [
     "RACETRACK",
     "SWIMMER",
     "TASKS",
-    "EpisodeMetrics",
     "Task",
-    "Trace",
     "get_task",
 ]

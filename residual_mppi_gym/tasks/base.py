@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -10,6 +10,13 @@ import gymnasium as gym
 
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.utils.deprecation import moved
+
+# Trace and EpisodeMetrics are report hooks: they moved to eval (a task is only the problem).
+__getattr__ = moved(__name__, "residual_mppi_gym.eval.hooks", {"EpisodeMetrics", "Trace"})
+
+#: The fields a Task had for reports, now :class:`residual_mppi_gym.eval.hooks.TaskReport`'s.
+_REPORT_HOOKS = ("trace", "paper", "episode_metrics", "figures")
 
 #: A per-step function of one real transition ``(obs, action, next_obs, info) -> float``.
 StepFn = Callable[[Any, Any, Any, dict[str, Any]], float]
@@ -35,47 +42,6 @@ def shipped_model(name: str, what: str, remedy: str) -> Any:
 
 
 @dataclass(frozen=True)
-class Trace:
-    """What the paper's visualisation figure plots for a task, one line per method.
-
-    Attributes:
-        x: Key of the horizontal axis (``"step"`` for the step index) in :attr:`values`' output.
-        y: Key of the vertical axis.
-        xlabel: Axis label.
-        ylabel: Axis label.
-        values: ``(next_obs, info) -> {key: float}`` recorded after every step.
-    """
-
-    x: str
-    y: str
-    xlabel: str
-    ylabel: str
-    values: Callable[[Any, dict[str, Any]], dict[str, float]]
-
-
-@dataclass(frozen=True)
-class EpisodeMetrics:
-    """Metrics of a whole episode from its step infos (lap times), pooled over episodes in reports.
-
-    Attributes:
-        compute: ``infos -> {key: [values]}`` from the infos of one episode's steps, in order;
-            a report pools each key's values over every episode of a method (mean ± std).
-        labels: Column header of each key, in table order.
-        digits: Decimals of each key in tables (default 2).
-        count_label: Header of the column counting the first key's pooled values.
-        note: One line for the report: what is pooled, and how the paper measured it.
-        heading: The report's section heading of the table.
-    """
-
-    compute: Callable[[Sequence[dict[str, Any]]], dict[str, list[float]]]
-    labels: dict[str, str]
-    digits: dict[str, int] = field(default_factory=dict)
-    count_label: str = "n"
-    note: str = ""
-    heading: str = "Per lap"
-
-
-@dataclass(frozen=True)
 class Task:
     """A customization task: env, add-on, basic reward, model and planning defaults.
 
@@ -98,15 +64,9 @@ class Task:
             (``info``), where the batched :attr:`addon_reward` only estimates it from
             observations (Ant's ``Δy/Δt``); ``None`` when :attr:`addon_reward` is exact.
         basic_note: How exact :attr:`basic_reward` is, for humans.
-        trace: What to plot per step in the visualisation figure.
-        paper: The paper's numbers for this task, for reports: Table 1 rows
-            (``{paper_key: {"total", "basic", "metric", "addon": (mean, std)}}``), or rows of
-            :attr:`episode_metrics` keys by method name (the racetrack's Table 2; ``nan``: failed).
-        episode_metrics: Whole-episode metrics (e.g. lap time and off-course steps per lap),
-            computed from each episode's step infos and reported pooled over episodes.
-        figures: Task-specific figures of a run directory, ``(episodes, out_dir) -> [paths]``
-            (``episodes``: :func:`residual_mppi_gym.eval.report.load_episodes`), drawn by the
-            report after the generic ones (the racetrack's racing lines and additive actions).
+
+    What a report records and draws for a task (its per-step trace, the paper's numbers, episode
+    metrics, figures) is not part of the problem: :mod:`residual_mppi_gym.eval.task_reports`.
     """
 
     name: str
@@ -122,10 +82,14 @@ class Task:
     description: str = ""
     step_addon: StepFn | None = None
     basic_note: str = ""
-    trace: Trace | None = None
-    paper: dict[str, dict[str, tuple[float, float]]] | None = None
-    episode_metrics: EpisodeMetrics | None = None
-    figures: Callable[[Any, Any], list[Any]] | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        if name in _REPORT_HOOKS:
+            raise AttributeError(
+                f"Task.{name} moved to the task's report hooks: "
+                f"residual_mppi_gym.eval.task_reports.task_report({self.name!r}).{name}"
+            )
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """``gym.make(env_id, **env_kwargs, **kwargs)``."""

@@ -78,7 +78,8 @@ import torch
 
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.maze import HazardPenalty
-from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace, shipped_model
+from residual_mppi_gym.tasks.base import Task, shipped_model
+from residual_mppi_gym.utils.deprecation import moved
 
 Tensor = torch.Tensor
 
@@ -173,54 +174,12 @@ def _in_hazard(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> fl
     return float(HAZARD.inside(next_obs["achieved_goal"]))
 
 
-def _trace(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
-    """Per step: the ball's position, whether it is in the hazard, and the episode's goal."""
-    x, y = (float(v) for v in next_obs["achieved_goal"][:2])
-    gx, gy = (float(v) for v in next_obs["desired_goal"][:2])
-    return {"x": x, "y": y, "in_hazard": float(HAZARD.inside((x, y))), "goal_x": gx, "goal_y": gy}
-
-
-def maze_episode_metrics(infos: Sequence[Mapping[str, Any]]) -> dict[str, list[float]]:
-    """One episode's success (1/0), steps to the goal (if reached) and steps inside the hazard.
-
-    Example:
-        >>> infos = [{"success": False, "in_hazard": True}, {"success": False, "in_hazard": False}, {"success": True}]
-        >>> maze_episode_metrics(infos)
-        {'success': [1.0], 'time_to_goal': [3.0], 'hazard_steps': [1.0]}
-    """
-    reached = next((i + 1 for i, info in enumerate(infos) if info.get("success")), None)
-    return {
-        "success": [1.0 if reached is not None else 0.0],
-        "time_to_goal": [] if reached is None else [float(reached)],
-        "hazard_steps": [float(sum(bool(info.get("in_hazard", False)) for info in infos))],
-    }
-
-
-def _figures(episodes: Any, out: Any) -> list[Any]:
-    from residual_mppi_gym.eval.maze import maze_figures
-
-    return maze_figures(episodes, out)
-
-
 def _learned_model() -> Any:
     return shipped_model(
         LEARNED_MODEL,
         "the pointmaze task's learned model",
         "build it with `python -m residual_mppi_gym.dynamics.build --task pointmaze ...` once the prior is shipped",
     )
-
-
-MAZE_METRICS = EpisodeMetrics(
-    compute=maze_episode_metrics,
-    labels={"time_to_goal": "Steps to goal", "success": "Success rate", "hazard_steps": "Hazard steps/episode"},
-    digits={"success": 2, "time_to_goal": 1, "hazard_steps": 1},
-    count_label="successes",
-    note=(
-        "Per episode, pooled over episodes (mean ± std, ddof=0): success (the goal reached within the time limit), "
-        "steps to the goal (successful episodes only) and steps with the ball inside the hazard disc"
-    ),
-    heading="Per episode",
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,7 +218,7 @@ POINTMAZE = PointMazeTask(
     description="reach a random goal across the open maze (basic: sparse) without entering the hazard disc at its centre",
     step_addon=HAZARD.step,
     basic_note="the env's own sparse-reward formula on the observed goals: exact up to float32 rounding at 0.45 m",
-    trace=Trace("x", "y", "x (m)", "y (m)", _trace),
-    episode_metrics=MAZE_METRICS,
-    figures=_figures,
 )
+
+# The report hooks moved to eval (a task is only the problem).
+__getattr__ = moved(__name__, "residual_mppi_gym.eval.maze", {"MAZE_METRICS", "maze_episode_metrics"})

@@ -34,17 +34,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 
 from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.highway import OffCoursePenalty
-from residual_mppi_gym.tasks.base import EpisodeMetrics, Task, Trace, shipped_model
+from residual_mppi_gym.tasks.base import Task, shipped_model
+from residual_mppi_gym.utils.deprecation import moved
 
 Tensor = torch.Tensor
 
@@ -138,76 +137,6 @@ def _off_course(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> f
     return float(info["off_course"])
 
 
-def _xy(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
-    """Per step: position, off course, lap and lap progress, and the additive action (executed − prior; 0 for the prior)."""
-    values = {
-        "x": float(next_obs[layout.X]),
-        "y": float(next_obs[layout.Y]),
-        "off_course": float(info["off_course"]),
-        "lap": float(info.get("laps_completed", 0)),
-        "lap_progress": float(info.get("lap_progress", 0.0)),
-        "d_throttle": 0.0,
-        "d_steering": 0.0,
-    }
-    if "executed_action" in info and "prior_action" in info:
-        delta = np.asarray(info["executed_action"], dtype=float) - np.asarray(info["prior_action"], dtype=float)
-        values["d_throttle"], values["d_steering"] = float(delta[0]), float(delta[1])
-    return values
-
-
-def _figures(episodes: Any, out: Any) -> list[Any]:
-    from residual_mppi_gym.eval.racing import racing_figures
-
-    return racing_figures(episodes, out)
-
-
-def lap_metrics(infos: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
-    """One episode's laps: flying laps' time and off-course steps, and the laps completed.
-
-    The first lap starts from the grid at ~10 m/s (a standing start), so it is left out of
-    ``lap_time`` and ``off_course_steps``; ``laps`` counts every completed lap (fewer than the
-    env's ``laps`` means the episode ended early: beyond the run-off, or the time limit).
-
-    Example:
-        >>> infos = [{"lap_time": 9.0, "lap_off_course_steps": 3}, {}, {"lap_time": 7.4, "lap_off_course_steps": 20}]
-        >>> lap_metrics(infos)
-        {'lap_time': [7.4], 'off_course_steps': [20.0], 'laps': [2.0]}
-    """
-    from residual_mppi_gym.envs.racetrack.metrics import lap_stats
-
-    every = lap_stats(infos)
-    return {
-        "lap_time": [float(t) for t in every.lap_times[1:]],
-        "off_course_steps": [float(c) for c in every.off_course_steps[1:]],
-        "laps": [float(every.laps)],
-    }
-
-
-_FAILED = (math.nan, math.nan)
-
-#: The paper's Table 2 (GTS, Lago Maggiore, 10 Hz), by method: GT Sophy 1.0, zero-/few-shot Residual-MPPI; ``nan``: failed.
-TABLE2: dict[str, dict[str, tuple[float, float]]] = {
-    "prior": {"lap_time": (117.77, 0.08), "off_course_steps": (93.13, 1.98)},
-    "residual": {"lap_time": (123.34, 0.22), "off_course_steps": (9.03, 3.33)},
-    "residual-fewshot": {"lap_time": (122.93, 0.14), "off_course_steps": (4.43, 2.39)},
-    "greedy": {"lap_time": _FAILED, "off_course_steps": _FAILED},
-    "guided": {"lap_time": _FAILED, "off_course_steps": _FAILED},
-    "full": {"lap_time": _FAILED, "off_course_steps": _FAILED},
-}
-
-LAP_METRICS = EpisodeMetrics(
-    compute=lap_metrics,
-    labels={"lap_time": "Lap time (s)", "off_course_steps": "Off-course steps/lap", "laps": "Laps/episode"},
-    digits={"lap_time": 2, "off_course_steps": 1, "laps": 1},
-    count_label="flying laps",
-    note=(
-        "Flying laps (each episode's standing-start first lap left out), pooled over episodes: mean ± std over laps "
-        "(ddof=0); laps/episode over episodes. The paper's Table 2 is GTS (~118 s laps at 10 Hz, GT Sophy 1.0 as "
-        "the prior), so compare relative changes; its Greedy-, Guided- and Full-MPPI failed to finish a lap (—)"
-    ),
-)
-
-
 @dataclasses.dataclass(frozen=True)
 class RacetrackTask(Task):
     """A :class:`~residual_mppi_gym.tasks.Task` whose true simulator is the exact kinematic car model."""
@@ -260,8 +189,7 @@ RACETRACK = RacetrackTask(
         "progress from the known map's projection of the observed positions: the env's reward up to float32 rounding "
         "(at most 4e-5 m) while |d_center| < 7.5 m (the track's clearance; the run-off strip ends at 8 m); action cost exact"
     ),
-    trace=Trace("x", "y", "x (m)", "y (m)", _xy),
-    paper=TABLE2,
-    episode_metrics=LAP_METRICS,
-    figures=_figures,
 )
+
+# The report hooks moved to eval (a task is only the problem).
+__getattr__ = moved(__name__, "residual_mppi_gym.eval.racing", {"LAP_METRICS", "TABLE2", "lap_metrics"})
