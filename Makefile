@@ -1,6 +1,7 @@
 # Two entry points, each doing its own idempotent set-up on a fresh machine:
 #   make demo   -- customize the shipped HalfCheetah prior with Residual-MPPI (about 3 minutes)
-#   make test   -- the whole test suite (what .ci/run calls)
+#   make test   -- the whole test suite (what .ci/run calls, after make lint)
+#   make lint   -- ruff (check and format) and mypy (pyproject.toml's [tool.mypy]: strict for the core)
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -27,7 +28,7 @@ test: $(STAMP)
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$rc
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check . && $(VENV)/bin/mypy
 
 bench: $(STAMP)
 	$(PY) benchmarks/planner_latency.py

@@ -14,8 +14,8 @@ from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
-from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
-from residual_mppi_gym.types import DictRewardFn, RewardFn
+from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
+from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics
 from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
 
 
@@ -58,12 +58,12 @@ class ResidualMPPIPolicy:
     def __init__(
         self,
         prior: PriorPolicy | Any,
-        dynamics: Any,
+        dynamics: DynamicsFn | StatefulDynamics,
         addon_reward: RewardFn | DictRewardFn,
-        action_space: gym.Space | None = None,
+        action_space: gym.Space[Any] | None = None,
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | DictRewardFn | None = None,
-        observation_space: gym.Space | None = None,
+        observation_space: gym.Space[Any] | None = None,
         safe_action: Any | None = None,
     ) -> None:
         prior_policy = None if prior is None else as_prior(prior)
@@ -81,8 +81,6 @@ class ResidualMPPIPolicy:
             if prior_policy is not None and prior_policy.observation_codec is not None:
                 prior_policy.observation_codec.check_space(codec.space, "observations", "the prior")
             observation_space = codec.flat_space
-            addon_reward = DictObservationReward(addon_reward, codec)
-            basic_reward = None if basic_reward is None else DictObservationReward(basic_reward, codec)
         self.action_space = require_box(action_space, "action space")
         self.observation_space = observation_space
         self.observation_codec = codec
@@ -90,10 +88,10 @@ class ResidualMPPIPolicy:
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
-            addon_reward=addon_reward,
+            addon_reward=flat_reward(addon_reward, codec),  # on the planner's flat rows
             action_space=self.action_space,
             config=config,
-            basic_reward=basic_reward,
+            basic_reward=None if basic_reward is None else flat_reward(basic_reward, codec),
             observation_space=observation_space,
         )
 
@@ -125,7 +123,7 @@ class ResidualMPPIPolicy:
             if codec is None:
                 raise TypeError("got a dict observation, but this policy was built for Box observations")
             first = codec.keys[0]
-            single = np.asarray(observation[first]).shape == tuple(codec.space[first].shape)
+            single = np.asarray(observation[first]).shape == codec.shapes[first]
             count = 1 if single else len(observation[first])
             rows = [observation] if single else [{k: v[i] for k, v in observation.items()} for i in range(count)]
             batch = np.stack([codec.flatten(row) for row in rows])
@@ -147,8 +145,9 @@ class ResidualMPPIPolicy:
             with torch.inference_mode():
                 mode = self.planner.prior.mode(torch.as_tensor(batch, dtype=self.planner.dtype, device=self.planner.device))
                 ok = torch.isfinite(mode).all(dim=-1).cpu().numpy()
-            actions = np.broadcast_to(self.safe_action, (len(batch), *self.safe_action.shape)).copy()
+            actions: np.ndarray = np.broadcast_to(self.safe_action, (len(batch), *self.safe_action.shape)).copy()
             if ok.any():
                 actions[ok] = self.planner.plan_batch(batch[ok])[:, 0].cpu().numpy()
             return actions.astype(self.action_space.dtype, copy=False)
-        return sequence[:, 0].cpu().numpy().astype(self.action_space.dtype, copy=False)
+        first: np.ndarray = sequence[:, 0].cpu().numpy()
+        return first.astype(self.action_space.dtype, copy=False)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 Tensor = torch.Tensor
@@ -66,10 +68,10 @@ class PendulumStateDynamics:
     def __init__(self, **kwargs: float) -> None:
         self.physics = PendulumDynamics(**kwargs)
 
-    def initial_state(self, obs: Tensor, env: object | None = None) -> Tensor:
+    def initial_state(self, obs: Tensor, env: Any | None = None) -> Tensor:
         """``(B, 3)`` observations (or the env's own ``state``) -> ``(B, 2)`` states."""
         if env is not None:
-            state = torch.as_tensor(env.unwrapped.state, dtype=obs.dtype, device=obs.device)  # type: ignore[attr-defined]
+            state = torch.as_tensor(env.unwrapped.state, dtype=obs.dtype, device=obs.device)
             return state.reshape(1, 2).expand(obs.shape[0], 2)
         return torch.stack([torch.atan2(obs[:, 1], obs[:, 0]), obs[:, 2]], dim=-1)
 

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, TypeGuard, cast
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from residual_mppi_gym.types import DynamicsFn, StatefulDynamics
+
+if TYPE_CHECKING:
+    from typing_extensions import TypeIs
 
 Tensor = torch.Tensor
 
@@ -41,7 +44,7 @@ class ObservationDynamics:
         return f"ObservationDynamics({self.fn!r})"
 
 
-def is_stateful(obj: object) -> TypeGuard[StatefulDynamics]:
+def is_stateful(obj: object) -> TypeIs[StatefulDynamics]:
     """Whether ``obj`` implements ``initial_state``, ``step`` and ``observe``."""
     return all(callable(getattr(obj, name, None)) for name in ("initial_state", "step", "observe"))
 
@@ -60,7 +63,7 @@ def as_stateful(dynamics: DynamicsFn | StatefulDynamics) -> StatefulDynamics:
     if is_stateful(dynamics):
         return dynamics
     if callable(dynamics):
-        return ObservationDynamics(cast(DynamicsFn, dynamics))
+        return ObservationDynamics(dynamics)
     raise TypeError(
         "dynamics must be a callable (obs, action) -> next_obs or an object with "
         f"initial_state/step/observe methods, got {type(dynamics).__name__}"

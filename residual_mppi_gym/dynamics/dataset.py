@@ -80,7 +80,7 @@ class TransitionDataset:
     """
 
     def __init__(
-        self, observation_space: gym.Space | ObservationCodec, action_space: gym.Space, capacity: int = 1_000_000
+        self, observation_space: gym.Space[Any] | ObservationCodec, action_space: gym.Space[Any], capacity: int = 1_000_000
     ) -> None:
         if isinstance(observation_space, gym.spaces.Box):
             self.observation_space, self.observation_codec = observation_space, None
@@ -107,7 +107,7 @@ class TransitionDataset:
         self._step = 0
         self._starts_cache: dict[int, np.ndarray] = {}
 
-    def check_env_observations(self, space: gym.Space, source: str = "the dataset") -> None:
+    def check_env_observations(self, space: gym.Space[Any], source: str = "the dataset") -> None:
         """Raise ``SpaceMismatchError`` unless an env of observation ``space`` can add to this dataset."""
         if isinstance(space, gym.spaces.Dict):
             if self.observation_codec is None:
@@ -245,10 +245,11 @@ class TransitionDataset:
 
     def episode_of(self, slots: np.ndarray) -> np.ndarray:
         """Episode ids of the given slots."""
-        return self._data["episode"][np.asarray(slots)]
+        episodes: np.ndarray = self._data["episode"][np.asarray(slots)]
+        return episodes
 
     # -- files --------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike) -> None:
+    def save(self, path: str | os.PathLike[str]) -> None:
         """Write the dataset to ``path`` (``.npz``) atomically: a crash leaves the old file intact."""
         meta = {
             "format": FORMAT,
@@ -261,7 +262,7 @@ class TransitionDataset:
         if self.observation_codec is not None:
             meta.update(format=FORMAT_DICT, observation_codec=self.observation_codec.to_dict())
         meta["package_version"] = __version__
-        arrays = self.arrays()
+        arrays: dict[str, Any] = self.arrays()  # Any: numpy's stubs type **kwds of savez like its keywords
         meta[CHECKSUM_KEY] = content_digest({"meta": json.loads(json.dumps(meta)), "arrays": arrays})
         buffer = io.BytesIO()
         np.savez(buffer, meta=np.array(json.dumps(meta)), **arrays)
@@ -270,9 +271,9 @@ class TransitionDataset:
     @classmethod
     def load(
         cls,
-        path: str | os.PathLike,
-        observation_space: gym.Space | ObservationCodec | None = None,
-        action_space: gym.Space | None = None,
+        path: str | os.PathLike[str],
+        observation_space: gym.Space[Any] | ObservationCodec | None = None,
+        action_space: gym.Space[Any] | None = None,
         capacity: int | None = None,
     ) -> TransitionDataset:
         """Read a dataset written by :meth:`save`.

@@ -66,10 +66,19 @@ class MLPDynamics(nn.Module):
         observation_codec: The codec of a Dict space, ``None`` for a Box.
     """
 
+    # Buffers (register_buffer in __init__), typed for the checker.
+    dynamic_index: torch.Tensor
+    obs_mean: torch.Tensor
+    obs_std: torch.Tensor
+    act_mean: torch.Tensor
+    act_std: torch.Tensor
+    delta_mean: torch.Tensor
+    delta_std: torch.Tensor
+
     def __init__(
         self,
-        observation_space: gym.Space | ObservationCodec,
-        action_space: gym.Space,
+        observation_space: gym.Space[Any] | ObservationCodec,
+        action_space: gym.Space[Any],
         hidden: Sequence[int] = (256, 256, 256, 256),
         activation: str = "mish",
         static_keys: Sequence[str] | None = None,
@@ -161,7 +170,7 @@ class MLPDynamics(nn.Module):
         return diff / self.obs_std
 
     # -- files ----------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike, **extra: Any) -> None:
+    def save(self, path: str | os.PathLike[str], **extra: Any) -> None:
         """Save constructor parameters, weights, normalisation, spaces and package version, atomically.
 
         Args:
@@ -177,9 +186,9 @@ class MLPDynamics(nn.Module):
     @classmethod
     def load(
         cls,
-        path: str | os.PathLike,
-        observation_space: gym.Space | ObservationCodec | None = None,
-        action_space: gym.Space | None = None,
+        path: str | os.PathLike[str],
+        observation_space: gym.Space[Any] | ObservationCodec | None = None,
+        action_space: gym.Space[Any] | None = None,
         env: gym.Env | None = None,
         map_location: str | torch.device = "cpu",
     ) -> MLPDynamics:

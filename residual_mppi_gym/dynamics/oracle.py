@@ -76,7 +76,7 @@ def _builtin_layout(unwrapped: Any) -> _ObsLayout | None:
         low, high = unwrapped._contact_force_range
         return float(low), float(high)
 
-    layouts: list[tuple[type, Callable[[], _ObsLayout]]] = [
+    layouts: list[tuple[type[Any], Callable[[], _ObsLayout]]] = [
         (half_cheetah_v5.HalfCheetahEnv, lambda: _ObsLayout(exclude(1))),
         (half_cheetah_v4.HalfCheetahEnv, lambda: _ObsLayout(exclude(1))),
         (hopper_v5.HopperEnv, lambda: _ObsLayout(exclude(1), qvel_clip=10.0)),
@@ -217,7 +217,7 @@ class MuJoCoSimulatorDynamics:
         self.nthread = nthread
         self._pool = mujoco.rollout.Rollout(nthread=nthread if nthread > 1 else 0)
         self._datas = [mujoco.MjData(model) for _ in range(nthread)]
-        self._scratch = mujoco.MjData(model) if self._cfrc_first is not None else None
+        self._scratch: Any = mujoco.MjData(model) if self._cfrc_first is not None else None  # used with contact forces only
         self._buffers: dict[tuple[int, int], tuple[list[Any], np.ndarray, np.ndarray]] = {}
 
         space_shape = getattr(getattr(unwrapped, "observation_space", None), "shape", None)

@@ -111,8 +111,9 @@ def multi_step_loss(model: MLPDynamics, batch: WindowBatch, discount: float) -> 
     For a Dict model the norm runs over the predicted (dynamic) keys only. A model with
     ``rollout_errors`` computes the scaled errors itself (its windows include its context).
     """
-    if hasattr(model, "rollout_errors"):
-        per_step = model.rollout_errors(batch).pow(2).sum(-1).mean(0)  # (H,)
+    rollout_errors = getattr(model, "rollout_errors", None)
+    if rollout_errors is not None:
+        per_step: torch.Tensor = rollout_errors(batch).pow(2).sum(-1).mean(0)  # (H,)
         weights = discount ** torch.arange(per_step.shape[0], dtype=per_step.dtype, device=per_step.device)
         return (weights * per_step).sum()
     horizon = batch.actions.shape[1]
@@ -127,8 +128,9 @@ def multi_step_loss(model: MLPDynamics, batch: WindowBatch, discount: float) -> 
 
 def check_fits(model: MLPDynamics, dataset: TransitionDataset) -> None:
     """Raise ``SpaceMismatchError`` unless the dataset's rows are laid out as the model reads them."""
-    if hasattr(model, "check_dataset"):
-        model.check_dataset(dataset)
+    check_dataset = getattr(model, "check_dataset", None)
+    if check_dataset is not None:
+        check_dataset(dataset)
         return
     codec, data_codec = model.observation_codec, dataset.observation_codec
     if codec is not None:
@@ -166,8 +168,10 @@ def open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int
     """
     span = horizon + context_of(model)
     starts = dataset.window_starts(span) if starts is None else starts
-    if hasattr(model, "rollout_errors"):
-        return model.rollout_errors(dataset.windows(starts, span)).pow(2).mean(-1).mean(0).cpu().numpy()
+    rollout_errors = getattr(model, "rollout_errors", None)
+    if rollout_errors is not None:
+        per_step: np.ndarray = rollout_errors(dataset.windows(starts, span)).pow(2).mean(-1).mean(0).cpu().numpy()
+        return per_step
     batch = dataset.windows(starts, horizon)
     pred = batch.obs
     errors = []

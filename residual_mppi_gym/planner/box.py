@@ -133,7 +133,9 @@ class ResidualMPPI(ResidualMPPICore):
         """
         if env is not None:
             state = self._deprecated_env(obs, env, state)
-        return self.plan_sequence(obs, state=state, first_action=first_action)[0]
+        sequence = self.plan_sequence(obs, state=state, first_action=first_action)
+        first: np.ndarray = sequence[0]
+        return first
 
     def plan_sequence(
         self,

@@ -98,11 +98,11 @@ class MPPIConfig:
 
         for name in ("horizon", "samples"):
             value = getattr(self, name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or int(value) < 1:
                 fail(name, "an integer >= 1")
             object.__setattr__(self, name, int(value))  # numpy integers (np.int64(16)) become plain ints
         std = (self.noise_std,) if isinstance(self.noise_std, numbers.Real) else tuple(np.ravel(self.noise_std).tolist())
-        if not std or not all(isinstance(s, numbers.Real) and math.isfinite(s) and s > 0 for s in std):
+        if not std or not all(isinstance(s, numbers.Real) and math.isfinite(s) and float(s) > 0 for s in std):
             fail("noise_std", "a positive float or a non-empty sequence of positive floats")
         object.__setattr__(self, "noise_std", tuple(float(s) for s in std))
         for name, expected in (

@@ -364,7 +364,7 @@ class ResidualMPPICore:
             if first_action is not None:
                 nominal[0] = torch.clamp(first_action, self._low, self._high)
             return nominal
-        actions = []
+        actions: list[Tensor] = []
         x, s = obs, state
         for t in range(horizon):
             if t == 0 and first_action is not None:

@@ -108,11 +108,11 @@ def build_objective(
     if name == "full":
         return Objective(name, False, full_reward)
     if name == "valued":
-        if not prior.has_value:  # type: ignore[union-attr]
+        if prior is None or not prior.has_value:  # prior is not None: refused above
             raise MissingComponentError(
                 f"objective='valued' needs a prior with a value function; {type(prior).__name__} has none"
             )
-        value = checked(prior.value, "prior.value")  # type: ignore[union-attr]
+        value = checked(prior.value, "prior.value")
 
         def terminal(obs: Tensor) -> Tensor:
             return basic_weight * value(obs)

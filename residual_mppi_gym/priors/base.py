@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Mapping
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -23,7 +24,7 @@ Observation = Tensor | Mapping[str, Tensor]
 """A batch of observations: flat ``(N, n)`` rows, or (Dict priors) ``{key: (N, *shape_k)}``."""
 
 
-def require_box(space: gym.Space, what: str) -> gym.spaces.Box:
+def require_box(space: gym.Space[Any], what: str) -> gym.spaces.Box:
     """Return ``space`` if it is a ``Box``, else raise a clear ``UnsupportedSpaceError``.
 
     Args:
@@ -60,7 +61,7 @@ class PriorPolicy(abc.ABC):
     """
 
     action_space: gym.spaces.Box
-    observation_space: gym.spaces.Space | None = None
+    observation_space: gym.spaces.Space[Any] | None = None
     observation_codec: ObservationCodec | None = None
 
     @abc.abstractmethod

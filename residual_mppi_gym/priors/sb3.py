@@ -48,7 +48,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import torch
@@ -58,6 +58,9 @@ from residual_mppi_gym.nn import current_precision, linear_heads, mlp_forward
 from residual_mppi_gym.priors.base import Observation, PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec
 
+if TYPE_CHECKING:
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+
 Tensor = torch.Tensor
 
 
@@ -65,11 +68,14 @@ def _algo_kind(model: Any) -> str:
     from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+    squashed: tuple[type[Any], ...] = (SAC,)
     try:
         from sb3_contrib import TQC
+
+        squashed += (TQC,)
     except ImportError:  # pragma: no cover - sb3-contrib is optional
-        TQC = ()  # type: ignore[assignment]
-    if isinstance(model, SAC) or (TQC and isinstance(model, TQC)):
+        pass
+    if isinstance(model, squashed):
         return "squashed"
     if isinstance(model, TD3):  # DDPG subclasses TD3
         return "deterministic"
@@ -147,7 +153,7 @@ class SB3Prior(PriorPolicy):
     @classmethod
     def from_file(
         cls,
-        path: str | os.PathLike,
+        path: str | os.PathLike[str],
         algo: str | None = None,
         *,
         trusted: bool = False,
@@ -213,7 +219,8 @@ class SB3Prior(PriorPolicy):
         codec = self.observation_codec
         if codec is None:
             if isinstance(obs, Mapping):
-                raise SpaceMismatchError(f"this prior reads (N, {self.observation_space.shape[0]}) tensors, got a dict")
+                n = cast(gym.spaces.Box, self.observation_space).shape[0]  # a Box without a codec
+                raise SpaceMismatchError(f"this prior reads (N, {n}) tensors, got a dict")
             obs = obs.to(device=self.device, dtype=self._dtype)
             if self._vec_normalize is not None:
                 obs = torch.clamp((obs - self._obs_mean) / self._obs_std, -self._obs_clip, self._obs_clip)
@@ -291,7 +298,8 @@ class SB3Prior(PriorPolicy):
         if self.kind == "gaussian":
             features = self._features_bf16(policy, obs, policy.vf_features_extractor)
             latent = mlp_forward(policy.mlp_extractor.value_net, features, "bf16", head_fp32=False)
-            return policy.value_net(latent).squeeze(-1)
+            value: Tensor = policy.value_net(latent).squeeze(-1)
+            return value
         action = self._distribution(*self._params_bf16(obs)).mode()
         critic = policy.critic
         x = torch.cat([self._features_bf16(critic, obs, critic.features_extractor), action], dim=1)
@@ -299,7 +307,7 @@ class SB3Prior(PriorPolicy):
         heads = [mlp_forward(q_net, x, "bf16").mean(dim=1) for q_net in critic.q_networks]
         return torch.stack(heads, dim=1).min(dim=1).values
 
-    def _distribution(self, mean: Tensor, log_std: Tensor):
+    def _distribution(self, mean: Tensor, log_std: Tensor) -> DiagGaussianDistribution:
         """A fresh SB3 distribution (never the policy's shared, stateful ``action_dist``)."""
         from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
 

@@ -41,7 +41,7 @@ import json
 import os
 import zipfile
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +68,7 @@ _TRUST_HINT = (
 
 
 # -- trust -------------------------------------------------------------------------------------
-def require_trusted(path: str | os.PathLike, what: str, trusted: bool) -> None:
+def require_trusted(path: str | os.PathLike[str], what: str, trusted: bool) -> None:
     """Raise :class:`UntrustedFileError` naming ``path`` unless ``trusted``.
 
     Args:
@@ -114,12 +114,12 @@ def space_from_description(stored: Mapping[str, Any], what: str = "space") -> gy
 
 
 # -- allowlists of the classes plain data may name -----------------------------------------------
-def _named(*classes: type) -> dict[str, type]:
+def _named(*classes: type[Any]) -> dict[str, type[Any]]:
     return {f"{c.__module__}.{c.__qualname__}": c for c in classes}
 
 
 @functools.cache
-def _activation_functions() -> dict[str, type]:
+def _activation_functions() -> dict[str, type[Any]]:
     import torch.nn as nn
 
     names = ("ReLU", "ReLU6", "LeakyReLU", "ELU", "SELU", "CELU", "GELU", "SiLU", "Mish", "Tanh", "Sigmoid",
@@ -128,7 +128,7 @@ def _activation_functions() -> dict[str, type]:
 
 
 @functools.cache
-def _optimizers() -> dict[str, type]:
+def _optimizers() -> dict[str, type[Any]]:
     import torch.optim as optim
 
     out = {f"torch.optim.{n}": getattr(optim, n) for n in ("Adam", "AdamW", "RMSprop", "SGD", "Adamax", "NAdam", "RAdam")}
@@ -138,17 +138,17 @@ def _optimizers() -> dict[str, type]:
 
 
 @functools.cache
-def _features_extractors() -> dict[str, type]:
+def _features_extractors() -> dict[str, type[Any]]:
     from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
 
     return _named(FlattenExtractor, CombinedExtractor, NatureCNN)
 
 
 @functools.cache
-def _buffer_classes() -> dict[str, type]:
+def _buffer_classes() -> dict[str, type[Any]]:
     from stable_baselines3.common.buffers import DictReplayBuffer, DictRolloutBuffer, ReplayBuffer, RolloutBuffer
 
-    out = {c.__name__: c for c in (ReplayBuffer, DictReplayBuffer, RolloutBuffer, DictRolloutBuffer)}
+    out: dict[str, type[Any]] = {c.__name__: c for c in (ReplayBuffer, DictReplayBuffer, RolloutBuffer, DictRolloutBuffer)}
     try:
         from stable_baselines3.common.buffers import NStepReplayBuffer
     except ImportError:  # pragma: no cover - older SB3
@@ -156,16 +156,16 @@ def _buffer_classes() -> dict[str, type]:
     return {**out, "NStepReplayBuffer": NStepReplayBuffer}
 
 
-class _Allowlist(Mapping):
+class _Allowlist(Mapping[str, type[Any]]):
     """A read-only name -> class mapping built on first use (SB3 and torch are imported lazily)."""
 
-    def __init__(self, build: Any) -> None:
+    def __init__(self, build: Callable[[], dict[str, type[Any]]]) -> None:
         self._build = build
 
-    def __getitem__(self, key: str) -> type:
+    def __getitem__(self, key: str) -> type[Any]:
         return self._build()[key]
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[str]:
         return iter(self._build())
 
     def __len__(self) -> int:
@@ -173,13 +173,13 @@ class _Allowlist(Mapping):
 
 
 #: ``policy_kwargs["activation_fn"]`` values plain data may name (``"torch.nn.ReLU"``, ...).
-ACTIVATION_FUNCTIONS: Mapping[str, type] = _Allowlist(_activation_functions)
+ACTIVATION_FUNCTIONS: Mapping[str, type[Any]] = _Allowlist(_activation_functions)
 #: ``policy_kwargs["optimizer_class"]`` values (``"torch.optim.Adam"``, ...).
-OPTIMIZERS: Mapping[str, type] = _Allowlist(_optimizers)
+OPTIMIZERS: Mapping[str, type[Any]] = _Allowlist(_optimizers)
 #: ``policy_kwargs["features_extractor_class"]`` values (SB3's own extractors).
-FEATURES_EXTRACTORS: Mapping[str, type] = _Allowlist(_features_extractors)
+FEATURES_EXTRACTORS: Mapping[str, type[Any]] = _Allowlist(_features_extractors)
 #: ``replay_buffer_class`` / ``rollout_buffer_class`` values, by class name.
-BUFFER_CLASSES: Mapping[str, type] = _Allowlist(_buffer_classes)
+BUFFER_CLASSES: Mapping[str, type[Any]] = _Allowlist(_buffer_classes)
 
 _CLASS_KWARGS = {"activation_fn": ACTIVATION_FUNCTIONS, "optimizer_class": OPTIMIZERS,
                  "features_extractor_class": FEATURES_EXTRACTORS}  # fmt: skip
@@ -240,7 +240,10 @@ def policy_kwargs_from_plain(plain: Mapping[str, Any], source: str = "the manife
         else:
             out[key] = value
     arch = out.get("net_arch")
-    ints = lambda v: isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v)  # noqa: E731
+
+    def ints(v: Any) -> bool:
+        return isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v)
+
     if arch is not None and not (ints(arch) or (isinstance(arch, Mapping) and all(ints(v) for v in arch.values()))):
         raise CorruptFileError(f"{source}: policy_kwargs['net_arch'] should be a list of ints or a dict of them, got {arch!r}")
     return out
@@ -268,8 +271,9 @@ def serialized_keys(data: Mapping[str, Any]) -> list[str]:
     return [key for key, item in data.items() if isinstance(item, Mapping) and ":serialized:" in item]
 
 
-def _policy_alias(algo_cls: type, policy_class: type) -> str:
-    for name, cls in getattr(algo_cls, "policy_aliases", {}).items():
+def _policy_alias(algo_cls: type[Any], policy_class: type[Any]) -> str:
+    aliases: dict[str, type[Any]] = getattr(algo_cls, "policy_aliases", {})
+    for name, cls in aliases.items():
         if cls is policy_class:
             return name
     raise ValueError(
@@ -290,7 +294,7 @@ def _constant(schedule: Any, what: str) -> float | None:
     return values.pop()
 
 
-def _buffer_name(cls: type | None, what: str) -> str | None:
+def _buffer_name(cls: type[Any] | None, what: str) -> str | None:
     if cls is None:
         return None
     for name, known in BUFFER_CLASSES.items():
@@ -316,7 +320,7 @@ _ENCODERS: dict[str, Any] = {
 }
 
 
-def describe_model(model: Any, zip_file: str | os.PathLike | bytes) -> dict[str, Any]:
+def describe_model(model: Any, zip_file: str | os.PathLike[str] | bytes) -> dict[str, Any]:
     """The plain data that rebuilds every pickled entry of ``zip_file``'s ``data`` (a manifest's ``"sb3"``).
 
     Args:
@@ -348,7 +352,7 @@ def describe_model(model: Any, zip_file: str | os.PathLike | bytes) -> dict[str,
 
 
 # -- rebuilding the serialized entries -------------------------------------------------------------
-def _decode_buffer(name: Any, source: str) -> type | None:
+def _decode_buffer(name: Any, source: str) -> type[Any] | None:
     if name is None:
         return None
     if name not in BUFFER_CLASSES:
@@ -393,7 +397,7 @@ def _decode_plain_dict(value: Any, source: str, key: str) -> dict[str, Any]:
 _REQUIRED = ("policy_class", "observation_space", "action_space", "policy_kwargs", "learning_rate", "clip_range", "train_freq")
 
 
-def _decode(key: str, value: Any, algo_cls: type, source: str) -> Any:
+def _decode(key: str, value: Any, algo_cls: type[Any], source: str) -> Any:
     if key == "policy_class":
         aliases = getattr(algo_cls, "policy_aliases", {})
         if value not in aliases:
@@ -429,7 +433,9 @@ def _check_space_fields(data: Mapping[str, Any], key: str, space: Any, source: s
         )
 
 
-def safe_custom_objects(data: Mapping[str, Any], description: Mapping[str, Any], algo_cls: type, source: str) -> dict[str, Any]:
+def safe_custom_objects(
+    data: Mapping[str, Any], description: Mapping[str, Any], algo_cls: type[Any], source: str
+) -> dict[str, Any]:
     """``custom_objects`` for SB3's ``load`` replacing *every* serialized entry of ``data``.
 
     Args:
@@ -467,8 +473,8 @@ def safe_custom_objects(data: Mapping[str, Any], description: Mapping[str, Any],
 
 
 def load_model_safely(
-    path: str | os.PathLike,
-    algo_cls: type,
+    path: str | os.PathLike[str],
+    algo_cls: type[Any],
     description: Mapping[str, Any],
     *,
     device: str = "cpu",
@@ -499,7 +505,7 @@ def load_model_safely(
         raise CorruptFileError(f"{path}: SB3 could not rebuild the model ({type(exc).__name__}: {exc})") from exc
 
 
-def load_model_trusted(path: str | os.PathLike, algo_cls: type, *, trusted: bool, device: str = "cpu") -> Any:
+def load_model_trusted(path: str | os.PathLike[str], algo_cls: type[Any], *, trusted: bool, device: str = "cpu") -> Any:
     """SB3's own ``load`` of a zip the caller trusts (it unpickles the zip's serialized entries).
 
     Raises:
@@ -523,7 +529,7 @@ class StatsOnlyEnv(gym.Env):
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
-    def __init__(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+    def __init__(self, observation_space: gym.Space[Any], action_space: gym.Space[Any]) -> None:
         self.observation_space, self.action_space = observation_space, action_space
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:  # noqa: D102
@@ -537,7 +543,7 @@ def _rms_payload(rms: Any) -> tuple[dict[str, np.ndarray], float]:
     return {"mean": np.asarray(rms.mean, np.float64), "var": np.asarray(rms.var, np.float64)}, float(rms.count)
 
 
-def save_vec_normalize_npz(vec_normalize: Any, path: str | os.PathLike) -> None:
+def save_vec_normalize_npz(vec_normalize: Any, path: str | os.PathLike[str]) -> None:
     """Write a ``VecNormalize``'s statistics and settings as arrays (no pickle), atomically.
 
     Args:
@@ -581,10 +587,11 @@ def save_vec_normalize_npz(vec_normalize: Any, path: str | os.PathLike) -> None:
     sealed = seal({"meta": meta_json, **arrays})
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, **{k: np.asarray(v) for k, v in sealed.items()})
+            entries: dict[str, Any] = {k: np.asarray(v) for k, v in sealed.items()}  # Any: numpy types savez's **kwds oddly
+            np.savez(f, **entries)
 
 
-def read_vec_normalize_npz(path: str | os.PathLike, venv: Any | None = None) -> Any:
+def read_vec_normalize_npz(path: str | os.PathLike[str], venv: Any | None = None) -> Any:
     """A real SB3 ``VecNormalize`` rebuilt from :func:`save_vec_normalize_npz`'s file, as saved.
 
     Args:
@@ -637,7 +644,9 @@ def read_vec_normalize_npz(path: str | os.PathLike, venv: Any | None = None) -> 
         )
         if vec.norm_obs:
             keys, counts = meta["obs_rms_keys"], meta["obs_rms_count"]
-            targets = [(vec.obs_rms, "")] if keys is None else [(vec.obs_rms[k], f"_{i}") for i, k in enumerate(keys)]
+            targets: list[tuple[Any, str]] = (
+                [(vec.obs_rms, "")] if keys is None else [(vec.obs_rms[k], f"_{i}") for i, k in enumerate(keys)]
+            )
             if keys is not None and sorted(keys) != sorted(vec.obs_rms):
                 raise ValueError(f"statistics for keys {keys}, the space normalizes {list(vec.obs_rms)}")
             for (rms, suffix), count in zip(targets, counts, strict=True):
@@ -657,7 +666,7 @@ def read_vec_normalize_npz(path: str | os.PathLike, venv: Any | None = None) -> 
     return vec
 
 
-def load_vec_normalize(path: str | os.PathLike, *, trusted: bool = False) -> Any:
+def load_vec_normalize(path: str | os.PathLike[str], *, trusted: bool = False) -> Any:
     """Saved ``VecNormalize`` statistics, frozen (``training=False``, ``norm_reward=False``).
 
     An ``.npz`` (:func:`save_vec_normalize_npz`) loads without pickle and needs no trust; any
@@ -696,7 +705,7 @@ def _load_vec_normalize_pickle(path: Path) -> Any:
 
 
 # -- manifests -------------------------------------------------------------------------------------
-def file_hashes(folder: str | os.PathLike, names: list[str]) -> dict[str, dict[str, str]]:
+def file_hashes(folder: str | os.PathLike[str], names: list[str]) -> dict[str, dict[str, str]]:
     """``{name: {"sha256": ...}}`` of files in ``folder`` (a manifest's ``"files"``)."""
     from residual_mppi_gym.utils.integrity import sha256_file
 
@@ -745,7 +754,7 @@ def read_manifest(path: Path) -> dict[str, Any]:
 
 
 def load_user_files(
-    path: str | os.PathLike, algo: str | None = None, *, trusted: bool = False, device: str = "cpu"
+    path: str | os.PathLike[str], algo: str | None = None, *, trusted: bool = False, device: str = "cpu"
 ) -> tuple[Any, Any | None, dict[str, Any] | None]:
     """A prior from a user path: a ``model.zip``, or a folder with ``model.zip`` and ``manifest.json``.
 

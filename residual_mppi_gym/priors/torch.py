@@ -10,7 +10,7 @@ returned in the observations' dtype.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import torch
@@ -20,6 +20,7 @@ from residual_mppi_gym.nn import current_precision
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 
 Tensor = torch.Tensor
+_T = TypeVar("_T")
 
 
 class TorchPrior(PriorPolicy):
@@ -48,10 +49,10 @@ class TorchPrior(PriorPolicy):
     def __init__(
         self,
         fn: Callable[[Tensor], torch.distributions.Distribution],
-        action_space: gym.Space,
+        action_space: gym.Space[Any],
         mode: Callable[[Tensor], Tensor] | None = None,
         value: Callable[[Tensor], Tensor] | None = None,
-        observation_space: gym.Space | None = None,
+        observation_space: gym.Space[Any] | None = None,
     ) -> None:
         if not callable(fn):
             raise TypeError(f"fn must be callable obs -> torch.distributions.Distribution, got {type(fn).__name__}")
@@ -64,7 +65,7 @@ class TorchPrior(PriorPolicy):
         self._high = torch.as_tensor(self.action_space.high)
 
     @staticmethod
-    def _run(fn: Callable[[Tensor], Any], obs: Tensor) -> Any:
+    def _run(fn: Callable[[Tensor], _T], obs: Tensor) -> _T:
         """``fn(obs)``, under ``torch.autocast(bfloat16)`` when the precision is ``"bf16"``."""
         if current_precision() != "bf16":
             return fn(obs)

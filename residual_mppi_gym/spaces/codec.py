@@ -17,14 +17,15 @@ key and the reason.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.types import DictRewardFn, RewardFn
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
 
 Tensor = torch.Tensor
@@ -101,7 +102,7 @@ class ObservationCodec:
         _check_parts(space, what)
         self.space = space
         self.keys: tuple[str, ...] = tuple(space.spaces)
-        self.shapes: dict[str, tuple[int, ...]] = {k: tuple(space[k].shape) for k in self.keys}
+        self.shapes: dict[str, tuple[int, ...]] = {k: tuple(cast(gym.spaces.Box, space[k]).shape) for k in self.keys}
         self.slices: dict[str, slice] = {}
         start = 0
         for key in self.keys:
@@ -109,7 +110,7 @@ class ObservationCodec:
             self.slices[key] = slice(start, stop)
             start = stop
         self.size = start
-        self.flat_space: gym.spaces.Box = gym.spaces.flatten_space(space)  # type: ignore[assignment]
+        self.flat_space = cast(gym.spaces.Box, gym.spaces.flatten_space(space))  # a Dict of Boxes flattens to a Box
         if static_keys is None:
             static = tuple(k for k in DEFAULT_STATIC_KEYS if k in self.keys)
         else:
@@ -136,11 +137,11 @@ class ObservationCodec:
         return f"ObservationCodec({{{parts}}}, static_keys={list(self.static_keys)})"
 
     # -- numpy, one observation ----------------------------------------------------------
-    def flatten(self, obs: Mapping[str, Any]) -> np.ndarray:
+    def flatten(self, obs: Mapping[str, Any] | object) -> np.ndarray:
         """``{key: shape_k}`` -> ``(n,)`` in ``flat_space.dtype`` (equal to ``gymnasium.spaces.flatten``).
 
         Raises:
-            SpaceMismatchError: a key is missing or a part has the wrong size.
+            SpaceMismatchError: ``obs`` is not a dict, a key is missing or a part has the wrong size.
         """
         if not isinstance(obs, Mapping):
             raise SpaceMismatchError(f"expected a dict observation with keys {list(self.keys)}, got {type(obs).__name__}")
@@ -190,7 +191,7 @@ class ObservationCodec:
         return {k: flat[..., self.slices[k]].reshape(*lead, *self.shapes[k]) for k in self.keys}
 
     # -- checks and files ----------------------------------------------------------------
-    def check_space(self, space: gym.Space, what: str, source: str) -> None:
+    def check_space(self, space: gym.Space[Any], what: str, source: str) -> None:
         """Raise ``SpaceMismatchError`` unless ``space`` is a Dict with the same keys, order and Boxes."""
         if not isinstance(space, gym.spaces.Dict):
             raise SpaceMismatchError(
@@ -205,7 +206,8 @@ class ObservationCodec:
     @classmethod
     def from_dict(cls, stored: dict[str, Any]) -> ObservationCodec:
         """The codec :meth:`to_dict` described (its Boxes are float32)."""
-        return cls(space_from_dict(stored["space"]), static_keys=stored["static_keys"])  # type: ignore[arg-type]
+        space = cast(gym.spaces.Dict, space_from_dict(stored["space"]))  # __init__ refuses anything else
+        return cls(space, static_keys=stored["static_keys"])
 
 
 class DictObservationReward:
@@ -217,7 +219,7 @@ class DictObservationReward:
         codec: How the flat observations split into keys.
     """
 
-    def __init__(self, reward: Callable[[dict[str, Tensor], Tensor, dict[str, Tensor]], Tensor], codec: ObservationCodec):
+    def __init__(self, reward: DictRewardFn, codec: ObservationCodec) -> None:
         if not callable(reward):
             raise TypeError(f"the reward must be callable (obs, action, next_obs) -> (N,), got {type(reward).__name__}")
         self.reward, self.codec = reward, codec
@@ -230,8 +232,21 @@ class DictObservationReward:
         return f"DictObservationReward({self.reward!r})"
 
 
+def flat_reward(reward: RewardFn | DictRewardFn, codec: ObservationCodec | None) -> RewardFn:
+    """The reward the planner calls on flat rows: ``reward`` itself, or with ``codec`` its :class:`DictObservationReward`.
+
+    Args:
+        reward: ``r(obs, action, next_obs) -> (N,)`` on flat ``(N, n)`` rows (no codec), or on
+            ``{key: (N, *shape_k)}`` dicts of tensors (a Dict space's codec).
+        codec: The Dict space's codec, ``None`` for a Box space.
+    """
+    if codec is None:
+        return cast(RewardFn, reward)
+    return DictObservationReward(cast(DictRewardFn, reward), codec)
+
+
 def observation_codec(
-    space: gym.Space | ObservationCodec, what: str, static_keys: Sequence[str] | None = None
+    space: gym.Space[Any] | ObservationCodec, what: str, static_keys: Sequence[str] | None = None
 ) -> tuple[gym.spaces.Box, ObservationCodec | None]:
     """The flat Box an object reads, and the codec when the space is a Dict.
 
@@ -261,7 +276,7 @@ def observation_codec(
 
 
 def check_stored_observations(
-    expected: gym.Space | ObservationCodec,
+    expected: gym.Space[Any] | ObservationCodec,
     stored_space: dict[str, Any],
     stored_codec: dict[str, Any] | None,
     source: str,
@@ -284,7 +299,7 @@ def check_stored_observations(
                 f"{source} was made for Box observations of shape {tuple(stored_space['shape'])}, got a Dict space "
                 f"with keys {list(space.spaces)}"
             )
-        check_space_dict(space, stored_space, "observations", source)  # type: ignore[arg-type]
+        check_space_dict(cast(gym.spaces.Box, space), stored_space, "observations", source)  # callers give a Box or a Dict
         return
     if not isinstance(space, gym.spaces.Dict):
         keys = list(stored_codec["space"]["spaces"])

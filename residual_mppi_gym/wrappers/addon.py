@@ -7,7 +7,7 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 
 from residual_mppi_gym.rewards.base import transition_reward
-from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
+from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
 from residual_mppi_gym.types import DictRewardFn, RewardFn
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
@@ -32,16 +32,15 @@ class AddonRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         weight: ``ω``, the weight of the env's own reward.
     """
 
-    def __init__(self, env: gym.Env, addon_reward: RewardFn | DictRewardFn, weight: float = 1.0) -> None:
+    def __init__(self, env: gym.Env[Any, Any], addon_reward: RewardFn | DictRewardFn, weight: float = 1.0) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, addon_reward=addon_reward, weight=weight)
         gym.Wrapper.__init__(self, env)
         if not callable(addon_reward):
             raise TypeError(f"addon_reward must be callable (obs, action, next_obs) -> (N,), got {type(addon_reward).__name__}")
-        self.observation_codec = None
+        self.observation_codec: ObservationCodec | None = None
         if isinstance(env.observation_space, gym.spaces.Dict):
             self.observation_codec = ObservationCodec(env.observation_space, what="env observation space")
-            addon_reward = DictObservationReward(addon_reward, self.observation_codec)
-        self.addon_reward = addon_reward
+        self.addon_reward = flat_reward(addon_reward, self.observation_codec)
         self.weight = float(weight)
 
     def _flat(self, obs: Any) -> Any:

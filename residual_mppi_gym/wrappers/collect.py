@@ -56,7 +56,7 @@ class ExplorationNoiseCollector(TransitionWrapper, gym.utils.RecordConstructorAr
         noise_std: float | np.ndarray | None = None,
         prior: Any | None = None,
         seed: int | None = None,
-        save_path: str | os.PathLike | None = None,
+        save_path: str | os.PathLike[str] | None = None,
         save_every: int = 10_000,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, noise_std=noise_std, seed=seed, save_every=save_every)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from typing import Any, Literal, SupportsFloat
+from typing import Any, Literal, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -18,8 +18,8 @@ from residual_mppi_gym.planner.core import PlanDiagnostics
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.rewards.base import transition_reward
-from residual_mppi_gym.spaces.codec import DictObservationReward, ObservationCodec
-from residual_mppi_gym.types import DictRewardFn, RewardFn
+from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
+from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics
 from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
@@ -27,7 +27,11 @@ RewardMode = Literal["env", "addon", "total"]
 
 
 def probe_components(
-    observation_space: gym.spaces.Box, action_space: gym.spaces.Box, dynamics: Any, addon_reward: RewardFn, dtype: torch.dtype
+    observation_space: gym.spaces.Box,
+    action_space: gym.spaces.Box,
+    dynamics: DynamicsFn | StatefulDynamics,
+    addon_reward: RewardFn,
+    dtype: torch.dtype,
 ) -> None:
     """Call a plain dynamics model and the add-on reward once on two rows; fail clearly on bad shapes.
 
@@ -53,7 +57,9 @@ def probe_components(
         raise ShapeError(f"addon_reward(obs, action, next_obs) must return shape (N,) = (2,) for N=2 rows, got {got}")
 
 
-def check_model_spaces(dynamics: Any, observation_space: gym.spaces.Box, action_space: gym.spaces.Box) -> None:
+def check_model_spaces(
+    dynamics: DynamicsFn | StatefulDynamics, observation_space: gym.spaces.Box, action_space: gym.spaces.Box
+) -> None:
     """A model that states its spaces (``MLPDynamics``, ...) must have been made for the env's shapes.
 
     Raises:
@@ -69,7 +75,7 @@ def check_model_spaces(dynamics: Any, observation_space: gym.spaces.Box, action_
             )
 
 
-def check_dict_components(codec: ObservationCodec, prior: PriorPolicy | None, dynamics: Any) -> None:
+def check_dict_components(codec: ObservationCodec, prior: PriorPolicy | None, dynamics: DynamicsFn | StatefulDynamics) -> None:
     """For a Dict env: the prior and a model that know their codec must share the env's keys.
 
     Raises:
@@ -167,7 +173,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         env: gym.Env,
         prior: PriorPolicy | Any,
         addon_reward: RewardFn | DictRewardFn,
-        dynamics: Any,
+        dynamics: DynamicsFn | StatefulDynamics,
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | DictRewardFn | None = None,
         *,
@@ -212,24 +218,24 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         prior_policy = None if config.objective == "full" and prior is None else as_prior(prior)
         if codec is not None:
             check_dict_components(codec, prior_policy, dynamics)
-            addon_reward = DictObservationReward(addon_reward, codec)
-            basic_reward = None if basic_reward is None else DictObservationReward(basic_reward, codec)
         else:
             check_model_spaces(dynamics, obs_space, act_space)
+        planner_addon = flat_reward(addon_reward, codec)  # on the planner's flat rows
+        planner_basic = None if basic_reward is None else flat_reward(basic_reward, codec)
         self.observation_codec = codec
         self.safe_action = check_safe_action(safe_action, act_space)
         self._warned_safe_action = False
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
-            addon_reward=addon_reward,
+            addon_reward=planner_addon,
             action_space=act_space,
             config=config,
-            basic_reward=basic_reward,
+            basic_reward=planner_basic,
             observation_space=obs_space,
         )
-        probe_components(obs_space, act_space, dynamics, addon_reward, config.dtype)
-        self.addon_reward = addon_reward
+        probe_components(obs_space, act_space, dynamics, planner_addon, self.planner.dtype)
+        self.addon_reward = planner_addon
         self.nominal_from_action = nominal_from_action
         self.reward_mode = reward
         self.basic_weight = config.basic_weight if basic_weight is None else float(basic_weight)
@@ -240,9 +246,9 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             self.planner.reset(seed)
         self._warned_safe_action = False
 
-    def _safe_plan(self) -> PlanDiagnostics:
-        """The diagnostics of a step that executed the safe action (no plan was made)."""
-        m = self.action_space.shape[0]
+    def _safe_plan(self, safe_action: np.ndarray) -> PlanDiagnostics:
+        """The diagnostics of a step that executed ``safe_action`` ``(m,)`` (no plan was made)."""
+        m = self.planner.m
         return PlanDiagnostics(
             planning_ms=0.0,
             effective_sample_size=0.0,
@@ -251,7 +257,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             valid_fraction=0.0,
             fallback=True,
             prior_action=np.full(m, np.nan),
-            action=self.safe_action.copy(),  # type: ignore[union-attr]
+            action=safe_action.copy(),
         )
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -263,11 +269,10 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         ``plan.effective_sample_size``, ``plan.fallback``, ...). The planning time lives in
         ``plan`` only: its equality ignores wall-clock time, so seeded steps compare equal.
         """
-        obs = self.step_start()
+        start = self.step_start()
         planner = self.planner
         codec = self.observation_codec
-        if codec is not None:
-            obs = codec.flatten(obs)
+        obs = cast(np.ndarray, start) if codec is None else codec.flatten(start)  # a Box env's observations are arrays
         if action is not None:
             require_finite_action(action, "the incoming action given to ResidualMPPIWrapper.step")
         safe_used = False
@@ -280,7 +285,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         except PriorError:
             if self.safe_action is None:
                 raise
-            executed, plan, safe_used = self.safe_action.copy(), self._safe_plan(), True
+            executed, plan, safe_used = self.safe_action.copy(), self._safe_plan(self.safe_action), True
         if not np.all(np.isfinite(executed)):  # belt and braces: the planner's output is finite by construction
             if np.all(np.isfinite(plan.prior_action)):
                 executed = plan.prior_action
