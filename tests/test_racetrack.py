@@ -9,9 +9,9 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from residual_mppi_gym.envs import RACETRACK_ID
-from residual_mppi_gym.envs.racetrack import LapStats, RacetrackConfig, RacetrackEnv, lap_stats, layout
+from residual_mppi_gym.racing import LapStats, RacetrackConfig, RacetrackEnv, lap_stats, layout
+from residual_mppi_gym.racing.rewards import OFF_COURSE_PENALTY, OffCoursePenalty
 from residual_mppi_gym.rewards.base import transition_reward
-from residual_mppi_gym.rewards.highway import OFF_COURSE_PENALTY, OffCoursePenalty
 
 ENV_ID = f"residual_mppi_gym.envs:{RACETRACK_ID}"
 
@@ -294,7 +294,7 @@ def test_render_rgb_array():
 # ---------------------------------------------------------------------- the split-state reference model
 def test_kinematic_model_reproduces_env_observations():
     """Car state stepped by the batched kinematic bicycle + the known map = the env's observations."""
-    from residual_mppi_gym.envs.racetrack.model import KinematicCarModel
+    from residual_mppi_gym.racing.model import KinematicCarModel
     from residual_mppi_gym.types import StatefulDynamics
 
     env = gym.make(ENV_ID, start="random", start_speed=(10.0, 35.0), runoff=math.inf)

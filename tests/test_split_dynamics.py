@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from residual_mppi_gym.dynamics import DynamicsTrainingConfig, TransitionDataset, open_loop_error, train_dynamics
-from residual_mppi_gym.dynamics.split import FORMAT, SplitStateDynamics
 from residual_mppi_gym.envs import RACETRACK_ID
-from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
+from residual_mppi_gym.racing import layout
+from residual_mppi_gym.racing.split import FORMAT, SplitStateDynamics
 from residual_mppi_gym.types import StatefulDynamics
 from residual_mppi_gym.utils.integrity import seal
 
@@ -25,7 +25,7 @@ def make_env(**kwargs):
 
 def driver(rng):
     """The scripted follower of the shipped model's build, with a fresh target every few steps."""
-    from residual_mppi_gym.dynamics.build_split import centreline_driver
+    from residual_mppi_gym.racing.build_split import centreline_driver
 
     return centreline_driver(rng)
 
@@ -240,7 +240,7 @@ def test_residual_mppi_wrapper_plans_with_the_split_model(env, dataset):
     from stable_baselines3 import PPO
 
     from residual_mppi_gym import MPPIConfig, ResidualMPPIWrapper
-    from residual_mppi_gym.rewards.highway import OffCoursePenalty
+    from residual_mppi_gym.racing.rewards import OffCoursePenalty
 
     model = fitted(env, dataset)
     base = make_env()

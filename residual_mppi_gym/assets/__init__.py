@@ -218,7 +218,7 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
     """Load a shipped dynamics model; with ``env``, check it was made for the env's spaces.
 
     The class is read from the file's format: :class:`~residual_mppi_gym.dynamics.MLPDynamics`
-    or, for the racetrack, :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`.
+    or, for the racetrack, :class:`~residual_mppi_gym.racing.split.SplitStateDynamics`.
 
     The file's SHA-256 is checked against the one its ``manifest.json`` records under
     ``"files": {"model.pt": {"sha256": ...}}`` (when it records one), and its content against
@@ -245,7 +245,7 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
             verify_file(path, str(expected), f"shipped dynamics model {name!r}")
     fmt = load_payload(path, "dynamics model").get("format", "")
     if str(fmt).startswith("residual_mppi_gym.SplitStateDynamics/"):
-        from residual_mppi_gym.dynamics.split import SplitStateDynamics
+        from residual_mppi_gym.racing.split import SplitStateDynamics
 
         return SplitStateDynamics.load(path, env=env, map_location=device)
     from residual_mppi_gym.dynamics.mlp import MLPDynamics

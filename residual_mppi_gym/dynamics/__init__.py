@@ -1,11 +1,12 @@
 """Dynamics models the planner rolls samples through, and how to learn them."""
 
+from typing import Any
+
 from residual_mppi_gym.dynamics.analytic import PendulumDynamics, PendulumStateDynamics
 from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
-from residual_mppi_gym.dynamics.split import SplitStateDynamics
 from residual_mppi_gym.dynamics.training import (
     DynamicsTrainingConfig,
     TrainingHistory,
@@ -33,4 +34,12 @@ __all__ = [
     "train_dynamics",
 ]
 # The builder's names were re-exported here; a core package does not import a pipeline.
-__getattr__ = moved(__name__, "residual_mppi_gym.dynamics.build", {"DynamicsBuildConfig", "build_dynamics"})
+_moved = moved(__name__, "residual_mppi_gym.dynamics.build", {"DynamicsBuildConfig", "build_dynamics"})
+
+
+def __getattr__(name: str) -> Any:
+    if name == "SplitStateDynamics":  # the racetrack's model lives with the racing case; loaded on first use
+        from residual_mppi_gym.racing.split import SplitStateDynamics
+
+        return SplitStateDynamics
+    return _moved(name)

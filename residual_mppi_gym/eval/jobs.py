@@ -163,7 +163,7 @@ def model_from_bytes(data: bytes, env: gym.Env) -> Any:
     """A learned model from its file's bytes, checked against ``env``.
 
     An :class:`~residual_mppi_gym.dynamics.MLPDynamics`, or a
-    :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics` when the file says so.
+    :class:`~residual_mppi_gym.racing.split.SplitStateDynamics` when the file says so.
     """
     from residual_mppi_gym.dynamics import MLPDynamics
 
@@ -172,7 +172,7 @@ def model_from_bytes(data: bytes, env: gym.Env) -> Any:
         path.write_bytes(data)
         payload = torch.load(path, map_location="cpu", weights_only=True)
         if isinstance(payload, dict) and str(payload.get("format", "")).startswith("residual_mppi_gym.SplitStateDynamics"):
-            from residual_mppi_gym.dynamics.split import SplitStateDynamics
+            from residual_mppi_gym.racing.split import SplitStateDynamics
 
             return SplitStateDynamics.load(path, env=env)
         return MLPDynamics.load(path, env=env)

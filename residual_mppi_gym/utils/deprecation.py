@@ -20,31 +20,38 @@ from __future__ import annotations
 
 import importlib
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 
-def moved(old: str, new: str, names: Iterable[str] | None = None) -> Callable[[str], Any]:
+def moved(old: str, new: str | Mapping[str, Iterable[str] | None], names: Iterable[str] | None = None) -> Callable[[str], Any]:
     """A module ``__getattr__`` for ``old`` that forwards ``names`` to module ``new``, warning.
 
     Args:
         old: The old module's name (``__name__``).
-        new: The module the names live in now.
-        names: The names that moved; ``None``: every name of ``new`` but dunders.
+        new: The module the names live in now; or, when they went to several, a mapping of
+            module -> its names (``None``: any other name), tried in order.
+        names: The names that moved to ``new`` (a module name); ``None``: every name of ``new``
+            but dunders.
 
     Returns:
         ``__getattr__(name)``: ``getattr(new, name)`` after a ``DeprecationWarning`` saying
         ``"<old>.<name> moved to <new>.<name>"``; ``AttributeError`` for any other name.
     """
-    wanted = None if names is None else frozenset(names)
+    if isinstance(new, str):
+        new = {new: names}
+    targets = [(module, None if wanted is None else frozenset(wanted)) for module, wanted in new.items()]
 
     def __getattr__(name: str) -> Any:
-        if name.startswith("__") or (wanted is not None and name not in wanted):
-            raise AttributeError(f"module {old!r} has no attribute {name!r}")
-        module = importlib.import_module(new)
-        if not hasattr(module, name):
-            raise AttributeError(f"module {old!r} has no attribute {name!r}")
-        warnings.warn(f"{old}.{name} moved to {new}.{name}; import it from there", DeprecationWarning, stacklevel=2)
-        return getattr(module, name)
+        if not name.startswith("__"):
+            for target, wanted in targets:
+                if wanted is not None and name not in wanted:
+                    continue
+                module = importlib.import_module(target)
+                if hasattr(module, name):
+                    message = f"{old}.{name} moved to {target}.{name}; import it from there"
+                    warnings.warn(message, DeprecationWarning, stacklevel=2)
+                    return getattr(module, name)
+        raise AttributeError(f"module {old!r} has no attribute {name!r}")
 
     return __getattr__

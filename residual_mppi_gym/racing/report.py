@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.eval.hooks import EpisodeMetrics, TaskReport, Trace
 from residual_mppi_gym.eval.methods import label
+from residual_mppi_gym.racing import layout
 from residual_mppi_gym.utils.figures import pyplot, save_figure
 
 #: The lap drawn: the first flying lap (lap index 1; lap 0 starts from the grid).
@@ -71,7 +71,7 @@ def plot_racing_lines(
 
     Args:
         episodes: ``{method: [episode records]}`` (:func:`~residual_mppi_gym.eval.report.load_episodes`).
-        track: The known map (:class:`~residual_mppi_gym.envs.racetrack.track.Track`).
+        track: The known map (:class:`~residual_mppi_gym.racing.track.Track`).
         path: Output PNG.
         runoff: Width of the run-off strip [m], drawn dashed.
 
@@ -156,7 +156,7 @@ def plot_additive_action(episodes: Mapping[str, Sequence[Mapping[str, Any]]], pa
 
 def racing_figures(episodes: Mapping[str, Sequence[Mapping[str, Any]]], out: str | Path) -> list[Path]:
     """Both figures of a racetrack run directory (the task's ``figures`` hook)."""
-    from residual_mppi_gym.envs.racetrack.env import get_track
+    from residual_mppi_gym.racing.env import get_track
 
     out = Path(out)
     drawn = [
@@ -195,7 +195,7 @@ def lap_metrics(infos: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
         >>> lap_metrics(infos)
         {'lap_time': [7.4], 'off_course_steps': [20.0], 'laps': [2.0]}
     """
-    from residual_mppi_gym.envs.racetrack.metrics import lap_stats
+    from residual_mppi_gym.racing.metrics import lap_stats
 
     every = lap_stats(infos)
     return {

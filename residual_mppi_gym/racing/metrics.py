@@ -1,6 +1,6 @@
 """The racing metrics of the paper's GTS table: lap time and off-course steps per lap.
 
-:class:`~residual_mppi_gym.envs.racetrack.env.RacetrackEnv` reports a finished lap in the
+:class:`~residual_mppi_gym.racing.env.RacetrackEnv` reports a finished lap in the
 ``info`` of the step that completes it (``lap_time`` [s], interpolated within the step, and
 ``lap_off_course_steps``: the policy steps of that lap that ended with the car's centre off
 the tarmac). :func:`lap_stats` collects them from any sequence of infos.
@@ -53,7 +53,7 @@ def lap_stats(infos: Iterable[Mapping[str, Any]], skip_first: bool = False) -> L
     """Collect the laps reported in a sequence of step infos.
 
     Args:
-        infos: Step infos of :class:`~residual_mppi_gym.envs.racetrack.env.RacetrackEnv`, one or
+        infos: Step infos of :class:`~residual_mppi_gym.racing.env.RacetrackEnv`, one or
             more episodes in order (a reset's info, with ``time == 0``, starts an episode).
         skip_first: Leave out each episode's first lap (from the start, not a flying lap).
 

@@ -3,12 +3,12 @@
 A reference for the split state of the paper's GTS model (Appendix E): the *dynamic state* is
 stepped by a model (here highway-env's kinematic bicycle, copied exactly in torch; a learned
 MLP can take its place) and the *map features* are computed from it by the known track
-(:meth:`~residual_mppi_gym.envs.racetrack.track.Track.observe`). It follows the
+(:meth:`~residual_mppi_gym.racing.track.Track.observe`). It follows the
 :class:`~residual_mppi_gym.types.StatefulDynamics` protocol. On the kinematic env without an
 opponent its observations equal the env's (tested); on ``vehicle="dynamical"`` it is the
 mis-specified model of a sim-to-sim shift.
 
-The model state is the car state (:data:`~residual_mppi_gym.envs.racetrack.layout.STATE_COLUMNS`)
+The model state is the car state (:data:`~residual_mppi_gym.racing.layout.STATE_COLUMNS`)
 plus one column, the station [m] of the last projection, which keeps the next projection in a
 window around it (two parts of racetrack-v1 pass 15 m apart, see ``Track.clearance``).
 """
@@ -21,8 +21,8 @@ from typing import Any
 import torch
 from highway_env.vehicle.kinematics import Vehicle
 
-from residual_mppi_gym.envs.racetrack import layout
-from residual_mppi_gym.envs.racetrack.track import Track
+from residual_mppi_gym.racing import layout
+from residual_mppi_gym.racing.track import Track
 
 Tensor = torch.Tensor
 
@@ -55,7 +55,7 @@ class KinematicCarModel:
 
     @classmethod
     def from_env(cls, env: Any) -> KinematicCarModel:
-        """The model of a :class:`~residual_mppi_gym.envs.racetrack.env.RacetrackEnv` (or a wrapper of one)."""
+        """The model of a :class:`~residual_mppi_gym.racing.env.RacetrackEnv` (or a wrapper of one)."""
         base = env.unwrapped
         cfg = base.config
         return cls(base.track, cfg.frames, cfg.simulation_frequency, cfg.max_acceleration, cfg.max_steering, cfg.search_window)

@@ -1,9 +1,9 @@
 """``SplitStateDynamics``: the paper's split-state racing model (Appendix E, "Splitting State Space").
 
-The racetrack observation (:mod:`~residual_mppi_gym.envs.racetrack.layout`) is the car's
+The racetrack observation (:mod:`~residual_mppi_gym.racing.layout`) is the car's
 *dynamic state* (columns 0–8) followed by *map features* (9–18). Only the car's motion is
 learned: an MLP predicts the next dynamic state, and the known map
-(:meth:`~residual_mppi_gym.envs.racetrack.track.Track.features_and_station`) computes the
+(:meth:`~residual_mppi_gym.racing.track.Track.features_and_station`) computes the
 map features from it, exactly as the env does. The previous-action columns (7–8) of the next
 state *are* the action, so they are copied, not learned.
 
@@ -16,7 +16,7 @@ rotated back to the world by the current heading. ``frame="world"`` is the naive
 (absolute x, y, cos ψ, sin ψ in, world-frame displacement out), kept for comparison.
 
 The model is stateful (:class:`~residual_mppi_gym.types.StatefulDynamics`) like
-:class:`~residual_mppi_gym.envs.racetrack.model.KinematicCarModel`: a state row is
+:class:`~residual_mppi_gym.racing.model.KinematicCarModel`: a state row is
 ``[dynamic state (9), station (1), h past dynamic states (9 each, newest first)]``; the
 station of the last projection keeps the next one in a window around it (parts of the loop
 pass 15 m apart). It trains with :func:`~residual_mppi_gym.dynamics.train_dynamics` (the
@@ -43,10 +43,10 @@ from torch import nn
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import _ACTIVATIONS
-from residual_mppi_gym.envs.racetrack import layout
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.nn import mlp_forward
 from residual_mppi_gym.priors.base import require_box
+from residual_mppi_gym.racing import layout
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
 from residual_mppi_gym.utils.torch_files import load_payload, save_model
 
@@ -118,7 +118,7 @@ class SplitStateDynamics(nn.Module):
         window: float = 20.0,
     ) -> None:
         super().__init__()
-        from residual_mppi_gym.envs.racetrack.env import get_track
+        from residual_mppi_gym.racing.env import get_track
 
         self.observation_space = require_box(observation_space, "model observation space")
         if self.observation_space.shape != (layout.OBS_DIM,):
@@ -160,7 +160,7 @@ class SplitStateDynamics(nn.Module):
 
     @classmethod
     def for_env(cls, env: gym.Env, **kwargs: Any) -> SplitStateDynamics:
-        """A model for a :class:`~residual_mppi_gym.envs.racetrack.env.RacetrackEnv` (or a wrapper): its spaces, track, window."""
+        """A model for a :class:`~residual_mppi_gym.racing.env.RacetrackEnv` (or a wrapper): its spaces, track, window."""
         config = env.unwrapped.config
         kwargs = {"track": config.track, "window": config.search_window, **kwargs}
         return cls(env.observation_space, env.action_space, **kwargs)

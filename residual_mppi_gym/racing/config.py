@@ -20,13 +20,13 @@ STARTS = ("grid", "random")
 
 @dataclass(frozen=True)
 class RacetrackConfig:
-    """Configuration of :class:`~residual_mppi_gym.envs.racetrack.env.RacetrackEnv`.
+    """Configuration of :class:`~residual_mppi_gym.racing.env.RacetrackEnv`.
 
     Attributes:
         track: ``"racetrack"`` (highway-env's ``racetrack-v1``, 361 m, 2 lanes: the default),
             ``"large"`` (``racetrack-large-v1``, 3 lanes) or ``"oval"`` (``racetrack-oval-v1``).
         vehicle: ``"kinematic"`` (highway-env's kinematic bicycle) or ``"dynamical"`` (its dynamic
-            bicycle with saturating tyres, see :class:`~residual_mppi_gym.envs.racetrack.vehicles.DynamicCar`).
+            bicycle with saturating tyres, see :class:`~residual_mppi_gym.racing.vehicles.DynamicCar`).
         policy_frequency: Actions per second [Hz].
         simulation_frequency: Integration steps per second [Hz]; a multiple of ``policy_frequency``.
         laps: The episode is truncated once this many laps are completed.

@@ -2,12 +2,12 @@
 
 highway-env's racetrack-v1 supplies the road, the vehicle models, the optional IDM opponent and
 the renderer; this env drives them itself, so none of highway-env's per-step observation,
-reward or lane search runs (see :mod:`~residual_mppi_gym.envs.racetrack.vehicles`).
+reward or lane search runs (see :mod:`~residual_mppi_gym.racing.vehicles`).
 
 * **Action** ``Box(-1, 1, (2,))``: throttle (±``max_acceleration``) and steering
   (±``max_steering``), clipped.
 * **Observation**: the car's dynamic state and map features, see
-  :mod:`~residual_mppi_gym.envs.racetrack.layout`; ``track.observe(car_state)`` rebuilds it.
+  :mod:`~residual_mppi_gym.racing.layout`; ``track.observe(car_state)`` rebuilds it.
 * **Reward**: progress along the centre line [m] minus ``action_cost·‖a‖²``; no penalty for
   leaving the course, so a racing policy cuts corners as far as the run-off strip allows.
 * **Termination**: the car's centre beyond ``half_width + runoff``, or a collision.
@@ -27,10 +27,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from residual_mppi_gym.envs.racetrack import layout
-from residual_mppi_gym.envs.racetrack.config import TRACKS, RacetrackConfig
-from residual_mppi_gym.envs.racetrack.track import Track
-from residual_mppi_gym.envs.racetrack.vehicles import DynamicCar, KinematicCar, LoopIDMVehicle
+from residual_mppi_gym.racing import layout
+from residual_mppi_gym.racing.config import TRACKS, RacetrackConfig
+from residual_mppi_gym.racing.track import Track
+from residual_mppi_gym.racing.vehicles import DynamicCar, KinematicCar, LoopIDMVehicle
 
 _TRACKS: dict[str, Track] = {}
 #: Bound of the observation entries that have no natural one (positions, speeds, distances).
@@ -67,11 +67,11 @@ class RacetrackEnv(gym.Env):
 
     Args:
         render_mode: ``None`` or ``"rgb_array"`` (highway-env's top view).
-        **kwargs: Fields of :class:`~residual_mppi_gym.envs.racetrack.config.RacetrackConfig`.
+        **kwargs: Fields of :class:`~residual_mppi_gym.racing.config.RacetrackConfig`.
 
     Attributes:
         config: The validated configuration.
-        track: The known map (:class:`~residual_mppi_gym.envs.racetrack.track.Track`).
+        track: The known map (:class:`~residual_mppi_gym.racing.track.Track`).
         lap_times: Times [s] of the laps completed since reset.
         lap_off_course_steps: Off-course policy steps in each completed lap.
 

@@ -2,7 +2,7 @@ r"""Build the shipped racetrack split-state model: collect, train, measure, writ
 
 Run as a module::
 
-    python -m residual_mppi_gym.dynamics.build_split --out residual_mppi_gym/assets/dynamics/racetrack_split \\
+    python -m residual_mppi_gym.racing.build_split --out residual_mppi_gym/assets/dynamics/racetrack_split \\
         --data runs/racing_dynamics --policy prior --steps 60000
 
 1. **Data.** ``--steps`` transitions on ``Racetrack-v0`` with ``start="random"`` (the whole loop)
@@ -12,11 +12,11 @@ Run as a module::
    exploration noise ``--noise-std`` (:class:`~residual_mppi_gym.wrappers.ExplorationNoiseCollector`).
    Held-out data: the same with other seeds, on the kinematic car and on ``vehicle="dynamical"``
    (the sim-to-sim check). Datasets are reused by a rerun that asks for the same data.
-2. **Model.** :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics` trained by
+2. **Model.** :class:`~residual_mppi_gym.racing.split.SplitStateDynamics` trained by
    :func:`~residual_mppi_gym.dynamics.train_dynamics` (multi-step loss, ``H=8``, ``γ=0.9``).
 3. **Evidence.** Open-loop errors of the dynamic state (position [m], heading [rad], speeds) at
    1, 5 and 15 steps on the held-out kinematic and dynamical episodes, with the exact kinematic
-   model (:class:`~residual_mppi_gym.envs.racetrack.model.KinematicCarModel`) as the reference.
+   model (:class:`~residual_mppi_gym.racing.model.KinematicCarModel`) as the reference.
 """
 
 from __future__ import annotations
@@ -38,10 +38,10 @@ import torch
 
 from residual_mppi_gym.dynamics.build import read_data_plan
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
-from residual_mppi_gym.dynamics.split import SplitStateDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, train_dynamics
 from residual_mppi_gym.envs import RACETRACK_ID
-from residual_mppi_gym.envs.racetrack import layout
+from residual_mppi_gym.racing import layout
+from residual_mppi_gym.racing.split import SplitStateDynamics
 from residual_mppi_gym.utils.integrity import sha256_file
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.provenance import machine_description
@@ -194,7 +194,7 @@ def state_errors(model: Any, dataset: TransitionDataset, horizon: int) -> dict[s
 
 def kinematic_stepper(env: gym.Env) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
     """The exact kinematic car (:class:`KinematicCarModel`) as ``(N, 9), (N, 2) -> (N, 9)``."""
-    from residual_mppi_gym.envs.racetrack.model import KinematicCarModel
+    from residual_mppi_gym.racing.model import KinematicCarModel
 
     car = KinematicCarModel.from_env(env)
 
@@ -345,7 +345,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     out, data, eval_data = args.pop("out"), args.pop("data"), args.pop("eval_data")
     config = SplitBuildConfig(**{**args, "hidden": tuple(args["hidden"])})
     argv_list = list(argv) if argv is not None else sys.argv[1:]
-    command = "python -m residual_mppi_gym.dynamics.build_split " + shlex.join(argv_list)
+    command = "python -m residual_mppi_gym.racing.build_split " + shlex.join(argv_list)
     manifest = build(config, out, data, command, eval_data)
     print(json.dumps({k: manifest[k] for k in ("heldout_errors", "heldout_errors_dynamical", "train_seconds")}, indent=1))
 

@@ -8,7 +8,7 @@ resampled again (``spacing`` apart). The lap line is the start of edge ``a→b``
 
 The same map features come from two code paths that agree to float precision (tested):
 :meth:`Track.locate` and :meth:`Track.features_at` (numpy, one car, a window around the last
-match: what :class:`~residual_mppi_gym.envs.racetrack.env.RacetrackEnv` puts in its
+match: what :class:`~residual_mppi_gym.racing.env.RacetrackEnv` puts in its
 observation) and :meth:`Track.features` / :meth:`Track.observe` (batched torch, what a
 split-state dynamics model uses to turn predicted car states into observations).
 """
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from residual_mppi_gym.envs.racetrack import layout
+from residual_mppi_gym.racing import layout
 
 Tensor = torch.Tensor
 
