@@ -1,7 +1,7 @@
 """The dynamics issue's evidence on HalfCheetah-v5, in one resumable command.
 
     python -m residual_mppi_gym.eval.dynamics_study --prior halfcheetah_sac --out runs/dynamics_study
-    python -m residual_mppi_gym.eval.dynamics_study --prior models/halfcheetah_sac/model.zip --trusted --out runs/dynamics_study
+    python -m residual_mppi_gym.eval.dynamics_study --prior runs/my_sac/model.zip --trusted --out runs/dynamics_study
 
 ``--prior`` is a shipped prior's name (loaded pickle-free and hash-checked) or a SAC
 ``model.zip`` / prior folder: SB3's loader unpickles a zip's serialized entries, which can

@@ -28,7 +28,7 @@ loads pickle-free and hash-checked.
 Run as a module::
 
     python -m residual_mppi_gym.priors.imitation --expert halfcheetah_sac --episodes 50 --out runs/halfcheetah_bc
-    python -m residual_mppi_gym.priors.imitation --expert models/my_sac/model.zip --trusted --env-id HalfCheetah-v5 --out runs/bc
+    python -m residual_mppi_gym.priors.imitation --expert runs/my_sac/model.zip --trusted --env-id HalfCheetah-v5 --out runs/bc
 
 ``--out`` receives ``model.zip`` and ``manifest.json``; the demonstrations go to
 ``--demonstrations`` (default ``OUT/demonstrations.npz``, with a ``.json`` of how they were

@@ -3,7 +3,7 @@
 Run as a module::
 
     python -m residual_mppi_gym.priors.training --env-id HalfCheetah-v5 --algo SAC \
-        --steps 300000 --out models/halfcheetah
+        --steps 300000 --out runs/halfcheetah_sac
 
 The output folder holds ``checkpoints/`` (model + replay buffer every ``--checkpoint-every``
 steps, so an interrupted run resumes where it stopped), the final ``model.zip`` and
