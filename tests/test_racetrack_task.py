@@ -15,8 +15,8 @@ from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.model import KinematicCarModel
 from residual_mppi_gym.racing.report import lap_metrics
 from residual_mppi_gym.racing.rewards import ProgressReward
-from residual_mppi_gym.racing.task import LEARNED_MODEL
 from residual_mppi_gym.tasks import get_task
+from residual_mppi_gym.tasks.racetrack import LEARNED_MODEL
 
 
 @pytest.fixture(scope="module")

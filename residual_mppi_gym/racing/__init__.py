@@ -10,15 +10,19 @@
 ``metrics``        :func:`lap_stats`: lap times and off-course steps from step infos
 ``rewards``        the off-course add-on and the env's progress reward, batched torch
 ``split``          :class:`~residual_mppi_gym.racing.split.SplitStateDynamics`, the learned model
-``task``           the task preset ``racetrack`` (tasks layer)
 ``build_split``    the builder of the shipped ``racetrack_split`` model (pipelines layer)
 ``report``         the task's report hooks: trace, Table 2, per-lap metrics, figures (eval layer)
 =================  ===========================================================================
 
+The task preset that puts these together, ``get_task("racetrack")``, is
+:mod:`residual_mppi_gym.tasks.racetrack`, beside the other presets: ``tasks/__init__`` builds
+its table of every task when imported, so a preset outside the package would import the
+package back mid-import.
+
 Each module sits in the layer its role gives it (``docs/architecture.md``): the env, map, model,
 rewards and split-state model are core code, so this package's own names are only those
-(``layout`` eagerly, it is tiny; the rest load highway-env on first use). Import the task,
-builder and report from their modules.
+(``layout`` eagerly, it is tiny; the rest load highway-env on first use). Import the builder
+and the report from their modules.
 """
 
 from __future__ import annotations

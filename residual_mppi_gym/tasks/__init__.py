@@ -3,16 +3,17 @@
 ``pendulum`` (a quick demo with an exact model) and the paper's MuJoCo tasks ``halfcheetah``,
 ``hopper``, ``swimmer``, ``ant`` (:mod:`residual_mppi_gym.tasks.mujoco`), and ``halfcheetah-bc``
 (HalfCheetah customizing an imitation-learned prior, the paper's IL appendix), ``racetrack``
-(the paper's GTS racing task on highway-env's racetrack, :mod:`residual_mppi_gym.racing.task`), and
+(the paper's GTS racing task on highway-env's racetrack, :mod:`residual_mppi_gym.tasks.racetrack`, built
+from :mod:`residual_mppi_gym.racing`), and
 ``pointmaze`` (a goal-conditioned task: gymnasium-robotics' PointMaze with Dict observations, a HER prior
 and a hazard disc to avoid, :mod:`residual_mppi_gym.tasks.pointmaze`).
 """
 
-from residual_mppi_gym.racing.task import RACETRACK
 from residual_mppi_gym.tasks.base import Task
 from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HALFCHEETAH_BC, HOPPER, MUJOCO_TASKS, SWIMMER
 from residual_mppi_gym.tasks.pendulum import PENDULUM
 from residual_mppi_gym.tasks.pointmaze import POINTMAZE
+from residual_mppi_gym.tasks.racetrack import RACETRACK
 from residual_mppi_gym.utils.deprecation import moved
 
 TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK, POINTMAZE)}
