@@ -34,4 +34,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/planner_latency.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache *.egg-info
