@@ -13,7 +13,7 @@ from torch import nn
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPI
 from residual_mppi_gym.dynamics import MLPDynamics
-from residual_mppi_gym.nn import Mish, current_precision, linear_heads, mish, mish_, mlp_forward, precision, with_precision
+from residual_mppi_gym.nn import Mish, current_precision, mish, mish_, mlp_forward, mlp_heads, precision, with_precision
 from residual_mppi_gym.nn import scope as precision_module
 from residual_mppi_gym.priors import SB3Prior, TorchPrior
 
@@ -173,15 +173,22 @@ def test_unsupported_modules_and_autograd_take_the_plain_path():
     assert out.requires_grad
 
 
-def test_linear_heads_equal_layers():
-    a, b = nn.Linear(16, 6), nn.Linear(16, 6, bias=False)
-    x = torch.randn(50, 16)
+@pytest.mark.parametrize("prec", ["fp32", "bf16"])
+def test_heads_run_inside_the_blocks(prec):
+    torch.manual_seed(0)
+    trunk = nn.Sequential(nn.Linear(5, 64), nn.ReLU(), nn.Linear(64, 64), nn.ReLU())
+    a, b = nn.Linear(64, 6), nn.Linear(64, 6, bias=False)
+    x = torch.randn(3000, 5)
     with torch.no_grad():
-        one, two = linear_heads(x, a, b)
-        torch.testing.assert_close(one, a(x))
-        torch.testing.assert_close(two, b(x))
-        a.weight.add_(1.0)  # cache rebuilt
-        torch.testing.assert_close(linear_heads(x, a, b)[0], a(x))
+        one, two = mlp_heads(trunk, x, (a, b), prec, block_rows=512)
+        latent = trunk(x)
+        tol = {"rtol": 1e-5, "atol": 1e-6} if prec == "fp32" else {"rtol": 0.01, "atol": 0.01}
+        torch.testing.assert_close(one, a(latent), **tol)
+        torch.testing.assert_close(two, b(latent), **tol)
+        a.weight.add_(1.0)  # the stacked head is rebuilt
+        torch.testing.assert_close(mlp_heads(trunk, x, (a, b), prec)[0], a(latent), **tol)
+    (only,) = mlp_heads(trunk, x, (a,), "fp32")  # autograd: the modules themselves
+    assert only.requires_grad
 
 
 # -- precision scopes --------------------------------------------------------------------------

@@ -8,7 +8,7 @@
   with bfloat16 matmuls under ``"bf16"``.
 """
 
-from residual_mppi_gym.nn.forward import linear_heads, mlp_forward
+from residual_mppi_gym.nn.forward import mlp_forward, mlp_heads
 from residual_mppi_gym.nn.mish import Mish, mish, mish_
 from residual_mppi_gym.nn.scope import (
     MATMUL_DTYPES,
@@ -31,10 +31,10 @@ __all__ = [
     "cpu_has_bf16_units",
     "current_compile",
     "current_precision",
-    "linear_heads",
     "mish",
     "mish_",
     "mlp_forward",
+    "mlp_heads",
     "precision",
     "with_precision",
 ]

@@ -26,6 +26,7 @@ Autograd (training) and networks of other modules take the plain path, ``net(x)`
 from __future__ import annotations
 
 import weakref
+from collections.abc import Sequence
 from typing import cast
 
 import torch
@@ -53,7 +54,7 @@ _KINDS: dict[type, str] = {Mish: "mish", nn.Mish: "mish", nn.ReLU: "relu", nn.Si
 _Layer = tuple[nn.Linear, list[nn.Module]]
 _plans: weakref.WeakKeyDictionary[nn.Module, tuple[tuple[int, ...], list[_Layer] | None]] = weakref.WeakKeyDictionary()
 _bf16: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple, Tensor, Tensor | None]] = weakref.WeakKeyDictionary()
-_stacked: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple, Tensor, Tensor]] = weakref.WeakKeyDictionary()
+_stacked: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple, nn.Linear]] = weakref.WeakKeyDictionary()
 
 
 def _plan(net: nn.Module) -> list[_Layer] | None:
@@ -132,32 +133,23 @@ def _param_key(layer: nn.Linear) -> tuple:
     return (id(layer), w.data_ptr(), _version(w), w.device) + ((b.data_ptr(), _version(b)) if b is not None else ())
 
 
-def linear_heads(x: Tensor, *layers: nn.Linear) -> tuple[Tensor, ...]:
-    """``tuple(layer(x) for layer in layers)`` as one matmul (their weights stacked, cached while unchanged).
-
-    For several small output heads on one trunk (SAC's ``mu`` and ``log_std``): a skinny
-    float32 matmul costs about the same for 6 or 12 outputs, so two heads cost one.
-
-    Args:
-        x: ``(N, d)`` trunk output.
-        *layers: ``nn.Linear`` layers of input width ``d`` (same dtype and device as ``x``).
-
-    Returns:
-        One ``(N, out_i)`` tensor per layer (column views of one result).
-    """
-    if len(layers) == 1 or _needs_autograd(nn.ModuleList(layers), x):
-        return tuple(layer(x) for layer in layers)
-    key = tuple(_param_key(layer) for layer in layers)
-    cached = _stacked.get(layers[0])
+def _stacked_head(heads: Sequence[nn.Linear]) -> nn.Linear:
+    """One ``nn.Linear`` whose outputs are those of ``heads`` side by side (cached while their weights are unchanged)."""
+    if len(heads) == 1:
+        return heads[0]
+    key = tuple(_param_key(layer) for layer in heads)
+    cached = _stacked.get(heads[0])
     if cached is None or cached[0] != key:
         with torch.inference_mode(False), torch.no_grad():
-            weight = torch.cat([layer.weight.detach() for layer in layers])
-            zeros = [layer.weight.new_zeros(layer.out_features) for layer in layers]
-            bias = torch.cat([z if layer.bias is None else layer.bias.detach() for z, layer in zip(zeros, layers)])
-        cached = (key, weight, bias)
-        _stacked[layers[0]] = cached
-    out = F.linear(x, cached[1].to(x.dtype), cached[2].to(x.dtype))
-    return tuple(out.split([layer.out_features for layer in layers], dim=1))
+            first = heads[0].weight
+            stacked = nn.Linear(first.shape[1], sum(h.out_features for h in heads), device=first.device, dtype=first.dtype)
+            stacked.weight.copy_(torch.cat([h.weight.detach() for h in heads]))
+            stacked.bias.copy_(torch.cat([h.bias.detach() if h.bias is not None else first.new_zeros(h.out_features)
+                                          for h in heads]))  # fmt: skip
+            stacked.requires_grad_(False)
+        cached = (key, stacked)
+        _stacked[heads[0]] = cached
+    return cached[1]
 
 
 def _needs_autograd(net: nn.Module, x: Tensor) -> bool:
@@ -269,15 +261,15 @@ def mlp_forward(
             other module runs as ``net(x)`` (under :func:`torch.autocast` for ``"bf16"``).
         x: ``(N, d_in)`` inputs (float32 or float64).
         precision: ``"fp32"`` or ``"bf16"``; ``None``: :func:`~residual_mppi_gym.nn.scope.current_precision`.
-        head_fp32: For ``"bf16"``, run the last ``Linear`` in float32 (right for an output
-            layer; pass ``False`` for a trunk whose heads are separate modules).
+        head_fp32: For ``"bf16"``, run the last ``Linear`` in float32: an output layer has few
+            columns, so this costs little and keeps the output's own rounding at float32.
         block_rows: Rows per block on CPU (``None``: :data:`BLOCK_BYTES` of the widest layer).
         compile: Run each CPU block through ``torch.compile`` (:mod:`residual_mppi_gym.nn.compiled`);
             ``None``: :func:`~residual_mppi_gym.nn.scope.current_compile`.
 
     Returns:
         ``(N, d_out)`` in ``x``'s dtype: the same values as ``net(x)`` up to float32 rounding
-        for ``"fp32"``; bfloat16-rounded hidden activations for ``"bf16"``.
+        for ``"fp32"``; from bfloat16-rounded hidden activations for ``"bf16"``.
 
     Example:
         >>> import torch
@@ -288,20 +280,78 @@ def mlp_forward(
         ...     torch.allclose(mlp_forward(net, x), net(x), atol=1e-6)
         True
     """
+    return _mlp(net, x, (), precision, head_fp32, block_rows, compile)
+
+
+def mlp_heads(
+    net: nn.Module,
+    x: Tensor,
+    heads: Sequence[nn.Linear],
+    precision: str | None = None,
+    *,
+    head_fp32: bool = True,
+    block_rows: int | None = None,
+    compile: bool | None = None,
+) -> tuple[Tensor, ...]:
+    """``tuple(head(net(x)) for head in heads)``, with the heads inside :func:`mlp_forward`'s blocks.
+
+    The heads (SAC's ``mu`` and ``log_std``, PPO's ``action_net``, a ``value_net``) run as one
+    stacked matmul on each block's trunk output while it is still in the cache, in float32
+    (``head_fp32``) for ``"bf16"``: a skinny float32 matmul costs about the same for 6 or 12
+    columns, so two heads cost one, and the trunk's output is never written out whole.
+
+    Args:
+        net: The trunk (as for :func:`mlp_forward`).
+        x: ``(N, d_in)`` inputs.
+        heads: ``nn.Linear`` layers reading the trunk's output.
+        precision: As for :func:`mlp_forward`.
+        head_fp32: Run the stacked heads in float32 under ``"bf16"``.
+        block_rows: As for :func:`mlp_forward`.
+        compile: As for :func:`mlp_forward`.
+
+    Returns:
+        One ``(N, out_i)`` tensor per head, in ``x``'s dtype.
+    """
+    if not heads:
+        raise ValueError("mlp_heads needs at least one head; use mlp_forward")
+    out = _mlp(net, x, tuple(heads), precision, head_fp32, block_rows, compile)
+    return tuple(out.split([head.out_features for head in heads], dim=1))
+
+
+def _mlp(
+    net: nn.Module,
+    x: Tensor,
+    heads: tuple[nn.Linear, ...],
+    precision: str | None,
+    head_fp32: bool,
+    block_rows: int | None,
+    compile: bool | None,
+) -> Tensor:
+    """:func:`mlp_forward` / :func:`mlp_heads` (their outputs side by side)."""
     value = check_precision(current_precision() if precision is None else precision)
     bf16 = value == "bf16"
     layers = _plan(net)
-    if layers is None or _needs_autograd(net, x) or x.dim() != 2 or x.dtype not in (torch.float32, torch.float64):
-        if not bf16:
-            return net(x)
-        with torch.autocast(x.device.type, dtype=MATMUL_DTYPES[value]):
+    plain = layers is None or _needs_autograd(net, x) or any(_needs_autograd(h, x) for h in heads)
+    if plain or x.dim() != 2 or x.dtype not in (torch.float32, torch.float64):
+        if bf16:
+            with torch.autocast(x.device.type, dtype=MATMUL_DTYPES[value]):
+                out = net(x)
+            out = out.to(x.dtype)
+        else:
             out = net(x)
-        return out.to(x.dtype)
+        return torch.cat([head(out) for head in heads], dim=1) if heads else out
+    if heads:
+        layers = [*layers, (_stacked_head(heads), [])]  # type: ignore[list-item]
+    return _forward(layers, x, bf16, head_fp32, block_rows, current_compile() if compile is None else compile)
+
+
+def _forward(layers: list[_Layer], x: Tensor, bf16: bool, head_fp32: bool, block_rows: int | None, compile: bool) -> Tensor:
+    """:func:`mlp_forward` of a supported stack: the whole batch off CPU, else row blocks (compiled or eager)."""
     if x.device.type != "cpu":
         return _run_device(layers, x, bf16, head_fp32)
     rows = x.shape[0]
     step = block_rows if block_rows is not None else _block_rows(layers)
-    compiled = (current_compile() if compile is None else compile) and rows >= MIN_ROWS
+    compiled = compile and rows >= MIN_ROWS
     if compiled:
         signature, (weights, biases) = _signature(layers), _block_weights(layers, bf16, head_fp32, x.dtype)
 

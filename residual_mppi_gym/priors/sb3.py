@@ -54,7 +54,7 @@ import gymnasium as gym
 import torch
 
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
-from residual_mppi_gym.nn import current_precision, linear_heads, mlp_forward
+from residual_mppi_gym.nn import current_precision, mlp_forward, mlp_heads
 from residual_mppi_gym.priors.base import Observation, PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec
 
@@ -279,15 +279,14 @@ class SB3Prior(PriorPolicy):
 
         if self.kind == "squashed":  # SAC/TQC Actor.get_action_dist_params without gSDE (refused in __init__)
             actor = self.policy.actor
-            latent = mlp_forward(actor.latent_pi, self._features_bf16(actor, obs, actor.features_extractor), "bf16",
-                                 head_fp32=False)  # fmt: skip
-            mean, log_std = linear_heads(latent, actor.mu, actor.log_std)
+            features = self._features_bf16(actor, obs, actor.features_extractor)
+            mean, log_std = mlp_heads(actor.latent_pi, features, (actor.mu, actor.log_std), "bf16")
             return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
         if self.kind == "gaussian":
             policy = self.policy
             features = self._features_bf16(policy, obs, policy.pi_features_extractor)
-            latent = mlp_forward(policy.mlp_extractor.policy_net, features, "bf16", head_fp32=False)
-            return policy.action_net(latent), policy.log_std
+            (mean,) = mlp_heads(policy.mlp_extractor.policy_net, features, (policy.action_net,), "bf16")
+            return mean, policy.log_std
         actor = self.policy.actor  # TD3/DDPG: mu = [Linear, ReLU, …, Linear, Tanh]; its last Linear in float32
         mean = mlp_forward(actor.mu, self._features_bf16(actor, obs, actor.features_extractor), "bf16")
         return mean, torch.full_like(mean, math.log(self.deterministic_std))
@@ -297,9 +296,8 @@ class SB3Prior(PriorPolicy):
         policy = self.policy
         if self.kind == "gaussian":
             features = self._features_bf16(policy, obs, policy.vf_features_extractor)
-            latent = mlp_forward(policy.mlp_extractor.value_net, features, "bf16", head_fp32=False)
-            value: Tensor = policy.value_net(latent).squeeze(-1)
-            return value
+            (value,) = mlp_heads(policy.mlp_extractor.value_net, features, (policy.value_net,), "bf16")
+            return value.squeeze(-1)
         action = self._distribution(*self._params_bf16(obs)).mode()
         critic = policy.critic
         x = torch.cat([self._features_bf16(critic, obs, critic.features_extractor), action], dim=1)
