@@ -29,6 +29,7 @@ commands:
   report DIR    rebuild a run directory's results.json, results.md and figures from its episodes
   ablate        vary one planning hyperparameter (the paper's ablations): JSON and a figure
   train-prior   train a prior with checkpoints and a manifest
+  learn-dynamics  learn a dynamics model from a prior: collect with exploration noise, train, held-out errors
 """
 
 #: Per task: (episodes, K) of the demo, sized to a few minutes on a 2-core CPU.
@@ -279,7 +280,14 @@ def _train_prior(argv: Sequence[str]) -> int:
     return 0
 
 
+def _learn_dynamics(argv: Sequence[str]) -> int:
+    from residual_mppi_gym.dynamics.learn import main as learn_main
+
+    return learn_main(argv)
+
+
 COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "ablate": ablate, "train-prior": _train_prior}
+COMMANDS["learn-dynamics"] = _learn_dynamics
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -58,6 +58,7 @@ LAYER_OF = {
     # pipelines: what builds shipped files (data -> model, env -> prior) and studies that build on it
     "residual_mppi_gym.dynamics.build": "pipelines",
     "residual_mppi_gym.dynamics.build_split": "pipelines",
+    "residual_mppi_gym.dynamics.learn": "pipelines",
     "residual_mppi_gym.racing.build_split": "pipelines",
     "residual_mppi_gym.priors.training": "pipelines",
     "residual_mppi_gym.priors.imitation": "pipelines",

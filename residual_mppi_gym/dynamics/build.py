@@ -34,26 +34,29 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import shlex
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 
-from residual_mppi_gym._version import __version__
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
-from residual_mppi_gym.dynamics.mlp import MLPDynamics
-from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, open_loop_error, train_dynamics
+from residual_mppi_gym.dynamics.learn import (  # noqa: F401 - median_open_loop_error: re-exported here
+    LearnConfig,
+    collect_transitions,
+    describe_data,
+    describe_noise,
+    fit_dynamics,
+    median_open_loop_error,
+)
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
 from residual_mppi_gym.errors import CorruptFileError
-from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, sha256_file, verify
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
 from residual_mppi_gym.utils.io import atomic_write_json
+from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 
 SAVE_EVERY = 5000
@@ -119,20 +122,25 @@ class DynamicsBuildConfig:
             raise ValueError(f"collect_seed and heldout_seed must differ (held-out episodes), both are {self.collect_seed}")
         self.training_config()  # validates the training fields
 
-    def training_config(self) -> DynamicsTrainingConfig:
-        """The :class:`DynamicsTrainingConfig` these settings describe."""
-        return DynamicsTrainingConfig(
+    def learn_config(self) -> LearnConfig:
+        """The :class:`~residual_mppi_gym.dynamics.learn.LearnConfig` of the model and its training."""
+        return LearnConfig(
+            train_steps=self.train_steps,
             horizon=self.horizon,
             discount=self.discount,
             batch_size=self.batch_size,
             learning_rate=self.learning_rate,
-            max_steps=self.train_steps,
             eval_every=self.eval_every,
             patience=self.patience,
             val_fraction=self.val_fraction,
-            seed=self.seed,
+            hidden=self.hidden,
+            activation=self.activation,
             progress=self.progress,
         )
+
+    def training_config(self) -> DynamicsTrainingConfig:
+        """The :class:`DynamicsTrainingConfig` these settings describe."""
+        return self.learn_config().training_config(self.seed)
 
     def data_plan(self, env_id: str, prior: str) -> dict[str, Any]:
         """What the collected datasets depend on (a rerun must agree with it to reuse them)."""
@@ -161,6 +169,8 @@ def collect_dataset(
 ) -> TransitionDataset:
     """``steps`` transitions of ``prior`` sampled from its own distribution, saved to ``path`` and reused.
 
+    :func:`~residual_mppi_gym.dynamics.learn.collect_transitions` in the task's env.
+
     Args:
         task: The task (its ``make_env`` builds the env).
         prior: An SB3 model (sampled with ``predict(deterministic=False)``).
@@ -175,43 +185,11 @@ def collect_dataset(
     Raises:
         ValueError: ``path`` holds more transitions than ``steps``.
     """
-    from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
-
     env = task.make_env(**({} if episode_steps is None else {"max_episode_steps": episode_steps}))
-    dataset = None
-    if path.exists():
-        dataset = TransitionDataset.load(path, env.observation_space, env.action_space, capacity=steps)
-        if len(dataset) > steps:
-            raise ValueError(f"{path} holds {len(dataset)} transitions, more than the {steps} asked for")
-        if len(dataset) == steps:
-            env.close()
-            return dataset
-        print(f"resuming {path}: {len(dataset)} of {steps} transitions", flush=True)
-    else:
-        dataset = TransitionDataset(env.observation_space, env.action_space, capacity=steps)
-    done = len(dataset)
-    collector = ExplorationNoiseCollector(env, dataset, noise_std=None, prior=prior, save_path=path, save_every=SAVE_EVERY)
-    prior.set_random_seed(seed + done)
-    zeros = np.zeros(env.action_space.shape, env.action_space.dtype)
-    # The collector executes a sample of the prior; the action collect() passes is ignored.
-    collect(collector, lambda obs: zeros, steps - done, seed=seed + done, progress=progress)
-    collector.close()
-    return dataset
-
-
-@torch.no_grad()
-def median_open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray) -> np.ndarray:
-    """Median over windows of ``‖(s_t − ŝ_t)/σ_s‖²/n`` at each open-loop step, ``(H,)``.
-
-    :func:`open_loop_error` reports the mean, which a few large errors can dominate; the
-    median shows the typical window.
-    """
-    batch = dataset.windows(starts, horizon)
-    pred, medians = batch.obs, []
-    for t in range(horizon):
-        pred = model(pred, batch.actions[:, t])
-        medians.append(model.scaled_error(pred, batch.next_obs[:, t]).pow(2).mean(-1).median().item())
-    return np.array(medians)
+    try:
+        return collect_transitions(env, prior, steps, noise=None, seed=seed, path=path, save_every=SAVE_EVERY, progress=progress)
+    finally:
+        env.close()
 
 
 def read_data_plan(path: str | os.PathLike) -> dict[str, Any]:
@@ -245,10 +223,6 @@ def read_data_plan(path: str | os.PathLike) -> dict[str, Any]:
     return plan
 
 
-def _describe(data: TransitionDataset) -> str:
-    return f"{len(data):,} transitions ({len(data.episode_ids())} episodes)"
-
-
 def build_dynamics(
     config: DynamicsBuildConfig,
     out_dir: str | os.PathLike,
@@ -273,8 +247,6 @@ def build_dynamics(
         KeyError: unknown task.
         FileNotFoundError: the task's prior is not shipped.
     """
-    import stable_baselines3
-
     from residual_mppi_gym.tasks import get_task
 
     torch.set_num_threads(config.torch_threads)
@@ -304,24 +276,17 @@ def build_dynamics(
     atomic_write_json(plan_path, {**plan, "collect_seconds": collect_seconds}, sealed=True)
 
     env = task.make_env()
-    torch.manual_seed(config.seed)
-    model = MLPDynamics(env.observation_space, env.action_space, hidden=config.hidden, activation=config.activation)
-    started = time.time()
-    history: TrainingHistory = train_dynamics(model, train, config.training_config())
-    train_seconds = time.time() - started
-    starts = heldout.window_starts(config.horizon)
-    if len(starts) == 0:
-        raise ValueError(f"the held-out data ({_describe(heldout)}) holds no window of {config.horizon} steps")
-    error = open_loop_error(model, heldout, config.horizon, starts)
-    median = median_open_loop_error(model, heldout, config.horizon, starts)
-    model.save(out / "model.pt", task=config.task, env_id=task.env_id, prior=task.prior, horizon=config.horizon,
-               train_steps=history.steps, best_step=history.best_step, open_loop_error=error.tolist())  # fmt: skip
+    model, report = fit_dynamics(env.observation_space, env.action_space, train, heldout, config.learn_config(),
+                                 seed=config.seed, noise=describe_noise(None), collect_seconds=collect_seconds)  # fmt: skip
     env.close()
+    error, median, train_seconds = np.array(report.open_loop_error), np.array(report.open_loop_error_median), report.train_seconds
+    model.save(out / "model.pt", task=config.task, env_id=task.env_id, prior=task.prior, horizon=config.horizon,
+               train_steps=report.gradient_steps, best_step=report.best_step, open_loop_error=error.tolist())  # fmt: skip
 
     widths = config.hidden
     hidden = f"{len(widths)}x{widths[0]}" if len(set(widths)) == 1 else "-".join(str(h) for h in widths)
     manifest = {
-        "data": f"{_describe(train)} of the shipped {task.prior} prior with actions sampled from its own distribution "
+        "data": f"{describe_data(train)} of the shipped {task.prior} prior with actions sampled from its own distribution "
         f"(exploration noise as in the paper), collection seed {config.collect_seed}",
         "env_id": task.env_id,
         "machine": f"{machine_description()}; {train_seconds:.0f} s of training",
@@ -329,18 +294,16 @@ def build_dynamics(
         "open_loop_error_heldout": f"normalised MSE per step over {config.horizon} open-loop steps on "
         f"{len(heldout.episode_ids())} held-out noisy episodes (seed {config.heldout_seed}): "
         f"{[float(f'{e:.3g}') for e in error]}",
-        "files": {"model.pt": {"sha256": sha256_file(out / "model.pt")}},
-        "reproduce": command or "",
         "training": {
             "batch_size": config.batch_size,
-            "gradient_steps": history.steps,
+            "gradient_steps": report.gradient_steps,
             "learning_rate": config.learning_rate,
             "loss": f"multi-step, H={config.horizon}, gamma={config.discount}",
             "seed": config.seed,
             "val_fraction": config.val_fraction,
-            "best_step": history.best_step,
-            "stopped_early": history.stopped_early,
-            "val_loss": history.val_loss,
+            "best_step": report.best_step,
+            "stopped_early": report.stopped_early,
+            "val_loss": [list(v) for v in report.val_loss],
         },
         "task": config.task,
         "prior": task.prior,
@@ -350,62 +313,22 @@ def build_dynamics(
         "config": asdict(config),
         "collect_seconds": round(collect_seconds, 1),
         "train_seconds": round(train_seconds, 1),
-        "versions": {
-            "residual_mppi_gym": __version__,
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "gymnasium": gym.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-            "numpy": np.__version__,
-        },
     }
-    atomic_write_json(out / "manifest.json", manifest)
+    manifest = write_manifest(out, manifest, files=["model.pt"], command=command)
     return manifest
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
-    defaults = DynamicsBuildConfig(task="-")
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--task", required=True, help="task preset (swimmer, halfcheetah, hopper, ant, pointmaze)")
     parser.add_argument("--out", required=True, help="folder of model.pt and manifest.json")
     parser.add_argument("--data", default=None, help="folder of the collected datasets (default: --out)")
-    parser.add_argument("--steps", type=int, default=defaults.steps, help="training transitions")
-    parser.add_argument("--heldout-steps", type=int, default=defaults.heldout_steps, help="held-out transitions")
-    parser.add_argument("--train-steps", type=int, default=defaults.train_steps, help="gradient steps at most")
-    parser.add_argument("--episode-steps", type=int, default=None, help="time limit of the collection episodes")
-    parser.add_argument("--collect-seed", type=int, default=defaults.collect_seed)
-    parser.add_argument("--heldout-seed", type=int, default=defaults.heldout_seed)
-    parser.add_argument("--horizon", type=int, default=defaults.horizon)
-    parser.add_argument("--discount", type=float, default=defaults.discount)
-    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
-    parser.add_argument("--lr", type=float, default=defaults.learning_rate)
-    parser.add_argument("--eval-every", type=int, default=defaults.eval_every)
-    parser.add_argument("--patience", type=int, default=defaults.patience)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--torch-threads", type=int, default=defaults.torch_threads)
-    parser.add_argument("--no-progress", action="store_true")
+    add_config_arguments(parser, DynamicsBuildConfig, flags={"learning_rate": "--lr"},
+                         skip=("val_fraction", "hidden", "activation"),
+                         help={"task": "task preset (swimmer, halfcheetah, hopper, ant, pointmaze)"})  # fmt: skip
     args = parser.parse_args(argv)
-    config = DynamicsBuildConfig(
-        task=args.task,
-        steps=args.steps,
-        heldout_steps=args.heldout_steps,
-        train_steps=args.train_steps,
-        episode_steps=args.episode_steps,
-        collect_seed=args.collect_seed,
-        heldout_seed=args.heldout_seed,
-        horizon=args.horizon,
-        discount=args.discount,
-        batch_size=args.batch_size,
-        learning_rate=args.lr,
-        eval_every=args.eval_every,
-        patience=args.patience,
-        seed=args.seed,
-        torch_threads=args.torch_threads,
-        progress=not args.no_progress,
-    )
-    argv_list = list(argv) if argv is not None else sys.argv[1:]
-    command = "python -m residual_mppi_gym.dynamics.build " + shlex.join(argv_list)
+    config = config_from_args(DynamicsBuildConfig, args)
+    command = reproduce_command("python -m residual_mppi_gym.dynamics.build", argv)
     manifest = build_dynamics(config, args.out, data_dir=args.data, command=command)
     print(json.dumps({k: manifest[k] for k in ("env_id", "open_loop_error_per_step", "train_seconds", "collect_seconds")}))
 

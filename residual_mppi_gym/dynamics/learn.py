@@ -1,0 +1,791 @@
+r"""``learn_dynamics``: from an env and its prior to a trained multi-step model, and what the model is worth.
+
+One call::
+
+    >>> import gymnasium as gym
+    >>> from residual_mppi_gym.assets import load_prior
+    >>> env = gym.make("Pendulum-v1")
+    >>> config = LearnConfig(train_steps=20, eval_every=10, hidden=(32, 32))
+    >>> model, report = learn_dynamics(env, load_prior("pendulum_sac"), steps=500, held_out=0.4, config=config)
+    >>> report.train_transitions, report.heldout_transitions, len(report.open_loop_error)
+    (300, 200, 8)
+
+or the command line, writing ``model.pt`` and ``manifest.json`` as the shipped models have them::
+
+    residual-mppi learn-dynamics --env-id Pendulum-v1 --prior pendulum_sac --steps 4000 --out runs/pendulum_mlp
+    residual-mppi learn-dynamics --env-id HalfCheetah-v5 --prior runs/my_sac/model.zip --trusted --steps 20000 \
+        --addon halfcheetah --simulator --out runs/cheetah_mlp
+
+The paper's offline recipe (Appendix "Offline Dynamics Training"), which the task presets'
+builder (:mod:`residual_mppi_gym.dynamics.build`) runs through the same functions:
+
+1. **Data** (:func:`collect_transitions`). ``steps`` transitions of the prior with exploration
+   noise: by default the executed action is a *sample* of the prior's own distribution, as the
+   paper does (``noise=σ`` instead adds ``N(0, σ²)`` to its deterministic action). The held-out
+   part (``held_out``: a share of ``steps`` or a number of transitions) is collected as episodes of
+   its own, with another seed (``seed + 1``), and never trained on.
+2. **Model** (:func:`fit_dynamics`). :class:`~residual_mppi_gym.dynamics.MLPDynamics` (4×256 Mish
+   by default, predicting ``Δobs``; for Dict observations the dynamic keys, the goal copied)
+   trained by :func:`~residual_mppi_gym.dynamics.train_dynamics` with the multi-step loss
+   (``H=8``, ``γ=0.9``); the best weights on validation episodes *of the training part* are kept.
+3. **Evidence** (:class:`DynamicsReport`). On the held-out episodes: the open-loop error per step
+   (mean and median of ``‖(s_t − ŝ_t)/σ_s‖²/n``) beside the zero-change model's (``ŝ_t = s_0``, a
+   known answer any useful model must beat); with an add-on ``r_R``, how the model ranks held-out
+   windows by their add-on return (:func:`~residual_mppi_gym.dynamics.ranking.window_ranking`, no
+   simulator needed); with ``simulator=True`` on a MuJoCo env, the K-sample ranking against the
+   true simulator (:func:`~residual_mppi_gym.dynamics.ranking.simulator_ranking`).
+
+**Bad input** is refused before anything is collected, saying what to change: a ``Discrete``
+(non-``Box``) action space, a prior made for other spaces than the env's, ``steps`` too small to
+leave a window of ``H`` steps on both sides of the held-out split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.dynamics.ranking import WindowRanking, simulator_ranking, window_ranking
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loop_error, train_dynamics
+from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.priors.base import check_same_box
+from residual_mppi_gym.spaces.codec import observation_codec
+from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, json_object, write_manifest
+from residual_mppi_gym.utils.provenance import machine_description
+from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
+
+#: ``noise`` meaning "sample the prior's own distribution" (also ``None``).
+PRIOR_NOISE = "prior"
+#: Steps between atomic saves of a dataset collected to a file.
+SAVE_EVERY = 5000
+
+
+@dataclass(frozen=True)
+class LearnConfig:
+    """How :func:`learn_dynamics` trains the model and measures it.
+
+    Attributes:
+        train_steps: Gradient steps at most.
+        horizon: H of the multi-step loss and of the reported open-loop error (paper: 8).
+        discount: γ of the multi-step loss (paper: 0.9).
+        batch_size: Windows per gradient step (paper: 256).
+        learning_rate: Adam's learning rate.
+        eval_every: Gradient steps between validation evaluations.
+        patience: Evaluations without improvement before stopping early.
+        val_fraction: Share of the training episodes used for validation (the held-out ones never are).
+        hidden: Hidden widths of the MLP (paper: 4x256).
+        activation: Activation of the MLP (paper: mish).
+        ranking_horizon: T of the add-on returns the rankings compare (None: horizon).
+        ranking_discount: γ of those returns.
+        top_k: k of the top-k gain share.
+        simulator_samples: K of the simulator ranking (simulator=True).
+        simulator_noise_std: σ of its samples around the prior's actions, in action units.
+        simulator_episodes: Prior episodes whose states it samples from (every 50 steps).
+        progress: Show tqdm progress bars.
+    """
+
+    train_steps: int = 3000
+    horizon: int = 8
+    discount: float = 0.9
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    eval_every: int = 250
+    patience: int = 8
+    val_fraction: float = 0.1
+    hidden: tuple[int, ...] = (256, 256, 256, 256)
+    activation: str = "mish"
+    ranking_horizon: int | None = None
+    ranking_discount: float = 0.9
+    top_k: int = 10
+    simulator_samples: int = 256
+    simulator_noise_std: float = 0.3
+    simulator_episodes: int = 2
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("train_steps", "top_k", "simulator_samples", "simulator_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"LearnConfig.{name} must be an integer >= 1, got {value!r}")
+        if self.ranking_horizon is not None and (isinstance(self.ranking_horizon, bool) or self.ranking_horizon < 1):
+            raise ValueError(f"LearnConfig.ranking_horizon must be an integer >= 1 or None, got {self.ranking_horizon!r}")
+        if not self.simulator_noise_std >= 0:
+            raise ValueError(f"LearnConfig.simulator_noise_std must be >= 0, got {self.simulator_noise_std}")
+        MLPDynamics(gym.spaces.Box(-1.0, 1.0, (1,)), gym.spaces.Box(-1.0, 1.0, (1,)), self.hidden, self.activation)
+        self.training_config(0)  # validates the training fields
+
+    def training_config(self, seed: int) -> DynamicsTrainingConfig:
+        """The :class:`~residual_mppi_gym.dynamics.DynamicsTrainingConfig` of these settings, with ``seed``."""
+        return DynamicsTrainingConfig(
+            horizon=self.horizon,
+            discount=self.discount,
+            batch_size=self.batch_size,
+            learning_rate=self.learning_rate,
+            max_steps=self.train_steps,
+            eval_every=self.eval_every,
+            patience=self.patience,
+            val_fraction=self.val_fraction,
+            seed=seed,
+            progress=self.progress,
+        )
+
+
+@dataclass(frozen=True)
+class DynamicsReport:
+    """What :func:`learn_dynamics` (or :func:`fit_dynamics`) measured. Errors are ``‖(s_t − ŝ_t)/σ_s‖²/n``.
+
+    Attributes:
+        horizon: ``H``, open-loop steps measured.
+        open_loop_error: ``(H,)`` mean error over the held-out windows at each open-loop step.
+        open_loop_error_median: ``(H,)`` the median (a few bad windows can dominate the mean).
+        zero_model_error: ``(H,)`` mean error of the zero-change model ``ŝ_t = s_0`` on the same
+            windows: the reference a model must beat.
+        train_transitions: Transitions trained on (validation episodes included).
+        train_episodes: Their episodes.
+        heldout_transitions: Held-out transitions.
+        heldout_episodes: Their episodes.
+        heldout_windows: Held-out windows of ``H`` steps measured.
+        gradient_steps: Gradient steps taken.
+        best_step: Step whose weights were kept.
+        stopped_early: Whether the validation loss stopped improving before ``train_steps``.
+        val_loss: ``(step, loss)`` at each validation evaluation.
+        train_loss: ``(step, mean loss)`` over each evaluation interval.
+        noise: How the actions were explored.
+        train_seconds: Seconds of training.
+        collect_seconds: Seconds of collection.
+        ranking: How the model ranks held-out windows by their add-on return (with an add-on).
+        simulator: The K-sample ranking against the true simulator (``simulator=True``):
+            ``{"states", "addon_spread", "prior_term_spread", "models": {"model": {"correlation",
+            "top_k_gain_share", "abs_bias"}}}``.
+    """
+
+    horizon: int
+    open_loop_error: tuple[float, ...]
+    open_loop_error_median: tuple[float, ...]
+    zero_model_error: tuple[float, ...]
+    train_transitions: int
+    train_episodes: int
+    heldout_transitions: int
+    heldout_episodes: int
+    heldout_windows: int
+    gradient_steps: int
+    best_step: int
+    stopped_early: bool
+    val_loss: tuple[tuple[int, float], ...]
+    train_loss: tuple[tuple[int, float], ...]
+    noise: str
+    train_seconds: float
+    collect_seconds: float = 0.0
+    ranking: WindowRanking | None = None
+    simulator: dict[str, Any] | None = None
+
+    @property
+    def best_val_loss(self) -> float | None:
+        """The lowest validation loss (``None`` without validation episodes)."""
+        return min(loss for _, loss in self.val_loss) if self.val_loss else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields (and ``best_val_loss``) as a JSON-able dict."""
+        out = asdict(self)
+        out["ranking"] = self.ranking.to_dict() if self.ranking is not None else None
+        out["best_val_loss"] = self.best_val_loss
+        return json.loads(json.dumps(out))
+
+    def summary(self) -> str:
+        """A few lines for humans: data, training, held-out errors against the zero-change model, rankings."""
+        steps = sorted({1, 2, 4, self.horizon} & set(range(1, self.horizon + 1)))
+        cells = "  ".join(f"{t:>9}" for t in steps)
+        model = "  ".join(f"{self.open_loop_error[t - 1]:9.4g}" for t in steps)
+        zero = "  ".join(f"{self.zero_model_error[t - 1]:9.4g}" for t in steps)
+        lines = [
+            f"data: {self.train_transitions:,} training transitions ({self.train_episodes} episodes), "
+            f"{self.heldout_transitions:,} held-out ({self.heldout_episodes} episodes); {self.noise}",
+            f"training: {self.gradient_steps} gradient steps, best at {self.best_step}"
+            + (", stopped early" if self.stopped_early else "")
+            + (f", validation loss {self.best_val_loss:.4g}" if self.best_val_loss is not None else "")
+            + f" ({self.train_seconds:.0f} s)",
+            f"held-out open-loop error, {self.heldout_windows} windows (normalised squared error per dimension):",
+            f"  {'step':<12}{cells}",
+            f"  {'model':<12}{model}",
+            f"  {'zero-change':<12}{zero}",
+        ]
+        if self.ranking is not None:
+            r = self.ranking
+            lines.append(
+                f"add-on ranking of {r.windows} held-out windows (T={r.horizon}): Spearman {r.spearman:.3f} "
+                f"(zero-change model {r.zero_model_spearman:.3f}), of the change {r.change_spearman:.3f}, "
+                f"top-{r.top_k} gain share {r.top_k_gain_share:.3f}"
+            )
+        if self.simulator is not None:
+            row = self.simulator["models"]["model"]
+            lines.append(
+                f"against the simulator, {self.simulator['states']} states: correlation {row['correlation']:.3f}, "
+                f"top-k gain share {row['top_k_gain_share']:.3f}"
+            )
+        return "\n".join(lines)
+
+
+# -- checks ------------------------------------------------------------------------------------
+def _space_text(space: Any) -> str:
+    if isinstance(space, gym.spaces.Dict):
+        return "Dict(" + ", ".join(f"{k}: {getattr(v, 'shape', v)}" for k, v in space.spaces.items()) + ")"
+    return f"{type(space).__name__}{getattr(space, 'shape', '')}"
+
+
+def check_learnable(env: gym.Env, prior: Any) -> None:
+    """Refuse an env :func:`learn_dynamics` cannot learn a model of, or a prior made for other spaces.
+
+    Raises:
+        UnsupportedSpaceError: the env's actions are not a ``Box`` (e.g. ``Discrete``), or its
+            observations neither a ``Box`` nor a ``Dict`` of them.
+        SpaceMismatchError: the prior's observation or action space differs from the env's.
+        TypeError: the prior has no ``predict``.
+    """
+    if not isinstance(env.action_space, gym.spaces.Box):
+        raise UnsupportedSpaceError(
+            "learn_dynamics learns a model for continuous control: the env's action space must be a gymnasium.spaces.Box, "
+            f"got {env.action_space}. Residual-MPPI perturbs actions with Gaussian noise, which a "
+            f"{type(env.action_space).__name__} space cannot take: use an env with continuous (Box) actions"
+        )
+    if not isinstance(env.observation_space, gym.spaces.Box):
+        observation_codec(env.observation_space, "env observation space")  # a Dict of Boxes, or a clear error
+    if not callable(getattr(prior, "predict", None)):
+        raise TypeError(f"the prior must have SB3's predict(obs, deterministic=...), got {type(prior).__name__}")
+    hint = "give the prior trained on this env (--prior), or the env it was trained on (--env-id, --env-kwargs)"
+    obs, prior_obs = env.observation_space, getattr(prior, "observation_space", None)
+    if prior_obs is not None:
+        if isinstance(obs, gym.spaces.Dict):
+            same = isinstance(prior_obs, gym.spaces.Dict) and (
+                {k: s.shape for k, s in prior_obs.spaces.items()} == {k: s.shape for k, s in obs.spaces.items()}
+            )
+        else:
+            same = type(prior_obs) is type(obs) and prior_obs.shape == obs.shape
+        if not same:
+            raise SpaceMismatchError(
+                f"the prior was made for observations {_space_text(prior_obs)}, the env has {_space_text(obs)}: {hint}"
+            )
+    prior_act = getattr(prior, "action_space", None)
+    if prior_act is not None:
+        if not isinstance(prior_act, gym.spaces.Box):
+            raise SpaceMismatchError(f"the prior acts in {prior_act}, the env in {env.action_space}: {hint}")
+        try:
+            check_same_box(env.action_space, prior_act, "the prior's actions vs the env's")
+        except SpaceMismatchError as exc:
+            raise SpaceMismatchError(f"{exc}: {hint}") from None
+
+
+def split_sizes(steps: int, held_out: float | int, horizon: int) -> tuple[int, int]:
+    """``(training, held-out)`` transitions of ``steps`` in all.
+
+    Args:
+        steps: Transitions to collect in all.
+        held_out: A share of ``steps`` (a float in (0, 1)) or a number of transitions (an int).
+        horizon: ``H``: each part must hold at least one window of ``H`` steps.
+
+    Raises:
+        ValueError: bad values, or ``steps`` too small for the split (saying the least that fits).
+
+    Example:
+        >>> split_sizes(1000, 0.2, 8), split_sizes(1000, 300, 8)
+        ((800, 200), (700, 300))
+    """
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1 (transitions to collect), got {steps!r}")
+    if isinstance(held_out, bool) or not isinstance(held_out, (int, float, np.integer, np.floating)):
+        raise ValueError(f"held_out must be a share of steps (0 < x < 1) or a number of transitions, got {held_out!r}")
+    if isinstance(held_out, (float, np.floating)):
+        if not 0 < held_out < 1:
+            raise ValueError(f"held_out as a share of steps must lie in (0, 1), got {held_out}")
+
+        share = float(held_out)
+        heldout = round(share * steps)
+        least = next(s for s in range(2, 10**9) if round(share * s) >= horizon and s - round(share * s) >= horizon)
+        fix = f"give steps >= {least}"
+    else:
+        if held_out < 1:
+            raise ValueError(f"held_out as a number of transitions must be >= 1, got {held_out}")
+        heldout = int(held_out)
+        fix = f"give steps >= {heldout + horizon}" if heldout >= horizon else f"give held_out >= {horizon}"
+    train = int(steps) - heldout
+    if heldout < horizon or train < horizon:
+        raise ValueError(
+            f"steps={steps} is too small for the held-out split: it leaves {max(train, 0)} training and {heldout} held-out "
+            f"transitions, and each part needs at least one window of horizon={horizon} steps; {fix} "
+            "(or lower the horizon)"
+        )
+    return train, heldout
+
+
+def _noise_std(noise: Any) -> float | np.ndarray | None:
+    """``None`` for the prior's own distribution, else the Gaussian std (checked by the collector)."""
+    if noise is None or (isinstance(noise, str) and noise == PRIOR_NOISE):
+        return None
+    if isinstance(noise, str):
+        try:
+            return float(noise)
+        except ValueError:
+            raise ValueError(
+                f"noise must be {PRIOR_NOISE!r} (the prior's own distribution) or a std σ >= 0, got {noise!r}"
+            ) from None
+    return noise
+
+
+def _check_noise(std: float | np.ndarray | None, space: gym.spaces.Box) -> None:
+    """Refuse a Gaussian std that is negative, not finite, or not one per action dimension."""
+    if std is None:
+        return
+    try:
+        values = np.broadcast_to(np.asarray(std, dtype=float), space.shape)
+    except (TypeError, ValueError):
+        raise ValueError(f"noise must be one std or one per action dimension (shape {space.shape}), got {std!r}") from None
+    if not np.all(np.isfinite(values)) or np.any(values < 0):
+        raise ValueError(f"noise must be a finite std >= 0 (or {PRIOR_NOISE!r} for the prior's own distribution), got {std!r}")
+
+
+def describe_noise(noise: Any) -> str:
+    """How the actions are explored, in words (what a manifest records)."""
+    std = _noise_std(noise)
+    if std is None:
+        return "actions sampled from the prior's own distribution"
+    if np.all(np.asarray(std) == 0):
+        return "the prior's deterministic actions (no exploration noise)"
+    return f"the prior's deterministic actions plus Gaussian noise of std {np.asarray(std).tolist()}"
+
+
+# -- the recipe ----------------------------------------------------------------------------------
+def collect_transitions(
+    env: gym.Env,
+    policy: Any,
+    steps: int,
+    *,
+    noise: Any = None,
+    seed: int = 0,
+    path: str | os.PathLike[str] | None = None,
+    save_every: int = SAVE_EVERY,
+    progress: bool = False,
+) -> TransitionDataset:
+    """``steps`` transitions of ``policy`` in ``env`` with exploration noise; saved to and resumed from ``path``.
+
+    Args:
+        env: The env (left open; it is wrapped in an
+            :class:`~residual_mppi_gym.wrappers.ExplorationNoiseCollector` for the collection).
+        policy: An SB3 model (``noise=None``: sampled, ``predict(deterministic=False)``), or with
+            ``noise=σ`` also a callable ``obs -> action``.
+        steps: Transitions wanted in all.
+        noise: ``None`` (or ``"prior"``): the executed action is a sample of the prior's own
+            distribution; ``σ`` (scalar or per action dimension, action units): ``N(0, σ²)`` added
+            to the policy's deterministic action (``0``: none).
+        seed: Seed of the first reset and of the sampling or noise (a resumed collection offsets
+            both by the transitions already there).
+        path: An ``.npz`` the dataset is saved to atomically (every ``save_every`` steps and at the
+            end) and read back from: a file holding ``steps`` transitions is returned as it is, one
+            holding fewer is continued.
+        save_every: Steps between saves.
+        progress: Show a tqdm progress bar.
+
+    Raises:
+        ValueError: ``path`` holds more transitions than ``steps``.
+    """
+    std = _noise_std(noise)
+    file = Path(path) if path is not None else None
+    if file is not None and file.exists():
+        dataset = TransitionDataset.load(file, env.observation_space, env.action_space, capacity=steps)
+        if len(dataset) > steps:
+            raise ValueError(f"{file} holds {len(dataset)} transitions, more than the {steps} asked for")
+        if len(dataset) == steps:
+            return dataset
+        print(f"resuming {file}: {len(dataset)} of {steps} transitions", flush=True)
+    else:
+        dataset = TransitionDataset(env.observation_space, env.action_space, capacity=steps)
+    done = len(dataset)
+    if std is None:
+        collector = ExplorationNoiseCollector(env, dataset, noise_std=None, prior=policy, save_path=file, save_every=save_every)
+        policy.set_random_seed(seed + done)
+        collect(collector, None, steps - done, seed=seed + done, progress=progress)  # the prior's samples act
+    else:
+        collector = ExplorationNoiseCollector(
+            env, dataset, noise_std=std, seed=seed + done, save_path=file, save_every=save_every
+        )
+        collect(collector, policy, steps - done, seed=seed + done, progress=progress)
+    collector.flush()
+    return dataset
+
+
+@torch.no_grad()
+def median_open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray) -> np.ndarray:
+    """Median over windows of ``‖(s_t − ŝ_t)/σ_s‖²/n`` at each open-loop step, ``(H,)``.
+
+    :func:`~residual_mppi_gym.dynamics.open_loop_error` reports the mean, which a few large
+    errors can dominate; the median shows the typical window.
+    """
+    batch = dataset.windows(starts, horizon)
+    pred, medians = batch.obs, []
+    for t in range(horizon):
+        pred = model(pred, batch.actions[:, t])
+        medians.append(model.scaled_error(pred, batch.next_obs[:, t]).pow(2).mean(-1).median().item())
+    return np.array(medians)
+
+
+@torch.no_grad()
+def zero_model_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray) -> np.ndarray:
+    """``(H,)`` mean ``‖(s_t − s_0)/σ_s‖²/n``: the error of predicting no change, in the model's scaling."""
+    batch = dataset.windows(starts, horizon)
+    return np.array([model.scaled_error(batch.obs, batch.next_obs[:, t]).pow(2).mean().item() for t in range(horizon)])
+
+
+def describe_data(data: TransitionDataset) -> str:
+    """``"1,000 transitions (5 episodes)"``."""
+    return f"{len(data):,} transitions ({len(data.episode_ids())} episodes)"
+
+
+def fit_dynamics(
+    observation_space: gym.Space[Any],
+    action_space: gym.Space[Any],
+    train: TransitionDataset,
+    heldout: TransitionDataset,
+    config: LearnConfig | None = None,
+    *,
+    seed: int = 0,
+    addon: Any | None = None,
+    noise: str = "",
+    collect_seconds: float = 0.0,
+) -> tuple[MLPDynamics, DynamicsReport]:
+    """Train an :class:`~residual_mppi_gym.dynamics.MLPDynamics` on ``train``; measure it on ``heldout``.
+
+    Args:
+        observation_space: The env's observation space (a ``Box``, or a ``Dict`` of them).
+        action_space: The env's action ``Box``.
+        train: Training transitions (validation episodes are taken from them).
+        heldout: Held-out transitions, never trained on.
+        config: Model, training and measurement settings.
+        seed: Seed of the initial weights (``torch.manual_seed``), the validation split and the batches.
+        addon: ``r_R(obs, action, next_obs) -> (N,)``: also rank the held-out windows by it.
+        noise: How the data were explored, for the report.
+        collect_seconds: Seconds the collection took, for the report.
+
+    Raises:
+        ValueError: the held-out data hold no window of ``H`` steps, or the training data none
+            (checked before training).
+    """
+    config = config or LearnConfig()
+    horizon = config.horizon
+    starts = heldout.window_starts(horizon)
+    if len(starts) == 0:
+        raise ValueError(
+            f"the held-out data ({describe_data(heldout)}) holds no window of {horizon} steps: episodes ended sooner "
+            "(terminations); collect more held-out transitions or lower the horizon"
+        )
+    torch.manual_seed(seed)
+    model = MLPDynamics(observation_space, action_space, hidden=config.hidden, activation=config.activation)
+    started = time.time()
+    history = train_dynamics(model, train, config.training_config(seed))
+    train_seconds = time.time() - started
+    error = open_loop_error(model, heldout, horizon, starts)
+    ranking = None
+    if addon is not None:
+        ranking = window_ranking(
+            model, heldout, addon, config.ranking_horizon or horizon, discount=config.ranking_discount, top_k=config.top_k
+        )
+    report = DynamicsReport(
+        horizon=horizon,
+        open_loop_error=tuple(float(e) for e in error),
+        open_loop_error_median=tuple(float(e) for e in median_open_loop_error(model, heldout, horizon, starts)),
+        zero_model_error=tuple(float(e) for e in zero_model_error(model, heldout, horizon, starts)),
+        train_transitions=len(train),
+        train_episodes=len(train.episode_ids()),
+        heldout_transitions=len(heldout),
+        heldout_episodes=len(heldout.episode_ids()),
+        heldout_windows=len(starts),
+        gradient_steps=history.steps,
+        best_step=history.best_step,
+        stopped_early=history.stopped_early,
+        val_loss=tuple((int(s), float(v)) for s, v in history.val_loss),
+        train_loss=tuple((int(s), float(v)) for s, v in history.train_loss),
+        noise=noise,
+        train_seconds=train_seconds,
+        collect_seconds=collect_seconds,
+        ranking=ranking,
+    )
+    return model, report
+
+
+def learn_dynamics(
+    env: gym.Env,
+    prior: Any,
+    steps: int,
+    *,
+    held_out: float | int = 0.2,
+    noise: Any = None,
+    config: LearnConfig | None = None,
+    seed: int = 0,
+    addon: Any | None = None,
+    simulator: bool = False,
+) -> tuple[MLPDynamics, DynamicsReport]:
+    """Collect with exploration noise, keep held-out episodes apart, train the multi-step model, measure it.
+
+    Args:
+        env: The env (``Box`` actions; ``Box`` or ``Dict``-of-``Box`` observations). Its own time
+            limit ends the episodes; it is left open.
+        prior: An SB3 model of the env (a loaded prior, e.g. :func:`~residual_mppi_gym.assets.load_prior`).
+        steps: Transitions to collect in all, training and held-out.
+        held_out: The held-out part: a share of ``steps`` (float in (0, 1)) or a number of
+            transitions (int), collected as episodes of its own with seed ``seed + 1``.
+        noise: ``None``: actions sampled from the prior's own distribution (the paper's
+            exploration noise); ``σ``: Gaussian noise of std ``σ`` (action units) around its
+            deterministic action (``0``: none).
+        config: Model, training and measurement settings (:class:`LearnConfig`).
+        seed: Seed of the training data's collection (the held-out part: ``seed + 1``), of the
+            initial weights and of the training.
+        addon: An add-on reward ``r_R(obs, action, next_obs) -> (N,)`` (on Dict observations for a
+            Dict env): the report then ranks held-out windows by it
+            (:attr:`DynamicsReport.ranking`).
+        simulator: Also rank ``K`` samples against the true simulator (a Gymnasium MuJoCo env made
+            again from ``env.spec``; needs ``addon``): :attr:`DynamicsReport.simulator`.
+
+    Returns:
+        ``(model, report)``: the trained model (eval mode) and the :class:`DynamicsReport`.
+
+    Raises:
+        UnsupportedSpaceError: a ``Discrete`` (non-``Box``) action space, or observations that are not
+            ``Box`` or ``Dict`` of ``Box``.
+        SpaceMismatchError: the prior was made for other spaces than the env's.
+        ValueError: ``steps`` too small for the held-out split, bad ``held_out`` or ``noise``,
+            ``simulator=True`` without an add-on or on an env that was not made by id.
+    """
+    config = config or LearnConfig()
+    check_learnable(env, prior)
+    n_train, n_heldout = split_sizes(steps, held_out, config.horizon)
+    _check_noise(_noise_std(noise), env.action_space)  # type: ignore[arg-type]  # a Box: check_learnable said so
+    spec = env.spec
+    if simulator and addon is None:
+        raise ValueError("simulator=True ranks samples by the add-on's return: give addon= (the add-on reward r_R)")
+    if simulator and spec is None:
+        raise ValueError("simulator=True rebuilds the env from env.spec: give an env made with gym.make")
+    started = time.time()
+    train = collect_transitions(env, prior, n_train, noise=noise, seed=seed, progress=config.progress)
+    heldout = collect_transitions(env, prior, n_heldout, noise=noise, seed=seed + 1, progress=config.progress)
+    collect_seconds = time.time() - started
+    model, report = fit_dynamics(
+        env.observation_space, env.action_space, train, heldout, config, seed=seed, addon=addon,
+        noise=describe_noise(noise), collect_seconds=collect_seconds,
+    )  # fmt: skip
+    if simulator and spec is not None and addon is not None:
+        measured = simulator_ranking(
+            lambda: gym.make(spec), prior, addon, {"model": model}, horizon=config.ranking_horizon or config.horizon,
+            samples=config.simulator_samples, noise_std=config.simulator_noise_std, discount=config.ranking_discount,
+            episodes=config.simulator_episodes, top_k=config.top_k, progress=config.progress,
+        )  # fmt: skip
+        report = dataclasses.replace(report, simulator=measured)
+    return model, report
+
+
+# -- files and the command line ----------------------------------------------------------------------
+def load_prior_argument(prior: str, *, trusted: bool = False, algo: str | None = None) -> Any:
+    """A prior named on a command line: a shipped prior's name, or (``trusted``) an SB3 ``model.zip`` / prior folder.
+
+    A path into the shipped assets loads as the shipped prior (pickle-free, hash-checked); any
+    other goes through SB3's own loader, which unpickles and can execute code: it needs
+    ``trusted=True`` (:func:`residual_mppi_gym.assets.load_prior`).
+
+    Raises:
+        UntrustedFileError: a path outside the shipped assets without ``trusted=True``.
+        FileNotFoundError: neither a shipped name nor an existing path.
+    """
+    from residual_mppi_gym import assets
+
+    if prior in assets.available_priors():
+        return assets.load_prior(prior)
+    if not Path(prior).exists():
+        raise FileNotFoundError(
+            f"--prior {prior!r} is neither a shipped prior ({assets.available_priors()}) nor an existing path"
+        )
+    return assets.load_prior(path=prior, trusted=trusted, algo=algo)
+
+
+def prior_identity(prior: str) -> dict[str, Any]:
+    """What a manifest records of a prior named on a command line: its name or path and its ``model.zip``'s SHA-256."""
+    from residual_mppi_gym import assets
+    from residual_mppi_gym.utils.integrity import sha256_file
+
+    name = prior if prior in assets.available_priors() else assets.shipped_prior_name(prior)
+    if name is not None:
+        return {"name": name, "sha256": sha256_file(assets.prior_path(name))}
+    path = Path(prior)
+    zip_file = path / "model.zip" if path.is_dir() else path
+    return {"path": str(path), "sha256": sha256_file(zip_file)}
+
+
+def addon_argument(text: str) -> Any:
+    """An add-on named on a command line: a task preset's name (its add-on) or ``MODULE:NAME`` of a reward function.
+
+    Raises:
+        ValueError: neither names one.
+    """
+    from residual_mppi_gym.tasks import TASKS
+
+    if text in TASKS:
+        return TASKS[text].addon_reward
+    module, sep, name = text.partition(":")
+    if not sep or not module or not name:
+        raise ValueError(f"--addon must be a task preset ({sorted(TASKS)}) or MODULE:NAME of a reward function, got {text!r}")
+    try:
+        reward = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"--addon {text!r}: cannot import it ({type(exc).__name__}: {exc})") from None
+    if not callable(reward):
+        raise ValueError(f"--addon {text!r} is a {type(reward).__name__}, not a reward function r_R(obs, action, next_obs)")
+    return reward
+
+
+def save_learned(
+    out: str | os.PathLike[str], model: MLPDynamics, report: DynamicsReport, about: dict[str, Any], *, command: str = ""
+) -> dict[str, Any]:
+    """Write ``model.pt`` and ``manifest.json`` (the shipped models' format: ``files`` records ``model.pt``'s SHA-256).
+
+    Args:
+        out: The folder.
+        model: The trained model.
+        report: Its report (recorded whole under ``"report"``).
+        about: What the model is of: ``env_id``, ``env_kwargs``, ``prior``, ``config``, ... (merged in).
+        command: The command that reproduces it.
+
+    Returns:
+        The manifest written.
+    """
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save(folder / "model.pt", env_id=about.get("env_id"), prior=about.get("prior"), horizon=report.horizon,
+               train_steps=report.gradient_steps, best_step=report.best_step,
+               open_loop_error=list(report.open_loop_error))  # fmt: skip
+    widths = model.hidden
+    hidden = f"{len(widths)}x{widths[0]}" if len(set(widths)) == 1 else "-".join(str(h) for h in widths)
+    manifest = {
+        **about,
+        "data": f"{report.train_transitions:,} transitions ({report.train_episodes} episodes), {report.noise}",
+        "machine": f"{machine_description()}; {report.train_seconds:.0f} s of training",
+        "model": f"MLPDynamics, {hidden} {model.activation.capitalize()}, predicts \u0394obs with stored normalisation",
+        "open_loop_error_heldout": f"normalised MSE per step over {report.horizon} open-loop steps on "
+        f"{report.heldout_episodes} held-out episodes (never trained on): {[float(f'{e:.3g}') for e in report.open_loop_error]}; "
+        f"zero-change model: {[float(f'{e:.3g}') for e in report.zero_model_error]}",
+        "open_loop_error_per_step": list(report.open_loop_error),
+        "open_loop_error_median_per_step": list(report.open_loop_error_median),
+        "zero_model_error_per_step": list(report.zero_model_error),
+        "heldout": {"transitions": report.heldout_transitions, "episodes": report.heldout_episodes},
+        "training": {
+            "gradient_steps": report.gradient_steps,
+            "best_step": report.best_step,
+            "stopped_early": report.stopped_early,
+            "val_loss": [list(v) for v in report.val_loss],
+        },
+        "report": report.to_dict(),
+        "collect_seconds": round(report.collect_seconds, 1),
+        "train_seconds": round(report.train_seconds, 1),
+    }
+    return write_manifest(folder, manifest, files=["model.pt"], command=command)
+
+
+def _held_out(text: str) -> float | int:
+    try:
+        return int(text)
+    except ValueError:
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a share (0 < x < 1) or a number of transitions, got {text!r}") from None
+
+
+def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.ArgumentParser:
+    """The command line of :func:`main`."""
+    description = (
+        "Collect with the prior's exploration noise, train the multi-step MLPDynamics, measure it on held-out episodes; "
+        "write model.pt and manifest.json"
+    )
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--env-id", required=True, help="Gymnasium id (Box actions; Box or Dict observations)")
+    parser.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of gym.make keywords")
+    parser.add_argument("--prior", required=True, help="a shipped prior's name (e.g. pendulum_sac) or an SB3 model.zip / "
+                        "prior folder (needs --trusted)")  # fmt: skip
+    parser.add_argument("--trusted", action="store_true", help="allow a --prior path: SB3 model zips unpickle entries and can "
+                        "execute code (only for files you made or trust)")  # fmt: skip
+    parser.add_argument("--algo", default=None, help="the SB3 algorithm of a bare --prior model.zip (SAC, PPO, ...)")
+    parser.add_argument("--steps", type=int, required=True, help="transitions to collect in all (training and held-out)")
+    parser.add_argument("--out", required=True, help="folder of model.pt and manifest.json")
+    parser.add_argument("--held-out", type=_held_out, default=0.2, help="held-out share of --steps (0 < x < 1) or number of "
+                        "transitions, collected as episodes of their own (default: 0.2)")  # fmt: skip
+    parser.add_argument("--noise", default=PRIOR_NOISE, help="'prior': actions sampled from the prior's own distribution "
+                        "(default); a number σ: Gaussian noise of std σ around its deterministic action")  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="seed of the collection (held-out: seed + 1), weights and training")
+    parser.add_argument("--episode-steps", type=int, default=None, help="time limit of the episodes (default: the env's)")
+    parser.add_argument("--addon", default=None, help="a task preset (its add-on) or MODULE:NAME of a reward r_R(obs, "
+                        "action, next_obs): also rank held-out windows by it")  # fmt: skip
+    parser.add_argument("--simulator", action="store_true", help="with --addon on a MuJoCo env: also rank K samples against "
+                        "the true simulator")  # fmt: skip
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: 1)")
+    add_config_arguments(parser.add_argument_group("model and training"), LearnConfig, flags={"learning_rate": "--lr"},
+                         skip=("progress",))  # fmt: skip
+    parser.add_argument("--progress", action="store_true", help="show progress bars")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``residual-mppi learn-dynamics``: prints the report's summary; 2 and a one-line error on bad input."""
+    from residual_mppi_gym.errors import UntrustedFileError
+    from residual_mppi_gym.utils.pipeline import reproduce_command
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(args.torch_threads)
+        config = config_from_args(LearnConfig, args)
+        addon = addon_argument(args.addon) if args.addon is not None else None
+        limit = {} if args.episode_steps is None else {"max_episode_steps": args.episode_steps}
+        env = gym.make(args.env_id, **args.env_kwargs, **limit)
+        prior = load_prior_argument(args.prior, trusted=args.trusted, algo=args.algo)
+        model, report = learn_dynamics(env, prior, args.steps, held_out=args.held_out, noise=args.noise, config=config,
+                                       seed=args.seed, addon=addon, simulator=args.simulator)  # fmt: skip
+        env.close()
+        about = {
+            "env_id": args.env_id,
+            "env_kwargs": args.env_kwargs,
+            "episode_steps": args.episode_steps,
+            "prior": prior_identity(args.prior),
+            "addon": args.addon,
+            "noise": report.noise,
+            "seed": args.seed,
+            "held_out": args.held_out,
+            "steps": args.steps,
+            "config": asdict(config),
+        }
+        manifest = save_learned(args.out, model, report, about, command=reproduce_command("residual-mppi learn-dynamics", argv))
+    except UntrustedFileError as exc:
+        print(f"residual-mppi learn-dynamics: error: {exc} (on the command line: --trusted)", file=sys.stderr)
+        return 2
+    except (ValueError, TypeError, FileNotFoundError, gym.error.Error) as exc:
+        print(f"residual-mppi learn-dynamics: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        torch.set_num_threads(previous)
+    print(report.summary())
+    digest = manifest["files"]["model.pt"]["sha256"]
+    print(f"wrote {Path(args.out) / 'model.pt'} (sha256 {digest[:12]}...) and manifest.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,288 @@
+"""What every builder shares: a frozen config's command line, the command that reproduces a run, one manifest writer.
+
+The builders (``dynamics/build.py``, ``dynamics/learn.py``, ``racing/build_split.py``,
+``priors/training.py``, ``priors/imitation.py``, ``eval/fidelity.py``, ``eval/dynamics_study.py``)
+each read a frozen config from the command line and write a manifest. The mapping between the
+two is written once, here:
+
+* :func:`add_config_arguments` gives each field of a frozen dataclass an option: ``--field-name``
+  (underscores to dashes, or the name given in ``flags``), its type from the annotation, its
+  default from the class, its help from the class docstring's ``Attributes:`` entry. ``bool``
+  fields are switches (``--name`` for a ``False`` default, ``--no-name`` for a ``True`` one),
+  ``tuple[int, ...]`` fields take several values, ``dict`` fields a JSON object, ``Literal``
+  fields their choices, ``X | None`` fields an ``X`` (``None`` unless given);
+* :func:`config_from_args` builds the config back from the parsed namespace;
+* :func:`reproduce_command` is the command line a manifest records;
+* :func:`write_manifest` adds the package versions (:func:`manifest_versions`) and the
+  SHA-256 of the files written beside it, and writes ``manifest.json`` atomically.
+
+Example:
+    >>> import argparse
+    >>> from dataclasses import dataclass
+    >>> @dataclass(frozen=True)
+    ... class Demo:
+    ...     '''A demo.
+    ...
+    ...     Attributes:
+    ...         steps: Steps to take.
+    ...         hidden: Hidden widths.
+    ...         progress: Show a progress bar.
+    ...     '''
+    ...     steps: int = 10
+    ...     hidden: tuple[int, ...] = (8, 8)
+    ...     progress: bool = True
+    >>> parser = argparse.ArgumentParser()
+    >>> add_config_arguments(parser, Demo)
+    >>> config_from_args(Demo, parser.parse_args(["--steps", "3", "--hidden", "4", "--no-progress"]))
+    Demo(steps=3, hidden=(4,), progress=False)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import json
+import os
+import platform
+import re
+import shlex
+import sys
+import types
+import typing
+from collections.abc import Collection, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from residual_mppi_gym._version import __version__
+from residual_mppi_gym.utils.integrity import sha256_file
+from residual_mppi_gym.utils.io import atomic_write_json
+
+#: Distribution name -> manifest key of the packages a manifest's ``"versions"`` records.
+MANIFEST_PACKAGES = {"torch": "torch", "gymnasium": "gymnasium", "stable-baselines3": "stable_baselines3", "numpy": "numpy"}
+
+
+# -- config <-> command line -------------------------------------------------------------------
+def field_docs(cls: type) -> dict[str, str]:
+    """``{field: its text}`` from the ``Attributes:`` section of a class's Google-style docstring (one line each)."""
+    doc = inspect.getdoc(cls) or ""
+    match = re.search(r"^Attributes:\n((?:[ \t]+.*\n?|\n)*)", doc, re.MULTILINE)
+    if match is None:
+        return {}
+    docs: dict[str, str] = {}
+    name = None
+    for line in match.group(1).splitlines():
+        entry = re.match(r"^ {4}(\w+)(?: \([^)]*\))?: ?(.*)$", line)
+        if entry:
+            name = entry.group(1)
+            docs[name] = entry.group(2).strip()
+        elif name is not None and line.strip():
+            docs[name] += " " + line.strip()
+    return docs
+
+
+def _unwrap_optional(hint: Any) -> tuple[Any, bool]:
+    """``(X, True)`` for ``X | None`` / ``Optional[X]``, else ``(hint, False)``."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(hint)) == 2:
+            return args[0], True
+    return hint, False
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """The argparse type of a ``dict`` field: a JSON object (``'{"vehicle": "dynamical"}'``)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {type(value).__name__} {text!r}")
+    return value
+
+
+def _help(text: str, default: Any, show_default: bool) -> str:
+    text = re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "").replace("%", "%%")
+    if show_default and default is not None and not isinstance(default, bool):
+        if isinstance(default, tuple):
+            shown = " ".join(map(str, default))
+        else:
+            shown = json.dumps(default) if isinstance(default, dict) else default
+        text = f"{text} (default: {shown})" if text else f"default: {shown}"
+    return text
+
+
+def add_config_arguments(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    cls: type,
+    *,
+    defaults: Any | None = None,
+    flags: Mapping[str, str] | None = None,
+    skip: Collection[str] = (),
+    only: Collection[str] | None = None,
+    choices: Mapping[str, Sequence[Any]] | None = None,
+    help: Mapping[str, str] | None = None,
+    required: Collection[str] = (),
+    show_defaults: bool = True,
+) -> None:
+    """Add one option per field of the dataclass ``cls`` to ``parser`` (the module docstring says how).
+
+    Args:
+        parser: The parser (or an argument group of it).
+        cls: A dataclass (frozen: a config).
+        defaults: An instance whose values are the defaults (default: the class's own; a field
+            without a default is then a required option).
+        flags: Field -> option name where it is not ``--field-name`` (e.g. ``{"learning_rate": "--lr"}``).
+        skip: Fields left out (set by other options, or not on the command line).
+        only: If given, only these fields.
+        choices: Field -> allowed values (a ``Literal`` annotation gives them too).
+        help: Field -> help text instead of the docstring's.
+        required: Fields whose option is required.
+        show_defaults: Append ``(default: ...)`` to the help.
+
+    Raises:
+        TypeError: ``cls`` is not a dataclass, or a field's type has no command-line form
+            (a nested dataclass: add it with its own call).
+    """
+    if not dataclasses.is_dataclass(cls) or not isinstance(cls, type):
+        raise TypeError(f"add_config_arguments needs a dataclass type, got {cls!r}")
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    flags, choices, help = flags or {}, choices or {}, help or {}
+    for f in dataclasses.fields(cls):
+        if not f.init or f.name in skip or (only is not None and f.name not in only):
+            continue
+        if defaults is not None:
+            default = getattr(defaults, f.name)
+        elif f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = dataclasses.MISSING
+        hint, optional = _unwrap_optional(hints[f.name])
+        text = _help(help.get(f.name, docs.get(f.name, "")), None if default is dataclasses.MISSING else default, show_defaults)
+        flag = flags.get(f.name, "--" + f.name.replace("_", "-"))
+        kwargs: dict[str, Any] = {"dest": f.name, "help": text}
+        if default is dataclasses.MISSING or f.name in required:
+            kwargs["required"] = True
+        else:
+            kwargs["default"] = default
+        origin = typing.get_origin(hint)
+        if hint is bool:
+            if default is True and f.name not in flags:
+                flag = "--no-" + f.name.replace("_", "-")
+            kwargs["action"] = "store_false" if default is True else "store_true"
+            kwargs.pop("required", None)
+            kwargs["default"] = bool(default) if default is not dataclasses.MISSING else False
+        elif origin is tuple:
+            item = typing.get_args(hint)[0]
+            kwargs.update(type=item, nargs="+")
+        elif hint is dict or origin is dict:
+            kwargs.update(type=json_object, metavar="JSON")
+        elif origin is typing.Literal:
+            values = typing.get_args(hint)
+            kwargs.update(type=type(values[0]), choices=values)
+        elif hint in (int, float, str):
+            kwargs["type"] = hint
+        elif dataclasses.is_dataclass(hint):
+            raise TypeError(f"{cls.__name__}.{f.name} is a nested {hint!r}: add its fields with their own call")
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for its type {hints[f.name]!r}")
+        if f.name in choices:
+            kwargs["choices"] = tuple(choices[f.name])
+        if kwargs.get("action") is None and "choices" not in kwargs:
+            kwargs.setdefault("metavar", flag.lstrip("-").replace("-", "_").upper())
+        parser.add_argument(flag, **kwargs)
+
+
+def config_from_args(cls: type, args: argparse.Namespace | Mapping[str, Any], **overrides: Any) -> Any:
+    """An instance of the dataclass ``cls`` from parsed options (those :func:`add_config_arguments` added).
+
+    Fields without an option in ``args`` keep their defaults; ``overrides`` win over both.
+    Lists given for ``tuple`` fields become tuples.
+    """
+    values = dict(vars(args)) if isinstance(args, argparse.Namespace) else dict(args)
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if not f.init or f.name not in values:
+            continue
+        value = values[f.name]
+        hint, _ = _unwrap_optional(hints[f.name])
+        if typing.get_origin(hint) is tuple and isinstance(value, list):
+            value = tuple(value)
+        kwargs[f.name] = value
+    kwargs.update(overrides)
+    return cls(**kwargs)
+
+
+def reproduce_command(program: str, argv: Sequence[str] | None) -> str:
+    """``program`` followed by ``argv`` (default: this process's arguments), shell-quoted: a manifest's ``"reproduce"``.
+
+    Example:
+        >>> reproduce_command("python -m residual_mppi_gym.dynamics.build", ["--task", "swimmer", "--out", "a b"])
+        "python -m residual_mppi_gym.dynamics.build --task swimmer --out 'a b'"
+    """
+    argv_list = list(argv) if argv is not None else sys.argv[1:]
+    return f"{program} {shlex.join(argv_list)}"
+
+
+# -- manifests ---------------------------------------------------------------------------------
+def package_versions(distributions: Mapping[str, str]) -> dict[str, str]:
+    """``{key: installed version}`` of each distribution (``"not installed"`` when absent).
+
+    Args:
+        distributions: Distribution name (as pip knows it) -> the key to record it under.
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name, key in distributions.items():
+        try:
+            out[key] = version(name)
+        except PackageNotFoundError:
+            out[key] = "not installed"
+    return out
+
+
+def manifest_versions() -> dict[str, str]:
+    """A manifest's ``"versions"``: this package, Python, and :data:`MANIFEST_PACKAGES`."""
+    return {"residual_mppi_gym": __version__, "python": platform.python_version(), **package_versions(MANIFEST_PACKAGES)}
+
+
+def file_hashes(folder: str | os.PathLike[str], names: Sequence[str]) -> dict[str, dict[str, str]]:
+    """``{name: {"sha256": ...}}`` of files in ``folder`` (a manifest's ``"files"``)."""
+    return {name: {"sha256": sha256_file(Path(folder) / name)} for name in names}
+
+
+def write_manifest(
+    folder: str | os.PathLike[str],
+    manifest: Mapping[str, Any],
+    *,
+    files: Sequence[str] = (),
+    command: str | None = None,
+    versions: bool = True,
+) -> dict[str, Any]:
+    """Write ``folder/manifest.json`` atomically: ``manifest`` plus what every builder's manifest records.
+
+    Args:
+        folder: Where the built files are (and the manifest goes).
+        manifest: The builder's own entries (what was built, from what, how well it does).
+        files: Files in ``folder`` whose SHA-256 is recorded under ``"files"`` (what the loaders
+            check, e.g. :func:`~residual_mppi_gym.assets.load_dynamics`).
+        command: The command that reproduces the build (``"reproduce"``; ``""`` when ``None``).
+        versions: Record :func:`manifest_versions` under ``"versions"``.
+
+    Returns:
+        The manifest as written.
+    """
+    written = dict(manifest)
+    if files:
+        written["files"] = file_hashes(folder, files)
+    written["reproduce"] = command or ""
+    if versions:
+        written["versions"] = manifest_versions()
+    atomic_write_json(Path(folder) / "manifest.json", written)
+    return written
