@@ -13,18 +13,18 @@ history, so windows of ``context + H`` steps are drawn for it.
 
 from __future__ import annotations
 
-import copy
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.errors import SpaceMismatchError
+from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
 
 
 @dataclass(frozen=True)
@@ -244,48 +244,40 @@ def train_dynamics(
         val_batch = dataset.windows(chosen, span)
     device = next(model.parameters()).device
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    history = TrainingHistory()
-    best, best_state, bad = math.inf, copy.deepcopy(model.state_dict()), 0
-    running: list[float] = []
+
+    def step() -> float:
+        batch = dataset.sample_windows(config.batch_size - n_focus, span, rng, starts=train_starts)
+        if n_focus:
+            extra = dataset.sample_windows(n_focus, span, rng, starts=focus_starts)
+            batch = WindowBatch(*(torch.cat(pair) for pair in zip(batch.__dict__.values(), extra.__dict__.values())))
+        batch = WindowBatch(batch.obs.to(device), batch.actions.to(device), batch.next_obs.to(device))
+        loss = multi_step_loss(model, batch, config.discount)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if config.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        return loss.item()
+
+    validate: Callable[[], float] | None = None
+    if val_batch is not None:
+        held = WindowBatch(val_batch.obs.to(device), val_batch.actions.to(device), val_batch.next_obs.to(device))
+
+        def validation_loss() -> float:
+            model.eval()
+            with torch.no_grad():
+                val = multi_step_loss(model, held, config.discount).item()
+            model.train()
+            return val
+
+        validate = validation_loss
     model.train()
-    bar = tqdm(range(1, config.max_steps + 1), desc="dynamics", disable=not config.progress, leave=False)
     try:
-        for step in bar:
-            batch = dataset.sample_windows(config.batch_size - n_focus, span, rng, starts=train_starts)
-            if n_focus:
-                extra = dataset.sample_windows(n_focus, span, rng, starts=focus_starts)
-                batch = WindowBatch(*(torch.cat(pair) for pair in zip(batch.__dict__.values(), extra.__dict__.values())))
-            batch = WindowBatch(batch.obs.to(device), batch.actions.to(device), batch.next_obs.to(device))
-            loss = multi_step_loss(model, batch, config.discount)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if config.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
-            running.append(loss.item())
-            history.steps = step
-            if step % config.eval_every == 0 or step == config.max_steps:
-                history.train_loss.append((step, float(np.mean(running))))
-                running.clear()
-                if val_batch is None:
-                    best_state, history.best_step = copy.deepcopy(model.state_dict()), step
-                    continue
-                model.eval()
-                with torch.no_grad():
-                    vb = WindowBatch(val_batch.obs.to(device), val_batch.actions.to(device), val_batch.next_obs.to(device))
-                    val = multi_step_loss(model, vb, config.discount).item()
-                model.train()
-                history.val_loss.append((step, val))
-                bar.set_postfix(train=f"{history.train_loss[-1][1]:.3g}", val=f"{val:.3g}")
-                if val < best:
-                    best, best_state, bad, history.best_step = val, copy.deepcopy(model.state_dict()), 0, step
-                else:
-                    bad += 1
-                    if bad >= config.patience:
-                        history.stopped_early = True
-                        break
+        run = train_with_early_stopping(
+            model, step, validate, max_steps=config.max_steps,
+            eval_every=config.eval_every, patience=config.patience, desc="dynamics", progress=config.progress,
+        )  # fmt: skip
     finally:
-        bar.close()
-        model.load_state_dict(best_state)
         model.eval()
+    history = TrainingHistory(run.train, run.val, run.best_step, run.steps, run.stopped_early)
     return history

@@ -39,12 +39,8 @@ them again.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
-import platform
-import shlex
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -56,10 +52,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from residual_mppi_gym._version import __version__
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.priors.base import check_same_box, require_box
+from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
+from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 
 if TYPE_CHECKING:  # the dynamics package imports priors.base: import it lazily, not at module load
@@ -308,40 +305,29 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
     rng = np.random.default_rng(config.seed)
     history = CloningHistory(train_pairs=len(train_obs), val_pairs=len(val_obs))
     actor.set_training_mode(False)
-    best = _mean_log_prob(actor, val_obs, val_act)
-    history.val_log_likelihood.append((0, best))
-    best_state, bad, running = copy.deepcopy(actor.state_dict()), 0, []
-    bar = tqdm(range(1, config.max_steps + 1), desc="behaviour cloning", disable=not config.progress, leave=False)
+    initial = _mean_log_prob(actor, val_obs, val_act)  # the untrained clone: step 0, what later weights must beat
     actor.set_training_mode(True)
+
+    def step() -> float:
+        idx = torch.as_tensor(rng.integers(0, len(train_obs), config.batch_size))
+        loss = -clone_log_prob(actor, train_obs[idx], train_act[idx]).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if config.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(actor.parameters(), config.grad_clip)
+        optimizer.step()
+        return -loss.item()
+
     try:
-        for step in bar:
-            idx = torch.as_tensor(rng.integers(0, len(train_obs), config.batch_size))
-            loss = -clone_log_prob(actor, train_obs[idx], train_act[idx]).mean()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if config.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(actor.parameters(), config.grad_clip)
-            optimizer.step()
-            running.append(-loss.item())
-            history.steps = step
-            if step % config.eval_every and step != config.max_steps:
-                continue
-            history.train_log_likelihood.append((step, float(np.mean(running))))
-            running.clear()
-            val = _mean_log_prob(actor, val_obs, val_act)
-            history.val_log_likelihood.append((step, val))
-            bar.set_postfix(train=f"{history.train_log_likelihood[-1][1]:.3g}", val=f"{val:.3g}")
-            if val > best:
-                best, best_state, bad, history.best_step = val, copy.deepcopy(actor.state_dict()), 0, step
-            else:
-                bad += 1
-                if bad >= config.patience:
-                    history.stopped_early = True
-                    break
+        run = train_with_early_stopping(
+            actor, step, lambda: _mean_log_prob(actor, val_obs, val_act), max_steps=config.max_steps,
+            eval_every=config.eval_every, patience=config.patience, maximize=True, initial=initial,
+            desc="behaviour cloning", progress=config.progress,
+        )  # fmt: skip
     finally:
-        bar.close()
-        actor.load_state_dict(best_state)
         actor.set_training_mode(False)
+    history.train_log_likelihood, history.val_log_likelihood = run.train, run.val
+    history.best_step, history.steps, history.stopped_early = run.best_step, run.steps, run.stopped_early
     return history
 
 
@@ -470,8 +456,6 @@ def clone_expert(
     Returns:
         The manifest written to ``out_dir / "manifest.json"``.
     """
-    import stable_baselines3
-
     from residual_mppi_gym.dynamics.training import split_episodes
     from residual_mppi_gym.priors.training import evaluate
 
@@ -543,74 +527,32 @@ def clone_expert(
         "eval_episodes": config.eval_episodes,
         "eval_note": "deterministic clone, full episodes reset with seeds "
         f"{config.seed + 10_000}..{config.seed + 9_999 + config.eval_episodes}",
-        "reproduce": command or "",
-        "versions": {
-            "residual_mppi_gym": __version__,
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "gymnasium": gym.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-            "numpy": np.__version__,
-        },
         "machine": machine_description(),
         "sb3": plain,
-        "files": sb3_files.file_hashes(out, ["model.zip"]),
     }
-    atomic_write_json(out / "manifest.json", manifest)
-    return manifest
+    return write_manifest(out, manifest, files=["model.zip"], command=command)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument(
-        "--expert", required=True, help="shipped prior name (e.g. halfcheetah_sac), a SAC model.zip or prior folder"
-    )
+    expert_help = "shipped prior name (e.g. halfcheetah_sac), a SAC model.zip or prior folder"
+    add_config_arguments(parser, ImitationConfig, skip=("training",), help={"expert": expert_help,
+                         "env_id": "Gymnasium id; needed when --expert is a path"})  # fmt: skip
     parser.add_argument(
         "--trusted",
         action="store_true",
         help="allow an --expert path: SB3 model zips unpickle entries and can execute code (only for files you made or trust)",
     )
-    parser.add_argument("--episodes", type=int, default=50, help="demonstration episodes")
     parser.add_argument("--out", required=True)
     parser.add_argument("--demonstrations", default=None, help="demonstrations cache (.npz), default OUT/demonstrations.npz")
-    parser.add_argument("--env-id", default=None, help="needed when --expert is a path")
-    parser.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON dict for gym.make")
-    parser.add_argument("--episode-steps", type=int, default=None, help="time limit of the demonstration episodes")
-    parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--max-steps", type=int, default=20_000, help="gradient steps at most")
-    parser.add_argument("--eval-every", type=int, default=500)
-    parser.add_argument("--patience", type=int, default=8)
-    parser.add_argument("--val-fraction", type=float, default=0.1)
-    parser.add_argument("--torch-threads", type=int, default=1)
-    parser.add_argument("--no-progress", action="store_true")
+    # The clone's fit; its seed is --seed (the demonstrations' and the clone's).
+    add_config_arguments(parser.add_argument_group("cloning"), BehaviourCloningConfig, flags={"learning_rate": "--lr"},
+                         skip=("seed", "boundary_eps", "grad_clip"))  # fmt: skip
     args = parser.parse_args(argv)
-    training = BehaviourCloningConfig(
-        batch_size=args.batch_size,
-        learning_rate=args.lr,
-        max_steps=args.max_steps,
-        eval_every=args.eval_every,
-        patience=args.patience,
-        val_fraction=args.val_fraction,
-        seed=args.seed,
-        progress=not args.no_progress,
-    )
-    config = ImitationConfig(
-        expert=args.expert,
-        env_id=args.env_id,
-        env_kwargs=args.env_kwargs,
-        episodes=args.episodes,
-        episode_steps=args.episode_steps,
-        eval_episodes=args.eval_episodes,
-        seed=args.seed,
-        torch_threads=args.torch_threads,
-        training=training,
-    )
-    argv_list = list(argv) if argv is not None else sys.argv[1:]
-    command = "python -m residual_mppi_gym.priors.imitation " + shlex.join(argv_list)
+    training = config_from_args(BehaviourCloningConfig, args, seed=args.seed)
+    config = config_from_args(ImitationConfig, args, training=training)
+    command = reproduce_command("python -m residual_mppi_gym.priors.imitation", argv)
     try:
         manifest = clone_expert(config, args.out, demonstrations=args.demonstrations, command=command, trusted=args.trusted)
     except UntrustedFileError as exc:

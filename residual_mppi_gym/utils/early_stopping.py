@@ -1,0 +1,120 @@
+"""One training loop with early stopping on a validation score, for every trainer of the package.
+
+:func:`train_with_early_stopping` takes gradient steps, evaluates every ``eval_every`` steps,
+keeps the weights of the best evaluation and stops when ``patience`` evaluations in a row did not
+improve on it; at the end (or on an exception) the best weights are loaded back. What a step or
+an evaluation is, the caller says: the dynamics trainer (:func:`~residual_mppi_gym.dynamics.train_dynamics`,
+a multi-step loss, lower is better) and behaviour cloning
+(:func:`~residual_mppi_gym.priors.imitation.behaviour_cloning`, a log-likelihood, higher is better)
+both run it.
+
+Example:
+    >>> import torch
+    >>> weight = torch.nn.Parameter(torch.tensor([4.0]))
+    >>> module = torch.nn.ParameterList([weight])
+    >>> optimizer = torch.optim.SGD(module.parameters(), lr=0.1)
+    >>> def step():
+    ...     loss = (weight - 1.0).pow(2).sum()
+    ...     optimizer.zero_grad(); loss.backward(); optimizer.step()
+    ...     return loss.item()
+    >>> result = train_with_early_stopping(module, step, lambda: (weight - 1.0).abs().item(),
+    ...                                    max_steps=50, eval_every=10, patience=2, progress=False)
+    >>> result.steps, result.best_step, round(weight.item(), 3)
+    (50, 50, 1.0)
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+
+@dataclass
+class EarlyStoppingResult:
+    """What the loop did.
+
+    Attributes:
+        train: ``(step, mean of the step values)`` over each ``eval_every`` interval.
+        val: ``(step, score)`` at each evaluation (with ``initial``, first ``(0, initial)``).
+        best_step: Step whose weights were kept (0: the initial ones).
+        steps: Steps taken.
+        stopped_early: Whether patience ran out.
+    """
+
+    train: list[tuple[int, float]] = field(default_factory=list)
+    val: list[tuple[int, float]] = field(default_factory=list)
+    best_step: int = 0
+    steps: int = 0
+    stopped_early: bool = False
+
+
+def train_with_early_stopping(
+    module: torch.nn.Module,
+    step: Callable[[], float],
+    validate: Callable[[], float] | None,
+    *,
+    max_steps: int,
+    eval_every: int,
+    patience: int,
+    maximize: bool = False,
+    initial: float | None = None,
+    desc: str = "training",
+    progress: bool = True,
+) -> EarlyStoppingResult:
+    """Run ``step`` up to ``max_steps`` times; keep ``module``'s weights of the best ``validate`` score.
+
+    Args:
+        module: Whose ``state_dict`` is kept and restored (the weights ``step`` trains).
+        step: One gradient step; returns the value averaged into :attr:`EarlyStoppingResult.train`.
+        validate: The validation score of the current weights, called every ``eval_every``
+            steps and at the last; ``None``: no validation, the latest weights are kept.
+        max_steps: Steps at most.
+        eval_every: Steps between evaluations.
+        patience: Evaluations in a row without a better score before stopping.
+        maximize: Higher scores are better (a likelihood) instead of lower (a loss).
+        initial: The score of the weights before training, recorded as step 0: later weights
+            are kept only if they beat it.
+        desc: The progress bar's label.
+        progress: Show a tqdm progress bar.
+
+    Returns:
+        The :class:`EarlyStoppingResult`; ``module`` holds the kept weights.
+    """
+    result = EarlyStoppingResult()
+    best = (-math.inf if maximize else math.inf) if initial is None else initial
+    if initial is not None:
+        result.val.append((0, initial))
+    best_state, bad = copy.deepcopy(module.state_dict()), 0
+    running: list[float] = []
+    bar = tqdm(range(1, max_steps + 1), desc=desc, disable=not progress, leave=False)
+    try:
+        for index in bar:
+            running.append(step())
+            result.steps = index
+            if index % eval_every and index != max_steps:
+                continue
+            result.train.append((index, float(np.mean(running))))
+            running.clear()
+            if validate is None:
+                best_state, result.best_step = copy.deepcopy(module.state_dict()), index
+                continue
+            score = validate()
+            result.val.append((index, score))
+            bar.set_postfix(train=f"{result.train[-1][1]:.3g}", val=f"{score:.3g}")
+            if score > best if maximize else score < best:
+                best, best_state, bad, result.best_step = score, copy.deepcopy(module.state_dict()), 0, index
+            else:
+                bad += 1
+                if bad >= patience:
+                    result.stopped_early = True
+                    break
+    finally:
+        bar.close()
+        module.load_state_dict(best_state)
+    return result
