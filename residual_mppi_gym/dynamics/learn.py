@@ -464,6 +464,7 @@ def fit_dynamics(
     addon: Any | None = None,
     noise: str = "",
     collect_seconds: float = 0.0,
+    report_horizon: int | None = None,
 ) -> tuple[MLPDynamics, DynamicsReport]:
     """Train an :class:`~residual_mppi_gym.dynamics.MLPDynamics` on ``train``; measure it on ``heldout``.
 
@@ -477,13 +478,15 @@ def fit_dynamics(
         addon: ``r_R(obs, action, next_obs) -> (N,)``: also rank the held-out windows by it.
         noise: How the data were explored, for the report.
         collect_seconds: Seconds the collection took, for the report.
+        report_horizon: Open-loop steps measured (default: the training horizon; a one-step
+            model is measured over more steps than it was trained on).
 
     Raises:
         ValueError: the held-out data hold no window of ``H`` steps, or the training data none
             (checked before training).
     """
     config = config or LearnConfig()
-    horizon = config.horizon
+    horizon = report_horizon or config.horizon
     starts = heldout.window_starts(horizon)
     if len(starts) == 0:
         raise ValueError(

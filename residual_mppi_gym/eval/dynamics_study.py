@@ -31,6 +31,7 @@ import argparse
 import json
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +39,14 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from residual_mppi_gym.dynamics import DynamicsTrainingConfig, MLPDynamics, TransitionDataset, open_loop_error, train_dynamics
+from residual_mppi_gym.dynamics import MLPDynamics, TransitionDataset, open_loop_error
+from residual_mppi_gym.dynamics.learn import LearnConfig, collect_transitions, fit_dynamics, load_prior_argument
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.utils.figures import pyplot
 from residual_mppi_gym.utils.io import atomic_write_json
-from residual_mppi_gym.wrappers import ExplorationNoiseCollector, OnlineDynamicsFinetuner, ResidualMPPIWrapper, collect
+from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args
+from residual_mppi_gym.wrappers import ExplorationNoiseCollector, OnlineDynamicsFinetuner, ResidualMPPIWrapper
 
 ENV_ID = "HalfCheetah-v5"
 HIND_LEG = 2  # obs index of the back-thigh angle (FIELD_NOTES)
@@ -74,15 +77,17 @@ def stage(out: Path, name: str, fn: Any) -> Any:
 
 
 def dataset(out: Path, name: str, model: Any, steps: int, noisy: bool, seed: int) -> TransitionDataset:
-    """Load ``out/name.npz`` or collect it: prior samples (``noisy``) or its deterministic actions."""
+    """Load ``out/name.npz`` or collect it: prior samples (``noisy``) or its deterministic actions.
+
+    :func:`~residual_mppi_gym.dynamics.learn.collect_transitions`, saved every 5000 steps (an
+    interrupted collection continues).
+    """
     path = out / f"{name}.npz"
     env = gym.make(ENV_ID)
     if path.exists():
         return TransitionDataset.load(path, env.observation_space, env.action_space)
-    kwargs = {"prior": model, "noise_std": None} if noisy else {"noise_std": 0.0}
-    collector = ExplorationNoiseCollector(env, seed=seed, save_path=path, save_every=5000, **kwargs)
     model.set_random_seed(seed)
-    return collect(collector, model, steps, seed=seed)
+    return collect_transitions(env, model, steps, noise=None if noisy else 0.0, seed=seed, path=path, progress=True)
 
 
 def run_planner(env: gym.Env, model: Any, seed: int, steps: int) -> dict[str, float]:
@@ -109,19 +114,36 @@ def customized(prior: Any, dynamics: Any, samples: int, env: gym.Env | None = No
 def load_study_prior(prior: str, *, trusted: bool = False) -> Any:
     """The study's HalfCheetah prior: a shipped prior's name, or (``trusted``) a SAC ``model.zip`` / prior folder.
 
+    :func:`residual_mppi_gym.dynamics.learn.load_prior_argument` with ``algo="SAC"``.
+
     Raises:
         UntrustedFileError: a path outside the shipped assets without ``trusted=True``.
         FileNotFoundError: neither a shipped name nor an existing path.
     """
-    from residual_mppi_gym import assets
+    return load_prior_argument(prior, trusted=trusted, algo="SAC")
 
-    if prior in assets.available_priors():
-        return assets.load_prior(prior)
-    if not Path(prior).exists():
-        raise FileNotFoundError(
-            f"--prior {prior!r} is neither a shipped prior ({assets.available_priors()}) nor an existing path"
-        )
-    return assets.load_prior(path=prior, trusted=trusted, algo="SAC")
+
+@dataclass(frozen=True)
+class DynamicsStudyConfig:
+    """The study's budget.
+
+    Attributes:
+        steps: Transitions per training dataset.
+        train_steps: Gradient steps per model.
+        samples: Planner K.
+        episode_steps: Steps per planner episode.
+        heldout_steps: Held-out noisy transitions.
+        finetune_rounds: Planner episodes, each followed by fine-tuning.
+        threads: torch.set_num_threads of the study.
+    """
+
+    steps: int = 20_000
+    train_steps: int = 3000
+    samples: int = 1000
+    episode_steps: int = 300
+    heldout_steps: int = 5000
+    finetune_rounds: int = 3
+    threads: int = 2
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -136,15 +158,10 @@ def main(argv: list[str] | None = None) -> None:
         help="allow a --prior path: SB3 model zips unpickle entries and can execute code (only for files you made or trust)",
     )
     parser.add_argument("--out", default="runs/dynamics_study")
-    parser.add_argument("--steps", type=int, default=20_000, help="transitions per training dataset")
-    parser.add_argument("--train-steps", type=int, default=3000, help="gradient steps per model")
-    parser.add_argument("--samples", type=int, default=1000, help="planner K")
-    parser.add_argument("--episode-steps", type=int, default=300, help="steps per planner episode")
-    parser.add_argument("--heldout-steps", type=int, default=5000, help="held-out noisy transitions")
-    parser.add_argument("--finetune-rounds", type=int, default=3, help="planner episodes, each followed by fine-tuning")
-    parser.add_argument("--threads", type=int, default=2)
+    add_config_arguments(parser, DynamicsStudyConfig)
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    study = config_from_args(DynamicsStudyConfig, args)
+    torch.set_num_threads(study.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -152,22 +169,19 @@ def main(argv: list[str] | None = None) -> None:
     except UntrustedFileError as exc:
         parser.error(str(exc))
     env = gym.make(ENV_ID)
-    noisy = dataset(out, "data_noisy", prior, args.steps, True, seed=1)
-    clean = dataset(out, "data_clean", prior, args.steps, False, seed=2)
-    held_out = dataset(out, "data_heldout", prior, args.heldout_steps, True, seed=3)
-    held_starts = held_out.window_starts(8)
+    noisy = dataset(out, "data_noisy", prior, study.steps, True, seed=1)
+    clean = dataset(out, "data_clean", prior, study.steps, False, seed=2)
+    held_out = dataset(out, "data_heldout", prior, study.heldout_steps, True, seed=3)
 
     def model_path(name: str) -> Path:
         return out / f"model_{name}.pt"
 
     def train(name: str, data: TransitionDataset, horizon: int) -> dict[str, Any]:
-        torch.manual_seed(0)
-        model = MLPDynamics(env.observation_space, env.action_space)
-        cfg = DynamicsTrainingConfig(horizon=horizon, max_steps=args.train_steps, eval_every=250, patience=100, seed=0)
-        history = train_dynamics(model, data, cfg)
-        model.save(model_path(name), horizon=horizon, data=name, train_steps=history.steps)
-        err = open_loop_error(model, held_out, 8, held_starts)
-        return {"open_loop_error": err.tolist(), "best_step": history.best_step, "val_loss": history.val_loss}
+        cfg = LearnConfig(horizon=horizon, train_steps=study.train_steps, eval_every=250, patience=100, progress=True)
+        model, report = fit_dynamics(env.observation_space, env.action_space, data, held_out, cfg, seed=0, report_horizon=8)
+        model.save(model_path(name), horizon=horizon, data=name, train_steps=report.gradient_steps)
+        val_loss = [list(v) for v in report.val_loss]
+        return {"open_loop_error": list(report.open_loop_error), "best_step": report.best_step, "val_loss": val_loss}
 
     results: dict[str, Any] = {}
     for data_name, data in (("noisy", noisy), ("clean", clean)):
@@ -178,17 +192,17 @@ def main(argv: list[str] | None = None) -> None:
     def finetune() -> dict[str, Any]:
         model = MLPDynamics.load(model_path("multistep_noisy"), env=env)
         data = TransitionDataset.load(out / "data_noisy.npz", env.observation_space, env.action_space, capacity=200_000)
-        probe = ExplorationNoiseCollector(customized(prior, model, args.samples), noise_std=0.0)
-        zero_shot = run_planner(probe, prior, seed=100, steps=args.episode_steps)  # planner-visited states, never trained on
+        probe = ExplorationNoiseCollector(customized(prior, model, study.samples), noise_std=0.0)
+        zero_shot = run_planner(probe, prior, seed=100, steps=study.episode_steps)  # planner-visited states, never trained on
         visited = probe.dataset
         before = open_loop_error(model, visited, 8)
-        tuner = OnlineDynamicsFinetuner(customized(prior, model, args.samples), model, data, every=10**9)  # updated below
+        tuner = OnlineDynamicsFinetuner(customized(prior, model, study.samples), model, data, every=10**9)  # updated below
         rounds = []
-        for episode in range(args.finetune_rounds):
-            rounds.append(run_planner(tuner, prior, seed=101 + episode, steps=args.episode_steps))
+        for episode in range(study.finetune_rounds):
+            rounds.append(run_planner(tuner, prior, seed=101 + episode, steps=study.episode_steps))
             tuner.update()
         after = open_loop_error(model, visited, 8)
-        few_shot = run_planner(customized(prior, model, args.samples), prior, seed=100, steps=args.episode_steps)
+        few_shot = run_planner(customized(prior, model, study.samples), prior, seed=100, steps=study.episode_steps)
         model.save(model_path("finetuned"))
         return {
             "before": before.tolist(),
@@ -207,11 +221,11 @@ def main(argv: list[str] | None = None) -> None:
         rows: dict[str, list[dict[str, float]]] = {"prior": [], "learned": [], "simulator": []}
         learned = MLPDynamics.load(model_path("multistep_noisy"), env=env)
         for seed in (200, 201, 202):
-            rows["prior"].append(run_planner(_Scored(gym.make(ENV_ID)), prior, seed, args.episode_steps))
-            rows["learned"].append(run_planner(customized(prior, learned, args.samples), prior, seed, args.episode_steps))
+            rows["prior"].append(run_planner(_Scored(gym.make(ENV_ID)), prior, seed, study.episode_steps))
+            rows["learned"].append(run_planner(customized(prior, learned, study.samples), prior, seed, study.episode_steps))
             sim_env = gym.make(ENV_ID)
-            simulator = customized(prior, MuJoCoSimulatorDynamics(sim_env), args.samples, env=sim_env)
-            rows["simulator"].append(run_planner(simulator, prior, seed, args.episode_steps))
+            simulator = customized(prior, MuJoCoSimulatorDynamics(sim_env), study.samples, env=sim_env)
+            rows["simulator"].append(run_planner(simulator, prior, seed, study.episode_steps))
         return {k: {m: float(np.mean([r[m] for r in v])) for m in v[0]} for k, v in rows.items()}
 
     results["learned_vs_simulator"] = stage(out, "learned_vs_simulator", learned_vs_simulator)

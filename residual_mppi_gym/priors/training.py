@@ -54,8 +54,6 @@ import argparse
 import json
 import platform
 import re
-import shlex
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -68,6 +66,7 @@ import numpy as np
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
+from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 
 _ALGOS = ALGOS
 #: The algorithms with a replay buffer (HER needs one).
@@ -478,9 +477,6 @@ def train_prior(
         successes=successes,
     )
 
-    import gymnasium
-    import stable_baselines3
-
     manifest = {
         "env_id": config.env_id,
         "algo": config.algo.upper(),
@@ -494,15 +490,7 @@ def train_prior(
         "policy": policy,
         "her": {**HER_KWARGS, "learning_starts": int(model.learning_starts)} if config.her else None,
         "sb3": plain,
-        "files": sb3_files.file_hashes(out, ["model.zip", *([VEC_NORMALIZE] if config.normalize else [])]),
         "train_seconds_last_run": round(elapsed, 1),
-        "reproduce": command or "",
-        "versions": {
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "gymnasium": gymnasium.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-        },
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
     }
     if laps:
@@ -511,9 +499,10 @@ def train_prior(
         manifest["eval_success_rate"] = float(np.mean(successes))
     if plain_note:
         manifest["sb3_note"] = plain_note
-    atomic_write_json(out / "manifest.json", manifest)
+    files = ["model.zip", *([VEC_NORMALIZE] if config.normalize else [])]
+    written = write_manifest(out, manifest, files=files, command=command)
     venv.close()
-    return manifest
+    return written
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -522,18 +511,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--env-id", help="Gymnasium id")
     where.add_argument("--task", help="a task preset: its env id and env kwargs (e.g. ant: the paper's 27-dim Ant)")
-    parser.add_argument("--algo", default="SAC", choices=_ALGOS)
-    parser.add_argument("--steps", type=int, default=100_000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--checkpoint-every", type=int, default=25_000)
-    parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--n-envs", type=int, default=1)
-    parser.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON dict for gym.make")
-    parser.add_argument("--algo-kwargs", type=json.loads, default={}, help="JSON dict for the algorithm")
-    parser.add_argument("--torch-threads", type=int, default=1)
-    parser.add_argument("--normalize", action="store_true", help="VecNormalize observations; saves vecnormalize.npz")
-    parser.add_argument("--normalize-reward", action="store_true", help="with --normalize, also scale rewards (training only)")
-    parser.add_argument("--her", action="store_true", help="HerReplayBuffer (future, 4 goals): goal-conditioned Dict envs")
+    add_config_arguments(parser, PriorTrainingConfig, skip=("env_id",), flags={"total_steps": "--steps"},
+                         choices={"algo": _ALGOS})  # fmt: skip
     parser.add_argument("--out", required=True)
     parser.add_argument(
         "--trusted",
@@ -548,23 +527,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
         task = get_task(args.task)
         env_id, env_kwargs = task.env_id, {**task.env_kwargs, **args.env_kwargs}
-    config = PriorTrainingConfig(
-        env_id=env_id,
-        algo=args.algo,
-        total_steps=args.steps,
-        seed=args.seed,
-        checkpoint_every=args.checkpoint_every,
-        eval_episodes=args.eval_episodes,
-        n_envs=args.n_envs,
-        env_kwargs=env_kwargs,
-        algo_kwargs=args.algo_kwargs,
-        torch_threads=args.torch_threads,
-        normalize=args.normalize,
-        normalize_reward=args.normalize_reward,
-        her=args.her,
-    )
-    argv_list = list(argv) if argv is not None else sys.argv[1:]
-    command = "python -m residual_mppi_gym.priors.training " + shlex.join(argv_list)
+    config = config_from_args(PriorTrainingConfig, args, env_id=env_id, env_kwargs=env_kwargs)
+    command = reproduce_command("python -m residual_mppi_gym.priors.training", argv)
     try:
         manifest = train_prior(config, args.out, command=command, trusted=args.trusted)
     except UntrustedFileError as exc:

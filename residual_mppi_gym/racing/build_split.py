@@ -24,8 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shlex
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -42,8 +40,8 @@ from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, train_dy
 from residual_mppi_gym.envs import RACETRACK_ID
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.split import SplitStateDynamics
-from residual_mppi_gym.utils.integrity import sha256_file
 from residual_mppi_gym.utils.io import atomic_write_json
+from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 
 ENV_ID = f"residual_mppi_gym.envs:{RACETRACK_ID}"
@@ -139,25 +137,30 @@ def make_env(vehicle: str, episode_steps: int) -> gym.Env:
 
 
 def collect_racing(config: SplitBuildConfig, path: Path, steps: int, seed: int, vehicle: str) -> TransitionDataset:
-    """``steps`` noisy transitions of the configured policy, saved to (and reused from) ``path``."""
-    from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
+    """``steps`` noisy transitions of the configured policy, saved to (and reused from) ``path``.
+
+    :func:`~residual_mppi_gym.dynamics.learn.collect_transitions` with Gaussian noise
+    ``config.noise_std`` around the policy's action (the prior's mode or the scripted driver's).
+    """
+    from residual_mppi_gym.dynamics.learn import collect_transitions
 
     env = make_env(vehicle, config.episode_steps)
-    if path.exists():
-        data = TransitionDataset.load(path, env.observation_space, env.action_space)
-        if len(data) == steps:
-            return data
-    if config.policy == "prior":
-        from residual_mppi_gym.assets import load_prior
+    try:
+        if path.exists():
+            data = TransitionDataset.load(path, env.observation_space, env.action_space)
+            if len(data) == steps:
+                return data
+        if config.policy == "prior":
+            from residual_mppi_gym.assets import load_prior
 
-        policy = load_prior(PRIOR)
-    else:
-        policy = centreline_driver(np.random.default_rng(seed))
-    data = TransitionDataset(env.observation_space, env.action_space, capacity=steps)
-    collector = ExplorationNoiseCollector(env, data, noise_std=config.noise_std, seed=seed, save_path=path, save_every=steps)
-    collect(collector, policy, steps, seed=seed, progress=False)
-    collector.close()
-    return data
+            policy = load_prior(PRIOR)
+        else:
+            policy = centreline_driver(np.random.default_rng(seed))
+        data = collect_transitions(env, policy, steps, noise=config.noise_std, seed=seed)
+        data.save(path)  # a file of another length is collected again, not continued
+        return data
+    finally:
+        env.close()
 
 
 @torch.no_grad()
@@ -318,34 +321,22 @@ def build(
         "train_seconds": round(train_seconds, 1),
         "collect_seconds": round(collect_seconds, 1),
         "config": asdict(config),
-        "files": {"model.pt": {"sha256": sha256_file(out / "model.pt")}},
-        "reproduce": command,
     }
-    atomic_write_json(out / "manifest.json", manifest)
-    return manifest
+    return write_manifest(out, manifest, files=["model.pt"], command=command)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
-    defaults = SplitBuildConfig()
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="folder of model.pt and manifest.json")
     parser.add_argument("--data", required=True, help="folder of the datasets")
-    parser.add_argument("--policy", choices=("prior", "scripted"), default=defaults.policy)
-    for name in ("steps", "heldout_steps", "episode_steps", "collect_seed", "horizon", "train_steps", "batch_size",
-                 "patience", "history", "seed"):  # fmt: skip
-        parser.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
-    for name in ("noise_std", "discount", "learning_rate"):
-        parser.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(defaults, name))
-    parser.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden))
-    parser.add_argument("--frame", choices=("body", "world"), default=defaults.frame)
-    parser.add_argument("--init", default=None, help="a saved model.pt to continue training (keeps its normalisation)")
+    add_config_arguments(parser, SplitBuildConfig, choices={"policy": ("prior", "scripted"), "frame": ("body", "world")},
+                         help={"init": "a saved model.pt to continue training (keeps its normalisation)"})  # fmt: skip
     parser.add_argument("--eval-data", nargs="*", default=[], help="further held-out .npz datasets to measure on")
-    args = vars(parser.parse_args(argv))
-    out, data, eval_data = args.pop("out"), args.pop("data"), args.pop("eval_data")
-    config = SplitBuildConfig(**{**args, "hidden": tuple(args["hidden"])})
-    argv_list = list(argv) if argv is not None else sys.argv[1:]
-    command = "python -m residual_mppi_gym.racing.build_split " + shlex.join(argv_list)
+    args = parser.parse_args(argv)
+    out, data, eval_data = args.out, args.data, args.eval_data
+    config = config_from_args(SplitBuildConfig, args)
+    command = reproduce_command("python -m residual_mppi_gym.racing.build_split", argv)
     manifest = build(config, out, data, command, eval_data)
     print(json.dumps({k: manifest[k] for k in ("heldout_errors", "heldout_errors_dynamical", "train_seconds")}, indent=1))
 
