@@ -229,9 +229,9 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
         CorruptFileError: the file is unreadable, of an unknown format, or differs from what its
             manifest records (altered or damaged); the manifest is unreadable.
     """
+    from residual_mppi_gym.dynamics.files import load_model_file
     from residual_mppi_gym.errors import CorruptFileError
     from residual_mppi_gym.utils.integrity import verify_file
-    from residual_mppi_gym.utils.torch_files import load_payload
 
     path = dynamics_path(name)
     manifest_path = path.parent / "manifest.json"
@@ -243,11 +243,4 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
             raise CorruptFileError(f"{manifest_path} is not a readable manifest ({type(exc).__name__}: {exc})") from exc
         if expected is not None:
             verify_file(path, str(expected), f"shipped dynamics model {name!r}")
-    fmt = load_payload(path, "dynamics model").get("format", "")
-    if str(fmt).startswith("residual_mppi_gym.SplitStateDynamics/"):
-        from residual_mppi_gym.racing.split import SplitStateDynamics
-
-        return SplitStateDynamics.load(path, env=env, map_location=device)
-    from residual_mppi_gym.dynamics.mlp import MLPDynamics
-
-    return MLPDynamics.load(path, env=env, map_location=device)
+    return load_model_file(path, env=env, map_location=device)

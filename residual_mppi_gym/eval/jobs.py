@@ -165,17 +165,12 @@ def model_from_bytes(data: bytes, env: gym.Env) -> Any:
     An :class:`~residual_mppi_gym.dynamics.MLPDynamics`, or a
     :class:`~residual_mppi_gym.racing.split.SplitStateDynamics` when the file says so.
     """
-    from residual_mppi_gym.dynamics import MLPDynamics
+    from residual_mppi_gym.dynamics.files import load_model_file
 
     with _scratch() as tmp:
         path = tmp / "model.pt"
         path.write_bytes(data)
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if isinstance(payload, dict) and str(payload.get("format", "")).startswith("residual_mppi_gym.SplitStateDynamics"):
-            from residual_mppi_gym.racing.split import SplitStateDynamics
-
-            return SplitStateDynamics.load(path, env=env)
-        return MLPDynamics.load(path, env=env)
+        return load_model_file(path, env=env)
 
 
 def _dataset_to_bytes(dataset: Any) -> bytes:
