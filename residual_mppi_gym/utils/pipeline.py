@@ -161,7 +161,7 @@ def add_config_arguments(
             default = f.default_factory()
         else:
             default = dataclasses.MISSING
-        hint, optional = _unwrap_optional(hints[f.name])
+        hint, _ = _unwrap_optional(hints[f.name])
         text = _help(help.get(f.name, docs.get(f.name, "")), None if default is dataclasses.MISSING else default, show_defaults)
         flag = flags.get(f.name, "--" + f.name.replace("_", "-"))
         kwargs: dict[str, Any] = {"dest": f.name, "help": text}
