@@ -145,6 +145,20 @@ def test_zero_model_error_is_the_error_of_predicting_no_change(pendulum_sac):
     np.testing.assert_allclose(zero_model_error(model, data, 3, starts), open_loop_error(model, data, 3, starts), rtol=1e-5)
 
 
+def test_on_a_mujoco_env_the_model_is_also_ranked_against_the_simulator():
+    from residual_mppi_gym.assets import load_prior
+    from residual_mppi_gym.tasks import get_task
+
+    env = gym.make("HalfCheetah-v5", max_episode_steps=120)
+    config = dataclasses.replace(TINY, simulator_samples=32, simulator_episodes=1)
+    addon = get_task("halfcheetah").addon_reward
+    _, report = learn_dynamics(env, load_prior("halfcheetah_sac"), 480, held_out=0.5, config=config, addon=addon, simulator=True)
+    assert report.simulator is not None and report.simulator["states"] == 2  # kept at steps 25 and 75 of 120
+    row = report.simulator["models"]["model"]
+    assert -1 <= row["correlation"] <= 1 and np.isfinite(row["top_k_gain_share"])
+    assert "against the simulator, 2 states" in report.summary()
+
+
 # -- bad input -----------------------------------------------------------------------------------
 def test_a_discrete_env_is_refused_saying_why(pendulum_sac):
     with pytest.raises(UnsupportedSpaceError, match=r"action space must be a gymnasium\.spaces\.Box, got Discrete\(2\)"):
@@ -168,6 +182,8 @@ def test_too_few_steps_for_the_held_out_split_are_refused(pendulum_sac):
         learn_dynamics(env, pendulum_sac, 100, noise=-1.0)
     with pytest.raises(ValueError, match="give addon="):
         learn_dynamics(env, pendulum_sac, 100, simulator=True)
+    with pytest.raises(ValueError, match="PendulumEnv is not a Gymnasium MujocoEnv"):
+        learn_dynamics(env, pendulum_sac, 100, addon=pendulum_reward, simulator=True)
 
 
 def test_the_command_says_what_to_change(tmp_path, capsys):

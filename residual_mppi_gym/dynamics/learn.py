@@ -367,6 +367,19 @@ def describe_noise(noise: Any) -> str:
     return f"the prior's deterministic actions plus Gaussian noise of std {np.asarray(std).tolist()}"
 
 
+def _require_mujoco(env: gym.Env) -> None:
+    """Refuse ``simulator=True`` for an env the true simulator cannot replay (not a Gymnasium MuJoCo env)."""
+    try:
+        from gymnasium.envs.mujoco import MujocoEnv
+    except ImportError as exc:  # pragma: no cover - mujoco is an optional dependency
+        raise ValueError(f"simulator=True needs MuJoCo ({exc}): pip install 'residual-mppi-gym[mujoco]'") from None
+    if not isinstance(env.unwrapped, MujocoEnv):
+        raise ValueError(
+            f"simulator=True replays the true MuJoCo simulator, and {type(env.unwrapped).__name__} is not a Gymnasium "
+            "MujocoEnv: leave simulator off (the held-out ranking needs no simulator)"
+        )
+
+
 # -- the recipe ----------------------------------------------------------------------------------
 def collect_transitions(
     env: gym.Env,
@@ -579,6 +592,8 @@ def learn_dynamics(
         raise ValueError("simulator=True ranks samples by the add-on's return: give addon= (the add-on reward r_R)")
     if simulator and spec is None:
         raise ValueError("simulator=True rebuilds the env from env.spec: give an env made with gym.make")
+    if simulator:
+        _require_mujoco(env)
     started = time.time()
     train = collect_transitions(env, prior, n_train, noise=noise, seed=seed, progress=config.progress)
     heldout = collect_transitions(env, prior, n_heldout, noise=noise, seed=seed + 1, progress=config.progress)
