@@ -332,7 +332,7 @@ def _mlp(
     bf16 = value == "bf16"
     layers = _plan(net)
     plain = layers is None or _needs_autograd(net, x) or any(_needs_autograd(h, x) for h in heads)
-    if plain or x.dim() != 2 or x.dtype not in (torch.float32, torch.float64):
+    if layers is None or plain or x.dim() != 2 or x.dtype not in (torch.float32, torch.float64):
         if bf16:
             with torch.autocast(x.device.type, dtype=MATMUL_DTYPES[value]):
                 out = net(x)
@@ -341,7 +341,7 @@ def _mlp(
             out = net(x)
         return torch.cat([head(out) for head in heads], dim=1) if heads else out
     if heads:
-        layers = [*layers, (_stacked_head(heads), [])]  # type: ignore[list-item]
+        layers = [*layers, (_stacked_head(heads), [])]
     return _forward(layers, x, bf16, head_fp32, block_rows, current_compile() if compile is None else compile)
 
 
