@@ -67,6 +67,7 @@ LAYER_OF = {
     # eval: the harness, reports, figures, each task's report hooks
     "residual_mppi_gym.eval": "eval",
     "residual_mppi_gym.racing.report": "eval",
+    "residual_mppi_gym.tuning": "eval",  # tune_config scores configs by episodes (eval.episodes.run_episode)
     # cli: the command line
     "residual_mppi_gym.cli": "cli",
 }

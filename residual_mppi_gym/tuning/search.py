@@ -1,0 +1,505 @@
+"""``tune_config``: choose σ, λ, ω′ (and, under a per-step time budget, K and T) by short episodes in the real env.
+
+The search is an Optuna study (:mod:`optuna`), sampled by TPE:
+
+* **resumable**: on a storage URL (``sqlite:///runs/tune/pendulum.db``) the study is named from its settings
+  and loaded if it exists; ``trials`` is the number of finished trials the study should hold, so rerunning an
+  interrupted command runs only the missing ones and a larger ``trials`` extends it. A trial cut off mid-way
+  is marked failed on the next start and asked again. One process per study.
+* **seeded**: ``TPESampler(seed=seed)``, episodes on fixed reset seeds (the planner is reseeded with each),
+  so the same call on a fresh storage repeats its trials.
+* **the hand-picked row first**: the base configuration (the task's planning row) is the first trial, so the
+  result is never worse than it on the tuning seeds, and TPE starts from it. Over budget it is still scored,
+  as the table's reference, but cannot be chosen.
+* **a budget measured here**: with ``budget_ms``, each ``(K, T)`` a trial asks for is timed on this machine
+  (:mod:`residual_mppi_gym.tuning.budget`, cached in the study per host and thread count); a pair over budget
+  is pruned at once (no episode is run, and it does not count towards ``trials``), and TPE learns to avoid it.
+
+Why Optuna and not CMA-ES (``cma``): the space mixes categorical ``K``, ``T`` with three log-scaled floats,
+CMA-ES is continuous only; TPE works from the first handful of trials, where CMA-ES spends a population
+per generation (≥ 7 for 5 dimensions) before it adapts, and a tuning run here affords tens of trials; a
+pruned trial (over budget) is a first-class outcome for TPE; and Optuna's RDB storage makes every trial
+durable as it finishes, with no optimizer state to pickle for a resume.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import numbers
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.tasks.base import StepFn, Task
+from residual_mppi_gym.tuning.budget import PlanTimer, check_budget, machine_key
+from residual_mppi_gym.tuning.objective import EpisodeScore, Problem, TuneObjective, check_seeds, make_problem, resolve_objective
+from residual_mppi_gym.tuning.space import SearchSpace, config_line, parse_config_line
+from residual_mppi_gym.types import RewardFn
+
+#: Over-budget asks tolerated per wanted trial before giving up (each costs a cached lookup at most).
+_OVER_BUDGET_PER_TRIAL = 50
+
+
+@dataclass(frozen=True)
+class TrialRow:
+    """One trial of the table.
+
+    Attributes:
+        number: Optuna's trial number.
+        state: ``"complete"``, ``"over budget"``, ``"failed"`` or ``"pruned"``.
+        hand_picked: Whether this is the base configuration.
+        value: The objective (``nan`` unless scored: complete, or the hand-picked row over budget).
+        noise_std: ``σ`` (the first dimension's, for a per-dimension base).
+        temperature: ``λ``.
+        prior_weight: ``ω′``.
+        samples: ``K``.
+        horizon: ``T``.
+        plan_ms: The budget timing of ``(K, T)`` on this machine (``nan`` without a budget).
+        step_ms: Mean planning ms per step in the trial's episodes. Equality ignores both timings,
+            so seeded runs compare equal.
+        total: Mean ``ω·Σr + Σr_R`` over the seeds.
+        addon: Mean ``Σr_R``.
+        deviation: Mean ``|u − ū|`` (0: the executed actions are the prior's).
+    """
+
+    number: int
+    state: str
+    hand_picked: bool
+    value: float
+    noise_std: float
+    temperature: float
+    prior_weight: float
+    samples: int
+    horizon: int
+    plan_ms: float = field(compare=False)
+    step_ms: float = field(compare=False)
+    total: float
+    addon: float
+    deviation: float
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """What :func:`tune_config` found.
+
+    Attributes:
+        config: The best configuration (the base's other fields kept).
+        value: Its objective on the tuning seeds.
+        objective: What was maximised (:meth:`TuneObjective.describe`).
+        trials: Every finished, pruned or failed trial, by number.
+        prior_value: The prior acting alone, under the same objective and seeds.
+        prior_episodes: The prior's episodes, one per seed.
+        hand_picked_value: The base configuration's objective (scored even when over budget).
+        seeds: The tuning seeds.
+        episode_steps: The tuning episodes' length limit.
+        budget_ms: The per-step budget, if any.
+        study_name: The Optuna study's name.
+        storage: Its storage URL (``None``: in memory).
+    """
+
+    config: MPPIConfig
+    value: float
+    objective: str
+    trials: tuple[TrialRow, ...]
+    prior_value: float
+    prior_episodes: tuple[EpisodeScore, ...]
+    hand_picked_value: float | None
+    seeds: tuple[int, ...]
+    episode_steps: int
+    budget_ms: float | None
+    study_name: str
+    storage: str | None
+
+    def config_line(self) -> str:
+        """The best configuration as a ready ``MPPIConfig(...)`` line."""
+        return config_line(self.config)
+
+    def table(self) -> str:
+        """The trials as a Markdown table: the prior alone first, the hand-picked row marked ``*``, the best in bold."""
+        head = "| # | state | value | σ | λ | ω′ | K | T | plan ms | ms/step | total | add-on | mean abs(u − ū) |"
+        lines = [head, "|" + "---|" * (head.count("|") - 1)]
+        best = max((r.value for r in self.trials if r.state == "complete"), default=math.nan)
+        prior = self.prior_episodes
+        total, addon = (float(np.mean([getattr(e, k) for e in prior])) for k in ("total", "addon"))
+        lines.append(f"| prior | — | {self.prior_value:.4g} | — | — | — | — | — | — | — | {total:.4g} | {addon:.4g} | 0 |")
+        for r in self.trials:
+            value = _fmt(r.value, ".4g")
+            if r.state == "complete" and r.value == best:
+                value = f"**{value}**"
+            cells = [
+                f"{r.number}{'*' if r.hand_picked else ''}",
+                r.state,
+                value,
+                f"{r.noise_std:.3g}",
+                f"{r.temperature:.3g}",
+                f"{r.prior_weight:.3g}",
+                str(r.samples),
+                str(r.horizon),
+                _fmt(r.plan_ms, ".3g"),
+                _fmt(r.step_ms, ".3g"),
+                _fmt(r.total, ".4g"),
+                _fmt(r.addon, ".4g"),
+                _fmt(r.deviation, ".3g"),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+
+
+def _fmt(value: float, spec: str) -> str:
+    return "—" if not math.isfinite(value) else format(value, spec)
+
+
+def _round(value: float) -> float:
+    """Three significant digits: a readable line, and every trial runs the config its line says."""
+    return float(f"{value:.3g}")
+
+
+def _import_optuna() -> Any:
+    try:
+        import optuna
+    except ImportError:
+        raise ImportError("tuning needs Optuna: pip install 'residual-mppi-gym[tune]' (or pip install optuna)") from None
+    return optuna
+
+
+def _prepare_storage(storage: str | None) -> None:
+    """Make the folder of a ``sqlite:///path`` storage."""
+    if storage is not None and storage.startswith("sqlite:///"):
+        path = storage[len("sqlite:///") :]
+        if path and path != ":memory:":
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+
+
+def _settings_diff(there: dict[str, Any], here: dict[str, Any]) -> list[str]:
+    keys = sorted(set(there) | set(here))
+    return [f"{k}: {there.get(k)!r} there, {here.get(k)!r} here" for k in keys if there.get(k) != here.get(k)]
+
+
+def _stretch(bounds: tuple[float, float] | None, value: float) -> tuple[float, float]:
+    assert bounds is not None
+    return min(bounds[0], value), max(bounds[1], value)
+
+
+def _space_for(space: SearchSpace, base: MPPIConfig, action_space: gym.spaces.Box, budgeted: bool) -> SearchSpace:
+    """The concrete space: σ's range from the action box, each range stretched to hold the base's value.
+
+    Under a budget the base's ``K`` and ``T`` join the choices.
+    """
+    space = space.resolve(action_space)
+    space = dataclasses.replace(
+        space,
+        noise_std=_stretch(space.noise_std, float(np.mean(base.noise_std))),
+        temperature=_stretch(space.temperature, base.temperature),
+        prior_weight=_stretch(space.prior_weight, base.prior_weight) if base.prior_weight > 0 else space.prior_weight,
+    )
+    if budgeted:
+        space = dataclasses.replace(space, samples=(*space.samples, base.samples), horizons=(*space.horizons, base.horizon))
+    return space
+
+
+def _base_params(base: MPPIConfig, space: SearchSpace, budgeted: bool) -> dict[str, Any]:
+    """The hand-picked trial's parameters (its configuration is the base's itself, exactly)."""
+    params: dict[str, Any] = {"noise_std": float(np.mean(base.noise_std)), "temperature": base.temperature}
+    if base.objective == "residual":  # a log-uniform range holds no 0: ω′ = 0 is recorded as the range's low end
+        params["prior_weight"] = base.prior_weight if base.prior_weight > 0 else space.prior_weight[0]
+    if budgeted:
+        params.update(samples=base.samples, horizon=base.horizon)
+    return params
+
+
+def _trial_config(trial: Any, problem: Problem, space: SearchSpace, budgeted: bool) -> MPPIConfig:
+    base = problem.base
+    assert space.noise_std is not None  # resolved
+    sigma = trial.suggest_float("noise_std", *space.noise_std, log=True)
+    lam = trial.suggest_float("temperature", *space.temperature, log=True)
+    omega = trial.suggest_float("prior_weight", *space.prior_weight, log=True) if base.objective == "residual" else None
+    samples = trial.suggest_categorical("samples", space.samples) if budgeted else base.samples
+    horizon = trial.suggest_categorical("horizon", space.horizons) if budgeted else base.horizon
+    if trial.user_attrs.get("hand_picked"):
+        return dataclasses.replace(base, samples=samples, horizon=horizon)
+    return dataclasses.replace(
+        base,
+        noise_std=_round(sigma),
+        temperature=_round(lam),
+        prior_weight=base.prior_weight if omega is None else _round(omega),
+        samples=samples,
+        horizon=horizon,
+    )
+
+
+def _row(trial: Any, budgeted: bool) -> TrialRow:
+    attrs = trial.user_attrs
+    cfg = parse_config_line(attrs["config"])
+    episodes = attrs.get("episodes", [])
+
+    def mean(key: str) -> float:
+        return float(np.mean([e[key] for e in episodes])) if episodes else math.nan
+
+    name = trial.state.name.lower()
+    state = {"pruned": "over budget" if attrs.get("over_budget") else "pruned", "fail": "failed"}.get(name, name)
+    return TrialRow(
+        number=trial.number,
+        state=state,
+        hand_picked=bool(attrs.get("hand_picked")),
+        value=float(attrs.get("score", math.nan)),
+        noise_std=float(np.ravel(cfg.noise_std)[0]),
+        temperature=cfg.temperature,
+        prior_weight=cfg.prior_weight,
+        samples=cfg.samples,
+        horizon=cfg.horizon,
+        plan_ms=float(attrs.get("plan_ms", math.nan)) if budgeted else math.nan,
+        step_ms=mean("planning_ms"),
+        total=mean("total"),
+        addon=mean("addon"),
+        deviation=mean("deviation"),
+    )
+
+
+def tune_config(
+    problem: Task | Callable[[], gym.Env],
+    prior: Any = None,
+    dynamics: Any = None,
+    addon_reward: RewardFn | None = None,
+    *,
+    basic_reward: RewardFn | None = None,
+    basic_weight: float | None = None,
+    base_config: MPPIConfig | None = None,
+    objective: str = "auto",
+    loglik_weight: float = 1.0,
+    budget_ms: float | None = None,
+    trials: int = 20,
+    episode_steps: int = 200,
+    seeds: Sequence[int] = (0, 1),
+    storage: str | None = None,
+    study_name: str | None = None,
+    seed: int = 0,
+    search_space: SearchSpace | None = None,
+    step_addon: StepFn | None = None,
+    timing_repeats: int = 5,
+    progress: bool = False,
+) -> TuneResult:
+    """Choose σ, λ, ω′ (and under ``budget_ms`` also K and T) for a Residual-MPPI planner.
+
+    Every trial runs one episode of ``episode_steps`` steps per seed in the real env with the planner
+    of its configuration and scores it (:class:`~residual_mppi_gym.tuning.objective.TuneObjective`).
+
+    Example:
+        >>> from residual_mppi_gym import MPPIConfig
+        >>> from residual_mppi_gym.tasks import get_task
+        >>> from residual_mppi_gym.tuning import tune_config
+        >>> base = MPPIConfig(horizon=3, samples=16, noise_std=0.5, temperature=1.0, prior_weight=1.0)
+        >>> result = tune_config(get_task("pendulum"), base_config=base, trials=2, episode_steps=5, seeds=[0])
+        >>> [(t.number, t.state, t.hand_picked) for t in result.trials]
+        [(0, 'complete', True), (1, 'complete', False)]
+        >>> result.config_line().startswith("MPPIConfig(horizon=3, samples=16, ")
+        True
+
+    Args:
+        problem: A task preset (it brings the env, prior, model, rewards, ``ω`` and planning row), or
+            a callable returning the env.
+        prior: The prior (an SB3 model or a ``PriorPolicy``); a task's shipped one if ``None``.
+        dynamics: The planning model, shared by all trials; a task's default if ``None``.
+        addon_reward: ``r_R``; a task's if ``None``.
+        basic_reward: The batched basic reward, where known (a task's if ``None``): its presence
+            makes ``objective="auto"`` the full-task total, scored with the env's own reward.
+        basic_weight: ``ω`` (a task's if ``None``, else 1).
+        base_config: The hand-picked row: the first trial, and every field not searched
+            (a task's planning row if ``None``, else ``MPPIConfig()``).
+        objective: ``"auto"``, ``"total"`` or ``"tradeoff"`` (the basic reward unknown).
+        loglik_weight: ``ω_trade`` of the trade-off objective.
+        budget_ms: Per-step planning budget in ms, measured on this machine; with it ``K`` and ``T``
+            are searched too (the base's join the choices), without it they are the base's.
+        trials: Finished (not over-budget) trials the study should hold; a resumed study runs the rest.
+        episode_steps: Length limit of the tuning episodes.
+        seeds: Reset seeds of each trial's episodes (the same for every trial: paired).
+        storage: An Optuna storage URL (``"sqlite:///runs/tune/x.db"``) to resume from; ``None``: in memory.
+        study_name: The study's name; ``None``: the problem's name and a digest of the settings.
+        seed: The TPE sampler's seed.
+        search_space: The ranges (:class:`SearchSpace`); σ's from the action box by default.
+        step_addon: The exact per-step add-on from the simulator's quantities (a task's if ``None``).
+        timing_repeats: Timed planning calls per ``(K, T)`` (their median is the timing).
+        progress: Show a tqdm bar.
+
+    Raises:
+        BudgetError: even the cheapest ``(K, T)`` of the space is over ``budget_ms`` here.
+        ValueError: a bad argument, or a stored study of the same name made with other settings.
+        ImportError: Optuna is not installed.
+    """
+    from tqdm.auto import tqdm
+
+    optuna = _import_optuna()
+    if isinstance(trials, bool) or not isinstance(trials, numbers.Integral) or trials < 1:
+        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    if budget_ms is not None and (
+        isinstance(budget_ms, bool) or not isinstance(budget_ms, numbers.Real) or not (math.isfinite(budget_ms) and budget_ms > 0)
+    ):
+        raise ValueError(f"budget_ms must be a positive number of milliseconds or None, got {budget_ms!r}")
+    seeds = check_seeds(seeds, "seeds")
+    space = SearchSpace() if search_space is None else search_space
+    if not isinstance(space, SearchSpace):
+        raise ValueError(f"search_space must be a SearchSpace, got {type(space).__name__}")
+    prob, known = make_problem(
+        problem,
+        prior,
+        dynamics,
+        addon_reward,
+        basic_reward=basic_reward,
+        basic_weight=basic_weight,
+        base_config=base_config,
+        step_addon=step_addon,
+        episode_steps=episode_steps,
+    )
+    goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
+    budgeted = budget_ms is not None
+    space = _space_for(space, prob.base, prob.env.action_space, budgeted)
+    settings = {
+        "problem": prob.label,
+        "objective": goal.describe(),
+        "episode_steps": episode_steps,
+        "seeds": list(seeds),
+        "budget_ms": None if budget_ms is None else float(budget_ms),
+        "space": space.as_dict() if budgeted else {k: v for k, v in space.as_dict().items() if k not in ("samples", "horizons")},
+        "base": config_line(prob.base),
+    }
+    settings = json.loads(json.dumps(settings))
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+    name = study_name if study_name is not None else f"{prob.label}-{digest}"
+
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        _prepare_storage(storage)
+        startup = max(2, min(10, int(trials) // 3))
+        study = optuna.create_study(
+            study_name=name,
+            storage=storage,
+            sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup),
+            direction="maximize",
+            load_if_exists=True,
+        )
+        there = study.user_attrs.get("settings")
+        if there is None:
+            study.set_user_attr("settings", settings)
+        elif there != settings:
+            raise ValueError(
+                f"the study {name!r} in {storage} was made with other settings ("
+                + "; ".join(_settings_diff(there, settings))
+                + "): use the same settings to resume it, or another study_name (--study-name)"
+            )
+        run = _Run(prob, goal, space, None if budget_ms is None else float(budget_ms), seeds, episode_steps, timing_repeats)
+        return _run_study(optuna, study, run, int(trials), progress, tqdm, storage)
+    finally:
+        optuna.logging.set_verbosity(verbosity)
+
+
+@dataclass(frozen=True)
+class _Run:
+    """One tuning run's fixed parts."""
+
+    problem: Problem
+    objective: TuneObjective
+    space: SearchSpace
+    budget_ms: float | None
+    seeds: tuple[int, ...]
+    episode_steps: int
+    timing_repeats: int
+
+
+def _timer(study: Any, run: _Run) -> PlanTimer:
+    """The budget's timer, its cache the study's timings on this machine."""
+    key = f"plan_ms@{machine_key()}"
+    prob = run.problem
+    return PlanTimer(
+        lambda k, t: prob.plan_call(dataclasses.replace(prob.base, samples=k, horizon=t), run.seeds[0]),
+        dict(study.user_attrs.get(key, {})),
+        repeats=run.timing_repeats,
+        on_measure=lambda cache: study.set_user_attr(key, dict(cache)),
+    )
+
+
+def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, tqdm: Any, storage: str | None) -> TuneResult:
+    states = optuna.trial.TrialState
+    prob, goal, space, budget_ms, seeds = run.problem, run.objective, run.space, run.budget_ms, run.seeds
+    budgeted = budget_ms is not None
+    for stale in study.get_trials(deepcopy=False, states=(states.RUNNING,)):  # cut off by an interrupted run
+        study.tell(stale.number, state=states.FAIL)
+
+    # The prior alone on every seed (the trade-off's reference, and the table's), kept in the study.
+    prior_eps = {int(k): EpisodeScore(**v) for k, v in study.user_attrs.get("prior", {}).items()}
+    for s in seeds:
+        if s not in prior_eps:
+            prior_eps[s] = prob.prior_episode(s)
+    study.set_user_attr("prior", {str(k): v.as_dict() for k, v in sorted(prior_eps.items())})
+
+    timer = None
+    if budget_ms is not None:
+        timer = _timer(study, run)
+        check_budget(timer, space.samples, space.horizons, budget_ms)
+
+    kept = (states.COMPLETE, states.WAITING, states.PRUNED)
+    if not any(t.user_attrs.get("hand_picked") for t in study.get_trials(deepcopy=False, states=kept)):
+        study.enqueue_trial(_base_params(prob.base, space, budgeted), user_attrs={"hand_picked": True})
+
+    completed = len(study.get_trials(deepcopy=False, states=(states.COMPLETE,)))
+    over = 0
+    with tqdm(total=trials, initial=min(completed, trials), desc="tune", unit="trial", disable=not progress) as bar:
+        while completed < trials:
+            trial = study.ask()
+            within, value = True, math.nan
+            try:
+                cfg = _trial_config(trial, prob, space, budgeted)
+                trial.set_user_attr("config", config_line(cfg))
+                if timer is not None and budget_ms is not None:
+                    within, ms = timer.within(cfg.samples, cfg.horizon, budget_ms)
+                    trial.set_user_attr("plan_ms", ms)
+                hand_picked = bool(trial.user_attrs.get("hand_picked"))
+                if within or hand_picked:  # the hand-picked row is scored even over budget, as the table's reference
+                    wrapper = prob.wrap(cfg)
+                    episodes = [prob.planner_episode(cfg, s, wrapper) for s in seeds]
+                    value = float(np.mean([goal.score(e, prior_eps[e.seed]) for e in episodes]))
+                    trial.set_user_attr("episodes", [e.as_dict() for e in episodes])
+                    trial.set_user_attr("score", value)
+            except BaseException:  # an error or an interrupt: the trial is not left RUNNING
+                study.tell(trial, state=states.FAIL)
+                raise
+            if not within:
+                trial.set_user_attr("over_budget", True)
+                study.tell(trial, state=states.PRUNED)
+                over += 1
+                if over > _OVER_BUDGET_PER_TRIAL * trials:
+                    raise RuntimeError(
+                        f"{over} suggested (K, T) pairs were over the {budget_ms:g} ms budget; offer choices "
+                        "nearer the budget (--samples, --horizons) or raise it"
+                    )
+                continue
+            study.tell(trial, value)
+            completed += 1
+            bar.update(1)
+            bar.set_postfix_str(f"best {study.best_value:.4g}")
+
+    finished = study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED, states.FAIL))
+    rows = tuple(_row(t, budgeted) for t in finished if "config" in t.user_attrs)
+    best = study.best_trial
+    hand = [r.value for r in rows if r.hand_picked and math.isfinite(r.value)]
+    return TuneResult(
+        config=parse_config_line(best.user_attrs["config"]),
+        value=float(best.value),
+        objective=goal.describe(),
+        trials=rows,
+        prior_value=float(np.mean([goal.score(prior_eps[s], prior_eps[s]) for s in seeds])),
+        prior_episodes=tuple(prior_eps[s] for s in seeds),
+        hand_picked_value=hand[0] if hand else None,
+        seeds=seeds,
+        episode_steps=run.episode_steps,
+        budget_ms=budget_ms,
+        study_name=study.study_name,
+        storage=storage,
+    )
