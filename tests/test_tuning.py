@@ -26,8 +26,8 @@ from residual_mppi_gym.tuning import (
 )
 from residual_mppi_gym.tuning.objective import parse_seeds
 
-#: The README's planning row at a tiny K and a short horizon: the hand-picked row of these tests.
-TINY = MPPIConfig(horizon=5, samples=32, noise_std=0.5, temperature=1.0, prior_weight=1.0)
+#: The README's planning row at a tiny K and a short horizon (its control cost pinned): the hand-picked row of these tests.
+TINY = MPPIConfig(horizon=5, samples=32, noise_std=0.5, temperature=1.0, prior_weight=1.0, control_cost="none")
 FAST = {"base_config": TINY, "episode_steps": 50, "seeds": (0,)}
 
 
