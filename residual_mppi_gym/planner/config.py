@@ -66,13 +66,13 @@ class MPPIConfig:
             ``"fp32"`` (default: exact, the same plans as ever) or ``"bf16"``, bfloat16 matmuls
             in the dynamics model, the prior and its value (``MLPDynamics``,
             ``SplitStateDynamics``, ``SB3Prior``, ``TorchPrior``), everything else in ``dtype``.
-            ~2–3× faster on CPUs with AMX-BF16 at the paper's K (docs/benchmarks.md), slower on
-            CPUs without bfloat16 units; the sample scores agree with fp32's to a Pearson
-            correlation ≥ 0.99 (docs/benchmarks.md, "bf16 fidelity").
+            1.6–2.9× faster per plan at the paper's K on the development CPU (AMX-BF16), slower
+            on CPUs without bfloat16 units; sample scores agree with fp32's to a Pearson
+            correlation of 0.999 (docs/benchmarks.md, "bf16 fidelity").
         compile: Run the package's MLP forwards on CPU through ``torch.compile``
-            (:mod:`residual_mppi_gym.nn.compiled`): faster (~0.7× the eager bf16 model forward
-            here), but the first plan compiles for a few seconds (announced when the planner is
-            built); if compilation fails, a warning and the eager forwards. Off by default.
+            (:mod:`residual_mppi_gym.nn.compiled`): faster (the bf16 model forward ~0.65× the
+            eager one here), but the first plan compiles for a few seconds (announced when the
+            planner is built); if compilation fails, a warning and the eager forwards. Off by default.
     """
 
     horizon: int = 5
