@@ -128,8 +128,9 @@ def build_runs(setting, prior, shipped, space, x0, device, precisions, with_pm):
         torch.manual_seed(0)
         model = MLPDynamics(shipped.observation_space, shipped.action_space, hidden=hidden).to(device)
     user = UserModel(model).to(device)
-    base = MPPIConfig(horizon=horizon, samples=samples, noise_std=0.1, temperature=5e-3, prior_weight=1e-2,
-                      device=str(device))  # fmt: skip
+    # Algorithm 1's control cost, as pytorch_mppi's, whatever MPPIConfig's default.
+    cfg = {"noise_std": 0.1, "temperature": 5e-3, "prior_weight": 1e-2, "control_cost": "quadratic"}
+    base = MPPIConfig(horizon=horizon, samples=samples, device=str(device), **cfg)
     xb = torch.as_tensor(x0, device=device).expand(samples, N_OBS).contiguous()
     ub = torch.zeros(samples, N_ACT, device=device)
     x1 = xb[:1]

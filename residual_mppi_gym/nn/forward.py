@@ -4,7 +4,7 @@
 activations (Mish, ReLU, SiLU, Tanh, ELU, Identity) for inference:
 
 * **Row blocks** (CPU): the rows go through *all* layers in blocks of :data:`BLOCK_BYTES`
-  of activations (2,048 rows of 256 float32), so each layer's output is still in the L2 cache
+  of activations per thread (2,048 rows of 256 float32), so each layer's output is still in the L2 cache
   when its activation and the next matmul read it. Mish is computed in place
   (:func:`~residual_mppi_gym.nn.mish.mish_`). On other devices the whole batch goes at once.
 * **bf16**: hidden layers multiply in bfloat16 (AMX/AVX512-BF16 on CPU, tensor cores on
@@ -39,10 +39,13 @@ from residual_mppi_gym.nn.scope import MATMUL_DTYPES, check_precision, current_c
 Tensor = torch.Tensor
 F = nn.functional
 
-#: Activations of one row block, in bytes (float32 rows of the widest layer): 2,048 rows of 256.
-#: Measured on the development CPU (2 MiB of L2 per core), interleaved, 10,000 rows, 4×256 Mish
-#: model, bf16: 1 thread 27.7 / 26.8 / 39.9 ms in blocks of 1,024 / 2,048 / unblocked; 2 threads
-#: 20.7 / 18.7 / 27.1 ms. The SAC actor's 2×256 ReLU trunk gains too (bf16, 1 thread: 6.7 vs 9.7 ms).
+#: Activations of one row block per torch thread, in bytes (float32 rows of the widest layer):
+#: 2,048 rows of 256 per thread. Measured on the development CPU (2 MiB of L2 per core),
+#: interleaved, 10,000 rows, the 4×256 Mish model, bf16: 1 thread 27.7 / 26.8 / 39.9 ms in
+#: blocks of 1,024 / 2,048 / unblocked; 2 threads 20.7 / 18.7 / 17.8 / 18.5 ms in blocks of
+#: 1,024 / 2,048 / 3,072 / 4,096. Scaling with the threads keeps the number of parallel regions
+#: down: with both cores also busy with other work, 2 threads took 605 ms in blocks of 2,048
+#: and 256 ms in blocks of 4,096 (1 thread: 49 ms; an oversubscribed CPU wants 1 thread).
 BLOCK_BYTES = 2048 * 256 * 4
 
 #: Elementwise activations the fast path applies itself (exact types: a subclass may compute otherwise).
@@ -159,9 +162,9 @@ def _needs_autograd(net: nn.Module, x: Tensor) -> bool:
 
 
 def _block_rows(layers: list[_Layer]) -> int:
-    """Rows per CPU block: :data:`BLOCK_BYTES` of float32 activations of the widest layer."""
+    """Rows per CPU block: :data:`BLOCK_BYTES` of float32 activations of the widest layer per torch thread."""
     widest = max(max(layer.in_features, layer.out_features) for layer, _ in layers)
-    return max(16, BLOCK_BYTES // (4 * widest))
+    return max(16, BLOCK_BYTES * max(1, torch.get_num_threads()) // (4 * widest))
 
 
 def _run_fp(layers: list[_Layer], h: Tensor) -> Tensor:
@@ -263,7 +266,7 @@ def mlp_forward(
         precision: ``"fp32"`` or ``"bf16"``; ``None``: :func:`~residual_mppi_gym.nn.scope.current_precision`.
         head_fp32: For ``"bf16"``, run the last ``Linear`` in float32: an output layer has few
             columns, so this costs little and keeps the output's own rounding at float32.
-        block_rows: Rows per block on CPU (``None``: :data:`BLOCK_BYTES` of the widest layer).
+        block_rows: Rows per block on CPU (``None``: :data:`BLOCK_BYTES` of the widest layer per thread).
         compile: Run each CPU block through ``torch.compile`` (:mod:`residual_mppi_gym.nn.compiled`);
             ``None``: :func:`~residual_mppi_gym.nn.scope.current_compile`.
 
