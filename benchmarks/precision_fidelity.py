@@ -2,8 +2,9 @@
 
 Two checks (issue 15, item 4):
 
-``scores`` — on the states of :mod:`residual_mppi_gym.eval.fidelity` (the prior's own episodes,
-a state every ``--every`` steps) for each task, the planner's sample scores ``S_k`` with
+``scores`` — on the states of :mod:`residual_mppi_gym.eval.fidelity`
+(:func:`residual_mppi_gym.dynamics.ranking.prior_states`: the prior's own episodes, seeds
+0.., a state every ``--every`` steps) for each task, the planner's sample scores ``S_k`` with
 ``precision="bf16"`` against ``precision="fp32"`` on the same noise (same seed, so the same
 ``ε``): the Pearson correlation over the ``K`` samples, and whether the best sample is the
 same. The scores are those the planner computes: :func:`sample_scores` repeats
@@ -84,7 +85,7 @@ def sample_scores(planner: ResidualMPPI, obs: np.ndarray, seed: int) -> tuple[to
 
 
 def scores(args: argparse.Namespace) -> None:
-    from residual_mppi_gym.eval.fidelity import FidelityConfig, _states
+    from residual_mppi_gym.dynamics.ranking import prior_states
     from residual_mppi_gym.priors.base import as_prior
     from residual_mppi_gym.tasks import get_task
 
@@ -104,8 +105,8 @@ def scores(args: argparse.Namespace) -> None:
         env = task.make_env()
         space = env.action_space
         env.close()
-        config = FidelityConfig(episodes=args.episodes, every=args.every, max_steps=args.max_steps)
-        states = _states(task, prior_model, config, task.config.horizon)
+        states = prior_states(task.make_env, prior_model, task.config.horizon, episodes=args.episodes, seed=0,
+                              every=args.every, max_steps=args.max_steps)  # fmt: skip
         for sim in {id(s[0]): s[0] for s in states}.values():
             sim.close()
         planners = {}
