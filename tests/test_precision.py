@@ -24,7 +24,8 @@ BF16_PLAN_ABS = 0.02  # first planned action, in action units (σ = 0.3, smooth 
 
 @pytest.fixture(autouse=True)
 def _one_thread(one_thread):
-    """Small nets run fastest on one thread."""
+    """Small nets run fastest on one thread; every test's random draws are seeded."""
+    torch.manual_seed(0)
 
 
 # -- config ---------------------------------------------------------------------------------
