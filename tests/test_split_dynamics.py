@@ -197,6 +197,27 @@ def test_save_load_round_trip(env, dataset, tmp_path):
     torch.testing.assert_close(loaded.step(state, torch.full((9, 2), 0.2)), model.step(state, torch.full((9, 2), 0.2)))
 
 
+def test_map_compared_by_geometry_within_tolerance(env, dataset, tmp_path):
+    """A map rebuilt with other floating-point rounding (another CPU) loads; one moved by 2 cm does not."""
+    from residual_mppi_gym.racing.split import MAP_TOLERANCE, map_difference, track_geometry
+
+    model = fitted(env, dataset)
+    geometry = track_geometry(model.track)
+    assert map_difference(model.track, geometry) <= 0.0
+    noisy = {**geometry, "points": geometry["points"] * (1 + 1e-12)}  # last-bits noise: another fingerprint
+    path = tmp_path / "split.pt"
+    model.save(path)
+    payload = torch.load(path, weights_only=True)
+    torch.save(seal({**payload, "track_fingerprint": "0123456789abcdef", "track_geometry": noisy}), tmp_path / "noisy.pt")
+    assert SplitStateDynamics.load(tmp_path / "noisy.pt", env=env).track_name == "racetrack"
+    resampled = {"points": geometry["points"][::2], "half_width": geometry["half_width"][::2]}  # every other vertex
+    assert map_difference(model.track, resampled) <= MAP_TOLERANCE
+    moved = {**geometry, "points": geometry["points"] + torch.tensor([0.02, 0.0])}
+    assert 0.015 < map_difference(model.track, moved) < 0.025
+    with pytest.raises(CorruptFileError, match="points"):
+        map_difference(model.track, {"points": geometry["points"][:, :1], "half_width": geometry["half_width"]})
+
+
 def test_load_refuses_corrupt_and_mismatched_files(env, dataset, tmp_path):
     model = fitted(env, dataset)
     path = tmp_path / "split.pt"
@@ -219,8 +240,13 @@ def test_load_refuses_corrupt_and_mismatched_files(env, dataset, tmp_path):
     columns[9], columns[10] = columns[10], columns[9]
     with pytest.raises(SpaceMismatchError, match="observation columns"):
         SplitStateDynamics.load(write("layout.pt", observation_columns=columns))
+    moved = {**payload["track_geometry"], "points": payload["track_geometry"]["points"] + torch.tensor([0.0, 0.5])}
     with pytest.raises(SpaceMismatchError, match="another version of track 'racetrack'"):
-        SplitStateDynamics.load(write("map.pt", track_fingerprint="0123456789abcdef"))
+        SplitStateDynamics.load(write("map.pt", track_fingerprint="0123456789abcdef", track_geometry=moved))
+    old_style = {k: v for k, v in payload.items() if k != "track_geometry"}  # files before the geometry: by fingerprint
+    torch.save(seal({**old_style, "track_fingerprint": "0123456789abcdef"}), tmp_path / "old_map.pt")
+    with pytest.raises(SpaceMismatchError, match="another version of track 'racetrack'"):
+        SplitStateDynamics.load(tmp_path / "old_map.pt")
     oval = make_env(track="oval")
     with pytest.raises(SpaceMismatchError, match="made for track 'racetrack', got 'oval'"):
         SplitStateDynamics.load(path, env=oval)

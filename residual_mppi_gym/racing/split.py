@@ -25,7 +25,11 @@ fine-tunes with :class:`~residual_mppi_gym.wrappers.finetune.OnlineDynamicsFinet
 
 File format ``residual_mppi_gym.SplitStateDynamics/1``: ``torch.save`` of a dict (weights
 only) with the constructor parameters, the spaces, the observation layout and the track's
-name and fingerprint, all checked on load.
+name, fingerprint and geometry (its vertices and half-widths), all checked on load. The map a
+file was made for is compared by geometry, within :data:`MAP_TOLERANCE`: the centre line is
+rebuilt from highway-env's road on every machine, and the last bits of its floating-point
+arithmetic differ between CPUs (the shipped model, made on an Intel CPU, had another rounded
+fingerprint on an AMD one). Files without a geometry (older ones) are compared by fingerprint.
 """
 
 from __future__ import annotations
@@ -60,6 +64,60 @@ _MOTION = [layout.SPEED, layout.LATERAL_SPEED, layout.YAW_RATE]
 _PREV = [layout.PREV_THROTTLE, layout.PREV_STEERING]
 #: Largest plausible move between two consecutive observations [m] (40 m/s for 0.25 s, and margin).
 _REACH = 15.0
+
+
+#: Largest difference [m] between a file's map and this machine's that still counts as the same map
+#: (:func:`map_difference`: vertex-to-line distances and half-width differences).
+MAP_TOLERANCE = 0.01
+
+
+def track_geometry(track: Any) -> dict[str, Tensor]:
+    """What a model file keeps of its map: ``points`` ``(M, 2)`` and ``half_width`` ``(M,)`` [m], float64."""
+    return {
+        "points": torch.as_tensor(np.asarray(track.points, dtype=np.float64)),
+        "half_width": torch.as_tensor(np.asarray(track.half_width, dtype=np.float64)),
+    }
+
+
+def _to_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each point's distance to a closed polyline ``(L, 2)``: ``(N,)`` distances, segment indices, fractions."""
+    start, seg = line, np.roll(line, -1, axis=0) - line
+    rel = points[:, None, :] - start[None, :, :]  # (N, L, 2)
+    frac = np.clip((rel * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(rel - frac[..., None] * seg, axis=-1)
+    index = dist.argmin(axis=1)
+    rows = np.arange(len(points))
+    return dist[rows, index], index, frac[rows, index]
+
+
+def map_difference(track: Any, geometry: dict[str, Any]) -> float:
+    """How far ``track`` lies from a stored :func:`track_geometry` [m] (0 for the same map).
+
+    The largest distance from a vertex of either centre line to the other (closed) line, and
+    the largest difference of the half-widths there (the other's half-width of the nearest
+    segment's nearer end), over both directions: a resampled line of the same map differs by
+    its chords' sagitta only (a few mm at 1 m spacing), a moved or reshaped one by the move.
+
+    Raises:
+        CorruptFileError: ``geometry`` is not ``points`` ``(M, 2)`` and ``half_width`` ``(M,)``.
+    """
+    try:
+        ref_points = np.asarray(geometry["points"], dtype=np.float64)
+        ref_half = np.asarray(geometry["half_width"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CorruptFileError(f"a track geometry should hold 'points' and 'half_width' arrays ({exc})") from exc
+    if ref_points.ndim != 2 or ref_points.shape[1] != 2 or ref_half.shape != ref_points.shape[:1] or len(ref_half) < 3:
+        raise CorruptFileError(
+            f"a track geometry should hold points (M, 2) and half_width (M,), got {ref_points.shape} and {ref_half.shape}"
+        )
+    lines = [(np.asarray(track.points, dtype=np.float64), np.asarray(track.half_width, dtype=np.float64)),
+             (ref_points, ref_half)]  # fmt: skip
+    worst = 0.0
+    for (points, half), (other, other_half) in (lines, lines[::-1]):
+        dist, index, frac = _to_polyline(points, other)
+        nearer = np.where(frac < 0.5, index, (index + 1) % len(other))
+        worst = max(worst, float(dist.max()), float(np.abs(half - other_half[nearer]).max()))
+    return worst
 
 
 def track_fingerprint(track: Any) -> str:
@@ -360,6 +418,7 @@ class SplitStateDynamics(nn.Module):
             extra,
             observation_columns=list(layout.OBS_COLUMNS),
             track_fingerprint=track_fingerprint(self.track),
+            track_geometry=track_geometry(self.track),
         )
 
     @classmethod
@@ -410,7 +469,15 @@ class SplitStateDynamics(nn.Module):
             model = cls(space_from_dict(payload["observation_space"]), space_from_dict(payload["action_space"]), **kwargs)
         except TypeError as exc:
             raise CorruptFileError(f"{path}: its kwargs {kwargs} do not build a SplitStateDynamics ({exc})") from exc
-        if track_fingerprint(model.track) != payload["track_fingerprint"]:
+        if "track_geometry" in payload:
+            difference = map_difference(model.track, payload["track_geometry"])
+            if not difference <= MAP_TOLERANCE:
+                raise SpaceMismatchError(
+                    f"model {path} was made for another version of track {model.track_name!r}: this machine's map lies "
+                    f"up to {difference:.3g} m from the file's (tolerance {MAP_TOLERANCE} m; fingerprint "
+                    f"{payload['track_fingerprint']}, this map's is {track_fingerprint(model.track)})"
+                )
+        elif track_fingerprint(model.track) != payload["track_fingerprint"]:
             raise SpaceMismatchError(
                 f"model {path} was made for another version of track {model.track_name!r} "
                 f"(fingerprint {payload['track_fingerprint']}, this map's is {track_fingerprint(model.track)})"
