@@ -22,8 +22,12 @@ from residual_mppi_gym.utils.finite import check_safe_action, require_finite_act
 class ResidualMPPIPolicy:
     """A customized policy with SB3's ``predict``, batched over VecEnv observations.
 
-    It plugs into code written for SB3 models, ``evaluate_policy`` included. All ``B``
-    observations of a VecEnv are planned in one batch of ``B·K`` rollouts.
+    It plugs into code written for SB3 models, ``evaluate_policy`` included: give it the
+    plain env (it plans itself, as :class:`~residual_mppi_gym.wrappers.ResidualMPPIWrapper`
+    does inside an env's ``step``). All ``B`` observations of a VecEnv are planned in one
+    batch of ``B·K`` rollouts; the diagnostics of the last ``predict`` are in
+    ``policy.planner.last_info`` (a :class:`~residual_mppi_gym.planner.PlanInfo`: effective
+    sample sizes, each score term's spread, one entry per observation).
 
     Example:
         >>> from stable_baselines3 import SAC

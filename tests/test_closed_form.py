@@ -63,7 +63,9 @@ def test_valued_adds_terminal_value():
     assert np.abs(target - no_terminal).max() > 0.01
     errs = []
     for seed in range(4):
-        cfg = MPPIConfig(horizon=T, samples=100_000, seed=seed, dtype="float64", objective="valued", **HYPER)
+        cfg = MPPIConfig(
+            horizon=T, samples=100_000, seed=seed, dtype="float64", objective="valued", control_cost="quadratic", **HYPER
+        )  # Algorithm 1's estimator of q* (the package default is control_cost="none")
         planner = ResidualMPPI(
             prior, task.dynamics, task.addon_reward, task.action_space, cfg, basic_reward=lambda x, u, x1: task.log_prior(x, u)
         )

@@ -59,7 +59,15 @@ def hind_leg_penalty(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Te
 
 def planner_config(samples: int) -> MPPIConfig:
     """The paper's HalfCheetah planning row (noise column read as a variance, as its release does)."""
-    return MPPIConfig(horizon=2, samples=samples, noise_std=0.017**0.5, temperature=5e-5, prior_weight=1e-7, discount=0.9)
+    return MPPIConfig(
+        horizon=2,
+        samples=samples,
+        noise_std=0.017**0.5,
+        temperature=5e-5,
+        prior_weight=1e-7,
+        discount=0.9,
+        control_cost="quadratic",  # pinned: the package default is "none" since issue 16
+    )
 
 
 def stage(out: Path, name: str, fn: Any) -> Any:

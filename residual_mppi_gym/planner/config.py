@@ -54,9 +54,15 @@ class MPPIConfig:
         include_nominal: Keep the unperturbed nominal as sample 0 (the paper's stabiliser).
         top_ratio: If set, only the best ``ceil(top_ratio·K)`` samples get weight (the
             paper's GTS trick); ``None`` keeps all.
-        control_cost: ``"quadratic"`` — Algorithm 1's ``λ Σ_t û_tᵀΣ⁻¹ε_t`` (the exact
-            importance-sampling correction); ``"abs"`` — the released code's
-            ``λ Σ_t û_tᵀΣ⁻¹|ε_t|`` (pytorch_mppi's ``noise_abs_cost``); ``"none"``.
+        control_cost: ``"none"`` (default) — the score is the rewards alone: with an add-on
+            that is 0 everywhere the plan is the prior's action (up to sampling noise and the
+            bounds), so all a customization changes comes from the add-on. ``"quadratic"`` —
+            the paper's Algorithm 1, ``− λ Σ_t û_tᵀΣ⁻¹ε_t``: the exact importance-sampling
+            correction towards ``exp(S/λ)·N(U; 0, Σ)``, i.e. an extra action cost
+            ``(λ/2) uᵀΣ⁻¹u`` that pulls plans towards zero action (with a zero add-on it cost
+            the shipped HalfCheetah prior 23% of its running reward; docs/quickstart.md); the
+            task presets pin it, as the paper does. ``"abs"`` — the paper's released code,
+            ``− λ Σ_t û_tᵀΣ⁻¹|ε_t|`` (pytorch_mppi's ``noise_abs_cost``).
         seed: Seed of the planner's own ``torch.Generator``; ``None`` draws one from the OS.
         device: Torch device for planning (``"cpu"``, ``"cuda"``, ...).
         dtype: Torch dtype of the planner's own arithmetic (noise, actions, rewards, ``log π``,
@@ -85,7 +91,7 @@ class MPPIConfig:
     basic_weight: float = 1.0
     include_nominal: bool = True
     top_ratio: float | None = None
-    control_cost: ControlCost = "quadratic"
+    control_cost: ControlCost = "none"
     seed: int | None = 0
     device: str = "cpu"
     dtype: torch.dtype | str = field(default=torch.float32)

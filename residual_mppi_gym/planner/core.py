@@ -11,7 +11,8 @@ One call of :meth:`ResidualMPPICore.plan_batch`, for ``B`` observations at once:
 2. **Sample** (l.5): ``ε ~ N(0, Σ)``, shape ``(T, B, K, m)``; sample 0 is the nominal
    when ``include_nominal``; ``u = clip(û + ε)`` and ``ε ← u − û``.
 3. **Roll out and score** (l.6–8), looping over the horizon only, all ``B·K`` rows in one
-   batch: ``S_k = Σ_t γ^t r(x_t, u_t, x_{t+1}) − λ Σ_t û_tᵀΣ⁻¹ε_t``.
+   batch: ``S_k = Σ_t γ^t r(x_t, u_t, x_{t+1}) − λ Σ_t û_tᵀΣ⁻¹ε_t``. Each term of ``S_k`` is
+   also summed on its own, for its spread over the samples (``info.score_spread``).
 4. **Weight** (l.9–12): ``w = softmax((S − max S)/λ)`` over the best ``top_ratio`` share.
 5. **Update** (l.13–14): ``Û ← Û + Σ_k w_k ε_k``.
 
@@ -36,7 +37,7 @@ from residual_mppi_gym.errors import MissingComponentError, NonFiniteActionError
 from residual_mppi_gym.nn.scope import check_network_setting
 from residual_mppi_gym.nn.scope import precision as network_precision
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.objectives import Objective, build_objective
+from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics
 
@@ -93,6 +94,9 @@ class PlanDiagnostics:
         fallback: True when no sample was valid and the nominal (prior) action was returned.
         prior_action: ``(m,)`` the first nominal action.
         action: ``(m,)`` the first planned action.
+        score_spread: ``{term: std}``, each term's standard deviation over the valid samples
+            (see :class:`PlanInfo`), e.g. ``{"addon": 0.02, "log_prob": 3.1, "control_cost": 0.4}``:
+            the term with the largest spread decides which sample wins.
     """
 
     planning_ms: float = field(compare=False)
@@ -103,6 +107,7 @@ class PlanDiagnostics:
     fallback: bool
     prior_action: np.ndarray = field(compare=False)
     action: np.ndarray = field(compare=False)
+    score_spread: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """A plain dict (e.g. for logging)."""
@@ -122,6 +127,14 @@ class PlanInfo:
         fallback: ``(B,)`` True where no sample was valid and the nominal was returned.
         prior_action: ``(B, m)`` the first nominal action (the prior's action).
         action: ``(B, m)`` the first planned action.
+        score_spread: ``{term: (B,) std}``: how much each term of the score ``S_k`` varies
+            over the valid samples (population standard deviation; NaN where none is valid), for
+            the terms the score has: ``"basic"`` ``Σ_t γ^t ω r`` (guided, full, valued),
+            ``"addon"`` ``Σ_t γ^t r_R``, ``"log_prob"`` ``Σ_t γ^t ω′ log π(u_t|x_t)`` (residual,
+            ``ω′ > 0``), ``"value"`` ``ω γ^T V(x_T)`` (valued) and ``"control_cost"``
+            ``λ Σ_t û_tᵀΣ⁻¹ε_t`` (or its ``|ε|`` form; absent for ``control_cost="none"``).
+            The weights are ``softmax(S/λ)``: a term whose spread is far above ``λ`` picks one
+            sample alone, one far below ``λ`` barely moves the plan.
     """
 
     planning_ms: float
@@ -132,6 +145,7 @@ class PlanInfo:
     fallback: np.ndarray
     prior_action: np.ndarray
     action: np.ndarray
+    score_spread: dict[str, np.ndarray] = field(default_factory=dict)
 
     def row(self, index: int = 0) -> PlanDiagnostics:
         """The diagnostics of observation ``index``."""
@@ -144,6 +158,7 @@ class PlanInfo:
             fallback=bool(self.fallback[index]),
             prior_action=self.prior_action[index].copy(),
             action=self.action[index].copy(),
+            score_spread={name: float(spread[index]) for name, spread in self.score_spread.items()},
         )
 
 
@@ -240,6 +255,13 @@ class ResidualMPPICore:
         self._discounts = [config.discount**t for t in range(config.horizon)]
         self._terminal_discount = config.discount**config.horizon
         self._generator = torch.Generator(device=self.device)
+        # The step reward's terms, scored one by one (an Objective without terms is one, "reward").
+        self._terms: tuple[ScoreTerm, ...] = self.objective.terms or (ScoreTerm("reward", self.objective.step_reward),)
+        self._term_names = tuple(term.name for term in self._terms) + (
+            ("log_prob",) * bool(self.objective.log_prob_weight)
+            + ("value",) * (self.objective.terminal_value is not None)
+            + ("control_cost",) * (config.control_cost != "none")
+        )
         self.reset(config.seed)
         self.last_info: PlanInfo | None = None
 
@@ -306,21 +328,36 @@ class ResidualMPPICore:
         x = obs.repeat_interleave(samples, dim=0)
         s = x if rolls_observations else state_t.repeat_interleave(samples, dim=0)
         score = torch.zeros(rows, device=self.device, dtype=self.dtype)
+        # Each term's discounted sum on its own (for score_spread): row i is self._term_names[i].
+        parts = torch.zeros((len(self._term_names), rows), device=self.device, dtype=self.dtype)
         valid = torch.ones(rows, device=self.device, dtype=torch.bool)
-        step_reward = self.objective.step_reward
+        terms, n_terms = self._terms, len(self._terms)
         prior_weight = self.objective.log_prob_weight
         for t in range(horizon):
             u = actions[t].reshape(rows, m)
             s, x_next, finite = self._step(s, x, u)
             valid &= finite
-            reward = step_reward(x, u, x_next)
+            discount = self._discounts[t]
+            reward = _term_reward(terms[0], x, u, x_next)
+            parts[0].add_(reward, alpha=discount)
+            for i in range(1, n_terms):  # ω·r + r_R: summed as the objective's step_reward sums them
+                term_reward = _term_reward(terms[i], x, u, x_next)
+                reward = reward + term_reward
+                parts[i].add_(term_reward, alpha=discount)
             if prior_weight:
-                reward = reward + prior_weight * self._log_prob(obs, x, u, actions[0], first=t == 0)
-            score += self._discounts[t] * reward
+                log_prob = prior_weight * self._log_prob(obs, x, u, actions[0], first=t == 0)
+                reward = reward + log_prob
+                parts[n_terms].add_(log_prob, alpha=discount)
+            score += discount * reward
             x = x_next
         if self.objective.terminal_value is not None:
-            score += self._terminal_discount * self.objective.terminal_value(x)
-        score -= self._control_cost(nominal_b, eps).reshape(rows)
+            value = self._terminal_discount * self.objective.terminal_value(x)
+            score += value
+            parts[self._term_names.index("value")] = value
+        control_cost = self._control_cost(nominal_b, eps).reshape(rows)
+        score -= control_cost
+        if self.config.control_cost != "none":
+            parts[-1] = control_cost
 
         # Softmax weights over valid (and top-ratio) samples.
         score = score.view(batch, samples)
@@ -339,6 +376,7 @@ class ResidualMPPICore:
 
         n_valid = valid.sum(dim=1)
         mean_score = torch.where(valid, score, 0.0).sum(dim=1) / n_valid.clamp(min=1)
+        spread = self._spread(parts.view(-1, batch, samples), valid, n_valid).cpu().numpy()  # (P, B)
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         self.last_info = PlanInfo(
@@ -350,8 +388,18 @@ class ResidualMPPICore:
             fallback=fallback[:, 0].cpu().numpy(),
             prior_action=nominal[0].cpu().numpy(),
             action=sequence[:, 0].cpu().numpy(),
+            score_spread=dict(zip(self._term_names, spread, strict=True)),
         )
         return sequence
+
+    @staticmethod
+    def _spread(parts: Tensor, valid: Tensor, n_valid: Tensor) -> Tensor:
+        """``(P, B)`` population std over the valid samples of ``(P, B, K)`` score terms (NaN: none valid)."""
+        count = n_valid.clamp(min=1).to(parts.dtype)
+        mean = torch.where(valid, parts, 0.0).sum(dim=-1, keepdim=True) / count.unsqueeze(-1)
+        deviation = torch.where(valid, parts - mean, 0.0)
+        std = (deviation.pow(2).sum(dim=-1) / count).sqrt()
+        return torch.where(n_valid > 0, std, torch.nan)
 
     # -- steps of the algorithm ----------------------------------------------------------
     def _nominal(self, obs: Tensor, state: Tensor, first_action: Tensor | None) -> Tensor:
@@ -480,6 +528,12 @@ class ResidualMPPICore:
                 f"first_action (the incoming action that becomes the nominal's first) is not finite: {act.cpu().numpy()}"
             )
         return act
+
+
+def _term_reward(term: ScoreTerm, x: Tensor, u: Tensor, x_next: Tensor) -> Tensor:
+    """One step's ``(N,)`` reward of one score term, weighted."""
+    reward = term.reward(x, u, x_next)
+    return reward if term.weight is None else term.weight * reward
 
 
 def _bounds(low: Batch, high: Batch, factory: dict[str, Any]) -> tuple[Tensor, Tensor]:

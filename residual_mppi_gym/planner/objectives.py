@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -25,6 +26,20 @@ from residual_mppi_gym.types import RewardFn
 
 Tensor = torch.Tensor
 StepReward = Callable[[Tensor, Tensor, Tensor], Tensor]
+
+
+class ScoreTerm(NamedTuple):
+    """One term of the step reward, scored (and its spread over samples reported) on its own.
+
+    Attributes:
+        name: Its key in ``PlanInfo.score_spread``: ``"basic"`` (``ω·r``) or ``"addon"`` (``r_R``).
+        reward: ``(N, n), (N, m), (N, n) -> (N,)``, unweighted.
+        weight: Its factor in the step reward (``ω`` for the basic reward), or ``None`` for 1.
+    """
+
+    name: str
+    reward: StepReward
+    weight: float | None = None
 
 
 @dataclass(frozen=True)
@@ -39,9 +54,12 @@ class Objective:
         name: The objective's name.
         prior_nominal: Whether the nominal sequence comes from the prior (else zeros).
         step_reward: ``(N, n), (N, m), (N, n) -> (N,)``, the undiscounted step reward
-            without the ``log π`` term.
+            without the ``log π`` term: the sum of ``terms``, weighted.
         log_prob_weight: ``ω′`` of ``log π(u|x)`` in the step reward (0: not evaluated).
         terminal_value: ``(N, n) -> (N,)`` added as ``γ^T·value(x_T)``, or ``None``.
+        terms: ``step_reward`` split into its terms, in the order they are summed; the planner
+            scores them one by one, so it can report each term's spread over the samples
+            (``PlanInfo.score_spread``). Empty: ``step_reward`` is one term, ``"reward"``.
     """
 
     name: str
@@ -49,6 +67,7 @@ class Objective:
     step_reward: StepReward
     log_prob_weight: float = 0.0
     terminal_value: Callable[[Tensor], Tensor] | None = None
+    terms: tuple[ScoreTerm, ...] = ()
 
 
 def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
@@ -99,14 +118,17 @@ def build_objective(
         def full_reward(obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
             return basic_weight * r_basic(obs, action, next_obs) + r_add(obs, action, next_obs)
 
+        # full_reward's sum, term by term: the planner adds them in this order (the same float result).
+        full_terms = (ScoreTerm("basic", r_basic, basic_weight), ScoreTerm("addon", r_add))
+    addon_terms = (ScoreTerm("addon", r_add),)
     if name == "residual":
-        return Objective(name, True, r_add, log_prob_weight=float(prior_weight))
+        return Objective(name, True, r_add, log_prob_weight=float(prior_weight), terms=addon_terms)
     if name == "greedy":
-        return Objective(name, True, r_add)
+        return Objective(name, True, r_add, terms=addon_terms)
     if name == "guided":
-        return Objective(name, True, full_reward)
+        return Objective(name, True, full_reward, terms=full_terms)
     if name == "full":
-        return Objective(name, False, full_reward)
+        return Objective(name, False, full_reward, terms=full_terms)
     if name == "valued":
         if prior is None or not prior.has_value:  # prior is not None: refused above
             raise MissingComponentError(
@@ -117,5 +139,5 @@ def build_objective(
         def terminal(obs: Tensor) -> Tensor:
             return basic_weight * value(obs)
 
-        return Objective(name, True, full_reward, terminal_value=terminal)
+        return Objective(name, True, full_reward, terminal_value=terminal, terms=full_terms)
     raise ValueError(f"unknown objective {name!r}")

@@ -65,6 +65,7 @@ def _planning(horizon: int, samples: int, noise_variance: float, prior_weight: f
         temperature=temperature,
         prior_weight=prior_weight,
         discount=0.9,
+        control_cost="quadratic",  # Algorithm 1's, as the paper plans (pinned: the package default is "none")
     )
 
 

@@ -17,7 +17,10 @@ PENDULUM = Task(
     addon_reward=torque_penalty(TORQUE_WEIGHT),
     basic_reward=pendulum_reward,
     basic_weight=1.0,
-    config=MPPIConfig(horizon=10, samples=256, noise_std=0.5, temperature=1.0, prior_weight=1.0, discount=0.9),
+    # Algorithm 1's control cost, pinned (it was the default when the documented figures were made).
+    config=MPPIConfig(
+        horizon=10, samples=256, noise_std=0.5, temperature=1.0, prior_weight=1.0, discount=0.9, control_cost="quadratic"
+    ),
     prior="pendulum_sac",
     dynamics_factory=PendulumDynamics,
     metric=("mean abs torque", lambda obs, action, next_obs, info: float(np.abs(np.asarray(action)).sum())),

@@ -101,6 +101,7 @@ RACETRACK = RacetrackTask(
         prior_weight=3.0,
         discount=0.8,
         top_ratio=0.048,
+        control_cost="quadratic",  # Algorithm 1's, as the paper plans (pinned: the package default is "none")
     ),
     prior="racetrack_ppo",
     dynamics_factory=_learned_model,

@@ -25,6 +25,86 @@ from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 RewardMode = Literal["env", "addon", "total"]
 
+#: A plan is inert when one sample took (nearly) all the weight, an effective sample size below this, ...
+INERT_ESS = 1.05
+#: ... and no dimension of its first action moved from the nominal's by more than this share of σ.
+INERT_TOLERANCE = 1e-3
+
+
+def is_inert(plan: PlanDiagnostics, noise_std: np.ndarray) -> bool:
+    """Whether a plan kept the nominal's (the prior's) first action although the add-on varied.
+
+    True when one sample took all the weight (``effective_sample_size < INERT_ESS``), the
+    planned first action lies within ``INERT_TOLERANCE·σ`` of the nominal's in every dimension (so
+    that sample was the nominal, or one whose first action is the nominal's), and the add-on's
+    spread over the samples (``plan.score_spread["addon"]``) is not 0: the add-on had something to
+    say and the plan did not follow it. A low effective sample size alone is not inert: the
+    paper's MuJoCo rows execute the best of ``K`` samples (ESS ≈ 1) and change the actions a lot.
+    A fallback plan (no valid sample) is not inert (it has its own flag, ``plan.fallback``).
+    """
+    addon_spread = plan.score_spread.get("addon", plan.score_spread.get("reward", 0.0))
+    if plan.fallback or not addon_spread > 0 or not plan.effective_sample_size < INERT_ESS:
+        return False
+    return bool(np.all(np.abs(plan.action - plan.prior_action) <= INERT_TOLERANCE * noise_std))
+
+
+def control_cost_dominates(plan: PlanDiagnostics) -> bool:
+    """Whether the control cost's spread over the samples exceeds all the other score terms' spreads combined."""
+    spread = plan.score_spread
+    cost = spread.get("control_cost", 0.0)
+    others = sum(value for name, value in spread.items() if name != "control_cost")
+    return bool(cost > others)  # False when NaN (no valid sample)
+
+
+def _spreads(plan: PlanDiagnostics) -> str:
+    return ", ".join(f"{name} {value:.3g}" for name, value in plan.score_spread.items())
+
+
+def inert_advice(plan: PlanDiagnostics, config: MPPIConfig, steps: int) -> str:
+    """The inert warning's text: what happened, the score spreads against λ, what to change."""
+    spread = plan.score_spread
+    addon = spread.get("addon", spread.get("reward", 0.0))
+    others = {name: value for name, value in spread.items() if name not in ("addon", "reward")}
+    largest = max(others, key=lambda name: others[name], default=None)
+    text = (
+        f"the Residual-MPPI plan kept the prior's action for {steps} steps in a row: the customization does nothing "
+        f"(effective sample size {plan.effective_sample_size:.3f} of {config.samples}). Spread of each score term over "
+        f"the samples: {_spreads(plan)}; temperature λ = {config.temperature:.3g}. "
+    )
+    if largest == "log_prob" and others["log_prob"] > addon:
+        text += (
+            f"The prior's log-likelihood ω′·log π (spread {others['log_prob']:.3g}) outweighs the add-on's spread "
+            f"({addon:.3g}), so the unperturbed sample always wins: lower prior_weight ω′ (now {config.prior_weight:.3g}) "
+            f"towards ~{config.prior_weight * addon / others['log_prob']:.2g} (where the two spreads are equal) or lower "
+            "noise_std σ, and set temperature λ near the add-on's spread. "
+        )
+    elif largest == "control_cost" and others["control_cost"] > addon:
+        text += "The control cost outweighs the add-on: use control_cost='none', lower temperature λ or raise noise_std σ. "
+    else:
+        text += (
+            f"The add-on's spread ({addon:.3g}) is too small to move the plan: set temperature λ near it "
+            "(weights are exp(S/λ)), or raise noise_std σ so that samples differ more. "
+        )
+    return text + "See docs/quickstart.md, 'Diagnostics'. Warned once per episode; info['inert'] flags each such step"
+
+
+def control_cost_advice(plan: PlanDiagnostics, config: MPPIConfig, steps: int) -> str:
+    """The control-cost warning's text."""
+    term = (
+        "λ·Σ_t û_tᵀΣ⁻¹ε_t, the implicit action cost (λ/2)·uᵀΣ⁻¹u that pulls plans towards zero action"
+        if config.control_cost == "quadratic"
+        else "λ·Σ_t û_tᵀΣ⁻¹|ε_t|, which favours small perturbations where the prior's action is large"
+    )
+    return (
+        f"for {steps} steps in a row the control cost (control_cost={config.control_cost!r}: {term}) varied more over "
+        f"the samples than all other score terms together, so it, not the add-on, decides the plan. Spreads: "
+        f"{_spreads(plan)}. Use control_cost='none' "
+        "(the default: the plan then changes only where the add-on asks it to), or lower temperature λ or raise "
+        "noise_std σ (in exp(S/λ) the control cost weighs ûᵀΣ⁻¹ε whatever λ, and less as σ grows, while the other "
+        "terms weigh their spread/λ). See docs/quickstart.md, 'Diagnostics'. Warned once per episode; "
+        "info['control_cost_dominates'] flags each such step"
+    )
+
 
 def probe_components(
     observation_space: gym.spaces.Box,
@@ -161,6 +241,16 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             :class:`~residual_mppi_gym.errors.PriorError` and nothing is executed. When used,
             ``info["safe_action_executed"]`` is True and a
             :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` is issued once per episode.
+        warn_after: How many steps in a row the planner must be inert, or its control cost
+            dominate, before a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` (once per
+            episode each; ``info["inert"]`` and ``info["control_cost_dominates"]`` flag every such
+            step). ``None``: never warn (the flags stay).
+
+    **Diagnostics** (docs/quickstart.md, "Diagnostics"): a step is *inert* when one sample took
+    all the weight (effective sample size < 1.05) and the plan kept the prior's action (within
+    ``0.001·σ``) although the add-on varied over the samples, so the customization did nothing;
+    the *control cost dominates* when its spread over the samples
+    (``info["plan"].score_spread["control_cost"]``) exceeds all other terms' together.
 
     Raises (in ``step``):
         PriorError: the prior's action at the current observation is not finite (and no
@@ -181,6 +271,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         reward: RewardMode = "env",
         basic_weight: float | None = None,
         safe_action: Any | None = None,
+        warn_after: int | None = 10,
     ) -> None:
         # The prior, the model and the rewards are shared, not copied, by an env rebuilt from its spec.
         gym.utils.RecordConstructorArgs.__init__(
@@ -195,6 +286,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             reward=reward,
             basic_weight=basic_weight,
             safe_action=safe_action,
+            warn_after=warn_after,
         )
         gym.Wrapper.__init__(self, env)
         if isinstance(env.observation_space, gym.spaces.Tuple):
@@ -211,6 +303,8 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         act_space = require_box(env.action_space, "env action space")
         if reward not in ("env", "addon", "total"):
             raise ValueError(f"reward must be 'env', 'addon' or 'total', got {reward!r}")
+        if warn_after is not None and (isinstance(warn_after, bool) or not isinstance(warn_after, int) or warn_after < 1):
+            raise ValueError(f"warn_after must be an int >= 1 (steps in a row) or None (never warn), got {warn_after!r}")
         config = config if config is not None else MPPIConfig()
         if not isinstance(config, MPPIConfig):
             hint = " (build one with MPPIConfig(**your_dict))" if isinstance(config, dict) else ""
@@ -239,12 +333,33 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self.nominal_from_action = nominal_from_action
         self.reward_mode = reward
         self.basic_weight = config.basic_weight if basic_weight is None else float(basic_weight)
+        self.warn_after = warn_after
+        self._noise_std = self.planner.noise_std.cpu().numpy()
+        self._inert_run = self._dominance_run = 0
+        self._warned_inert = self._warned_control_cost = False
 
     def on_reset(self, seed: int | None) -> None:
         """A seeded reset also reseeds the planner, so seeded runs repeat exactly."""
         if seed is not None:
             self.planner.reset(seed)
         self._warned_safe_action = False
+        self._inert_run = self._dominance_run = 0
+        self._warned_inert = self._warned_control_cost = False
+
+    def _diagnose(self, plan: PlanDiagnostics, planned: bool) -> tuple[bool, bool]:
+        """This step's ``(inert, control_cost_dominates)``; warns once per episode when one held ``warn_after`` steps."""
+        inert = planned and is_inert(plan, self._noise_std)
+        dominates = planned and control_cost_dominates(plan)
+        self._inert_run = self._inert_run + 1 if inert else 0
+        self._dominance_run = self._dominance_run + 1 if dominates else 0
+        limit, config = self.warn_after, self.planner.config
+        if limit is not None and self._inert_run >= limit and not self._warned_inert:
+            warnings.warn(inert_advice(plan, config, limit), ResidualMPPIWarning, stacklevel=3)
+            self._warned_inert = True
+        if limit is not None and self._dominance_run >= limit and not self._warned_control_cost:
+            warnings.warn(control_cost_advice(plan, config, limit), ResidualMPPIWarning, stacklevel=3)
+            self._warned_control_cost = True
+        return inert, dominates
 
     def _safe_plan(self, safe_action: np.ndarray) -> PlanDiagnostics:
         """The diagnostics of a step that executed ``safe_action`` ``(m,)`` (no plan was made)."""
@@ -264,10 +379,17 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         """Plan from the current observation, execute the plan's first action.
 
         ``info`` gains ``incoming_action``, ``prior_action``, ``executed_action``,
-        ``addon_reward``, ``basic_reward`` and ``plan``, a
+        ``addon_reward``, ``basic_reward``, ``plan``, a
         :class:`~residual_mppi_gym.planner.PlanDiagnostics` (``plan.planning_ms``,
-        ``plan.effective_sample_size``, ``plan.fallback``, ...). The planning time lives in
-        ``plan`` only: its equality ignores wall-clock time, so seeded steps compare equal.
+        ``plan.effective_sample_size``, ``plan.score_spread``, ``plan.fallback``, ...), and the
+        flags ``inert`` and ``control_cost_dominates`` (see the class's *Diagnostics*). The
+        planning time lives in ``plan`` only: its equality ignores wall-clock time, so seeded
+        steps compare equal.
+
+        Args:
+            action: The incoming action: recorded (``info["incoming_action"]``), or with
+                ``nominal_from_action`` the nominal's first action. ``None`` is allowed: the
+                wrapper plans from the prior's own actions (``info["incoming_action"]`` is ``None``).
         """
         start = self.step_start()
         planner = self.planner
@@ -292,6 +414,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             elif self.safe_action is not None:
                 executed, safe_used = self.safe_action.copy(), True
             plan = dataclasses.replace(plan, fallback=True, action=executed)
+        inert, dominates = self._diagnose(plan, planned=not safe_used)
         executed = require_finite_action(executed, "the planned action").astype(self.action_space.dtype, copy=False)
         if safe_used and not self._warned_safe_action:
             warnings.warn(
@@ -308,13 +431,15 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self.step_end(next_obs)
         info = dict(info)
         info.update(
-            incoming_action=np.asarray(action),
+            incoming_action=None if action is None else np.asarray(action),
             prior_action=plan.prior_action,
             executed_action=executed,
             addon_reward=addon,
             basic_reward=float(env_reward),
             plan=plan,
             safe_action_executed=safe_used,
+            inert=inert,
+            control_cost_dominates=dominates,
         )
         if self.reward_mode == "env":
             out_reward: SupportsFloat = env_reward
