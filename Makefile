@@ -5,12 +5,13 @@
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+# The version lives in _version.py (pyproject.toml reads it), so a bump reinstalls too: the metadata records it.
+STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml residual_mppi_gym/_version.py | cksum | cut -d' ' -f1)
 PYTEST_ARGS ?=
 
 .PHONY: setup demo test lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml residual_mppi_gym/_version.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	# CPU torch first (it lies on this disk); a bare `torch` would pull a multi-GB CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
