@@ -1,17 +1,20 @@
-"""``ResidualMPPIPolicy``: the planner behind SB3's ``predict`` interface."""
+"""``ResidualMPPIPolicy``: the planner behind SB3's ``predict`` interface, saved and loaded as SB3 models are."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from residual_mppi_gym.errors import PriorError
+from residual_mppi_gym.errors import MissingComponentError, PriorError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.policy_files import read_policy_file, write_policy_file
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
@@ -28,6 +31,10 @@ class ResidualMPPIPolicy:
     batch of ``B·K`` rollouts; the diagnostics of the last ``predict`` are in
     ``policy.planner.last_info`` (a :class:`~residual_mppi_gym.planner.PlanInfo`: effective
     sample sizes, each score term's spread, one entry per observation).
+
+    :meth:`save` writes everything that is data (the config, the prior, the model, the spaces)
+    to one zip, as SB3's ``model.save`` does; :meth:`load` reads it back, given the rewards
+    again, which are code (:mod:`residual_mppi_gym.policy_files`).
 
     Example:
         >>> from stable_baselines3 import SAC
@@ -87,6 +94,7 @@ class ResidualMPPIPolicy:
             observation_space = codec.flat_space
         self.action_space = require_box(action_space, "action space")
         self.observation_space = observation_space
+        self.dynamics, self.addon_reward, self.basic_reward = dynamics, addon_reward, basic_reward
         self.observation_codec = codec
         self.safe_action = check_safe_action(safe_action, self.action_space)
         self.planner = ResidualMPPI(
@@ -97,6 +105,111 @@ class ResidualMPPIPolicy:
             config=config,
             basic_reward=None if basic_reward is None else flat_reward(basic_reward, codec),
             observation_space=observation_space,
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the policy's data to one zip, atomically (``.zip`` appended when ``path`` has no suffix).
+
+        Stored: the :class:`MPPIConfig`, the env's observation and action spaces, ``safe_action``,
+        an SB3 prior (SB3's own zip and the plain data that loads it without unpickling; its
+        ``VecNormalize`` statistics as arrays), the model (``MLPDynamics`` / ``SplitStateDynamics``
+        file, or the import path of a parameter-free class such as ``PendulumDynamics()``), and
+        a manifest with the package versions and every member's SHA-256. The rewards are code:
+        only their names are recorded, and :meth:`load` takes them again.
+
+        Example:
+            >>> import tempfile, os
+            >>> from residual_mppi_gym.dynamics import PendulumDynamics
+            >>> from residual_mppi_gym.rewards.pendulum import torque_penalty
+            >>> from stable_baselines3 import SAC
+            >>> policy = ResidualMPPIPolicy(SAC("MlpPolicy", "Pendulum-v1", seed=0), PendulumDynamics(), torque_penalty(),
+            ...                             config=MPPIConfig(samples=16))
+            >>> folder = tempfile.mkdtemp()
+            >>> policy.save(os.path.join(folder, "policy")).name
+            'policy.zip'
+            >>> again = ResidualMPPIPolicy.load(os.path.join(folder, "policy"), torque_penalty())
+            >>> again.planner.config == policy.planner.config
+            True
+
+        Returns:
+            The path written.
+
+        Raises:
+            TypeError: the prior or the model is code rather than data (a ``TorchPrior``, a model
+                function, a model class holding parameters but no file format); nothing is written.
+        """
+        codec = self.observation_codec
+        observation_space = codec.space if codec is not None else self.observation_space
+        if not isinstance(observation_space, (gym.spaces.Box, gym.spaces.Dict)):
+            raise ValueError("ResidualMPPIPolicy.save needs the observation space: build the policy with observation_space=")
+        return write_policy_file(
+            path,
+            prior=self.planner.prior,
+            dynamics=self.dynamics,
+            config=self.planner.config,
+            observation_space=observation_space,
+            action_space=self.action_space,
+            safe_action=self.safe_action,
+            addon_reward=self.addon_reward,
+            basic_reward=self.basic_reward,
+        )
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        addon_reward: RewardFn | DictRewardFn | None = None,
+        *,
+        basic_reward: RewardFn | DictRewardFn | None = None,
+        env: gym.Env[Any, Any] | None = None,
+        trusted: bool = False,
+        device: str | None = None,
+    ) -> ResidualMPPIPolicy:
+        """A policy :meth:`save` wrote, with its rewards given again; it plans as the saved one did.
+
+        Every member of the zip is checked against the SHA-256 its manifest records before it
+        is read, and the SB3 prior is rebuilt with nothing unpickled.
+
+        Args:
+            path: The zip (``.zip`` appended when ``path`` has no suffix and does not exist).
+            addon_reward: ``r_R(obs, action, next_obs) -> (N,)``, the one it was saved with
+                (rewards are code, not saved; the manifest records its name).
+            basic_reward: The basic reward, needed when it was saved with a guided/full/valued
+                objective.
+            env: If given, its observation and action spaces must be the saved ones.
+            trusted: Allow what runs code to load: a prior whose SB3 zip pickles classes plain
+                data cannot name (SB3's own loader), a model class outside this package (its
+                import). Only for files you made or trust.
+            device: Torch device of the planner and the networks (default: the saved config's).
+
+        Raises:
+            MissingComponentError: no ``addon_reward``, or no ``basic_reward`` for an objective that uses one.
+            FileNotFoundError: no such file.
+            CorruptFileError: damaged, altered after it was written, or not a policy file (the
+                message names the file and the member).
+            SpaceMismatchError: ``env``'s spaces differ from the saved ones.
+            UntrustedFileError: it needs ``trusted=True``.
+        """
+        parts = read_policy_file(path, env=env, trusted=trusted, device=device)
+        if addon_reward is None:
+            raise MissingComponentError(
+                f"ResidualMPPIPolicy.load({os.fspath(path)!r}): rewards are code and are not saved; pass addon_reward=, "
+                f"the r_R(obs, action, next_obs) -> (N,) it was saved with ({parts.addon_reward})"
+            )
+        if basic_reward is None and parts.config.objective in ("guided", "full", "valued"):
+            raise MissingComponentError(
+                f"ResidualMPPIPolicy.load({os.fspath(path)!r}): objective={parts.config.objective!r} scores the basic "
+                f"reward, which is code and not saved; pass basic_reward= (it was saved with {parts.basic_reward})"
+            )
+        return cls(
+            parts.prior,
+            parts.dynamics,
+            addon_reward,
+            action_space=parts.action_space,
+            config=parts.config,
+            basic_reward=basic_reward,
+            observation_space=parts.observation_space,
+            safe_action=parts.safe_action,
         )
 
     def reset(self, seed: int | None = None) -> None:
