@@ -3,6 +3,15 @@
 from residual_mppi_gym.wrappers.addon import AddonRewardWrapper
 from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
 from residual_mppi_gym.wrappers.finetune import OnlineDynamicsFinetuner
+from residual_mppi_gym.wrappers.plan_logger import PlanLogCallback, PlanLogger
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 
-__all__ = ["AddonRewardWrapper", "ExplorationNoiseCollector", "OnlineDynamicsFinetuner", "ResidualMPPIWrapper", "collect"]
+__all__ = [
+    "AddonRewardWrapper",
+    "ExplorationNoiseCollector",
+    "OnlineDynamicsFinetuner",
+    "PlanLogCallback",
+    "PlanLogger",
+    "ResidualMPPIWrapper",
+    "collect",
+]
