@@ -137,6 +137,13 @@ class TransitionDataset:
             self._episode += 1
             self._step = 0
 
+    def begin_episode(self, step: int = 0) -> None:
+        """Close the current episode and start the next one at ``step`` (one whose start was cut off)."""
+        if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+            raise ValueError(f"step must be an int >= 0, got {step!r}")
+        self.end_episode()
+        self._step = step
+
     def add(self, obs: Any, action: Any, next_obs: Any, reward: float, terminated: bool, truncated: bool) -> None:
         """Append one transition; a terminated or truncated one closes the episode.
 
@@ -247,6 +254,29 @@ class TransitionDataset:
         """Episode ids of the given slots."""
         episodes: np.ndarray = self._data["episode"][np.asarray(slots)]
         return episodes
+
+    # -- Minari -------------------------------------------------------------------------
+    def to_minari(self, dataset_id: str, **kwargs: Any) -> Any:
+        """Write this dataset as a new local Minari dataset (needs the ``minari`` extra).
+
+        Each episode becomes one Minari episode (its ``obs`` then the last ``next_obs``); episode
+        steps, a Dict codec and ``metadata=`` (e.g. the collector's ``noise_metadata()``) go to
+        ``metadata["residual_mppi_gym"]``. Keywords: ``env``, ``metadata``, ``algorithm_name``,
+        ``author``, ``description`` (:func:`residual_mppi_gym.dynamics.minari_format.to_minari`).
+
+        Returns:
+            The ``minari.MinariDataset``.
+        """
+        from residual_mppi_gym.dynamics import minari_format
+
+        return minari_format.to_minari(self, dataset_id, **kwargs)
+
+    @classmethod
+    def from_minari(cls, dataset: Any, capacity: int | None = None) -> TransitionDataset:
+        """Read a local Minari dataset (its id, or a ``minari.MinariDataset``) (needs the ``minari`` extra)."""
+        from residual_mppi_gym.dynamics import minari_format
+
+        return minari_format.from_minari(dataset, cls, capacity)
 
     # -- files --------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str]) -> None:

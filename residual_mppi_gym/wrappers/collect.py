@@ -84,6 +84,7 @@ class ExplorationNoiseCollector(TransitionWrapper, gym.utils.RecordConstructorAr
             dataset.check_env_observations(env.observation_space, "the dataset given")
         self.dataset = dataset if dataset is not None else TransitionDataset(env.observation_space, env.action_space)
         self.rng = np.random.default_rng(seed)
+        self._noise_seed = seed
         self.save_path, self.save_every = save_path, int(save_every)
         self._since_save = 0
         self.skipped_nonfinite = 0
@@ -114,6 +115,22 @@ class ExplorationNoiseCollector(TransitionWrapper, gym.utils.RecordConstructorAr
         info["executed_action"] = executed
         info["transition_skipped"] = not stored
         return next_obs, reward, terminated, truncated, info
+
+    def noise_metadata(self) -> dict[str, Any]:
+        """What the noise was, JSON-able: for a dataset's metadata (``TransitionDataset.to_minari(metadata=...)``).
+
+        ``{"collector": "ExplorationNoiseCollector", "noise": "prior_sample" | "gaussian",
+        "noise_std": [σ per action dimension] (gaussian) | None, "prior": the prior's class (prior_sample) | None,
+        "seed": the noise seed}``.
+        """
+        sampled = self.prior is not None
+        return {
+            "collector": type(self).__name__,
+            "noise": "prior_sample" if sampled else "gaussian",
+            "noise_std": None if sampled else [float(s) for s in self.noise_std],
+            "prior": type(self.prior).__name__ if sampled else None,
+            "seed": self._noise_seed,
+        }
 
     def flush(self) -> None:
         """Save the dataset now (if ``save_path`` was given)."""
