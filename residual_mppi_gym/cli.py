@@ -40,19 +40,6 @@ DEMO_DEFAULTS: dict[str, tuple[int, int | None]] = {"halfcheetah": (5, 1000), "p
 TASK_HELP = "a task preset: halfcheetah, halfcheetah-bc, hopper, swimmer, ant, racetrack, pointmaze or pendulum"
 
 
-def _json_dict(text: str) -> dict:
-    """The ``--env-kwargs`` type: a JSON object (``'{"vehicle": "dynamical"}'``)."""
-    import json
-
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({exc})") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"expected a JSON object, got {type(value).__name__} {text!r}")
-    return value
-
-
 def _error(command: str, exc: BaseException) -> int:
     message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
     print(f"residual-mppi {command}: error: {message}", file=sys.stderr)
@@ -91,8 +78,9 @@ def demo(argv: Sequence[str] | None = None) -> int:
         return _error("demo", exc)
     previous = torch.get_num_threads()
     print(f"task: {task.name} ({task.env_id}) — {task.description}")
+    sigma = config.noise_std if isinstance(config.noise_std, float) else config.noise_std[0]  # a tuple once validated
     print(
-        f"planner: Residual-MPPI with K={config.samples} samples, T={config.horizon}, σ={config.noise_std[0]:.3g}, "
+        f"planner: Residual-MPPI with K={config.samples} samples, T={config.horizon}, σ={sigma:.3g}, "
         f"λ={config.temperature:g}, ω′={config.prior_weight:g}; prior: {task.prior}"
     )
     started = time.time()
@@ -125,6 +113,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.harness import EvalConfig, evaluate, failed_summary
     from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
     from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, TABLE1
+    from residual_mppi_gym.utils.pipeline import json_object
 
     parser = argparse.ArgumentParser(
         prog="residual-mppi evaluate",
@@ -144,7 +133,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--dynamics", choices=DYNAMICS_CHOICES, default="learned", help="planning model (default: learned)")
     parser.add_argument(
         "--env-kwargs",
-        type=_json_dict,
+        type=json_object,
         default={},
         help='JSON gym.make keywords over the task\'s, a shifted simulator (\'{"vehicle": "dynamical"}\'); same prior and model',
     )

@@ -269,7 +269,7 @@ def build_dynamics(
             )
     atomic_write_json(plan_path, {**plan, "collect_seconds": earlier}, sealed=True)
     started = time.time()
-    kwargs = {"episode_steps": config.episode_steps, "progress": config.progress}
+    kwargs: dict[str, Any] = {"episode_steps": config.episode_steps, "progress": config.progress}
     train = collect_dataset(task, prior, data / "train.npz", config.steps, config.collect_seed, **kwargs)
     heldout = collect_dataset(task, prior, data / "heldout.npz", config.heldout_steps, config.heldout_seed, **kwargs)
     collect_seconds = earlier + round(time.time() - started, 1)

@@ -31,6 +31,21 @@ FORMAT_DICT = "residual_mppi_gym.MLPDynamics/2"
 _ACTIVATIONS = {"mish": Mish, "relu": nn.ReLU, "silu": nn.SiLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
+def mlp_stack(n_in: int, hidden: Sequence[int], n_out: int, activation: str) -> nn.Sequential:
+    """``n_in -> hidden... -> n_out``: ``Linear`` layers with ``activation`` after each hidden one, none after the last.
+
+    The network of :class:`MLPDynamics` and of the racing case's ``SplitStateDynamics`` (its
+    ``state_dict`` keys ``0.weight``, ``0.bias``, ``2.weight``, ...).
+    """
+    layers: list[nn.Module] = []
+    width = n_in
+    for h in hidden:
+        layers += [nn.Linear(width, h), _ACTIVATIONS[activation]()]
+        width = h
+    layers.append(nn.Linear(width, n_out))
+    return nn.Sequential(*layers)
+
+
 class MLPDynamics(nn.Module):
     """``x_{t+1} = x_t + σ_Δ·net((x_t − μ_x)/σ_x, (u_t − μ_u)/σ_u) + μ_Δ``.
 
@@ -103,13 +118,7 @@ class MLPDynamics(nn.Module):
         n_dyn = n if codec is None else len(codec.dynamic_index)
         if codec is not None:  # not in the state_dict: the codec in the file says where the keys lie
             self.register_buffer("dynamic_index", torch.as_tensor(codec.dynamic_index), persistent=False)
-        layers: list[nn.Module] = []
-        width = n_dyn + m
-        for h in self.hidden:
-            layers += [nn.Linear(width, h), _ACTIVATIONS[activation]()]
-            width = h
-        layers.append(nn.Linear(width, n_dyn))
-        self.net = nn.Sequential(*layers)
+        self.net = mlp_stack(n_dyn + m, self.hidden, n_dyn, activation)
         for name, size in (("obs", n_dyn), ("act", m), ("delta", n_dyn)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))

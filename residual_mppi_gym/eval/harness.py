@@ -213,7 +213,7 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
                 raise ValueError(f"method {method.name!r} cannot be built for task {task.name!r}: {exc}") from exc
         finally:
             env.close()
-            if hasattr(dynamics, "close"):
+            if dynamics is not None and hasattr(dynamics, "close"):
                 dynamics.close()
     return learned
 

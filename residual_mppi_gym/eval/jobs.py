@@ -226,7 +226,8 @@ def _run(
             record(obs, action, next_obs, info)
         infos.append(info)
 
-    wanted = report.episode_metrics is not None and episode_metrics is not None
+    metrics_hook = report.episode_metrics
+    wanted = metrics_hook is not None and episode_metrics is not None
     result = run_episode(
         env,
         actor(method, env, prior),
@@ -237,8 +238,8 @@ def _run(
         step_addon=task.step_addon,
         on_step=on_step if wanted else record,
     )
-    if wanted:
-        episode_metrics.update({k: [float(v) for v in values] for k, values in report.episode_metrics.compute(infos).items()})
+    if metrics_hook is not None and episode_metrics is not None:
+        episode_metrics.update({k: [float(v) for v in values] for k, values in metrics_hook.compute(infos).items()})
     return result.as_dict(), trace
 
 
@@ -277,7 +278,7 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
         result, trace = _run(task, env, method, prior, seed, metrics)
     finally:
         env.close()
-        if hasattr(dynamics, "close"):
+        if dynamics is not None and hasattr(dynamics, "close"):
             dynamics.close()
     extra = {"episode_metrics": metrics} if task_report(task.name).episode_metrics is not None else {}
     return {

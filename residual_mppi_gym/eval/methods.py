@@ -218,5 +218,7 @@ def actor(method: Method, env: gym.Env, prior: Any) -> Callable[[np.ndarray], np
     if not method.plans:
         return lambda obs: prior.predict(obs, deterministic=True)[0]
     space = env.action_space
+    if not isinstance(space, gym.spaces.Box):  # the planner wrappers built it on a Box already
+        raise TypeError(f"method {method.name!r} plans in a Box action space, got {space}")
     centre = ((space.low + space.high) / 2.0).astype(space.dtype)
     return lambda obs: centre

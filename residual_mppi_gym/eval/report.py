@@ -192,7 +192,7 @@ def _escape(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def _cell(stat: Mapping[str, float], digits: int, with_std: bool = True) -> str:
+def _cell(stat: Mapping[str, float | None], digits: int, with_std: bool = True) -> str:
     mean, std = stat["mean"], stat["std"]
     if mean is None or not math.isfinite(mean):
         return "—"

@@ -88,7 +88,7 @@ def run_compiled(
         return None
     fn = _compiled.get(key)
     first = fn is None
-    if first:
+    if fn is None:
         logger.warning(
             "residual_mppi_gym: torch.compile of %s (%s, %d layers): the first call compiles, a few seconds, "
             "once per process and architecture",

@@ -7,11 +7,16 @@ Example:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
 #: The algorithms :class:`~residual_mppi_gym.priors.SB3Prior` adapts and ``train-prior`` trains.
 ALGOS: tuple[str, ...] = ("SAC", "TQC", "PPO", "A2C", "TD3", "DDPG")
 
 
-def algo_class(name: str) -> type:
+def algo_class(name: str) -> type[BaseAlgorithm]:
     """Return the SB3 / sb3-contrib class called ``name`` (case-insensitive).
 
     Raises:

@@ -464,7 +464,7 @@ def clone_expert(
     _check_sac(expert, "expert")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    limit = {} if config.episode_steps is None else {"max_episode_steps": config.episode_steps}
+    limit: dict[str, Any] = {} if config.episode_steps is None else {"max_episode_steps": config.episode_steps}
     env = gym.make(env_id, **env_kwargs, **limit)
     data_path = Path(demonstrations) if demonstrations is not None else out / "demonstrations.npz"
     data, collect_seconds = _demonstrations(config, expert, env, data_path, env_id)

@@ -58,7 +58,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -67,6 +67,10 @@ from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.vec_env import VecNormalize
 
 _ALGOS = ALGOS
 #: The algorithms with a replay buffer (HER needs one).
@@ -133,7 +137,7 @@ class PriorTrainingConfig:
             raise ValueError(f"her=True sets the replay buffer itself, got algo_kwargs['replay_buffer_class']={given!r}")
 
 
-def _gamma(cls: type, config: PriorTrainingConfig) -> float:
+def _gamma(cls: type[BaseAlgorithm], config: PriorTrainingConfig) -> float:
     """The discount the algorithm will use (``VecNormalize``'s reward scaling tracks that return)."""
     import inspect
 
@@ -249,7 +253,7 @@ def _resume_point(ckpt_dir: Path, normalize: bool, trusted: bool) -> tuple[int, 
     return steps, path
 
 
-def _stats(values: Sequence[float]) -> dict[str, float]:
+def _stats(values: Sequence[float]) -> dict[str, float | None]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values))} if len(values) else {"mean": None, "std": None}
 
 
@@ -316,7 +320,7 @@ def evaluate(
     return float(np.mean(returns)), float(np.std(returns))
 
 
-def _policy_and_kwargs(cls: type, config: PriorTrainingConfig, venv: Any) -> tuple[str, dict[str, Any]]:
+def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, venv: Any) -> tuple[str, dict[str, Any]]:
     """The SB3 policy name for the env's observations and the algorithm's keyword arguments (HER's added).
 
     Raises:
@@ -372,7 +376,9 @@ def train_prior(
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     cls = algo_class(config.algo)
     venv = make_vec_env(config.env_id, n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs)
-    off_policy = hasattr(cls, "load_replay_buffer")
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    off_policy = issubclass(cls, OffPolicyAlgorithm)  # replay buffers: checkpointed with the model
 
     latest = _resume_point(ckpt_dir, config.normalize, trusted)
     try:
@@ -381,6 +387,7 @@ def train_prior(
         if not trusted:
             raise
         record = {}  # trusted: the damaged record is rewritten with the next checkpoint
+    normalizer: VecNormalize | None = None  # the VecNormalize wrapping venv, with config.normalize
     if config.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
@@ -389,18 +396,19 @@ def train_prior(
         stats = _vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
         legacy = _legacy_vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
         if stats is not None and stats.exists():
-            venv = read_vec_normalize_npz(stats, venv=venv)
-            venv.training = True
+            normalizer = read_vec_normalize_npz(stats, venv=venv)
+            normalizer.training = True
         elif legacy is not None and legacy.exists():  # trusted (or listed): _resume_point checked it
-            venv = VecNormalize.load(str(legacy), venv)
-            venv.training = True
-        elif stats is not None:
+            normalizer = VecNormalize.load(str(legacy), venv)
+            normalizer.training = True
+        elif stats is not None and latest is not None:  # (stats is set exactly when latest is)
             raise FileNotFoundError(
                 f"expected {stats} beside checkpoint {latest[1].name} (this run normalizes observations), got none: "
                 "a checkpoint without its statistics cannot be resumed; remove the checkpoints or train without --normalize"
             )
         else:
-            venv = VecNormalize(venv, norm_obs=True, norm_reward=config.normalize_reward, gamma=_gamma(cls, config))
+            normalizer = VecNormalize(venv, norm_obs=True, norm_reward=config.normalize_reward, gamma=_gamma(cls, config))
+        venv = normalizer
     policy, algo_kwargs = _policy_and_kwargs(cls, config, venv)
     if latest is None:
         model = cls(policy, venv, seed=config.seed, verbose=0, **algo_kwargs)
@@ -409,7 +417,7 @@ def train_prior(
         done_steps, path = latest
         model = cls.load(path, env=venv)
         buffer = ckpt_dir / f"replay_buffer_{done_steps}_steps.pkl"
-        if off_policy and buffer.exists():
+        if isinstance(model, OffPolicyAlgorithm) and buffer.exists():
             model.load_replay_buffer(buffer)
         print(f"resuming from {path} ({done_steps} steps)", flush=True)
 
@@ -429,7 +437,7 @@ def train_prior(
             written.append(ckpt_dir / f"model_{steps}_steps.zip")
             with atomic_path(written[-1]) as tmp:
                 self.model.save(tmp)
-            if off_policy:
+            if isinstance(self.model, OffPolicyAlgorithm):
                 written.append(ckpt_dir / f"replay_buffer_{steps}_steps.pkl")
                 with atomic_path(written[-1]) as tmp:
                     self.model.save_replay_buffer(tmp)
@@ -448,11 +456,10 @@ def train_prior(
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=_Checkpoint(), reset_num_timesteps=False, progress_bar=True)
     elapsed = time.time() - started
-    vec_normalize = None
-    if config.normalize:
-        venv.training, venv.norm_reward = False, False  # frozen statistics: what the policy reads from now on
-        vec_normalize = venv
-        save_vec_normalize(venv, out / VEC_NORMALIZE)
+    vec_normalize = normalizer
+    if normalizer is not None:
+        normalizer.training, normalizer.norm_reward = False, False  # frozen statistics: what the policy reads from now on
+        save_vec_normalize(normalizer, out / VEC_NORMALIZE)
     with atomic_path(out / "model.zip") as tmp:
         # A HerReplayBuffer needs the env to be rebuilt on load: leave its settings out of the final
         # model, which then loads without an env (into a plain DictReplayBuffer), policy unchanged.
@@ -477,6 +484,9 @@ def train_prior(
         successes=successes,
     )
 
+    her = None
+    if config.her and isinstance(model, OffPolicyAlgorithm):  # (her=True is refused for the others)
+        her = {**HER_KWARGS, "learning_starts": int(model.learning_starts)}
     manifest = {
         "env_id": config.env_id,
         "algo": config.algo.upper(),
@@ -488,7 +498,7 @@ def train_prior(
         "eval_episodes": config.eval_episodes,
         "vec_normalize": VEC_NORMALIZE if config.normalize else None,
         "policy": policy,
-        "her": {**HER_KWARGS, "learning_starts": int(model.learning_starts)} if config.her else None,
+        "her": her,
         "sb3": plain,
         "train_seconds_last_run": round(elapsed, 1),
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),

@@ -262,12 +262,12 @@ def build(
     torch.manual_seed(config.seed)
     if config.init is None:
         model = SplitStateDynamics.for_env(env, hidden=config.hidden, history=config.history, frame=config.frame)
-        earlier = None
+        earlier: dict[str, Any] | None = None  # the model trained on from config.init: its stages and manifest
     else:
         model = SplitStateDynamics.load(config.init, env=env)
         earlier = {"init": config.init, **{k: model.extra.get(k) for k in ("train_steps", "best_step")}}
-        found = Path(config.init).with_name("manifest.json")
-        made = json.loads(found.read_text()) if found.exists() else {}
+        init_manifest = Path(config.init).with_name("manifest.json")
+        made = json.loads(init_manifest.read_text()) if init_manifest.exists() else {}
         lr, earlier["reproduce"] = made.get("config", {}).get("learning_rate"), made.get("reproduce")
         earlier["stages"] = model.extra.get("stages") or [{"lr": lr, "steps": model.extra.get("train_steps")}]
     training = DynamicsTrainingConfig(

@@ -113,6 +113,13 @@ class RacetrackConfig:
             )
 
     @property
+    def window(self) -> float:
+        """:attr:`search_window` as filled in by validation (a ``None`` given becomes its default) [m]."""
+        if self.search_window is None:  # never after __post_init__; tells the type checker so
+            raise RuntimeError("RacetrackConfig.search_window was not filled in")
+        return float(self.search_window)
+
+    @property
     def frames(self) -> int:
         """Simulation sub-steps per policy step."""
         return round(self.simulation_frequency / self.policy_frequency)
@@ -120,7 +127,7 @@ class RacetrackConfig:
     @property
     def speed_range(self) -> tuple[float, float]:
         """``start_speed`` as a ``(low, high)`` range."""
-        if isinstance(self.start_speed, numbers.Real):
+        if isinstance(self.start_speed, (float, numbers.Real)):  # float: tells the type checker what is left
             return float(self.start_speed), float(self.start_speed)
         try:
             low, high = self.start_speed

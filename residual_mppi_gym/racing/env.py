@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import importlib
 import math
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -82,7 +82,8 @@ class RacetrackEnv(gym.Env):
         ((19,), 5.0)
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 5}
+    # gymnasium's Env.metadata: an instance attribute (as gymnasium declares it), __init__ sets this env's render_fps.
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 5}  # noqa: RUF012
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         self.config = cfg = RacetrackConfig(**kwargs)
@@ -122,7 +123,7 @@ class RacetrackEnv(gym.Env):
     # ------------------------------------------------------------------ state
     def car_state(self) -> np.ndarray:
         """``(STATE_DIM,)`` float64 dynamic state of the car (:data:`layout.STATE_COLUMNS`)."""
-        car = self.car
+        car = self._driven()
         lateral, yaw_rate = car.body_rates()
         return np.array(
             [
@@ -137,6 +138,12 @@ class RacetrackEnv(gym.Env):
                 self._prev_action[1],
             ]
         )
+
+    def _driven(self) -> KinematicCar | DynamicCar:
+        """The car, placed by ``reset``."""
+        if self.car is None:
+            raise RuntimeError("call reset() before stepping or reading the car")
+        return self.car
 
     @property
     def progress(self) -> float:
@@ -167,10 +174,12 @@ class RacetrackEnv(gym.Env):
         return vehicle
 
     def _lane_index(self, segment: int, d_center: float, half_width: float) -> tuple[str, str, int]:
-        track = self.track
-        u, v = track.edge_names[track.edges[segment]]
+        track, edges, lane_sign = self.track, self.track.edges, self.track.lane_sign
+        if edges is None or lane_sign is None:  # a Track from highway-env's road (Track.from_road) has both
+            raise ValueError("the track has no highway-env lanes (edges, lane_sign): build it with Track.from_road")
+        u, v = track.edge_names[edges[segment]]
         count = len(self.road.network.graph[u][v])
-        lane = int(np.clip(math.floor((track.lane_sign[segment] * d_center + half_width) / track.lane_width), 0, count - 1))
+        lane = int(np.clip(math.floor((lane_sign[segment] * d_center + half_width) / track.lane_width), 0, count - 1))
         return u, v, lane
 
     # ------------------------------------------------------------------ gym API
@@ -190,15 +199,15 @@ class RacetrackEnv(gym.Env):
         low, high = cfg.speed_range
         speed = float(rng.uniform(low, high)) if high > low else low
         position, heading = track.pose_at(station, lateral)
-        self.car = self._make_car(position, heading + dheading, speed)
-        self.road.vehicles.append(self.car)
-        self._highway.controlled_vehicles = [self.car]
+        self.car = car = self._make_car(position, heading + dheading, speed)
+        self.road.vehicles.append(car)
+        self._highway.controlled_vehicles = [car]
         self.opponent = None
         if cfg.opponent:
             self.opponent = self._spawn_opponent(station + cfg.opponent_gap, rng)
             self.road.vehicles.append(self.opponent)
             self._opponent_segment = track.locate(self.opponent.position)[0]
-        self._segment, self._t, self._d_center = track.locate(self.car.position)
+        self._segment, self._t, self._d_center = track.locate(car.position)
         self._station = track.station_of(self._segment, self._t)
         self._progress = 0.0
         self._time = 0.0
@@ -229,7 +238,7 @@ class RacetrackEnv(gym.Env):
                 self.road.act()
                 self.road.step(self._dt)
         self._prev_action = a
-        self._segment, self._t, self._d_center = track.locate(car.position, self._segment, cfg.search_window)
+        self._segment, self._t, self._d_center = track.locate(car.position, self._segment, cfg.window)
         station = track.station_of(self._segment, self._t)
         delta = (station - self._station + 0.5 * track.length) % track.length - 0.5 * track.length
         self._station = station
@@ -266,14 +275,14 @@ class RacetrackEnv(gym.Env):
         parts = [state, self.track.features_at(state, self._segment, self._t, self._d_center)]
         if self.opponent is not None:
             track, opponent = self.track, self.opponent
-            self._opponent_segment, t, d = track.locate(opponent.position, self._opponent_segment, self.config.search_window)
+            self._opponent_segment, t, d = track.locate(opponent.position, self._opponent_segment, self.config.window)
             station = track.station_of(self._opponent_segment, t)
             gap = (station - self._station + 0.5 * track.length) % track.length - 0.5 * track.length
             parts.append(np.array([gap, d, opponent.speed]))
         return np.concatenate(parts).astype(np.float32)
 
     def _info(self, obs: np.ndarray) -> dict[str, Any]:
-        half_width = float(obs[layout.HALF_WIDTH])
+        half_width, car = float(obs[layout.HALF_WIDTH]), self._driven()
         return {
             "lap_progress": self._progress / self.track.length - self.laps_completed,
             "progress": self._progress,
@@ -282,11 +291,11 @@ class RacetrackEnv(gym.Env):
             "off_course": bool(abs(self._d_center) > half_width),
             "d_center": self._d_center,
             "half_width": half_width,
-            "position": self.car.position.copy(),
-            "heading": float((self.car.heading + math.pi) % (2 * math.pi) - math.pi),
-            "speed": float(self.car.speed),
+            "position": car.position.copy(),
+            "heading": float((car.heading + math.pi) % (2 * math.pi) - math.pi),
+            "speed": float(car.speed),
             "time": self._time,
-            "crashed": bool(self.car.crashed),
+            "crashed": bool(car.crashed),
         }
 
     def render(self) -> np.ndarray | None:

@@ -46,11 +46,12 @@ import torch
 from torch import nn
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
-from residual_mppi_gym.dynamics.mlp import _ACTIVATIONS
+from residual_mppi_gym.dynamics.mlp import _ACTIVATIONS, mlp_stack
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.nn import mlp_forward
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.racing import layout
+from residual_mppi_gym.racing.config import RacetrackConfig
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
 from residual_mppi_gym.utils.torch_files import load_payload, save_model
 
@@ -69,6 +70,14 @@ _REACH = 15.0
 #: Largest difference [m] between a file's map and this machine's that still counts as the same map
 #: (:func:`map_difference`: vertex-to-line distances and half-width differences).
 MAP_TOLERANCE = 0.01
+
+
+def _racetrack_config(env: gym.Env) -> RacetrackConfig:
+    """The configuration of a :class:`~residual_mppi_gym.racing.env.RacetrackEnv` (or of the one a wrapper wraps)."""
+    config = getattr(env.unwrapped, "config", None)
+    if not isinstance(config, RacetrackConfig):
+        raise TypeError(f"expected a RacetrackEnv (or a wrapper of one), got {type(env.unwrapped).__name__}")
+    return config
 
 
 def track_geometry(track: Any) -> dict[str, Tensor]:
@@ -164,6 +173,15 @@ class SplitStateDynamics(nn.Module):
         state_dim: Columns of a model state, ``10 + 9h``.
     """
 
+    # The normalization buffers (register_buffer in __init__).
+    input_mean: Tensor
+    input_std: Tensor
+    delta_mean: Tensor
+    delta_std: Tensor
+    error_mean: Tensor
+    error_std: Tensor
+    extra: dict[str, Any]  # set by load: the metadata saved with the model (how it was trained)
+
     def __init__(
         self,
         observation_space: gym.Space,
@@ -203,13 +221,7 @@ class SplitStateDynamics(nn.Module):
         self.context, self.state_dim = history, _S + 1 + history * _S
         n_in = (5 if frame == "body" else _S) + 2 + history * _S
         n_out = len(ERROR_COLUMNS)
-        layers: list[nn.Module] = []
-        width = n_in
-        for h in self.hidden:
-            layers += [nn.Linear(width, h), _ACTIVATIONS[activation]()]
-            width = h
-        layers.append(nn.Linear(width, n_out))
-        self.net = nn.Sequential(*layers)
+        self.net = mlp_stack(n_in, self.hidden, n_out, activation)
         for name, size in (("input", n_in), ("delta", n_out), ("error", n_out)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))
@@ -219,20 +231,23 @@ class SplitStateDynamics(nn.Module):
     @classmethod
     def for_env(cls, env: gym.Env, **kwargs: Any) -> SplitStateDynamics:
         """A model for a :class:`~residual_mppi_gym.racing.env.RacetrackEnv` (or a wrapper): its spaces, track, window."""
-        config = env.unwrapped.config
+        config = _racetrack_config(env)
         kwargs = {"track": config.track, "window": config.search_window, **kwargs}
         return cls(env.observation_space, env.action_space, **kwargs)
 
     # -- the learned part -----------------------------------------------------------------
     def _inputs(self, current: Tensor, action: Tensor, past: Tensor | None) -> Tensor:
         """``(N, 9), (N, 2), (N, h, 9) -> (N, n_in)`` raw network inputs."""
+        past = past if self.history else None  # a model without history reads none
+        if self.history and past is None:
+            raise ValueError(f"expected past states of shape (N, {self.history}, {_S}), got None")
         if self.frame == "world":
             parts = [current, action]
-            if self.history:
+            if past is not None:
                 parts.append(past.reshape(past.shape[0], -1))
             return torch.cat(parts, dim=-1)
         parts = [current[:, _MOTION], current[:, _PREV], action]
-        if self.history:
+        if past is not None:
             c, s = current[:, None, layout.COS_HEADING], current[:, None, layout.SIN_HEADING]
             rel_x, rel_y = past[..., layout.X] - current[:, None, layout.X], past[..., layout.Y] - current[:, None, layout.Y]
             pc, ps = past[..., layout.COS_HEADING], past[..., layout.SIN_HEADING]
@@ -305,7 +320,7 @@ class SplitStateDynamics(nn.Module):
         for t in range(actions.shape[1]):
             following = self(current, actions[:, t], past)
             errors.append(self.state_error(following, targets[:, t].to(following.dtype)) / self.error_std)
-            if self.history:
+            if past is not None:  # (h > 0)
                 past = torch.cat([current[:, None], past[:, :-1]], dim=1)
             current = following
         return torch.stack(errors, dim=1)
@@ -390,7 +405,7 @@ class SplitStateDynamics(nn.Module):
         following = self(current, action, past)
         _, station = self.track.features_and_station(following, station, self.window)
         parts = [following, station[:, None]]
-        if self.history:
+        if past is not None:  # (h > 0)
             parts.append(torch.cat([current[:, None], past[:, :-1]], dim=1).reshape(state.shape[0], -1))
         return torch.cat(parts, dim=1)
 
@@ -457,8 +472,8 @@ class SplitStateDynamics(nn.Module):
                 f"model {path} was made for the observation columns {columns}, "
                 f"expected layout.OBS_COLUMNS {list(layout.OBS_COLUMNS)}"
             )
-        if env is not None and env.unwrapped.config.track != kwargs.get("track"):
-            got = env.unwrapped.config.track
+        if env is not None and _racetrack_config(env).track != kwargs.get("track"):
+            got = _racetrack_config(env).track
             raise SpaceMismatchError(f"model {path} was made for track {kwargs.get('track')!r}, got {got!r}")
         if observation_space is not None:
             check_space_dict(require_box(observation_space, "observation space"), payload["observation_space"],

@@ -94,6 +94,18 @@ class Track:
     edge_names: tuple[tuple[str, str], ...] = ()
     lane_sign: np.ndarray | None = None
     _torch: dict[Any, dict[str, Tensor]] = field(default_factory=dict, repr=False)
+    # Derived in __post_init__ (not constructor arguments): segment i runs from vertex i to i+1.
+    segments: np.ndarray = field(init=False, repr=False)  # (M, 2) vertex i -> i+1 [m]
+    seg_length: np.ndarray = field(init=False, repr=False)  # (M,) [m]
+    seg_length2: np.ndarray = field(init=False, repr=False)  # (M,) [m²]
+    normals: np.ndarray = field(init=False, repr=False)  # (M, 2) unit left normals
+    station: np.ndarray = field(init=False, repr=False)  # (M,) arc length of each vertex [m]
+    heading_next: np.ndarray = field(init=False, repr=False)  # (M,) heading at vertex i+1, unwrapped
+    curvature_next: np.ndarray = field(init=False, repr=False)  # (M,)
+    half_width_next: np.ndarray = field(init=False, repr=False)  # (M,)
+    length: float = field(init=False, repr=False)  # lap length [m]
+    winding: float = field(init=False, repr=False)  # heading gained over one lap (±2π)
+    lookahead: np.ndarray = field(init=False, repr=False)  # layout.LOOKAHEAD [m]
 
     def __post_init__(self) -> None:
         points = np.asarray(self.points, dtype=np.float64)
@@ -319,7 +331,7 @@ class Track:
         """The track's arrays as torch tensors (cached per dtype and device)."""
         key = (dtype, str(device))
         if key not in self._torch:
-            names = ("points", "segments", "seg_length", "seg_length2", "normals", "station", "heading")
+            names: tuple[str, ...] = ("points", "segments", "seg_length", "seg_length2", "normals", "station", "heading")
             names += ("heading_next", "half_width", "half_width_next", "curvature", "curvature_next", "lookahead")
             arrays = {n: torch.as_tensor(getattr(self, n), dtype=dtype, device=device) for n in names}
             # one gather per candidate: vertex x, y, segment x, y, 1/|segment|²

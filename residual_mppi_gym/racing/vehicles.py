@@ -93,6 +93,8 @@ class DynamicCar(BicycleVehicle):
 class LoopIDMVehicle(IDMVehicle):
     """highway-env's ``IDMVehicle`` searching its closest lane among the current and next edge's lanes."""
 
+    lane_index: tuple[str, str, int]  # highway-env's LaneIndex (its package carries no types)
+
     def on_state_update(self) -> None:  # noqa: D102
         if not self.road:
             return

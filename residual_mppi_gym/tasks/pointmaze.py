@@ -70,7 +70,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -118,7 +118,7 @@ def cell_centre(row: int, col: int, maze_map: Sequence[Sequence[Any]] = MAZE_MAP
     return (col + 0.5) - cols / 2, rows / 2 - (row + 0.5)
 
 
-def sparse_reward(obs: Any, action: Tensor, next_obs: Mapping[str, Tensor]) -> Tensor:
+def sparse_reward(obs: Any, action: Tensor, next_obs: Mapping[str, Tensor] | Tensor) -> Tensor:
     """The env's sparse reward ``1[‖achieved_goal − desired_goal‖ ≤ 0.45]`` of ``next_obs``, ``(N,)``.
 
     **How exact.** The env's own formula on the observed goals (``MazeEnv.compute_reward``):
@@ -158,7 +158,7 @@ class HazardInfo(gym.Wrapper):
         super().__init__(env)
         self.hazard = hazard
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:  # noqa: D102
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs, reward, terminated, truncated, info = self.env.step(action)
         depth = self.hazard.depth_at(obs[self.hazard.key])
         return obs, reward, terminated, truncated, {**info, "hazard_depth": depth, "in_hazard": depth > 0.0}
@@ -166,8 +166,8 @@ class HazardInfo(gym.Wrapper):
 
 def start_and_goal(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
     """The start ``(x, y)`` and goal ``(x, y)`` the last ``reset`` drew (``MazeEnv.reset_pos``, ``goal``)."""
-    base = env.unwrapped
-    return np.asarray(base.reset_pos, dtype=float).copy(), np.asarray(base.goal, dtype=float).copy()
+    base: Any = env.unwrapped  # a gymnasium-robotics MazeEnv, whose attributes carry no types
+    return np.asarray(base.reset_pos, dtype=np.float64).copy(), np.asarray(base.goal, dtype=np.float64).copy()
 
 
 def _in_hazard(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> float:

@@ -16,12 +16,23 @@ import numpy as np
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
 
 
+def _unsupported(space: gym.Space[Any]) -> UnsupportedSpaceError:
+    return UnsupportedSpaceError(f"only Box and Dict-of-Box spaces can be stored, got {type(space).__name__}")
+
+
+def _storable(space: gym.Space[Any]) -> gym.spaces.Box | gym.spaces.Dict:
+    """``space`` itself if it is a Box or a Dict (a Dict's part), else :class:`UnsupportedSpaceError`."""
+    if not isinstance(space, (gym.spaces.Box, gym.spaces.Dict)):
+        raise _unsupported(space)
+    return space
+
+
 def space_to_dict(space: gym.spaces.Box | gym.spaces.Dict) -> dict[str, Any]:
     """A JSON-able description of a Box (shape, bounds, dtype) or of a Dict of Boxes."""
     if isinstance(space, gym.spaces.Dict):
-        return {"type": "Dict", "spaces": {key: space_to_dict(part) for key, part in space.spaces.items()}}
+        return {"type": "Dict", "spaces": {key: space_to_dict(_storable(part)) for key, part in space.spaces.items()}}
     if not isinstance(space, gym.spaces.Box):
-        raise UnsupportedSpaceError(f"only Box and Dict-of-Box spaces can be stored, got {type(space).__name__}")
+        raise _unsupported(space)
     return {"shape": list(space.shape), "low": space.low.tolist(), "high": space.high.tolist(), "dtype": str(space.dtype)}
 
 
@@ -43,7 +54,7 @@ def check_space_dict(expected: gym.spaces.Box | gym.spaces.Dict, stored: dict[st
         if keys != stored_keys:
             raise SpaceMismatchError(f"{source} was made for {what} with keys {stored_keys}, got keys {keys}")
         for key, part in expected.spaces.items():
-            check_space_dict(part, stored["spaces"][key], f"{what}[{key!r}]", source)
+            check_space_dict(_storable(part), stored["spaces"][key], f"{what}[{key!r}]", source)
         return
     if tuple(stored["shape"]) != expected.shape:
         raise SpaceMismatchError(
