@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from residual_mppi_gym.eval.harness import EvalConfig
     from residual_mppi_gym.eval.jobs import EvalSpec
 
 USAGE = """usage: residual-mppi COMMAND [options]   (residual-mppi COMMAND --help for each)
@@ -54,6 +55,7 @@ def demo(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.jobs import EvalSpec, episode_job
     from residual_mppi_gym.eval.methods import METHODS, planner_config
     from residual_mppi_gym.eval.report import markdown_table, summarize
+    from residual_mppi_gym.nn.scope import PRECISIONS
     from residual_mppi_gym.tasks import get_task
 
     parser = argparse.ArgumentParser(prog="residual-mppi demo", description=demo.__doc__)
@@ -64,14 +66,16 @@ def demo(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the env's)")
     parser.add_argument("--seed0", type=int, default=0, help="first reset seed")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--precision", choices=PRECISIONS, default=None, help="network forwards (default: the task's, fp32)")
+    parser.add_argument("--video", default=None, metavar="DIR", help="record each policy's first episode as an MP4 in DIR")
     args = parser.parse_args(argv)
     try:
         task = get_task(args.task)
         episodes, samples = DEMO_DEFAULTS.get(task.name, (3, None))
         episodes = args.episodes if args.episodes is not None else episodes
         samples = args.samples if args.samples is not None else samples
-        spec = EvalSpec(task.name, samples=samples, horizon=args.horizon, max_steps=args.max_steps)
-        config = planner_config(task, METHODS["residual"], samples=samples, horizon=args.horizon)
+        spec = EvalSpec(task.name, samples=samples, horizon=args.horizon, max_steps=args.max_steps, precision=args.precision)
+        config = planner_config(task, METHODS["residual"], **spec.planner_overrides)
         if episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {episodes}")
     except (ValueError, KeyError) as exc:
@@ -90,10 +94,11 @@ def demo(argv: Sequence[str] | None = None) -> int:
         with tqdm(total=2 * episodes, desc="demo", unit="episode", leave=False) as bar:
             for method, records in episodes_by_method.items():
                 for seed in seeds:
-                    records.append(episode_job(spec, method, seed, threads=args.threads))
+                    video = args.video if args.video is not None and seed == seeds[0] else None
+                    records.append(episode_job(spec, method, seed, threads=args.threads, video_folder=video))
                     bar.set_postfix_str(f"{method}/{seed} total {records[-1]['result']['total']:.1f}")
                     bar.update(1)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ImportError) as exc:
         return _error("demo", exc)
     finally:
         torch.set_num_threads(previous)
@@ -105,6 +110,8 @@ def demo(argv: Sequence[str] | None = None) -> int:
         f"{episodes} episodes each (seeds {seeds[0]}..{seeds[-1]}), K={config.samples}, "
         f"{args.threads} torch thread(s), {time.time() - started:.0f} s"
     )
+    if args.video is not None:
+        print(f"videos of seed {seeds[0]}: {', '.join(sorted(p.name for p in Path(args.video).glob('*.mp4')))} in {args.video}")
     return 0
 
 
@@ -113,6 +120,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.harness import EvalConfig, evaluate, failed_summary
     from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
     from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, TABLE1
+    from residual_mppi_gym.nn.scope import PRECISIONS
     from residual_mppi_gym.utils.pipeline import json_object
 
     parser = argparse.ArgumentParser(
@@ -144,6 +152,16 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--fewshot-collect-steps", type=int, default=3000, help="residual-fewshot: prior transitions")
     parser.add_argument("--fewshot-episodes", type=int, default=3, help="residual-fewshot: planner episodes, each fine-tuned on")
     parser.add_argument("--fewshot-train-steps", type=int, default=300, help="residual-fewshot: gradient steps per round")
+    parser.add_argument("--precision", choices=PRECISIONS, default=None, help="network forwards (default: the task's, fp32)")
+    parser.add_argument(
+        "--tensorboard", default=None, metavar="DIR", help="then write every episode as TensorBoard scalars, DIR/<method>/"
+    )
+    parser.add_argument(
+        "--video",
+        default=None,
+        metavar="DIR",
+        help="then record the first seed's episode of each method as an MP4 in DIR (one more episode per method, in-process)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
@@ -159,6 +177,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
             noise_std=args.noise_std,
             prior_weight=args.prior_weight,
             env_kwargs=args.env_kwargs,
+            precision=args.precision,
         )
         config = EvalConfig(spec, args.methods, args.episodes, args.seed0)
         out = Path(args.out) if args.out else default_out(spec)
@@ -173,6 +192,10 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         return 130
     print(f"episodes run now: {len(outcome.ran)}, already there: {len(outcome.skipped)}")
     print((out / "results.md").read_text())
+    try:
+        _evaluate_extras(args, spec, config, out)
+    except (ImportError, ValueError) as exc:
+        return _error("evaluate", exc)
     if outcome.failed:
         print(
             f"jobs failed: {len(outcome.failed)} (rerun the same command to retry them)\n{failed_summary(outcome.failed)}",
@@ -180,6 +203,25 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         )
         return 1
     return 0
+
+
+def _evaluate_extras(args: argparse.Namespace, spec: EvalSpec, config: EvalConfig, out: Path) -> None:
+    """``evaluate``'s ``--tensorboard`` and ``--video`` after the run."""
+    from residual_mppi_gym.eval.jobs import episode_job
+
+    if args.tensorboard is not None:
+        from residual_mppi_gym.eval.tensorboard import write_run_tensorboard
+
+        written = write_run_tensorboard(out, args.tensorboard)
+        print(f"TensorBoard: {sum(written.values())} episodes of {len(written)} methods in {args.tensorboard}")
+    if args.video is not None:
+        methods = [m for m in config.methods if m != "residual-fewshot"]  # its model is the run's fine-tuned one
+        for method in methods:
+            episode_job(spec, method, args.seed0, threads=args.threads, video_folder=args.video)
+        skipped = " (residual-fewshot not recorded: its model is made by the run's fine-tuning)" * (
+            "residual-fewshot" in config.methods
+        )
+        print(f"videos of seed {args.seed0} for {', '.join(methods)} in {args.video}{skipped}")
 
 
 def default_out(spec: EvalSpec) -> Path:

@@ -363,3 +363,29 @@ def test_shipped_dynamics_models_carry_checksums_their_manifests_record(tmp_path
     (copy / "model.pt").write_bytes(flipped(data, 8 * (len(data) // 2)))
     with pytest.raises(CorruptFileError, match=r"model\.pt: SHA-256 .* does not match the .* its manifest records"):
         assets.load_dynamics("pointmaze_mlp")
+
+
+def test_a_run_dir_from_before_precision_reads_as_fp32_uncompiled():
+    """planner.precision / planner.compile arrived later: a run dir without them planned in fp32, uncompiled."""
+    asked = {"task": "x", "planner": {"temperature": 1.0, "precision": "fp32", "compile": False}}
+    before = {"task": "x", "planner": {"temperature": 1.0}}
+    assert merge_identity(before, asked, "run")["planner"] == asked["planner"]
+    bf16 = {**asked, "planner": {**asked["planner"], "precision": "bf16"}}
+    with pytest.raises(RunDirMismatchError, match=r"planner\.precision: run dir has 'fp32', this run asks for 'bf16'"):
+        merge_identity(before, bf16, "run")
+
+
+def test_eval_spec_precision_reaches_the_planner_and_the_identity():
+    from residual_mppi_gym.eval.harness import EvalConfig
+    from residual_mppi_gym.eval.identity import run_identity
+    from residual_mppi_gym.eval.jobs import EvalSpec
+    from residual_mppi_gym.eval.methods import METHODS, planner_config
+    from residual_mppi_gym.tasks import get_task
+
+    task = get_task("pendulum")
+    spec = EvalSpec("pendulum", precision="bf16")
+    assert planner_config(task, METHODS["residual"], **spec.planner_overrides).precision == "bf16"
+    assert planner_config(task, METHODS["residual"], **EvalSpec("pendulum").planner_overrides).precision == "fp32"
+    assert run_identity(EvalConfig(spec, "prior,residual", 1, 0), task, None)["planner"]["precision"] == "bf16"
+    with pytest.raises(ValueError, match=r"precision must be None \(the task's\) or one of"):
+        EvalSpec("pendulum", precision="fp16")

@@ -27,6 +27,7 @@ from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, Method, actor, build_env, planner_config
 from residual_mppi_gym.eval.task_reports import task_report
+from residual_mppi_gym.nn.scope import PRECISIONS
 from residual_mppi_gym.tasks import Task, get_task
 
 #: The first seed of the few-shot preparation's planner episodes; evaluation seeds stay below it.
@@ -80,6 +81,8 @@ class EvalSpec:
         env_kwargs: ``gym.make`` keywords over the task's own (a shifted simulator for a
             sim-to-sim check: ``{"vehicle": "dynamical"}``); the prior and the learned model
             stay the task's.
+        precision: ``"fp32"`` or ``"bf16"`` network forwards instead of the task's
+            (``MPPIConfig.precision``; docs/benchmarks.md says when bf16 pays).
     """
 
     task: str
@@ -92,11 +95,13 @@ class EvalSpec:
     noise_std: float | None = None
     prior_weight: float | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)  # a spec stays hashable
+    precision: str | None = None
 
     @property
     def planner_overrides(self) -> dict[str, Any]:
         """The planning hyperparameters this run sets instead of the task's (``planner_config`` keywords)."""
-        return {name: getattr(self, name) for name in ("samples", "horizon", "temperature", "noise_std", "prior_weight")}
+        names = ("samples", "horizon", "temperature", "noise_std", "prior_weight", "precision")
+        return {name: getattr(self, name) for name in names}
 
     def __post_init__(self) -> None:
         get_task(self.task)  # a clear KeyError listing the tasks
@@ -108,6 +113,8 @@ class EvalSpec:
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0):
                 raise ValueError(f"{name} must be None or a positive number, got {value!r}")
+        if self.precision is not None and self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be None (the task's) or one of {PRECISIONS}, got {self.precision!r}")
         if self.dynamics not in DYNAMICS_CHOICES:
             raise ValueError(f"dynamics must be one of {DYNAMICS_CHOICES}, got {self.dynamics!r}")
         if not isinstance(self.env_kwargs, Mapping) or not all(isinstance(k, str) for k in self.env_kwargs):
@@ -249,7 +256,27 @@ def _set_threads(threads: int) -> None:
 
 
 # -- the jobs ---------------------------------------------------------------------------------
-def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes | None = None, *, threads: int = 1) -> dict:
+def _recorded_env(spec: EvalSpec, task: Task, folder: str | os.PathLike[str], prefix: str) -> gym.Env:
+    """The run's env rendering ``rgb_array`` frames into an MP4 in ``folder`` (Gymnasium's ``RecordVideo``)."""
+    from gymnasium.wrappers import RecordVideo
+
+    from residual_mppi_gym.eval.video import offscreen_rendering, require_video
+
+    require_video()
+    offscreen_rendering()
+    env = dataclasses.replace(spec, env_kwargs={**spec.env_kwargs, "render_mode": "rgb_array"}).make_env(task)
+    return RecordVideo(env, os.fspath(folder), episode_trigger=lambda _: True, name_prefix=prefix, disable_logger=True)
+
+
+def episode_job(
+    spec: EvalSpec,
+    method_name: str,
+    seed: int,
+    model_bytes: bytes | None = None,
+    *,
+    threads: int = 1,
+    video_folder: str | os.PathLike[str] | None = None,
+) -> dict:
     """Run one evaluation episode of ``method_name`` with reset seed ``seed``.
 
     Args:
@@ -258,6 +285,8 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
         seed: The env's reset seed (the planner is reseeded with it too).
         model_bytes: The fine-tuned model (``residual-fewshot`` only).
         threads: Torch threads (0: leave as is).
+        video_folder: Record the episode as ``<method>-seed<seed>-episode-0.mp4`` there (the
+            ``video`` extra; the env renders ``rgb_array`` frames, which costs time per step).
 
     Returns:
         ``{"method", "seed", "result": EpisodeResult fields, "trace": {key: [per step]}, "wall_s", "host"}``,
@@ -267,7 +296,10 @@ def episode_job(spec: EvalSpec, method_name: str, seed: int, model_bytes: bytes 
     _set_threads(threads)
     started = time.perf_counter()
     task, method = get_task(spec.task), METHODS[method_name]
-    env = base = spec.make_env(task)
+    if video_folder is None:
+        env = base = spec.make_env(task)
+    else:
+        env = base = _recorded_env(spec, task, video_folder, f"{method_name}-seed{seed}")
     dynamics = None
     try:
         prior = load_prior(task) if method.needs_prior else None

@@ -152,6 +152,7 @@ def planner_config(
     temperature: float | None = None,
     noise_std: float | None = None,
     prior_weight: float | None = None,
+    precision: str | None = None,
     simulator: bool = False,
 ) -> MPPIConfig:
     """The task's planning row with ``method``'s objective, the task's ``ω`` and the run's overrides.
@@ -164,6 +165,8 @@ def planner_config(
         temperature: ``λ`` instead of the task's.
         noise_std: ``σ`` (every action dimension) instead of the task's.
         prior_weight: ``ω′`` instead of the task's.
+        precision: The network forwards' ``"fp32"`` or ``"bf16"`` instead of the task's
+            (``MPPIConfig.precision``; a simulator model has no network and ignores it).
         simulator: Plan in ``float64`` (an exact simulator model).
     """
     if method.objective is None:
@@ -172,6 +175,8 @@ def planner_config(
     given = {"samples": samples, "horizon": horizon, "temperature": temperature, "noise_std": noise_std}
     given["prior_weight"] = prior_weight
     overrides.update({k: v for k, v in given.items() if v is not None})
+    if precision is not None and not simulator:
+        overrides["precision"] = precision
     if simulator:
         overrides["dtype"] = torch.float64
     return dataclasses.replace(task.config, **overrides)

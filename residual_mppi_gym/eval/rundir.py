@@ -49,6 +49,21 @@ def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
 OPTIONAL_IDENTITY: tuple[str, ...] = ("prior", "learned_model", "fewshot")
 
 
+#: Settings recorded only since a later version of the package, and the value every run before
+#: them had: a run directory that lacks one was made with that value (``planner.precision`` and
+#: ``planner.compile`` arrived with issue 15; every earlier run planned in float32, uncompiled).
+ADDED_LATER: dict[tuple[str, str], Any] = {("planner", "precision"): "fp32", ("planner", "compile"): False}
+
+
+def with_later_defaults(identity: dict[str, Any]) -> dict[str, Any]:
+    """``identity`` with each :data:`ADDED_LATER` setting it lacks filled in with the value it had."""
+    out = dict(identity)
+    for (section, key), value in ADDED_LATER.items():
+        if isinstance(out.get(section), dict) and key not in out[section]:
+            out[section] = {**out[section], key: value}
+    return out
+
+
 class _Absent:
     def __repr__(self) -> str:
         return "nothing (no such entry)"
@@ -62,12 +77,14 @@ def merge_identity(stored: dict[str, Any], asked: dict[str, Any], where: str) ->
 
     Every other entry must be the same in both, ``None`` being a value like any other, and an
     entry only one of them records is a difference too (a run directory made by another
-    version of the package). An optional entry that ``asked`` leaves ``None`` (this run does
+    version of the package), except the :data:`ADDED_LATER` settings, which a run directory
+    made before them is read as having had. An optional entry that ``asked`` leaves ``None`` (this run does
     not use it) is kept as stored.
 
     Raises:
         RunDirMismatchError: listing every entry where they differ.
     """
+    stored = with_later_defaults(stored)
     merged = dict(stored)
     diffs = []
     for key in sorted(set(stored) | set(asked)):
