@@ -63,6 +63,7 @@ LAYER_OF = {
     "residual_mppi_gym.racing.build_split": "pipelines",
     "residual_mppi_gym.priors.training": "pipelines",
     "residual_mppi_gym.priors.imitation": "pipelines",
+    "residual_mppi_gym.priors.rl_baselines": "pipelines",  # Residual-SAC / Fulltask-SAC: train_prior with hooks
     "residual_mppi_gym.eval.fidelity": "pipelines",
     "residual_mppi_gym.eval.dynamics_study": "pipelines",
     # eval: the harness, reports, figures, each task's report hooks

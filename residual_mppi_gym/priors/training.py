@@ -55,7 +55,7 @@ import json
 import platform
 import re
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -135,6 +135,25 @@ class PriorTrainingConfig:
         if self.her and "replay_buffer_class" in self.algo_kwargs:
             given = self.algo_kwargs["replay_buffer_class"]
             raise ValueError(f"her=True sets the replay buffer itself, got algo_kwargs['replay_buffer_class']={given!r}")
+
+
+@dataclass(frozen=True)
+class TrainingHooks:
+    """What another trainer built on :func:`train_prior` changes (the RL baselines, :mod:`.rl_baselines`).
+
+    Attributes:
+        wrap_env: Wraps each training env (SB3's ``make_vec_env(wrapper_class=...)``, outside its
+            ``Monitor``) and the evaluation env: a new reward or action space.
+        prepare_model: Called on a freshly built model (not on one resumed from a checkpoint),
+            e.g. to initialise its networks.
+        callbacks: SB3 callbacks run beside the checkpointing one (fresh ones for each call).
+        manifest: Entries added to the manifest.
+    """
+
+    wrap_env: Callable[[gym.Env], gym.Env] | None = None
+    prepare_model: Callable[[Any], None] | None = None
+    callbacks: Sequence[Any] = ()
+    manifest: Mapping[str, Any] = field(default_factory=dict)
 
 
 def _gamma(cls: type[BaseAlgorithm], config: PriorTrainingConfig) -> float:
@@ -282,6 +301,7 @@ def evaluate(
     vec_normalize: Any | None = None,
     laps: list[tuple[int, float, int]] | None = None,
     successes: list[bool] | None = None,
+    wrap_env: Callable[[gym.Env], gym.Env] | None = None,
 ) -> tuple[float, float]:
     """Mean and std of the deterministic policy's undiscounted return over ``episodes``.
 
@@ -297,8 +317,11 @@ def evaluate(
             env reports in its infos (``lap_time``, ``lap_off_course_steps``).
         successes: If given, receives each episode's last ``info["success"]`` (or
             ``"is_success"``), for envs that report one (goal-conditioned envs).
+        wrap_env: Wraps the env (the return is then of the wrapped env's reward).
     """
     env = gym.make(env_id, **env_kwargs)
+    if wrap_env is not None:
+        env = wrap_env(env)
     returns = []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + 10_000 + i)
@@ -348,7 +371,12 @@ def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, ve
 
 
 def train_prior(
-    config: PriorTrainingConfig, out_dir: str | Path, *, command: str | None = None, trusted: bool = False
+    config: PriorTrainingConfig,
+    out_dir: str | Path,
+    *,
+    command: str | None = None,
+    trusted: bool = False,
+    hooks: TrainingHooks | None = None,
 ) -> dict[str, Any]:
     """Train (or resume training) a prior and write ``model.zip`` and ``manifest.json``.
 
@@ -359,6 +387,8 @@ def train_prior(
         trusted: Resume from any checkpoint in ``out_dir/checkpoints`` (SB3's loader and
             ``pickle``: they can execute code), not only those this trainer's record lists
             (see the module docstring).
+        hooks: Env wrapping, model initialisation, extra callbacks and manifest entries
+            (:class:`TrainingHooks`); none by default.
 
     Returns:
         The manifest written to ``out_dir / "manifest.json"``.
@@ -370,12 +400,15 @@ def train_prior(
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
 
+    hooks = hooks or TrainingHooks()
     torch.set_num_threads(config.torch_threads)
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     cls = algo_class(config.algo)
-    venv = make_vec_env(config.env_id, n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs)
+    venv = make_vec_env(
+        config.env_id, n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs, wrapper_class=hooks.wrap_env
+    )
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
     off_policy = issubclass(cls, OffPolicyAlgorithm)  # replay buffers: checkpointed with the model
@@ -412,6 +445,8 @@ def train_prior(
     policy, algo_kwargs = _policy_and_kwargs(cls, config, venv)
     if latest is None:
         model = cls(policy, venv, seed=config.seed, verbose=0, **algo_kwargs)
+        if hooks.prepare_model is not None:
+            hooks.prepare_model(model)
         done_steps = 0
     else:
         done_steps, path = latest
@@ -454,7 +489,8 @@ def train_prior(
     started = time.time()
     remaining = config.total_steps - done_steps
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=_Checkpoint(), reset_num_timesteps=False, progress_bar=True)
+        callback = [_Checkpoint(), *hooks.callbacks]
+        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False, progress_bar=True)
     elapsed = time.time() - started
     vec_normalize = normalizer
     if normalizer is not None:
@@ -482,6 +518,7 @@ def train_prior(
         vec_normalize=vec_normalize,
         laps=laps,
         successes=successes,
+        wrap_env=hooks.wrap_env,
     )
 
     her = None
@@ -501,6 +538,7 @@ def train_prior(
         "her": her,
         "sb3": plain,
         "train_seconds_last_run": round(elapsed, 1),
+        "train_steps_last_run": max(remaining, 0),
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
     }
     if laps:
@@ -509,6 +547,7 @@ def train_prior(
         manifest["eval_success_rate"] = float(np.mean(successes))
     if plain_note:
         manifest["sb3_note"] = plain_note
+    manifest.update(hooks.manifest)
     files = ["model.zip", *([VEC_NORMALIZE] if config.normalize else [])]
     written = write_manifest(out, manifest, files=files, command=command)
     venv.close()
