@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from residual_mppi_gym.eval.harness import EvalConfig
@@ -32,6 +32,7 @@ commands:
   train-prior   train a prior with checkpoints and a manifest
   learn-dynamics  learn a dynamics model from a prior: collect with exploration noise, train, held-out errors
   tune          choose σ, λ, ω′ (and K, T under --budget-ms) by short episodes; prints an MPPIConfig(...) line
+  run BUNDLE    replay a customization bundle (CustomizationBundle.save): its env, prior, model, config, add-on
 """
 
 #: Per task: (episodes, K) of the demo, sized to a few minutes on a 2-core CPU.
@@ -408,6 +409,59 @@ def tune(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def run(argv: Sequence[str] | None = None) -> int:
+    """Replay a customization bundle: its env, prior, model, config and add-on, for N episodes."""
+    import numpy as np
+
+    from residual_mppi_gym.bundle import CustomizationBundle
+    from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError, UntrustedFileError
+    from residual_mppi_gym.eval.episodes import run_episode
+
+    parser = argparse.ArgumentParser(prog="residual-mppi run", description=run.__doc__)
+    parser.add_argument("bundle", help="a folder written by CustomizationBundle.save")
+    parser.add_argument("--episodes", type=int, default=5, help="episodes (default: 5)")
+    parser.add_argument("--seed0", type=int, default=0, help="first reset seed (default: 0)")
+    parser.add_argument("--trusted", action="store_true", help="allow code outside residual_mppi_gym that the bundle names")
+    parser.add_argument("--video", default=None, metavar="DIR", help="record the first episode as an MP4 in DIR")
+    args = parser.parse_args(argv)
+    try:
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        bundle = CustomizationBundle.load(args.bundle, trusted=args.trusted)
+    except (ValueError, FileNotFoundError, CorruptFileError, UntrustedFileError, SpaceMismatchError) as exc:
+        return _error("run", exc)
+    config = bundle.policy.planner.config
+    addon_ref = f"{bundle.addon.target} {bundle.addon.kwargs or ''}"
+    print(f"bundle {args.bundle}: {bundle.env_id} {bundle.env_kwargs or ''}; add-on {addon_ref}")
+    print(f"planner: K={config.samples}, T={config.horizon}, λ={config.temperature:g}, ω′={config.prior_weight:g}")
+    space = bundle.policy.action_space
+    center = ((space.low + space.high) / 2).astype(space.dtype)  # only recorded: the wrapper plans its own action
+    addon: Any = bundle.policy.addon_reward  # a Dict-observation reward is scored on dicts by the wrapper all the same
+    results = []
+    for i, seed in enumerate(range(args.seed0, args.seed0 + args.episodes)):
+        if i == 0 and args.video is not None:
+            from gymnasium.wrappers import RecordVideo
+
+            from residual_mppi_gym.eval.video import offscreen_rendering, require_video
+
+            require_video()
+            offscreen_rendering()
+            env: Any = RecordVideo(bundle.make_customized_env(render_mode="rgb_array"), args.video, name_prefix="bundle",
+                                   episode_trigger=lambda _: True, disable_logger=True)  # fmt: skip
+        else:
+            env = bundle.make_customized_env()
+        try:
+            results.append(run_episode(env, lambda obs: center, addon, seed=seed))
+        finally:
+            env.close()
+    for name in ("basic", "addon", "planning_ms"):
+        values = np.array([getattr(r, name) for r in results])
+        label = {"basic": "basic return", "addon": "add-on return", "planning_ms": "ms per step"}[name]
+        print(f"{label:>14}: {values.mean():.2f} ± {values.std():.2f}")
+    print(f"{args.episodes} episodes, seeds {args.seed0}..{args.seed0 + args.episodes - 1}")
+    return 0
+
+
 def _train_prior(argv: Sequence[str]) -> int:
     from residual_mppi_gym.priors.training import main as train_main
 
@@ -422,6 +476,7 @@ def _learn_dynamics(argv: Sequence[str]) -> int:
 
 
 COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "ablate": ablate, "train-prior": _train_prior, "tune": tune}
+COMMANDS["run"] = run
 COMMANDS["learn-dynamics"] = _learn_dynamics
 
 
