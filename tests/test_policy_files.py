@@ -89,6 +89,8 @@ def test_a_saved_then_loaded_policy_plans_bit_identically(pendulum_sac, tmp_path
     assert type(loaded.dynamics) is type(dynamics)
     assert loaded.action_space == policy.action_space and loaded.observation_space == policy.observation_space
     assert same_plans(policy, loaded, observations())
+    again = ResidualMPPIPolicy.load(loaded.save(tmp_path / "again"), torque_penalty(2.0))  # a loaded policy saves too
+    assert same_plans(policy, again, observations(), calls=1)
     # a control: another seed plans otherwise, so the equality above is not vacuous
     loaded.reset(1)
     policy.reset(0)
@@ -148,6 +150,18 @@ def test_a_dict_observation_policy_round_trips(tmp_path):
     rows = [space.sample() for _ in range(3)]
     obs = {key: np.stack([row[key] for row in rows]) for key in space.spaces}
     assert same_plans(policy, loaded, obs, calls=2)
+
+
+def test_a_policy_without_a_prior_round_trips(tmp_path):
+    full = MPPIConfig(horizon=3, samples=16, noise_std=0.5, objective="full")
+    space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
+    policy = ResidualMPPIPolicy(
+        None, PendulumDynamics(), torque_penalty(), action_space=space, config=full, basic_reward=pendulum_reward,
+        observation_space=SPACE,
+    )  # fmt: skip
+    loaded = ResidualMPPIPolicy.load(policy.save(tmp_path / "full"), torque_penalty(), basic_reward=pendulum_reward)
+    assert loaded.planner.prior is None and loaded.planner.config == full
+    assert same_plans(policy, loaded, observations(3), calls=2)
 
 
 # -- refusals on load --------------------------------------------------------------------------------
