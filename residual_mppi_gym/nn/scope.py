@@ -135,8 +135,9 @@ def check_network_setting(value: str, device: torch.device, compile: bool = Fals
     """
     if value == "bf16" and device.type == "cpu" and cpu_has_bf16_units() is False:
         warnings.warn(
-            "precision='bf16' on a CPU without AMX-BF16 or AVX512-BF16: bfloat16 matmuls are emulated and usually "
-            "slower than float32 here; precision='fp32' is likely faster",
+            "precision='bf16' on a CPU without AMX-BF16 or AVX512-BF16: bfloat16 matmuls are emulated here and slower "
+            "than float32 (a HalfCheetah plan ran 7.5x slower on an AVX2-only CPU, docs/benchmarks.md); "
+            "use precision='fp32'",
             RuntimeWarning,
             stacklevel=3,
         )
