@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -223,12 +224,15 @@ def test_dict_her_training_checkpoints_resumes_and_loads_without_env(tmp_path, o
     assert json.loads((tmp_path / "manifest.json").read_text())["her"]["n_sampled_goal"] == 4
     assert (tmp_path / "checkpoints" / "replay_buffer_200_steps.pkl").exists()
 
-    with pytest.warns(UserWarning, match="last trajectory in the replay buffer will be truncated"):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         train_prior(dataclasses.replace(cfg, total_steps=300), tmp_path)  # resumes at 200 with its HER buffer
+    # The checkpoint holds all 200 transitions, so its 4th 50-step episode is complete: SB3 truncates nothing.
+    assert not [w for w in caught if "will be truncated" in str(w.message)]
     resumed = SAC.load(tmp_path / "checkpoints" / "model_300_steps.zip", env=gym.make(TASK.env_id, **cfg.env_kwargs))
     resumed.load_replay_buffer(tmp_path / "checkpoints" / "replay_buffer_300_steps.pkl", truncate_last_traj=False)
-    # SB3 calls the checkpoint callback before it stores that step's transition: 199 + 99 kept.
-    assert isinstance(resumed.replay_buffer, HerReplayBuffer) and resumed.replay_buffer.size() == 298
+    # Every transition kept: 200 + 100 (an off-policy checkpoint is saved after SB3 stored the step's transition).
+    assert isinstance(resumed.replay_buffer, HerReplayBuffer) and resumed.replay_buffer.size() == 300
     assert resumed.num_timesteps == 300
 
     final = SAC.load(tmp_path / "model.zip")  # no env: HER's settings were left out of the final model

@@ -164,9 +164,9 @@ def test_interrupted_run_resumes_from_its_checkpoint_and_evaluates(tmp_path, cap
     manifest = train_rl_baseline(config, tmp_path)
     assert "resuming from" in capsys.readouterr().out and manifest["train_steps_last_run"] == 40
     with open(tmp_path / "checkpoints" / "replay_buffer_80_steps.pkl", "rb") as f:  # our own file
-        # 39 + 39, not 0 + 39: the first run's transitions came back with the checkpoint. (train_prior's
-        # checkpoint callback runs before SB3 stores the step's own transition: each checkpoint holds one less.)
-        assert pickle.load(f).pos == 78
+        # 40 + 40, not 0 + 40: the first run's transitions came back with the checkpoint, every one of them
+        # (an off-policy checkpoint is saved at the rollout's end, after SB3 stored the step's transition).
+        assert pickle.load(f).pos == 80
     info = manifest["rl_baseline"]
     assert info["method"] == "residual" and info["prior"] == "halfcheetah_sac" and info["prior_weight"] > 0
     assert json.loads((tmp_path / "manifest.json").read_text())["sb3"] is not None

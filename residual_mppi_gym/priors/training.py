@@ -51,6 +51,7 @@ and critic are the trained ones.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import platform
 import re
@@ -351,7 +352,7 @@ def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, ve
     """
     space = venv.observation_space
     policy = "MultiInputPolicy" if isinstance(space, gym.spaces.Dict) else "MlpPolicy"
-    kwargs = dict(config.algo_kwargs)
+    kwargs = copy.deepcopy(dict(config.algo_kwargs))  # SB3 edits policy_kwargs in place (adds use_sde): not the config's
     if not config.her:
         return policy, kwargs
     if not isinstance(space, gym.spaces.Dict) or not set(GOAL_KEYS) <= set(space.spaces):
@@ -457,10 +458,27 @@ def train_prior(
         print(f"resuming from {path} ({done_steps} steps)", flush=True)
 
     class _Checkpoint(BaseCallback):
+        """Every ``checkpoint_every`` steps: model, replay buffer (off-policy), statistics, listed in the record.
+
+        On-policy algorithms save from ``_on_step``. Off-policy ones save at the end of the rollout
+        instead: SB3 calls ``on_step`` before it stores that step's transition, so a buffer saved
+        there would lack it and a resume would lose one transition per checkpoint; at the rollout's
+        end the buffer holds every step counted in ``num_timesteps``.
+        """
+
+        last = done_steps
+
+        def _due(self) -> bool:
+            return self.num_timesteps // config.checkpoint_every > self.last // config.checkpoint_every
+
         def _on_step(self) -> bool:
-            if self.num_timesteps % config.checkpoint_every < config.n_envs:
+            if not off_policy and self._due():
                 self._save(self.num_timesteps)
             return True
+
+        def _on_rollout_end(self) -> None:
+            if off_policy and self._due():
+                self._save(self.num_timesteps)
 
         def _save(self, steps: int) -> None:
             from residual_mppi_gym.utils.integrity import sha256_file
@@ -479,6 +497,7 @@ def train_prior(
             # Listed once all are written: an interrupted save leaves the previous checkpoint the resumable one.
             record.update({path.name: sha256_file(path) for path in written})
             _write_record(ckpt_dir, record)
+            self.last = steps
             if off_policy:  # keep only the newest buffer: they are large
                 for old in ckpt_dir.glob("replay_buffer_*_steps.pkl"):
                     if old.name != f"replay_buffer_{steps}_steps.pkl":
