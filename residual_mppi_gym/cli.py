@@ -436,7 +436,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     print(f"planner: K={config.samples}, T={config.horizon}, λ={config.temperature:g}, ω′={config.prior_weight:g}")
     space = bundle.policy.action_space
     center = ((space.low + space.high) / 2).astype(space.dtype)  # only recorded: the wrapper plans its own action
-    addon: Any = bundle.policy.addon_reward  # a Dict-observation reward is scored on dicts by the wrapper all the same
+    addon: Any = bundle.policy.addon_reward
     results = []
     for i, seed in enumerate(range(args.seed0, args.seed0 + args.episodes)):
         if i == 0 and args.video is not None:
@@ -451,7 +451,9 @@ def run(argv: Sequence[str] | None = None) -> int:
         else:
             env = bundle.make_customized_env()
         try:
-            results.append(run_episode(env, lambda obs: center, addon, seed=seed))
+            # the add-on as the wrapper scored it on the executed transition (Box and Dict observations alike)
+            reported = lambda obs, action, next_obs, info: float(info["addon_reward"])  # noqa: E731
+            results.append(run_episode(env, lambda obs: center, addon, seed=seed, step_addon=reported))
         finally:
             env.close()
     for name in ("basic", "addon", "planning_ms"):
