@@ -27,7 +27,6 @@ and renames it into place: a crash leaves the old bundle or the new one, never a
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import shutil
@@ -39,8 +38,9 @@ from typing import Any
 
 import gymnasium as gym
 
-from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.policy import ResidualMPPIPolicy
+from residual_mppi_gym.utils.imports import import_object
 from residual_mppi_gym.utils.integrity import verify_file
 from residual_mppi_gym.utils.pipeline import write_manifest
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
@@ -48,7 +48,6 @@ from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 #: The ``format`` of a bundle's ``manifest.json`` and ``bundle.json``.
 BUNDLE_FORMAT = "residual_mppi_gym.bundle/1"
 POLICY_FILE, BUNDLE_FILE, MANIFEST_FILE = "policy.zip", "bundle.json", "manifest.json"
-_PACKAGE = "residual_mppi_gym"
 _PLAIN = (str, int, float, bool, type(None))
 
 
@@ -121,22 +120,17 @@ class CodeRef:
         """Import ``target`` (and call it with ``kwargs``).
 
         Raises:
-            UntrustedFileError: ``target`` lies outside ``residual_mppi_gym`` and not ``trusted``.
+            UntrustedFileError: ``target`` lies outside ``residual_mppi_gym`` and not ``trusted``
+                (:func:`~residual_mppi_gym.utils.imports.import_object`).
             CorruptFileError: it cannot be imported or built.
         """
-        module, _, qualname = self.target.partition(":")
-        if not (module == _PACKAGE or module.startswith(_PACKAGE + ".")) and not trusted:
-            raise UntrustedFileError(
-                f"refusing to import {self.target!r}, which {source} names, without trusted=True: importing a module "
-                f"outside {_PACKAGE} runs its code; pass trusted=True only for bundles you made or trust"
-            )
+        obj = import_object(self.target, trusted=trusted, what="the reward", source=source)
+        if self.kwargs is None:
+            return obj
         try:
-            obj: Any = importlib.import_module(module)
-            for part in qualname.split("."):
-                obj = getattr(obj, part)
-            return obj if self.kwargs is None else obj(**self.kwargs)
-        except Exception as exc:
-            raise CorruptFileError(f"{source}: {self.target!r} with {self.kwargs} cannot be imported or built ({exc})") from exc
+            return obj(**self.kwargs)
+        except Exception as exc:  # a reward's constructor raises what it likes
+            raise CorruptFileError(f"{source}: {self.target!r}(**{self.kwargs}) cannot be built ({exc})") from exc
 
     def to_json(self) -> dict[str, Any]:
         """``{"target": ..., "kwargs": ...}``."""

@@ -44,7 +44,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import importlib
 import json
 import os
 import tempfile
@@ -67,6 +66,7 @@ from residual_mppi_gym.priors import sb3_files
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.priors.sb3 import SB3Prior
+from residual_mppi_gym.utils.imports import import_object
 from residual_mppi_gym.utils.integrity import content_digest
 from residual_mppi_gym.utils.io import atomic_path
 from residual_mppi_gym.utils.pipeline import config_from_args, write_manifest
@@ -79,7 +79,6 @@ MANIFEST, CONFIG, POLICY = "manifest.json", "config.json", "policy.json"
 PRIOR_ZIP, PRIOR_STATS, DYNAMICS = "prior/model.zip", "prior/vecnormalize.npz", "dynamics.pt"
 #: Every member a policy file may have; nothing else is read from it.
 MEMBERS = (CONFIG, POLICY, PRIOR_ZIP, PRIOR_STATS, DYNAMICS)
-_PACKAGE = "residual_mppi_gym"
 
 
 @dataclass(frozen=True)
@@ -276,18 +275,7 @@ def _load_dynamics(entry: Any, folder: Path, source: str, spaces_env: gym.Env[An
             return load_model_file(folder / DYNAMICS, env=spaces_env, map_location=device)
         except CorruptFileError as exc:
             raise CorruptFileError(f"{source} ({DYNAMICS}): {exc}") from exc
-    module, _, qualname = str(entry["import"]).partition(":")
-    if not (module == _PACKAGE or module.startswith(_PACKAGE + ".")) and not trusted:
-        raise UntrustedFileError(
-            f"refusing to import the dynamics class {entry['import']!r} that {source} names without trusted=True: "
-            f"importing a module outside {_PACKAGE} runs its code; pass trusted=True only for files you made or trust"
-        )
-    try:
-        target: Any = importlib.import_module(module)
-        for part in qualname.split("."):
-            target = getattr(target, part)
-    except (ImportError, AttributeError, ValueError) as exc:
-        raise CorruptFileError(f"{source}: its dynamics class {entry['import']!r} cannot be imported ({exc})") from exc
+    target = import_object(str(entry["import"]), trusted=trusted, what="the dynamics class", source=source)
     if not isinstance(target, type):
         raise CorruptFileError(f"{source}: its dynamics entry {entry['import']!r} is not a class")
     return target()

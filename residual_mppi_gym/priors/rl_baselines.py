@@ -66,7 +66,7 @@ import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
 from residual_mppi_gym.errors import UntrustedFileError
-from residual_mppi_gym.priors.training import PriorTrainingConfig, TrainingHooks, train_prior
+from residual_mppi_gym.priors.training import PriorTrainingConfig, TrainingHooks, add_resume_trust_argument, train_prior
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.base import Task
 from residual_mppi_gym.utils.io import atomic_write_json
@@ -385,12 +385,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     add_config_arguments(parser, RLBaselineConfig, flags={"total_steps": "--steps"}, required=("task",))
     parser.add_argument("--out", required=True)
-    parser.add_argument(
-        "--trusted",
-        action="store_true",
-        help="resume from any checkpoint in OUT/checkpoints, also those the trainer's record does not list (SB3 checkpoints "
-        "and pickled replay buffers can execute code: only for folders you made)",
-    )
+    add_resume_trust_argument(parser)
     args = parser.parse_args(argv)
     config = config_from_args(RLBaselineConfig, args)
     command = reproduce_command("python -m residual_mppi_gym.priors.rl_baselines", argv)

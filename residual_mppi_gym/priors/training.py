@@ -573,6 +573,16 @@ def train_prior(
     return written
 
 
+def add_resume_trust_argument(parser: argparse.ArgumentParser) -> None:
+    """``--trusted``: resume from checkpoints the trainer's record does not list (every trainer's command line)."""
+    parser.add_argument(
+        "--trusted",
+        action="store_true",
+        help="resume from any checkpoint in OUT/checkpoints, also those the trainer's record does not list (SB3 checkpoints "
+        "and pickled replay buffers can execute code: only for folders you made)",
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -582,12 +592,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     add_config_arguments(parser, PriorTrainingConfig, skip=("env_id",), flags={"total_steps": "--steps"},
                          choices={"algo": _ALGOS})  # fmt: skip
     parser.add_argument("--out", required=True)
-    parser.add_argument(
-        "--trusted",
-        action="store_true",
-        help="resume from any checkpoint in OUT/checkpoints, also those the trainer's record does not list (SB3 checkpoints "
-        "and pickled replay buffers can execute code: only for folders you made)",
-    )
+    add_resume_trust_argument(parser)
     args = parser.parse_args(argv)
     env_id, env_kwargs = args.env_id, args.env_kwargs
     if args.task is not None:
