@@ -41,10 +41,11 @@ def test_record_video_around_the_customized_env(name, samples, horizon, tmp_path
 
 
 def test_side_by_side_comparison_of_prior_and_customized(tmp_path):
-    from residual_mppi_gym.eval.video import record_comparison, side_by_side, small_config
+    from residual_mppi_gym.eval.video import record_comparison, side_by_side
 
     task = get_task("halfcheetah")
-    path, totals = record_comparison(task, tmp_path, steps=6, config=small_config(task, samples=64, horizon=2), fps=10)
+    config = dataclasses.replace(task.config, samples=64, horizon=2)
+    path, totals = record_comparison(task, tmp_path, steps=6, config=config, fps=10)
     count, (width, height) = frame_count(path)
     assert count == 7 and totals["prior"]["steps"] == totals["residual-mppi"]["steps"] == 6
     single = task.make_env(render_mode="rgb_array")

@@ -10,7 +10,6 @@ what the env renders.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.util
 import os
 from pathlib import Path
@@ -136,13 +135,3 @@ def record_comparison(
     save_video(side_by_side(left, right), os.fspath(folder), fps=fps, name_prefix=prefix, episode_trigger=lambda _: True)
     # save_video names the file <prefix>-episode-0.mp4
     return Path(folder) / f"{prefix}-episode-0.mp4", {"prior": prior_totals, "residual-mppi": custom_totals}
-
-
-def small_config(task: Task, samples: int | None = None, horizon: int | None = None) -> MPPIConfig:
-    """The task's config with ``samples`` / ``horizon`` replaced where given (cheap videos and tests)."""
-    config: MPPIConfig = task.config
-    if samples is not None:
-        config = dataclasses.replace(config, samples=samples)
-    if horizon is not None:
-        config = dataclasses.replace(config, horizon=horizon)
-    return config
