@@ -63,10 +63,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import gymnasium as gym
-from stable_baselines3.common.callbacks import BaseCallback
 
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.priors.training import PriorTrainingConfig, TrainingHooks, add_resume_trust_argument, train_prior
+from residual_mppi_gym.priors.warm_start import CriticWarmup  # (moved there; still importable from here)
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.base import Task
 from residual_mppi_gym.utils.io import atomic_write_json
@@ -224,38 +224,6 @@ def init_residual_actor(model: Any, log_std: float) -> None:
         mu.bias.zero_()
         log_std_head.weight.zero_()
         log_std_head.bias.fill_(float(log_std))
-
-
-class CriticWarmup(BaseCallback):
-    """Train the critic alone for the first ``steps`` env steps: the actor's parameters take no gradient.
-
-    The paper's appendix: "the randomly initialized critic was trained alone with a fixed actor
-    first. And then, both networks were trained together." SB3 resets every optimizer's learning
-    rate from one schedule before each update (an actor learning rate of 0 would not last), so
-    the actor is held by ``requires_grad=False`` instead (Adam leaves a parameter without a
-    gradient untouched, its moments too), set on every env step from the step count (a resume
-    sets it from the restored one).
-
-    Args:
-        steps: The last env step after which only the critic is updated.
-    """
-
-    def __init__(self, steps: int) -> None:
-        super().__init__(verbose=0)
-        self.steps = int(steps)
-
-    def _apply(self) -> None:
-        frozen = self.num_timesteps <= self.steps
-        actor: Any = getattr(self.model, "actor")  # noqa: B009 - SAC's, not BaseAlgorithm's
-        for param in actor.parameters():
-            param.requires_grad_(not frozen)
-
-    def _on_training_start(self) -> None:
-        self._apply()
-
-    def _on_step(self) -> bool:
-        self._apply()
-        return True
 
 
 def _residual_env(

@@ -43,6 +43,14 @@ the final ``model.zip`` is saved without the HER buffer settings, so that it loa
 env (:func:`residual_mppi_gym.assets.load_prior`) into a plain ``DictReplayBuffer``; its policy
 and critic are the trained ones.
 
+**Warm starts** (``--init-from hopper_sac --critic-warmup 20000``): a fresh run takes its networks
+(policy, critics and targets, SAC's entropy coefficient) and observation statistics from a prior
+(:mod:`residual_mppi_gym.priors.warm_start`) and records what it began from in the manifest
+(``"init_from"``: name, ``model.zip`` and its SHA-256). The replay buffer starts empty, and
+updates on a nearly empty buffer undo the actor within a few hundred steps (measured on Hopper:
+3161 → 295 after 200 updates), so ``--critic-warmup`` holds the actor while the critic learns
+on the prior's own transitions.
+
 **Lap metrics**: when the env reports finished laps in its step infos (``lap_time``,
 ``lap_off_course_steps``, as the racetrack env does), the manifest also records them
 (``eval_laps``: every lap and the flying laps, those after each episode's first).
@@ -104,6 +112,14 @@ class PriorTrainingConfig:
             discounted return (training only: it does not change what the policy reads).
         her: Train with SB3's ``HerReplayBuffer`` (:data:`HER_KWARGS`); needs an off-policy
             algorithm and a goal-conditioned ``Dict`` env (:data:`GOAL_KEYS`).
+        init_from: A prior to continue from (a warm start, see the module docstring): a
+            shipped prior's name (``"hopper_sac"``), or a prior folder or ``model.zip`` (that
+            one needs ``trusted``). Its networks (policy, critics and their targets, SAC's
+            entropy coefficient) and observation statistics start the fresh model; the replay
+            buffer and the optimizers start empty. ``None``: a model from scratch.
+        critic_warmup: Env steps from the start during which only the critic learns, the
+            actor held (:class:`~residual_mppi_gym.priors.warm_start.CriticWarmup`; off-policy
+            algorithms). A warm start needs it: updates on a nearly empty buffer undo the actor.
     """
 
     env_id: str
@@ -119,6 +135,8 @@ class PriorTrainingConfig:
     normalize: bool = False
     normalize_reward: bool = False
     her: bool = False
+    init_from: str | None = None
+    critic_warmup: int = 0
 
     def __post_init__(self) -> None:
         if self.algo.upper() not in _ALGOS:
@@ -132,6 +150,11 @@ class PriorTrainingConfig:
         if self.her and self.algo.upper() not in _OFF_POLICY:
             raise ValueError(
                 f"her=True needs an off-policy algorithm with a replay buffer (one of {_OFF_POLICY}), got {self.algo!r}"
+            )
+        if self.critic_warmup < 0 or (self.critic_warmup and self.algo.upper() not in _OFF_POLICY):
+            raise ValueError(
+                f"critic_warmup must be 0 or, for an off-policy algorithm with an actor and a critic ({_OFF_POLICY}), "
+                f"a positive step count; got {self.critic_warmup} with algo={self.algo!r}"
             )
         if self.her and "replay_buffer_class" in self.algo_kwargs:
             given = self.algo_kwargs["replay_buffer_class"]
@@ -371,6 +394,24 @@ def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, ve
     return policy, kwargs
 
 
+#: What a warm-started run began from (``checkpoints/init_from.json``), for its manifest after a resume.
+INIT_FROM_RECORD = "init_from.json"
+
+
+def _init_from_record(init_from: str, ckpt_dir: Path) -> dict[str, Any]:
+    """The manifest's ``"init_from"``: the source's name, ``model.zip`` and SHA-256 when the run began."""
+    path = ckpt_dir / INIT_FROM_RECORD
+    if not path.exists():
+        return {"from": init_from, "sha256": None, "note": f"resumed from checkpoints without {INIT_FROM_RECORD}"}
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(f"{path} is not readable JSON ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(record, dict) or record.get("from") != init_from:
+        raise CorruptFileError(f"{path} should record a warm start from {init_from!r}, got {record!r}")
+    return record
+
+
 def train_prior(
     config: PriorTrainingConfig,
     out_dir: str | Path,
@@ -421,6 +462,13 @@ def train_prior(
         if not trusted:
             raise
         record = {}  # trusted: the damaged record is rewritten with the next checkpoint
+    start = None  # the prior a fresh run continues from (config.init_from)
+    if latest is None and config.init_from is not None:
+        from residual_mppi_gym.priors import warm_start
+
+        start = warm_start.load_warm_start(config.init_from, config.algo, trusted=trusted)
+        warm_start.check_normalization(start, config.normalize, config.init_from)
+        atomic_write_json(ckpt_dir / INIT_FROM_RECORD, start.record(config.init_from))  # a resume's manifest reads it
     normalizer: VecNormalize | None = None  # the VecNormalize wrapping venv, with config.normalize
     if config.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
@@ -442,10 +490,14 @@ def train_prior(
             )
         else:
             normalizer = VecNormalize(venv, norm_obs=True, norm_reward=config.normalize_reward, gamma=_gamma(cls, config))
+            if start is not None:
+                warm_start.copy_statistics(start, normalizer)
         venv = normalizer
     policy, algo_kwargs = _policy_and_kwargs(cls, config, venv)
     if latest is None:
         model = cls(policy, venv, seed=config.seed, verbose=0, **algo_kwargs)
+        if start is not None:
+            warm_start.copy_networks(start, model, str(config.init_from))
         if hooks.prepare_model is not None:
             hooks.prepare_model(model)
         done_steps = 0
@@ -509,6 +561,10 @@ def train_prior(
     remaining = config.total_steps - done_steps
     if remaining > 0:
         callback = [_Checkpoint(), *hooks.callbacks]
+        if config.critic_warmup:
+            from residual_mppi_gym.priors.warm_start import CriticWarmup
+
+            callback.insert(1, CriticWarmup(config.critic_warmup))
         model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False, progress_bar=True)
     elapsed = time.time() - started
     vec_normalize = normalizer
@@ -566,6 +622,8 @@ def train_prior(
         manifest["eval_success_rate"] = float(np.mean(successes))
     if plain_note:
         manifest["sb3_note"] = plain_note
+    if config.init_from is not None:
+        manifest["init_from"] = _init_from_record(config.init_from, ckpt_dir)
     manifest.update(hooks.manifest)
     files = ["model.zip", *([VEC_NORMALIZE] if config.normalize else [])]
     written = write_manifest(out, manifest, files=files, command=command)
