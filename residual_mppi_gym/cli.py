@@ -118,6 +118,7 @@ def demo(argv: Sequence[str] | None = None) -> int:
 
 def evaluate(argv: Sequence[str] | None = None) -> int:
     """Run the paper's Table 1 study for one task: every (method, seed) episode, resumable, then the report."""
+    from residual_mppi_gym.errors import UntrustedFileError
     from residual_mppi_gym.eval.harness import EvalConfig, evaluate, failed_summary
     from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
     from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, TABLE1
@@ -163,9 +164,18 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         metavar="DIR",
         help="then record the first seed's episode of each method as an MP4 in DIR (one more episode per method, in-process)",
     )
+    parser.add_argument(
+        "--rl-baseline",
+        action="append",
+        default=[],
+        metavar="METHOD=DIR[@STEPS]",
+        help="the run folder (or its checkpoint of STEPS steps) of residual-sac or fulltask-sac (repeatable)",
+    )
+    parser.add_argument("--trusted", action="store_true", help="the --rl-baseline folders are yours: SB3's loader unpickles")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
+        rl_baselines = dict(_method_folder(text) for text in args.rl_baseline)
         fewshot = FewShotConfig(args.fewshot_collect_steps, args.fewshot_episodes, args.fewshot_train_steps)
         spec = EvalSpec(
             args.task,
@@ -179,6 +189,8 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
             prior_weight=args.prior_weight,
             env_kwargs=args.env_kwargs,
             precision=args.precision,
+            rl_baselines=rl_baselines,
+            trusted=args.trusted,
         )
         config = EvalConfig(spec, args.methods, args.episodes, args.seed0)
         out = Path(args.out) if args.out else default_out(spec)
@@ -186,7 +198,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         outcome = evaluate(
             config, out, workers=args.workers, address=args.address, threads=args.threads, progress=not args.no_progress
         )
-    except (ValueError, KeyError, FileNotFoundError, ImportError) as exc:
+    except (ValueError, KeyError, FileNotFoundError, ImportError, UntrustedFileError) as exc:
         return _error("evaluate", exc)
     except KeyboardInterrupt:
         print("\ninterrupted: finished episodes are kept; rerun the same command to resume", file=sys.stderr)
@@ -204,6 +216,18 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         )
         return 1
     return 0
+
+
+def _method_folder(text: str) -> tuple[str, str]:
+    """``"residual-sac=DIR[@STEPS]"`` -> ``("residual-sac", "DIR[@STEPS]")``.
+
+    Raises:
+        ValueError: no ``=``.
+    """
+    name, sep, folder = text.partition("=")
+    if not sep or not name or not folder:
+        raise ValueError(f"--rl-baseline expects METHOD=DIR[@STEPS] (e.g. residual-sac=runs/rl/halfcheetah), got {text!r}")
+    return name.strip(), folder
 
 
 def _evaluate_extras(args: argparse.Namespace, spec: EvalSpec, config: EvalConfig, out: Path) -> None:

@@ -132,9 +132,13 @@ def test_presets_are_complete_and_follow_the_papers_planning_table(task):
     assert c.noise_std[0] ** 2 == pytest.approx(paper[2])
     assert get_task(task.name) is task and task.basic_weight == 1.0
     assert task.metric is not None and task_report(task.name).trace is not None and task.basic_note
-    assert set(task_report(task.name).paper) == {"prior", "greedy", "full", "guided", "valued", "residual"}
-    for row in task_report(task.name).paper.values():  # the paper's totals are basic + add-on (ω = 1)
-        assert row["total"][0] == pytest.approx(row["basic"][0] + row["addon"][0], abs=0.25)
+    planners = {"prior", "greedy", "full", "guided", "valued", "residual"}
+    assert set(task_report(task.name).paper) == planners | {"residual_sac_200k", "residual_sac_4m", "fulltask_sac"}
+    for key, row in task_report(task.name).paper.items():  # the paper's totals are basic + add-on (ω = 1)
+        if (task.name, key) == ("swimmer", "residual_sac_200k"):  # printed: −209.0 = 2.1 − 221.1 is off by 10
+            assert row["total"][0] - (row["basic"][0] + row["addon"][0]) == pytest.approx(10.0)
+            continue
+        assert row["total"][0] == pytest.approx(row["basic"][0] + row["addon"][0], abs=0.25), key
 
 
 def test_traces_record_what_the_papers_figure_plots():

@@ -193,6 +193,8 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
                 "(an imitation-learned prior): drop valued from --methods"
             )
     for method in methods:
+        if method.trained is not None:  # its folder loads now (trust, files), not in the first episode
+            jobs.load_trained(spec, method)
         if not method.plans:
             continue
         env = spec.make_env(task)

@@ -71,6 +71,20 @@ def prior_identity(name: str) -> dict[str, Any]:
     return identity
 
 
+def _rl_baselines_identity(config: EvalConfig, task: Task) -> dict[str, Any] | None:
+    """Each trained baseline's run folder, checkpoint and model hash, ``None`` when the run evaluates none."""
+    from residual_mppi_gym.eval.rl_baselines import reference_identity
+
+    trained = [m for m in config.method_objects if m.trained is not None]
+    if not trained:
+        return None
+    missing = [m.name for m in trained if m.name not in config.spec.rl_baselines]
+    if missing:
+        flags = " ".join(f"--rl-baseline {name}=DIR[@STEPS]" for name in missing)
+        raise ValueError(f"methods {missing} act with trained SACs: give their run folders ({flags})")
+    return {m.name: reference_identity(config.spec.rl_baselines[m.name], m.name, str(m.trained), task.name) for m in trained}
+
+
 def run_identity(config: EvalConfig, task: Task, learned_model: Any | None) -> dict[str, Any]:
     """Everything an episode's numbers depend on besides its method and seed.
 
@@ -97,6 +111,7 @@ def run_identity(config: EvalConfig, task: Task, learned_model: Any | None) -> d
         "prior": prior_identity(task.prior) if needs_prior else None,
         "learned_model": model_fingerprint(learned_model) if learned_model is not None else None,
         "fewshot": dataclasses.asdict(spec.fewshot) if "residual-fewshot" in config.methods else None,
+        "rl_baselines": _rl_baselines_identity(config, task),
         "versions": versions(),
     }
     return _jsonable(identity)

@@ -25,7 +25,8 @@ import torch
 
 from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.eval.hooks import TaskReport
-from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, Method, actor, build_env, planner_config
+from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, RL_BASELINES, Method, actor, build_env, planner_config
+from residual_mppi_gym.eval.rl_baselines import load_rl_baseline, parse_reference
 from residual_mppi_gym.eval.task_reports import task_report
 from residual_mppi_gym.nn.scope import PRECISIONS
 from residual_mppi_gym.tasks import Task, get_task
@@ -83,6 +84,10 @@ class EvalSpec:
             stay the task's.
         precision: ``"fp32"`` or ``"bf16"`` network forwards instead of the task's
             (``MPPIConfig.precision``; docs/benchmarks.md says when bf16 pays).
+        rl_baselines: The run folder of each trained baseline the run evaluates
+            (``{"residual-sac": "DIR"}``, or ``"DIR@STEPS"`` for a checkpoint;
+            :mod:`residual_mppi_gym.priors.rl_baselines` made it).
+        trusted: Load those folders with SB3's own (unpickling) loader: they are yours.
     """
 
     task: str
@@ -96,6 +101,8 @@ class EvalSpec:
     prior_weight: float | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)  # a spec stays hashable
     precision: str | None = None
+    rl_baselines: dict[str, str] = field(default_factory=dict, hash=False)
+    trusted: bool = False
 
     @property
     def planner_overrides(self) -> dict[str, Any]:
@@ -122,6 +129,13 @@ class EvalSpec:
         if "max_episode_steps" in self.env_kwargs:
             raise ValueError("set the episode length with max_steps, not env_kwargs['max_episode_steps']")
         object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+        if not isinstance(self.rl_baselines, Mapping):
+            raise TypeError(f"rl_baselines must map a method name to a run folder, got {self.rl_baselines!r}")
+        for name, ref in self.rl_baselines.items():
+            if name not in RL_BASELINES:
+                raise ValueError(f"rl_baselines: {name!r} is not a trained baseline; expected one of {RL_BASELINES}")
+            parse_reference(ref)
+        object.__setattr__(self, "rl_baselines", dict(self.rl_baselines))
 
     def env_make_kwargs(self, task: Task) -> dict[str, Any]:
         """The ``gym.make`` keywords of this run's env: the task's, then :attr:`env_kwargs` over them."""
@@ -151,6 +165,28 @@ def load_prior(task: Task) -> Any:
     from residual_mppi_gym.assets import prior_files
 
     return _cached_prior(task.prior, tuple(path.stat().st_mtime_ns for path in prior_files(task.prior)))
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_rl_baseline(folder: str, steps: int | None, trusted: bool, mtime_ns: int) -> Any:
+    return load_rl_baseline(folder, steps=steps, trusted=trusted)[0]
+
+
+def load_trained(spec: EvalSpec, method: Method) -> Any:
+    """A trained baseline's policy from the run folder ``spec.rl_baselines`` names, loaded once per worker process.
+
+    Raises:
+        ValueError: the run gave no folder for it.
+    """
+    if method.name not in spec.rl_baselines:
+        raise ValueError(
+            f"method {method.name!r} acts with a trained SAC: give its run folder (--rl-baseline {method.name}=DIR[@STEPS]; "
+            "python -m residual_mppi_gym.priors.rl_baselines trains one)"
+        )
+    from residual_mppi_gym.eval.rl_baselines import model_file
+
+    folder, steps = parse_reference(spec.rl_baselines[method.name])
+    return _cached_rl_baseline(folder, steps, spec.trusted, model_file(folder, steps).stat().st_mtime_ns)
 
 
 @contextmanager
@@ -220,7 +256,13 @@ def _on_step_trace(report: TaskReport, trace: dict[str, list[float]]) -> Callabl
 
 
 def _run(
-    task: Task, env: gym.Env, method: Method, prior: Any, seed: int, episode_metrics: dict[str, list[float]] | None = None
+    task: Task,
+    env: gym.Env,
+    method: Method,
+    prior: Any,
+    seed: int,
+    episode_metrics: dict[str, list[float]] | None = None,
+    policy: Any = None,
 ) -> tuple[dict[str, Any], dict[str, list[float]]]:
     """One episode: its result fields and per-step trace; ``episode_metrics`` receives the task's, if it has them."""
     report = task_report(task.name)
@@ -237,7 +279,7 @@ def _run(
     wanted = metrics_hook is not None and episode_metrics is not None
     result = run_episode(
         env,
-        actor(method, env, prior),
+        actor(method, env, prior, policy),
         task.addon_reward,
         seed=seed,
         basic_weight=task.basic_weight,
@@ -306,8 +348,9 @@ def episode_job(
         dynamics, simulator = planning_model(method, task, base, spec, model_bytes)
         config = planner_config(task, method, **spec.planner_overrides, simulator=simulator) if method.plans else None
         env = build_env(method, task, base, prior, dynamics, config)
+        policy = load_trained(spec, method) if method.trained is not None else None
         metrics: dict[str, list[float]] = {}
-        result, trace = _run(task, env, method, prior, seed, metrics)
+        result, trace = _run(task, env, method, prior, seed, metrics, policy)
     finally:
         env.close()
         if dynamics is not None and hasattr(dynamics, "close"):

@@ -11,7 +11,13 @@ method                        what acts
 ``residual``                  Residual-MPPI: ``r_R + ω′·log π(u|x)`` around the prior (zero-shot)
 ``residual-fewshot``          Residual-MPPI with a model fine-tuned online first (few-shot)
 ``residual-sim``              Residual-MPPI planning with the true simulator (a model-error diagnostic)
+``residual-sac``              Residual-SAC (RQL): the prior plus a residual trained on ``ω′·log π + r_R``
+``fulltask-sac``              Fulltask-SAC: a SAC trained on ``ω·r + r_R`` from scratch
 ============================  =========================================================================
+
+The two trained baselines act deterministically from a run folder of
+:mod:`residual_mppi_gym.priors.rl_baselines` (``EvalSpec.rl_baselines``, ``--rl-baseline
+residual-sac=DIR[@STEPS]``), as the prior does; they neither plan nor use the model.
 
 The planner methods plan with the run's model (``--dynamics``: the task's learned model or the
 true simulator); ``residual-fewshot`` always with its fine-tuned model and ``residual-sim``
@@ -44,6 +50,8 @@ from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 #: Where a planner method's model comes from: the run's ``--dynamics`` choice, always the true
 #: simulator, or the few-shot fine-tuned model.
 ModelSource = Literal["run", "simulator", "finetuned"]
+#: The trained RL baselines of the paper's Table 1 (:mod:`residual_mppi_gym.priors.rl_baselines`).
+TrainedBaseline = Literal["residual", "fulltask"]
 DYNAMICS_CHOICES: tuple[str, ...] = ("learned", "simulator")
 
 
@@ -59,6 +67,8 @@ class Method:
         paper_key: The row of the task's paper numbers to compare with, or ``None``
             (:attr:`~residual_mppi_gym.eval.hooks.TaskReport.paper`).
         description: One line for humans.
+        trained: For a trained RL baseline, which one (``"residual"``: Residual-SAC,
+            ``"fulltask"``: Fulltask-SAC); it acts from its run folder. ``None``: not one.
     """
 
     name: str
@@ -67,6 +77,7 @@ class Method:
     model: ModelSource = "run"
     paper_key: str | None = None
     description: str = ""
+    trained: TrainedBaseline | None = None
 
     @property
     def plans(self) -> bool:
@@ -75,8 +86,11 @@ class Method:
 
     @property
     def needs_prior(self) -> bool:
-        """Whether the method uses the prior (all but ``full``, which plans from a zero nominal)."""
-        return self.objective != "full"
+        """Whether the method uses the prior (all but ``full``, which plans from a zero nominal, and ``fulltask-sac``).
+
+        Residual-SAC acts through the prior too, but its run folder loads the prior itself.
+        """
+        return self.objective != "full" and self.trained is None
 
     def uses_simulator(self, dynamics: str) -> bool:
         """Whether this method plans with the true simulator under the run's ``dynamics`` choice."""
@@ -110,8 +124,27 @@ METHODS: dict[str, Method] = {
             model="simulator",
             description="the paper's method planning with the true simulator",
         ),
+        Method(
+            "residual-sac",
+            "Residual-SAC",
+            None,
+            paper_key="residual_sac_200k",
+            description="RQL's residual on the prior, trained by SAC on ω′·log π + r_R",
+            trained="residual",
+        ),
+        Method(
+            "fulltask-sac",
+            "Fulltask-SAC",
+            None,
+            paper_key="fulltask_sac",
+            description="a SAC trained on the full reward ω·r + r_R",
+            trained="fulltask",
+        ),
     )
 }
+
+#: The method names of the trained RL baselines, each read from a run folder.
+RL_BASELINES: tuple[str, ...] = tuple(name for name, m in METHODS.items() if m.trained is not None)
 
 #: The paper's Table 1 rows, in its order.
 TABLE1: tuple[str, ...] = ("prior", "greedy", "full", "guided", "valued", "residual")
@@ -213,13 +246,21 @@ def build_env(
     )
 
 
-def actor(method: Method, env: gym.Env, prior: Any) -> Callable[[np.ndarray], np.ndarray]:
+def actor(method: Method, env: gym.Env, prior: Any, policy: Any = None) -> Callable[[np.ndarray], np.ndarray]:
     """``obs -> action`` given to the env's ``step``.
 
-    The prior's deterministic action for ``prior``. A planner wrapper computes the prior's
-    actions itself and only records the incoming one, so the planner methods get the centre
-    of the action box instead of a wasted prior forward.
+    The prior's deterministic action for ``prior``; a trained baseline's (``policy``, loaded
+    from its run folder) for ``residual-sac`` and ``fulltask-sac``. A planner wrapper computes
+    the prior's actions itself and only records the incoming one, so the planner methods get
+    the centre of the action box instead of a wasted prior forward.
+
+    Raises:
+        ValueError: a trained baseline without its ``policy``.
     """
+    if method.trained is not None:
+        if policy is None:
+            raise ValueError(f"method {method.name!r} acts with its trained policy: pass policy=")
+        return lambda obs: policy.predict(obs, deterministic=True)[0]
     if not method.plans:
         return lambda obs: prior.predict(obs, deterministic=True)[0]
     space = env.action_space

@@ -40,7 +40,8 @@ def _row(total: tuple, basic: tuple, metric: tuple, addon: tuple) -> dict[str, t
 
 HALFCHEETAH_TRACE = Trace("step", "hind_leg_angle", "step", "hind-leg angle (rad)", _angle_trace(HIND_LEG, "hind_leg_angle"))
 
-#: The paper's Table 1, by task and method key (mean, std over 500 episodes).
+#: The paper's Table 1, by task and method key (mean, std over 500 episodes), its RL rows included
+#: (Residual-SAC at 200K and 4M steps, Fulltask-SAC).
 PAPER_TABLE1: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
     "halfcheetah": {
         "prior": _row((1000.7, 88.8), (2449.8, 52.3), (0.14, 0.00), (-1449.1, 45.3)),
@@ -49,6 +50,10 @@ PAPER_TABLE1: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
         "guided": _row((1849.6, 151.0), (2154.6, 95.7), (0.03, 0.01), (-305.0, 58.7)),
         "valued": _row((1760.7, 478.8), (2201.8, 258.3), (0.04, 0.02), (-441.0, 222.5)),
         "residual": _row((1936.2, 109.3), (2178.6, 71.9), (0.02, 0.00), (-242.3, 40.5)),
+        # The paper prints the add-on as +720.4: a sign typo (an |θ| penalty is never positive; total = basic − 720.4).
+        "residual_sac_200k": _row((-265.0, 919.0), (455.4, 678.6), (0.07, 0.03), (-720.4, 251.8)),
+        "residual_sac_4m": _row((2184.5, 29.7), (2233.7, 29.3), (0.00, 0.00), (-49.2, 1.7)),
+        "fulltask_sac": _row((2149.9, 28.6), (2214.5, 27.2), (0.01, 0.00), (-64.5, 2.4)),
     },
     "hopper": {
         "prior": _row((7252.7, 49.2), (3574.5, 9.7), (1.37, 0.00), (3678.2, 48.3)),
@@ -57,6 +62,9 @@ PAPER_TABLE1: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
         "guided": _row((6121.3, 1590.1), (3067.8, 679.0), (1.35, 0.03), (3053.4, 917.7)),
         "valued": _row((7243.9, 75.7), (3562.7, 14.5), (1.37, 0.01), (3681.2, 74.6)),
         "residual": _row((7363.0, 254.9), (3547.6, 78.0), (1.38, 0.01), (3815.4, 186.4)),
+        "residual_sac_200k": _row((3543.1, 478.9), (1019.8, 94.3), (1.27, 0.01), (2523.2, 405.5)),
+        "residual_sac_4m": _row((7682.5, 178.2), (2310.4, 106.8), (1.54, 0.01), (5372.0, 75.8)),
+        "fulltask_sac": _row((7825.3, 36.9), (2934.5, 27.6), (1.49, 0.00), (4890.8, 39.6)),
     },
     "swimmer": {
         "prior": _row((-245.2, 5.6), (345.8, 3.2), (0.59, 0.01), (-591.0, 5.8)),
@@ -65,6 +73,10 @@ PAPER_TABLE1: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
         "guided": _row((-149.0, 5.6), (292.9, 3.8), (0.44, 0.01), (-441.9, 7.2)),
         "valued": _row((-205.8, 6.3), (335.1, 1.6), (0.54, 0.01), (-540.9, 6.3)),
         "residual": _row((-60.0, 5.2), (275.8, 3.4), (0.34, 0.01), (-335.9, 7.6)),
+        # As printed; basic + add-on is −219.0, not the printed total −209.0 (which one is off is unknown).
+        "residual_sac_200k": _row((-209.0, 67.6), (2.1, 15.5), (0.21, 0.07), (-221.1, 72.7)),
+        "residual_sac_4m": _row((-10.5, 24.1), (-1.5, 16.9), (0.01, 0.02), (-9.0, 16.6)),
+        "fulltask_sac": _row((-4.2, 17.1), (2.1, 17.6), (0.01, 0.00), (-6.3, 3.0)),
     },
     "ant": {
         "prior": _row((6333.7, 753.9), (6177.1, 703.7), (0.16, 0.22), (156.6, 200.5)),
@@ -73,6 +85,9 @@ PAPER_TABLE1: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
         "guided": _row((5160.9, 1963.0), (4999.8, 1887.9), (0.16, 0.22), (161.2, 217.7)),
         "valued": _row((6437.0, 1021.9), (6230.7, 959.0), (0.21, 0.20), (206.3, 196.3)),
         "residual": _row((6846.7, 647.8), (5984.8, 541.5), (0.86, 0.19), (861.8, 189.8)),
+        "residual_sac_200k": _row((-1175.5, 157.3), (-1178.3, 156.4), (0.00, 0.00), (2.7, 3.9)),
+        "residual_sac_4m": _row((6962.9, 342.9), (5710.2, 252.0), (1.25, 0.13), (1252.7, 127.3)),
+        "fulltask_sac": _row((7408.6, 312.0), (3100.3, 184.4), (4.31, 0.21), (4308.3, 209.2)),
     },
 }
 

@@ -62,9 +62,7 @@ def load_rl_baseline(
 
     run = Path(run_dir)
     info = dict(_manifest(run)["rl_baseline"])
-    path = run if steps is None else run / "checkpoints" / f"model_{int(steps)}_steps.zip"
-    if steps is not None and not path.exists():
-        raise FileNotFoundError(f"expected checkpoint {path}, got no such file")
+    path = run if steps is None else model_file(run, steps)
     model, _ = load_prior_files(path, algo="SAC", trusted=trusted, device=device)
     task = get_task(info["task"])
     if info["method"] != "residual":
@@ -81,6 +79,68 @@ def load_rl_baseline(
     if not isinstance(action_space, gym.spaces.Box):
         raise TypeError(f"task {task.name!r}: a residual policy needs a Box action space, got {action_space}")
     return ResidualPolicy(model, task.load_prior(device=device), action_space), info
+
+
+def parse_reference(text: str) -> tuple[str, int | None]:
+    """A run folder reference ``"DIR"`` (its final model) or ``"DIR@STEPS"`` (checkpoint ``model_<STEPS>_steps.zip``).
+
+    Raises:
+        ValueError: an empty folder or a step count that is not a positive integer.
+    """
+    folder, sep, steps = str(text).rpartition("@") if "@" in str(text) else (str(text), "", "")
+    if not folder:
+        raise ValueError(f"expected an RL-baseline run folder as DIR or DIR@STEPS, got {text!r}")
+    if not sep:
+        return folder, None
+    if not steps.isdigit() or int(steps) < 1:
+        raise ValueError(f"expected DIR@STEPS with STEPS a positive integer (a checkpoint's step count), got {text!r}")
+    return folder, int(steps)
+
+
+def model_file(run_dir: str | Path, steps: int | None) -> Path:
+    """The model file a reference names: ``model.zip`` or ``checkpoints/model_<steps>_steps.zip``.
+
+    Raises:
+        FileNotFoundError: it does not exist.
+    """
+    run = Path(run_dir)
+    path = run / "model.zip" if steps is None else run / "checkpoints" / f"model_{int(steps)}_steps.zip"
+    if not path.exists():
+        raise FileNotFoundError(f"expected the RL-baseline model {path}, got no such file")
+    return path
+
+
+def reference_identity(text: str, method: str, trained: str, task: str) -> dict[str, Any]:
+    """What a run directory records of an RL baseline: its folder, steps, model SHA-256 and training record.
+
+    Reads the manifest and hashes the model file; loads nothing.
+
+    Args:
+        text: ``"DIR"`` or ``"DIR@STEPS"``.
+        method: The method name it stands for (``"residual-sac"``).
+        trained: Which baseline that method is (``"residual"``, ``"fulltask"``).
+        task: The run's task name.
+
+    Raises:
+        ValueError: the folder trained another baseline or on another task.
+    """
+    from residual_mppi_gym.utils.integrity import sha256_file
+
+    folder, steps = parse_reference(text)
+    info = _manifest(Path(folder))["rl_baseline"]
+    if info.get("method") != trained or info.get("task") != task:
+        raise ValueError(
+            f"{method} was given {folder}, which trained {info.get('label')!r} on task {info.get('task')!r}; "
+            f"expected a {trained} baseline on task {task!r}"
+        )
+    path = model_file(folder, steps)
+    return {
+        "run": str(Path(folder).resolve()),
+        "steps": steps,
+        "sha256": sha256_file(path),
+        "prior_sha256": info.get("prior_sha256"),
+        "prior_weight": info.get("prior_weight"),
+    }
 
 
 def run_policy(task: Task, policy: Any, seeds: Sequence[int]) -> list[EpisodeResult]:

@@ -43,10 +43,11 @@ def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
 #: Identity entries that only some runs use, ``None`` in a run that does not
 #: (:func:`~residual_mppi_gym.eval.harness.run_identity`): the prior's hashes (no method needs
 #: the prior), the learned model's fingerprint (no method plans with it) and the few-shot
-#: settings (no ``residual-fewshot``). A later run that uses one fills it in. Every other entry
+#: settings (no ``residual-fewshot``) and the trained baselines' folders and hashes (no
+#: ``residual-sac``/``fulltask-sac``). A later run that uses one fills it in. Every other entry
 #: is a setting, ``None`` included (``max_steps=None`` is the env's own episode length, not
 #: "unset"), and must match.
-OPTIONAL_IDENTITY: tuple[str, ...] = ("prior", "learned_model", "fewshot")
+OPTIONAL_IDENTITY: tuple[str, ...] = ("prior", "learned_model", "fewshot", "rl_baselines")
 
 
 #: Settings recorded only since a later version of the package, and the value every run before
