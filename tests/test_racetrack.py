@@ -292,30 +292,63 @@ def test_render_rgb_array():
 
 
 # ---------------------------------------------------------------------- the split-state reference model
-def test_kinematic_model_reproduces_env_observations():
-    """Car state stepped by the batched kinematic bicycle + the known map = the env's observations."""
+@pytest.mark.parametrize(("vehicle", "target"), [("kinematic", 38.0), ("grip", 24.0)])
+def test_kinematic_model_reproduces_env_observations(vehicle, target):
+    """Car state stepped by the batched kinematic bicycle + the known map = the env's observations.
+
+    The grip car follows the track at 24 m/s (at 38 it cannot corner and leaves the track by tens of metres, where
+    the nearest part of the track is ambiguous); its friction circle is reached on the way.
+    """
     from residual_mppi_gym.racing.model import KinematicCarModel
     from residual_mppi_gym.types import StatefulDynamics
 
-    env = gym.make(ENV_ID, start="random", start_speed=(10.0, 35.0), runoff=math.inf)
+    env = gym.make(ENV_ID, start="random", start_speed=(10.0, 35.0), runoff=math.inf, vehicle=vehicle)
     model = KinematicCarModel.from_env(env)
+    assert model.grip == (30.0 if vehicle == "grip" else None)
     assert isinstance(model, StatefulDynamics)
     rng = np.random.default_rng(1)
     obs, _ = env.reset(seed=5)
     state = model.initial_state(torch.tensor(obs[None], dtype=torch.float64), env)
     first = torch.tensor(obs[None], dtype=torch.float64)
     torch.testing.assert_close(model.initial_state(first)[:, -1], state[:, -1], atol=1e-3, rtol=0)  # global search
-    errors = []
+    errors, state_errors, rates = [], [], []
     for k in range(80):
-        action = np.clip(follow(obs, 38.0, offset=6.0 * math.sin(k / 6)) + rng.normal(0, 0.1, 2), -1, 1).astype(np.float32)
+        action = np.clip(follow(obs, target, offset=6.0 * math.sin(k / 6)) + rng.normal(0, 0.1, 2), -1, 1).astype(np.float32)
         obs, _, terminated, truncated, _ = env.step(action)
         state = model.step(state, torch.tensor(action[None], dtype=torch.float64))
-        errors.append(np.abs(model.observe(state)[0].numpy() - obs).max())
+        error = np.abs(model.observe(state)[0].numpy() - obs)
+        errors.append(error.max())
+        state_errors.append(error[: layout.STATE_DIM].max())
+        rates.append(float(obs[layout.SPEED]) * float(obs[layout.YAW_RATE]))
         if terminated or truncated:
             break
-    assert k > 40 and max(errors) < 1e-3  # float32 observations; the model itself is float64
+    assert k > 40 and max(state_errors) < 1e-3  # float32 observations; the model itself is float64
+    assert max(errors) < 1e-3
+    if vehicle == "grip":  # the friction circle was reached on the way: |v·ω| up to the grip, never above
+        lateral = np.abs(np.array(rates))
+        assert lateral.max() == pytest.approx(30.0, rel=1e-3) and (lateral > 29.9).sum() >= 3
     batch = model.step(state.repeat(4, 1), torch.zeros(4, 2, dtype=torch.float64))
     assert batch.shape == (4, layout.STATE_DIM + 1) and model.observe(batch).shape == (4, layout.OBS_DIM)
+
+
+def test_grip_car_understeers_and_brakes_less_in_a_corner():
+    """At 30 m/s full lock asks for ~190 m/s² sideways: the grip car gets 30 (it turns less) and loses braking to it."""
+    from residual_mppi_gym.racing.vehicles import friction_circle
+
+    beta, accel = friction_circle(30.0, math.pi / 4, -5.0, 30.0, 5.0)
+    asked = math.atan(0.5 * math.tan(math.pi / 4))
+    assert 2 * 30.0**2 * math.sin(beta) / 5.0 == pytest.approx(30.0 * math.cos(math.atan2(5.0, 2 * 900 * math.sin(asked) / 5)))
+    assert math.hypot(2 * 900 * math.sin(beta) / 5.0, accel) == pytest.approx(30.0) and -5.0 < accel < 0.0
+    assert friction_circle(5.0, 0.1, 2.0, 30.0, 5.0) == (math.atan(0.5 * math.tan(0.1)), 2.0)  # inside: untouched
+    headings = {}
+    for vehicle in ("kinematic", "grip"):
+        env = RacetrackEnv(vehicle=vehicle, start_speed=30.0, runoff=math.inf)
+        env.reset(seed=0)
+        start = env.car.heading
+        for _ in range(5):
+            env.step(np.array([0.0, 1.0], dtype=np.float32))
+        headings[vehicle] = abs(env.car.heading - start)
+    assert headings["grip"] < 0.3 * headings["kinematic"]
 
 
 def test_opponent_lane_search_matches_highway_global_search():

@@ -14,7 +14,7 @@ TRACKS: dict[str, str] = {
     "large": "highway_env.envs.racetrack_env:ConnectedLaneRacetrackEnvLarge",
     "oval": "highway_env.envs.racetrack_env:ConnectedLaneRacetrackEnvOval",
 }
-VEHICLES = ("kinematic", "dynamical")
+VEHICLES = ("kinematic", "dynamical", "grip")
 STARTS = ("grid", "random")
 
 
@@ -25,8 +25,10 @@ class RacetrackConfig:
     Attributes:
         track: ``"racetrack"`` (highway-env's ``racetrack-v1``, 361 m, 2 lanes: the default),
             ``"large"`` (``racetrack-large-v1``, 3 lanes) or ``"oval"`` (``racetrack-oval-v1``).
-        vehicle: ``"kinematic"`` (highway-env's kinematic bicycle) or ``"dynamical"`` (its dynamic
-            bicycle with saturating tyres, see :class:`~residual_mppi_gym.racing.vehicles.DynamicCar`).
+        vehicle: ``"kinematic"`` (highway-env's kinematic bicycle), ``"dynamical"`` (its dynamic
+            bicycle with saturating tyres, see :class:`~residual_mppi_gym.racing.vehicles.DynamicCar`)
+            or ``"grip"`` (the kinematic bicycle in a friction circle of radius ``grip``, see
+            :class:`~residual_mppi_gym.racing.vehicles.GripCar`: corners need braking).
         policy_frequency: Actions per second [Hz].
         simulation_frequency: Integration steps per second [Hz]; a multiple of ``policy_frequency``.
         laps: The episode is truncated once this many laps are completed.
@@ -42,7 +44,8 @@ class RacetrackConfig:
         action_cost: Weight of ``−‖a‖²`` (actions in [-1, 1]) in the reward.
         max_acceleration: Throttle ±1 maps to ± this [m/s²] (highway-env: 5).
         max_steering: Steering ±1 maps to ± this front-wheel angle [rad] (highway-env: π/4).
-        grip: The dynamical car's largest lateral acceleration [m/s²].
+        grip: The dynamical car's largest lateral acceleration, the grip car's largest combined
+            acceleration [m/s²].
         search_window: Half-size of the projection window around the last match [m]; at least
             twice the distance covered in one policy step at top speed. ``None``:
             ``max(20, 2·40/policy_frequency + 4)`` (20 m at 5 Hz).

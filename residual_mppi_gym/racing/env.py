@@ -30,7 +30,7 @@ from gymnasium import spaces
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.config import TRACKS, RacetrackConfig
 from residual_mppi_gym.racing.track import Track
-from residual_mppi_gym.racing.vehicles import DynamicCar, KinematicCar, LoopIDMVehicle
+from residual_mppi_gym.racing.vehicles import DynamicCar, GripCar, KinematicCar, LoopIDMVehicle
 
 _TRACKS: dict[str, Track] = {}
 #: Bound of the observation entries that have no natural one (positions, speeds, distances).
@@ -158,6 +158,8 @@ class RacetrackEnv(gym.Env):
     def _make_car(self, position: np.ndarray, heading: float, speed: float) -> KinematicCar | DynamicCar:
         if self.config.vehicle == "dynamical":
             return DynamicCar(self.road, position, heading, speed, grip=self.config.grip)
+        if self.config.vehicle == "grip":
+            return GripCar(self.road, position, heading, speed, grip=self.config.grip)
         return KinematicCar(self.road, position, heading, speed)
 
     def _spawn_opponent(self, station: float, rng: np.random.Generator) -> Any:

@@ -8,6 +8,11 @@ Two models:
 
 * :class:`KinematicCar`: highway-env's kinematic bicycle (no grip limit: full lock gives a
   ~5.6 m radius at any speed).
+* :class:`GripCar`: the kinematic bicycle inside a friction circle: the tyres give at most
+  ``grip`` m/s² of combined lateral and longitudinal acceleration, so a corner taken too fast
+  runs wide (the car turns less than steered) and cornering needs braking. Its state is the
+  kinematic car's, so the observation stays Markov and the exact batched model is
+  :class:`~residual_mppi_gym.racing.model.KinematicCarModel` with ``grip``.
 * :class:`DynamicCar`: highway-env's dynamic bicycle (``BicycleVehicle``) with each axle's
   lateral tyre force saturated at ``±grip·m/2``; without a limit its linear tyres let a car
   slide sideways at any speed. Meant for a sim-to-sim shift of a policy trained on the
@@ -36,6 +41,70 @@ class KinematicCar(Vehicle):
     def body_rates(self) -> tuple[float, float]:
         """``(lateral_speed, yaw_rate)`` implied by the current steering: ``v·sin β``, ``v·sin β/(L/2)``."""
         beta = math.atan(0.5 * math.tan(float(self.action["steering"])))
+        lateral = self.speed * math.sin(beta)
+        return float(lateral), float(lateral / (self.LENGTH / 2))
+
+
+def friction_circle(speed: float, steering: float, acceleration: float, grip: float, length: float) -> tuple[float, float]:
+    """The slip angle and acceleration a kinematic bicycle gets inside a friction circle of radius ``grip``.
+
+    The bicycle asks for a lateral acceleration ``a_lat = v·ω = 2·v²·sin β/L`` (``β = atan(tan δ/2)``)
+    and a longitudinal one ``a``; where ``√(a_lat² + a²) > grip`` both are scaled by
+    ``grip/√(a_lat² + a²)`` (the tyre force keeps its direction), so ``sin β`` shrinks: the car
+    turns less than steered (understeer) and brakes or accelerates less.
+
+    Args:
+        speed: Speed ``v`` [m/s].
+        steering: Front-wheel angle ``δ`` [rad].
+        acceleration: Asked-for longitudinal acceleration [m/s²].
+        grip: The friction circle's radius [m/s²].
+        length: The car's length ``L`` [m].
+
+    Returns:
+        ``(β, acceleration)`` as driven.
+    """
+    beta = math.atan(0.5 * math.tan(steering))
+    lateral = 2.0 * speed * speed * math.sin(beta) / length
+    total = math.hypot(lateral, acceleration)
+    if total <= grip:
+        return beta, acceleration
+    scale = grip / total
+    return math.asin(math.sin(beta) * scale), acceleration * scale
+
+
+class GripCar(KinematicCar):
+    """The kinematic bicycle with a friction circle (:func:`friction_circle`), stepped like highway-env's.
+
+    Args:
+        road: The road.
+        position: ``(2,)`` position [m].
+        heading: Heading [rad].
+        speed: Speed [m/s].
+        grip: The friction circle's radius [m/s²].
+    """
+
+    def __init__(self, road, position, heading: float = 0.0, speed: float = 0.0, grip: float = 30.0) -> None:
+        super().__init__(road, position, heading, speed)
+        self.grip = float(grip)
+
+    def _driven(self) -> tuple[float, float]:
+        return friction_circle(
+            float(self.speed), float(self.action["steering"]), float(self.action["acceleration"]), self.grip, self.LENGTH
+        )
+
+    def step(self, dt: float) -> None:
+        """``Vehicle.step`` (its speed limit and integration order) with :func:`friction_circle`'s β and acceleration."""
+        self.clip_actions()
+        beta, acceleration = self._driven()
+        self.position += self.speed * np.array([math.cos(self.heading + beta), math.sin(self.heading + beta)]) * dt
+        self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
+        self.speed += acceleration * dt
+        self.on_state_update()
+
+    def body_rates(self) -> tuple[float, float]:
+        """``(lateral_speed, yaw_rate)`` of the slip angle the friction circle allows now."""
+        self.clip_actions()
+        beta, _ = self._driven()
         lateral = self.speed * math.sin(beta)
         return float(lateral), float(lateral / (self.LENGTH / 2))
 
