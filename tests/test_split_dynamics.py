@@ -1,5 +1,6 @@
 """SplitStateDynamics (issue 5, part 3): learned car motion + the known map, trained, fine-tuned, planned with."""
 
+import json
 import math
 
 import gymnasium as gym
@@ -302,3 +303,30 @@ def test_load_dynamics_refuses_an_unreadable_file(tmp_path, monkeypatch):
     monkeypatch.setattr(assets, "ASSETS", tmp_path)
     with pytest.raises(CorruptFileError, match="not a readable dynamics model file"):
         assets.load_dynamics("broken")
+
+
+def test_a_grip_car_build_collects_on_the_grip_car_and_says_so(tmp_path):
+    """``vehicle="grip"``: the training and first held-out data are the friction-circle car's, recorded in the plan."""
+    from residual_mppi_gym.racing.build_split import SplitBuildConfig, build
+    from residual_mppi_gym.racing.vehicles import GripCar
+
+    config = SplitBuildConfig(
+        policy="scripted", steps=60, heldout_steps=30, episode_steps=30, train_steps=5, hidden=(16, 16), batch_size=8,
+        vehicle="grip", grip=12.0,
+    )  # fmt: skip
+    assert config.car_kwargs() == {"vehicle": "grip", "grip": 12.0} and config.car_kwargs("dynamical") == {"vehicle": "dynamical"}
+    assert SplitBuildConfig().data_plan().keys() == SplitBuildConfig(vehicle="kinematic").data_plan().keys()
+    assert "vehicle" not in SplitBuildConfig().data_plan()  # the kinematic car's plans are the ones made before the field
+    manifest = build(config, str(tmp_path / "out"), str(tmp_path / "data"))
+    plan = json.loads((tmp_path / "data" / "data.json").read_text())
+    assert (plan["vehicle"], plan["grip"]) == ("grip", 12.0)
+    assert "vehicle=grip (friction circle 12 m/s²)" in manifest["data"] and "grip (friction circle" in manifest["heldout"]
+    env = gym.make(ENV_ID, vehicle="grip", grip=12.0, start="random")
+    env.reset(seed=0)
+    assert isinstance(env.unwrapped.car, GripCar)
+    data = TransitionDataset.load(tmp_path / "data" / "train.npz", env.observation_space, env.action_space)
+    rows = data.arrays()["next_obs"]
+    speed, yaw = rows[:, layout.SPEED], rows[:, layout.YAW_RATE]
+    assert np.abs(speed * yaw).max() <= 12.0 + 1e-3  # every transition inside the friction circle
+    with pytest.raises(ValueError, match="vehicle must be 'kinematic' or 'grip'"):
+        SplitBuildConfig(vehicle="dynamical")

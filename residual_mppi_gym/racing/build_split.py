@@ -56,7 +56,7 @@ class SplitBuildConfig:
     """What data to collect for the racetrack split model and how to train it.
 
     Attributes:
-        policy: ``"prior"`` (the shipped ``racetrack_ppo``, its mode) or ``"scripted"``.
+        policy: ``"prior"`` (the shipped prior ``prior``, its mode) or ``"scripted"``.
         steps: Training transitions.
         heldout_steps: Held-out transitions on the kinematic car, and again on the dynamical one.
         episode_steps: Time limit of the collection episodes [policy steps].
@@ -75,6 +75,11 @@ class SplitBuildConfig:
         init: A saved model to continue training (its architecture and normalisation are kept;
             ``hidden``, ``history`` and ``frame`` are then ignored): a second stage at a lower
             learning rate, Adam's stand-in for a decaying one.
+        prior: The shipped prior of ``policy="prior"`` (``racetrack_grip_ppo`` for the grip car).
+        vehicle: The car of the training and the first held-out data: ``"kinematic"`` or
+            ``"grip"`` (the friction-circle car); the second held-out set is always on
+            ``"dynamical"`` (the sim-to-sim shift).
+        grip: The grip car's friction circle [m/s²].
     """
 
     policy: str = "prior"
@@ -94,17 +99,32 @@ class SplitBuildConfig:
     frame: str = "body"
     seed: int = 0
     init: str | None = None
+    prior: str = PRIOR
+    vehicle: str = "kinematic"
+    grip: float = 30.0
 
     def __post_init__(self) -> None:
         if self.policy not in ("prior", "scripted"):
             raise ValueError(f"policy must be 'prior' or 'scripted', got {self.policy!r}")
+        if self.vehicle not in ("kinematic", "grip"):
+            raise ValueError(
+                f"vehicle must be 'kinematic' or 'grip' (the dynamical car is the held-out shift), got {self.vehicle!r}"
+            )
         if self.episode_steps < self.horizon + self.history + max(REPORT_STEPS):
             raise ValueError(f"episode_steps must leave room for {max(REPORT_STEPS)}-step windows, got {self.episode_steps}")
 
     def data_plan(self) -> dict[str, Any]:
         """What the datasets depend on (a rerun must agree to reuse them)."""
         keys = ("policy", "steps", "heldout_steps", "episode_steps", "noise_std", "collect_seed")
-        return {k: getattr(self, k) for k in keys} | {"env_id": ENV_ID, "start": "random", "runoff": 3.0}
+        plan = {k: getattr(self, k) for k in keys} | {"env_id": ENV_ID, "start": "random", "runoff": 3.0}
+        if self.vehicle != "kinematic":  # (the kinematic car's plans predate the field: they stay as they were)
+            plan |= {"vehicle": self.vehicle, "grip": self.grip}
+        return plan
+
+    def car_kwargs(self, vehicle: str | None = None) -> dict[str, Any]:
+        """``gym.make`` keywords of a car: ``vehicle`` (default: the training car) and, for the grip car, its grip."""
+        vehicle = vehicle or self.vehicle
+        return {"vehicle": vehicle, **({"grip": self.grip} if vehicle == "grip" else {})}
 
 
 def centreline_driver(rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
@@ -131,9 +151,11 @@ def centreline_driver(rng: np.random.Generator) -> Callable[[np.ndarray], np.nda
     return act
 
 
-def make_env(vehicle: str, episode_steps: int) -> gym.Env:
-    """The collection env: random starts over the loop, start speeds 5–38 m/s, 3 m run-off."""
-    return gym.make(ENV_ID, vehicle=vehicle, start="random", start_speed=(5.0, 38.0), laps=3, max_episode_steps=episode_steps)
+def make_env(vehicle: str, episode_steps: int, **car: Any) -> gym.Env:
+    """The collection env: random starts over the loop, start speeds 5–38 m/s, 3 m run-off (``car``: e.g. ``grip``)."""
+    return gym.make(
+        ENV_ID, vehicle=vehicle, start="random", start_speed=(5.0, 38.0), laps=3, max_episode_steps=episode_steps, **car
+    )
 
 
 def collect_racing(config: SplitBuildConfig, path: Path, steps: int, seed: int, vehicle: str) -> TransitionDataset:
@@ -144,7 +166,7 @@ def collect_racing(config: SplitBuildConfig, path: Path, steps: int, seed: int, 
     """
     from residual_mppi_gym.dynamics.learn import collect_transitions
 
-    env = make_env(vehicle, config.episode_steps)
+    env = make_env(**config.car_kwargs(vehicle), episode_steps=config.episode_steps)
     try:
         if path.exists():
             data = TransitionDataset.load(path, env.observation_space, env.action_space)
@@ -153,7 +175,7 @@ def collect_racing(config: SplitBuildConfig, path: Path, steps: int, seed: int, 
         if config.policy == "prior":
             from residual_mppi_gym.assets import load_prior
 
-            policy = load_prior(PRIOR)
+            policy = load_prior(config.prior)
         else:
             policy = centreline_driver(np.random.default_rng(seed))
         data = collect_transitions(env, policy, steps, noise=config.noise_std, seed=seed)
@@ -212,14 +234,14 @@ def _at(errors: dict[str, list[float]]) -> dict[str, dict[str, float]]:
     return {f"{t}_step": {k: v[t - 1] for k, v in errors.items()} for t in REPORT_STEPS}
 
 
-def prior_fingerprint() -> dict[str, Any]:
+def prior_fingerprint(name: str = PRIOR) -> dict[str, Any]:
     """The shipped prior's manifest and the sha256 of its files (the data depend on which prior it was)."""
     import hashlib
 
     from residual_mppi_gym.assets import prior_files, prior_manifest
 
-    digest = hashlib.sha256(b"".join(path.read_bytes() for path in prior_files(PRIOR))).hexdigest()
-    return {"name": PRIOR, "sha256": digest[:16], "manifest": prior_manifest(PRIOR)}
+    digest = hashlib.sha256(b"".join(path.read_bytes() for path in prior_files(name))).hexdigest()
+    return {"name": name, "sha256": digest[:16], "manifest": prior_manifest(name)}
 
 
 def build(
@@ -247,18 +269,18 @@ def build(
     data.mkdir(parents=True, exist_ok=True)
     plan, plan_path = config.data_plan(), data / "data.json"
     if config.policy == "prior":
-        plan["prior"] = prior_fingerprint()
+        plan["prior"] = prior_fingerprint(config.prior)
     if plan_path.exists() and (found := read_data_plan(plan_path)) != plan:
         raise ValueError(f"{data} holds datasets collected with {found}; this run asks for {plan}")
     atomic_write_json(plan_path, plan, sealed=True)
     started = time.time()
     seed = config.collect_seed
-    train = collect_racing(config, data / "train.npz", config.steps, seed, "kinematic")
-    heldout = collect_racing(config, data / "heldout.npz", config.heldout_steps, seed + 1, "kinematic")
+    train = collect_racing(config, data / "train.npz", config.steps, seed, config.vehicle)
+    heldout = collect_racing(config, data / "heldout.npz", config.heldout_steps, seed + 1, config.vehicle)
     dynamical = collect_racing(config, data / "heldout_dynamical.npz", config.heldout_steps, seed + 2, "dynamical")
     collect_seconds = time.time() - started
 
-    env = make_env("kinematic", config.episode_steps)
+    env = make_env(**config.car_kwargs(), episode_steps=config.episode_steps)
     torch.manual_seed(config.seed)
     if config.init is None:
         model = SplitStateDynamics.for_env(env, hidden=config.hidden, history=config.history, frame=config.frame)
@@ -288,7 +310,8 @@ def build(
     stages = [*(earlier["stages"] if earlier else []), {"lr": config.learning_rate, "steps": history.steps}]
     model.save(out / "model.pt", env_id=ENV_ID, track=model.track_name, train_steps=history.steps,
                best_step=history.best_step, stages=stages, heldout_errors=_at(errors["kinematic"]))  # fmt: skip
-    source = "the shipped racetrack_ppo prior's mode" if config.policy == "prior" else "a scripted centre-line follower"
+    source = f"the shipped {config.prior} prior's mode" if config.policy == "prior" else "a scripted centre-line follower"
+    car = "kinematic" if config.vehicle == "kinematic" else f"grip (friction circle {config.grip:g} m/s²)"
     manifest = {
         "model": f"SplitStateDynamics: MLP {'x'.join(map(str, config.hidden))} {model.activation}, frame={config.frame}, "
         f"history={config.history}; predicts the change of (x, y, heading, speed, lateral speed, yaw rate), displacement in "
@@ -296,9 +319,10 @@ def build(
         "env_id": ENV_ID,
         "track": model.track_name,
         "data": f"{len(train):,} transitions ({len(train.episode_ids())} episodes) of {source} plus Gaussian noise "
-        f"std {config.noise_std} on both actions, start='random', start_speed 5-38 m/s, 3 m run-off, episodes of at most "
+        f"std {config.noise_std} on both actions, {'' if config.vehicle == 'kinematic' else f'vehicle={car}, '}"
+        f"start='random', start_speed 5-38 m/s, 3 m run-off, episodes of at most "
         f"{config.episode_steps} steps, seed {seed}",
-        "heldout": f"{len(heldout):,} kinematic transitions (seed {seed + 1}) and {len(dynamical):,} on vehicle='dynamical' "
+        "heldout": f"{len(heldout):,} {car} transitions (seed {seed + 1}) and {len(dynamical):,} on vehicle='dynamical' "
         f"(seed {seed + 2}), same policy and noise; errors are means over every window",
         "heldout_errors": _at(errors["kinematic"]),
         "heldout_errors_dynamical": _at(errors["dynamical"]),

@@ -67,11 +67,11 @@ class RacetrackTask(Task):
     """A :class:`~residual_mppi_gym.tasks.Task` whose true simulator is the exact kinematic car model."""
 
     def simulator(self, env: gym.Env) -> Any:
-        """The exact :class:`~residual_mppi_gym.racing.model.KinematicCarModel` of ``env``.
+        """The exact :class:`~residual_mppi_gym.racing.model.KinematicCarModel` of ``env`` (with its friction circle for the grip car).
 
         Raises:
-            TypeError: if ``env`` is not a kinematic :class:`RacetrackEnv` without an opponent
-                (the model has no opponent, and is only approximate for the dynamical car).
+            TypeError: if ``env`` is not a kinematic or grip :class:`RacetrackEnv` without an
+                opponent (the model has no opponent, and is only approximate for the dynamical car).
         """
         from residual_mppi_gym.racing.env import RacetrackEnv
         from residual_mppi_gym.racing.model import KinematicCarModel
@@ -79,9 +79,9 @@ class RacetrackTask(Task):
         base = env.unwrapped
         if not isinstance(base, RacetrackEnv):
             raise TypeError(f"expected a RacetrackEnv (or a wrapper of one), got {type(base).__name__}")
-        if base.config.vehicle != "kinematic" or base.config.opponent:
+        if base.config.vehicle not in ("kinematic", "grip") or base.config.opponent:
             raise TypeError(
-                "KinematicCarModel is exact only for vehicle='kinematic' without an opponent, got "
+                "KinematicCarModel is exact only for vehicle='kinematic' or 'grip' without an opponent, got "
                 f"vehicle={base.config.vehicle!r}, opponent={base.config.opponent}"
             )
         return KinematicCarModel.from_env(env)
