@@ -108,7 +108,7 @@ HOPPER = Task(
     basic_reward=HOPPER_REWARD,
     basic_weight=1.0,
     config=_planning(horizon=8, samples=10_000, noise_variance=0.005, prior_weight=2e-7, temperature=1e-5),
-    prior="hopper_sac",
+    prior="hopper_sac_v2",  # issue 17: 0 falls in 60 episodes; hopper_sac (4-7 falls in 20) is still shipped
     dynamics_factory=functools.partial(_shipped_dynamics, "hopper_mlp"),
     metric=("z", functools.partial(_obs_at, index=HOPPER_Z)),
     description="hop forward (basic) and jump higher: 10·(z − 1) (add-on)",
