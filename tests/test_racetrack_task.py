@@ -177,3 +177,29 @@ def test_a_corrupt_normalizer_file_is_refused(tmp_path):
         pickle.dump({"mean": 0.0}, f)
     with pytest.raises(CorruptFileError, match="should hold an SB3 VecNormalize"):
         load_vec_normalize(tmp_path / "other.pkl", trusted=True)
+
+
+def test_the_grip_variant_brakes_for_corners_at_the_friction_limit():
+    """racetrack-grip: the grip car, its exact model, and a prior that finishes 3 laps slower than the kinematic one, braking."""
+    from residual_mppi_gym.racing.vehicles import GripCar
+
+    grip = get_task("racetrack-grip")
+    assert grip.prior == "racetrack_grip_ppo" and grip.config == get_task("racetrack").config
+    assert prior_manifest("racetrack_grip_ppo")["init_from"]["from"] == "racetrack_ppo"
+    env = grip.make_env()
+    obs, _ = env.reset(seed=0)
+    assert isinstance(env.unwrapped.car, GripCar) and grip.simulator(env).grip == 30.0
+    prior = grip.load_prior()
+    infos, throttle, lateral, done = [], [], [], False
+    while not done:
+        action = prior.predict(obs, deterministic=True)[0]
+        obs, _, terminated, truncated, info = env.step(action)
+        infos.append(info)
+        throttle.append(float(action[0]))
+        lateral.append(abs(float(obs[layout.SPEED] * obs[layout.YAW_RATE])))
+        done = terminated or truncated
+    laps = lap_metrics(infos)
+    assert truncated and laps["laps"] == [3.0] and all(11.0 < t < 15.0 for t in laps["lap_time"])  # measured ~12.6
+    assert max(lateral) <= 30.0 + 1e-3 and np.median(lateral) > 25.0  # it drives at the limit
+    assert np.mean(np.array(throttle) < 0) > 0.2  # and brakes: 33% of steps measured (seed 0)
+    env.close()

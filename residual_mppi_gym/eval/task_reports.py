@@ -21,7 +21,12 @@ from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.racing import report as racing
 
 #: Task name -> its report hooks.
-TASK_REPORTS: dict[str, TaskReport] = {**mujoco.REPORTS, "pointmaze": maze.REPORT, "racetrack": racing.REPORT}
+TASK_REPORTS: dict[str, TaskReport] = {
+    **mujoco.REPORTS,
+    "pointmaze": maze.REPORT,
+    "racetrack": racing.REPORT,
+    "racetrack-grip": racing.REPORT,  # the same track and metrics on the grip-limited car
+}
 
 _NONE = TaskReport()
 

@@ -4,7 +4,8 @@
 ``hopper``, ``swimmer``, ``ant`` (:mod:`residual_mppi_gym.tasks.mujoco`), and ``halfcheetah-bc``
 (HalfCheetah customizing an imitation-learned prior, the paper's IL appendix), ``racetrack``
 (the paper's GTS racing task on highway-env's racetrack, :mod:`residual_mppi_gym.tasks.racetrack`, built
-from :mod:`residual_mppi_gym.racing`), and
+from :mod:`residual_mppi_gym.racing`), ``racetrack-grip`` (the same on a grip-limited car, whose corners need
+braking), and
 ``pointmaze`` (a goal-conditioned task: gymnasium-robotics' PointMaze with Dict observations, a HER prior
 and a hazard disc to avoid, :mod:`residual_mppi_gym.tasks.pointmaze`).
 """
@@ -13,10 +14,12 @@ from residual_mppi_gym.tasks.base import Task
 from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HALFCHEETAH_BC, HOPPER, MUJOCO_TASKS, SWIMMER
 from residual_mppi_gym.tasks.pendulum import PENDULUM
 from residual_mppi_gym.tasks.pointmaze import POINTMAZE
-from residual_mppi_gym.tasks.racetrack import RACETRACK
+from residual_mppi_gym.tasks.racetrack import RACETRACK, RACETRACK_GRIP
 from residual_mppi_gym.utils.deprecation import moved
 
-TASKS: dict[str, Task] = {task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK, POINTMAZE)}
+TASKS: dict[str, Task] = {
+    task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK, RACETRACK_GRIP, POINTMAZE)
+}
 
 # Trace and EpisodeMetrics are report hooks: they moved to eval (a task is only the problem).
 __getattr__ = moved(__name__, "residual_mppi_gym.eval.hooks", {"EpisodeMetrics", "Trace"})
@@ -39,6 +42,7 @@ __all__ = [
     "PENDULUM",
     "POINTMAZE",
     "RACETRACK",
+    "RACETRACK_GRIP",
     "SWIMMER",
     "TASKS",
     "Task",

@@ -50,12 +50,23 @@ ENV_KWARGS: dict[str, Any] = {"runoff": 3.0, "laps": 3, "start_speed": (8.0, 12.
 LEARNED_MODEL = "racetrack_split"
 
 
-def _learned_model() -> Any:
+#: The grip-limited variant's car: the kinematic bicycle in a friction circle of this radius [m/s²]
+#: (:class:`~residual_mppi_gym.racing.vehicles.GripCar`), about a tenth of what the kinematic prior asks for in corners.
+GRIP = 30.0
+#: Name of the grip-limited variant's learned split-state model.
+GRIP_LEARNED_MODEL = "racetrack_grip_split"
+
+
+def _learned_model(name: str = LEARNED_MODEL) -> Any:
     return shipped_model(
-        LEARNED_MODEL,
+        name,
         "the racetrack's learned split-state model",
         "plan with the exact simulator meanwhile (--dynamics simulator, or the residual-sim method)",
     )
+
+
+def _grip_learned_model() -> Any:
+    return _learned_model(GRIP_LEARNED_MODEL)
 
 
 def _off_course(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> float:
@@ -114,6 +125,20 @@ RACETRACK = RacetrackTask(
     basic_note=(
         "progress from the known map's projection of the observed positions: the env's reward up to float32 rounding "
         "(at most 4e-5 m) while |d_center| < 7.5 m (the track's clearance; the run-off strip ends at 8 m); action cost exact"
+    ),
+)
+
+#: The grip-limited variant (issue 17): the same problem on the friction-circle car, where a fast corner runs wide,
+#: so the prior (``racetrack_grip_ppo``, trained on that car) brakes for corners and on-course samples are slower ones.
+RACETRACK_GRIP = dataclasses.replace(
+    RACETRACK,
+    name="racetrack-grip",
+    env_kwargs={**ENV_KWARGS, "vehicle": "grip", "grip": GRIP},
+    prior="racetrack_grip_ppo",
+    dynamics_factory=_grip_learned_model,
+    description=(
+        f"the racetrack task on a grip-limited car (friction circle {GRIP:g} m/s²: corners need braking): race 3 laps as "
+        "fast as its prior while staying on the tarmac"
     ),
 )
 
