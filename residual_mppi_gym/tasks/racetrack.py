@@ -78,7 +78,7 @@ class RacetrackTask(Task):
     """A :class:`~residual_mppi_gym.tasks.Task` whose true simulator is the exact kinematic car model."""
 
     def simulator(self, env: gym.Env) -> Any:
-        """The exact :class:`~residual_mppi_gym.racing.model.KinematicCarModel` of ``env`` (with its friction circle for the grip car).
+        """The exact :class:`~residual_mppi_gym.racing.model.KinematicCarModel` of ``env`` (its friction circle for a grip car).
 
         Raises:
             TypeError: if ``env`` is not a kinematic or grip :class:`RacetrackEnv` without an
