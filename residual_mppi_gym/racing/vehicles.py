@@ -97,6 +97,10 @@ class GripCar(KinematicCar):
         self.clip_actions()
         beta, acceleration = self._driven()
         self.position += self.speed * np.array([math.cos(self.heading + beta), math.sin(self.heading + beta)]) * dt
+        if self.impact is not None:  # highway-env's collision response (an opponent), as Vehicle.step
+            self.position += self.impact
+            self.crashed = True
+            self.impact = None
         self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
         self.speed += acceleration * dt
         self.on_state_update()
