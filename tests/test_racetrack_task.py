@@ -189,6 +189,12 @@ def test_the_grip_variant_brakes_for_corners_at_the_friction_limit():
     env = grip.make_env()
     obs, _ = env.reset(seed=0)
     assert isinstance(env.unwrapped.car, GripCar) and grip.simulator(env).grip == 30.0
+    from residual_mppi_gym.racing.split import SplitStateDynamics
+
+    learned = grip.dynamics()
+    made = json.loads((ASSETS / "dynamics" / "racetrack_grip_split" / "manifest.json").read_text())
+    assert isinstance(learned, SplitStateDynamics) and "racetrack_grip_ppo" in made["data"] and "grip" in made["heldout"]
+    assert made["heldout_errors"]["15_step"]["position_m"] < 1.0  # on held-out grip-car data (measured 0.35 m)
     prior = grip.load_prior()
     infos, throttle, lateral, done = [], [], [], False
     while not done:
