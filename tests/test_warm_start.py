@@ -108,3 +108,23 @@ def test_unknown_source_names_the_shipped_priors(tmp_path):
 def test_critic_warmup_needs_an_off_policy_algorithm():
     with pytest.raises(ValueError, match="critic_warmup must be 0 or"):
         PriorTrainingConfig(env_id="Pendulum-v1", algo="PPO", critic_warmup=10)
+
+
+def test_warm_start_from_a_checkpoint_file_loads_that_checkpoint(tmp_path):
+    """A checkpoint zip of a run (not its final model.zip) is what starts the next run; it needs trusted=True."""
+    from residual_mppi_gym.errors import UntrustedFileError
+
+    base = {"env_id": "Pendulum-v1", "eval_episodes": 1, "algo_kwargs": {"learning_starts": 10, "batch_size": 16}}
+    train_prior(PriorTrainingConfig(total_steps=40, checkpoint_every=20, init_from="pendulum_sac", **base), tmp_path / "a")
+    checkpoint = tmp_path / "a" / "checkpoints" / "model_20_steps.zip"
+    config = PriorTrainingConfig(
+        total_steps=10, checkpoint_every=10, init_from=str(checkpoint), **{**base, "algo_kwargs": NO_UPDATES}
+    )
+    with pytest.raises(UntrustedFileError):
+        train_prior(config, tmp_path / "b")
+    train_prior(config, tmp_path / "b", trusted=True)
+    ours, _ = load_prior_files(tmp_path / "b", trusted=True)
+    at_20, _ = load_prior_files(checkpoint, algo="SAC", trusted=True)
+    final, _ = load_prior_files(tmp_path / "a", trusted=True)
+    assert all(torch.equal(v, _params(at_20.policy)[k]) for k, v in _params(ours.policy).items())
+    assert not all(torch.equal(v, _params(final.policy)[k]) for k, v in _params(ours.policy).items())
