@@ -97,8 +97,9 @@ class GripCar(KinematicCar):
         self.clip_actions()
         beta, acceleration = self._driven()
         self.position += self.speed * np.array([math.cos(self.heading + beta), math.sin(self.heading + beta)]) * dt
-        if self.impact is not None:  # highway-env's collision response (an opponent), as Vehicle.step
-            self.position += self.impact
+        impact: np.ndarray | None = getattr(self, "impact", None)  # highway-env's (untyped) collision response
+        if impact is not None:  # an opponent's, as Vehicle.step applies it
+            self.position += impact
             self.crashed = True
             self.impact = None
         self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
