@@ -26,6 +26,8 @@ PICKLED_STATS = {
     "ant_ppo": "eaac961e4f662bf8b158b9de3fc5c974832fe54a47adb7c436f7ed505b9d5e3c",
     "racetrack_ppo": "264d8cb94f2078a391fac151d9577545e7ea6216d0e7160b8dcbb10814b00cd5",
 }
+#: Normalizing priors whose statistics the trainer wrote as .npz from the start (no pickle ever existed to compare with).
+BORN_NPZ = {"racetrack_grip_ppo"}
 
 
 class _Payload:
@@ -167,11 +169,11 @@ def test_every_shipped_prior_loads_with_unpickling_forbidden_and_acts_as_sb3s_ow
         safe = safe if isinstance(safe, SB3Prior) else SB3Prior(safe)
         actions_ = prior.mode(obs)
         assert torch.equal(safe.log_prob(obs, actions_), prior.log_prob(obs, actions_)), name
-        if vec is not None:  # the arrays are the pickle's statistics
+        if vec is not None and name not in BORN_NPZ:  # the arrays are the pickle's statistics
             rms = vec.obs_rms
             digest = content_digest([rms.mean, rms.var, float(rms.count), float(vec.clip_obs), float(vec.epsilon)])
             assert digest == PICKLED_STATS[name], name
-    assert set(PICKLED_STATS) == {n for n in actions if assets.prior_manifest(n).get("vec_normalize")}
+    assert set(PICKLED_STATS) | BORN_NPZ == {n for n in actions if assets.prior_manifest(n).get("vec_normalize")}
 
 
 @pytest.fixture
