@@ -68,8 +68,7 @@ def _up_z(env: gym.Env) -> float | None:
     model, data = getattr(base, "model", None), getattr(base, "data", None)
     if model is None or data is None or model.njnt == 0 or int(model.jnt_type[0]) != 0:  # 0: mjJNT_FREE
         return None
-    w, x, y, z = (float(v) for v in data.qpos[3:7])
-    del w, z
+    x, y = float(data.qpos[4]), float(data.qpos[5])  # the root quaternion (w, x, y, z) is qpos[3:7]
     return 1.0 - 2.0 * (x * x + y * y)
 
 
