@@ -26,7 +26,7 @@ import torch
 from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, RL_BASELINES, Method, actor, build_env, planner_config
-from residual_mppi_gym.eval.rl_baselines import load_rl_baseline, parse_reference
+from residual_mppi_gym.eval.rl_baselines import load_rl_baseline, model_file, parse_reference
 from residual_mppi_gym.eval.task_reports import task_report
 from residual_mppi_gym.nn.scope import PRECISIONS
 from residual_mppi_gym.tasks import Task, get_task
@@ -183,8 +183,6 @@ def load_trained(spec: EvalSpec, method: Method) -> Any:
             f"method {method.name!r} acts with a trained SAC: give its run folder (--rl-baseline {method.name}=DIR[@STEPS]; "
             "python -m residual_mppi_gym.priors.rl_baselines trains one)"
         )
-    from residual_mppi_gym.eval.rl_baselines import model_file
-
     folder, steps = parse_reference(spec.rl_baselines[method.name])
     return _cached_rl_baseline(folder, steps, spec.trusted, model_file(folder, steps).stat().st_mtime_ns)
 
