@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -40,15 +41,8 @@ def runs(tmp_path_factory):
 def _by_hand(folder, seeds, steps=None):
     policy, _ = load_rl_baseline(folder, steps=steps, trusted=True)
     task = get_task("halfcheetah")
-
-    class _Limited:  # the task, its env limited to the harness's max_steps
-        def __getattr__(self, name):
-            return getattr(task, name)
-
-        def make_env(self, **kwargs):
-            return task.make_env(max_episode_steps=STEPS, **kwargs)
-
-    return run_policy(_Limited(), policy, seeds)
+    limited = dataclasses.replace(task, env_kwargs={**task.env_kwargs, "max_episode_steps": STEPS})  # the harness's max_steps
+    return run_policy(limited, policy, seeds)
 
 
 def test_harness_rows_match_the_policies_run_by_hand(runs, tmp_path):

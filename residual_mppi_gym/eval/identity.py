@@ -78,10 +78,7 @@ def _rl_baselines_identity(config: EvalConfig, task: Task) -> dict[str, Any] | N
     trained = [m for m in config.method_objects if m.trained is not None]
     if not trained:
         return None
-    missing = [m.name for m in trained if m.name not in config.spec.rl_baselines]
-    if missing:
-        flags = " ".join(f"--rl-baseline {name}=DIR[@STEPS]" for name in missing)
-        raise ValueError(f"methods {missing} act with trained SACs: give their run folders ({flags})")
+    # (a missing folder was refused before: check_components loads each one, jobs.load_trained)
     return {m.name: reference_identity(config.spec.rl_baselines[m.name], m.name, str(m.trained), task.name) for m in trained}
 
 

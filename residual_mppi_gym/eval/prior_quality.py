@@ -180,6 +180,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     task = get_task(args.task)
     from residual_mppi_gym.assets import prior_manifest
     from residual_mppi_gym.priors.loading import load_prior_files
+    from residual_mppi_gym.priors.warm_start import source_path
 
     jobs: list[tuple[str, Any, Any]] = []
     if args.checkpoints:
@@ -188,10 +189,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             model, vec = load_checkpoint(path, algo, trusted=args.trusted)
             jobs.append((f"{Path(args.checkpoints).name}@{steps}", model, vec))
     for folder in args.prior or ([] if args.checkpoints else [task.prior]):
-        from residual_mppi_gym.priors.loading import SHIPPED_PRIORS
-
-        path = SHIPPED_PRIORS / folder if (SHIPPED_PRIORS / folder / "model.zip").exists() else Path(folder)
-        model, vec = load_prior_files(path, trusted=args.trusted)
+        model, vec = load_prior_files(source_path(folder).parent, trusted=args.trusted)  # a shipped name or a folder
         jobs.append((str(folder), model, vec))
     rows = []
     for name, model, vec in jobs:

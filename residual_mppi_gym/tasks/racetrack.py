@@ -33,6 +33,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -63,10 +64,6 @@ def _learned_model(name: str = LEARNED_MODEL) -> Any:
         "the racetrack's learned split-state model",
         "plan with the exact simulator meanwhile (--dynamics simulator, or the residual-sim method)",
     )
-
-
-def _grip_learned_model() -> Any:
-    return _learned_model(GRIP_LEARNED_MODEL)
 
 
 def _off_course(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> float:
@@ -135,7 +132,7 @@ RACETRACK_GRIP = dataclasses.replace(
     name="racetrack-grip",
     env_kwargs={**ENV_KWARGS, "vehicle": "grip", "grip": GRIP},
     prior="racetrack_grip_ppo",
-    dynamics_factory=_grip_learned_model,
+    dynamics_factory=functools.partial(_learned_model, GRIP_LEARNED_MODEL),
     description=(
         f"the racetrack task on a grip-limited car (friction circle {GRIP:g} m/s²: corners need braking): race 3 laps as "
         "fast as its prior while staying on the tarmac"
