@@ -6,7 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from residual_mppi_gym.eval.prior_quality import _up_z, checkpoints, format_table, main, measure
+from residual_mppi_gym.eval.prior_quality import checkpoints, format_table, main, measure
+from residual_mppi_gym.wrappers.termination import root_up_z
 
 
 class _Constant:
@@ -44,14 +45,14 @@ def test_up_axis_of_a_free_root_body():
     env = gym.make("Ant-v5")
     env.reset(seed=0)
     data = env.unwrapped.data
-    assert 0.9 < _up_z(env) <= 1.0  # reset noise tilts it a little
+    assert 0.9 < root_up_z(env) <= 1.0  # reset noise tilts it a little
     data.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
-    assert _up_z(env) == pytest.approx(1.0)
+    assert root_up_z(env) == pytest.approx(1.0)
     data.qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # half a turn about x: on its back
-    assert _up_z(env) == pytest.approx(-1.0)
+    assert root_up_z(env) == pytest.approx(-1.0)
     data.qpos[3:7] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # a quarter turn about y: on its side
-    assert _up_z(env) == pytest.approx(0.0, abs=1e-9)
-    assert _up_z(gym.make("Hopper-v5")) is None
+    assert root_up_z(env) == pytest.approx(0.0, abs=1e-9)
+    assert root_up_z(gym.make("Hopper-v5")) is None
 
 
 def test_flips_counted_on_the_shipped_ant(capsys):

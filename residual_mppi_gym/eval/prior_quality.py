@@ -35,6 +35,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from residual_mppi_gym.tasks import get_task
+from residual_mppi_gym.wrappers.termination import root_up_z
 
 
 @dataclass(frozen=True)
@@ -60,16 +61,6 @@ class PriorQuality:
     mean_length: float
     forward_speed: float | None
     flips: int | None
-
-
-def _up_z(env: gym.Env) -> float | None:
-    """The world z component of the root body's up axis, ``None`` if the root is not on a free joint."""
-    base: Any = env.unwrapped
-    model, data = getattr(base, "model", None), getattr(base, "data", None)
-    if model is None or data is None or model.njnt == 0 or int(model.jnt_type[0]) != 0:  # 0: mjJNT_FREE
-        return None
-    x, y = float(data.qpos[4]), float(data.qpos[5])  # the root quaternion (w, x, y, z) is qpos[3:7]
-    return 1.0 - 2.0 * (x * x + y * y)
 
 
 def measure(
@@ -107,7 +98,7 @@ def measure(
             total, steps, done = total + float(reward), steps + 1, bool(terminated or truncated)
             if "x_velocity" in info:
                 speeds.append(float(info["x_velocity"]))
-            up = _up_z(env)
+            up = root_up_z(env)
             has_root = up is not None
             flipped = flipped or (up is not None and up < 0.0)
         returns.append(total)

@@ -120,6 +120,9 @@ class PriorTrainingConfig:
         critic_warmup: Env steps from the start during which only the critic learns, the
             actor held (:class:`~residual_mppi_gym.priors.warm_start.CriticWarmup`; off-policy
             algorithms). A warm start needs it: updates on a nearly empty buffer undo the actor.
+        terminate_on_flip: End a training episode when the root body turns over
+            (:class:`~residual_mppi_gym.wrappers.termination.FlipTermination`; envs whose first
+            joint is free, such as Ant). The manifest's evaluation runs on the env as it is.
     """
 
     env_id: str
@@ -137,6 +140,7 @@ class PriorTrainingConfig:
     her: bool = False
     init_from: str | None = None
     critic_warmup: int = 0
+    terminate_on_flip: bool = False
 
     def __post_init__(self) -> None:
         if self.algo.upper() not in _ALGOS:
@@ -412,6 +416,23 @@ def _init_from_record(init_from: str, ckpt_dir: Path) -> dict[str, Any]:
     return record
 
 
+def _env_factory(config: PriorTrainingConfig) -> str | Callable[..., gym.Env]:
+    """What ``make_vec_env`` builds each training env from: the id, or with ``terminate_on_flip`` a factory.
+
+    The flip wrapper goes inside SB3's ``Monitor``, so an episode it ends is one the episode
+    statistics count.
+    """
+    if not config.terminate_on_flip:
+        return config.env_id
+
+    def make(**kwargs: Any) -> gym.Env:
+        from residual_mppi_gym.wrappers.termination import FlipTermination
+
+        return FlipTermination(gym.make(config.env_id, **kwargs))
+
+    return make
+
+
 def train_prior(
     config: PriorTrainingConfig,
     out_dir: str | Path,
@@ -449,7 +470,7 @@ def train_prior(
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     cls = algo_class(config.algo)
     venv = make_vec_env(
-        config.env_id, n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs, wrapper_class=hooks.wrap_env
+        _env_factory(config), n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs, wrapper_class=hooks.wrap_env
     )
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 

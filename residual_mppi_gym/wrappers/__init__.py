@@ -5,10 +5,12 @@ from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collec
 from residual_mppi_gym.wrappers.finetune import OnlineDynamicsFinetuner
 from residual_mppi_gym.wrappers.plan_logger import PlanLogCallback, PlanLogger
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
+from residual_mppi_gym.wrappers.termination import FlipTermination
 
 __all__ = [
     "AddonRewardWrapper",
     "ExplorationNoiseCollector",
+    "FlipTermination",
     "OnlineDynamicsFinetuner",
     "PlanLogCallback",
     "PlanLogger",
