@@ -255,8 +255,17 @@ def results_markdown(
     summary: Mapping[str, Mapping[str, Any]],
     identity: Mapping[str, Any],
     paired: Mapping[str, Mapping[str, float]] | None = None,
+    paired_greedy: Mapping[str, Mapping[str, float]] | None = None,
 ) -> str:
-    """``results.md``: the run's settings, its table, the paired differences against the prior, and the paper's numbers."""
+    """``results.md``: the run's settings, its table, the paired differences, and the paper's numbers.
+
+    Args:
+        summary: :func:`summarize` of the run's episodes.
+        identity: The run's identity (``run.json``).
+        paired: :func:`paired_differences` against the prior.
+        paired_greedy: :func:`paired_differences` against Greedy-MPPI (the strongest baseline in
+            the paper's Table 1, so the comparison that says whether the residual term helps).
+    """
     task = _task(identity.get("task"))
     hooks = task_report(task.name) if task is not None else TaskReport()
     metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
@@ -285,6 +294,15 @@ def results_markdown(
             "Total minus the prior's on the same seeds: mean and standard error (std with ddof=1 over √n).",
             "",
             paired_table(paired),
+        ]
+    if paired_greedy:
+        lines += [
+            "",
+            "## Paired differences against Greedy-MPPI",
+            "",
+            "Total minus Greedy-MPPI's on the same seeds: mean and standard error (std with ddof=1 over √n).",
+            "",
+            paired_table(paired_greedy, baseline="greedy"),
         ]
     if task is not None and hooks.episode_metrics is not None:
         table = episode_metrics_table(summary, hooks.episode_metrics, hooks.paper)
@@ -458,13 +476,14 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     episodes = load_episodes(out)
     summary = summarize(episodes)
     paired = paired_differences(episodes)
+    paired_greedy = {m: row for m, row in paired_differences(episodes, baseline="greedy").items() if m != "prior"}
     atomic_write_json(
         out / "results.json",
-        _finite({"identity": identity, "methods": summary, "paired_vs_prior": paired}),
+        _finite({"identity": identity, "methods": summary, "paired_vs_prior": paired, "paired_vs_greedy": paired_greedy}),
         default=None,
         sealed=True,
     )
-    atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired).encode())
+    atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired, paired_greedy).encode())
     if figures and summary:
         try:
             pyplot()
