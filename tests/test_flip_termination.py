@@ -52,6 +52,8 @@ def test_refuses_envs_without_a_free_root_and_bad_thresholds():
         FlipTermination(gym.make("Hopper-v5"))
     with pytest.raises(ValueError, match=r"min_up_z must lie in \(-1, 1\).*got 1.5"):
         FlipTermination(gym.make("Ant-v5", **ANT), min_up_z=1.5)
+    with pytest.raises(ValueError, match=r"flip_up_z must lie in \(-1, 1\).*got -1.0"):
+        PriorTrainingConfig(env_id="Ant-v5", terminate_on_flip=True, flip_up_z=-1.0)
 
 
 def test_training_puts_the_wrapper_inside_the_monitor():
@@ -59,9 +61,10 @@ def test_training_puts_the_wrapper_inside_the_monitor():
     from stable_baselines3.common.monitor import Monitor
 
     assert _env_factory(PriorTrainingConfig(env_id="Ant-v5")) == "Ant-v5"
-    config = PriorTrainingConfig(env_id="Ant-v5", terminate_on_flip=True, env_kwargs=ANT)
+    config = PriorTrainingConfig(env_id="Ant-v5", terminate_on_flip=True, flip_up_z=0.5, env_kwargs=ANT)
     venv = make_vec_env(_env_factory(config), n_envs=1, seed=0, env_kwargs=config.env_kwargs)
     monitor = venv.envs[0]
     assert isinstance(monitor, Monitor) and isinstance(monitor.env, FlipTermination)
+    assert monitor.env.min_up_z == 0.5
     assert monitor.unwrapped._healthy_z_range == (0.2, float("inf"))  # the env kwargs reached gym.make
     venv.close()

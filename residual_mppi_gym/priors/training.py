@@ -123,6 +123,9 @@ class PriorTrainingConfig:
         terminate_on_flip: End a training episode when the root body turns over
             (:class:`~residual_mppi_gym.wrappers.termination.FlipTermination`; envs whose first
             joint is free, such as Ant). The manifest's evaluation runs on the env as it is.
+        flip_up_z: With ``terminate_on_flip``, the z component of the root's up axis below which
+            the episode ends: 0 once it is tilted past 90°, 0.5 past 60° (sooner after the
+            actions that tipped it over).
     """
 
     env_id: str
@@ -141,6 +144,7 @@ class PriorTrainingConfig:
     init_from: str | None = None
     critic_warmup: int = 0
     terminate_on_flip: bool = False
+    flip_up_z: float = 0.0
 
     def __post_init__(self) -> None:
         if self.algo.upper() not in _ALGOS:
@@ -160,6 +164,8 @@ class PriorTrainingConfig:
                 f"critic_warmup must be 0 or, for an off-policy algorithm with an actor and a critic ({_OFF_POLICY}), "
                 f"a positive step count; got {self.critic_warmup} with algo={self.algo!r}"
             )
+        if not -1.0 < self.flip_up_z < 1.0:
+            raise ValueError(f"flip_up_z must lie in (-1, 1) (the z of a unit axis), got {self.flip_up_z}")
         if self.her and "replay_buffer_class" in self.algo_kwargs:
             given = self.algo_kwargs["replay_buffer_class"]
             raise ValueError(f"her=True sets the replay buffer itself, got algo_kwargs['replay_buffer_class']={given!r}")
@@ -428,7 +434,7 @@ def _env_factory(config: PriorTrainingConfig) -> str | Callable[..., gym.Env]:
     def make(**kwargs: Any) -> gym.Env:
         from residual_mppi_gym.wrappers.termination import FlipTermination
 
-        return FlipTermination(gym.make(config.env_id, **kwargs))
+        return FlipTermination(gym.make(config.env_id, **kwargs), min_up_z=config.flip_up_z)
 
     return make
 
