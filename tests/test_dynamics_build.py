@@ -123,3 +123,25 @@ def test_shipped_swimmer_model_loads_for_the_task():
     assert pred.shape == (1, 8) and torch.isfinite(pred).all()
     manifest = json.loads((ASSETS / "dynamics" / "swimmer_mlp" / "manifest.json").read_text())
     assert manifest["env_id"] == "Swimmer-v5" and len(manifest["open_loop_error_per_step"]) == 8
+
+
+def test_another_shipped_prior_collects_the_data_and_is_recorded(tmp_path):
+    """``--prior``: a model for a prior the task does not use yet (hopper_sac, the hopper task's earlier prior)."""
+    argv = ["--task", "hopper", "--prior", "hopper_sac", "--steps", "60", "--heldout-steps", "30", "--episode-steps", "30",
+            "--train-steps", "2", "--eval-every", "1", "--no-progress", "--out", str(tmp_path / "m")]  # fmt: skip
+    main(argv)
+    manifest = json.loads((tmp_path / "m" / "manifest.json").read_text())
+    assert manifest["prior"] == "hopper_sac" and get_task("hopper").prior != "hopper_sac"
+    assert manifest["data"].startswith("60 transitions") and "of the shipped hopper_sac prior" in manifest["data"]
+    assert json.loads((tmp_path / "m" / "data.json").read_text())["prior"] == "hopper_sac"
+    # the data are that prior's: its first sampled episode, replayed with the same seed, gives the same actions
+    data = TransitionDataset.load(tmp_path / "m" / "train.npz")
+    task = get_task("hopper")
+    from residual_mppi_gym.assets import load_prior
+
+    again = collect_dataset(task, load_prior("hopper_sac"), tmp_path / "again.npz", 60, seed=1, episode_steps=30,
+                            progress=False)  # fmt: skip
+    np.testing.assert_array_equal(again.arrays()["action"], data.arrays()["action"])
+    with pytest.raises(FileNotFoundError, match="no shipped prior called 'nope'"):
+        build_dynamics(DynamicsBuildConfig(task="hopper", prior="nope"), tmp_path / "nope")
+    assert not (tmp_path / "nope").exists()

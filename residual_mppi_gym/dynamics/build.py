@@ -86,6 +86,8 @@ class DynamicsBuildConfig:
         seed: Seed of the model's initial weights and of the training.
         torch_threads: ``torch.set_num_threads`` for the run.
         progress: Show tqdm progress bars.
+        prior: A shipped prior to collect with instead of the task's (``None``: the task's), e.g.
+            a new prior's model built before the task switches to it.
     """
 
     task: str
@@ -107,6 +109,7 @@ class DynamicsBuildConfig:
     seed: int = 0
     torch_threads: int = 1
     progress: bool = True
+    prior: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("steps", "heldout_steps", "train_steps", "horizon", "torch_threads"):
@@ -245,18 +248,21 @@ def build_dynamics(
         ValueError: ``data_dir`` holds datasets collected another way.
         CorruptFileError: ``data_dir``'s ``data.json`` (or a dataset) does not match its checksum.
         KeyError: unknown task.
-        FileNotFoundError: the task's prior is not shipped.
+        FileNotFoundError: the prior (the task's, or ``config.prior``) is not shipped.
     """
     from residual_mppi_gym.tasks import get_task
 
     torch.set_num_threads(config.torch_threads)
     task = get_task(config.task)
-    prior = task.load_prior()  # before anything is written: a task whose prior is not shipped stops here
+    from residual_mppi_gym.assets import load_prior
+
+    prior_name = config.prior or task.prior
+    prior = load_prior(prior_name)  # before anything is written: a prior that is not shipped stops here
     out = Path(out_dir)
     data = Path(data_dir) if data_dir is not None else out
     out.mkdir(parents=True, exist_ok=True)
     data.mkdir(parents=True, exist_ok=True)
-    plan = config.data_plan(task.env_id, task.prior)
+    plan = config.data_plan(task.env_id, prior_name)
     plan_path = data / "data.json"
     earlier = 0.0  # seconds earlier runs spent collecting (recorded once their collection finished)
     if plan_path.exists():
@@ -280,13 +286,13 @@ def build_dynamics(
                                  seed=config.seed, noise=describe_noise(None), collect_seconds=collect_seconds)  # fmt: skip
     env.close()
     error, median, train_seconds = np.array(report.open_loop_error), np.array(report.open_loop_error_median), report.train_seconds
-    model.save(out / "model.pt", task=config.task, env_id=task.env_id, prior=task.prior, horizon=config.horizon,
+    model.save(out / "model.pt", task=config.task, env_id=task.env_id, prior=prior_name, horizon=config.horizon,
                train_steps=report.gradient_steps, best_step=report.best_step, open_loop_error=error.tolist())  # fmt: skip
 
     widths = config.hidden
     hidden = f"{len(widths)}x{widths[0]}" if len(set(widths)) == 1 else "-".join(str(h) for h in widths)
     manifest = {
-        "data": f"{describe_data(train)} of the shipped {task.prior} prior with actions sampled from its own distribution "
+        "data": f"{describe_data(train)} of the shipped {prior_name} prior with actions sampled from its own distribution "
         f"(exploration noise as in the paper), collection seed {config.collect_seed}",
         "env_id": task.env_id,
         "machine": f"{machine_description()}; {train_seconds:.0f} s of training",
@@ -306,7 +312,7 @@ def build_dynamics(
             "val_loss": [list(v) for v in report.val_loss],
         },
         "task": config.task,
-        "prior": task.prior,
+        "prior": prior_name,
         "open_loop_error_per_step": error.tolist(),
         "open_loop_error_median_per_step": median.tolist(),
         "heldout": {"transitions": len(heldout), "episodes": len(heldout.episode_ids()), "seed": config.heldout_seed},
