@@ -27,7 +27,7 @@ PICKLED_STATS = {
     "racetrack_ppo": "264d8cb94f2078a391fac151d9577545e7ea6216d0e7160b8dcbb10814b00cd5",
 }
 #: Normalizing priors whose statistics the trainer wrote as .npz from the start (no pickle ever existed to compare with).
-BORN_NPZ = {"racetrack_grip_ppo"}
+BORN_NPZ = {"racetrack_grip_ppo", "ant_ppo_v2"}
 
 
 class _Payload:
