@@ -250,12 +250,11 @@ def build_dynamics(
         KeyError: unknown task.
         FileNotFoundError: the prior (the task's, or ``config.prior``) is not shipped.
     """
+    from residual_mppi_gym.assets import load_prior
     from residual_mppi_gym.tasks import get_task
 
     torch.set_num_threads(config.torch_threads)
     task = get_task(config.task)
-    from residual_mppi_gym.assets import load_prior
-
     prior_name = config.prior or task.prior
     prior = load_prior(prior_name)  # before anything is written: a prior that is not shipped stops here
     out = Path(out_dir)

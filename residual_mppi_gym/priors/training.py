@@ -51,6 +51,11 @@ updates on a nearly empty buffer undo the actor within a few hundred steps (meas
 3161 → 295 after 200 updates), so ``--critic-warmup`` holds the actor while the critic learns
 on the prior's own transitions.
 
+**Flips** (``--terminate-on-flip``, ``--flip-up-z``): a training episode ends on the step the root
+body tilts past a threshold (:class:`~residual_mppi_gym.wrappers.termination.FlipTermination`,
+inside SB3's ``Monitor``), so an Ant that turns over loses every later reward instead of lying
+on its back to the time limit; the manifest's evaluation runs on the env as it is.
+
 **Lap metrics**: when the env reports finished laps in its step infos (``lap_time``,
 ``lap_off_course_steps``, as the racetrack env does), the manifest also records them
 (``eval_laps``: every lap and the flying laps, those after each episode's first).
