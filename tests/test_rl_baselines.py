@@ -161,6 +161,11 @@ def test_interrupted_run_resumes_from_its_checkpoint_and_evaluates(tmp_path, cap
     with pytest.raises(KeyboardInterrupt):
         train_rl_baseline(config, tmp_path, callbacks=[_Interrupt(60)])
     assert (tmp_path / "checkpoints" / "model_40_steps.zip").exists() and not (tmp_path / "model.zip").exists()
+    # Still training (no manifest): its checkpoints load, what the manifest will say rebuilt from rl_baseline.json.
+    early, unfinished = load_rl_baseline(tmp_path, steps=40, trusted=True)
+    assert isinstance(early, ResidualPolicy) and unfinished["unfinished"] is True
+    obs = np.stack([TASK.make_env().reset(seed=s)[0] for s in range(4)])
+    early_actions = np.stack([early.predict(o, deterministic=True)[0] for o in obs])
     manifest = train_rl_baseline(config, tmp_path)
     assert "resuming from" in capsys.readouterr().out and manifest["train_steps_last_run"] == 40
     with open(tmp_path / "checkpoints" / "replay_buffer_80_steps.pkl", "rb") as f:  # our own file
@@ -175,6 +180,19 @@ def test_interrupted_run_resumes_from_its_checkpoint_and_evaluates(tmp_path, cap
 
     policy, _ = load_rl_baseline(tmp_path, steps=40, trusted=True)
     assert isinstance(policy, ResidualPolicy)
+    np.testing.assert_array_equal(np.stack([policy.predict(o, deterministic=True)[0] for o in obs]), early_actions)
+    rebuilt = {k: v for k, v in unfinished.items() if k not in ("config", "unfinished")}
+    assert rebuilt == {k: v for k, v in info.items() if k != "config"}  # the manifest's section, but for the settings
     results = evaluate_rl_baseline(tmp_path, [0], trusted=True)
     (r,) = results
     assert r.steps == 1000 and r.total == pytest.approx(r.basic + r.addon)  # the task's own env: full episodes
+
+
+def test_an_unfinished_run_with_a_damaged_settings_file_is_reported(tmp_path):
+    from residual_mppi_gym.errors import CorruptFileError
+
+    (tmp_path / "rl_baseline.json").write_text('{"format": "residual_mppi_gym.rl_baseline/1", "settings": {"task": 3')
+    with pytest.raises(CorruptFileError, match=r"rl_baseline\.json is not an RL-baseline settings file"):
+        load_rl_baseline(tmp_path, steps=40, trusted=True)
+    with pytest.raises(FileNotFoundError, match="expected an RL-baseline run's manifest"):
+        load_rl_baseline(tmp_path / "elsewhere", trusted=True)

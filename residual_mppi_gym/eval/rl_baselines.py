@@ -13,6 +13,9 @@ has one, total ``ω·basic + add-on``, the add-on metric)::
         --seeds 0 1 2 3 4 --prior --trusted
 
 ``--trusted`` is needed for a run folder outside the shipped assets: SB3's loader unpickles.
+A run still training has no manifest yet: its checkpoints load all the same (``--steps``), what
+the manifest would say rebuilt from its ``rl_baseline.json``
+(:func:`~residual_mppi_gym.priors.rl_baselines.read_unfinished_run`).
 """
 
 from __future__ import annotations
@@ -32,9 +35,14 @@ from residual_mppi_gym.tasks.base import Task
 
 
 def _manifest(run_dir: Path) -> dict[str, Any]:
+    """The run's manifest; for a run still training (no manifest, its ``rl_baseline.json`` there), its rebuilt section."""
+    from residual_mppi_gym.priors.rl_baselines import SETTINGS, read_unfinished_run
+
     path = run_dir / "manifest.json"
+    if not path.exists() and (run_dir / SETTINGS).exists():
+        return {"rl_baseline": read_unfinished_run(run_dir)}
     if not path.exists():
-        raise FileNotFoundError(f"expected an RL-baseline run's manifest at {path}, got no such file (has its training ended?)")
+        raise FileNotFoundError(f"expected an RL-baseline run's manifest at {path}, got no such file (not a run folder?)")
     manifest = json.loads(path.read_text())
     if "rl_baseline" not in manifest:
         raise ValueError(f"{path} has no 'rl_baseline' section: not made by residual_mppi_gym.priors.rl_baselines")

@@ -276,6 +276,58 @@ def _check_settings(out: Path, config: RLBaselineConfig, prior_sha256: str | Non
     atomic_write_json(path, wanted)
 
 
+def run_info(config: RLBaselineConfig, task: Task, prior_sha256: str | None, weights: dict[str, Any]) -> dict[str, Any]:
+    """The manifest's ``"rl_baseline"`` section: how to rebuild the trained policy (method, task, prior, ω′, scale).
+
+    Args:
+        config: The run's settings.
+        task: Its task.
+        prior_sha256: The SHA-256 of the prior's ``model.zip`` (Residual-SAC), else ``None``.
+        weights: :func:`resolve_weights` of the run.
+    """
+    residual = config.method == "residual"
+    return {
+        "method": config.method,
+        "label": "residual-sac" if residual else "fulltask-sac",
+        "task": task.name,
+        "reward": "ω′·log π_prior(u|x) + r_R (RQL's augmented reward)" if residual else "ω·r + r_R (the full task)",
+        "prior": task.prior if residual else None,
+        "prior_sha256": prior_sha256,
+        "residual_scale": config.residual_scale if residual else None,
+        "warmup_steps": config.warmup_steps if residual else None,
+        "initial_log_std": config.initial_log_std if residual else None,
+        "config": asdict(config),
+        **weights,
+    }
+
+
+def read_unfinished_run(out_dir: str | Path) -> dict[str, Any]:
+    """The ``"rl_baseline"`` section of a run still training (no manifest yet), rebuilt from ``rl_baseline.json``.
+
+    Its checkpoints can then be evaluated while the run goes on (the 200K row of a longer run).
+    ``config`` holds the run's settings with ``total_steps`` and the other resumable fields at
+    their defaults (the settings file does not record them), and ``"unfinished": True``.
+
+    Raises:
+        FileNotFoundError: ``out_dir`` has no ``rl_baseline.json``.
+        CorruptFileError: it is not a settings file of this trainer.
+    """
+    from residual_mppi_gym.errors import CorruptFileError
+
+    path = Path(out_dir) / SETTINGS
+    if not path.exists():
+        raise FileNotFoundError(f"expected an RL-baseline run's {SETTINGS} at {path}, got no such file")
+    try:
+        found = json.loads(path.read_text())
+        settings, prior_sha256 = found["settings"], found["prior_sha256"]
+        config = RLBaselineConfig(**settings)
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+        raise CorruptFileError(f"{path} is not an RL-baseline settings file ({type(exc).__name__}: {exc})") from exc
+    task = get_task(config.task)
+    prior = task.load_prior() if config.method == "residual" else None
+    return {**run_info(config, task, prior_sha256, resolve_weights(config, task, prior)), "unfinished": True}
+
+
 def train_rl_baseline(
     config: RLBaselineConfig,
     out_dir: str | Path,
@@ -320,20 +372,8 @@ def train_rl_baseline(
         algo_kwargs={**config.algo_kwargs, "ent_coef": weights["ent_coef"]},
         torch_threads=config.torch_threads,
     )
-    reward = "ω′·log π_prior(u|x) + r_R (RQL's augmented reward)" if config.method == "residual" else "ω·r + r_R (the full task)"
-    info = {
-        "method": config.method,
-        "label": "residual-sac" if config.method == "residual" else "fulltask-sac",
-        "task": task.name,
-        "reward": reward,
-        "prior": task.prior if prior is not None else None,
-        "prior_sha256": prior_sha256,
-        "residual_scale": config.residual_scale if prior is not None else None,
-        "warmup_steps": config.warmup_steps if prior is not None else None,
-        "initial_log_std": config.initial_log_std if prior is not None else None,
-        "config": asdict(config),
-        **weights,
-    }
+    info = run_info(config, task, prior_sha256, weights)
+    reward = info["reward"]
     extra: list[Any] = list(callbacks)
     prepare = None
     if config.method == "residual":
@@ -375,7 +415,9 @@ __all__ = [
     "RLBaselineConfig",
     "init_residual_actor",
     "prior_entropy_coefficient",
+    "read_unfinished_run",
     "resolve_weights",
+    "run_info",
     "train_rl_baseline",
     "training_env_wrapper",
 ]
