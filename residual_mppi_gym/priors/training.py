@@ -54,7 +54,9 @@ on the prior's own transitions.
 **Flips** (``--terminate-on-flip``, ``--flip-up-z``): a training episode ends on the step the root
 body tilts past a threshold (:class:`~residual_mppi_gym.wrappers.termination.FlipTermination`,
 inside SB3's ``Monitor``), so an Ant that turns over loses every later reward instead of lying
-on its back to the time limit; the manifest's evaluation runs on the env as it is.
+on its back to the time limit; ``--tilt-penalty W`` charges ``W · (1 − up_z)`` per step
+(:class:`~residual_mppi_gym.wrappers.tilt.TiltPenalty`), a cost that grows before the flip. The
+manifest's evaluation runs on the env as it is.
 
 **Lap metrics**: when the env reports finished laps in its step infos (``lap_time``,
 ``lap_off_course_steps``, as the racetrack env does), the manifest also records them
@@ -66,6 +68,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import platform
 import re
 import time
@@ -131,6 +134,10 @@ class PriorTrainingConfig:
         flip_up_z: With ``terminate_on_flip``, the z component of the root's up axis below which
             the episode ends: 0 once it is tilted past 90°, 0.5 past 60° (sooner after the
             actions that tipped it over).
+        tilt_penalty: Subtract ``tilt_penalty · (1 − up_z)`` from each training step's reward,
+            ``up_z`` the root's up-axis z (:class:`~residual_mppi_gym.wrappers.tilt.TiltPenalty`;
+            envs whose first joint is free): a cost that grows as the body leans, before a flip.
+            0: off. The manifest's evaluation runs on the env as it is.
     """
 
     env_id: str
@@ -150,6 +157,7 @@ class PriorTrainingConfig:
     critic_warmup: int = 0
     terminate_on_flip: bool = False
     flip_up_z: float = 0.0
+    tilt_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         if self.algo.upper() not in _ALGOS:
@@ -171,6 +179,8 @@ class PriorTrainingConfig:
             )
         if not -1.0 < self.flip_up_z < 1.0:
             raise ValueError(f"flip_up_z must lie in (-1, 1) (the z of a unit axis), got {self.flip_up_z}")
+        if not (math.isfinite(self.tilt_penalty) and self.tilt_penalty >= 0.0):
+            raise ValueError(f"tilt_penalty must be a finite number >= 0 (0: off), got {self.tilt_penalty}")
         if self.her and "replay_buffer_class" in self.algo_kwargs:
             given = self.algo_kwargs["replay_buffer_class"]
             raise ValueError(f"her=True sets the replay buffer itself, got algo_kwargs['replay_buffer_class']={given!r}")
@@ -428,18 +438,24 @@ def _init_from_record(init_from: str, ckpt_dir: Path) -> dict[str, Any]:
 
 
 def _env_factory(config: PriorTrainingConfig) -> str | Callable[..., gym.Env]:
-    """What ``make_vec_env`` builds each training env from: the id, or with ``terminate_on_flip`` a factory.
+    """What ``make_vec_env`` builds each training env from: the id, or with a flip or tilt option a factory.
 
-    The flip wrapper goes inside SB3's ``Monitor``, so an episode it ends is one the episode
-    statistics count.
+    The flip and tilt wrappers go inside SB3's ``Monitor``, so an episode the flip ends is one
+    the episode statistics count and the returns they log are the penalised training reward.
     """
-    if not config.terminate_on_flip:
+    if not config.terminate_on_flip and not config.tilt_penalty:
         return config.env_id
 
     def make(**kwargs: Any) -> gym.Env:
         from residual_mppi_gym.wrappers.termination import FlipTermination
+        from residual_mppi_gym.wrappers.tilt import TiltPenalty
 
-        return FlipTermination(gym.make(config.env_id, **kwargs), min_up_z=config.flip_up_z)
+        env = gym.make(config.env_id, **kwargs)
+        if config.terminate_on_flip:
+            env = FlipTermination(env, min_up_z=config.flip_up_z)
+        if config.tilt_penalty:
+            env = TiltPenalty(env, weight=config.tilt_penalty)
+        return env
 
     return make
 

@@ -6,6 +6,7 @@ from residual_mppi_gym.wrappers.finetune import OnlineDynamicsFinetuner
 from residual_mppi_gym.wrappers.plan_logger import PlanLogCallback, PlanLogger
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 from residual_mppi_gym.wrappers.termination import FlipTermination
+from residual_mppi_gym.wrappers.tilt import TiltPenalty
 
 __all__ = [
     "AddonRewardWrapper",
@@ -15,5 +16,6 @@ __all__ = [
     "PlanLogCallback",
     "PlanLogger",
     "ResidualMPPIWrapper",
+    "TiltPenalty",
     "collect",
 ]
