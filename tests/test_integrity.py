@@ -313,6 +313,22 @@ def test_merge_identity_treats_none_as_a_setting_except_for_entries_a_run_does_n
         merge_identity(merged, {**merged, "learned_model": {**learned, "sha256": "def"}}, "run")
 
 
+def test_merge_identity_takes_trained_baselines_one_by_one():
+    """Residual-SAC evaluated into a run one session, Fulltask-SAC the next: each keeps its record."""
+    residual = {"folder": "runs/r", "steps": 200000, "sha256": "r1"}
+    fulltask = {"folder": "runs/f", "steps": None, "sha256": "f1"}
+    stored = {"samples": 32, "rl_baselines": {"residual-sac": residual}}
+    merged = merge_identity(stored, {"samples": 32, "rl_baselines": {"fulltask-sac": fulltask}}, "run")
+    assert merged["rl_baselines"] == {"residual-sac": residual, "fulltask-sac": fulltask}
+    both = {"samples": 32, "rl_baselines": {"residual-sac": residual, "fulltask-sac": fulltask}}
+    assert merge_identity(merged, both, "run") == merged
+    assert merge_identity(merged, {"samples": 32, "rl_baselines": None}, "run") == merged  # a planner-only run
+    other = {"samples": 32, "rl_baselines": {"residual-sac": {**residual, "steps": 100000}}}  # another checkpoint
+    want = r"rl_baselines\.residual-sac\.steps: run dir has 200000, this run asks for 100000"
+    with pytest.raises(RunDirMismatchError, match=want):
+        merge_identity(merged, other, "run")
+
+
 def test_a_run_dir_of_the_envs_episode_length_refuses_another_and_an_edited_episode_is_reported(tmp_path, capsys):
     config = EvalConfig(EvalSpec("pendulum"), ("prior",), episodes=1)  # max_steps=None: Pendulum's own 200 steps
     evaluate(config, tmp_path, progress=False)

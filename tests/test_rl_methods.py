@@ -75,6 +75,19 @@ def test_a_checkpoint_is_another_run(runs, tmp_path):
         evaluate(EvalConfig(spec(str(runs["fulltask"])), "fulltask-sac", episodes=1), tmp_path / "run")
 
 
+def test_baselines_join_a_run_one_at_a_time(runs, tmp_path):
+    """Residual-SAC into a run, then Fulltask-SAC into it: the second adds itself, the first stays."""
+    folders = {"residual-sac": str(runs["residual"]), "fulltask-sac": str(runs["fulltask"])}
+    for method in ("residual-sac", "fulltask-sac"):
+        spec = EvalSpec("halfcheetah", max_steps=STEPS, rl_baselines={method: folders[method]}, trusted=True)
+        evaluate(EvalConfig(spec, method, episodes=1), tmp_path / "run", report=False)
+    episodes = load_episodes(tmp_path / "run")
+    assert sorted(episodes) == ["fulltask-sac", "residual-sac"]
+    identity = json.loads((tmp_path / "run" / "run.json").read_text())["identity"]["rl_baselines"]
+    assert set(identity) == {"residual-sac", "fulltask-sac"}
+    assert identity["residual-sac"]["prior_sha256"] is not None and identity["fulltask-sac"]["prior_sha256"] is None
+
+
 def test_refusals_say_what_was_expected(runs, tmp_path):
     with pytest.raises(ValueError, match=r"give its run folder \(--rl-baseline residual-sac=DIR\[@STEPS\]"):
         evaluate(EvalConfig(EvalSpec("halfcheetah", max_steps=STEPS), "residual-sac", episodes=1), tmp_path / "a")

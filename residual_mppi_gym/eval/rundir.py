@@ -50,6 +50,12 @@ def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
 OPTIONAL_IDENTITY: tuple[str, ...] = ("prior", "learned_model", "fewshot", "rl_baselines")
 
 
+#: Optional entries that are a dict of independent members (the trained baselines by method
+#: name): a run that evaluates some of them must agree on those it shares with the run
+#: directory, and adds the others (Residual-SAC one session, Fulltask-SAC the next).
+PER_MEMBER_IDENTITY: tuple[str, ...] = ("rl_baselines",)
+
+
 #: Settings recorded only since a later version of the package, and the value every run before
 #: them had: a run directory that lacks one was made with that value (``planner.precision`` and
 #: ``planner.compile`` arrived with issue 15; every earlier run planned in float32, uncompiled).
@@ -80,7 +86,8 @@ def merge_identity(stored: dict[str, Any], asked: dict[str, Any], where: str) ->
     entry only one of them records is a difference too (a run directory made by another
     version of the package), except the :data:`ADDED_LATER` settings, which a run directory
     made before them is read as having had. An optional entry that ``asked`` leaves ``None`` (this run does
-    not use it) is kept as stored.
+    not use it) is kept as stored. A :data:`PER_MEMBER_IDENTITY` entry is compared member by member:
+    the members both record must match, and the union is kept.
 
     Raises:
         RunDirMismatchError: listing every entry where they differ.
@@ -96,6 +103,11 @@ def merge_identity(stored: dict[str, Any], asked: dict[str, Any], where: str) ->
             if old is None or old is _ABSENT:  # the runs before did not
                 merged[key] = new
                 continue
+            if key in PER_MEMBER_IDENTITY and isinstance(old, dict) and isinstance(new, dict):
+                # each member on its own: one evaluated before keeps its record, a new one joins
+                merged[key] = {**old, **new}
+                shared = old.keys() & new.keys()
+                old, new = ({name: old[name] for name in shared}, {name: new[name] for name in shared})
         if old is _ABSENT or new is _ABSENT or old != new:
             flat_old = {key: old} if old is _ABSENT else _flatten(old, f"{key}.")
             flat_new = {key: new} if new is _ABSENT else _flatten(new, f"{key}.")
