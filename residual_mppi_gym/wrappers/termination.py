@@ -34,6 +34,20 @@ def root_up_z(env: gym.Env) -> float | None:
     return 1.0 - 2.0 * (x * x + y * y)
 
 
+def require_free_root(env: gym.Env, wrapper: str) -> None:
+    """Refuse an env :func:`root_up_z` cannot read, naming the ``wrapper`` that needs it.
+
+    Raises:
+        ValueError: ``env`` has no MuJoCo model or its first joint is not a free joint.
+    """
+    if root_up_z(env) is None:
+        spec = getattr(env, "spec", None)
+        raise ValueError(
+            f"{wrapper} needs a MuJoCo env whose first joint is a free joint (Ant, Humanoid), got "
+            f"{spec.id if spec is not None else type(env.unwrapped).__name__}: it has no free root to turn over"
+        )
+
+
 class FlipTermination(gym.Wrapper):
     """Terminates the episode when the root body's up axis falls below ``min_up_z``.
 
@@ -54,12 +68,7 @@ class FlipTermination(gym.Wrapper):
         super().__init__(env)
         if not -1.0 < min_up_z < 1.0:
             raise ValueError(f"min_up_z must lie in (-1, 1) (the z of a unit axis), got {min_up_z}")
-        if root_up_z(env) is None:
-            spec = getattr(env, "spec", None)
-            raise ValueError(
-                f"FlipTermination needs a MuJoCo env whose first joint is a free joint (Ant, Humanoid), got "
-                f"{spec.id if spec is not None else type(env.unwrapped).__name__}: it has no free root to turn over"
-            )
+        require_free_root(env, "FlipTermination")
         self.min_up_z = float(min_up_z)
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:

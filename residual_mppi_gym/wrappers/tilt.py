@@ -15,7 +15,7 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 
-from residual_mppi_gym.wrappers.termination import root_up_z
+from residual_mppi_gym.wrappers.termination import require_free_root, root_up_z
 
 
 class TiltPenalty(gym.Wrapper):
@@ -38,12 +38,7 @@ class TiltPenalty(gym.Wrapper):
         super().__init__(env)
         if not (math.isfinite(weight) and weight > 0.0):
             raise ValueError(f"weight must be a finite number > 0 (the reward paid on its side per step), got {weight}")
-        if root_up_z(env) is None:
-            spec = getattr(env, "spec", None)
-            raise ValueError(
-                f"TiltPenalty needs a MuJoCo env whose first joint is a free joint (Ant, Humanoid), got "
-                f"{spec.id if spec is not None else type(env.unwrapped).__name__}: it has no free root to tilt"
-            )
+        require_free_root(env, "TiltPenalty")
         self.weight = float(weight)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
