@@ -134,6 +134,13 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--methods", default=",".join(TABLE1), help=f"comma-separated (default: {','.join(TABLE1)})")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per method (default: 10)")
     parser.add_argument("--seed0", type=int, default=0, help="first reset seed; seeds seed0..seed0+episodes-1 (default: 0)")
+    parser.add_argument(
+        "--order",
+        choices=("method", "seed"),
+        default="method",
+        help="method: every seed of a method, then the next method (default); seed: every method of a seed, then the next "
+        "seed, so a run stopped part-way has whole paired seeds",
+    )
     parser.add_argument("--samples", type=int, default=None, help="K instead of the task's")
     parser.add_argument("--horizon", type=int, default=None, help="T instead of the task's")
     parser.add_argument("--temperature", type=float, default=None, help="λ instead of the task's")
@@ -192,7 +199,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
             rl_baselines=rl_baselines,
             trusted=args.trusted,
         )
-        config = EvalConfig(spec, args.methods, args.episodes, args.seed0)
+        config = EvalConfig(spec, args.methods, args.episodes, args.seed0, order=args.order)
         out = Path(args.out) if args.out else default_out(spec)
         print(f"run directory: {out}")
         outcome = evaluate(

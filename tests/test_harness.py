@@ -236,3 +236,23 @@ def test_a_spec_with_env_kwargs_stays_hashable_and_compares_by_them():
     shifted, nominal = EvalSpec("halfcheetah", env_kwargs={"forward_reward_weight": 0.0}), EvalSpec("halfcheetah")
     assert shifted != nominal and shifted == EvalSpec("halfcheetah", env_kwargs={"forward_reward_weight": 0.0})
     assert len({shifted, nominal}) == 2
+
+
+def test_seed_order_runs_every_method_of_a_seed_first_and_changes_no_result(tmp_path):
+    """--order seed: (prior, residual-fewshot, residual) of seed 0, then of seed 1; the same episodes as --order method."""
+    spec = EvalSpec("halfcheetah", samples=32, max_steps=5, fewshot=FewShotConfig(collect_steps=40, episodes=1, train_steps=5))
+    methods = ("prior", "residual-fewshot", "residual")
+    by_seed = evaluate(EvalConfig(spec, methods, episodes=2, order="seed"), tmp_path / "seed", progress=False, report=False)
+    assert by_seed.ran == [(m, s) for s in (0, 1) for m in methods]
+    by_method = evaluate(EvalConfig(spec, methods, episodes=2), tmp_path / "method", progress=False, report=False)
+    assert by_method.ran == [
+        ("residual-fewshot", 0),
+        ("residual-fewshot", 1),
+        ("prior", 0),
+        ("prior", 1),
+        ("residual", 0),
+        ("residual", 1),
+    ]
+    assert results(tmp_path / "seed") == results(tmp_path / "method")
+    with pytest.raises(ValueError, match=r"order must be one of \('method', 'seed'\), got 'seeds'"):
+        EvalConfig(spec, methods, order="seeds")

@@ -60,6 +60,7 @@ _SerialExecutor, _RayExecutor, _FewShotPreparation, _Job = SerialExecutor, RayEx
 _prior_identity, _schedule = prior_identity, schedule
 __all__ = [
     "OPTIONAL_IDENTITY",
+    "ORDERS",
     "RESULT_FIELDS",
     "RUN_FORMAT",
     "EvalConfig",
@@ -70,6 +71,7 @@ __all__ = [
     "RunOutcome",
     "SerialExecutor",
     "check_components",
+    "episode_order",
     "episode_path",
     "evaluate",
     "failed_summary",
@@ -95,12 +97,17 @@ class EvalConfig:
             comma-separated string, in table order.
         episodes: Episodes per method.
         seed0: The first reset seed; every method runs seeds ``seed0 .. seed0 + episodes − 1``.
+        order: ``"method"``: every seed of a method before the next method; ``"seed"``: every
+            method of a seed before the next seed (after the few-shot preparation, which comes
+            first either way), so a run stopped part-way has whole seeds, each a paired sample.
+            Which episodes run, and their results, do not depend on it.
     """
 
     spec: EvalSpec
     methods: tuple[str, ...] = TABLE1
     episodes: int = 10
     seed0: int = 0
+    order: str = "method"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "methods", tuple(m.name for m in parse_methods(self.methods)))
@@ -108,6 +115,8 @@ class EvalConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if self.order not in ORDERS:
+            raise ValueError(f"order must be one of {ORDERS}, got {self.order!r}")
         if "residual-fewshot" in self.methods:
             if self.spec.dynamics == "simulator":
                 raise ValueError(
@@ -130,6 +139,17 @@ class EvalConfig:
     def method_objects(self) -> tuple[Method, ...]:
         """The :class:`Method` of each name."""
         return tuple(METHODS[m] for m in self.methods)
+
+
+#: :attr:`EvalConfig.order`'s values.
+ORDERS: tuple[str, ...] = ("method", "seed")
+
+
+def episode_order(config: EvalConfig) -> list[tuple[str, int]]:
+    """Every ``(method, seed)`` of the run, in the order :attr:`EvalConfig.order` asks for."""
+    if config.order == "seed":
+        return [(method, seed) for seed in config.seeds for method in config.methods]
+    return [(method, seed) for method in config.methods for seed in config.seeds]
 
 
 # -- the run --------------------------------------------------------------------------------
@@ -253,10 +273,9 @@ def evaluate(
     open_run_dir(out, run_identity(config, task, learned))
     outcome = RunOutcome(out)
     todo: list[tuple[str, int]] = []
-    for method in config.methods:
-        for seed in config.seeds:
-            done = read_episode(episode_path(out, method, seed), method, seed) is not None
-            (outcome.skipped if done else todo).append((method, seed))
+    for method, seed in episode_order(config):
+        done = read_episode(episode_path(out, method, seed), method, seed) is not None
+        (outcome.skipped if done else todo).append((method, seed))
 
     bar = tqdm(total=len(todo), desc=f"{task.name}", unit="episode", disable=not progress, dynamic_ncols=True)
     executor = make_executor(workers, address, threads)

@@ -77,7 +77,14 @@ def schedule(
         stage = prep.next_stage()
         if stage is None:
             model = executor.put(prep.final.read_bytes())
-            return [episode(m, s, model) for m, s in fewshot_todo]
+            ready = [episode(m, s, model) for m, s in fewshot_todo]
+            if config.order == "method":
+                return ready  # next, before the other methods' episodes
+            rank = {ms: i for i, ms in enumerate(todo)}  # each in its seed's place among the others
+            merged = sorted([*queue, *ready], key=lambda job: -1 if job.episode is None else rank[job.episode])
+            queue.clear()
+            queue.extend(merged)
+            return []
         label, fn, args = stage
 
         def done(result: Any) -> list[Job]:
