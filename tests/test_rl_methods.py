@@ -13,7 +13,7 @@ from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.eval.harness import EvalConfig, evaluate
 from residual_mppi_gym.eval.jobs import EvalSpec
 from residual_mppi_gym.eval.report import load_episodes
-from residual_mppi_gym.eval.rl_baselines import load_rl_baseline, parse_reference, run_policy
+from residual_mppi_gym.eval.rl_baselines import load_rl_baseline, parse_reference, portable_path, run_policy
 from residual_mppi_gym.eval.rundir import RunDirMismatchError
 from residual_mppi_gym.priors.rl_baselines import RLBaselineConfig, train_rl_baseline
 from residual_mppi_gym.tasks import get_task
@@ -113,3 +113,13 @@ def test_cli_reads_rl_baseline_folders(runs, tmp_path, capsys):
     assert "Fulltask-SAC" in capsys.readouterr().out
     assert cli([*args[:-2], "--rl-baseline", "fulltask-sac", "--trusted"]) == 2
     assert "expects METHOD=DIR[@STEPS]" in capsys.readouterr().err
+
+
+def test_a_baseline_folder_inside_the_working_directory_is_recorded_relative(tmp_path, monkeypatch):
+    """A committed run directory names results/rl_baselines/... so that a clone elsewhere asks for the same folder."""
+    inside, outside = tmp_path / "repo" / "results" / "rl", tmp_path / "elsewhere"
+    inside.mkdir(parents=True)
+    outside.mkdir()
+    monkeypatch.chdir(tmp_path / "repo")
+    assert portable_path(inside) == "results/rl" and portable_path("results/rl/") == "results/rl"
+    assert portable_path(outside) == str(outside.resolve()) and portable_path("../elsewhere") == str(outside.resolve())

@@ -118,8 +118,21 @@ def model_file(run_dir: str | Path, steps: int | None) -> Path:
     return path
 
 
+def portable_path(folder: str | Path) -> str:
+    """``folder`` relative to the working directory when it lies inside it, else absolute.
+
+    A run directory committed with a repository records its baselines' folders as the
+    repository names them (``results/rl_baselines/...``), so a clone elsewhere, run from its
+    root, asks for the same folder.
+    """
+    resolved, here = Path(folder).resolve(), Path.cwd().resolve()
+    return resolved.relative_to(here).as_posix() if resolved.is_relative_to(here) else str(resolved)
+
+
 def reference_identity(text: str, method: str, trained: str, task: str) -> dict[str, Any]:
     """What a run directory records of an RL baseline: its folder, steps, model SHA-256 and training record.
+
+    The folder is recorded by :func:`portable_path` (relative to the working directory inside it).
 
     Reads the manifest and hashes the model file; loads nothing.
 
@@ -143,7 +156,7 @@ def reference_identity(text: str, method: str, trained: str, task: str) -> dict[
         )
     path = model_file(folder, steps)
     return {
-        "run": str(Path(folder).resolve()),
+        "run": portable_path(folder),
         "steps": steps,
         "sha256": sha256_file(path),
         "prior_sha256": info.get("prior_sha256"),
