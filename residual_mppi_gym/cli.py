@@ -119,7 +119,7 @@ def demo(argv: Sequence[str] | None = None) -> int:
 def evaluate(argv: Sequence[str] | None = None) -> int:
     """Run the paper's Table 1 study for one task: every (method, seed) episode, resumable, then the report."""
     from residual_mppi_gym.errors import UntrustedFileError
-    from residual_mppi_gym.eval.harness import EvalConfig, evaluate, failed_summary
+    from residual_mppi_gym.eval.harness import ORDERS, EvalConfig, evaluate, failed_summary
     from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
     from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, TABLE1
     from residual_mppi_gym.nn.scope import PRECISIONS
@@ -136,7 +136,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed0", type=int, default=0, help="first reset seed; seeds seed0..seed0+episodes-1 (default: 0)")
     parser.add_argument(
         "--order",
-        choices=("method", "seed"),
+        choices=ORDERS,
         default="method",
         help="method: every seed of a method, then the next method (default); seed: every method of a seed, then the next "
         "seed, so a run stopped part-way has whole paired seeds",
