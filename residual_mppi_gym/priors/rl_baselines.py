@@ -34,8 +34,9 @@ cancel against the next state's and what is left is the soft Bellman equation of
 written out in ``docs/rl_baselines.md``). So:
 
 * ``prior_weight`` (ω′) defaults to ``ω·α`` with ``α`` the prior's own SAC entropy coefficient,
-  read from its model (the shipped HalfCheetah SAC ended training at ``α = 0.117``, Hopper's at
-  ``0.056``). A PPO prior (Swimmer, Ant) has no such ``α``: pass ``prior_weight``. The planning
+  read from its model (the shipped HalfCheetah SAC ended training at ``α = 0.117``, Hopper's ``hopper_sac_v2`` at
+  ``0.074``). A PPO prior (Swimmer, Ant) has no such ``α``: pass ``prior_weight`` (the values used for
+  them, and why: ``docs/rl_baselines.md``, "ω′ for a PPO prior"). The planning
   table's ω′ (1e-7 for HalfCheetah) is not this number: the planner divides its scores by its
   own temperature ``λ``, and its ω′ was tuned for that.
 * ``α̂``, the residual SAC's ``ent_coef``, is not fixed by RQL: any ``α̂`` defines a customization
