@@ -132,11 +132,11 @@ def main() -> None:
             return "—" if fit is None else f"{fit[0]:.4f} [{fit[2]:.4f}, {fit[3]:.4f}], {fit[1]:.3f}"
 
         ent = out["ent_coef"]
-        ratio = "—" if ent is None else f"{ent / out['reward']:.4f}"  # type: ignore[operator]
+        ratio = "—" if ent is None else f"{ent / out['reward']:.4f}"
         ent_s = "—" if ent is None else f"{ent:.4f}"
         print(
-            f"| {name} | {out['algo']} | {out['gamma']} | {ent_s} | {out['reward']:.3f} | {cell(out['critic'])} "  # type: ignore[arg-type]
-            f"| {cell(out['one_step'])} | {ratio} |",  # type: ignore[arg-type]
+            f"| {name} | {out['algo']} | {out['gamma']} | {ent_s} | {out['reward']:.3f} | {cell(out['critic'])} "
+            f"| {cell(out['one_step'])} | {ratio} |",
             flush=True,
         )
         print(f"  ({name}: {time.perf_counter() - start:.0f} s)", file=sys.stderr)
