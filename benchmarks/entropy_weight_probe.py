@@ -65,6 +65,7 @@ def probe(name: str, n_states: int, n_actions: int, seed: int) -> dict[str, obje
     ent_coef = float(torch.exp(log_ent.detach())) if log_ent is not None else None
     env = gym.make(task.env_id, **task.env_kwargs).unwrapped
     rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)  # SB3's sampled actions
 
     def tensor(a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a), dtype=torch.float32)

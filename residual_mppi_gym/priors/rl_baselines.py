@@ -193,7 +193,7 @@ def resolve_weights(config: RLBaselineConfig, task: Task, prior: Any | None) -> 
         raise ValueError(
             f"task {task.name!r}: its prior {task.prior!r} is {type(getattr(prior, 'model', prior)).__name__}, which has "
             "no max-ent entropy weight α to derive ω′ = ω·α from: pass prior_weight (--prior-weight; "
-            "docs/rl_baselines.md, 'ω′ for a PPO prior', chose 0.0046 for swimmer and 0.033 for ant)"
+            "docs/rl_baselines.md, 'ω′ for a PPO prior', chose 0.0046 for swimmer and 0.035 for ant)"
         )
     else:
         weight = task.basic_weight * alpha
