@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _shared import machine_line
 
 from residual_mppi_gym.priors.adapt import as_prior
+from residual_mppi_gym.priors.rl_baselines import prior_entropy_coefficient
 from residual_mppi_gym.tasks import get_task
 
 
@@ -61,8 +62,7 @@ def probe(name: str, n_states: int, n_actions: int, seed: int) -> dict[str, obje
     prior = as_prior(model)
     sb3 = getattr(model, "model", model)
     gamma = float(sb3.gamma)
-    log_ent = getattr(sb3, "log_ent_coef", None)
-    ent_coef = float(torch.exp(log_ent.detach())) if log_ent is not None else None
+    ent_coef = prior_entropy_coefficient(model)
     env = gym.make(task.env_id, **task.env_kwargs).unwrapped
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)  # SB3's sampled actions
