@@ -4,6 +4,7 @@
 ``demo``                    prior vs Residual-MPPI on HalfCheetah (``--task pendulum``: the quick one)
 ``evaluate``                the paper's Table 1 study of a task: resumable, serial or on Ray
 ``report DIR``              rebuild a run directory's tables and figures from its episode files
+``pattern DIR...``          the paper's pattern (Residual-MPPI against each baseline, paired by seed)
 ``ablate``                  the paper's planning ablations: one hyperparameter varied, a figure
 ``train-prior``             train a prior (:mod:`residual_mppi_gym.priors.training`)
 ==========================  ========================================================================
@@ -28,6 +29,7 @@ commands:
   demo          customize the shipped HalfCheetah SAC prior; prints prior vs Residual-MPPI (a few minutes)
   evaluate      rerun the paper's Table 1 study for a task (resumable, --workers N on Ray)
   report DIR    rebuild a run directory's results.json, results.md and figures from its episodes
+  pattern DIR...  Residual-MPPI against each baseline, paired by seed (docs/results.md's pattern table)
   ablate        vary one planning hyperparameter (the paper's ablations): JSON and a figure
   train-prior   train a prior with checkpoints and a manifest
   learn-dynamics  learn a dynamics model from a prior: collect with exploration noise, train, held-out errors
@@ -291,6 +293,16 @@ def report(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def pattern(argv: Sequence[str] | None = None) -> int:
+    """Print the pattern table (Residual-MPPI against each baseline, paired by seed) of run directories."""
+    from residual_mppi_gym.eval.pattern import main as pattern_main
+
+    try:
+        return pattern_main(argv)
+    except (FileNotFoundError, ValueError) as exc:
+        return _error("pattern", exc)
+
+
 def ablate(argv: Sequence[str] | None = None) -> int:
     """The paper's planning ablation: one hyperparameter varied, Guided- vs Residual-MPPI; a JSON and a figure."""
     from residual_mppi_gym.eval.ablation import AXES, parse_values, run_ablation
@@ -510,6 +522,7 @@ def _learn_dynamics(argv: Sequence[str]) -> int:
 
 COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "ablate": ablate, "train-prior": _train_prior, "tune": tune}
 COMMANDS["run"] = run
+COMMANDS["pattern"] = pattern
 COMMANDS["learn-dynamics"] = _learn_dynamics
 
 
