@@ -58,7 +58,7 @@ def test_cells_have_the_known_paired_differences(run_dir):
     assert full.mean == pytest.approx(-500.0 + 11.5) and full.verdict == "no" and full.higher == 0
     guided = cells["Residual > Guided"]  # only the seeds both ran: 0 and 1, +2 each
     assert (guided.n, guided.mean, guided.se, guided.verdict) == (2, 2.0, 0.0, "yes")
-    for header in ("few-shot > Greedy", "Residual > Residual-SAC (200K)", "Residual > Fulltask-SAC (200K)"):
+    for header in ("Residual > Valued", "few-shot > Greedy", "Residual > Residual-SAC (200K)", "Residual > Fulltask-SAC (200K)"):
         assert cells[header] is None
 
 
@@ -66,7 +66,7 @@ def test_markdown_and_cli(run_dir, capsys):
     table = pattern_markdown([pattern_row(run_dir)])
     header, rule, line = table.splitlines()
     assert header.count("|") == rule.count("|") == line.replace("\\|", "").count("|") == len(COMPARISONS) + 2
-    assert "K = 10000, T = 2" in line and line.count(NOT_RUN) == 3 and "\\|θ\\| 0.240 → 0.100" in line
+    assert "K = 10000, T = 2" in line and line.count(NOT_RUN) == 4 and "\\|θ\\| 0.240 → 0.100" in line
 
     assert cli(["pattern", str(run_dir)]) == 0
     assert capsys.readouterr().out.strip() == table

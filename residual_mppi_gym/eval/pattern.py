@@ -61,6 +61,7 @@ COMPARISONS: tuple[Comparison, ...] = (
     Comparison("add-on improves (Residual vs prior)", "residual", "prior", "addon"),
     Comparison("Residual > Full", "residual", "full"),
     Comparison("Residual > Guided", "residual", "guided"),
+    Comparison("Residual > Valued", "residual", "valued"),
     Comparison("Residual > Greedy", "residual", "greedy"),
     Comparison("few-shot > Greedy", "residual-fewshot", "greedy"),
     Comparison("Residual > Residual-SAC (200K)", "residual", "residual-sac"),
