@@ -27,3 +27,36 @@ def test_examples_run():
     import runpy
 
     runpy.run_path(str(ROOT / "examples" / "pendulum_customize.py"), run_name="__main__")
+
+
+def test_the_paper_k_script_runs_each_task_at_the_papers_k(monkeypatch):
+    """examples/table1_paper_k.sh: each `evaluate` line parses, runs the task preset's K and T, into <task>-K<K>."""
+    import shlex
+
+    import residual_mppi_gym.eval.harness as harness
+    from residual_mppi_gym.cli import main as cli
+    from residual_mppi_gym.tasks import get_task
+
+    paper_k = {"halfcheetah": (10_000, 2), "swimmer": (5_000, 5), "ant": (5_000, 5), "hopper": (10_000, 8)}
+    asked = []
+
+    def record(config, out, **_):
+        asked.append((config, Path(out)))
+        raise KeyboardInterrupt  # stop before any episode runs (the CLI answers 130)
+
+    monkeypatch.setattr(harness, "evaluate", record)
+    script = (ROOT / "examples" / "table1_paper_k.sh").read_text()
+    methods = re.search(r"^methods=(\S+)$", script, flags=re.M).group(1)
+    common = re.search(r'^common="(.*)"$', script, flags=re.M).group(1).replace("$methods", methods)
+    lines = [line.split("#")[0] for line in script.splitlines() if line.startswith("residual-mppi evaluate")]
+    assert len(lines) == 4
+    for line in lines:
+        argv = shlex.split(line.replace("$common", common))[1:]
+        assert cli(argv) == 130
+    for config, out in asked:
+        task = get_task(config.spec.task)
+        assert config.spec.samples is None and config.spec.horizon is None  # the preset's K and T
+        assert (task.config.samples, task.config.horizon) == paper_k[task.name]
+        assert out == Path("results/table1") / f"{task.name}-K{task.config.samples}"
+        assert config.episodes == 20 and set(config.methods) == set(methods.split(","))
+    assert sorted(c.spec.task for c, _ in asked) == sorted(paper_k)
