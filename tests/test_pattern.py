@@ -73,6 +73,11 @@ def test_markdown_and_cli(run_dir, capsys):
     assert cli(["pattern", str(run_dir / "nowhere")]) == 2
     assert "is not a run directory: it has no run.json" in capsys.readouterr().err
 
+    edited = episode_path(run_dir, "residual", 0)  # an episode changed after the run sealed it
+    edited.write_text(edited.read_text().replace('"total": 110.0', '"total": 999.0'))
+    assert cli(["pattern", str(run_dir)]) == 2
+    assert "does not match its SHA-256 checksum" in capsys.readouterr().err
+
 
 def test_a_comparison_without_shared_seeds_is_not_a_cell(run_dir):
     _episode(run_dir, "valued", 7, 1.0)  # seed 7: no other method ran it
