@@ -84,3 +84,5 @@ def test_a_comparison_without_shared_seeds_is_not_a_cell(run_dir):
     row = pattern_row(run_dir, (Comparison("Residual > Valued", "residual", "valued"),))
     assert row["seeds"]["valued"] == 1 and row["cells"]["Residual > Valued"] is None
     assert compare({"prior": []}, Comparison("x", "residual", "prior")) is None
+    one = {m: [{"seed": 0, "result": {"total": t}}] for m, t in (("prior", 1.0), ("residual", 3.0))}
+    assert compare(one, COMPARISONS[0]).text() == "level: +2.0 (no SE: one seed), higher on 1 of 1"

@@ -105,7 +105,8 @@ class Cell:
         head = f"{self.verdict}: "
         if metric_name and self.metric is not None:
             head += f"{metric_name} {self.metric[0]:.3f} → {self.metric[1]:.3f}, add-on "
-        return f"{head}{self.mean:+.1f} (SE {self.se:.1f}), higher on {self.higher} of {self.n}"
+        se = f"SE {self.se:.1f}" if math.isfinite(self.se) else "no SE: one seed"
+        return f"{head}{self.mean:+.1f} ({se}), higher on {self.higher} of {self.n}"
 
 
 def compare(episodes: Mapping[str, Sequence[Mapping[str, Any]]], comparison: Comparison) -> Cell | None:
