@@ -32,8 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from residual_mppi_gym.eval.report import load_episodes, paired_differences
-from residual_mppi_gym.eval.rundir import read_run
+from residual_mppi_gym.eval.report import paired_differences, read_run_dir, task_named
 
 NOT_RUN = "— (not run)"
 
@@ -150,19 +149,9 @@ def pattern_row(out: str | Path, comparisons: Sequence[Comparison] = COMPARISONS
     Raises:
         FileNotFoundError: ``out`` has no ``run.json`` (it is not a run directory).
     """
-    from residual_mppi_gym.tasks import get_task
-
-    out = Path(out)
-    run_file = out / "run.json"
-    if not run_file.exists():
-        raise FileNotFoundError(f"{out} is not a run directory: it has no run.json (made by `residual-mppi evaluate`)")
-    identity = read_run(run_file)["identity"]
-    episodes = load_episodes(out)
-    try:
-        task_metric = get_task(identity["task"]).metric if identity.get("task") else None
-    except KeyError:
-        task_metric = None
-    metric_name = task_metric[0] if task_metric is not None else None
+    identity, episodes = read_run_dir(out)
+    task = task_named(identity.get("task"))
+    metric_name = task.metric[0] if task is not None and task.metric is not None else None
     return {
         "out": str(out),
         "task": identity.get("task"),

@@ -242,7 +242,8 @@ def paper_table(paper: Mapping[str, Mapping[str, tuple[float, float]]], methods:
     return markdown_table(rows, metric_name, columns=("total", "basic", "metric", "addon"), n=False, digits={"metric": 2})
 
 
-def _task(name: str | None) -> Any:
+def task_named(name: str | None) -> Any:
+    """The task preset called ``name``, or ``None`` (no name, or no such preset: a run of a user's own task)."""
     from residual_mppi_gym.tasks import get_task
 
     try:
@@ -266,7 +267,7 @@ def results_markdown(
         paired_greedy: :func:`paired_differences` against Greedy-MPPI (the strongest baseline in
             the paper's Table 1, so the comparison that says whether the residual term helps).
     """
-    task = _task(identity.get("task"))
+    task = task_named(identity.get("task"))
     hooks = task_report(task.name) if task is not None else TaskReport()
     metric_name = task.metric[0] if task is not None and task.metric is not None else "metric"
     steps = identity.get("max_steps")
@@ -458,6 +459,21 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
+def read_run_dir(out: str | Path) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+    """A run directory's identity (from ``run.json``) and its episodes (:func:`load_episodes`).
+
+    Raises:
+        FileNotFoundError: if ``out`` has no ``run.json`` (it is not a run directory).
+        RunDirMismatchError: ``run.json`` is not a run description.
+        CorruptFileError: ``run.json`` or an episode file does not match its checksum (naming it).
+    """
+    out = Path(out)
+    run_file = out / "run.json"
+    if not run_file.exists():
+        raise FileNotFoundError(f"{out} is not a run directory: it has no run.json (made by `residual-mppi evaluate`)")
+    return read_run(run_file)["identity"], load_episodes(out)
+
+
 def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, Any]]:
     """Write ``results.json``, ``results.md`` and the figures of run directory ``out``; returns the summary.
 
@@ -469,11 +485,7 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
         CorruptFileError: ``run.json`` or an episode file does not match its checksum (naming it).
     """
     out = Path(out)
-    run_file = out / "run.json"
-    if not run_file.exists():
-        raise FileNotFoundError(f"{out} is not a run directory: it has no run.json (made by `residual-mppi evaluate`)")
-    identity = read_run(run_file)["identity"]
-    episodes = load_episodes(out)
+    identity, episodes = read_run_dir(out)
     summary = summarize(episodes)
     paired = paired_differences(episodes)
     paired_greedy = {m: row for m, row in paired_differences(episodes, baseline="greedy").items() if m != "prior"}
@@ -490,7 +502,7 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
         except ImportError:
             warnings.warn("matplotlib is not installed: no figures (pip install 'residual-mppi-gym[eval]')", stacklevel=2)
             return summary
-        task = _task(identity.get("task"))
+        task = task_named(identity.get("task"))
         hooks = task_report(task.name) if task is not None else TaskReport()
         name = identity.get("task", "")
         if hooks.trace is not None:
