@@ -80,8 +80,14 @@ def test_prior_training_checkpoints_and_resumes(tmp_path):
     assert (tmp_path / "model.zip").exists() and (tmp_path / "checkpoints" / "model_128_steps.zip").exists()
     assert json.loads((tmp_path / "manifest.json").read_text())["eval_return_mean"] == manifest["eval_return_mean"]
     longer = PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 256})
-    train_prior(longer, tmp_path)  # resumes from step 128
-    assert (tmp_path / "checkpoints" / "model_256_steps.zip").exists()
+    resumed = train_prior(longer, tmp_path)  # resumes from step 128
+    assert (tmp_path / "checkpoints" / "model_256_steps.zip").exists() and resumed["train_steps_last_run"] == 128
+    written = (tmp_path / "manifest.json").read_bytes()
+    assert train_prior(longer, tmp_path) == resumed  # finished: its manifest comes back, its training time kept
+    assert (tmp_path / "manifest.json").read_bytes() == written
+    (tmp_path / "model.zip").write_bytes(b"damaged")  # no longer the manifest's file: rebuilt from the checkpoint
+    rebuilt = train_prior(longer, tmp_path)
+    assert rebuilt["train_steps_last_run"] == 0 and (tmp_path / "model.zip").read_bytes() != b"damaged"
 
 
 def test_shipped_halfcheetah_dynamics_model_loads_for_its_env():

@@ -31,7 +31,10 @@ save was interrupted is skipped), and refuses a ``checkpoints/`` folder without 
 (made by an older version, or not by this trainer) with
 :class:`~residual_mppi_gym.errors.UntrustedFileError`. The record marks the files as this
 trainer's and catches damaged ones; it is no defence against someone who can write into your
-output folder: resume only output folders you made.
+output folder: resume only output folders you made. A rerun of a finished run (its manifest
+records this config, the same ``total_steps``, and files that match their SHA-256) returns that
+manifest unchanged, so a queue of training commands can be rerun without losing the finished
+runs' training times (``train_seconds_last_run``) to a 0-step "resume".
 
 **Goal-conditioned envs** (``Dict`` observations, gymnasium-robotics' mazes): the policy is
 SB3's ``MultiInputPolicy``, chosen from the observation space. ``--her`` (off-policy algorithms
@@ -460,6 +463,30 @@ def _env_factory(config: PriorTrainingConfig) -> str | Callable[..., gym.Env]:
     return make
 
 
+def _finished_manifest(out: Path, config: PriorTrainingConfig, hooks: TrainingHooks) -> dict[str, Any] | None:
+    """The manifest of ``out`` if it is this config's finished run (same config and steps, files intact), else ``None``."""
+    from residual_mppi_gym.utils.integrity import sha256_file
+
+    path = out / "manifest.json"
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return None  # none, or damaged: train (or resume) and rewrite it
+    if not isinstance(manifest, dict) or manifest.get("total_steps") != config.total_steps:
+        return None
+    same = json.loads(json.dumps({"config": asdict(config), **hooks.manifest}))
+    if any(manifest.get(key) != value for key, value in same.items()):
+        return None
+    files = manifest.get("files")
+    if not isinstance(files, dict) or "model.zip" not in files:
+        return None
+    for name, entry in files.items():
+        target = out / name
+        if not target.is_file() or not isinstance(entry, dict) or sha256_file(target) != entry.get("sha256"):
+            return None
+    return manifest
+
+
 def train_prior(
     config: PriorTrainingConfig,
     out_dir: str | Path,
@@ -491,8 +518,12 @@ def train_prior(
     from stable_baselines3.common.env_util import make_vec_env
 
     hooks = hooks or TrainingHooks()
-    torch.set_num_threads(config.torch_threads)
     out = Path(out_dir)
+    finished = _finished_manifest(out, config, hooks)
+    if finished is not None:
+        print(f"{out} is already trained to {config.total_steps} steps with this config (manifest.json)", flush=True)
+        return finished
+    torch.set_num_threads(config.torch_threads)
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     cls = algo_class(config.algo)
