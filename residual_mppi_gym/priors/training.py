@@ -474,7 +474,10 @@ def _finished_manifest(out: Path, config: PriorTrainingConfig, hooks: TrainingHo
         return None  # none, or damaged: train (or resume) and rewrite it
     if not isinstance(manifest, dict) or manifest.get("total_steps") != config.total_steps:
         return None
-    same = json.loads(json.dumps({"config": asdict(config), **hooks.manifest}))
+    try:
+        same = json.loads(json.dumps({"config": asdict(config), **hooks.manifest}))
+    except (TypeError, ValueError):  # an entry JSON cannot hold: not comparable, train as before
+        return None
     if any(manifest.get(key) != value for key, value in same.items()):
         return None
     files = manifest.get("files")
