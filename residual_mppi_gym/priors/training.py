@@ -86,7 +86,13 @@ import numpy as np
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
-from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
+from residual_mppi_gym.utils.pipeline import (
+    add_config_arguments,
+    config_from_args,
+    file_hashes,
+    reproduce_command,
+    write_manifest,
+)
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -465,8 +471,6 @@ def _env_factory(config: PriorTrainingConfig) -> str | Callable[..., gym.Env]:
 
 def _finished_manifest(out: Path, config: PriorTrainingConfig, hooks: TrainingHooks) -> dict[str, Any] | None:
     """The manifest of ``out`` if it is this config's finished run (same config and steps, files intact), else ``None``."""
-    from residual_mppi_gym.utils.integrity import sha256_file
-
     path = out / "manifest.json"
     try:
         manifest = json.loads(path.read_text())
@@ -481,13 +485,9 @@ def _finished_manifest(out: Path, config: PriorTrainingConfig, hooks: TrainingHo
     if any(manifest.get(key) != value for key, value in same.items()):
         return None
     files = manifest.get("files")
-    if not isinstance(files, dict) or "model.zip" not in files:
+    if not isinstance(files, dict) or "model.zip" not in files or not all((out / name).is_file() for name in files):
         return None
-    for name, entry in files.items():
-        target = out / name
-        if not target.is_file() or not isinstance(entry, dict) or sha256_file(target) != entry.get("sha256"):
-            return None
-    return manifest
+    return manifest if file_hashes(out, list(files)) == files else None  # what write_manifest recorded, recomputed
 
 
 def train_prior(
