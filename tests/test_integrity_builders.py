@@ -130,6 +130,7 @@ def test_results_json_is_sealed_and_an_edited_run_json_or_results_json_is_report
     summary = write_report(tmp_path, figures=False)
     results = read_results(tmp_path)
     assert results["methods"] == summary and results["identity"]["samples"] == 32
+    assert results["run_time"]["methods"]["prior"] == {"n": 1, "timed": 0, "wall_s": 0.0, "per_episode_s": None}
     raw = json.loads((tmp_path / "results.json").read_text())
     assert verify(raw, tmp_path / "results.json", "results")
 

@@ -4,8 +4,9 @@ r"""The report of a run directory, rebuilt from its episode files alone: tables 
 basic, metric, add-on and planning time, and a task's episode metrics pooled over episodes),
 ``results.md`` (the paper's Table 1 shape, and its numbers beside when the task has them; a
 task's episode metrics such as lap time and off-course steps per lap, the paper's Table 2
-beside), ``trace.png`` (the paper's visualisation figure for the task, first common seed, one
-line per method) and ``rewards.png`` (mean ± std bars). Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
+beside; the run time the episode files record, :mod:`~residual_mppi_gym.eval.run_time`), ``trace.png``
+(the paper's visualisation figure for the task, first common seed, one line per method) and
+``rewards.png`` (mean ± std bars). Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
 ``results.json`` carries the SHA-256 of its content (``"sha256"``), checked by :func:`read_results`;
 the run's ``run.json`` is checked against its own as it is read.
 
@@ -35,6 +36,7 @@ import numpy as np
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.eval.methods import METHODS, label
+from residual_mppi_gym.eval.run_time import run_time, run_time_table
 from residual_mppi_gym.eval.rundir import read_episode, read_run
 from residual_mppi_gym.eval.task_reports import task_report
 from residual_mppi_gym.utils.figures import pyplot, save_figure
@@ -257,8 +259,9 @@ def results_markdown(
     identity: Mapping[str, Any],
     paired: Mapping[str, Mapping[str, float]] | None = None,
     paired_greedy: Mapping[str, Mapping[str, float]] | None = None,
+    times: Mapping[str, Any] | None = None,
 ) -> str:
-    """``results.md``: the run's settings, its table, the paired differences, and the paper's numbers.
+    """``results.md``: the run's settings, its table, the paired differences, the paper's numbers, the run time.
 
     Args:
         summary: :func:`summarize` of the run's episodes.
@@ -266,6 +269,7 @@ def results_markdown(
         paired: :func:`paired_differences` against the prior.
         paired_greedy: :func:`paired_differences` against Greedy-MPPI (the strongest baseline in
             the paper's Table 1, so the comparison that says whether the residual term helps).
+        times: :func:`~residual_mppi_gym.eval.run_time.run_time` of the run's episodes (its own section).
     """
     task = task_named(identity.get("task"))
     hooks = task_report(task.name) if task is not None else TaskReport()
@@ -320,6 +324,18 @@ def results_markdown(
                 "",
                 table,
             ]
+    if times and times["methods"]:
+        hosts = ", ".join(f"`{h}`" for h in times["hosts"]) or "not recorded"
+        lines += [
+            "",
+            "## Run time",
+            "",
+            "The episode files' wall time (`wall_s`: env steps, planning and the prior, per episode, one worker each) "
+            f"and the few-shot rounds', summed: core-time on the machine that ran them (hosts: {hosts}), "
+            "whatever else shared it.",
+            "",
+            run_time_table(times),
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -489,13 +505,16 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     summary = summarize(episodes)
     paired = paired_differences(episodes)
     paired_greedy = {m: row for m, row in paired_differences(episodes, baseline="greedy").items() if m != "prior"}
-    atomic_write_json(
-        out / "results.json",
-        _finite({"identity": identity, "methods": summary, "paired_vs_prior": paired, "paired_vs_greedy": paired_greedy}),
-        default=None,
-        sealed=True,
-    )
-    atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired, paired_greedy).encode())
+    times = run_time(episodes, out)
+    record = {
+        "identity": identity,
+        "methods": summary,
+        "paired_vs_prior": paired,
+        "paired_vs_greedy": paired_greedy,
+        "run_time": times,
+    }
+    atomic_write_json(out / "results.json", _finite(record), default=None, sealed=True)
+    atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired, paired_greedy, times).encode())
     if figures and summary:
         try:
             pyplot()
