@@ -38,3 +38,25 @@ def test_no_greedy_section_without_greedy_episodes():
     identity = {"task": "halfcheetah", "env_id": "HalfCheetah-v5", "samples": 10, "horizon": 2, "dynamics": "learned"}
     text = results_markdown(summarize(episodes), identity, paired_differences(episodes), {})
     assert "against Greedy-MPPI" not in text and "## Paired differences against the prior" in text
+
+
+def test_side_by_side_sets_the_papers_total_beside_this_runs_with_known_numbers():
+    episodes = _episodes({"prior": [1.0, 2.0, 3.0], "greedy": [2.0, 4.0, 3.0]})
+    episodes["residual-sac"] = [
+        {"seed": 0, "result": {"total": 5.0, "basic": 5.0, "metric": 0.0, "addon": 0.0, "planning_ms": 0.0}}
+    ]
+    identity = {"task": "halfcheetah", "env_id": "HalfCheetah-v5", "samples": 10, "horizon": 2, "dynamics": "learned"}
+    by_prior = paired_differences(episodes)
+    by_greedy = {m: r for m, r in paired_differences(episodes, baseline="greedy").items() if m != "prior"}
+    section = results_markdown(summarize(episodes), identity, by_prior, by_greedy).split("## Side by side")[1]
+    # the paper's HalfCheetah Table 1: Prior 1000.7 ± 88.8, Greedy 1939.9 ± 134.7, Residual-SAC (200K) -265.0 ± 919.0
+    assert "| Prior Policy | 1000.7 ± 88.8 | 2.0 ± 0.8 | 3 | — | — | 1 |" in section  # the report leaves prior − Greedy out
+    assert "| Greedy-MPPI | 1939.9 ± 134.7 | 3.0 ± 0.8 | 3 | +1.0 (0.6) | — | 1 |" in section
+    # one seed in common: SE nan, printed as such
+    assert "| Residual-SAC | -265.0 ± 919.0 | 5.0 ± 0.0 | 1 | +4.0 (nan) | +3.0 (nan) | 0 |" in section
+
+
+def test_no_side_by_side_for_a_task_without_the_papers_numbers():
+    episodes = _episodes({"prior": [1.0, 2.0]})
+    identity = {"task": None, "env_id": "MyEnv-v0", "samples": 10, "horizon": 2, "dynamics": "learned"}
+    assert "## Side by side" not in results_markdown(summarize(episodes), identity, paired_differences(episodes))

@@ -244,6 +244,43 @@ def paper_table(paper: Mapping[str, Mapping[str, tuple[float, float]]], methods:
     return markdown_table(rows, metric_name, columns=("total", "basic", "metric", "addon"), n=False, digits={"metric": 2})
 
 
+def side_by_side_table(
+    summary: Mapping[str, Mapping[str, Any]],
+    paper: Mapping[str, Mapping[str, tuple[float, float]]],
+    paired: Mapping[str, Mapping[str, float]],
+    paired_greedy: Mapping[str, Mapping[str, float]],
+) -> str:
+    """One row per method: the paper's total beside this run's, with the paired differences and ms/step.
+
+    Args:
+        summary: :func:`summarize` of the run's episodes.
+        paper: The paper's Table 1 rows for the task (``{paper_key: {"total": (mean, std), ...}}``).
+        paired: :func:`paired_differences` against the prior.
+        paired_greedy: :func:`paired_differences` against Greedy-MPPI.
+
+    Returns:
+        Markdown; a method the paper does not report, or a difference with no common seed, reads ``—``.
+    """
+
+    def difference(rows: Mapping[str, Mapping[str, float]], method: str) -> str:
+        row = rows.get(method)
+        return f"{row['mean']:+.1f} ({row['se']:.1f})" if row and row["n"] else "—"
+
+    lines = [
+        "| Policy | paper | here | n | − Prior Policy (SE) | − Greedy-MPPI (SE) | ms/step |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for method, row in summary.items():
+        key = METHODS[method].paper_key if method in METHODS else None
+        numbers = paper.get(key, {}) if key is not None else {}
+        theirs = f"{numbers['total'][0]:.1f} ± {numbers['total'][1]:.1f}" if "total" in numbers else "—"
+        lines.append(
+            f"| {_escape(row.get('label', label(method)))} | {theirs} | {_cell(row['total'], 1)} | {row['n']} | "
+            f"{difference(paired, method)} | {difference(paired_greedy, method)} | {row['planning_ms']['mean']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
 def task_named(name: str | None) -> Any:
     """The task preset called ``name``, or ``None`` (no name, or no such preset: a run of a user's own task)."""
     from residual_mppi_gym.tasks import get_task
@@ -324,6 +361,17 @@ def results_markdown(
                 "",
                 table,
             ]
+    if summary and task is not None and hooks.paper and hooks.episode_metrics is None:  # Table 1's shape (Table 2's is laps)
+        lines += [
+            "",
+            "## Side by side",
+            "",
+            "The paper's total (its prior and model, 500 episodes) beside this run's (mean ± std over episodes), "
+            "with this run's paired differences (mean and SE over the seeds both methods ran). The paper's "
+            "Residual-SAC is its 200K-step row; its Fulltask-SAC row is trained with 4M steps.",
+            "",
+            side_by_side_table(summary, hooks.paper, paired or {}, paired_greedy or {}),
+        ]
     if times and times["methods"]:
         hosts = ", ".join(f"`{h}`" for h in times["hosts"]) or "not recorded"
         lines += [
