@@ -23,8 +23,9 @@ __all__ = ["fewshot_wall_s", "run_time", "run_time_table"]
 def fewshot_wall_s(out: str | Path) -> dict[str, Any] | None:
     """The few-shot preparation's rounds in run directory ``out``: ``{"rounds", "wall_s"}``, or ``None``.
 
-    Reads ``out/fewshot/round_*/done.json`` (a round's record, :class:`~residual_mppi_gym.eval.fewshot.FewShotPreparation`);
-    a round without a readable record (unfinished) is not counted. ``None`` when no round finished.
+    Reads ``out/fewshot/round_*/done.json`` (a round's record, :class:`~residual_mppi_gym.eval.fewshot.FewShotPreparation`).
+    An unfinished round (no ``done.json``) is not counted, nor is one whose record cannot be read (with a
+    warning; the next ``evaluate`` of the directory reports it). ``None`` when no round finished.
     """
     rounds, total = 0, 0.0
     for done in sorted((Path(out) / "fewshot").glob("round_*/done.json")):
