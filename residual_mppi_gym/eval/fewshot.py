@@ -57,7 +57,7 @@ class FewShotPreparation:
             else:
                 last = self.dir / f"round_{done - 1}"
                 model_bytes, data = (last / "model.pt").read_bytes(), (last / "data.npz").read_bytes()
-                episodes = self._read_done(last / "done.json")["planner_episodes"]
+                episodes = read_round_record(last / "done.json")["planner_episodes"]
             return f"few-shot: round {done}", jobs.finetune_job, (self.spec, done, model_bytes, data, episodes)
         last = self.dir / f"round_{done - 1}"
         atomic_write_bytes(self.final, (last / "model.pt").read_bytes())
@@ -75,32 +75,32 @@ class FewShotPreparation:
         record = {k: result[k] for k in ("result", "history", "planner_episodes", "wall_s")}
         atomic_write_json(folder / "done.json", record, sealed=True)
 
-    @staticmethod
-    def _read_done(path: Path) -> dict[str, Any]:
-        """A round's ``done.json`` (its checksum checked and removed).
 
-        It carries the SHA-256 of its content; one without it (in a run directory begun before
-        checksums existed) is read as it is, as episode files are (:func:`read_episode`).
+def read_round_record(path: Path) -> dict[str, Any]:
+    """A round's ``done.json`` (its checksum checked and removed).
 
-        Raises:
-            CorruptFileError: it is not the record a round writes, or does not match its checksum
-                (naming the file).
-        """
-        redo = f"delete {path.parent} to run that round again"
-        try:
-            record = json.loads(path.read_text())
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise CorruptFileError(f"{path}: not a readable few-shot round record ({exc}); {redo}") from exc
-        if not isinstance(record, dict):
-            raise CorruptFileError(f"{path}: not a few-shot round record (a JSON object); {redo}")
-        try:
-            verify(record, path, "few-shot round record")
-        except CorruptFileError as exc:
-            raise CorruptFileError(
-                f"{path}: this few-shot round record does not match its SHA-256 checksum, so it was edited or damaged "
-                f"after the run wrote it; restore it, or {redo}"
-            ) from exc
-        record.pop(CHECKSUM_KEY, None)
-        if not isinstance(record.get("planner_episodes"), list):
-            raise CorruptFileError(f"{path}: not a few-shot round record (no 'planner_episodes' list); {redo}")
-        return record
+    It carries the SHA-256 of its content; one without it (in a run directory begun before
+    checksums existed) is read as it is, as episode files are (:func:`read_episode`).
+
+    Raises:
+        CorruptFileError: it is not the record a round writes, or does not match its checksum
+            (naming the file).
+    """
+    redo = f"delete {path.parent} to run that round again"
+    try:
+        record = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(f"{path}: not a readable few-shot round record ({exc}); {redo}") from exc
+    if not isinstance(record, dict):
+        raise CorruptFileError(f"{path}: not a few-shot round record (a JSON object); {redo}")
+    try:
+        verify(record, path, "few-shot round record")
+    except CorruptFileError as exc:
+        raise CorruptFileError(
+            f"{path}: this few-shot round record does not match its SHA-256 checksum, so it was edited or damaged "
+            f"after the run wrote it; restore it, or {redo}"
+        ) from exc
+    record.pop(CHECKSUM_KEY, None)
+    if not isinstance(record.get("planner_episodes"), list):
+        raise CorruptFileError(f"{path}: not a few-shot round record (no 'planner_episodes' list); {redo}")
+    return record

@@ -9,12 +9,12 @@ core-seconds on the machine that ran it, whatever the order or number of session
 
 from __future__ import annotations
 
-import json
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval.methods import label
 
 __all__ = ["fewshot_wall_s", "run_time", "run_time_table"]
@@ -23,17 +23,18 @@ __all__ = ["fewshot_wall_s", "run_time", "run_time_table"]
 def fewshot_wall_s(out: str | Path) -> dict[str, Any] | None:
     """The few-shot preparation's rounds in run directory ``out``: ``{"rounds", "wall_s"}``, or ``None``.
 
-    Reads ``out/fewshot/round_*/done.json`` (a round's record, :class:`~residual_mppi_gym.eval.fewshot.FewShotPreparation`).
+    Reads ``out/fewshot/round_*/done.json`` with :func:`~residual_mppi_gym.eval.fewshot.read_round_record` (checksum checked).
     An unfinished round (no ``done.json``) is not counted, nor is one whose record cannot be read (with a
     warning; the next ``evaluate`` of the directory reports it). ``None`` when no round finished.
     """
+    from residual_mppi_gym.eval.fewshot import read_round_record  # the harness's reader (loads eval.jobs)
+
     rounds, total = 0, 0.0
     for done in sorted((Path(out) / "fewshot").glob("round_*/done.json")):
         try:
-            record = json.loads(done.read_text())
-            seconds = float(record["wall_s"])
-        except (OSError, ValueError, KeyError, TypeError):
-            warnings.warn(f"skipping {done}: not a finished few-shot round with a wall_s", stacklevel=2)
+            seconds = float(read_round_record(done)["wall_s"])
+        except (CorruptFileError, OSError, KeyError, TypeError, ValueError) as exc:
+            warnings.warn(f"skipping {done}: not a finished few-shot round with a wall_s ({exc})", stacklevel=2)
             continue
         rounds, total = rounds + 1, total + seconds
     return {"rounds": rounds, "wall_s": total} if rounds else None
