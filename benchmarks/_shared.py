@@ -1,9 +1,11 @@
-"""What the benchmarks share: the shipped HalfCheetah prior and model, and the model as a user writes it in torch."""
+"""What the benchmarks share: the shipped HalfCheetah prior and model; the model and the prior as they were before."""
 
 from __future__ import annotations
 
 import copy
+import math
 import platform
+import types
 
 import torch
 from torch import nn
@@ -47,6 +49,45 @@ class UserModel(nn.Module):
         """``(N, n), (N, m) -> (N, n)``."""
         z = torch.cat([(x - self.obs_mean) / self.obs_std, (u - self.act_mean) / self.act_std], dim=-1)
         return x + self.net(z) * self.delta_std + self.delta_mean
+
+
+class _WholeBatchCalls:
+    """``SB3Prior._params`` / ``_critic_value`` by SB3's own calls on the whole batch (float32)."""
+
+    def _params(self, obs):
+        from stable_baselines3.common.policies import BasePolicy
+
+        if self.kind == "squashed":
+            mean, log_std, _ = self.policy.actor.get_action_dist_params(obs)
+            return mean, log_std
+        if self.kind == "gaussian":
+            features = BasePolicy.extract_features(self.policy, obs, self.policy.pi_features_extractor)
+            return self.policy.action_net(self.policy.mlp_extractor.forward_actor(features)), self.policy.log_std
+        mean = self.policy.actor(obs)
+        return mean, torch.full_like(mean, math.log(self.deterministic_std))
+
+    def _critic_value(self, obs):
+        if self.kind == "gaussian":
+            return self.policy.predict_values(obs).squeeze(-1)
+        q = self.policy.critic(obs, self._distribution(*self._params(obs)).mode())
+        if isinstance(q, tuple):
+            return torch.cat(q, dim=1).min(dim=1).values
+        return q.mean(dim=2).min(dim=1).values  # TQC: (N, n_critics, n_quantiles)
+
+
+def whole_batch_prior(prior):
+    """A copy of an ``SB3Prior`` that runs SB3's own whole-batch calls, as ``SB3Prior`` did before its row blocks.
+
+    ``SB3Prior`` runs the actor's and critics' MLPs through ``mlp_forward`` / ``mlp_heads`` (row
+    blocks, stacked heads); the copy calls ``actor.get_action_dist_params``, ``forward_actor`` +
+    ``action_net``, ``actor(obs)``, ``critic(obs, a)`` and ``predict_values`` on the whole batch
+    (float32 only), sharing the networks: the "before" of ``benchmarks/prior_forward.py`` and of
+    the planner's "before" in ``benchmarks/planner_latency.py``.
+    """
+    clone = copy.copy(prior)
+    for name in ("_params", "_critic_value"):
+        setattr(clone, name, types.MethodType(getattr(_WholeBatchCalls, name), clone))
+    return clone
 
 
 def machine_line(device: str, extra: str = "") -> str:

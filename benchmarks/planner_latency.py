@@ -19,7 +19,8 @@ ratios printed as a Markdown table, one row per precision:
 * **pytorch_mppi (same model)** — the same, handed our model in precision ``p``
   (``residual_mppi_gym.nn.with_precision(model, p)``; for fp32 that is our fast-Mish model);
 * **before** — the residual planner as it was before issue 15 (fp32, the ``UserModel``: torch's
-  ``nn.Mish`` on the whole batch), for the speed-up of the fp32 row; the first table checks that
+  ``nn.Mish`` on the whole batch; the prior through SB3's own whole-batch calls,
+  ``_shared.whole_batch_prior``), for the speed-up of the fp32 row; the first table checks that
   the fp32 planner plans the same as it, up to float32 rounding.
 
 Settings: the shipped HalfCheetah SAC prior (2×256 ReLU) everywhere; the shipped HalfCheetah
@@ -48,7 +49,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _shared import UserModel, machine_line, shipped_halfcheetah
+from _shared import UserModel, machine_line, shipped_halfcheetah, whole_batch_prior
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPI
 from residual_mppi_gym.dynamics import MLPDynamics
@@ -160,14 +161,15 @@ def build_runs(setting, prior, shipped, space, x0, device, precisions, with_pm):
             ref = make_pytorch_mppi(with_precision(model, prec, compile=compiled), samples, horizon, device)
             state0 = torch.as_tensor(x0, device=device)
             runs[f"pytorch_mppi {p}"] = torch.inference_mode()(lambda ref=ref, s=state0: ref.command(s))
-    before = ResidualMPPI(prior, user, addon, space, base)
+    old_prior = whole_batch_prior(prior)
+    before = ResidualMPPI(old_prior, user, addon, space, base)
     runs["before"] = lambda: before.plan(x0)
     if with_pm:
         ref_user = make_pytorch_mppi(user, samples, horizon, device)
         state0 = torch.as_tensor(x0, device=device)
         runs["pytorch_mppi user"] = torch.inference_mode()(lambda: ref_user.command(state0))
     now = ResidualMPPI(prior, model, addon, space, base)
-    diff = float(np.abs(now.plan_sequence(x0) - ResidualMPPI(prior, user, addon, space, base).plan_sequence(x0)).max())
+    diff = float(np.abs(now.plan_sequence(x0) - ResidualMPPI(old_prior, user, addon, space, base).plan_sequence(x0)).max())
     return runs, diff
 
 

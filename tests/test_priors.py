@@ -90,6 +90,42 @@ def test_sac_value_is_min_over_q_heads_at_the_mode():
     np.testing.assert_allclose(prior.value(obs).numpy(), q.numpy(), atol=1e-6)
 
 
+def _sb3_value(model, obs):
+    """The critic's value at the deterministic action, by SB3's own whole-batch calls."""
+    if isinstance(model, (PPO, A2C)):
+        return model.policy.predict_values(obs).squeeze(-1)
+    action = model.policy.actor(obs, deterministic=True) if isinstance(model, (SAC, TQC)) else model.actor(obs)
+    q = model.critic(obs, action)
+    return torch.cat(q, dim=1).min(1).values if isinstance(q, tuple) else q.mean(dim=2).min(dim=1).values
+
+
+@pytest.mark.parametrize("algo", [SAC, TQC, PPO, A2C, TD3, DDPG])
+def test_row_blocked_forwards_equal_sb3_whole_batch_calls(algo):
+    # 20,000 rows are several of mlp_forward's row blocks (2,048 rows of 256 per thread): the
+    # blocked, head-stacked forwards give SB3's own whole-batch numbers up to float32 rounding.
+    model = model_of(algo, pendulum(0.0, 3.0))
+    prior = SB3Prior(model, deterministic_std=0.2)
+    obs = obs_batch(20_000, seed=3)
+    with torch.no_grad():
+        if algo in (SAC, TQC):
+            sb3_actions, expected = model.actor.action_log_prob(obs)
+            actions = prior.from_sb3(sb3_actions)
+            inside = sb3_actions.abs().max(-1).values < 0.999
+        else:
+            actions = torch.as_tensor(np.random.default_rng(1).uniform(0.0, 3.0, (20_000, 1)), dtype=torch.float32)
+            inside = torch.ones(20_000, dtype=torch.bool)
+            if algo in (PPO, A2C):
+                _, expected, _ = model.policy.evaluate_actions(obs, actions)
+            else:
+                expected = torch.distributions.Normal(model.actor(obs), 0.2).log_prob(prior.to_sb3(actions)).sum(-1)
+        value = _sb3_value(model, obs)
+    assert inside.sum() > 10_000
+    np.testing.assert_allclose(prior.log_prob(obs, actions)[inside].numpy(), expected[inside].numpy(), atol=1e-4, rtol=1e-5)
+    np.testing.assert_allclose(prior.value(obs).numpy(), value.numpy(), atol=1e-4, rtol=1e-5)
+    predicted, _ = model.predict(obs.numpy(), deterministic=True)
+    np.testing.assert_allclose(prior.mode(obs).numpy(), predicted, atol=1e-5)
+
+
 def test_boundary_actions_have_finite_log_prob_ordered_like_their_neighbours():
     model = model_of(SAC, pendulum())
     prior = SB3Prior(model)

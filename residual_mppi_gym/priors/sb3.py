@@ -34,13 +34,21 @@ squashed actions are clamped to ``±(1 − boundary_eps)`` (default 1e-3): a sam
 bound is scored as if it were ``boundary_eps`` inside it — finite, and ordered like its
 neighbours.
 
-**Precision.** Under ``precision("bf16")`` (:mod:`residual_mppi_gym.nn.scope`; the planner
-with ``MPPIConfig(precision="bf16")``) the networks' hidden layers multiply in bfloat16
-(:func:`~residual_mppi_gym.nn.mlp_forward`: the actor's ``latent_pi`` / ``policy_net`` / ``mu``,
-the critics' ``q_networks``, the value trunk; features extractors under ``torch.autocast``)
-while the output heads (``mu``, ``log_std``, ``action_net``, ``value_net``, each Q network's last
-layer) and the distributions run in float32: ``mode``, ``log_prob`` and ``value`` are float32
-from bfloat16-rounded hidden activations. ``"fp32"`` runs SB3's own calls unchanged.
+**Precision and speed.** The networks SB3's calls run (the actor's ``latent_pi`` /
+``policy_net`` / ``mu``, the critics' ``q_networks``, the value trunk) go through
+:func:`~residual_mppi_gym.nn.mlp_forward` / :func:`~residual_mppi_gym.nn.mlp_heads`: the same
+layers in L2-sized row blocks on CPU, the heads stacked into one matmul, then SB3's own
+distribution classes. In float32 (the default) that is SB3's own result up to float32 rounding
+(bit-identical where the heads are one layer: PPO, A2C): measured by ``benchmarks/prior_forward.py``
+(one thread, the 2-core AMD EPYC, loaded), ``log π`` of the shipped 2×256 SAC actors at 10,000 rows
+~2× faster than SB3's whole-batch calls, their critics' value ~2.2×, a whole Hopper plan 1.27×;
+PPO's Tanh actors at 5,000 rows about level. Under ``precision("bf16")`` (:mod:`residual_mppi_gym.nn.scope`;
+the planner with ``MPPIConfig(precision="bf16")``) the hidden layers multiply in bfloat16 (features
+extractors under ``torch.autocast``) while the output heads (``mu``, ``log_std``, ``action_net``,
+``value_net``, each Q network's last layer) and the distributions run in float32: ``mode``,
+``log_prob`` and ``value`` are float32 from bfloat16-rounded hidden activations. An architecture
+``mlp_forward`` does not take (not a ``Sequential`` of ``Linear`` layers and elementwise
+activations) runs as the module itself, as in SB3.
 """
 
 from __future__ import annotations
@@ -250,59 +258,52 @@ class SB3Prior(PriorPolicy):
 
     # -- distributions -----------------------------------------------------------------
     def _params(self, obs: Tensor | dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """``(N, m)`` mean (pre-squash for SAC/TQC) and ``(N, m)`` or ``(m,)`` log-std."""
-        from stable_baselines3.common.policies import BasePolicy
+        """``(N, m)`` mean (pre-squash for SAC/TQC) and ``(N, m)`` or ``(m,)`` log-std.
 
-        if current_precision() == "bf16":
-            return self._params_bf16(obs)
+        SB3's ``get_action_dist_params`` (SAC/TQC without gSDE, refused in ``__init__``),
+        ``mlp_extractor.forward_actor`` + ``action_net`` (PPO/A2C) or ``actor`` (TD3/DDPG), with
+        the MLPs in row blocks (the module docstring's *Precision and speed*).
+        """
+        from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
+
+        p = current_precision()
         if self.kind == "squashed":
-            mean, log_std, _ = self.policy.actor.get_action_dist_params(obs)
-            return mean, log_std
+            actor = self.policy.actor
+            features = self._features(actor, obs, actor.features_extractor, p)
+            mean, log_std = mlp_heads(actor.latent_pi, features, (actor.mu, actor.log_std), p)
+            return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
         if self.kind == "gaussian":
-            features = BasePolicy.extract_features(self.policy, obs, self.policy.pi_features_extractor)
-            latent_pi = self.policy.mlp_extractor.forward_actor(features)
-            return self.policy.action_net(latent_pi), self.policy.log_std
-        mean = self.policy.actor(obs)
+            policy = self.policy
+            features = self._features(policy, obs, policy.pi_features_extractor, p)
+            (mean,) = mlp_heads(policy.mlp_extractor.policy_net, features, (policy.action_net,), p)
+            return mean, policy.log_std
+        actor = self.policy.actor  # TD3/DDPG: mu = [Linear, ReLU, …, Linear, Tanh]; its last Linear in float32
+        mean = mlp_forward(actor.mu, self._features(actor, obs, actor.features_extractor, p), p)
         return mean, torch.full_like(mean, math.log(self.deterministic_std))
 
-    def _features_bf16(self, owner: Any, obs: Tensor | dict[str, Tensor], extractor: Any) -> Tensor:
-        """SB3's ``extract_features`` with any matmul of the extractor (a CNN, a custom one) in bfloat16; float32 out."""
+    def _features(self, owner: Any, obs: Tensor | dict[str, Tensor], extractor: Any, p: str) -> Tensor:
+        """SB3's ``extract_features``; under ``"bf16"`` any matmul of the extractor (a CNN, a custom one) in bfloat16."""
         from stable_baselines3.common.policies import BaseModel
 
+        if p != "bf16":
+            return BaseModel.extract_features(owner, obs, extractor)
         with torch.autocast(self.device.type, dtype=torch.bfloat16):
             features = BaseModel.extract_features(owner, obs, extractor)
         return features.to(self._dtype)
 
-    def _params_bf16(self, obs: Tensor | dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """:meth:`_params` with bfloat16 hidden layers and float32 heads (the module docstring's *Precision*)."""
-        from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
-
-        if self.kind == "squashed":  # SAC/TQC Actor.get_action_dist_params without gSDE (refused in __init__)
-            actor = self.policy.actor
-            features = self._features_bf16(actor, obs, actor.features_extractor)
-            mean, log_std = mlp_heads(actor.latent_pi, features, (actor.mu, actor.log_std), "bf16")
-            return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
-        if self.kind == "gaussian":
-            policy = self.policy
-            features = self._features_bf16(policy, obs, policy.pi_features_extractor)
-            (mean,) = mlp_heads(policy.mlp_extractor.policy_net, features, (policy.action_net,), "bf16")
-            return mean, policy.log_std
-        actor = self.policy.actor  # TD3/DDPG: mu = [Linear, ReLU, …, Linear, Tanh]; its last Linear in float32
-        mean = mlp_forward(actor.mu, self._features_bf16(actor, obs, actor.features_extractor), "bf16")
-        return mean, torch.full_like(mean, math.log(self.deterministic_std))
-
-    def _value_bf16(self, obs: Tensor | dict[str, Tensor]) -> Tensor:
-        """:meth:`value` with bfloat16 hidden layers, float32 heads; ``(N,)``."""
+    def _critic_value(self, obs: Tensor | dict[str, Tensor]) -> Tensor:
+        """:meth:`value`'s networks, in row blocks; ``(N,)``."""
+        p = current_precision()
         policy = self.policy
         if self.kind == "gaussian":
-            features = self._features_bf16(policy, obs, policy.vf_features_extractor)
-            (value,) = mlp_heads(policy.mlp_extractor.value_net, features, (policy.value_net,), "bf16")
+            features = self._features(policy, obs, policy.vf_features_extractor, p)
+            (value,) = mlp_heads(policy.mlp_extractor.value_net, features, (policy.value_net,), p)
             return value.squeeze(-1)
-        action = self._distribution(*self._params_bf16(obs)).mode()
+        action = self._distribution(*self._params(obs)).mode()
         critic = policy.critic
-        x = torch.cat([self._features_bf16(critic, obs, critic.features_extractor), action], dim=1)
+        x = torch.cat([self._features(critic, obs, critic.features_extractor, p), action], dim=1)
         # SAC/TD3: (N, 1) per network; TQC: (N, n_quantiles). The min over networks of each one's mean.
-        heads = [mlp_forward(q_net, x, "bf16").mean(dim=1) for q_net in critic.q_networks]
+        heads = [mlp_forward(q_net, x, p).mean(dim=1) for q_net in critic.q_networks]
         return torch.stack(heads, dim=1).min(dim=1).values
 
     def _distribution(self, mean: Tensor, log_std: Tensor) -> DiagGaussianDistribution:
@@ -372,17 +373,6 @@ class SB3Prior(PriorPolicy):
         SAC/TD3/DDPG: ``min_i Q_i(x, π(x))`` over the critic heads; TQC: each head's mean
         over its quantiles, then the min over heads; PPO/A2C: the value head ``V(x)``.
         """
-        o = self._obs(obs)
-        if current_precision() == "bf16":
-            v = self._value_bf16(o)
-        elif self.kind == "gaussian":
-            v = self.policy.predict_values(o).squeeze(-1)
-        else:
-            a = self._distribution(*self._params(o)).mode()
-            q = self.policy.critic(o, a)
-            if isinstance(q, tuple):
-                v = torch.cat(q, dim=1).min(dim=1).values
-            else:  # TQC: (N, n_critics, n_quantiles)
-                v = q.mean(dim=2).min(dim=1).values
+        v = self._critic_value(self._obs(obs))
         ref = self._like(obs)
         return v.to(device=ref.device, dtype=ref.dtype)
