@@ -2,9 +2,10 @@
 
 Supported algorithms and how each one's ``log π(u|x)`` is computed:
 
-* **SAC, TQC** — squashed diagonal Gaussian: ``actor.get_action_dist_params`` then a fresh
+* **SAC, TQC** — squashed diagonal Gaussian: what ``actor.get_action_dist_params`` computes
+  (its layers in row blocks: *Precision and speed* below), then a fresh
   ``SquashedDiagGaussianDistribution`` (never the actor's shared, stateful ``action_dist``).
-  Equal to ``actor.action_log_prob``.
+  Equal to ``actor.action_log_prob`` up to float32 rounding.
 * **PPO, A2C** — diagonal Gaussian from ``action_net`` and ``log_std``; a fresh
   ``DiagGaussianDistribution``. Equal to ``policy.evaluate_actions``. The mode is the mean
   clipped to the bounds, as SB3's ``predict`` clips.
