@@ -194,6 +194,16 @@ def test_fewshot_preparation_runs_once_and_resumes_by_round(tmp_path):
     stamp0 = round0.stat().st_mtime_ns
     assert evaluate(config, tmp_path, progress=False, report=False).ran == [("residual-fewshot", 0)]
     assert round0.stat().st_mtime_ns == stamp0 and model.exists()
+
+    # Committed with the round records only (no model.pt / data.npz) and no final model: round 0 runs again.
+    os.remove(model)
+    for name in ("model.pt", "data.npz"):
+        for i in (0, 1):
+            os.remove(tmp_path / "fewshot" / f"round_{i}" / name)
+    episode_path(tmp_path, "residual-fewshot", 0).unlink()
+    assert evaluate(config, tmp_path, progress=False, report=False).ran == [("residual-fewshot", 0)]
+    assert round0.exists() and (tmp_path / "fewshot" / "round_1" / "model.pt").exists()
+    assert model.read_bytes() == (tmp_path / "fewshot" / "round_1" / "model.pt").read_bytes()
     with pytest.raises(ValueError, match="overlap the few-shot preparation's seeds"):
         EvalConfig(spec, ("residual-fewshot",), episodes=3, seed0=999_999)
     with pytest.raises(ValueError, match="drop residual-fewshot or use --dynamics learned"):

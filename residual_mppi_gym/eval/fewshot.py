@@ -20,6 +20,10 @@ from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
 
 
+#: The files of a finished round (``done.json`` is written last).
+ROUND_FILES = ("model.pt", "data.npz", "done.json")
+
+
 class FewShotPreparation:
     """The stages of ``residual-fewshot``'s preparation, each one resumable from its files.
 
@@ -38,9 +42,20 @@ class FewShotPreparation:
         return self.final.exists()
 
     def _rounds_done(self) -> int:
+        """Rounds whose three files are all there, counted from round 0.
+
+        A round whose ``done.json`` is there without its model or data (a run directory
+        committed with the round records only: the model and data of each round are ~1 MB and
+        only ``fewshot_model.pt`` is kept) counts as not done, so it runs again and its record
+        is rewritten; the rounds after it then follow from the new one.
+        """
         done = 0
-        while (self.dir / f"round_{done}" / "done.json").exists():
+        while all((self.dir / f"round_{done}" / name).exists() for name in ROUND_FILES):
             done += 1
+        record = self.dir / f"round_{done}" / "done.json"
+        if record.exists() and not self.ready():
+            missing = [name for name in ROUND_FILES if not (record.parent / name).exists()]
+            print(f"{record.parent}: {', '.join(missing)} missing beside its done.json: running round {done} again", flush=True)
         return done
 
     def next_stage(self) -> tuple[str, Callable[..., Any], tuple[Any, ...]] | None:
