@@ -162,3 +162,44 @@ def test_every_shipped_prior_has_a_manifest_and_loads():
         env = gym.make(manifest["env_id"], **manifest.get("config", {}).get("env_kwargs", {}))
         obs, _ = env.reset(seed=0)
         assert env.action_space.contains(model.predict(obs, deterministic=True)[0])
+
+
+def test_refill_collects_with_the_policy_and_leaves_it_unchanged():
+    from stable_baselines3 import SAC
+
+    from residual_mppi_gym.priors.training import refill_replay_buffer
+
+    model = SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, seed=0, verbose=0)
+    model.learn(50)
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    model.replay_buffer.reset()  # what a resume without its buffer file starts from
+    refill_replay_buffer(model, 30)
+    assert model.num_timesteps == 80 and model.replay_buffer.size() == 30 and model.gradient_steps == 1
+    assert all(torch.equal(before[k], v) for k, v in model.policy.state_dict().items())  # no update
+    model.learn(5, reset_num_timesteps=False)  # then training goes on
+    assert not all(torch.equal(before[k], v) for k, v in model.policy.state_dict().items())
+
+
+def test_a_checkpoint_without_its_replay_buffer_resumes_after_a_refill(tmp_path, capsys):
+    cfg = PriorTrainingConfig(
+        env_id="Pendulum-v1", algo="SAC", total_steps=200, checkpoint_every=100, eval_episodes=1,
+        algo_kwargs={"learning_starts": 50},
+    )  # fmt: skip
+    train_prior(cfg, tmp_path)
+    ckpt = tmp_path / "checkpoints"
+    assert (ckpt / "replay_buffer_200_steps.pkl").exists()
+    (ckpt / "replay_buffer_200_steps.pkl").unlink()  # only the model was kept
+    longer = PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 300})
+    with pytest.raises(ValueError, match="refill_steps must be >= 0"):
+        train_prior(longer, tmp_path, refill_steps=-1)
+    resumed = train_prior(longer, tmp_path, refill_steps=40)
+    assert "collecting 40 steps with its policy" in capsys.readouterr().out
+    assert resumed["buffer_refills"] == [{"at_steps": 200, "steps": 40}] and resumed["train_steps_last_run"] == 100
+    assert (ckpt / "model_300_steps.zip").exists()
+    from stable_baselines3 import SAC
+
+    model = SAC.load(ckpt / "model_300_steps.zip")
+    model.load_replay_buffer(ckpt / "replay_buffer_300_steps.pkl")
+    assert model.num_timesteps == 300 and model.replay_buffer.size() == 100  # the refill's 40 + 60 trained steps
+    with_buffer = train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 400}), tmp_path, refill_steps=40)
+    assert with_buffer["buffer_refills"] == [{"at_steps": 200, "steps": 40}]  # its buffer was there: no new refill

@@ -19,7 +19,6 @@ from residual_mppi_gym.tasks import Task
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
 
-
 #: The files of a finished round (``done.json`` is written last).
 ROUND_FILES = ("model.pt", "data.npz", "done.json")
 

@@ -66,7 +66,14 @@ from typing import Any, Literal
 import gymnasium as gym
 
 from residual_mppi_gym.errors import UntrustedFileError
-from residual_mppi_gym.priors.training import PriorTrainingConfig, TrainingHooks, add_resume_trust_argument, train_prior
+from residual_mppi_gym.priors.training import (
+    DEFAULT_REFILL_STEPS,
+    PriorTrainingConfig,
+    TrainingHooks,
+    add_refill_argument,
+    add_resume_trust_argument,
+    train_prior,
+)
 from residual_mppi_gym.priors.warm_start import CriticWarmup  # (moved there; still importable from here)
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.base import Task
@@ -337,6 +344,7 @@ def train_rl_baseline(
     command: str | None = None,
     trusted: bool = False,
     callbacks: Sequence[Any] = (),
+    refill_steps: int = DEFAULT_REFILL_STEPS,
 ) -> dict[str, Any]:
     """Train (or resume) Residual-SAC or Fulltask-SAC; write ``model.zip`` and ``manifest.json``.
 
@@ -346,6 +354,8 @@ def train_rl_baseline(
         command: The command line the manifest records.
         trusted: Resume from checkpoints the record does not list (see :func:`~residual_mppi_gym.priors.training.train_prior`).
         callbacks: More SB3 callbacks (logging, or a test's interruption).
+        refill_steps: A resume from a checkpoint without its replay buffer collects this many steps
+            first (:func:`~residual_mppi_gym.priors.training.refill_replay_buffer`).
 
     Returns:
         The manifest.
@@ -387,7 +397,7 @@ def train_rl_baseline(
         callbacks=extra,
         manifest={"rl_baseline": info, "eval_return_of": f"the training reward, {reward}"},
     )
-    return train_prior(base, out, command=command, trusted=trusted, hooks=hooks)
+    return train_prior(base, out, command=command, trusted=trusted, hooks=hooks, refill_steps=refill_steps)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -396,11 +406,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     add_config_arguments(parser, RLBaselineConfig, flags={"total_steps": "--steps"}, required=("task",))
     parser.add_argument("--out", required=True)
     add_resume_trust_argument(parser)
+    add_refill_argument(parser)
     args = parser.parse_args(argv)
     config = config_from_args(RLBaselineConfig, args)
     command = reproduce_command("python -m residual_mppi_gym.priors.rl_baselines", argv)
     try:
-        manifest = train_rl_baseline(config, args.out, command=command, trusted=args.trusted)
+        manifest = train_rl_baseline(config, args.out, command=command, trusted=args.trusted, refill_steps=args.refill_steps)
     except (UntrustedFileError, ValueError) as exc:
         parser.error(str(exc))
     keys = ("env_id", "total_steps", "eval_return_mean", "eval_return_std", "train_seconds_last_run", "train_steps_last_run")

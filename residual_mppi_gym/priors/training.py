@@ -46,6 +46,14 @@ the final ``model.zip`` is saved without the HER buffer settings, so that it loa
 env (:func:`residual_mppi_gym.assets.load_prior`) into a plain ``DictReplayBuffer``; its policy
 and critic are the trained ones.
 
+**A checkpoint without its replay buffer** (only ``model_<steps>_steps.zip`` kept, e.g. committed
+to a repository while the ~60 MB buffer was not, and the working copy lost): an off-policy resume
+first collects ``--refill-steps`` env steps (default 10,000) with the checkpoint's own stochastic
+policy and no updates (:func:`refill_replay_buffer`), then trains on. Those steps count toward
+``--steps``; each refill is listed in ``checkpoints/buffer_refills.json`` and the manifest's
+``"buffer_refills"``. The run is then no longer the same as an uninterrupted one (its buffer
+lacks the older transitions): the manifest says so.
+
 **Warm starts** (``--init-from hopper_sac --critic-warmup 20000``): a fresh run takes its networks
 (policy, critics and targets, SAC's entropy coefficient) and observation statistics from a prior
 (:mod:`residual_mppi_gym.priors.warm_start`) and records what it began from in the manifest
@@ -430,6 +438,50 @@ def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, ve
 
 #: What a warm-started run began from (``checkpoints/init_from.json``), for its manifest after a resume.
 INIT_FROM_RECORD = "init_from.json"
+#: Env steps a resume without its replay buffer collects before updates go on (:func:`train_prior`).
+DEFAULT_REFILL_STEPS = 10_000
+#: The record of those refills (beside the checkpoints; the manifest's ``"buffer_refills"``).
+REFILL_RECORD = "buffer_refills.json"
+
+
+def refill_replay_buffer(model: Any, steps: int, callback: Any = None) -> None:
+    """Collect ``steps`` env steps with ``model``'s own (stochastic) policy into its replay buffer, without updates.
+
+    SB3 resumes an off-policy model with an empty buffer when its replay buffer file is gone:
+    with ``num_timesteps`` past ``learning_starts`` it would update from the first step on a
+    buffer of a handful of transitions, which undoes a trained actor within a few hundred
+    updates (measured on Hopper, see the module docstring). This runs SB3's own ``learn`` with
+    ``gradient_steps = 0`` (SB3's documented "no update" case) for ``steps`` steps; they count
+    in ``num_timesteps`` (they are env interactions) and the callbacks see them (checkpoints).
+
+    Args:
+        model: An SB3 off-policy model, its env set.
+        steps: Env steps to collect (``> 0``).
+        callback: SB3 callback(s) for that ``learn`` call.
+    """
+    saved = model.gradient_steps
+    model.gradient_steps = 0
+    try:
+        model.learn(total_timesteps=steps, callback=callback, reset_num_timesteps=False, progress_bar=True)
+    finally:
+        model.gradient_steps = saved
+
+
+def _append_refill(ckpt_dir: Path, at_steps: int, steps: int) -> None:
+    atomic_write_json(ckpt_dir / REFILL_RECORD, [*_read_refills(ckpt_dir), {"at_steps": at_steps, "steps": steps}])
+
+
+def _read_refills(ckpt_dir: Path) -> list[dict[str, int]]:
+    path = ckpt_dir / REFILL_RECORD
+    if not path.exists():
+        return []
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(f"{path}: not a readable record of buffer refills ({exc}); delete it if need be") from exc
+    if not isinstance(record, list) or not all(isinstance(r, dict) and set(r) == {"at_steps", "steps"} for r in record):
+        raise CorruptFileError(f"{path}: expected a JSON list of {{'at_steps', 'steps'}} objects, got {record!r:.200}")
+    return record
 
 
 def _init_from_record(init_from: str, ckpt_dir: Path) -> dict[str, Any]:
@@ -497,6 +549,7 @@ def train_prior(
     command: str | None = None,
     trusted: bool = False,
     hooks: TrainingHooks | None = None,
+    refill_steps: int = DEFAULT_REFILL_STEPS,
 ) -> dict[str, Any]:
     """Train (or resume training) a prior and write ``model.zip`` and ``manifest.json``.
 
@@ -509,6 +562,9 @@ def train_prior(
             (see the module docstring).
         hooks: Env wrapping, model initialisation, extra callbacks and manifest entries
             (:class:`TrainingHooks`); none by default.
+        refill_steps: Resuming an off-policy checkpoint whose replay buffer is gone (only the
+            model was kept, e.g. committed): env steps collected with the checkpoint's policy,
+            without updates, before training goes on (see the module docstring).
 
     Returns:
         The manifest written to ``out_dir / "manifest.json"``.
@@ -520,6 +576,8 @@ def train_prior(
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
 
+    if refill_steps < 0:
+        raise ValueError(f"refill_steps must be >= 0 (env steps), got {refill_steps}")
     hooks = hooks or TrainingHooks()
     out = Path(out_dir)
     finished = _finished_manifest(out, config, hooks)
@@ -576,6 +634,7 @@ def train_prior(
                 warm_start.copy_statistics(start, normalizer)
         venv = normalizer
     policy, algo_kwargs = _policy_and_kwargs(cls, config, venv)
+    refill = 0  # steps this run collects without updates into an empty buffer (a checkpoint without one)
     if latest is None:
         model = cls(policy, venv, seed=config.seed, verbose=0, **algo_kwargs)
         if start is not None:
@@ -589,6 +648,13 @@ def train_prior(
         buffer = ckpt_dir / f"replay_buffer_{done_steps}_steps.pkl"
         if isinstance(model, OffPolicyAlgorithm) and buffer.exists():
             model.load_replay_buffer(buffer)
+        elif isinstance(model, OffPolicyAlgorithm):
+            refill = min(refill_steps, max(config.total_steps - done_steps, 0))
+            print(
+                f"{path.name} has no replay buffer beside it ({buffer.name}): collecting {refill} steps with its policy, "
+                "without updates, before training goes on",
+                flush=True,
+            )
         print(f"resuming from {path} ({done_steps} steps)", flush=True)
 
     class _Checkpoint(BaseCallback):
@@ -647,7 +713,11 @@ def train_prior(
             from residual_mppi_gym.priors.warm_start import CriticWarmup
 
             callback.insert(1, CriticWarmup(config.critic_warmup))
-        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False, progress_bar=True)
+        if refill:
+            refill_replay_buffer(model, refill, callback)
+            _append_refill(ckpt_dir, done_steps, refill)
+        if remaining - refill > 0:
+            model.learn(total_timesteps=remaining - refill, callback=callback, reset_num_timesteps=False, progress_bar=True)
     elapsed = time.time() - started
     vec_normalize = normalizer
     if normalizer is not None:
@@ -706,6 +776,9 @@ def train_prior(
         manifest["sb3_note"] = plain_note
     if config.init_from is not None:
         manifest["init_from"] = _init_from_record(config.init_from, ckpt_dir)
+    refills = _read_refills(ckpt_dir)
+    if refills:
+        manifest["buffer_refills"] = refills
     manifest.update(hooks.manifest)
     files = ["model.zip", *([VEC_NORMALIZE] if config.normalize else [])]
     written = write_manifest(out, manifest, files=files, command=command)
@@ -723,6 +796,17 @@ def add_resume_trust_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_refill_argument(parser: argparse.ArgumentParser) -> None:
+    """``--refill-steps``: what a resume collects first when a checkpoint's replay buffer is gone."""
+    parser.add_argument(
+        "--refill-steps",
+        type=int,
+        default=DEFAULT_REFILL_STEPS,
+        help="resuming an off-policy checkpoint without its replay buffer: env steps collected with its policy, "
+        f"without updates, before training goes on (default {DEFAULT_REFILL_STEPS})",
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -733,6 +817,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                          choices={"algo": _ALGOS})  # fmt: skip
     parser.add_argument("--out", required=True)
     add_resume_trust_argument(parser)
+    add_refill_argument(parser)
     args = parser.parse_args(argv)
     env_id, env_kwargs = args.env_id, args.env_kwargs
     if args.task is not None:
@@ -743,7 +828,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     config = config_from_args(PriorTrainingConfig, args, env_id=env_id, env_kwargs=env_kwargs)
     command = reproduce_command("python -m residual_mppi_gym.priors.training", argv)
     try:
-        manifest = train_prior(config, args.out, command=command, trusted=args.trusted)
+        manifest = train_prior(config, args.out, command=command, trusted=args.trusted, refill_steps=args.refill_steps)
     except UntrustedFileError as exc:
         parser.error(str(exc))
     print(json.dumps({k: manifest[k] for k in ("env_id", "algo", "total_steps", "eval_return_mean", "eval_return_std")}))
