@@ -123,3 +123,18 @@ def test_a_baseline_folder_inside_the_working_directory_is_recorded_relative(tmp
     monkeypatch.chdir(tmp_path / "repo")
     assert portable_path(inside) == "results/rl" and portable_path("results/rl/") == "results/rl"
     assert portable_path(outside) == str(outside.resolve()) and portable_path("../elsewhere") == str(outside.resolve())
+
+
+def test_a_longer_run_is_its_own_row_beside_the_paper_4m_row(runs, tmp_path):
+    """``residual-sac-long``: a second Residual-SAC row (another run or checkpoint) in the same run directory."""
+    folders = {"residual-sac": f"{runs['residual']}@20", "residual-sac-long": str(runs["residual"])}
+    spec = EvalSpec("halfcheetah", max_steps=STEPS, rl_baselines=folders, trusted=True)
+    assert not evaluate(EvalConfig(spec, "residual-sac,residual-sac-long", episodes=1), tmp_path / "run").failed
+    episodes = load_episodes(tmp_path / "run")
+    assert episodes["residual-sac"][0]["result"]["total"] == pytest.approx(_by_hand(runs["residual"], [0], steps=20)[0].total)
+    assert episodes["residual-sac-long"][0]["result"]["total"] == pytest.approx(_by_hand(runs["residual"], [0])[0].total)
+    table = (tmp_path / "run" / "results.md").read_text()
+    assert "| Residual-SAC (long) | 2184.5 ± 29.7 |" in table  # the paper's Residual-SAC (4M), HalfCheetah
+    wrong = EvalSpec("halfcheetah", max_steps=STEPS, rl_baselines={"residual-sac-long": str(runs["fulltask"])}, trusted=True)
+    with pytest.raises(ValueError, match="expected a residual baseline"):
+        evaluate(EvalConfig(wrong, "residual-sac-long", episodes=1), tmp_path / "b")

@@ -12,10 +12,11 @@ method                        what acts
 ``residual-fewshot``          Residual-MPPI with a model fine-tuned online first (few-shot)
 ``residual-sim``              Residual-MPPI planning with the true simulator (a model-error diagnostic)
 ``residual-sac``              Residual-SAC (RQL): the prior plus a residual trained on ``ω′·log π + r_R``
+``residual-sac-long``         the same from a longer run (the paper's 200K and 4M rows side by side)
 ``fulltask-sac``              Fulltask-SAC: a SAC trained on ``ω·r + r_R`` from scratch
 ============================  =========================================================================
 
-The two trained baselines act deterministically from a run folder of
+The trained baselines act deterministically from a run folder of
 :mod:`residual_mppi_gym.priors.rl_baselines` (``EvalSpec.rl_baselines``, ``--rl-baseline
 residual-sac=DIR[@STEPS]``), as the prior does; they neither plan nor use the model.
 
@@ -130,6 +131,14 @@ METHODS: dict[str, Method] = {
             None,
             paper_key="residual_sac_200k",
             description="RQL's residual on the prior, trained by SAC on ω′·log π + r_R",
+            trained="residual",
+        ),
+        Method(
+            "residual-sac-long",
+            "Residual-SAC (long)",
+            None,
+            paper_key="residual_sac_4m",
+            description="Residual-SAC from the longest run trained here, beside the paper's 4M-step row",
             trained="residual",
         ),
         Method(
