@@ -178,8 +178,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="METHOD=DIR[@STEPS]",
-        help="the run folder (or its checkpoint of STEPS steps) of residual-sac, residual-sac-long or fulltask-sac "
-        "(repeatable)",
+        help="the run folder (or its checkpoint of STEPS steps) of residual-sac, residual-sac-long or fulltask-sac (repeatable)",
     )
     parser.add_argument("--trusted", action="store_true", help="the --rl-baseline folders are yours: SB3's loader unpickles")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
