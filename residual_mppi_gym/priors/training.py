@@ -713,9 +713,9 @@ def train_prior(
             from residual_mppi_gym.priors.warm_start import CriticWarmup
 
             callback.insert(1, CriticWarmup(config.critic_warmup))
-        if refill:
-            refill_replay_buffer(model, refill, callback)
+        if refill:  # recorded first: an interrupted refill happened all the same
             _append_refill(ckpt_dir, done_steps, refill)
+            refill_replay_buffer(model, refill, callback)
         if remaining - refill > 0:
             model.learn(total_timesteps=remaining - refill, callback=callback, reset_num_timesteps=False, progress_bar=True)
     elapsed = time.time() - started
