@@ -192,8 +192,11 @@ def test_a_checkpoint_without_its_replay_buffer_resumes_after_a_refill(tmp_path,
     longer = PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 300})
     with pytest.raises(ValueError, match="refill_steps must be >= 0"):
         train_prior(longer, tmp_path, refill_steps=-1)
+    capsys.readouterr()
     resumed = train_prior(longer, tmp_path, refill_steps=40)
-    assert "collecting 40 steps with its policy" in capsys.readouterr().out
+    out, err = capsys.readouterr()
+    assert "collecting 40 steps with its policy" in out
+    assert "refill: 100%" in err and "40/40" in err and "SAC: 100%" in err and "60/60" in err  # plain tqdm bars
     assert resumed["buffer_refills"] == [{"at_steps": 200, "steps": 40}] and resumed["train_steps_last_run"] == 100
     assert (ckpt / "model_300_steps.zip").exists()
     from stable_baselines3 import SAC

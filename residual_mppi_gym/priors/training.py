@@ -462,9 +462,17 @@ def refill_replay_buffer(model: Any, steps: int, callback: Any = None) -> None:
     saved = model.gradient_steps
     model.gradient_steps = 0
     try:
-        model.learn(total_timesteps=steps, callback=callback, reset_num_timesteps=False, progress_bar=True)
+        model.learn(total_timesteps=steps, callback=_with_progress(callback, "refill"), reset_num_timesteps=False)
     finally:
         model.gradient_steps = saved
+
+
+def _with_progress(callback: Any, desc: str) -> list[Any]:
+    """``callback`` (``None``, one or a list) with a :class:`~residual_mppi_gym.priors.progress.TrainingProgress` bar."""
+    from residual_mppi_gym.priors.progress import TrainingProgress
+
+    given = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+    return [*given, TrainingProgress(desc)]
 
 
 def _append_refill(ckpt_dir: Path, at_steps: int, steps: int) -> None:
@@ -717,7 +725,11 @@ def train_prior(
             _append_refill(ckpt_dir, done_steps, refill)
             refill_replay_buffer(model, refill, callback)
         if remaining - refill > 0:
-            model.learn(total_timesteps=remaining - refill, callback=callback, reset_num_timesteps=False, progress_bar=True)
+            model.learn(
+                total_timesteps=remaining - refill,
+                callback=_with_progress(callback, config.algo.upper()),
+                reset_num_timesteps=False,
+            )
     elapsed = time.time() - started
     vec_normalize = normalizer
     if normalizer is not None:
