@@ -3,7 +3,7 @@
 SB3's own ``progress_bar=True`` draws with ``rich``, which writes nothing to a file until the
 run ends: a background run of hours shows no progress at all. This bar is plain ``tqdm``: in a
 terminal it redraws every second, into a file every 30 s, so a log holds a line of steps, rate
-and time left per 30 s (about 1 MB a day).
+and time left per 30 s (~100 bytes each, ~300 KB a day).
 """
 
 from __future__ import annotations

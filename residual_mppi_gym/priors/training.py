@@ -486,7 +486,9 @@ def _read_refills(ckpt_dir: Path) -> list[dict[str, int]]:
     try:
         record = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(f"{path}: not a readable record of buffer refills ({exc}); delete it if need be") from exc
+        raise CorruptFileError(
+            f"{path}: not a readable record of buffer refills ({exc}); delete it to resume (the manifest then lists none)"
+        ) from exc
     if not isinstance(record, list) or not all(isinstance(r, dict) and set(r) == {"at_steps", "steps"} for r in record):
         raise CorruptFileError(f"{path}: expected a JSON list of {{'at_steps', 'steps'}} objects, got {record!r:.200}")
     return record
