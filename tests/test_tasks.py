@@ -10,6 +10,7 @@ import torch
 from residual_mppi_gym.assets import available_priors, load_prior, prior_manifest, prior_path
 from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import PendulumDynamics
+from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
 from residual_mppi_gym.rewards import WeightedSum
 from residual_mppi_gym.rewards.pendulum import pendulum_reward
@@ -206,3 +207,7 @@ def test_a_checkpoint_without_its_replay_buffer_resumes_after_a_refill(tmp_path,
     assert model.num_timesteps == 300 and model.replay_buffer.size() == 100  # the refill's 40 + 60 trained steps
     with_buffer = train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 400}), tmp_path, refill_steps=40)
     assert with_buffer["buffer_refills"] == [{"at_steps": 200, "steps": 40}]  # its buffer was there: no new refill
+    (ckpt / "buffer_refills.json").write_text('{"at_steps": 200}')
+    with pytest.raises(CorruptFileError, match=r"buffer_refills.json: expected a JSON list"):
+        train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 500}), tmp_path)
+    assert not (ckpt / "model_500_steps.zip").exists()  # refused before training

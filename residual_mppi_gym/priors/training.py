@@ -597,6 +597,7 @@ def train_prior(
     torch.set_num_threads(config.torch_threads)
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
+    _read_refills(ckpt_dir)  # a damaged record fails now, not after the training
     cls = algo_class(config.algo)
     venv = make_vec_env(
         _env_factory(config), n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs, wrapper_class=hooks.wrap_env
