@@ -58,15 +58,26 @@ def test_cells_have_the_known_paired_differences(run_dir):
     assert full.mean == pytest.approx(-500.0 + 11.5) and full.verdict == "no" and full.higher == 0
     guided = cells["Residual > Guided"]  # only the seeds both ran: 0 and 1, +2 each
     assert (guided.n, guided.mean, guided.se, guided.verdict) == (2, 2.0, 0.0, "yes")
-    for header in ("Residual > Valued", "few-shot > Greedy", "Residual > Residual-SAC (200K)", "Residual > Fulltask-SAC (200K)"):
+    absent = ("Valued", "Residual-SAC (200K)", "Fulltask-SAC (200K)", "Residual-SAC (long)")
+    for header in ["few-shot > Greedy"] + [f"Residual > {name}" for name in absent]:
         assert cells[header] is None
+
+
+def test_the_long_residual_sac_row_has_its_own_column(run_dir):
+    # residual-sac-long on seeds 1-3: Residual minus it is +5, −1, +3 (mean 7/3, std √(28/3), SE √(28/9))
+    for seed, d in zip((1, 2, 3), (5.0, -1.0, 3.0), strict=True):
+        _episode(run_dir, "residual-sac-long", seed, (200.0, 300.0, 400.0)[seed - 1] + 10.0 + seed - d)
+    cell = pattern_row(run_dir)["cells"]["Residual > Residual-SAC (long)"]
+    assert (cell.n, cell.higher, cell.verdict) == (3, 2, "level")
+    assert cell.mean == pytest.approx(7 / 3) and cell.se == pytest.approx(math.sqrt(28 / 9))
+    assert pattern_row(run_dir)["cells"]["Residual > Residual-SAC (200K)"] is None  # the 200K row is another method
 
 
 def test_markdown_and_cli(run_dir, capsys):
     table = pattern_markdown([pattern_row(run_dir)])
     header, rule, line = table.splitlines()
     assert header.count("|") == rule.count("|") == line.replace("\\|", "").count("|") == len(COMPARISONS) + 2
-    assert "K = 10000, T = 2" in line and line.count(NOT_RUN) == 4 and "\\|θ\\| 0.240 → 0.100" in line
+    assert "K = 10000, T = 2" in line and line.count(NOT_RUN) == 5 and "\\|θ\\| 0.240 → 0.100" in line
 
     assert cli(["pattern", str(run_dir)]) == 0
     assert capsys.readouterr().out.strip() == table

@@ -65,6 +65,7 @@ COMPARISONS: tuple[Comparison, ...] = (
     Comparison("few-shot > Greedy", "residual-fewshot", "greedy"),
     Comparison("Residual > Residual-SAC (200K)", "residual", "residual-sac"),
     Comparison("Residual > Fulltask-SAC (200K)", "residual", "fulltask-sac"),
+    Comparison("Residual > Residual-SAC (long)", "residual", "residual-sac-long"),
 )
 
 
