@@ -368,7 +368,8 @@ def results_markdown(
             "",
             "The paper's total (its prior and model, 500 episodes) beside this run's (mean ± std over episodes), "
             "with this run's paired differences (mean and SE over the seeds both methods ran). The paper's "
-            "Residual-SAC is its 200K-step row; its Fulltask-SAC row is trained with 4M steps.",
+            "Residual-SAC is its 200K-step row and its Residual-SAC (long) its 4M-step row (this run's long row "
+            "has the budget its folder's manifest records); its Fulltask-SAC row is trained with 4M steps.",
             "",
             side_by_side_table(summary, hooks.paper, paired or {}, paired_greedy or {}),
         ]
