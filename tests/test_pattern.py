@@ -67,10 +67,11 @@ def test_the_long_residual_sac_row_has_its_own_column(run_dir):
     # residual-sac-long on seeds 1-3: Residual minus it is +5, −1, +3 (mean 7/3, std √(28/3), SE √(28/9))
     for seed, d in zip((1, 2, 3), (5.0, -1.0, 3.0), strict=True):
         _episode(run_dir, "residual-sac-long", seed, (200.0, 300.0, 400.0)[seed - 1] + 10.0 + seed - d)
-    cell = pattern_row(run_dir)["cells"]["Residual > Residual-SAC (long)"]
+    cells = pattern_row(run_dir)["cells"]
+    cell = cells["Residual > Residual-SAC (long)"]
     assert (cell.n, cell.higher, cell.verdict) == (3, 2, "level")
     assert cell.mean == pytest.approx(7 / 3) and cell.se == pytest.approx(math.sqrt(28 / 9))
-    assert pattern_row(run_dir)["cells"]["Residual > Residual-SAC (200K)"] is None  # the 200K row is another method
+    assert cells["Residual > Residual-SAC (200K)"] is None  # the 200K row is another method
 
 
 def test_markdown_and_cli(run_dir, capsys):
