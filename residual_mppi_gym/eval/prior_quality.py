@@ -19,6 +19,14 @@ planner does (docs/results.md). This measures, for the deterministic prior on th
 (:mod:`residual_mppi_gym.priors.training`, its ``vecnormalize_<steps>_steps.npz`` beside it),
 which is how a checkpoint is chosen to ship; checkpoints load with SB3's own loader and need
 ``--trusted``.
+
+``--as-evaluated`` drives a prior trained on normalized observations the way ``residual-mppi
+evaluate`` does (:class:`~residual_mppi_gym.assets.NormalizedSB3Model`: the observation rounded
+to float32, then normalized), so ``--seed-base 0`` reproduces Table 1's prior episodes seed for
+seed. Without it the float64 observation is normalized, as SB3's ``VecNormalize`` did in
+training. The two differ by float32 rounding (~1e-7 relative), which Ant's contacts amplify into
+a different episode (seed 3: 2530.0 against 1128.2); a prior without ``VecNormalize`` acts the same
+either way.
 """
 
 from __future__ import annotations
@@ -118,6 +126,19 @@ def measure(
     )
 
 
+def as_evaluated(model: Any, vec_normalize: Any | None) -> tuple[Any, None]:
+    """``(model, vec_normalize)`` as ``residual-mppi evaluate`` acts with them, for :func:`measure`.
+
+    A model with statistics becomes a :class:`~residual_mppi_gym.assets.NormalizedSB3Model`
+    (float32-rounded observations, then normalized: the harness's prior); one without is unchanged.
+    """
+    if vec_normalize is None:
+        return model, None
+    from residual_mppi_gym.assets import NormalizedSB3Model
+
+    return NormalizedSB3Model(model, vec_normalize), None
+
+
 def checkpoints(run: str | Path) -> list[tuple[int, Path]]:
     """The ``(steps, model_<steps>_steps.zip)`` of a training run folder, oldest first."""
     found = []
@@ -166,6 +187,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--seed-base", type=int, default=10_000)
     parser.add_argument("--every", type=int, default=1, help="with --checkpoints, measure every n-th checkpoint")
     parser.add_argument("--trusted", action="store_true", help="load priors and checkpoints outside the package")
+    parser.add_argument(
+        "--as-evaluated",
+        action="store_true",
+        help="normalize float32-rounded observations, as `residual-mppi evaluate` does (reproduces its prior episodes)",
+    )
     parser.add_argument("--out", help="write the results as JSON here")
     args = parser.parse_args(argv)
     task = get_task(args.task)
@@ -185,6 +211,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     rows = []
     for name, model, vec in jobs:
         env_kwargs = dict(task.env_kwargs)
+        if args.as_evaluated:
+            model, vec = as_evaluated(model, vec)
         rows.append(
             measure(
                 model, task.env_id, env_kwargs, episodes=args.episodes, seed_base=args.seed_base, vec_normalize=vec, name=name
