@@ -180,3 +180,24 @@ def test_train_prior_takes_a_task_presets_env(tmp_path):
     assert manifest["config"]["env_kwargs"]["include_cfrc_ext_in_observation"] is False
     assert manifest["config"]["env_kwargs"]["healthy_z_range"] == [0.2, float("inf")]
     assert "--task ant" in manifest["reproduce"]
+
+
+def test_ant_trace_records_the_up_axis_the_simulator_has():
+    """The Ant episode files' ``up_z`` (from the observation) equals ``root_up_z`` (from ``qpos``), on its back too."""
+    import gymnasium as gym
+
+    from residual_mppi_gym.eval.mujoco import REPORTS, ant_up_z
+    from residual_mppi_gym.wrappers.termination import root_up_z
+
+    env = gym.make("Ant-v5")
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+        assert ant_up_z(obs) == pytest.approx(root_up_z(env), abs=1e-12)
+    values = REPORTS["ant"].trace.values(obs, info)
+    assert set(values) == {"x", "y", "up_z"} and values["up_z"] == ant_up_z(obs)
+    base = env.unwrapped
+    base.data.qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # half a turn about x: on its back
+    assert ant_up_z(base._get_obs()) == pytest.approx(-1.0) == root_up_z(env)
+    base.data.qpos[3:7] = [np.cos(0.3), 0.0, np.sin(0.3), 0.0]  # tilted 0.6 rad about y
+    assert ant_up_z(base._get_obs()) == pytest.approx(np.cos(0.6))

@@ -30,8 +30,23 @@ def _xz_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
     return {"x": float(info["x_position"]), "z": float(next_obs[HOPPER_Z])}
 
 
-def _xy_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
-    return {"x": float(info["x_position"]), "y": float(info["y_position"])}
+#: Ant-v5 obs indices of the torso quaternion's x and y (``obs[1:5] = qpos[3:7] = (w, x, y, z)``).
+ANT_QUAT_XY = (2, 3)
+
+
+def ant_up_z(obs: Any) -> float:
+    """The torso's up axis, world z component, from an Ant-v5 observation ``(27,)``: 1 upright, < 0 on its back.
+
+    ``1 − 2(x² + y²)`` of the torso quaternion, as
+    :func:`~residual_mppi_gym.wrappers.termination.root_up_z` reads it from the simulator.
+    """
+    qx, qy = float(obs[ANT_QUAT_XY[0]]), float(obs[ANT_QUAT_XY[1]])
+    return 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
+def _ant_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
+    """The torso's x, y and up axis (``up_z``: a flip is ``up_z < 0`` at some step of the episode file)."""
+    return {"x": float(info["x_position"]), "y": float(info["y_position"]), "up_z": ant_up_z(next_obs)}
 
 
 def _row(total: tuple, basic: tuple, metric: tuple, addon: tuple) -> dict[str, tuple[float, float]]:
@@ -108,6 +123,6 @@ REPORTS: dict[str, TaskReport] = {
         trace=Trace("step", "rotor_angle", "step", "first rotor angle (rad)", _angle_trace(FIRST_ROTOR, "rotor_angle")),
         paper=PAPER_TABLE1["swimmer"],
     ),
-    "ant": TaskReport(trace=Trace("x", "y", "x (m)", "y (m)", _xy_values), paper=PAPER_TABLE1["ant"]),
+    "ant": TaskReport(trace=Trace("x", "y", "x (m)", "y (m)", _ant_values), paper=PAPER_TABLE1["ant"]),
     "halfcheetah-bc": TaskReport(trace=HALFCHEETAH_TRACE, paper=IL_TABLE),
 }
