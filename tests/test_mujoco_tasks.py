@@ -150,7 +150,9 @@ def test_traces_record_what_the_papers_figure_plots():
     rows = _rollout(ANT, 3, scale=0.1)
     _, _, next_obs, _, _, info, _, after = rows[-1]
     # info's positions are the free joint's qpos (the torso xpos lags one physics substep).
-    assert task_report(ANT.name).trace.values(next_obs, info) == pytest.approx({"x": after["qpos"][0], "y": after["qpos"][1]})
+    qx, qy = after["qpos"][4], after["qpos"][5]  # the torso quaternion (w, x, y, z) = qpos[3:7]
+    expected = {"x": after["qpos"][0], "y": after["qpos"][1], "up_z": 1.0 - 2.0 * (qx * qx + qy * qy)}
+    assert task_report(ANT.name).trace.values(next_obs, info) == pytest.approx(expected)
 
 
 def test_imitation_prior_task_refuses_the_valued_baseline():
