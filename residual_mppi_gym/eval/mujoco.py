@@ -16,6 +16,7 @@ from typing import Any
 
 from residual_mppi_gym.eval.hooks import TaskReport, Trace
 from residual_mppi_gym.tasks.mujoco import FIRST_ROTOR, HIND_LEG, HOPPER_Z
+from residual_mppi_gym.wrappers.termination import quaternion_up_z
 
 
 def _angle_trace(index: int, key: str) -> Any:
@@ -37,11 +38,9 @@ ANT_QUAT_XY = (2, 3)
 def ant_up_z(obs: Any) -> float:
     """The torso's up axis, world z component, from an Ant-v5 observation ``(27,)``: 1 upright, < 0 on its back.
 
-    ``1 − 2(x² + y²)`` of the torso quaternion, as
-    :func:`~residual_mppi_gym.wrappers.termination.root_up_z` reads it from the simulator.
+    What :func:`~residual_mppi_gym.wrappers.termination.root_up_z` reads from the simulator's ``qpos``.
     """
-    qx, qy = float(obs[ANT_QUAT_XY[0]]), float(obs[ANT_QUAT_XY[1]])
-    return 1.0 - 2.0 * (qx * qx + qy * qy)
+    return quaternion_up_z(float(obs[ANT_QUAT_XY[0]]), float(obs[ANT_QUAT_XY[1]]))
 
 
 def _ant_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:

@@ -15,6 +15,11 @@ from typing import Any
 import gymnasium as gym
 
 
+def quaternion_up_z(x: float, y: float) -> float:
+    """The world z component of a body's up axis from its unit quaternion's ``x`` and ``y``: ``1 − 2(x² + y²)``."""
+    return 1.0 - 2.0 * (x * x + y * y)
+
+
 def root_up_z(env: gym.Env) -> float | None:
     """The world z component of the root body's up axis (1 upright, −1 on its back).
 
@@ -30,8 +35,7 @@ def root_up_z(env: gym.Env) -> float | None:
     model, data = getattr(base, "model", None), getattr(base, "data", None)
     if model is None or data is None or model.njnt == 0 or int(model.jnt_type[0]) != 0:  # 0: mjJNT_FREE
         return None
-    x, y = float(data.qpos[4]), float(data.qpos[5])
-    return 1.0 - 2.0 * (x * x + y * y)
+    return quaternion_up_z(float(data.qpos[4]), float(data.qpos[5]))
 
 
 def require_free_root(env: gym.Env, wrapper: str) -> None:
