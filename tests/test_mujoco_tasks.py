@@ -145,7 +145,7 @@ def test_traces_record_what_the_papers_figure_plots():
     rows = _rollout(HOPPER, 3, scale=0.1)
     _, _, next_obs, _, _, info, _, after = rows[-1]
     values = task_report(HOPPER.name).trace.values(next_obs, info)
-    assert values == pytest.approx({"x": after["qpos"][0], "z": after["qpos"][1]})
+    assert values == pytest.approx({"x": after["qpos"][0], "z": after["qpos"][1], "angle": after["qpos"][2]})
     assert {task_report(HOPPER.name).trace.x, task_report(HOPPER.name).trace.y} <= set(values)
     rows = _rollout(ANT, 3, scale=0.1)
     _, _, next_obs, _, _, info, _, after = rows[-1]

@@ -27,8 +27,13 @@ def _angle_values(next_obs: Any, info: dict[str, Any], *, index: int, key: str) 
     return {key: float(next_obs[index])}
 
 
+#: Hopper-v5 obs index of the torso's pitch (``qpos[2]``, rad); the env ends an episode outside ±0.2.
+HOPPER_ANGLE = 1
+
+
 def _xz_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
-    return {"x": float(info["x_position"]), "z": float(next_obs[HOPPER_Z])}
+    """The torso's x, height and pitch (``angle``: a fall by angle is ``|angle| > 0.2`` at its last step)."""
+    return {"x": float(info["x_position"]), "z": float(next_obs[HOPPER_Z]), "angle": float(next_obs[HOPPER_ANGLE])}
 
 
 #: Ant-v5 obs indices of the torso quaternion's x and y (``obs[1:5] = qpos[3:7] = (w, x, y, z)``).
