@@ -1,0 +1,134 @@
+"""Why a planner's Hopper episode fell: replay it, then ask each model which plans it ranks first near the fall.
+
+Two measurements on one committed episode of a Table 1 run directory (``residual-mppi evaluate``'s
+``episodes/<method>/<seed>.json``):
+
+1. **Replay.** The harness's own ``episode_job`` runs the episode again for its recorded length, keeping the
+   states and executed actions; the replay's torso pitch is checked against the episode file's trace
+   (seeded runs repeat exactly on the same machine and code).
+2. **Ranking probe.** At every ``--every``-th replayed state from ``--first`` on, ``--samples`` 8-step action sequences (the
+   executed plan plus ``N(0, σ²)``, the task's σ) are scored by the zero-shot and the few-shot model's
+   discounted add-on and rolled through the true simulator. Per state and model: the true minimum pitch of the
+   model's 10 best sequences, how many of them leave Hopper's healthy pitch range (``|pitch| > 0.2``) or
+   height (``z < 0.7``), and the correlation of the model's add-on with the simulator's. With the task's
+   ``λ = 1e-5`` the softmax weights are nearly an argmax, so the best few sequences are what the planner
+   executes.
+
+Usage::
+
+    python examples/hopper_fewshot_falls.py results/table1/hopper-K10000 --method residual-fewshot --seed 14
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.eval import jobs
+from residual_mppi_gym.tasks import get_task
+
+PITCH, Z = 1, 0  # Hopper-v5 observation indices
+TOP = 10
+
+
+def replay(run: Path, method: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The episode's states ``(N, 11)`` and executed actions ``(N, 3)``, rerun with the harness's ``episode_job``."""
+    record = json.loads((run / "episodes" / method / f"{seed}.json").read_text())
+    steps = int(record["result"]["steps"])
+    states, actions = [], []
+    original = jobs._on_step_trace
+
+    def recording(report, trace):
+        inner = original(report, trace)
+
+        def on_step(obs, action, next_obs, info):
+            states.append(np.array(obs, dtype=np.float64))
+            actions.append(np.array(action, dtype=np.float64))
+            inner(obs, action, next_obs, info)
+
+        return on_step
+
+    jobs._on_step_trace = recording
+    try:
+        model = (run / "fewshot_model.pt").read_bytes() if method == "residual-fewshot" else None
+        out = jobs.episode_job(jobs.EvalSpec("hopper", max_steps=steps), method, seed, model_bytes=model, threads=1)
+    finally:
+        jobs._on_step_trace = original
+    gap = np.abs(np.asarray(out["trace"]["angle"]) - np.asarray(record["trace"]["angle"][:steps])).max()
+    print(f"replayed {method} seed {seed}: {steps} steps, largest pitch difference from the episode file {gap:.2e} rad")
+    return np.stack(states), np.stack(actions)
+
+
+def probe(
+    states: np.ndarray, actions: np.ndarray, models: dict[str, MLPDynamics], *, samples: int, first: int, every: int
+) -> None:
+    """Print, per state and model, what the model's best add-on sequences do in the true simulator."""
+    task = get_task("hopper")
+    config = task.config
+    horizon, sigma = config.horizon, float(config.noise_std[0])
+    discount = config.discount ** np.arange(horizon)
+    env = task.make_env().unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    totals: dict[str, list[tuple[float, float, float]]] = {name: [] for name in [*models, "simulator"]}
+    for start in range(first, len(states) - horizon + 1, every):
+        noise = rng.normal(0.0, sigma, (samples, horizon, actions.shape[1]))
+        plans = np.clip(actions[start : start + horizon][None] + noise, -1, 1)
+        true = np.empty((samples, horizon, states.shape[1]))
+        for k in range(samples):
+            env.set_state(np.concatenate([[0.0], states[start, :5]]), states[start, 5:])
+            for t in range(horizon):
+                env.do_simulation(plans[k, t], env.frame_skip)
+                true[k, t] = env._get_obs()
+        fell = (np.abs(true[..., PITCH]) > 0.2).any(1) | (true[..., Z] < 0.7).any(1)
+        true_addon = (10.0 * (true[..., Z] - 1.0) * discount).sum(1)
+        scores = {"simulator": true_addon}
+        for name, model in models.items():
+            x = torch.as_tensor(np.repeat(states[start : start + 1], samples, 0), dtype=torch.float32)
+            heights = []
+            with torch.no_grad():
+                for t in range(horizon):
+                    x = model(x, torch.as_tensor(plans[:, t], dtype=torch.float32))
+                    heights.append(x[:, Z].numpy())
+            scores[name] = (10.0 * (np.stack(heights, 1) - 1.0) * discount).sum(1)
+        cells = []
+        for name, score in scores.items():
+            best = np.argsort(-score)[:TOP]
+            row = (true[best, :, PITCH].min(1).mean(), fell[best].mean(), np.corrcoef(score, true_addon)[0, 1])
+            totals[name].append(row)
+            falls = round(float(row[1]) * TOP)
+            cells.append(f"{name}: best-{TOP} min pitch {row[0]:+.3f}, {falls} of {TOP} fall, add-on corr {row[2]:+.2f}")
+        print(f"step {start} ({fell.mean():.1%} of the samples fall): " + "; ".join(cells), flush=True)
+    for name, rows in totals.items():
+        mean = np.asarray(rows).mean(0)
+        print(
+            f"{name:>10s} over {len(rows)} states: best-{TOP} min pitch {mean[0]:+.4f}, "
+            f"falling share {mean[1]:.3f}, add-on corr {mean[2]:.3f}"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path, help="a Hopper run directory of residual-mppi evaluate")
+    parser.add_argument("--method", default="residual-fewshot")
+    parser.add_argument("--seed", type=int, default=14)
+    parser.add_argument("--samples", type=int, default=2000, help="action sequences per probed state")
+    parser.add_argument("--first", type=int, default=150, help="the first replayed step probed")
+    parser.add_argument("--every", type=int, default=5, help="probe every this many replayed steps from there")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    states, actions = replay(args.run, args.method, args.seed)
+    models = {
+        "zero-shot": MLPDynamics.load("residual_mppi_gym/assets/dynamics/hopper_mlp/model.pt"),
+        "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt")),
+    }
+    probe(states, actions, models, samples=args.samples, first=args.first, every=args.every)
+
+
+if __name__ == "__main__":
+    main()
