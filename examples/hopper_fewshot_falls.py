@@ -120,9 +120,12 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=2000, help="action sequences per probed state")
     parser.add_argument("--first", type=int, default=150, help="the first replayed step probed")
     parser.add_argument("--every", type=int, default=5, help="probe every this many replayed steps from there")
+    parser.add_argument("--save", type=Path, help="also write the replayed states and actions here (.npz: obs, act)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     states, actions = replay(args.run, args.method, args.seed)
+    if args.save is not None:
+        np.savez(args.save, obs=states, act=actions)
     models = {
         "zero-shot": MLPDynamics.load("residual_mppi_gym/assets/dynamics/hopper_mlp/model.pt"),
         "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt")),
