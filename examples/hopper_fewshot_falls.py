@@ -4,10 +4,10 @@ Two measurements on one committed episode of a Table 1 run directory (``residual
 ``episodes/<method>/<seed>.json``):
 
 1. **Replay.** The harness's own ``episode_job`` runs the episode again for its recorded length, keeping the
-   states and executed actions; the replay's torso pitch is checked against the episode file's trace
-   (seeded runs repeat exactly on the same machine and code).
-2. **Ranking probe.** At every ``--every``-th replayed state from ``--first`` on, ``--samples`` 8-step action sequences (the
-   executed plan plus ``N(0, σ²)``, the task's σ) are scored by the zero-shot and the few-shot model's
+   states and executed actions; the replay's torso pitch (height, in files older than the pitch trace) is
+   checked against the episode file's trace (seeded runs repeat exactly on the same machine and code).
+2. **Ranking probe.** At every ``--every``-th replayed state from ``--first`` on, ``--samples`` 8-step action
+   sequences (the executed plan plus ``N(0, σ²)``, the task's σ) are scored by the zero-shot and the few-shot model's
    discounted add-on and rolled through the true simulator. Per state and model: the true minimum pitch of the
    model's 10 best sequences, how many of them leave Hopper's healthy pitch range (``|pitch| > 0.2``) or
    height (``z < 0.7``), and the correlation of the model's add-on with the simulator's. With the task's
@@ -59,8 +59,9 @@ def replay(run: Path, method: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
         out = jobs.episode_job(jobs.EvalSpec("hopper", max_steps=steps), method, seed, model_bytes=model, threads=1)
     finally:
         jobs._on_step_trace = original
-    gap = np.abs(np.asarray(out["trace"]["angle"]) - np.asarray(record["trace"]["angle"][:steps])).max()
-    print(f"replayed {method} seed {seed}: {steps} steps, largest pitch difference from the episode file {gap:.2e} rad")
+    key = "angle" if "angle" in record["trace"] else "z"  # files written before 2026-12-23 21:10 hold x and z only
+    gap = np.abs(np.asarray(out["trace"][key]) - np.asarray(record["trace"][key][:steps])).max()
+    print(f"replayed {method} seed {seed}: {steps} steps, largest {key} difference from the episode file {gap:.2e}")
     return np.stack(states), np.stack(actions)
 
 

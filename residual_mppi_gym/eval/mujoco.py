@@ -31,7 +31,7 @@ def _angle_values(next_obs: Any, info: dict[str, Any], *, index: int, key: str) 
 HOPPER_ANGLE = 1
 
 
-def _xz_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
+def _hopper_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:
     """The torso's x, height and pitch (``angle``: a fall by angle is ``|angle| > 0.2`` at its last step)."""
     return {"x": float(info["x_position"]), "z": float(next_obs[HOPPER_Z]), "angle": float(next_obs[HOPPER_ANGLE])}
 
@@ -122,7 +122,7 @@ IL_TABLE: dict[str, dict[str, tuple[float, float]]] = {
 
 REPORTS: dict[str, TaskReport] = {
     "halfcheetah": TaskReport(trace=HALFCHEETAH_TRACE, paper=PAPER_TABLE1["halfcheetah"]),
-    "hopper": TaskReport(trace=Trace("x", "z", "x (m)", "z (m)", _xz_values), paper=PAPER_TABLE1["hopper"]),
+    "hopper": TaskReport(trace=Trace("x", "z", "x (m)", "z (m)", _hopper_values), paper=PAPER_TABLE1["hopper"]),
     "swimmer": TaskReport(
         trace=Trace("step", "rotor_angle", "step", "first rotor angle (rad)", _angle_trace(FIRST_ROTOR, "rotor_angle")),
         paper=PAPER_TABLE1["swimmer"],
