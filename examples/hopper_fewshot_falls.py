@@ -9,8 +9,9 @@ Two measurements on one committed episode of a Table 1 run directory (``residual
 2. **Ranking probe.** At every ``--every``-th replayed state from ``--first`` on, ``--samples`` 8-step action
    sequences (the executed plan plus ``N(0, σ²)``, the task's σ) are scored by the zero-shot and the few-shot model's
    discounted add-on and rolled through the true simulator. Per state and model: the true minimum pitch of the
-   model's 10 best sequences, how many of them leave Hopper's healthy pitch range (``|pitch| > 0.2``) or
-   height (``z < 0.7``), and the correlation of the model's add-on with the simulator's. With the task's
+   model's 10 best sequences, how many of them leave Hopper's healthy range (the env's own check,
+   ``HOPPER_REWARD.healthy``: pitch in ±0.2, z > 0.7), and the correlation of the model's add-on with the
+   simulator's. With the task's
    ``λ = 1e-5`` the softmax weights are nearly an argmax, so the best few sequences are what the planner
    executes.
 
@@ -31,8 +32,8 @@ import torch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.eval import jobs
 from residual_mppi_gym.tasks import get_task
+from residual_mppi_gym.tasks.mujoco import HOPPER_ANGLE
 
-PITCH, Z = 1, 0  # Hopper-v5 observation indices
 TOP = 10
 
 
@@ -70,7 +71,7 @@ def probe(
 ) -> None:
     """Print, per state and model, what the model's best add-on sequences do in the true simulator."""
     task = get_task("hopper")
-    config = task.config
+    config, addon, healthy = task.config, task.addon_reward, task.basic_reward.healthy
     horizon, sigma = config.horizon, float(config.noise_std[0])
     discount = config.discount ** np.arange(horizon)
     env = task.make_env().unwrapped
@@ -86,21 +87,28 @@ def probe(
             for t in range(horizon):
                 env.do_simulation(plans[k, t], env.frame_skip)
                 true[k, t] = env._get_obs()
-        fell = (np.abs(true[..., PITCH]) > 0.2).any(1) | (true[..., Z] < 0.7).any(1)
-        true_addon = (10.0 * (true[..., Z] - 1.0) * discount).sum(1)
+        reached = torch.as_tensor(true.reshape(samples * horizon, -1))
+        fell = ~healthy(reached).reshape(samples, horizon).all(1).numpy()
+        before = np.concatenate([np.repeat(states[start][None, None], samples, 0), true[:, :-1]], 1)
+        step_addon = addon(
+            torch.as_tensor(before.reshape(samples * horizon, -1)), torch.as_tensor(plans.reshape(samples * horizon, -1)), reached
+        )
+        true_addon = (step_addon.reshape(samples, horizon).numpy() * discount).sum(1)
         scores = {"simulator": true_addon}
         for name, model in models.items():
             x = torch.as_tensor(np.repeat(states[start : start + 1], samples, 0), dtype=torch.float32)
-            heights = []
+            steps = []
             with torch.no_grad():
                 for t in range(horizon):
-                    x = model(x, torch.as_tensor(plans[:, t], dtype=torch.float32))
-                    heights.append(x[:, Z].numpy())
-            scores[name] = (10.0 * (np.stack(heights, 1) - 1.0) * discount).sum(1)
+                    u = torch.as_tensor(plans[:, t], dtype=torch.float32)
+                    x_next = model(x, u)
+                    steps.append(addon(x, u, x_next).numpy())
+                    x = x_next
+            scores[name] = (np.stack(steps, 1) * discount).sum(1)
         cells = []
         for name, score in scores.items():
             best = np.argsort(-score)[:TOP]
-            row = (true[best, :, PITCH].min(1).mean(), fell[best].mean(), np.corrcoef(score, true_addon)[0, 1])
+            row = (true[best, :, HOPPER_ANGLE].min(1).mean(), fell[best].mean(), np.corrcoef(score, true_addon)[0, 1])
             totals[name].append(row)
             falls = round(float(row[1]) * TOP)
             cells.append(f"{name}: best-{TOP} min pitch {row[0]:+.3f}, {falls} of {TOP} fall, add-on corr {row[2]:+.2f}")
@@ -127,10 +135,7 @@ def main() -> None:
     states, actions = replay(args.run, args.method, args.seed)
     if args.save is not None:
         np.savez(args.save, obs=states, act=actions)
-    models = {
-        "zero-shot": MLPDynamics.load("residual_mppi_gym/assets/dynamics/hopper_mlp/model.pt"),
-        "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt")),
-    }
+    models = {"zero-shot": get_task("hopper").dynamics(), "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt"))}
     probe(states, actions, models, samples=args.samples, first=args.first, every=args.every)
 
 

@@ -15,7 +15,7 @@ import functools
 from typing import Any
 
 from residual_mppi_gym.eval.hooks import TaskReport, Trace
-from residual_mppi_gym.tasks.mujoco import FIRST_ROTOR, HIND_LEG, HOPPER_Z
+from residual_mppi_gym.tasks.mujoco import FIRST_ROTOR, HIND_LEG, HOPPER_ANGLE, HOPPER_Z
 from residual_mppi_gym.wrappers.termination import quaternion_up_z
 
 
@@ -25,10 +25,6 @@ def _angle_trace(index: int, key: str) -> Any:
 
 def _angle_values(next_obs: Any, info: dict[str, Any], *, index: int, key: str) -> dict[str, float]:
     return {key: float(next_obs[index])}
-
-
-#: Hopper-v5 obs index of the torso's pitch (``qpos[2]``, rad); the env ends an episode outside ±0.2.
-HOPPER_ANGLE = 1
 
 
 def _hopper_values(next_obs: Any, info: dict[str, Any]) -> dict[str, float]:

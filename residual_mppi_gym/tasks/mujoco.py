@@ -48,6 +48,7 @@ from residual_mppi_gym.tasks.base import Task
 HIND_LEG = 2  # HalfCheetah-v5 obs index of the back thigh angle
 FIRST_ROTOR = 1  # Swimmer-v5 obs index of the first rotor angle
 HOPPER_Z = 0  # Hopper-v5 obs index of the torso height
+HOPPER_ANGLE = 1  # Hopper-v5 obs index of the torso pitch (qpos[2], rad); the env ends an episode outside ±0.2
 ANT_VY = 14  # Ant-v5 (27-dim) obs index of the torso y velocity
 
 
