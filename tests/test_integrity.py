@@ -33,7 +33,7 @@ from residual_mppi_gym.eval.harness import (
     read_episode,
 )
 from residual_mppi_gym.eval.jobs import EvalSpec
-from residual_mppi_gym.utils.integrity import seal
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, read_sealed_json, seal, seal_json
 from residual_mppi_gym.utils.io import STALE_SECONDS, atomic_write_bytes, orphaned_temporaries
 from residual_mppi_gym.utils.torch_files import load_payload
 
@@ -405,3 +405,25 @@ def test_eval_spec_precision_reaches_the_planner_and_the_identity():
     assert run_identity(EvalConfig(spec, "prior,residual", 1, 0), task, None)["planner"]["precision"] == "bf16"
     with pytest.raises(ValueError, match=r"precision must be None \(the task's\) or one of"):
         EvalSpec("pendulum", precision="fp16")
+
+
+def test_read_sealed_json_checks_the_checksum_names_the_file_and_reads_an_unsealed_one_as_it_is(tmp_path):
+    path = tmp_path / "plan.json"
+    path.write_text(json.dumps(seal_json({"steps": 10, "shape": (2, 3)})))
+    assert read_sealed_json(path, "plan", "delete it") == {"steps": 10, "shape": [2, 3]}  # checksum removed
+    sealed = json.loads(path.read_text())
+    path.write_text(json.dumps({**sealed, "steps": 11}))
+    with pytest.raises(CorruptFileError, match=r"plan\.json: its content does not match its SHA-256 .*; delete it$"):
+        read_sealed_json(path, "plan", "delete it")
+    with pytest.raises(CorruptFileError, match=r"plan\.json: this plan was edited$"):
+        read_sealed_json(path, "plan", "delete it", mismatch="this plan was edited")
+    path.write_text(json.dumps({k: v for k, v in sealed.items() if k != CHECKSUM_KEY} | {"steps": 12}))
+    assert read_sealed_json(path, "plan", "delete it")["steps"] == 12  # an older version's file, no checksum
+    path.write_text("[1, 2]")
+    with pytest.raises(CorruptFileError, match=r"plan\.json: not a plan \(a JSON object\), got list; delete it"):
+        read_sealed_json(path, "plan", "delete it")
+    path.write_text('{"steps": 1')
+    with pytest.raises(CorruptFileError, match=r"plan\.json: not a readable plan \(JSONDecodeError: .*\); delete it"):
+        read_sealed_json(path, "plan", "delete it")
+    with pytest.raises(FileNotFoundError):
+        read_sealed_json(tmp_path / "missing.json", "plan", "delete it")

@@ -53,8 +53,7 @@ from residual_mppi_gym.dynamics.learn import (  # noqa: F401 - median_open_loop_
     median_open_loop_error,
 )
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
-from residual_mppi_gym.errors import CorruptFileError
-from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
+from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
@@ -209,21 +208,11 @@ def read_data_plan(path: str | os.PathLike) -> dict[str, Any]:
         CorruptFileError: it is not a JSON object, or its content does not match its checksum
             (it was edited or damaged after it was written; naming the file).
     """
-    try:
-        plan = json.loads(Path(path).read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(f"{path}: not a readable data plan ({type(exc).__name__}: {exc}); delete it") from exc
-    if not isinstance(plan, dict):
-        raise CorruptFileError(f"{path}: not a data plan (a JSON object), got {type(plan).__name__}; delete it")
-    try:
-        verify(plan, path, "data plan")
-    except CorruptFileError as exc:
-        raise CorruptFileError(
-            f"{exc}. It records how the datasets beside it were collected: restore it, or delete it together with "
-            "the datasets to collect them again"
-        ) from exc
-    plan.pop(CHECKSUM_KEY, None)
-    return plan
+    redo = (
+        "it records how the datasets beside it were collected: restore it, or delete it together with the datasets "
+        "to collect them again"
+    )
+    return read_sealed_json(path, "data plan", redo)
 
 
 def build_dynamics(

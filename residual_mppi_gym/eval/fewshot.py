@@ -7,7 +7,6 @@ into the run directory.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,7 @@ from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval import jobs
 from residual_mppi_gym.eval.jobs import EvalSpec
 from residual_mppi_gym.tasks import Task
-from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
+from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
 
 #: The files of a finished round (``done.json`` is written last).
@@ -101,20 +100,11 @@ def read_round_record(path: Path) -> dict[str, Any]:
             (naming the file).
     """
     redo = f"delete {path.parent} to run that round again"
-    try:
-        record = json.loads(path.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(f"{path}: not a readable few-shot round record ({exc}); {redo}") from exc
-    if not isinstance(record, dict):
-        raise CorruptFileError(f"{path}: not a few-shot round record (a JSON object); {redo}")
-    try:
-        verify(record, path, "few-shot round record")
-    except CorruptFileError as exc:
-        raise CorruptFileError(
-            f"{path}: this few-shot round record does not match its SHA-256 checksum, so it was edited or damaged "
-            f"after the run wrote it; restore it, or {redo}"
-        ) from exc
-    record.pop(CHECKSUM_KEY, None)
+    mismatch = (
+        "this few-shot round record does not match its SHA-256 checksum, so it was edited or damaged after the run "
+        f"wrote it; restore it, or {redo}"
+    )
+    record = read_sealed_json(path, "few-shot round record", redo, mismatch)
     if not isinstance(record.get("planner_episodes"), list):
         raise CorruptFileError(f"{path}: not a few-shot round record (no 'planner_episodes' list); {redo}")
     return record

@@ -24,7 +24,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -33,14 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.eval.methods import METHODS, label
 from residual_mppi_gym.eval.run_time import run_time, run_time_table
 from residual_mppi_gym.eval.rundir import read_episode, read_run
 from residual_mppi_gym.eval.task_reports import task_report
 from residual_mppi_gym.utils.figures import pyplot, save_figure
-from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
+from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
 
 STAT_FIELDS: tuple[str, ...] = ("total", "basic", "metric", "addon", "planning_ms")
@@ -498,19 +496,7 @@ def read_results(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if path.is_dir():
         path = path / "results.json"
-    redo = f"rebuild it with `residual-mppi report {path.parent}`"
-    try:
-        results = json.loads(path.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(f"{path}: not a readable results file ({exc}); {redo}") from exc
-    if not isinstance(results, dict):
-        raise CorruptFileError(f"{path}: not a results file (a JSON object), got {type(results).__name__}; {redo}")
-    try:
-        verify(results, path, "results")
-    except CorruptFileError as exc:
-        raise CorruptFileError(f"{exc}; or {redo}") from exc
-    results.pop(CHECKSUM_KEY, None)
-    return results
+    return read_sealed_json(path, "results file", f"rebuild it with `residual-mppi report {path.parent}`")
 
 
 def _finite(obj: Any) -> Any:

@@ -3,7 +3,8 @@
 :func:`content_digest` hashes nested data (dicts, lists, strings, numbers, numpy arrays,
 torch tensors) in a canonical order, so a payload can carry the digest of the rest of itself:
 :func:`seal` adds it, :func:`verify` checks it on load and raises
-:class:`~residual_mppi_gym.errors.CorruptFileError` naming the file on a mismatch.
+:class:`~residual_mppi_gym.errors.CorruptFileError` naming the file on a mismatch;
+:func:`read_sealed_json` reads a sealed JSON object back, checked.
 
 Example:
     >>> import numpy as np
@@ -25,6 +26,7 @@ import math
 import os
 import struct
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -142,6 +144,37 @@ def verify(payload: Mapping[str, Any], path: str | os.PathLike, what: str, key: 
             "was written); remake or re-download it"
         )
     return True
+
+
+def read_sealed_json(path: str | os.PathLike, what: str, redo: str, mismatch: str | None = None) -> dict[str, Any]:
+    """A JSON object the package wrote with :func:`seal_json`, its checksum checked and removed.
+
+    A file without a checksum (written by an older version) is read as it is.
+
+    Args:
+        path: The JSON file.
+        what: What the file is, for the messages (``"results file"``, ``"data plan"``).
+        redo: What the user can do about a bad file, appended to every message.
+        mismatch: The message for a checksum mismatch, after ``"{path}: "``; by default
+            :func:`verify`'s, followed by ``redo``.
+
+    Raises:
+        FileNotFoundError: there is no such file.
+        CorruptFileError: it is not JSON, not a JSON object, or does not match its checksum
+            (naming the file).
+    """
+    try:
+        payload = json.loads(Path(path).read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(f"{path}: not a readable {what} ({type(exc).__name__}: {exc}); {redo}") from exc
+    if not isinstance(payload, dict):
+        raise CorruptFileError(f"{path}: not a {what} (a JSON object), got {type(payload).__name__}; {redo}")
+    try:
+        verify(payload, path, what)
+    except CorruptFileError as exc:
+        raise CorruptFileError(f"{path}: {mismatch}" if mismatch else f"{exc}; {redo}") from exc
+    payload.pop(CHECKSUM_KEY, None)
+    return payload
 
 
 def verify_file(path: str | os.PathLike, expected: str, what: str) -> None:
