@@ -4,7 +4,8 @@ r"""The report of a run directory, rebuilt from its episode files alone: tables 
 basic, metric, add-on and planning time, and a task's episode metrics pooled over episodes),
 ``results.md`` (the paper's Table 1 shape, and its numbers beside when the task has them; a
 task's episode metrics such as lap time and off-course steps per lap, the paper's Table 2
-beside; the run time the episode files record, :mod:`~residual_mppi_gym.eval.run_time`), ``trace.png``
+beside; the episodes the env ended before the time limit, e.g. Hopper's falls; the run time the
+episode files record, :mod:`~residual_mppi_gym.eval.run_time`), ``trace.png``
 (the paper's visualisation figure for the task, first common seed, one line per method) and
 ``rewards.png`` (mean ± std bars). Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
 ``results.json`` carries the SHA-256 of its content (``"sha256"``), checked by :func:`read_results`;
@@ -279,6 +280,50 @@ def side_by_side_table(
     return "\n".join(lines)
 
 
+def episode_length(identity: Mapping[str, Any]) -> int | None:
+    """The steps a full episode of a run takes: its ``max_steps``, else its env's registered time limit.
+
+    Returns:
+        ``None`` when neither is known (an env id gymnasium has not registered, or no time limit).
+    """
+    if identity.get("max_steps"):
+        return int(identity["max_steps"])
+    import gymnasium
+
+    try:
+        spec = gymnasium.spec(str(identity.get("env_id")))
+    except gymnasium.error.Error:
+        return None
+    return int(spec.max_episode_steps) if spec.max_episode_steps else None
+
+
+def ended_early(episodes: Mapping[str, Sequence[Mapping[str, Any]]], length: int) -> dict[str, list[list[int]]]:
+    """Per method, the episodes that took fewer than ``length`` steps: ``[[seed, steps], ...]`` by seed.
+
+    An episode that stops before the time limit was ended by the env (Hopper's and Ant's fall, a
+    finish or a crash where a task ends that way). Every method of ``episodes`` has an entry
+    (empty when none of its episodes ended early); records without ``steps`` are left out.
+    """
+    return {
+        method: [
+            [int(r["seed"]), int(r["result"]["steps"])]
+            for r in records
+            if "steps" in r["result"] and int(r["result"]["steps"]) < length
+        ]
+        for method, records in episodes.items()
+    }
+
+
+def ended_early_table(summary: Mapping[str, Mapping[str, Any]], early: Mapping[str, Sequence[Sequence[int]]]) -> str:
+    """Markdown: per method, its episodes, how many ended early and their ``seed (steps)``."""
+    lines = ["| Policy | n | ended early | seed (steps) |", "|---|---|---|---|"]
+    for method, row in summary.items():
+        which = early.get(method, [])
+        cells = ", ".join(f"{seed} ({steps})" for seed, steps in which) or "—"
+        lines.append(f"| {_escape(row.get('label', label(method)))} | {row['n']} | {len(which)} | {cells} |")
+    return "\n".join(lines)
+
+
 def task_named(name: str | None) -> Any:
     """The task preset called ``name``, or ``None`` (no name, or no such preset: a run of a user's own task)."""
     from residual_mppi_gym.tasks import get_task
@@ -295,6 +340,7 @@ def results_markdown(
     paired: Mapping[str, Mapping[str, float]] | None = None,
     paired_greedy: Mapping[str, Mapping[str, float]] | None = None,
     times: Mapping[str, Any] | None = None,
+    early: Mapping[str, Sequence[Sequence[int]]] | None = None,
 ) -> str:
     """``results.md``: the run's settings, its table, the paired differences, the paper's numbers, the run time.
 
@@ -305,6 +351,8 @@ def results_markdown(
         paired_greedy: :func:`paired_differences` against Greedy-MPPI (the strongest baseline in
             the paper's Table 1, so the comparison that says whether the residual term helps).
         times: :func:`~residual_mppi_gym.eval.run_time.run_time` of the run's episodes (its own section).
+        early: :func:`ended_early` of the run's episodes: a section of its own when any episode
+            ended early (not for a task whose report counts laps: its episodes end with them).
     """
     task = task_named(identity.get("task"))
     hooks = task_report(task.name) if task is not None else TaskReport()
@@ -326,6 +374,18 @@ def results_markdown(
         "",
         markdown_table(summary, metric_name),
     ]
+    if early and any(early.values()) and hooks.episode_metrics is None:  # Table 2's episodes end with their laps
+        full = episode_length(identity)
+        lines += [
+            "",
+            "## Episodes that ended early",
+            "",
+            f"Episodes the env ended before {f'the {full} steps of a full one' if full else 'their time limit'} "
+            "(Hopper and Ant: the robot fell into its unhealthy state): how many per method, and each one's seed "
+            "and steps.",
+            "",
+            ended_early_table(summary, early),
+        ]
     if paired:
         lines += [
             "",
@@ -541,15 +601,20 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     paired = paired_differences(episodes)
     paired_greedy = {m: row for m, row in paired_differences(episodes, baseline="greedy").items() if m != "prior"}
     times = run_time(episodes, out)
+    length = episode_length(identity)
+    early = ended_early(episodes, length) if length is not None else None
     record = {
         "identity": identity,
         "methods": summary,
         "paired_vs_prior": paired,
         "paired_vs_greedy": paired_greedy,
         "run_time": times,
+        "episode_length": length,
+        "ended_early": early,
     }
     atomic_write_json(out / "results.json", _finite(record), default=None, sealed=True)
-    atomic_write_bytes(out / "results.md", results_markdown(summary, identity, paired, paired_greedy, times).encode())
+    text = results_markdown(summary, identity, paired, paired_greedy, times, early)
+    atomic_write_bytes(out / "results.md", text.encode())
     if figures and summary:
         try:
             pyplot()
