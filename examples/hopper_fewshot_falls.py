@@ -14,10 +14,16 @@ Two measurements on one committed episode of a Table 1 run directory (``residual
    simulator's. With the task's
    ``λ = 1e-5`` the softmax weights are nearly an argmax, so the best few sequences are what the planner
    executes.
+3. **Replanning** (``--replan START ...``, optional). From each listed replayed state, a fresh planner of each
+   ``--replan-methods`` method (``residual-sim``: Residual-MPPI on the true simulator, ~5 s a step at K = 10,000)
+   plans on for ``--replan-steps`` steps, once per ``--planner-seeds`` seed: does it fall too, and when? Planning on
+   the simulator from the same state tells a fall the model causes from one the objective leads to.
 
 Usage::
 
     python examples/hopper_fewshot_falls.py results/table1/hopper-K10000 --method residual-fewshot --seed 14
+    python examples/hopper_fewshot_falls.py results/table1/hopper-K10000 --method residual --seed 6 --first 300 \
+        --replan 330 340 --replan-methods residual residual-sim
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import torch
 
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.eval import jobs
+from residual_mppi_gym.eval.methods import METHODS, build_env, planner_config
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.mujoco import HOPPER_ANGLE
 
@@ -121,6 +128,43 @@ def probe(
         )
 
 
+def replan(run: Path, states: np.ndarray, *, starts: list[int], methods: list[str], planner_seeds: list[int], steps: int) -> None:
+    """Print, per start state, method and planner seed, whether a fresh planner from ``states[start]`` falls."""
+    task, spec = get_task("hopper"), jobs.EvalSpec("hopper")
+    prior = jobs.load_prior(task)
+    for start in starts:
+        if not 0 <= start < len(states):
+            raise ValueError(f"--replan {start}: the replayed episode has states 0..{len(states) - 1}")
+        qpos, qvel = np.concatenate([[0.0], states[start, :5]]), states[start, 5:]  # obs = qpos[1:], qvel
+        for name in methods:
+            method = METHODS[name]
+            model_bytes = (run / "fewshot_model.pt").read_bytes() if method.model == "finetuned" else None
+            for planner_seed in planner_seeds:
+                base = spec.make_env(task)
+                dynamics, simulator = jobs.planning_model(method, task, base, spec, model_bytes)
+                config = planner_config(task, method, **spec.planner_overrides, simulator=simulator)
+                env = build_env(method, task, base, prior, dynamics, config)
+                try:
+                    env.reset(seed=planner_seed)  # a seeded reset reseeds the planner
+                    base.unwrapped.set_state(qpos, qvel)
+                    env.last_obs = base.unwrapped._get_obs()
+                    lowest_z, lowest_pitch, fell, taken = np.inf, 0.0, False, 0
+                    while taken < steps and not fell:
+                        obs, _, fell, _, _ = env.step(None)  # terminated: the hopper left its healthy range
+                        taken += 1
+                        lowest_z, lowest_pitch = min(lowest_z, obs[0]), min(lowest_pitch, obs[HOPPER_ANGLE])
+                finally:
+                    env.close()
+                    if hasattr(dynamics, "close"):
+                        dynamics.close()
+                outcome = f"falls at step {start + taken}" if fell else f"no fall in {steps} steps"
+                print(
+                    f"from step {start}, {name}, planner seed {planner_seed}: {outcome} "
+                    f"(lowest z {lowest_z:.3f}, most negative pitch {lowest_pitch:+.3f})",
+                    flush=True,
+                )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="a Hopper run directory of residual-mppi evaluate")
@@ -130,6 +174,11 @@ def main() -> None:
     parser.add_argument("--first", type=int, default=150, help="the first replayed step probed")
     parser.add_argument("--every", type=int, default=5, help="probe every this many replayed steps from there")
     parser.add_argument("--save", type=Path, help="also write the replayed states and actions here (.npz: obs, act)")
+    planners = sorted(name for name, method in METHODS.items() if method.plans)
+    parser.add_argument("--replan", type=int, nargs="*", default=[], help="replayed steps to plan on from afresh")
+    parser.add_argument("--replan-methods", nargs="+", default=["residual", "residual-sim"], choices=planners)
+    parser.add_argument("--planner-seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--replan-steps", type=int, default=60, help="steps each fresh planner runs (it stops at a fall)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     states, actions = replay(args.run, args.method, args.seed)
@@ -137,6 +186,15 @@ def main() -> None:
         np.savez(args.save, obs=states, act=actions)
     models = {"zero-shot": get_task("hopper").dynamics(), "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt"))}
     probe(states, actions, models, samples=args.samples, first=args.first, every=args.every)
+    if args.replan:
+        replan(
+            args.run,
+            states,
+            starts=args.replan,
+            methods=args.replan_methods,
+            planner_seeds=args.planner_seeds,
+            steps=args.replan_steps,
+        )
 
 
 if __name__ == "__main__":

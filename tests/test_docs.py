@@ -60,3 +60,21 @@ def test_the_paper_k_script_runs_each_task_at_the_papers_k(monkeypatch):
         assert out == Path("results/table1") / f"{task.name}-K{task.config.samples}"
         assert config.episodes == 20 and set(config.methods) == set(methods.split(","))
     assert sorted(c.spec.task for c, _ in asked) == sorted(paper_k)
+
+
+def test_the_hopper_falls_figure_reads_the_committed_falls(tmp_path, monkeypatch):
+    """examples/hopper_falls_figure.py on the committed Hopper run: the falls it plots end where the report says."""
+    import runpy
+    import sys
+
+    run = ROOT / "results" / "table1" / "hopper-K10000"
+    script = runpy.run_path(str(ROOT / "examples" / "hopper_falls_figure.py"))
+    assert len(script["trace"](run, "residual", 6)["z"]) == 388  # "Episodes that ended early": 6 (388)
+    assert len(script["trace"](run, "prior", 6)["z"]) == 1000
+    with pytest.raises(FileNotFoundError, match=r"no residual episode for seed 99"):
+        script["trace"](run, "residual", 99)
+    out = tmp_path / "falls.png"
+    argv = ["hopper_falls_figure.py", str(run), "--falls", "residual:6", "greedy:6", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    runpy.run_path(str(ROOT / "examples" / "hopper_falls_figure.py"), run_name="__main__")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
