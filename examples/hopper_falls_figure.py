@@ -31,15 +31,25 @@ def trace(run: Path, method: str, seed: int) -> dict[str, list[float]]:
     return json.loads(path.read_text())["trace"]
 
 
+def fallen_episode(text: str) -> tuple[str, int]:
+    """``"METHOD:SEED"`` as ``(method, seed)``; a clear error for anything else."""
+    method, _, seed = text.rpartition(":")
+    if not method or not seed.isdigit():
+        raise argparse.ArgumentTypeError(f"expected METHOD:SEED (e.g. residual:6), got {text!r}")
+    return method, int(seed)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="a Hopper run directory of residual-mppi evaluate")
-    parser.add_argument("--falls", nargs="+", required=True, help="METHOD:SEED of each fallen episode to plot")
+    parser.add_argument(
+        "--falls", nargs="+", required=True, type=fallen_episode, help="METHOD:SEED of each fallen episode to plot"
+    )
     parser.add_argument("--beside", nargs="*", default=["prior"], help="methods drawn on the same seed for comparison")
     parser.add_argument("--window", type=int, default=150, help="steps before the fall shown")
     parser.add_argument("--out", type=Path, required=True, help="the figure (.png)")
     args = parser.parse_args()
-    falls = [(item.split(":")[0], int(item.split(":")[1])) for item in args.falls]
+    falls: list[tuple[str, int]] = args.falls
     plt = pyplot()
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     names = list(dict.fromkeys([*(m for m, _ in falls), *args.beside]))

@@ -64,6 +64,7 @@ def test_the_paper_k_script_runs_each_task_at_the_papers_k(monkeypatch):
 
 def test_the_hopper_falls_figure_reads_the_committed_falls(tmp_path, monkeypatch):
     """examples/hopper_falls_figure.py on the committed Hopper run: the falls it plots end where the report says."""
+    import argparse
     import runpy
     import sys
 
@@ -73,6 +74,9 @@ def test_the_hopper_falls_figure_reads_the_committed_falls(tmp_path, monkeypatch
     assert len(script["trace"](run, "prior", 6)["z"]) == 1000
     with pytest.raises(FileNotFoundError, match=r"no residual episode for seed 99"):
         script["trace"](run, "residual", 99)
+    assert script["fallen_episode"]("residual-fewshot:14") == ("residual-fewshot", 14)
+    with pytest.raises(argparse.ArgumentTypeError, match=r"expected METHOD:SEED \(e.g. residual:6\), got 'residual'"):
+        script["fallen_episode"]("residual")
     out = tmp_path / "falls.png"
     argv = ["hopper_falls_figure.py", str(run), "--falls", "residual:6", "greedy:6", "--out", str(out)]
     monkeypatch.setattr(sys, "argv", argv)
