@@ -16,8 +16,9 @@ Two measurements on one committed episode of a Table 1 run directory (``residual
    executes.
 3. **Replanning** (``--replan START ...``, optional). From each listed replayed state, a fresh planner of each
    ``--replan-methods`` method (``residual-sim``: Residual-MPPI on the true simulator, ~5 s a step at K = 10,000)
-   plans on for ``--replan-steps`` steps, once per ``--planner-seeds`` seed: does it fall too, and when? Planning on
-   the simulator from the same state tells a fall the model causes from one the objective leads to.
+   plans on for ``--replan-steps`` steps, once per ``--planner-seeds`` seed, at the task's K (``--replan-samples``
+   instead): does it fall too, and when? Planning on the simulator from the same state tells a fall the model causes
+   from one the objective leads to.
 
 Usage::
 
@@ -128,9 +129,28 @@ def probe(
         )
 
 
-def replan(run: Path, states: np.ndarray, *, starts: list[int], methods: list[str], planner_seeds: list[int], steps: int) -> None:
-    """Print, per start state, method and planner seed, whether a fresh planner from ``states[start]`` falls."""
-    task, spec = get_task("hopper"), jobs.EvalSpec("hopper")
+def replan(
+    run: Path,
+    states: np.ndarray,
+    *,
+    starts: list[int],
+    methods: list[str],
+    planner_seeds: list[int],
+    steps: int,
+    samples: int | None = None,
+) -> None:
+    """Print, per start state, method and planner seed, whether a fresh planner from ``states[start]`` falls.
+
+    Args:
+        run: The run directory (its ``fewshot_model.pt`` for ``residual-fewshot``).
+        states: Replayed observations ``(N, 11)``.
+        starts: Indices into ``states`` to plan on from.
+        methods: Planning methods (:data:`~residual_mppi_gym.eval.methods.METHODS` names).
+        planner_seeds: One fresh planner per seed (a seeded reset reseeds it).
+        steps: Steps each planner runs; it stops at a fall.
+        samples: ``K`` instead of the task's (``None``: the task's, as the run planned).
+    """
+    task, spec = get_task("hopper"), jobs.EvalSpec("hopper", samples=samples)
     prior = jobs.load_prior(task)
     for start in starts:
         if not 0 <= start < len(states):
@@ -179,6 +199,7 @@ def main() -> None:
     parser.add_argument("--replan-methods", nargs="+", default=["residual", "residual-sim"], choices=planners)
     parser.add_argument("--planner-seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--replan-steps", type=int, default=60, help="steps each fresh planner runs (it stops at a fall)")
+    parser.add_argument("--replan-samples", type=int, help="K of the fresh planners instead of the task's")
     args = parser.parse_args()
     torch.set_num_threads(1)
     states, actions = replay(args.run, args.method, args.seed)
@@ -194,6 +215,7 @@ def main() -> None:
             methods=args.replan_methods,
             planner_seeds=args.planner_seeds,
             steps=args.replan_steps,
+            samples=args.replan_samples,
         )
 
 

@@ -82,3 +82,33 @@ def test_the_hopper_falls_figure_reads_the_committed_falls(tmp_path, monkeypatch
     monkeypatch.setattr(sys, "argv", argv)
     runpy.run_path(str(ROOT / "examples" / "hopper_falls_figure.py"), run_name="__main__")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_replanning_from_a_state_reports_the_fall_that_must_come_and_none_where_it_need_not(capsys):
+    """examples/hopper_fewshot_falls.py's ``replan``: from a reset state no planner falls in 3 steps; from one leaning
+    at pitch 0.199 and tipping at 5 rad/s (past 0.2 within one 0.008 s step, whatever the action) every one falls at once."""
+    import runpy
+
+    import numpy as np
+
+    from residual_mppi_gym.tasks import get_task
+
+    script = runpy.run_path(str(ROOT / "examples" / "hopper_fewshot_falls.py"))
+    env = get_task("hopper").make_env()
+    upright, _ = env.reset(seed=0)
+    env.close()
+    tipping = np.array(upright, dtype=np.float64)
+    tipping[1], tipping[7] = 0.199, 5.0  # obs[1] = torso pitch qpos[2], obs[7] = its velocity qvel[2]
+    states = np.stack([upright, tipping])
+    run = ROOT / "results" / "table1" / "hopper-K10000"
+    kwargs = {"methods": ["residual", "residual-sim"], "planner_seeds": [0], "steps": 3, "samples": 16}
+    script["replan"](run, states, starts=[0, 1], **kwargs)
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(" (")[0] for line in lines] == [
+        "from step 0, residual, planner seed 0: no fall in 3 steps",
+        "from step 0, residual-sim, planner seed 0: no fall in 3 steps",
+        "from step 1, residual, planner seed 0: falls at step 2",
+        "from step 1, residual-sim, planner seed 0: falls at step 2",
+    ]
+    with pytest.raises(ValueError, match=r"--replan 2: the replayed episode has states 0..1"):
+        script["replan"](run, states, starts=[2], **kwargs)
