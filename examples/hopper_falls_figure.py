@@ -14,21 +14,20 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
+from residual_mppi_gym.eval.rundir import episode_path, read_episode
+from residual_mppi_gym.rewards.mujoco import HOPPER_REWARD
 from residual_mppi_gym.utils.figures import pyplot, save_figure
-
-HEALTHY_PITCH = 0.2
-HEALTHY_Z = 0.7
 
 
 def trace(run: Path, method: str, seed: int) -> dict[str, list[float]]:
     """The episode file's per-step trace of ``method`` on ``seed`` (keys ``x``, ``z`` and, if recorded, ``angle``)."""
-    path = run / "episodes" / method / f"{seed}.json"
-    if not path.exists():
+    path = episode_path(run, method, seed)
+    record = read_episode(path, method, seed)  # checks the file's checksum
+    if record is None:
         raise FileNotFoundError(f"{path}: no {method} episode for seed {seed} in {run}")
-    return json.loads(path.read_text())["trace"]
+    return record["trace"]
 
 
 def fallen_episode(text: str) -> tuple[str, int]:
@@ -66,8 +65,8 @@ def main() -> None:
             axes[0, col].plot(steps, [data["z"][t] for t in steps], label=name, **style)
             if "angle" in data:
                 axes[1, col].plot(steps, [data["angle"][t] for t in steps], label=name, **style)
-        axes[0, col].axhline(HEALTHY_Z, color="k", ls="--", lw=0.8)
-        for bound in (-HEALTHY_PITCH, HEALTHY_PITCH):
+        axes[0, col].axhline(HOPPER_REWARD.z_range[0], color="k", ls="--", lw=0.8)
+        for bound in HOPPER_REWARD.angle_range:
             axes[1, col].axhline(bound, color="k", ls="--", lw=0.8)
         axes[0, col].set_title(f"{method}, seed {seed}: ends at step {end}")
         axes[0, col].set_ylabel("z (m)")
