@@ -330,9 +330,10 @@ class TransitionDataset:
             raise CorruptFileError(f"{path} is not a readable TransitionDataset file ({type(exc).__name__}: {exc})") from exc
         if not isinstance(meta, dict):
             raise CorruptFileError(f"{path}: its meta entry should be a JSON object, got {type(meta).__name__}")
-        stored = meta.pop(CHECKSUM_KEY, None)
-        if stored is not None:
-            verify({"meta": meta, "arrays": arrays, CHECKSUM_KEY: stored}, path, "TransitionDataset")
+        checked: dict[str, Any] = {"meta": meta, "arrays": arrays}
+        if CHECKSUM_KEY in meta:
+            checked[CHECKSUM_KEY] = meta.pop(CHECKSUM_KEY)
+        verify(checked, path, "TransitionDataset")  # one without a checksum only inside allow_unverified()
         if meta.get("format") not in (FORMAT, FORMAT_DICT):
             raise CorruptFileError(f"{path} has format {meta.get('format')!r}, expected {FORMAT!r} or {FORMAT_DICT!r}")
         missing = [k for k in ("observation_space", "action_space", "capacity", "episode", "step") if k not in meta]

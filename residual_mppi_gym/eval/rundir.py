@@ -179,26 +179,32 @@ def read_episode(path: Path, method: str | None = None, seed: int | None = None)
 
     Episode files carry the SHA-256 of their content (``"sha256"``, removed from the record
     returned). One that parses but does not match it was edited or damaged after the run wrote
-    it: that is reported, never silently reused nor silently rerun over. Files without a
-    checksum (older versions) are read as before; one cut off mid-write (not JSON) is ``None``,
-    an episode to run again.
+    it: that is reported, never silently reused nor silently rerun over. A JSON object without a
+    checksum is refused too (an old file, or a damaged checksum entry), except inside
+    :func:`~residual_mppi_gym.utils.integrity.allow_unverified`; one cut off mid-write (not JSON)
+    is ``None``, an episode to run again.
 
     Raises:
-        CorruptFileError: the file's content does not match its checksum (naming the file).
+        CorruptFileError: the file's content does not match its checksum, or it carries none
+            (naming the file).
     """
     try:
         record = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
-    if isinstance(record, dict) and CHECKSUM_KEY in record:
-        try:
-            verify(record, path, "episode")
-        except CorruptFileError as exc:
-            raise CorruptFileError(
-                f"{path}: this episode file does not match its SHA-256 checksum, so it was edited or damaged after "
-                "the run wrote it; restore it, or delete it to run the episode again (rerun the same evaluate command)"
-            ) from exc
-        record.pop(CHECKSUM_KEY)
+    if isinstance(record, dict):
+        if CHECKSUM_KEY not in record:
+            verify(record, path, "episode")  # refuses it, except inside allow_unverified()
+        else:
+            try:
+                verify(record, path, "episode")
+            except CorruptFileError as exc:
+                raise CorruptFileError(
+                    f"{path}: this episode file does not match its SHA-256 checksum, so it was edited or damaged "
+                    "after the run wrote it; restore it, or delete it to run the episode again (rerun the same "
+                    "evaluate command)"
+                ) from exc
+            record.pop(CHECKSUM_KEY)
     if not isinstance(record, dict) or not isinstance(record.get("result"), dict):
         return None
     result = record["result"]

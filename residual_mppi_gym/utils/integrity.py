@@ -20,12 +20,14 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import hashlib
 import json
 import math
 import os
 import struct
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +36,51 @@ import numpy as np
 from residual_mppi_gym.errors import CorruptFileError
 
 CHECKSUM_KEY = "sha256"
+
+_UNVERIFIED_ALLOWED: contextvars.ContextVar[bool] = contextvars.ContextVar("unverified_allowed", default=False)
+
+
+@contextlib.contextmanager
+def allow_unverified() -> Iterator[None]:
+    """Within this block, files that carry no checksum load (unverified) instead of raising.
+
+    Every file the package writes carries its SHA-256, so a file without one was written before
+    checksums existed, or its checksum entry was damaged (one flipped bit in the key's name is
+    enough). Outside this block both raise :class:`~residual_mppi_gym.errors.CorruptFileError`:
+    the data never switches verification off. Use it only for old files you made, and rewrite
+    them sealed (``residual-mppi upgrade PATH``). A file that carries a checksum is always
+    checked, inside the block too.
+
+    Example:
+        >>> payload = {"format": "demo/1", "weights": [1.0, 2.0]}  # no checksum: an old file
+        >>> verify(payload, "old.pt", "demo")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        residual_mppi_gym.errors.CorruptFileError: old.pt: this demo file carries no SHA-256 checksum ...
+        >>> with allow_unverified():
+        ...     verify(payload, "old.pt", "demo")
+        False
+    """
+    token = _UNVERIFIED_ALLOWED.set(True)
+    try:
+        yield
+    finally:
+        _UNVERIFIED_ALLOWED.reset(token)
+
+
+def unverified_allowed() -> bool:
+    """Whether the caller is inside :func:`allow_unverified`."""
+    return _UNVERIFIED_ALLOWED.get()
+
+
+def missing_checksum_error(path: str | os.PathLike, what: str) -> CorruptFileError:
+    """The error for a file that carries no checksum, outside :func:`allow_unverified`."""
+    return CorruptFileError(
+        f"{path}: this {what} file carries no SHA-256 checksum, so it cannot be verified: it was written before "
+        "checksums (an old version) or its checksum entry was damaged. If you made it, rewrite it sealed with "
+        "`residual-mppi upgrade PATH` (or load it inside `with residual_mppi_gym.utils.integrity.allow_unverified():`); "
+        "otherwise remake it"
+    )
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
@@ -125,14 +172,21 @@ def seal_json(payload: Mapping[str, Any], default: Callable[[Any], Any] | None =
 
 
 def verify(payload: Mapping[str, Any], path: str | os.PathLike, what: str, key: str = CHECKSUM_KEY) -> bool:
-    """Check the digest a payload carries; ``False`` if it carries none (a file of an older version).
+    """Check the digest a payload carries.
+
+    Returns:
+        ``True``: it matches. ``False``: the payload carries none and the caller is inside
+        :func:`allow_unverified` (an old file, loaded unverified on purpose).
 
     Raises:
-        CorruptFileError: the digest does not match (naming ``path``).
+        CorruptFileError: the digest does not match, or the payload carries none outside
+            :func:`allow_unverified` (naming ``path``).
     """
-    stored = payload.get(key)
-    if stored is None:
-        return False
+    if key not in payload:
+        if unverified_allowed():
+            return False
+        raise missing_checksum_error(path, what)
+    stored = payload[key]
     body = {k: v for k, v in payload.items() if k != key}
     try:
         actual = content_digest(body)
@@ -149,7 +203,7 @@ def verify(payload: Mapping[str, Any], path: str | os.PathLike, what: str, key: 
 def read_sealed_json(path: str | os.PathLike, what: str, redo: str, mismatch: str | None = None) -> dict[str, Any]:
     """A JSON object the package wrote with :func:`seal_json`, its checksum checked and removed.
 
-    A file without a checksum (written by an older version) is read as it is.
+    A file without a checksum is refused, except inside :func:`allow_unverified`.
 
     Args:
         path: The JSON file.
@@ -160,8 +214,8 @@ def read_sealed_json(path: str | os.PathLike, what: str, redo: str, mismatch: st
 
     Raises:
         FileNotFoundError: there is no such file.
-        CorruptFileError: it is not JSON, not a JSON object, or does not match its checksum
-            (naming the file).
+        CorruptFileError: it is not JSON, not a JSON object, does not match its checksum or
+            carries none (naming the file).
     """
     try:
         payload = json.loads(Path(path).read_text())
@@ -169,10 +223,13 @@ def read_sealed_json(path: str | os.PathLike, what: str, redo: str, mismatch: st
         raise CorruptFileError(f"{path}: not a readable {what} ({type(exc).__name__}: {exc}); {redo}") from exc
     if not isinstance(payload, dict):
         raise CorruptFileError(f"{path}: not a {what} (a JSON object), got {type(payload).__name__}; {redo}")
-    try:
-        verify(payload, path, what)
-    except CorruptFileError as exc:
-        raise CorruptFileError(f"{path}: {mismatch}" if mismatch else f"{exc}; {redo}") from exc
+    if CHECKSUM_KEY not in payload:
+        verify(payload, path, what)  # refuses it, except inside allow_unverified()
+    else:
+        try:
+            verify(payload, path, what)
+        except CorruptFileError as exc:
+            raise CorruptFileError(f"{path}: {mismatch}" if mismatch else f"{exc}; {redo}") from exc
     payload.pop(CHECKSUM_KEY, None)
     return payload
 
