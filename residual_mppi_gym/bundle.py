@@ -16,9 +16,13 @@ The folder holds:
   code is named, never pickled;
 * ``manifest.json``: the format, the package versions and the SHA-256 of both files.
 
-**Trust.** Loading checks both files against the manifest, and the policy file member by member.
-Importing a reward outside ``residual_mppi_gym`` runs that module's code, so such a reference
-needs ``trusted=True``, as a prior or model that needs SB3's unpickling loader does
+**Trust.** Loading checks both files against the manifest, and the policy file member by member;
+the checksums catch damage, not a deliberate edit (whoever edits ``bundle.json`` can rewrite
+``manifest.json`` too). So nothing a bundle names runs code without ``trusted=True``: a reward
+loads only if it is registered in ``residual_mppi_gym`` for the purpose
+(:mod:`residual_mppi_gym.utils.imports`; nothing else is imported, no name is walked), the env id
+must be in gymnasium's registry (a ``module:`` part only for the package's env modules), and a
+prior or model that needs SB3's unpickling loader or an import of its own needs trust as well
 (README, *Security*).
 
 **Atomic.** :meth:`CustomizationBundle.save` writes into a temporary folder next to the target
@@ -40,7 +44,7 @@ import gymnasium as gym
 
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.policy import ResidualMPPIPolicy
-from residual_mppi_gym.utils.imports import import_object
+from residual_mppi_gym.utils.imports import REWARD, check_env_id, import_object
 from residual_mppi_gym.utils.integrity import verify_file
 from residual_mppi_gym.utils.pipeline import write_manifest
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
@@ -120,17 +124,25 @@ class CodeRef:
         """Import ``target`` (and call it with ``kwargs``).
 
         Raises:
-            UntrustedFileError: ``target`` lies outside ``residual_mppi_gym`` and not ``trusted``
-                (:func:`~residual_mppi_gym.utils.imports.import_object`).
-            CorruptFileError: it cannot be imported or built.
+            UntrustedFileError: ``target`` is not a reward registered in ``residual_mppi_gym`` and
+                not ``trusted`` (:func:`~residual_mppi_gym.utils.imports.import_object`): nothing
+                else is imported.
+            CorruptFileError: it cannot be imported or built, or is not a reward.
         """
-        obj = import_object(self.target, trusted=trusted, what="the reward", source=source)
-        if self.kwargs is None:
-            return obj
-        try:
-            return obj(**self.kwargs)
-        except Exception as exc:  # a reward's constructor raises what it likes
-            raise CorruptFileError(f"{source}: {self.target!r}(**{self.kwargs}) cannot be built ({exc})") from exc
+        obj = import_object(self.target, trusted=trusted, purpose=REWARD, source=source)
+        if self.kwargs is not None:
+            if not callable(obj):
+                raise CorruptFileError(f"{source}: {self.target!r} is a {type(obj).__name__}, not a reward class or factory")
+            try:
+                obj = obj(**self.kwargs)
+            except Exception as exc:  # a reward's constructor raises what it likes
+                raise CorruptFileError(f"{source}: {self.target!r}(**{self.kwargs}) cannot be built ({exc})") from exc
+        if not callable(obj) or isinstance(obj, type):
+            raise CorruptFileError(
+                f"{source}: {self.target!r} gives a {type(obj).__name__}, not a reward r(obs, action, next_obs); a reward "
+                "class is named with its constructor's kwargs (a dict, {} for none)"
+            )
+        return obj
 
     def to_json(self) -> dict[str, Any]:
         """``{"target": ..., "kwargs": ...}``."""
@@ -232,14 +244,16 @@ class CustomizationBundle:
 
         Args:
             folder: The bundle's folder.
-            trusted: Allow what runs code: rewards outside ``residual_mppi_gym``, a prior or model
-                that needs SB3's unpickling loader or an import outside the package.
+            trusted: Allow what runs code: rewards and model classes that are not registered in
+                ``residual_mppi_gym`` (:mod:`residual_mppi_gym.utils.imports`), an env id whose
+                ``module:`` part ``gym.make`` would import, a prior that needs SB3's unpickling loader.
             device: Torch device of the planner (default: the saved config's).
 
         Raises:
             FileNotFoundError: no such folder or a missing file.
             CorruptFileError: a file differs from the SHA-256 its manifest records, or is not a bundle's.
-            UntrustedFileError: it names code outside the package and ``trusted`` is not set.
+            UntrustedFileError: it names code that is not registered in the package (or an env
+                module) and ``trusted`` is not set; nothing of it was imported.
             SpaceMismatchError: the env it names no longer has the saved spaces.
         """
         root = Path(folder)
@@ -255,19 +269,30 @@ class CustomizationBundle:
         except (ValueError, KeyError, TypeError) as exc:
             raise CorruptFileError(f"{source}: {MANIFEST_FILE} is not a bundle manifest of {BUNDLE_FORMAT!r} ({exc})") from exc
         for name in (POLICY_FILE, BUNDLE_FILE):
-            verify_file(root / name, str(files[name]["sha256"]), f"bundle's {name}")
-        description = json.loads((root / BUNDLE_FILE).read_text())
+            entry = files[name]
+            expected = entry.get("sha256") if isinstance(entry, Mapping) else None
+            if not isinstance(expected, str):
+                raise CorruptFileError(f"{source}: {MANIFEST_FILE} records no SHA-256 for {name} (got {entry!r})")
+            verify_file(root / name, expected, f"bundle's {name}")
+        try:
+            description = json.loads((root / BUNDLE_FILE).read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise CorruptFileError(f"{source}: {BUNDLE_FILE} is not JSON ({exc})") from exc
         if not isinstance(description, dict) or description.get("format") != BUNDLE_FORMAT:
             raise CorruptFileError(f"{source}: {BUNDLE_FILE} is not of format {BUNDLE_FORMAT!r}")
         addon = CodeRef.from_json(description.get("addon_reward"), f"{source} ({BUNDLE_FILE})")
         basic_json = description.get("basic_reward")
         basic = None if basic_json is None else CodeRef.from_json(basic_json, f"{source} ({BUNDLE_FILE})")
         env_id, env_kwargs = description.get("env_id"), description.get("env_kwargs")
-        if not isinstance(env_id, str) or not isinstance(env_kwargs, dict):
-            raise CorruptFileError(f"{source}: {BUNDLE_FILE} lacks a string env_id and a dict env_kwargs")
+        if not isinstance(env_id, str) or not isinstance(env_kwargs, dict) or not _plain(env_kwargs):
+            raise CorruptFileError(f"{source}: {BUNDLE_FILE} lacks a string env_id and a dict env_kwargs of plain data")
+        env_id = check_env_id(env_id, trusted=trusted, source=f"{source} ({BUNDLE_FILE})")
         addon_fn = addon.resolve(trusted, source)
         basic_fn = None if basic is None else basic.resolve(trusted, source)
-        env = gym.make(env_id, **env_kwargs)
+        try:
+            env = gym.make(env_id, **env_kwargs)
+        except (TypeError, gym.error.Error) as exc:
+            raise CorruptFileError(f"{source}: gym.make({env_id!r}, **{env_kwargs}) fails ({type(exc).__name__}: {exc})") from exc
         try:
             policy = ResidualMPPIPolicy.load(
                 root / POLICY_FILE, addon_fn, basic_reward=basic_fn, env=env, trusted=trusted, device=device

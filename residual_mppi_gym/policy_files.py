@@ -66,7 +66,7 @@ from residual_mppi_gym.priors import sb3_files
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.priors.sb3 import SB3Prior
-from residual_mppi_gym.utils.imports import import_object
+from residual_mppi_gym.utils.imports import DYNAMICS_CLASS, import_object
 from residual_mppi_gym.utils.integrity import content_digest
 from residual_mppi_gym.utils.io import atomic_path
 from residual_mppi_gym.utils.pipeline import config_from_args, write_manifest
@@ -275,7 +275,7 @@ def _load_dynamics(entry: Any, folder: Path, source: str, spaces_env: gym.Env[An
             return load_model_file(folder / DYNAMICS, env=spaces_env, map_location=device)
         except CorruptFileError as exc:
             raise CorruptFileError(f"{source} ({DYNAMICS}): {exc}") from exc
-    target = import_object(str(entry["import"]), trusted=trusted, what="the dynamics class", source=source)
+    target = import_object(entry["import"], trusted=trusted, purpose=DYNAMICS_CLASS, source=source)
     if not isinstance(target, type):
         raise CorruptFileError(f"{source}: its dynamics entry {entry['import']!r} is not a class")
     return target()

@@ -6,9 +6,12 @@ from typing import Any
 
 import torch
 
+from residual_mppi_gym.utils.imports import DYNAMICS_CLASS, registered
+
 Tensor = torch.Tensor
 
 
+@registered(DYNAMICS_CLASS)
 class PendulumDynamics:
     """Gymnasium's ``Pendulum-v1`` transition, exactly, on batched observations.
 
@@ -54,6 +57,7 @@ class PendulumDynamics:
         return f"PendulumDynamics(g={self.g}, m={self.m}, l={self.l}, dt={self.dt})"
 
 
+@registered(DYNAMICS_CLASS)
 class PendulumStateDynamics:
     """``Pendulum-v1`` as a :class:`~residual_mppi_gym.types.StatefulDynamics` on ``(θ, θ̇)``.
 

@@ -29,10 +29,12 @@ import torch
 
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.layout import D_CENTER, HALF_WIDTH
+from residual_mppi_gym.utils.imports import REWARD, registered
 
 Tensor = torch.Tensor
 
 
+@registered(REWARD)
 class OffCoursePenalty:
     """``r_R = −c·ReLU(d_center² − d_map²)`` of the observation reached, ``(N, n) -> (N,)``.
 
@@ -69,6 +71,7 @@ class OffCoursePenalty:
 OFF_COURSE_PENALTY = OffCoursePenalty()
 
 
+@registered(REWARD)
 class ProgressReward:
     """The env's reward from observations: centre-line progress [m] minus ``action_cost·‖a‖²``.
 

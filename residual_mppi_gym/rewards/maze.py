@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from residual_mppi_gym.utils.imports import REWARD, registered
+
 Tensor = torch.Tensor
 
 #: The key of the position in a goal-conditioned observation (PointMaze: the ball's ``x, y``).
@@ -49,6 +51,7 @@ def _discs(centres: Any, radii: Any) -> tuple[np.ndarray, np.ndarray]:
     return c, np.array(r)
 
 
+@registered(REWARD)
 class HazardPenalty:
     """``r_R = −c·Σ_j ReLU(r_j − ‖p − centre_j‖)`` of the position ``p`` reached, batched.
 

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import torch
 
+from residual_mppi_gym.utils.imports import REWARD, registered
+
 Tensor = torch.Tensor
 
 
@@ -39,6 +41,7 @@ def _trapezoid(obs: Tensor, next_obs: Tensor, index: int) -> Tensor:
     return 0.5 * (obs[:, index] + next_obs[:, index])
 
 
+@registered(REWARD)
 class JointAnglePenalty:
     """``r_R = −weight·|θ|`` of one joint angle of the state reached, ``(N, n) -> (N,)``.
 
@@ -61,6 +64,7 @@ class JointAnglePenalty:
         return f"JointAnglePenalty(index={self.index}, weight={self.weight})"
 
 
+@registered(REWARD)
 class HeightBonus:
     """``r_R = weight·(z − reference)`` of the state reached (the paper's Hopper: ``10·(z − 1)``).
 
@@ -79,6 +83,7 @@ class HeightBonus:
         return f"HeightBonus(index={self.index}, weight={self.weight}, reference={self.reference})"
 
 
+@registered(REWARD)
 class VelocityReward:
     """``r_R = weight·Δy/Δt`` estimated as ``weight·½(v_t + v_{t+1})`` from a velocity entry.
 
@@ -100,6 +105,7 @@ class VelocityReward:
         return f"VelocityReward(index={self.index}, weight={self.weight})"
 
 
+@registered(REWARD)
 class LocomotionReward:
     """A v5 locomotion env's own reward from observations: forward + healthy − control cost.
 

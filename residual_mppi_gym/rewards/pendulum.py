@@ -6,9 +6,12 @@ import math
 
 import torch
 
+from residual_mppi_gym.utils.imports import REWARD, registered
+
 Tensor = torch.Tensor
 
 
+@registered(REWARD)
 def pendulum_reward(obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
     """``Pendulum-v1``'s own reward ``-(θ² + 0.1 θ̇² + 0.001 u²)`` with θ wrapped to [-π, π).
 
@@ -21,11 +24,13 @@ def pendulum_reward(obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
     return -(th**2 + 0.1 * obs[:, 2] ** 2 + 0.001 * u**2)
 
 
+@registered(REWARD)
 def torque_penalty(weight: float = 1.0) -> "TorquePenalty":
     """An add-on ``-weight·u²``: "a weaker motor" the prior was never trained for."""
     return TorquePenalty(weight)
 
 
+@registered(REWARD)
 class TorquePenalty:
     """``r_R(x, u, x') = -weight·u²``, ``(N, 3), (N, 1), (N, 3) -> (N,)``.
 

@@ -80,6 +80,7 @@ from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.maze import HazardPenalty
 from residual_mppi_gym.tasks.base import Task, shipped_model
 from residual_mppi_gym.utils.deprecation import moved
+from residual_mppi_gym.utils.imports import REWARD, registered
 
 Tensor = torch.Tensor
 
@@ -118,6 +119,7 @@ def cell_centre(row: int, col: int, maze_map: Sequence[Sequence[Any]] = MAZE_MAP
     return (col + 0.5) - cols / 2, rows / 2 - (row + 0.5)
 
 
+@registered(REWARD)
 def sparse_reward(obs: Any, action: Tensor, next_obs: Mapping[str, Tensor] | Tensor) -> Tensor:
     """The env's sparse reward ``1[‖achieved_goal − desired_goal‖ ≤ 0.45]`` of ``next_obs``, ``(N,)``.
 

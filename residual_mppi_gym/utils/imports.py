@@ -1,42 +1,181 @@
-"""Objects named by import path in a file (``"module:qualname"``), imported only where that is safe.
+"""Objects named by import path in a file (``"module:qualname"``): by registry from an untrusted file.
 
-A policy file names a parameter-free model class this way and a bundle its rewards. Importing
-a module runs its code, so a path outside ``residual_mppi_gym`` needs the caller's ``trusted=True``.
+A bundle names its rewards this way and a policy file a parameter-free model class. A file is
+data anyone may have edited, so a name in it is never *walked* (``import_module`` then
+``getattr`` along the qualname: that reaches whatever a module's globals hold, ``os.system``
+included, and importing a module runs its code). Without ``trusted=True`` a name loads only if
+it is **registered for that purpose**: the object was decorated with :func:`registered` in one
+of the modules :data:`PROVIDERS` lists for the purpose, and is found in the registry under
+exactly ``"its.__module__:its.__qualname__"``. Only those listed modules are ever imported on
+behalf of an untrusted file. ``trusted=True`` (the caller made or trusts the file) imports and
+walks any path.
+
+Example:
+    >>> import_object("residual_mppi_gym.rewards.pendulum:TorquePenalty", trusted=False, purpose=REWARD, source="b")
+    <class 'residual_mppi_gym.rewards.pendulum.TorquePenalty'>
+    >>> import_object("residual_mppi_gym.bundle:os.system", trusted=False, purpose=REWARD, source="b")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    residual_mppi_gym.errors.UntrustedFileError: refusing to import 'residual_mppi_gym.bundle:os.system' (a reward) ...
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Any
+import inspect
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 
 PACKAGE = __name__.partition(".")[0]  # "residual_mppi_gym"
 
+#: The purposes a file may name an object for.
+REWARD, DYNAMICS_CLASS = "reward", "dynamics class"
 
-def import_object(path: str, *, trusted: bool, what: str, source: str) -> Any:
+#: Per purpose, the modules that register objects for it: the only modules imported for an untrusted file.
+PROVIDERS: dict[str, tuple[str, ...]] = {
+    REWARD: (
+        f"{PACKAGE}.rewards.pendulum",
+        f"{PACKAGE}.rewards.mujoco",
+        f"{PACKAGE}.rewards.maze",
+        f"{PACKAGE}.racing.rewards",
+        f"{PACKAGE}.tasks.pointmaze",
+    ),
+    DYNAMICS_CLASS: (f"{PACKAGE}.dynamics.analytic",),
+}
+
+_REGISTRY: dict[str, dict[str, Any]] = {purpose: {} for purpose in PROVIDERS}
+
+T = TypeVar("T")
+
+
+def registered(purpose: str) -> Callable[[T], T]:
+    """Decorator: a function or class a file may name for ``purpose`` without ``trusted=True``.
+
+    Args:
+        purpose: :data:`REWARD` or :data:`DYNAMICS_CLASS`.
+
+    Raises:
+        ValueError: an unknown purpose, or a module that :data:`PROVIDERS` does not list for it
+            (add it there: that list is what an untrusted file may make the package import).
+        TypeError: neither a function nor a class, or one that cannot be named from another
+            process (a lambda, a local).
+    """
+    if purpose not in PROVIDERS:
+        raise ValueError(f"purpose must be one of {sorted(PROVIDERS)}, got {purpose!r}")
+
+    def register(obj: T) -> T:
+        if not (inspect.isfunction(obj) or inspect.isclass(obj)):
+            raise TypeError(f"only functions and classes are registered, got a {type(obj).__name__}")
+        module, qualname = obj.__module__, obj.__qualname__
+        if "<" in qualname or "." in qualname:
+            raise TypeError(f"{module}:{qualname} is not a module-level function or class")
+        if module not in PROVIDERS[purpose]:
+            raise ValueError(f"{module} registers a {purpose} but PROVIDERS[{purpose!r}] does not list it; add it there")
+        _REGISTRY[purpose][f"{module}:{qualname}"] = obj
+        return obj
+
+    return register
+
+
+def registered_names(purpose: str) -> list[str]:
+    """Every ``"module:qualname"`` registered for ``purpose`` (importing its :data:`PROVIDERS`)."""
+    for module in PROVIDERS[purpose]:
+        importlib.import_module(module)
+    return sorted(_REGISTRY[purpose])
+
+
+def is_registered(path: str, purpose: str) -> bool:
+    """Whether ``path`` would load for ``purpose`` without ``trusted=True``."""
+    module = path.partition(":")[0]
+    if module not in PROVIDERS.get(purpose, ()):
+        return False
+    importlib.import_module(module)
+    return path in _REGISTRY[purpose]
+
+
+def import_object(path: str, *, trusted: bool, purpose: str, source: str) -> Any:
     """The object at ``path`` (``"module:qualname"``).
 
     Args:
         path: ``"module:qualname"``.
-        trusted: Allow a module outside ``residual_mppi_gym``.
-        what: What it is, for messages (``"the dynamics class"``, ``"the reward"``).
+        trusted: Import and walk any path (the caller made or trusts the file that names it).
+        purpose: :data:`REWARD` or :data:`DYNAMICS_CLASS`: without ``trusted``, ``path`` must be
+            registered for it.
         source: The file that names it, for messages.
 
     Raises:
-        UntrustedFileError: ``path`` lies outside the package and ``trusted`` is not set (nothing imported).
+        UntrustedFileError: ``path`` is not registered for ``purpose`` and ``trusted`` is not set
+            (nothing outside :data:`PROVIDERS` was imported).
         CorruptFileError: it cannot be imported.
     """
+    if purpose not in PROVIDERS:
+        raise ValueError(f"purpose must be one of {sorted(PROVIDERS)}, got {purpose!r}")
+    if not isinstance(path, str):
+        raise CorruptFileError(f"{source}: expected an import path 'module:qualname' (a {purpose}), got {path!r}")
+    if not trusted:
+        if not is_registered(path, purpose):
+            raise UntrustedFileError(
+                f"refusing to import {path!r} (a {purpose}) that {source} names without trusted=True: from a file "
+                f"that may have been edited, only the {purpose}s registered in {PACKAGE} load "
+                f"({', '.join(registered_names(purpose))}), since importing anything else can run code; pass "
+                "trusted=True only for files you made or trust"
+            )
+        return _REGISTRY[purpose][path]
     module, _, qualname = path.partition(":")
-    if not (module == PACKAGE or module.startswith(PACKAGE + ".")) and not trusted:
-        raise UntrustedFileError(
-            f"refusing to import {path!r} ({what}) that {source} names without trusted=True: importing a module "
-            f"outside {PACKAGE} runs its code; pass trusted=True only for files you made or trust"
-        )
     try:
         obj: Any = importlib.import_module(module)
         for part in qualname.split("."):
             obj = getattr(obj, part)
     except (ImportError, AttributeError, ValueError) as exc:
-        raise CorruptFileError(f"{source}: {path!r} ({what}) cannot be imported ({exc})") from exc
+        raise CorruptFileError(f"{source}: {path!r} (a {purpose}) cannot be imported ({exc})") from exc
     return obj
+
+
+#: Modules a file's env id may name in gymnasium's ``"module:EnvId"`` form without ``trusted=True``:
+#: the package's own envs and the env packages it depends on (importing them registers their ids).
+ENV_MODULES = (f"{PACKAGE}.envs", "gymnasium_robotics", "highway_env")
+
+
+def check_env_id(env_id: Any, *, trusted: bool, source: str) -> str:
+    """An env id from a file, refused where ``gym.make`` would import code the file chose.
+
+    ``gym.make("somemodule:Pendulum-v1")`` imports ``somemodule`` first. Without ``trusted`` an id
+    may name only a module of :data:`ENV_MODULES` that way, and the id itself must then be in
+    gymnasium's registry (so ``gym.make`` runs only an entry point that installed code registered).
+
+    Args:
+        env_id: The id as the file holds it.
+        trusted: Accept any id (``gym.make`` may import the module it names).
+        source: The file that names it, for messages.
+
+    Returns:
+        ``env_id``.
+
+    Raises:
+        CorruptFileError: not a string, or (without ``trusted``) not a registered id.
+        UntrustedFileError: (without ``trusted``) its ``module:`` part is not in :data:`ENV_MODULES`.
+    """
+    if not isinstance(env_id, str) or not env_id:
+        raise CorruptFileError(f"{source}: expected a Gymnasium env id (a string), got {env_id!r}")
+    if trusted:
+        return env_id
+    module, sep, name = env_id.rpartition(":")
+    if sep:
+        if module not in ENV_MODULES:
+            raise UntrustedFileError(
+                f"refusing the env id {env_id!r} that {source} names without trusted=True: gym.make would import the "
+                f"module {module!r} first, which runs its code; an untrusted file may name only ids registered in "
+                f"gymnasium's registry, or the modules {list(ENV_MODULES)} that way; pass trusted=True only for "
+                "files you made or trust"
+            )
+        importlib.import_module(module)
+    from gymnasium.envs.registration import registry
+
+    if name not in registry:
+        raise CorruptFileError(
+            f"{source}: the env id {env_id!r} is not registered in gymnasium's registry (import the package that "
+            "registers it first, or check the id)"
+        )
+    return env_id
