@@ -148,7 +148,8 @@ def forge_bundle(folder: Path, **changes) -> None:
     description = json.loads((folder / "bundle.json").read_text())
     description.update(changes)
     (folder / "bundle.json").write_text(json.dumps(description))
-    write_manifest(folder, {"format": json.loads((folder / "manifest.json").read_text())["format"]}, files=["policy.zip", "bundle.json"])
+    fmt = json.loads((folder / "manifest.json").read_text())["format"]
+    write_manifest(folder, {"format": fmt}, files=["policy.zip", "bundle.json"])
 
 
 def test_an_edited_bundle_runs_no_gadget_in_load_or_cli_run(saved_bundle, marker, capsys):
@@ -159,13 +160,14 @@ def test_an_edited_bundle_runs_no_gadget_in_load_or_cli_run(saved_bundle, marker
             forge_bundle(saved_bundle, **{field: {"target": target, "kwargs": kwargs}})
             with pytest.raises(UntrustedFileError):
                 CustomizationBundle.load(saved_bundle)
-    forge_bundle(saved_bundle, basic_reward=None, addon_reward={"target": reward_gadgets(path, module)[0][0], "kwargs": {"command": f"touch {path}"}})
+    system = {"target": "residual_mppi_gym.bundle:os.system", "kwargs": {"command": f"touch {path}"}}
+    forge_bundle(saved_bundle, basic_reward=None, addon_reward=system)
     assert cli_main(["run", str(saved_bundle), "--episodes", "1"]) == 2
     assert "refusing to import" in capsys.readouterr().err
 
 
 def test_an_edited_bundles_env_id_imports_nothing(saved_bundle, marker):
-    path, module = marker
+    _, module = marker
     for env_id in (f"{module}:Pendulum-v1", "residual_mppi_gym.bundle:Pendulum-v1", "os:Pendulum-v1", f"{module}.sub:X-v0"):
         forge_bundle(saved_bundle, env_id=env_id)
         with pytest.raises(UntrustedFileError, match="refusing the env id"):
@@ -175,7 +177,7 @@ def test_an_edited_bundles_env_id_imports_nothing(saved_bundle, marker):
         with pytest.raises(CorruptFileError):
             CustomizationBundle.load(saved_bundle)
     forge_bundle(saved_bundle, env_id="Pendulum-v1", env_kwargs={"nosuch": 1})
-    with pytest.raises(CorruptFileError, match="gym.make"):
+    with pytest.raises(CorruptFileError, match=r"gym\.make"):
         CustomizationBundle.load(saved_bundle)
 
 
@@ -192,7 +194,8 @@ def test_a_non_callable_or_unbuildable_reward_is_a_corrupt_file(saved_bundle):
     forge_bundle(saved_bundle, addon_reward={"target": "residual_mppi_gym.rewards.pendulum:TorquePenalty", "kwargs": None})
     with pytest.raises(CorruptFileError, match="not a reward"):
         CustomizationBundle.load(saved_bundle)
-    forge_bundle(saved_bundle, addon_reward={"target": "residual_mppi_gym.rewards.pendulum:TorquePenalty", "kwargs": {"nosuch": 1}})
+    torque = "residual_mppi_gym.rewards.pendulum:TorquePenalty"
+    forge_bundle(saved_bundle, addon_reward={"target": torque, "kwargs": {"nosuch": 1}})
     with pytest.raises(CorruptFileError, match="cannot be built"):
         CustomizationBundle.load(saved_bundle)
 
