@@ -34,7 +34,14 @@ from residual_mppi_gym.eval.harness import (
 )
 from residual_mppi_gym.eval.jobs import EvalSpec
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, read_sealed_json, seal, seal_json
-from residual_mppi_gym.utils.io import STALE_SECONDS, atomic_write_bytes, orphaned_temporaries
+from residual_mppi_gym.utils.io import (
+    NAME_MAX,
+    STALE_SECONDS,
+    atomic_path,
+    atomic_write_bytes,
+    orphaned_temporaries,
+    temporary_stem,
+)
 from residual_mppi_gym.utils.torch_files import load_payload
 
 BOX2, BOX1 = gym.spaces.Box(-1.0, 1.0, (2,)), gym.spaces.Box(-1.0, 1.0, (1,))
@@ -257,6 +264,40 @@ def test_only_orphaned_temporaries_of_the_same_target_are_removed(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert target.read_bytes() == b"new" and target.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def _name_of(size: int, letter: str) -> str:
+    """A ``.pt`` file name of ``size`` bytes, of ``letter`` (padded with ASCII where a multibyte letter does not fit)."""
+    body = letter * ((size - 3) // len(letter.encode()))
+    return body + "m" * (size - 3 - len(body.encode())) + ".pt"
+
+
+@pytest.mark.parametrize("letter", ["m", "é"])
+def test_names_up_to_the_filename_limit_save_and_their_orphans_are_still_removed(tmp_path, letter):
+    done = subprocess.Popen([sys.executable, "-c", "pass"])
+    done.wait()
+    dead = done.pid
+    for size in range(200, NAME_MAX + 1):
+        name = _name_of(size, letter)
+        assert len(name.encode()) == size
+        target = tmp_path / name
+        stem = temporary_stem(name)
+        orphan = tmp_path / f".{stem}.{dead}.abcd1234.tmp"
+        live = tmp_path / f".{stem}.{os.getppid()}.abcd1234.tmp"
+        other = tmp_path / f".{temporary_stem(name[:-4] + 'x.pt')}.{dead}.abcd1234.tmp"  # another target's
+        for path in (orphan, live, other):
+            assert len(path.name.encode()) <= NAME_MAX
+            path.write_bytes(b"partial")
+        atomic_write_bytes(target, f"{size}".encode())
+        assert target.read_bytes() == f"{size}".encode()
+        assert not orphan.exists() and live.exists() and other.exists()
+        with atomic_path(target, suffix=".zip") as tmp:  # a writer's own suffix fits too
+            assert len(tmp.name.encode()) <= NAME_MAX
+            tmp.write_bytes(b"zip")
+        assert target.read_bytes() == b"zip"
+        for path in (live, other):
+            path.unlink()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")) == []
 
 
 # -- (c) missing entries ---------------------------------------------------------------------

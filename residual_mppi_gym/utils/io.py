@@ -6,10 +6,15 @@ the next write to the same target removes it once its writer process ``<pid>`` i
 (temporary files of live writers, other processes saving the same target concurrently, are
 left alone), and removes the pid-less ``.<name>.<random><suffix>.tmp`` of older versions
 once they are an hour old.
+
+A name too long for that to fit the 255-byte filename limit (one over 230 bytes, less a suffix)
+is shortened in the temporary name to its start and a hash of the whole (:func:`temporary_stem`),
+the same for every writer of the target, so orphans are still found.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -23,6 +28,31 @@ from typing import Any
 #: Pid-less temporary files (of older versions) older than this many seconds are removed.
 STALE_SECONDS = 3600.0
 _RANDOM = r"[a-z0-9_]{8}"  # tempfile.mkstemp's random part
+#: The longest filename most file systems take (bytes).
+NAME_MAX = 255
+_PID_DIGITS = 10  # room for any pid (2**32 has 10 digits)
+
+
+def temporary_stem(name: str, suffix: str = "") -> str:
+    """The target name as :func:`atomic_path`'s temporary files carry it: ``name``, or if too long its start and a hash.
+
+    ``.<stem>.<pid>.<random><suffix>.tmp`` must fit :data:`NAME_MAX` bytes for any pid; a
+    longer ``name`` becomes its first bytes (whole characters), ``~`` and 16 hex digits of its
+    SHA-256, the same for every writer.
+
+    Example:
+        >>> temporary_stem("model.pt")
+        'model.pt'
+        >>> len(temporary_stem("x" * 250).encode())
+        230
+    """
+    budget = NAME_MAX - len(f"...{'0' * _PID_DIGITS}{'a' * 8}{suffix}.tmp".encode())
+    encoded = name.encode()
+    if len(encoded) <= budget:
+        return name
+    digest = hashlib.sha256(encoded).hexdigest()[:16]
+    head = encoded[: max(budget - len(digest) - 1, 0)].decode(errors="ignore")
+    return f"{head}~{digest}"
 
 
 @contextmanager
@@ -45,7 +75,8 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     remove_orphaned_temporaries(target, suffix)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=suffix + ".tmp", dir=target.parent)
+    stem = temporary_stem(target.name, suffix)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{stem}.{os.getpid()}.", suffix=suffix + ".tmp", dir=target.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -88,7 +119,7 @@ def orphaned_temporaries(path: str | os.PathLike, suffix: str = "", now: float |
         now: The current time (``time.time()``), for tests.
     """
     target = Path(path)
-    prefix, end = f".{target.name}.", f"{suffix}.tmp"
+    prefix, end = f".{temporary_stem(target.name, suffix)}.", f"{suffix}.tmp"
     with_pid = re.compile(rf"(\d+)\.{_RANDOM}{re.escape(end)}")
     without_pid = re.compile(rf"{_RANDOM}{re.escape(end)}")
     now = time.time() if now is None else now
