@@ -7,17 +7,31 @@
 ``pattern DIR...``          the paper's pattern (Residual-MPPI against each baseline, paired by seed)
 ``ablate``                  the paper's planning ablations: one hyperparameter varied, a figure
 ``train-prior``             train a prior (:mod:`residual_mppi_gym.priors.training`)
+``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.dynamics.learn`)
+``tune``                    tune a task's planner (:mod:`residual_mppi_gym.tuning`)
+``run BUNDLE``              replay a customization bundle
 ==========================  ========================================================================
+
+Bad input exits with status 2 and one line on stderr, ``residual-mppi COMMAND: error: ...``
+(argparse's own errors print its usage line first), never a traceback: every numeric option has a
+bounded type (:mod:`residual_mppi_gym.utils.cli_args`), folders are checked before the work
+starts, ``K``·``T`` are checked against the memory available, and the env is built once from
+``--env-kwargs`` first. Set ``RESIDUAL_MPPI_DEBUG=1`` to get the traceback instead (for developers).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from residual_mppi_gym.utils import cli_args
+from residual_mppi_gym.utils.cli_args import existing_dir, integer, integers, output_dir, real_range
 
 if TYPE_CHECKING:
     from residual_mppi_gym.eval.harness import EvalConfig
@@ -44,10 +58,156 @@ DEMO_DEFAULTS: dict[str, tuple[int, int | None]] = {"halfcheetah": (5, 1000), "p
 TASK_HELP = "a task preset: halfcheetah, halfcheetah-bc, hopper, swimmer, ant, racetrack, pointmaze or pendulum"
 
 
+#: Episodes per method at most (``evaluate``, ``ablate``, ``run``).
+MAX_EPISODES = 100_000
+EPISODES_WHY = "each is a file of the run directory and minutes of planning; split a bigger study over runs"
+#: Episodes per policy of ``demo`` at most.
+MAX_DEMO_EPISODES = 1000
+#: Ray workers at most.
+WORKERS = integer(0, 4096, why="Ray tasks at a time")
+#: Transitions and gradient steps of the few-shot preparation at most.
+FEWSHOT_STEPS = integer(1, 10_000_000)
+#: Set to ``1`` to let a command's exception propagate with its traceback.
+DEBUG_ENV = "RESIDUAL_MPPI_DEBUG"
+
+
 def _error(command: str, exc: BaseException) -> int:
     message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+    message = message or type(exc).__name__
+    if os.environ.get(DEBUG_ENV) == "1":
+        raise exc
     print(f"residual-mppi {command}: error: {message}", file=sys.stderr)
     return 2
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions bad input raises inside a command: printed as one error line, status 2."""
+    import gymnasium as gym
+
+    from residual_mppi_gym.errors import ResidualMPPIError
+
+    return (ResidualMPPIError, ValueError, TypeError, KeyError, OSError, OverflowError, MemoryError, gym.error.Error)
+
+
+def _seed_list(text: str) -> tuple[int, ...]:
+    """The argparse type of ``--seeds``: ``0,1`` or ``100-109``, each in 0..2**32-1."""
+    from residual_mppi_gym.tuning.objective import parse_seeds
+
+    try:
+        return parse_seeds(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _task(name: str) -> Any:
+    """The task ``--task`` names (a ``ValueError`` naming the flag and listing the tasks)."""
+    from residual_mppi_gym.tasks import TASKS, get_task
+
+    try:
+        return get_task(name)
+    except KeyError:
+        raise ValueError(f"--task: expected one of {', '.join(sorted(TASKS))}, got {name!r}") from None
+
+
+def _methods(flag: str, text: str) -> None:
+    """Refuse unknown method names, naming ``flag``."""
+    from residual_mppi_gym.eval.methods import parse_methods
+
+    try:
+        parse_methods(text)
+    except (ValueError, KeyError) as exc:
+        raise ValueError(f"{flag}: {exc.args[0] if exc.args else exc}") from None
+
+
+def _existing_dir(name: str, text: str, what: str = "a run directory") -> None:
+    """Refuse a positional ``name`` that is not an existing folder (a ``ValueError`` naming it and ``what`` it should be)."""
+    try:
+        existing_dir(text)
+    except argparse.ArgumentTypeError as exc:
+        raise ValueError(f"{name}: {text} is not {what}: {exc}") from None
+
+
+def _default_dir(flag: str, path: Path) -> Path:
+    """``path`` (a default output folder) checked as :func:`~residual_mppi_gym.utils.cli_args.output_dir` checks ``flag``'s."""
+    try:
+        return Path(output_dir(str(path)))
+    except argparse.ArgumentTypeError as exc:
+        raise ValueError(f"{flag} (default {path}): {exc}") from None
+
+
+def _check_ablation(base: EvalSpec, task: Any, axis: str, values: Sequence[Any]) -> None:
+    """Each ablation value's spec is valid and its ``K``, ``T`` fit in memory; the env builds."""
+    import dataclasses
+
+    from residual_mppi_gym.eval.ablation import AXES
+
+    field = AXES[axis][0]
+    dims = _check_env(base, task, flag="--task")
+    _check_memory(base, task, dims, flags="--samples")
+    for value in values:
+        if not math.isfinite(value):
+            raise ValueError(f"--values: expected finite {axis} values, got {value}")
+        try:
+            spec = dataclasses.replace(base, **{field: value})
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"--values: {axis}={value!r} is not a valid value ({exc})") from None
+        if field in ("samples", "horizon"):
+            limit = cli_args.MAX_SAMPLES if field == "samples" else cli_args.MAX_HORIZON
+            if value > limit:
+                raise ValueError(f"--values: expected {axis} values in 1..{limit}, got {value}")
+            _check_memory(spec, task, dims, flags=f"--values ({axis}={value})")
+
+
+def _storage(url: str, flag: str = "--storage") -> str:
+    """An Optuna storage URL; a SQLite file's folder must be writable."""
+    scheme, sep, rest = url.partition("://")
+    if not sep or not scheme:
+        raise ValueError(f"{flag}: expected an Optuna storage URL such as sqlite:///runs/tune/study.db, got {url!r}")
+    if scheme == "sqlite":
+        path = rest[1:] if rest.startswith("/") else rest
+        if path and path != ":memory:":
+            try:
+                cli_args.output_file(path)
+            except argparse.ArgumentTypeError as exc:
+                raise ValueError(f"{flag}: {exc}") from None
+    return url
+
+
+def _check_seed_range(seed0: int, episodes: int) -> None:
+    last = seed0 + episodes - 1
+    if last > cli_args.MAX_SEED:
+        raise ValueError(
+            f"--seed0/--episodes: expected seeds within 0..{cli_args.MAX_SEED} (NumPy's seeding range), got "
+            f"seeds {seed0}..{last} — lower --seed0 or --episodes"
+        )
+
+
+def _check_env(spec: EvalSpec, task: Any, flag: str = "--env-kwargs") -> tuple[int, int]:
+    """Build the run's env once (bad ``--env-kwargs`` fail now); its flat observation and action sizes."""
+    import gymnasium as gym
+
+    env = None
+    try:
+        env = spec.make_env(task)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())  # keywords of the wrong type fail here, not in every episode
+        return gym.spaces.flatdim(env.observation_space), gym.spaces.flatdim(env.action_space)
+    except (TypeError, ValueError, ArithmeticError, gym.error.Error) as exc:
+        raise ValueError(
+            f"{flag}: expected gym.make keywords {task.env_id} accepts, got {spec.env_kwargs!r} "
+            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
+    finally:
+        if env is not None:
+            env.close()
+
+
+def _check_memory(spec: EvalSpec, task: Any, dims: tuple[int, int], flags: str = "--samples/--horizon") -> None:
+    """Refuse a ``K``, ``T`` (the task's with ``spec``'s overrides) that cannot fit in memory."""
+    from residual_mppi_gym.eval.methods import METHODS, planner_config
+
+    config = planner_config(task, METHODS["residual"], **spec.planner_overrides)
+    cli_args.check_planning_memory(config.samples, config.horizon, *dims, flags=flags)
 
 
 def demo(argv: Sequence[str] | None = None) -> int:
@@ -59,21 +219,24 @@ def demo(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.methods import METHODS, planner_config
     from residual_mppi_gym.eval.report import markdown_table, summarize
     from residual_mppi_gym.nn.scope import PRECISIONS
-    from residual_mppi_gym.tasks import get_task
 
     parser = argparse.ArgumentParser(prog="residual-mppi demo", description=demo.__doc__)
     parser.add_argument("--task", default="halfcheetah", help="a task with a shipped prior and model (default: halfcheetah)")
-    parser.add_argument("--episodes", type=int, default=None, help="episodes per policy (default: 5)")
-    parser.add_argument("--samples", type=int, default=None, help="K (default: 1000; pendulum: the task's 256)")
-    parser.add_argument("--horizon", type=int, default=None, help="T (default: the task's)")
-    parser.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the env's)")
-    parser.add_argument("--seed0", type=int, default=0, help="first reset seed")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--episodes", type=integer(1, MAX_DEMO_EPISODES), default=None, help="episodes per policy (default: 5)")
+    parser.add_argument("--samples", type=cli_args.samples, default=None, help="K (default: 1000; pendulum: the task's 256)")
+    parser.add_argument("--horizon", type=cli_args.horizon, default=None, help="T (default: the task's)")
+    parser.add_argument(
+        "--max-steps", type=cli_args.episode_steps, default=None, help="episode length limit (default: the env's)"
+    )
+    parser.add_argument("--seed0", type=cli_args.seed, default=0, help="first reset seed")
+    parser.add_argument("--threads", type=cli_args.threads, default=1, help="torch threads")
     parser.add_argument("--precision", choices=PRECISIONS, default=None, help="network forwards (default: the task's, fp32)")
-    parser.add_argument("--video", default=None, metavar="DIR", help="record each policy's first episode as an MP4 in DIR")
+    parser.add_argument(
+        "--video", type=output_dir, default=None, metavar="DIR", help="record each policy's first episode as an MP4 in DIR"
+    )
     args = parser.parse_args(argv)
     try:
-        task = get_task(args.task)
+        task = _task(args.task)
         episodes, samples = DEMO_DEFAULTS.get(task.name, (3, None))
         episodes = args.episodes if args.episodes is not None else episodes
         samples = args.samples if args.samples is not None else samples
@@ -81,6 +244,8 @@ def demo(argv: Sequence[str] | None = None) -> int:
         config = planner_config(task, METHODS["residual"], **spec.planner_overrides)
         if episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {episodes}")
+        _check_seed_range(args.seed0, episodes)
+        _check_memory(spec, task, _check_env(spec, task, flag="--task"))
     except (ValueError, KeyError) as exc:
         return _error("demo", exc)
     previous = torch.get_num_threads()
@@ -134,8 +299,12 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--task", required=True, help=TASK_HELP)
     parser.add_argument("--methods", default=",".join(TABLE1), help=f"comma-separated (default: {','.join(TABLE1)})")
-    parser.add_argument("--episodes", type=int, default=10, help="episodes per method (default: 10)")
-    parser.add_argument("--seed0", type=int, default=0, help="first reset seed; seeds seed0..seed0+episodes-1 (default: 0)")
+    parser.add_argument(
+        "--episodes", type=integer(1, MAX_EPISODES, why=EPISODES_WHY), default=10, help="episodes per method (default: 10)"
+    )
+    parser.add_argument(
+        "--seed0", type=cli_args.seed, default=0, help="first reset seed; seeds seed0..seed0+episodes-1 (default: 0)"
+    )
     parser.add_argument(
         "--order",
         choices=ORDERS,
@@ -143,12 +312,19 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         help="method: every seed of a method, then the next method (default); seed: every method of a seed, then the next "
         "seed, so a run stopped part-way has whole paired seeds",
     )
-    parser.add_argument("--samples", type=int, default=None, help="K instead of the task's")
-    parser.add_argument("--horizon", type=int, default=None, help="T instead of the task's")
-    parser.add_argument("--temperature", type=float, default=None, help="λ instead of the task's")
-    parser.add_argument("--noise-std", type=float, default=None, help="σ instead of the task's (every action dimension)")
-    parser.add_argument("--prior-weight", type=float, default=None, help="ω′ instead of the task's")
-    parser.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the env's, 1000 for MuJoCo)")
+    parser.add_argument("--samples", type=cli_args.samples, default=None, help="K instead of the task's")
+    parser.add_argument("--horizon", type=cli_args.horizon, default=None, help="T instead of the task's")
+    parser.add_argument("--temperature", type=cli_args.positive, default=None, help="λ instead of the task's")
+    parser.add_argument(
+        "--noise-std", type=cli_args.positive, default=None, help="σ instead of the task's (every action dimension)"
+    )
+    parser.add_argument("--prior-weight", type=cli_args.positive, default=None, help="ω′ instead of the task's")
+    parser.add_argument(
+        "--max-steps",
+        type=cli_args.episode_steps,
+        default=None,
+        help="episode length limit (default: the env's, 1000 for MuJoCo)",
+    )
     parser.add_argument("--dynamics", choices=DYNAMICS_CHOICES, default="learned", help="planning model (default: learned)")
     parser.add_argument(
         "--env-kwargs",
@@ -156,19 +332,30 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
         default={},
         help='JSON gym.make keywords over the task\'s, a shifted simulator (\'{"vehicle": "dynamical"}\'); same prior and model',
     )
-    parser.add_argument("--workers", type=int, default=0, help="Ray workers (0: serially in this process; default)")
+    parser.add_argument("--workers", type=WORKERS, default=0, help="Ray workers (0: serially in this process; default)")
     parser.add_argument("--address", default=None, help="join an existing Ray cluster at this address instead")
-    parser.add_argument("--out", default=None, help="run directory (default: runs/table1/<task>-K<K>-T<T>-<dynamics>)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads with --workers 0 (Ray workers use 1)")
-    parser.add_argument("--fewshot-collect-steps", type=int, default=3000, help="residual-fewshot: prior transitions")
-    parser.add_argument("--fewshot-episodes", type=int, default=3, help="residual-fewshot: planner episodes, each fine-tuned on")
-    parser.add_argument("--fewshot-train-steps", type=int, default=300, help="residual-fewshot: gradient steps per round")
+    parser.add_argument(
+        "--out", type=output_dir, default=None, help="run directory (default: runs/table1/<task>-K<K>-T<T>-<dynamics>)"
+    )
+    parser.add_argument("--threads", type=cli_args.threads, default=1, help="torch threads with --workers 0 (Ray workers use 1)")
+    parser.add_argument("--fewshot-collect-steps", type=FEWSHOT_STEPS, default=3000, help="residual-fewshot: prior transitions")
+    parser.add_argument(
+        "--fewshot-episodes", type=integer(1, 1000), default=3, help="residual-fewshot: planner episodes, each fine-tuned on"
+    )
+    parser.add_argument(
+        "--fewshot-train-steps", type=FEWSHOT_STEPS, default=300, help="residual-fewshot: gradient steps per round"
+    )
     parser.add_argument("--precision", choices=PRECISIONS, default=None, help="network forwards (default: the task's, fp32)")
     parser.add_argument(
-        "--tensorboard", default=None, metavar="DIR", help="then write every episode as TensorBoard scalars, DIR/<method>/"
+        "--tensorboard",
+        type=output_dir,
+        default=None,
+        metavar="DIR",
+        help="then write every episode as TensorBoard scalars, DIR/<method>/",
     )
     parser.add_argument(
         "--video",
+        type=output_dir,
         default=None,
         metavar="DIR",
         help="then record the first seed's episode of each method as an MP4 in DIR (one more episode per method, in-process)",
@@ -184,6 +371,12 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
+        task = _task(args.task)
+        if "max_episode_steps" in args.env_kwargs:
+            raise ValueError(
+                f"--env-kwargs: expected gym.make keywords but max_episode_steps, got {args.env_kwargs} — "
+                "set the episode length with --max-steps"
+            )
         rl_baselines = dict(_method_folder(text) for text in args.rl_baseline)
         fewshot = FewShotConfig(args.fewshot_collect_steps, args.fewshot_episodes, args.fewshot_train_steps)
         spec = EvalSpec(
@@ -201,8 +394,11 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
             rl_baselines=rl_baselines,
             trusted=args.trusted,
         )
+        _methods("--methods", args.methods)
+        _check_seed_range(args.seed0, args.episodes)
         config = EvalConfig(spec, args.methods, args.episodes, args.seed0, order=args.order)
-        out = Path(args.out) if args.out else default_out(spec)
+        _check_memory(spec, task, _check_env(spec, task))
+        out = Path(args.out) if args.out else _default_dir("--out", default_out(spec))
         print(f"run directory: {out}")
         outcome = evaluate(
             config, out, workers=args.workers, address=args.address, threads=args.threads, progress=not args.no_progress
@@ -233,10 +429,20 @@ def _method_folder(text: str) -> tuple[str, str]:
     Raises:
         ValueError: no ``=``.
     """
+    from residual_mppi_gym.eval.methods import RL_BASELINES
+    from residual_mppi_gym.eval.rl_baselines import model_file, parse_reference
+
     name, sep, folder = text.partition("=")
     if not sep or not name or not folder:
         raise ValueError(f"--rl-baseline expects METHOD=DIR[@STEPS] (e.g. residual-sac=runs/rl/halfcheetah), got {text!r}")
-    return name.strip(), folder
+    name = name.strip()
+    if name not in RL_BASELINES:
+        raise ValueError(f"--rl-baseline: expected METHOD one of {', '.join(RL_BASELINES)}, got {name!r}")
+    try:
+        model_file(*parse_reference(folder))
+    except (ValueError, FileNotFoundError) as exc:
+        raise ValueError(f"--rl-baseline {name}: {exc}") from None
+    return name, folder
 
 
 def _evaluate_extras(args: argparse.Namespace, spec: EvalSpec, config: EvalConfig, out: Path) -> None:
@@ -286,6 +492,7 @@ def report(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     try:
+        _existing_dir("DIR", args.out)
         write_report(out, figures=not args.no_figures)
     except (FileNotFoundError, ValueError) as exc:
         return _error("report", exc)
@@ -298,6 +505,9 @@ def pattern(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.pattern import main as pattern_main
 
     try:
+        for text in argv or ():
+            if not text.startswith("-"):
+                _existing_dir("DIR", text)
         return pattern_main(argv)
     except (FileNotFoundError, ValueError) as exc:
         return _error("pattern", exc)
@@ -313,19 +523,31 @@ def ablate(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--axis", required=True, choices=list(AXES), help="the hyperparameter to vary")
     parser.add_argument("--values", required=True, help="comma-separated values of the axis")
     parser.add_argument("--methods", default="guided,residual", help="comma-separated (default: guided,residual)")
-    parser.add_argument("--episodes", type=int, default=3, help="episodes per method and value (default: 3)")
-    parser.add_argument("--seed0", type=int, default=0)
-    parser.add_argument("--samples", type=int, default=None, help="K of the other runs instead of the task's")
-    parser.add_argument("--max-steps", type=int, default=None, help="episode length limit")
+    parser.add_argument(
+        "--episodes",
+        type=integer(1, MAX_EPISODES, why=EPISODES_WHY),
+        default=3,
+        help="episodes per method and value (default: 3)",
+    )
+    parser.add_argument("--seed0", type=cli_args.seed, default=0, help="first reset seed")
+    parser.add_argument("--samples", type=cli_args.samples, default=None, help="K of the other runs instead of the task's")
+    parser.add_argument("--max-steps", type=cli_args.episode_steps, default=None, help="episode length limit")
     parser.add_argument("--dynamics", choices=("learned", "simulator"), default="learned")
-    parser.add_argument("--workers", type=int, default=0)
+    parser.add_argument("--workers", type=WORKERS, default=0, help="Ray workers (0: in this process)")
     parser.add_argument("--address", default=None)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", default=None, help="default: runs/ablation/<task>-<axis>")
+    parser.add_argument("--threads", type=cli_args.threads, default=1, help="torch threads")
+    parser.add_argument("--out", type=output_dir, default=None, help="default: runs/ablation/<task>-<axis>")
     args = parser.parse_args(argv)
     try:
-        values = parse_values(args.axis, args.values)
+        task = _task(args.task)
+        try:
+            values = parse_values(args.axis, args.values)
+        except ValueError as exc:
+            raise ValueError(f"--values: {exc}") from None
         base = EvalSpec(args.task, samples=args.samples, max_steps=args.max_steps, dynamics=args.dynamics)
+        _methods("--methods", args.methods)
+        _check_seed_range(args.seed0, args.episodes)
+        _check_ablation(base, task, args.axis, values)
         out = Path(args.out) if args.out else Path("runs") / "ablation" / f"{args.task}-{args.axis}"
         print(f"ablation folder: {out}")
         summary = run_ablation(
@@ -355,54 +577,80 @@ def tune(argv: Sequence[str] | None = None) -> int:
 
     import torch
 
-    from residual_mppi_gym.tasks import get_task
+    from residual_mppi_gym.eval.jobs import EvalSpec
     from residual_mppi_gym.tuning import SearchSpace, compare_configs, parse_config_line, tune_config
-    from residual_mppi_gym.tuning.objective import parse_seeds
-
-    def ints(text: str) -> tuple[int, ...]:
-        try:
-            return tuple(int(v) for v in text.split(","))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-
-    def floats(text: str) -> tuple[float, ...]:
-        try:
-            return tuple(float(v) for v in text.split(","))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected LOW,HIGH, got {text!r}") from None
 
     parser = argparse.ArgumentParser(prog="residual-mppi tune", description=tune.__doc__)
     parser.add_argument("--task", required=True, help=TASK_HELP)
-    parser.add_argument("--trials", type=int, default=20, help="finished trials the study should hold (default: 20)")
-    parser.add_argument("--episode-steps", type=int, default=200, help="length of each tuning episode (default: 200)")
-    parser.add_argument("--seeds", default="0,1", help="reset seeds of every trial, e.g. 0,1 or 0-3 (default: 0,1)")
-    parser.add_argument("--budget-ms", type=float, default=None, help="per-step planning budget, measured here; searches K, T")
-    parser.add_argument("--samples", type=ints, default=None, help="choices of K under a budget (default: 64,...,4096)")
-    parser.add_argument("--horizons", type=ints, default=None, help="choices of T under a budget (default: 1,2,3,5,8,10,15)")
+    parser.add_argument(
+        "--trials", type=integer(1, 100_000), default=20, help="finished trials the study should hold (default: 20)"
+    )
+    parser.add_argument(
+        "--episode-steps", type=cli_args.episode_steps, default=200, help="length of each tuning episode (default: 200)"
+    )
+    parser.add_argument(
+        "--seeds", type=_seed_list, default="0,1", help="reset seeds of every trial, e.g. 0,1 or 0-3 (default: 0,1)"
+    )
+    parser.add_argument(
+        "--budget-ms", type=cli_args.positive, default=None, help="per-step planning budget, measured here; searches K, T"
+    )
+    parser.add_argument(
+        "--samples",
+        type=integers(1, cli_args.MAX_SAMPLES),
+        default=None,
+        help="choices of K under a budget (default: 64,...,4096)",
+    )
+    parser.add_argument(
+        "--horizons",
+        type=integers(1, cli_args.MAX_HORIZON),
+        default=None,
+        help="choices of T under a budget (default: 1,2,3,5,8,10,15)",
+    )
     ranges = (("noise-std", "0.01..1 × the action half-width"), ("temperature", "1e-6,10"), ("prior-weight", "1e-8,10"))
     for name, default in ranges:
-        parser.add_argument(f"--{name}-range", type=floats, default=None, help=f"LOW,HIGH, log-uniform (default: {default})")
+        parser.add_argument(
+            f"--{name}-range", type=real_range(0.0), default=None, help=f"LOW,HIGH, log-uniform (default: {default})"
+        )
     parser.add_argument("--base", default=None, help="the hand-picked row, an 'MPPIConfig(...)' line (default: the task's)")
-    parser.add_argument("--base-samples", type=int, default=None, help="K of the hand-picked row instead (e.g. capped)")
+    parser.add_argument(
+        "--base-samples", type=cli_args.samples, default=None, help="K of the hand-picked row instead (e.g. capped)"
+    )
     parser.add_argument("--objective", choices=("auto", "total", "tradeoff"), default="auto", help="default: auto")
-    parser.add_argument("--loglik-weight", type=float, default=1.0, help="ω_trade of the tradeoff objective (default: 1)")
+    parser.add_argument(
+        "--loglik-weight", type=cli_args.non_negative, default=1.0, help="ω_trade of the tradeoff objective (default: 1)"
+    )
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: sqlite:///runs/tune/<task>.db)")
     parser.add_argument("--study-name", default=None, help="default: the task and a digest of the settings")
-    parser.add_argument("--seed", type=int, default=0, help="the TPE sampler's seed (default: 0)")
-    parser.add_argument("--holdout-seeds", default=None, help="then compare prior, hand-picked and tuned on these seeds")
-    parser.add_argument("--holdout-steps", type=int, default=None, help="comparison episode length (default: --episode-steps)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (the budget is measured with them; default: 1)")
+    parser.add_argument("--seed", type=cli_args.seed, default=0, help="the TPE sampler's seed (default: 0)")
+    parser.add_argument(
+        "--holdout-seeds", type=_seed_list, default=None, help="then compare prior, hand-picked and tuned on these seeds"
+    )
+    parser.add_argument(
+        "--holdout-steps", type=cli_args.episode_steps, default=None, help="comparison episode length (default: --episode-steps)"
+    )
+    parser.add_argument(
+        "--threads", type=cli_args.threads, default=1, help="torch threads (the budget is measured with them; default: 1)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     previous = torch.get_num_threads()
     try:
-        task = get_task(args.task)
-        base = parse_config_line(args.base) if args.base else task.config
+        task = _task(args.task)
+        try:
+            base = parse_config_line(args.base) if args.base else task.config
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"--base: {exc}") from None
         if args.base_samples is not None:
             base = dataclasses.replace(base, samples=args.base_samples)
         fields = ("samples", "horizons", "noise_std_range", "temperature_range", "prior_weight_range")
         overrides = {k.removesuffix("_range"): getattr(args, k) for k in fields if getattr(args, k) is not None}
-        storage = args.storage if args.storage is not None else f"sqlite:///runs/tune/{task.name}.db"
+        search_space = SearchSpace(**overrides)
+        dims = _check_env(EvalSpec(task.name), task, flag="--task")
+        cli_args.check_planning_memory(base.samples, base.horizon, *dims, flags="--base/--base-samples")
+        if args.budget_ms is not None:
+            most = (max(search_space.samples), max(search_space.horizons))
+            cli_args.check_planning_memory(*most, *dims, flags="--samples/--horizons")
+        storage = _storage(args.storage if args.storage is not None else f"sqlite:///runs/tune/{task.name}.db")
         if args.threads > 0:
             torch.set_num_threads(args.threads)
         result = tune_config(
@@ -413,11 +661,11 @@ def tune(argv: Sequence[str] | None = None) -> int:
             budget_ms=args.budget_ms,
             trials=args.trials,
             episode_steps=args.episode_steps,
-            seeds=parse_seeds(args.seeds),
+            seeds=args.seeds,
             storage=storage,
             study_name=args.study_name,
             seed=args.seed,
-            search_space=SearchSpace(**overrides),
+            search_space=search_space,
             progress=not args.no_progress,
         )
         print(f"task: {task.name}; objective: {result.objective}")
@@ -434,7 +682,7 @@ def tune(argv: Sequence[str] | None = None) -> int:
             comparison = compare_configs(
                 task,
                 {"hand-picked = tuned": base} if same else {"hand-picked": base, "tuned": result.config},
-                seeds=parse_seeds(args.holdout_seeds),
+                seeds=args.holdout_seeds,
                 episode_steps=args.holdout_steps or args.episode_steps,
                 objective=args.objective,
                 loglik_weight=args.loglik_weight,
@@ -462,14 +710,16 @@ def run(argv: Sequence[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="residual-mppi run", description=run.__doc__)
     parser.add_argument("bundle", help="a folder written by CustomizationBundle.save")
-    parser.add_argument("--episodes", type=int, default=5, help="episodes (default: 5)")
-    parser.add_argument("--seed0", type=int, default=0, help="first reset seed (default: 0)")
+    parser.add_argument("--episodes", type=integer(1, MAX_EPISODES, why=EPISODES_WHY), default=5, help="episodes (default: 5)")
+    parser.add_argument("--seed0", type=cli_args.seed, default=0, help="first reset seed (default: 0)")
     parser.add_argument("--trusted", action="store_true", help="allow code outside residual_mppi_gym that the bundle names")
-    parser.add_argument("--video", default=None, metavar="DIR", help="record the first episode as an MP4 in DIR")
+    parser.add_argument("--video", type=output_dir, default=None, metavar="DIR", help="record the first episode as an MP4 in DIR")
     args = parser.parse_args(argv)
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        _check_seed_range(args.seed0, args.episodes)
+        _existing_dir("BUNDLE", args.bundle, "a bundle")
         bundle = CustomizationBundle.load(args.bundle, trusted=args.trusted)
     except (ValueError, FileNotFoundError, CorruptFileError, UntrustedFileError, SpaceMismatchError) as exc:
         return _error("run", exc)
@@ -510,7 +760,7 @@ def run(argv: Sequence[str] | None = None) -> int:
 def _train_prior(argv: Sequence[str]) -> int:
     from residual_mppi_gym.priors.training import main as train_main
 
-    train_main(argv)
+    train_main(argv, prog="residual-mppi train-prior")
     return 0
 
 
@@ -534,10 +784,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not argv or argv[0] not in COMMANDS:
         if argv:
-            print(f"residual-mppi: unknown command {argv[0]!r}", file=sys.stderr)
+            print(f"residual-mppi: error: expected a command ({', '.join(COMMANDS)}), got {argv[0]!r}", file=sys.stderr)
         print(USAGE, file=sys.stderr)
         return 2
-    return COMMANDS[argv[0]](argv[1:]) or 0
+    command = argv[0]
+    try:
+        return COMMANDS[command](argv[1:]) or 0
+    except _user_errors() as exc:  # bad input found inside a command: one line, not a traceback
+        return _error(command, exc)
 
 
 if __name__ == "__main__":

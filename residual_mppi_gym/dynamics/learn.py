@@ -46,6 +46,7 @@ import argparse
 import dataclasses
 import importlib
 import json
+import math
 import os
 import sys
 import time
@@ -65,6 +66,7 @@ from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loo
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.priors.base import check_same_box
 from residual_mppi_gym.spaces.codec import observation_codec
+from residual_mppi_gym.utils.cli_args import output_dir
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, json_object, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
@@ -717,14 +719,65 @@ def save_learned(
     return write_manifest(folder, manifest, files=["model.pt"], command=command)
 
 
+#: ``--steps`` at most.
+MAX_STEPS = 10**9
+
+
 def _held_out(text: str) -> float | int:
+    expected = f"expected a share (0 < x < 1) or a number of transitions (1..{MAX_STEPS}), got {text!r}"
     try:
-        return int(text)
+        count = int(text)
     except ValueError:
         try:
-            return float(text)
+            share = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a share (0 < x < 1) or a number of transitions, got {text!r}") from None
+            raise argparse.ArgumentTypeError(expected) from None
+        if not 0.0 < share < 1.0:
+            raise argparse.ArgumentTypeError(expected) from None
+        return share
+    if not 1 <= count <= MAX_STEPS:
+        raise argparse.ArgumentTypeError(expected)
+    return count
+
+
+def _noise(text: str) -> str | float:
+    if text == PRIOR_NOISE:
+        return text
+    try:
+        std = float(text)
+    except ValueError:
+        std = math.nan
+    if not (math.isfinite(std) and std >= 0):
+        raise argparse.ArgumentTypeError(f"expected {PRIOR_NOISE!r} or a finite std σ >= 0, got {text!r}")
+    return text
+
+
+def _check_env_arguments(env_id: str, env_kwargs: dict[str, Any], limit: dict[str, int]) -> gym.Env:
+    """``gym.make(env_id, **env_kwargs)``, its failures naming ``--env-id`` or ``--env-kwargs``."""
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as exc:
+        raise ValueError(f"--env-id: expected a registered Gymnasium id, got {env_id!r} ({exc})") from None
+    try:
+        return gym.make(env_id, **env_kwargs, **limit)
+    except (TypeError, ValueError, gym.error.Error) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise ValueError(
+            f"--env-kwargs: expected gym.make keywords {env_id} accepts, got {env_kwargs!r} ({type(exc).__name__}: {first})"
+        ) from None
+
+
+def _check_steps_memory(env: gym.Env, steps: int) -> None:
+    """Refuse a ``--steps`` whose transitions (observation, action, next observation) cannot fit in memory."""
+    from residual_mppi_gym.utils.cli_args import available_memory
+
+    per = 4 * (2 * gym.spaces.flatdim(env.observation_space) + gym.spaces.flatdim(env.action_space) + 4)
+    need, have = 2 * steps * per, available_memory()  # the dataset and its training copies
+    if have is not None and need > have / 2:
+        raise ValueError(
+            f"--steps: expected transitions that fit in memory, got {steps}: about {need / 2**30:.3g} GiB "
+            f"({per} bytes each, twice), over half of the {have / 2**30:.3g} GiB available — lower --steps"
+        )
 
 
 def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.ArgumentParser:
@@ -742,10 +795,11 @@ def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.Argumen
                         "execute code (only for files you made or trust)")  # fmt: skip
     parser.add_argument("--algo", default=None, help="the SB3 algorithm of a bare --prior model.zip (SAC, PPO, ...)")
     parser.add_argument("--steps", type=int, required=True, help="transitions to collect in all (training and held-out)")
-    parser.add_argument("--out", required=True, help="folder of model.pt and manifest.json")
+    parser.add_argument("--out", required=True, type=output_dir, help="folder of model.pt and manifest.json")
     parser.add_argument("--held-out", type=_held_out, default=0.2, help="held-out share of --steps (0 < x < 1) or number of "
                         "transitions, collected as episodes of their own (default: 0.2)")  # fmt: skip
-    parser.add_argument("--noise", default=PRIOR_NOISE, help="'prior': actions sampled from the prior's own distribution "
+    parser.add_argument("--noise", type=_noise, default=PRIOR_NOISE, help="'prior': actions sampled from the prior's own "
+                        "distribution "
                         "(default); a number σ: Gaussian noise of std σ around its deterministic action")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of the collection (held-out: seed + 1), weights and training")
     parser.add_argument("--episode-steps", type=int, default=None, help="time limit of the episodes (default: the env's)")
@@ -757,7 +811,40 @@ def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.Argumen
     add_config_arguments(parser.add_argument_group("model and training"), LearnConfig, flags={"learning_rate": "--lr"},
                          skip=("progress",))  # fmt: skip
     parser.add_argument("--progress", action="store_true", help="show progress bars")
+    _harden(parser)
     return parser
+
+
+def _harden(parser: argparse.ArgumentParser) -> None:
+    """Bounded types for every numeric option (:func:`~residual_mppi_gym.utils.cli_args.harden`)."""
+    from residual_mppi_gym.utils import cli_args
+    from residual_mppi_gym.utils.cli_args import integer, positive, real
+
+    share = real(0.0, 1.0, low_open=True, high_open=True)
+    cli_args.harden(
+        parser,
+        {
+            "steps": integer(1, MAX_STEPS, why="transitions kept in memory"),
+            "seed": cli_args.seed,
+            "episode_steps": cli_args.episode_steps,
+            "torch_threads": cli_args.threads,
+            "train_steps": integer(1, 10**9),
+            "horizon": integer(1, 1000),
+            "discount": real(0.0, 1.0),
+            "batch_size": integer(1, 2**20),
+            "learning_rate": positive,
+            "eval_every": integer(1, 10**9),
+            "patience": integer(1, 10**6),
+            "val_fraction": share,
+            "hidden": integer(1, 2**16, why="units of a hidden layer"),
+            "ranking_horizon": integer(1, 1000),
+            "ranking_discount": real(0.0, 1.0),
+            "top_k": integer(1, 10**6),
+            "simulator_samples": cli_args.samples,
+            "simulator_noise_std": cli_args.non_negative,
+            "simulator_episodes": integer(1, 10_000),
+        },
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -773,7 +860,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = config_from_args(LearnConfig, args)
         addon = addon_argument(args.addon) if args.addon is not None else None
         limit = {} if args.episode_steps is None else {"max_episode_steps": args.episode_steps}
-        env = gym.make(args.env_id, **args.env_kwargs, **limit)
+        env = _check_env_arguments(args.env_id, args.env_kwargs, limit)
+        _check_steps_memory(env, args.steps)
         prior = load_prior_argument(args.prior, trusted=args.trusted, algo=args.algo)
         model, report = learn_dynamics(env, prior, args.steps, held_out=args.held_out, noise=args.noise, config=config,
                                        seed=args.seed, addon=addon, simulator=args.simulator)  # fmt: skip

@@ -26,7 +26,8 @@ the few-shot stages (:mod:`~residual_mppi_gym.eval.fewshot`) and the scheduler
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,7 @@ from residual_mppi_gym.eval.rundir import (
 )
 from residual_mppi_gym.eval.scheduling import Job, schedule
 from residual_mppi_gym.tasks import Task, get_task
+from residual_mppi_gym.utils.cli_args import MAX_SEED
 
 # The harness's parts live in modules of their own; their names stay importable from here.
 _SerialExecutor, _RayExecutor, _FewShotPreparation, _Job = SerialExecutor, RayExecutor, FewShotPreparation, Job
@@ -66,6 +68,7 @@ __all__ = [
     "EvalConfig",
     "FewShotPreparation",
     "Job",
+    "PendingEpisodes",
     "RayExecutor",
     "RunDirMismatchError",
     "RunOutcome",
@@ -73,8 +76,11 @@ __all__ = [
     "check_components",
     "episode_order",
     "episode_path",
+    "episode_rank",
     "evaluate",
     "failed_summary",
+    "finished_episodes",
+    "iter_episode_order",
     "make_executor",
     "merge_identity",
     "model_fingerprint",
@@ -115,6 +121,11 @@ class EvalConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if self.seed0 + self.episodes - 1 > MAX_SEED:
+            raise ValueError(
+                f"seeds {self.seed0}..{self.seed0 + self.episodes - 1} pass {MAX_SEED}, the largest seed NumPy's seeding "
+                "accepts: lower seed0 or episodes"
+            )
         if self.order not in ORDERS:
             raise ValueError(f"order must be one of {ORDERS}, got {self.order!r}")
         if "residual-fewshot" in self.methods:
@@ -145,11 +156,69 @@ class EvalConfig:
 ORDERS: tuple[str, ...] = ("method", "seed")
 
 
+def iter_episode_order(config: EvalConfig) -> Iterator[tuple[str, int]]:
+    """Every ``(method, seed)`` of the run, in the order :attr:`EvalConfig.order` asks for, one at a time."""
+    if config.order == "seed":
+        return ((method, seed) for seed in config.seeds for method in config.methods)
+    return ((method, seed) for method in config.methods for seed in config.seeds)
+
+
 def episode_order(config: EvalConfig) -> list[tuple[str, int]]:
     """Every ``(method, seed)`` of the run, in the order :attr:`EvalConfig.order` asks for."""
-    if config.order == "seed":
-        return [(method, seed) for seed in config.seeds for method in config.methods]
-    return [(method, seed) for method in config.methods for seed in config.seeds]
+    return list(iter_episode_order(config))
+
+
+def episode_rank(config: EvalConfig, method: str, seed: int) -> int:
+    """The place of ``(method, seed)`` in :func:`episode_order` (without building it)."""
+    m, s = config.methods.index(method), seed - config.seed0
+    return s * len(config.methods) + m if config.order == "seed" else m * config.episodes + s
+
+
+class PendingEpisodes:
+    """The ``(method, seed)`` episodes of a run not yet in its directory, in run order, generated lazily.
+
+    Iterating walks :func:`iter_episode_order` and leaves out ``done``; memory stays that of
+    ``done`` (the files already there), however many episodes the run asks for.
+
+    Args:
+        config: The run.
+        done: The episodes already in the run directory.
+    """
+
+    def __init__(self, config: EvalConfig, done: set[tuple[str, int]]) -> None:
+        self.config, self.done = config, done
+
+    def __iter__(self) -> Iterator[tuple[str, int]]:
+        return (ms for ms in iter_episode_order(self.config) if ms not in self.done)
+
+    def __len__(self) -> int:
+        return len(self.config.methods) * self.config.episodes - len(self.done)
+
+    def rank(self, episode: tuple[str, int]) -> int:
+        """The place of ``episode`` in the run's order."""
+        return episode_rank(self.config, *episode)
+
+
+def finished_episodes(config: EvalConfig, out: Path) -> list[tuple[str, int]]:
+    """The run's ``(method, seed)`` episodes already in ``out``, in run order, reading only the files there.
+
+    Raises:
+        CorruptFileError: an episode file fails its checksum (:func:`read_episode`).
+    """
+    seeds, done = config.seeds, []
+    for method in config.methods:
+        try:
+            entries = list(os.scandir(Path(out) / "episodes" / method))
+        except OSError:  # no folder yet
+            continue
+        for entry in entries:
+            stem = entry.name.removesuffix(".json")
+            if stem == entry.name or not (stem.isascii() and stem.isdigit()) or str(int(stem)) != stem or int(stem) not in seeds:
+                continue
+            seed = int(stem)
+            if read_episode(episode_path(out, method, seed), method, seed) is not None:
+                done.append((method, seed))
+    return sorted(done, key=lambda ms: episode_rank(config, *ms))
 
 
 # -- the run --------------------------------------------------------------------------------
@@ -272,10 +341,8 @@ def evaluate(
     learned = check_components(config, task)
     open_run_dir(out, run_identity(config, task, learned))
     outcome = RunOutcome(out)
-    todo: list[tuple[str, int]] = []
-    for method, seed in episode_order(config):
-        done = read_episode(episode_path(out, method, seed), method, seed) is not None
-        (outcome.skipped if done else todo).append((method, seed))
+    outcome.skipped = finished_episodes(config, out)
+    todo = PendingEpisodes(config, set(outcome.skipped))  # lazily: a long run never lists its episodes
 
     bar = tqdm(total=len(todo), desc=f"{task.name}", unit="episode", disable=not progress, dynamic_ncols=True)
     executor = make_executor(workers, address, threads)

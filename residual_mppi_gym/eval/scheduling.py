@@ -7,10 +7,12 @@ recorded in the :class:`~residual_mppi_gym.eval.harness.RunOutcome` and the othe
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import math
 import traceback
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -49,12 +51,18 @@ def schedule(
     config: EvalConfig,
     task: Task,
     out: Path,
-    todo: list[tuple[str, int]],
+    todo: Iterable[tuple[str, int]],
     executor: Any,
     bar: Any,
     outcome: RunOutcome,
 ) -> None:
-    """Keep every slot busy: few-shot stages first, then episodes; write each result as it comes."""
+    """Keep every slot busy: few-shot stages first, then episodes; write each result as it comes.
+
+    ``todo`` is iterated lazily (twice: the few-shot method's episodes, then the others), so it
+    may be a :class:`~residual_mppi_gym.eval.harness.PendingEpisodes` of any length; a job is made
+    only when a slot is free. Its ``rank(episode)``, if it has one, places an episode in the run's
+    order (else its index in ``todo``).
+    """
     spec = config.spec
 
     def episode(method: str, seed: int, model: Any = None) -> Job:
@@ -69,21 +77,33 @@ def schedule(
         extra = () if model is None else (model,)
         return Job(f"{method}/{seed}", jobs.episode_job, (spec, method, seed, *extra), done, (method, seed))
 
-    fewshot_todo = [(m, s) for m, s in todo if METHODS[m].model == "finetuned"]
-    queue: deque[Job] = deque(episode(m, s) for m, s in todo if METHODS[m].model != "finetuned")
+    def finetuned(ms: tuple[str, int]) -> bool:
+        return METHODS[ms[0]].model == "finetuned"
+
+    def fewshot_todo() -> Iterator[tuple[str, int]]:
+        return (ms for ms in todo if finetuned(ms))
+
+    rank: Callable[[tuple[str, int]], int]
+    if callable(getattr(todo, "rank", None)):
+        rank = todo.rank  # type: ignore[attr-defined]
+    else:
+        places = {ms: i for i, ms in enumerate(todo)}
+        rank = places.__getitem__
+    # The episodes to start, in order: jobs the finished ones unlock first, then this stream.
+    source: Iterator[Job] = (episode(m, s) for m, s in todo if not finetuned((m, s)))
+    front: deque[Job] = deque()
     prep = FewShotPreparation(out, spec, task)
 
     def fewshot_stage() -> list[Job]:
+        nonlocal source
         stage = prep.next_stage()
         if stage is None:
             model = executor.put(prep.final.read_bytes())
-            ready = [episode(m, s, model) for m, s in fewshot_todo]
+            ready = (episode(m, s, model) for m, s in fewshot_todo())
             if config.order == "method":
-                return ready  # next, before the other methods' episodes
-            rank = {ms: i for i, ms in enumerate(todo)}  # each in its seed's place among the others
-            merged = sorted([*queue, *ready], key=lambda job: -1 if job.episode is None else rank[job.episode])
-            queue.clear()
-            queue.extend(merged)
+                source = itertools.chain(ready, source)  # next, before the other methods' episodes
+            else:  # each in its seed's place among the others
+                source = heapq.merge(ready, source, key=lambda job: rank(job.episode))  # type: ignore[arg-type]
             return []
         label, fn, args = stage
 
@@ -96,22 +116,29 @@ def schedule(
         bar.write(f"{label} ...")
         return [Job(label, fn, args, done)]
 
-    if fewshot_todo:
-        queue.extendleft(reversed(fewshot_stage()))
+    if next(fewshot_todo(), None) is not None:
+        front.extend(fewshot_stage())
+
+    def next_job() -> Job | None:
+        return front.popleft() if front else next(source, None)
+
     in_flight: dict[Any, Job] = {}
-    while queue or in_flight:
-        while queue and len(in_flight) < executor.slots:
-            job = queue.popleft()
+    while True:
+        while len(in_flight) < executor.slots and (job := next_job()) is not None:
             in_flight[executor.submit(job.fn, *job.args)] = job
+        if not in_flight:
+            break
         handle, result, error = executor.wait(list(in_flight))
         job = in_flight.pop(handle)
         if error is None:
-            queue.extendleft(reversed(job.on_done(result)))
+            front.extendleft(reversed(job.on_done(result)))
             continue
         text = "".join(traceback.format_exception(error)).strip()
         outcome.failed.append((job.label, text))
         bar.write(f"FAILED {job.label}: {type(error).__name__}: {error}")
         if job.episode is None:  # a few-shot stage: its episodes cannot run
-            for method, seed in fewshot_todo:
+            count = 0
+            for method, seed in fewshot_todo():
                 outcome.failed.append((f"{method}/{seed}", f"not run: {job.label} failed"))
-            bar.update(len(fewshot_todo))
+                count += 1
+            bar.update(count)

@@ -93,6 +93,7 @@ import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
+from residual_mppi_gym.utils import cli_args
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import (
     add_config_arguments,
@@ -822,30 +823,87 @@ def add_refill_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def harden_training_arguments(parser: argparse.ArgumentParser) -> None:
+    """Bounded types for the numeric options of a trainer's command line (every trainer's)."""
+    from residual_mppi_gym.utils.cli_args import harden, integer, non_negative, real, seed, threads
+
+    steps = integer(1, 10**10, why="environment steps")
+    types = {
+        "total_steps": steps,
+        "seed": seed,
+        "checkpoint_every": steps,
+        "eval_episodes": integer(1, 100_000),
+        "n_envs": integer(1, 1024, why="environments in this process"),
+        "torch_threads": threads,
+        "critic_warmup": integer(0, 10**10, why="environment steps"),
+        "flip_up_z": real(-1.0, 1.0, low_open=True, high_open=True, why="the z of a unit axis"),
+        "tilt_penalty": non_negative,
+        "refill_steps": integer(0, 10**10, why="environment steps"),
+    }
+    dests = {action.dest for action in parser._actions}
+    harden(parser, {k: v for k, v in types.items() if k in dests})
+
+
+def check_training_arguments(parser: argparse.ArgumentParser, config: PriorTrainingConfig, env_flag: str) -> None:
+    """Build the env once (``--env-id``, ``--env-kwargs``) and check ``--algo-kwargs`` names; ``parser.error`` if not."""
+    import inspect
+
+    try:
+        gym.spec(config.env_id)
+    except gym.error.Error as exc:
+        parser.error(f"argument {env_flag}: expected a registered Gymnasium id, got {config.env_id!r} ({exc})")
+    try:
+        env = gym.make(config.env_id, **config.env_kwargs)
+    except (TypeError, ValueError, gym.error.Error) as exc:
+        parser.error(f"argument --env-kwargs: expected gym.make keywords {config.env_id} accepts, got {config.env_kwargs!r} "
+                     f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})")  # fmt: skip
+    env.close()
+    cls = algo_class(config.algo)
+    parameters = inspect.signature(cls.__init__).parameters
+    if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
+        unknown = sorted(set(config.algo_kwargs) - set(parameters) - {"self"})
+        if unknown:
+            parser.error(
+                f"argument --algo-kwargs: expected keywords of {cls.__name__}, got unknown {unknown} — "
+                f"its keywords: {', '.join(k for k in parameters if k not in ('self', 'policy', 'env'))}"
+            )
+
+
+def main(argv: Sequence[str] | None = None, prog: str | None = None) -> None:
+    """Command-line entry point (``prog``: the program name its usage line shows)."""
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--env-id", help="Gymnasium id")
     where.add_argument("--task", help="a task preset: its env id and env kwargs (e.g. ant: the paper's 27-dim Ant)")
     add_config_arguments(parser, PriorTrainingConfig, skip=("env_id",), flags={"total_steps": "--steps"},
                          choices={"algo": _ALGOS})  # fmt: skip
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--out", required=True, type=cli_args.output_dir, help="the run folder (model, checkpoints, manifest)")
     add_resume_trust_argument(parser)
     add_refill_argument(parser)
+    harden_training_arguments(parser)
     args = parser.parse_args(argv)
     env_id, env_kwargs = args.env_id, args.env_kwargs
     if args.task is not None:
-        from residual_mppi_gym.tasks import get_task
+        from residual_mppi_gym.tasks import TASKS, get_task
 
+        if args.task not in TASKS:
+            parser.error(f"argument --task: expected one of {', '.join(sorted(TASKS))}, got {args.task!r}")
         task = get_task(args.task)
         env_id, env_kwargs = task.env_id, {**task.env_kwargs, **args.env_kwargs}
-    config = config_from_args(PriorTrainingConfig, args, env_id=env_id, env_kwargs=env_kwargs)
+    try:
+        config = config_from_args(PriorTrainingConfig, args, env_id=env_id, env_kwargs=env_kwargs)
+    except ValueError as exc:
+        parser.error(str(exc))
+    check_training_arguments(parser, config, "--env-id" if args.task is None else "--task")
     command = reproduce_command("python -m residual_mppi_gym.priors.training", argv)
     try:
         manifest = train_prior(config, args.out, command=command, trusted=args.trusted, refill_steps=args.refill_steps)
     except UntrustedFileError as exc:
         parser.error(str(exc))
+    except (ValueError, FileNotFoundError) as exc:
+        if str(exc).startswith("init_from="):  # the warm start's errors: name the option
+            parser.error(f"argument --init-from: {str(exc).removeprefix('init_from=')}")
+        raise
     print(json.dumps({k: manifest[k] for k in ("env_id", "algo", "total_steps", "eval_return_mean", "eval_return_std")}))
 
 

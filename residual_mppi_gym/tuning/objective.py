@@ -36,6 +36,7 @@ from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec
 from residual_mppi_gym.tasks.base import StepFn, Task
 from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.utils.cli_args import MAX_SEED
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 
 ObjectiveName = Literal["total", "tradeoff"]
@@ -113,6 +114,10 @@ class TuneObjective:
         )
 
 
+#: The most reset seeds :func:`parse_seeds` expands (each is an episode of every trial).
+MAX_SEEDS = 10_000
+
+
 def check_seeds(seeds: Sequence[int], what: str) -> tuple[int, ...]:
     """``seeds`` as a tuple of distinct ints; ``what`` names them in the error."""
     ok = isinstance(seeds, Sequence) and not isinstance(seeds, str) and len(seeds) > 0
@@ -120,6 +125,9 @@ def check_seeds(seeds: Sequence[int], what: str) -> tuple[int, ...]:
     if not ok:
         raise ValueError(f"{what} must be a non-empty sequence of integer reset seeds, got {seeds!r}")
     out = tuple(int(s) for s in seeds)
+    outside = [s for s in out if not 0 <= s <= MAX_SEED]
+    if outside:
+        raise ValueError(f"{what} must lie in 0..{MAX_SEED} (NumPy's seeding range), got {outside[0]}")
     if len(set(out)) != len(out):
         raise ValueError(f"{what} must not repeat a seed, got {list(out)}")
     return out
@@ -139,14 +147,16 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     for part in (p.strip() for p in text.split(",")):
         try:
             if "-" in part[1:]:
-                low, high = part[0] + part[1:].split("-", 1)[0], part[1:].split("-", 1)[1]
-                if int(high) < int(low):
+                low, high = int(part[0] + part[1:].split("-", 1)[0]), int(part[1:].split("-", 1)[1])
+                if high < low:
                     raise ValueError
-                seeds.extend(range(int(low), int(high) + 1))
             else:
-                seeds.append(int(part))
+                low = high = int(part)
         except ValueError:
             raise ValueError(f"expected seeds like '0,1' or '100-109', got {part!r} in {text!r}") from None
+        if len(seeds) + high - low + 1 > MAX_SEEDS:
+            raise ValueError(f"expected at most {MAX_SEEDS} seeds (one episode each per trial), got {text!r}")
+        seeds.extend(range(low, high + 1))
     return check_seeds(seeds, "seeds")
 
 

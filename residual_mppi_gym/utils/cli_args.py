@@ -1,0 +1,292 @@
+"""Argument types and checks every command line shares: bounded numbers, seeds, folders, planning memory.
+
+Each type function raises :class:`argparse.ArgumentTypeError`, so argparse prints its usage
+line and ``argument --flag: expected X, got Y`` and exits with status 2 (never a traceback).
+
+Example:
+    >>> episodes = integer(1, 1000)
+    >>> episodes("3")
+    3
+    >>> episodes("0")
+    Traceback (most recent call last):
+    ...
+    argparse.ArgumentTypeError: expected an integer in 1..1000, got '0'
+    >>> real(0.0, low_open=True)("nan")
+    Traceback (most recent call last):
+    ...
+    argparse.ArgumentTypeError: expected a finite number > 0, got 'nan'
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+#: The largest reset seed: NumPy's legacy ``np.random.seed`` (and so SB3's ``set_random_seed``)
+#: accepts 0..2**32 − 1; Gymnasium's ``reset(seed=)`` and ``torch.manual_seed`` accept more.
+MAX_SEED = 2**32 - 1
+#: The most torch threads a command accepts: 4 × this machine's CPUs (at least 64).
+MAX_THREADS = max(64, 4 * (os.cpu_count() or 1))
+#: ``K`` at most, before any memory estimate: 2**24 sampled sequences per observation.
+MAX_SAMPLES = 2**24
+#: ``T`` at most: 10 000 planning steps.
+MAX_HORIZON = 10_000
+#: Episode length at most (each step's trace stays in memory and in the episode file).
+MAX_EPISODE_STEPS = 1_000_000
+#: Bytes per sample and step beyond the sequences themselves (network activations, states).
+_PER_SAMPLE_FLOATS = 2048
+
+
+def _fail(expected: str, text: str, why: str | None = None) -> argparse.ArgumentTypeError:
+    return argparse.ArgumentTypeError(f"expected {expected}, got {text!r}" + (f" — {why}" if why else ""))
+
+
+def integer(low: int | None = None, high: int | None = None, *, why: str | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer in ``low..high`` (inclusive; ``None``: unbounded on that side).
+
+    Args:
+        low: The smallest accepted value.
+        high: The largest accepted value.
+        why: Why the bounds are what they are, appended to the error.
+    """
+    if low is not None and high is not None:
+        expected = f"an integer in {low}..{high}"
+    elif low is not None:
+        expected = f"an integer >= {low}"
+    elif high is not None:
+        expected = f"an integer <= {high}"
+    else:
+        expected = "an integer"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text.strip())
+        except (TypeError, ValueError):
+            raise _fail(expected, text, why) from None
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise _fail(expected, text, why)
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def real(
+    low: float = -math.inf,
+    high: float = math.inf,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+    why: str | None = None,
+) -> Callable[[str], float]:
+    """An argparse type: a finite float in ``[low, high]`` (``low_open``/``high_open``: that end excluded)."""
+    parts = []
+    if low > -math.inf:
+        parts.append(f"{'>' if low_open else '>='} {low:g}")
+    if high < math.inf:
+        parts.append(f"{'<' if high_open else '<='} {high:g}")
+    expected = "a finite number" + (" " + " and ".join(parts) if parts else "")
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text.strip())
+        except (TypeError, ValueError):
+            raise _fail(expected, text, why) from None
+        if not math.isfinite(value):
+            raise _fail(expected, text, why)
+        if value < low or (low_open and value == low) or value > high or (high_open and value == high):
+            raise _fail(expected, text, why)
+        return value
+
+    parse.__name__ = "real"
+    return parse
+
+
+#: A reset seed (0..:data:`MAX_SEED`).
+seed = integer(0, MAX_SEED, why="NumPy's and SB3's seeding accept 0..2**32-1")
+#: Torch threads (1..:data:`MAX_THREADS`).
+threads = integer(1, MAX_THREADS, why=f"more than 4 per CPU ({os.cpu_count()} here) only slows torch down")
+#: ``K``.
+samples = integer(1, MAX_SAMPLES)
+#: ``T``.
+horizon = integer(1, MAX_HORIZON)
+#: An episode length limit.
+episode_steps = integer(1, MAX_EPISODE_STEPS)
+#: A positive finite float.
+positive = real(0.0, low_open=True)
+#: A finite float >= 0.
+non_negative = real(0.0)
+
+
+def integers(low: int, high: int, *, at_most: int = 64) -> Callable[[str], tuple[int, ...]]:
+    """An argparse type: comma-separated integers, each in ``low..high``, at most ``at_most`` of them."""
+    one = integer(low, high)
+
+    def parse(text: str) -> tuple[int, ...]:
+        parts = [p for p in text.split(",") if p.strip()]
+        if not parts or len(parts) > at_most:
+            raise _fail(f"1 to {at_most} comma-separated integers in {low}..{high}", text)
+        try:
+            return tuple(one(p) for p in parts)
+        except argparse.ArgumentTypeError:
+            raise _fail(f"comma-separated integers, each in {low}..{high}", text) from None
+
+    parse.__name__ = "integers"
+    return parse
+
+
+def real_range(low: float = 0.0, *, low_open: bool = True) -> Callable[[str], tuple[float, float]]:
+    """An argparse type: ``LOW,HIGH``, two finite floats above ``low`` with ``LOW <= HIGH``."""
+    one = real(low, low_open=low_open)
+    expected = f"LOW,HIGH: two finite numbers {'>' if low_open else '>='} {low:g} with LOW <= HIGH"
+
+    def parse(text: str) -> tuple[float, float]:
+        parts = text.split(",")
+        if len(parts) != 2:
+            raise _fail(expected, text)
+        try:
+            first, second = one(parts[0]), one(parts[1])
+        except argparse.ArgumentTypeError:
+            raise _fail(expected, text) from None
+        if first > second:
+            raise _fail(expected, text)
+        return first, second
+
+    parse.__name__ = "real_range"
+    return parse
+
+
+# -- folders -----------------------------------------------------------------------------------
+def _first_existing(path: Path) -> Path:
+    for candidate in (path, *path.parents):
+        if os.path.lexists(candidate):
+            return candidate
+    return Path(".")
+
+
+def output_dir(text: str) -> str:
+    """An argparse type: a folder this process can create or write in (a new one, or an existing folder).
+
+    Refuses an existing file, a path under a file, and a place without write permission.
+    """
+    if not text.strip():
+        raise _fail("a folder path", text)
+    path = Path(text).expanduser()
+    if path.exists() and not path.is_dir():
+        raise _fail("a folder (new or existing)", text, "it is a file: choose another path")
+    base = _first_existing(path)
+    if not base.is_dir():
+        raise _fail("a folder (new or existing)", text, f"{str(base)!r} is a file, so nothing can be made under it")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise _fail("a folder this user can write", text, f"no write permission in {str(base)!r}")
+    return text
+
+
+def output_file(text: str) -> str:
+    """An argparse type: a file path whose folder can be made or written in, not an existing folder."""
+    if not text.strip():
+        raise _fail("a file path", text)
+    path = Path(text).expanduser()
+    if path.is_dir():
+        raise _fail("a file path", text, "it is a folder")
+    output_dir(str(path.parent))
+    return text
+
+
+def existing_dir(text: str) -> str:
+    """An argparse type: an existing folder."""
+    path = Path(text).expanduser()
+    if not path.exists():
+        raise _fail("an existing folder", text, "no such path")
+    if not path.is_dir():
+        raise _fail("a folder", text, "it is a file")
+    if not os.access(path, os.R_OK | os.X_OK):
+        raise _fail("a folder this user can read", text, "permission denied")
+    return text
+
+
+# -- parsers built elsewhere (builders' config options) -----------------------------------------
+def harden(parser: argparse.ArgumentParser, types: Mapping[str, Callable[[str], Any]]) -> None:
+    """Give the options of ``parser`` bounded types: ``types`` by ``dest``, finite numbers for the rest.
+
+    The builders' parsers (:func:`~residual_mppi_gym.utils.pipeline.add_config_arguments`)
+    type a config's ``int`` and ``float`` fields as plain ``int``/``float``, which take ``1e309``,
+    ``nan`` and ``2**70``; this swaps those types after the parser is built.
+
+    Raises:
+        KeyError: ``types`` names a ``dest`` the parser lacks.
+    """
+    actions = {action.dest: action for action in parser._actions}
+    unknown = sorted(set(types) - set(actions))
+    if unknown:
+        raise KeyError(f"harden: the parser has no options {unknown}")
+    for dest, kind in types.items():
+        actions[dest].type = kind
+    for action in parser._actions:
+        if action.dest in types:
+            continue
+        if action.type is int:
+            action.type = integer(-(2**63), 2**63 - 1)
+        elif action.type is float:
+            action.type = real()
+
+
+# -- planning memory ----------------------------------------------------------------------------
+def available_memory() -> int | None:
+    """Bytes of memory available now (``MemAvailable`` of /proc/meminfo, else physical memory; ``None``: unknown)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def planning_memory(samples: int, horizon: int, obs_dim: int, action_dim: int, *, batch: int = 1, bytes_per: int = 4) -> int:
+    """An estimate of the bytes one planning step takes (:meth:`~residual_mppi_gym.planner.core.ResidualMPPI.plan_batch`).
+
+    The planner holds ``(T, B, K, m)`` noise, actions and their difference at once (three copies),
+    ``B·K`` rows of observations and states for a few steps, and the networks' activations of
+    ``B·K`` rows (a 4×256 MLP dynamics and the prior: about :data:`_PER_SAMPLE_FLOATS` floats a row).
+
+    Example:
+        >>> planning_memory(1000, 5, 17, 6) // 1024  # HalfCheetah at the paper's K: about 8 MiB
+        8632
+    """
+    per_row = 3 * horizon * action_dim + 8 * obs_dim + _PER_SAMPLE_FLOATS
+    return int(batch) * int(samples) * per_row * bytes_per
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} PiB"  # pragma: no cover
+
+
+def check_planning_memory(
+    samples: int, horizon: int, obs_dim: int, action_dim: int, *, flags: str = "--samples/--horizon", share: float = 0.5
+) -> None:
+    """Refuse a ``K``, ``T`` whose planning would take more than ``share`` of the memory available.
+
+    Raises:
+        ValueError: naming ``flags``, the estimate and what is available.
+    """
+    need = planning_memory(samples, horizon, obs_dim, action_dim)
+    have = available_memory()
+    if have is not None and need > share * have:
+        raise ValueError(
+            f"{flags}: expected a K and T that fit in memory, got K={samples}, T={horizon}: planning needs about "
+            f"{_size(need)} (K·(3·T·{action_dim} actions + 8·{obs_dim} obs + {_PER_SAMPLE_FLOATS} activations) "
+            f"floats), over {share:.0%} of the {_size(have)} available — lower K or T"
+        )
