@@ -266,3 +266,18 @@ def test_seed_order_runs_every_method_of_a_seed_first_and_changes_no_result(tmp_
     assert results(tmp_path / "seed") == results(tmp_path / "method")
     with pytest.raises(ValueError, match=r"order must be one of \('method', 'seed'\), got 'seeds'"):
         EvalConfig(spec, methods, order="seeds")
+
+
+def test_pending_episodes_are_generated_lazily_in_run_order(tmp_path):
+    import itertools
+
+    from residual_mppi_gym.eval.harness import PendingEpisodes, finished_episodes, iter_episode_order
+
+    config = EvalConfig(TINY_SPEC, ("prior", "greedy"), episodes=100_000, order="seed")
+    pending = PendingEpisodes(config, {("prior", 0)})
+    assert len(pending) == 199_999
+    assert list(itertools.islice(pending, 3)) == [("greedy", 0), ("prior", 1), ("greedy", 1)]
+    assert all(pending.rank(ms) == i for i, ms in enumerate(itertools.islice(iter_episode_order(config), 50)))
+    assert finished_episodes(config, tmp_path) == []
+    with pytest.raises(ValueError, match="largest seed"):
+        EvalConfig(TINY_SPEC, ("prior",), episodes=2, seed0=2**32 - 1)

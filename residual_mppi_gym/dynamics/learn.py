@@ -752,7 +752,7 @@ def _noise(text: str) -> str | float:
     return text
 
 
-def _check_env_arguments(env_id: str, env_kwargs: dict[str, Any], limit: dict[str, int]) -> gym.Env:
+def _check_env_arguments(env_id: str, env_kwargs: dict[str, Any], limit: dict[str, Any]) -> gym.Env:
     """``gym.make(env_id, **env_kwargs)``, its failures naming ``--env-id`` or ``--env-kwargs``."""
     try:
         gym.spec(env_id)

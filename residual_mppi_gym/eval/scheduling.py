@@ -83,6 +83,8 @@ def schedule(
     def fewshot_todo() -> Iterator[tuple[str, int]]:
         return (ms for ms in todo if finetuned(ms))
 
+    if iter(todo) is todo:  # a one-shot iterator: it is walked more than once below
+        todo = list(todo)
     rank: Callable[[tuple[str, int]], int]
     if callable(getattr(todo, "rank", None)):
         rank = todo.rank  # type: ignore[attr-defined]
@@ -103,7 +105,7 @@ def schedule(
             if config.order == "method":
                 source = itertools.chain(ready, source)  # next, before the other methods' episodes
             else:  # each in its seed's place among the others
-                source = heapq.merge(ready, source, key=lambda job: rank(job.episode))  # type: ignore[arg-type]
+                source = heapq.merge(ready, source, key=lambda job: -1 if job.episode is None else rank(job.episode))
             return []
         label, fn, args = stage
 
