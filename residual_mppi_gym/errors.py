@@ -40,6 +40,24 @@ class NonFiniteActionError(ResidualMPPIError, ValueError):
     """An action about to be executed, or handed to a wrapper, is not finite (NaN or inf)."""
 
 
+class NonFiniteDataError(ResidualMPPIError, ValueError):
+    """Data a model would learn from (a dataset row, a Minari episode, a file's arrays) hold NaN or inf."""
+
+
+class NonFiniteFileError(NonFiniteDataError, CorruptFileError):
+    """A file (checksum intact) holds non-finite data: refused as a corrupt file is (``except CorruptFileError`` catches it)."""
+
+
+class NonFiniteModelError(ResidualMPPIError, ValueError):
+    """A model's weights or normalisation statistics are not finite: it is neither returned by training nor saved.
+
+    Attributes:
+        history: Raised by a training loop, what the failed run did (its history object); else ``None``.
+    """
+
+    history: object = None
+
+
 class UntrustedFileError(ResidualMPPIError, PermissionError):
     """Loading this file could execute code (an SB3 zip's pickled entries, a pickle) and it was not marked trusted."""
 

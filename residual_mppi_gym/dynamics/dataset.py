@@ -12,7 +12,15 @@ written as ``TransitionDataset/1`` exactly as before; Dict datasets as ``Transit
 whose ``meta`` adds ``observation_codec`` (the Dict and its static keys) while
 ``observation_space`` stays the flat Box of the rows. Both versions load. ``meta["sha256"]``
 is the :func:`~residual_mppi_gym.utils.integrity.content_digest` of the rest of ``meta`` and
-the arrays, checked on load (files without it, of older versions, still load).
+the arrays, checked on load (a file without it loads only inside ``allow_unverified()``).
+
+**Only finite data.** A transition whose ``obs``, ``action``, ``next_obs`` or ``reward`` holds
+NaN, inf or a value beyond float32's range is refused by :meth:`~TransitionDataset.add`,
+:meth:`~TransitionDataset.extend`, :meth:`~TransitionDataset.load` and
+:meth:`~TransitionDataset.from_minari` with a :class:`~residual_mppi_gym.errors.NonFiniteDataError`
+naming the row and the field (for Dict observations, the key). With ``nonfinite="skip"`` it is
+left out instead and counted in :attr:`~TransitionDataset.skipped_nonfinite`; the transitions
+around it then do not chain (no window spans the gap).
 """
 
 from __future__ import annotations
@@ -28,9 +36,10 @@ import numpy as np
 import torch
 
 from residual_mppi_gym._version import __version__
-from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
+from residual_mppi_gym.errors import CorruptFileError, NonFiniteDataError, NonFiniteFileError, SpaceMismatchError
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
+from residual_mppi_gym.utils.finite import FLOAT32_MAX, NonFinitePolicy, check_nonfinite_policy, nonfinite_rows
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, content_digest, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, space_to_dict
@@ -38,6 +47,9 @@ from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict, sp
 FORMAT = "residual_mppi_gym.TransitionDataset/1"
 FORMAT_DICT = "residual_mppi_gym.TransitionDataset/2"
 _FIELDS = ("obs", "action", "next_obs", "reward", "terminated", "truncated", "episode", "step")
+#: The fields that must be finite (the others are flags and counters).
+FLOAT_FIELDS = ("obs", "action", "next_obs", "reward")
+_FLOAT32_MAX_SQUARED = FLOAT32_MAX**2  # Σx² below it: every |x| is (one BLAS call, the fast check of add)
 
 
 @dataclass(frozen=True)
@@ -77,6 +89,7 @@ class TransitionDataset:
     Attributes:
         observation_space: The Box of the stored rows (for a Dict, the flat Box).
         observation_codec: The codec of a Dict observation space, ``None`` for a Box.
+        skipped_nonfinite: Transitions left out because they were not finite (``nonfinite="skip"``).
     """
 
     def __init__(
@@ -106,6 +119,8 @@ class TransitionDataset:
         self._episode = 0
         self._step = 0
         self._starts_cache: dict[int, np.ndarray] = {}
+        self._row = np.zeros(2 * n + m + 1)  # float64: one transition, checked before it is stored as float32
+        self.skipped_nonfinite = 0
 
     def check_env_observations(self, space: gym.Space[Any], source: str = "the dataset") -> None:
         """Raise ``SpaceMismatchError`` unless an env of observation ``space`` can add to this dataset."""
@@ -144,11 +159,37 @@ class TransitionDataset:
         self.end_episode()
         self._step = step
 
-    def add(self, obs: Any, action: Any, next_obs: Any, reward: float, terminated: bool, truncated: bool) -> None:
+    def add(
+        self,
+        obs: Any,
+        action: Any,
+        next_obs: Any,
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+        *,
+        nonfinite: NonFinitePolicy = "raise",
+    ) -> None:
         """Append one transition; a terminated or truncated one closes the episode.
 
         With a Dict observation space, ``obs`` and ``next_obs`` are dicts (or already flat rows).
+
+        Args:
+            obs: ``(n,)`` (or a dict) the observation the action was taken in.
+            action: ``(m,)`` the executed action.
+            next_obs: ``(n,)`` (or a dict) the observation after it.
+            reward: The reward.
+            terminated: Whether the episode terminated with it.
+            truncated: Whether it was truncated with it.
+            nonfinite: ``"raise"``: a transition with NaN, inf or a value beyond float32's range
+                raises; ``"skip"``: it is left out and counted in :attr:`skipped_nonfinite`
+                (it still takes its step: the next transition does not chain to the previous one).
+
+        Raises:
+            NonFiniteDataError: (``nonfinite="raise"``) naming the row, the field and the entry.
+            SpaceMismatchError: of other shapes than the spaces'.
         """
+        check_nonfinite_policy(nonfinite)
         n, m = self.observation_space.shape[0], self.action_space.shape[0]
         codec = self.observation_codec
         if codec is not None:
@@ -160,6 +201,25 @@ class TransitionDataset:
                 f"transition shapes obs {obs.shape}, action {action.shape}, next_obs {next_obs.shape}; "
                 f"expected ({n},), ({m},), ({n},)"
             )
+        row = self._row
+        try:
+            row[:n], row[n : n + m], row[n + m : 2 * n + m], row[-1] = obs, action, next_obs, reward
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"expected numbers in a transition, got obs {obs!r}, action {action!r}, reward {reward!r} ({exc})"
+            ) from exc
+        if not row.dot(row) <= _FLOAT32_MAX_SQUARED and not np.abs(row).max() <= FLOAT32_MAX:  # NaN compares False
+            fields = {"obs": row[:n], "action": row[n : n + m], "next_obs": row[n + m : 2 * n + m], "reward": row[-1:]}
+            bad = next(name for name, values in fields.items() if nonfinite_rows(values[None]).any())
+            if nonfinite == "raise":
+                at = min(self._size, self.capacity - 1)
+                raise NonFiniteDataError(
+                    f"the transition added as row {at} (episode {self._episode}, step {self._step}) is not finite: "
+                    f"{self.describe_entry(bad, fields[bad])}; expected finite obs, action, next_obs and reward "
+                    '— leave it out, or add with nonfinite="skip" (counted in skipped_nonfinite)'
+                )
+            self.skip(terminated, truncated)
+            return
         i = self._ptr
         d = self._data
         d["obs"][i], d["action"][i], d["next_obs"][i] = obs, action, next_obs
@@ -172,8 +232,98 @@ class TransitionDataset:
         if terminated or truncated:
             self.end_episode()
 
-    def extend(self, other: TransitionDataset) -> None:
-        """Append every transition of ``other`` (same spaces), as new episodes."""
+    def skip(self, terminated: bool = False, truncated: bool = False) -> None:
+        """Count a transition of the current episode left out (not finite): it takes its step, so nothing chains across it."""
+        self.skipped_nonfinite += 1
+        self._step += 1
+        if terminated or truncated:
+            self.end_episode()
+
+    def describe_entry(self, field: str, values: Any) -> str:
+        """``"obs['observation'][1] = nan"``: the first entry of one row of ``field`` that is not finite.
+
+        Args:
+            field: ``"obs"``, ``"action"``, ``"next_obs"`` or ``"reward"``.
+            values: That row (flat, as stored).
+        """
+        flat = np.atleast_1d(np.asarray(values, dtype=np.float64)).reshape(-1)
+        bad = np.flatnonzero(~(np.abs(flat) <= FLOAT32_MAX))
+        j = int(bad[0]) if len(bad) else 0
+        codec = self.observation_codec
+        if field == "reward":
+            name = "reward"
+        elif field in ("obs", "next_obs") and codec is not None:
+            key = next(k for k in codec.keys if codec.slices[k].start <= j < codec.slices[k].stop)
+            name = f"{field}[{key!r}][{j - codec.slices[key].start}]"
+        else:
+            name = f"{field}[{j}]"
+        value = flat[j]
+        return f"{name} = {float(value)!r}" + (" (beyond float32's range, stored as inf)" if np.isfinite(value) else "")
+
+    def nonfinite_rows(self) -> np.ndarray:
+        """``(size,)`` bool, in insertion order: the rows whose obs, action, next_obs or reward are not finite.
+
+        Every way in refuses them (or skips them), so this is all ``False`` unless the arrays were changed by hand.
+        """
+        order = self._order()
+        bad = np.zeros(len(order), bool)
+        for name in FLOAT_FIELDS:
+            bad |= nonfinite_rows(self._data[name][order])
+        return bad
+
+    def first_nonfinite(self, arrays: dict[str, np.ndarray], bad: np.ndarray, source: str) -> str:
+        """The message naming the first row flagged in ``bad`` of ``arrays``: its row, episode, step and entry."""
+        row = int(np.flatnonzero(bad)[0])
+        field = next(name for name in FLOAT_FIELDS if nonfinite_rows(arrays[name][row : row + 1]).any())
+        where = f"row {row}"
+        if "episode" in arrays:
+            where += f" (episode {int(arrays['episode'][row])}, step {int(arrays['step'][row])})"
+        return (
+            f"{source}: {where} is not finite: {self.describe_entry(field, arrays[field][row])} "
+            f"({int(bad.sum())} such row(s)); expected finite obs, action, next_obs and reward"
+        )
+
+    def check_finite(self, source: str = "the dataset") -> None:
+        """Raise unless every stored transition is finite (the check :func:`~residual_mppi_gym.dynamics.train_dynamics` runs).
+
+        Raises:
+            NonFiniteDataError: naming the first such row (its episode and step), the field and the entry.
+        """
+        bad = self.nonfinite_rows()
+        if bad.any():
+            raise NonFiniteDataError(
+                self.first_nonfinite(self.arrays(), bad, source) + ' — drop them with drop_nonfinite() or nonfinite="skip"'
+            )
+
+    def drop_nonfinite(self) -> TransitionDataset:
+        """A copy without the rows that are not finite (counted in its :attr:`skipped_nonfinite`); episodes and steps kept."""
+        arrays, bad = self.arrays(), self.nonfinite_rows()
+        keep = ~bad
+        copy = type(self)(self.observation_codec or self.observation_space, self.action_space, capacity=self.capacity)
+        size = int(keep.sum())
+        for name in _FIELDS:
+            copy._data[name][:size] = arrays[name][keep]
+        copy._size, copy._ptr = size, size % copy.capacity
+        copy._episode, copy._step = self._episode, self._step
+        copy.skipped_nonfinite = self.skipped_nonfinite + int(bad.sum())
+        return copy
+
+    def extend(self, other: TransitionDataset, *, nonfinite: NonFinitePolicy = "raise") -> int:
+        """Append every transition of ``other`` (same spaces), as new episodes.
+
+        Args:
+            other: The transitions.
+            nonfinite: ``"raise"``: refuse ``other`` (nothing is added) if a row is not finite;
+                ``"skip"``: leave those rows out, counted in :attr:`skipped_nonfinite`.
+
+        Returns:
+            The number of rows left out.
+
+        Raises:
+            NonFiniteDataError: (``nonfinite="raise"``) naming the first such row of ``other``, its field and entry.
+            SpaceMismatchError: ``other`` was made for other spaces.
+        """
+        check_nonfinite_policy(nonfinite)
         codec = self.observation_codec
         if other.observation_codec is not None:
             check_stored_observations(
@@ -184,16 +334,24 @@ class TransitionDataset:
         else:
             check_space_dict(self.observation_space, space_to_dict(other.observation_space), "observations", "the other dataset")
         check_space_dict(self.action_space, space_to_dict(other.action_space), "actions", "the other dataset")
+        arrays, bad = other.arrays(), other.nonfinite_rows()
+        if nonfinite == "raise" and bad.any():
+            raise NonFiniteDataError(
+                other.first_nonfinite(arrays, bad, "the other dataset") + ' — nothing was added; extend with nonfinite="skip"'
+            )
         self.end_episode()
-        arrays = other.arrays()
         last = None
         for i in range(len(other)):
             if last is not None and arrays["episode"][i] != last:
                 self.end_episode()
             last = arrays["episode"][i]
+            if bad[i]:
+                self.skip(bool(arrays["terminated"][i]), bool(arrays["truncated"][i]))
+                continue
             self.add(arrays["obs"][i], arrays["action"][i], arrays["next_obs"][i], float(arrays["reward"][i]),
                      bool(arrays["terminated"][i]), bool(arrays["truncated"][i]))  # fmt: skip
         self.end_episode()
+        return int(bad.sum())
 
     # -- reading ------------------------------------------------------------------------
     def _order(self) -> np.ndarray:
@@ -272,11 +430,16 @@ class TransitionDataset:
         return minari_format.to_minari(self, dataset_id, **kwargs)
 
     @classmethod
-    def from_minari(cls, dataset: Any, capacity: int | None = None) -> TransitionDataset:
-        """Read a local Minari dataset (its id, or a ``minari.MinariDataset``) (needs the ``minari`` extra)."""
+    def from_minari(cls, dataset: Any, capacity: int | None = None, *, nonfinite: NonFinitePolicy = "raise") -> TransitionDataset:
+        """Read a local Minari dataset (its id, or a ``minari.MinariDataset``) (needs the ``minari`` extra).
+
+        ``nonfinite="skip"`` leaves out the steps that are not finite (counted in
+        :attr:`skipped_nonfinite`) instead of raising
+        (:func:`residual_mppi_gym.dynamics.minari_format.from_minari`).
+        """
         from residual_mppi_gym.dynamics import minari_format
 
-        return minari_format.from_minari(dataset, cls, capacity)
+        return minari_format.from_minari(dataset, cls, capacity, nonfinite=nonfinite)
 
     # -- files --------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -305,6 +468,8 @@ class TransitionDataset:
         observation_space: gym.Space[Any] | ObservationCodec | None = None,
         action_space: gym.Space[Any] | None = None,
         capacity: int | None = None,
+        *,
+        nonfinite: NonFinitePolicy = "raise",
     ) -> TransitionDataset:
         """Read a dataset written by :meth:`save`.
 
@@ -314,12 +479,17 @@ class TransitionDataset:
                 ``ObservationCodec``, for a Dict dataset).
             action_space: If given, the file must have been made for it.
             capacity: New capacity (default: the saved one; never below the saved size).
+            nonfinite: ``"raise"``: refuse a file holding a row that is not finite; ``"skip"``:
+                leave those rows out, counted in :attr:`skipped_nonfinite`.
 
         Raises:
             CorruptFileError: the file is unreadable, truncated, altered after it was written (its
                 checksum does not match) or not a dataset.
+            NonFiniteFileError: (a ``CorruptFileError`` and a ``NonFiniteDataError``) with
+                ``nonfinite="raise"``, a row holds NaN or inf: named with its episode, step, field and entry.
             SpaceMismatchError: it was made for other spaces.
         """
+        check_nonfinite_policy(nonfinite)
         try:
             with np.load(path, allow_pickle=False) as f:
                 meta = json.loads(str(f["meta"]))
@@ -357,7 +527,22 @@ class TransitionDataset:
         size = len(arrays["obs"])
         if any(len(a) != size for a in arrays.values()):
             raise CorruptFileError(f"{path}: fields have different lengths")
+        numeric = {name: str(arrays[name].dtype) for name in FLOAT_FIELDS if arrays[name].dtype.kind not in "fiub"}
+        if numeric:
+            raise CorruptFileError(f"{path}: expected numeric arrays, got the dtypes {numeric}")
         data = cls(obs_space, act_space, capacity=max(capacity or meta["capacity"], size, 1))
+        bad = np.zeros(size, bool)
+        for name in FLOAT_FIELDS:
+            bad |= nonfinite_rows(arrays[name])
+        if bad.any():
+            if nonfinite == "raise":
+                raise NonFiniteFileError(
+                    data.first_nonfinite(arrays, bad, str(path))
+                    + ' — nothing was loaded; load with nonfinite="skip" to leave those rows out'
+                )
+            arrays = {name: values[~bad] for name, values in arrays.items()}
+            size = len(arrays["obs"])
+            data.skipped_nonfinite = int(bad.sum())
         for k in _FIELDS:
             data._data[k][:size] = arrays[k]
         data._size, data._ptr = size, size % data.capacity

@@ -9,6 +9,11 @@ Besides :class:`~residual_mppi_gym.dynamics.MLPDynamics`, any ``nn.Module`` with
 errors) trains here, e.g. :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`; its
 ``context`` attribute (default 0) is the number of transitions before each window it reads as
 history, so windows of ``context + H`` steps are drawn for it.
+
+Non-finite data never train a model: :func:`train_dynamics` refuses a dataset with a NaN or inf
+row (or, with ``nonfinite="skip"``, trains on the other rows), and it never returns a model whose
+weights or normalisation statistics are not finite: it puts back the weights it was given and
+raises :class:`~residual_mppi_gym.errors.NonFiniteModelError`.
 """
 
 from __future__ import annotations
@@ -23,8 +28,9 @@ import torch
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
-from residual_mppi_gym.errors import SpaceMismatchError
+from residual_mppi_gym.errors import NonFiniteModelError, SpaceMismatchError
 from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
+from residual_mppi_gym.utils.finite import NonFinitePolicy, check_nonfinite_policy, require_finite_model
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,8 @@ class TrainingHistory:
         best_step: Step whose weights were kept.
         steps: Gradient steps taken.
         stopped_early: Whether patience ran out.
+        skipped_nonfinite: Rows of the dataset left out because they were not finite
+            (``nonfinite="skip"``).
     """
 
     train_loss: list[tuple[int, float]] = field(default_factory=list)
@@ -98,6 +106,18 @@ class TrainingHistory:
     best_step: int = 0
     steps: int = 0
     stopped_early: bool = False
+    skipped_nonfinite: int = 0
+
+
+def _refuse_nonfinite(model: Any, initial: dict[str, torch.Tensor], what: str, history: TrainingHistory | None) -> None:
+    """Raise (after putting back the ``initial`` weights) unless ``model``'s weights and statistics are finite."""
+    try:
+        require_finite_model(model, what)
+    except NonFiniteModelError as exc:
+        model.load_state_dict(initial)
+        error = NonFiniteModelError(f"{exc}; the model was given back its weights from before training")
+        error.history = history  # what the failed run did, for a caller that recovers (the fine-tuner)
+        raise error from None
 
 
 def context_of(model: Any) -> int:
@@ -187,6 +207,8 @@ def train_dynamics(
     config: DynamicsTrainingConfig | None = None,
     focus_episodes: np.ndarray | None = None,
     focus_fraction: float = 0.5,
+    *,
+    nonfinite: NonFinitePolicy = "raise",
 ) -> TrainingHistory:
     """Train ``model`` on ``dataset`` with the multi-step loss; keep the best validation weights.
 
@@ -212,16 +234,36 @@ def train_dynamics(
             ``focus_fraction`` of every batch is drawn from their training windows, the rest
             from all training windows.
         focus_fraction: Share of each batch from ``focus_episodes``, in [0, 1].
+        nonfinite: ``"raise"``: refuse a dataset holding a row that is not finite; ``"skip"``:
+            train on the other rows (a copy without them; no window spans the gap), counted in
+            :attr:`TrainingHistory.skipped_nonfinite`.
 
     Returns:
         The :class:`TrainingHistory`.
+
+    Raises:
+        NonFiniteDataError: (``nonfinite="raise"``) a row of ``dataset`` is not finite: named
+            with its episode, step, field and entry.
+        NonFiniteModelError: the fitted normalisation or the trained weights are not finite
+            (e.g. a learning rate that diverges); the model is given back its weights from before
+            the call, and the error's ``history`` attribute holds the run's :class:`TrainingHistory`.
     """
     config = config or DynamicsTrainingConfig()
+    check_nonfinite_policy(nonfinite)
     if not (isinstance(model, MLPDynamics) or hasattr(model, "rollout_errors")):
         raise TypeError(f"train_dynamics trains an MLPDynamics or a model with rollout_errors, got {type(model).__name__}")
     check_fits(model, dataset)
+    skipped = 0
+    if nonfinite == "raise":
+        dataset.check_finite("train_dynamics' dataset")
+    else:
+        skipped = int(dataset.nonfinite_rows().sum())
+        dataset = dataset.drop_nonfinite() if skipped else dataset
+    name = type(model).__name__
+    initial = {k: v.detach().clone() for k, v in model.state_dict().items()}
     if config.fit_normalization:
         model.fit_normalization(dataset)
+        _refuse_nonfinite(model, initial, f"the {name}'s normalisation fitted on the data (values too large?)", None)
     span = config.horizon + context_of(model)  # window length: the model's history, then H predicted steps
     train_starts, val_starts = split_episodes(dataset, span, config.val_fraction, config.seed)
     if len(train_starts) == 0:
@@ -279,5 +321,6 @@ def train_dynamics(
         )  # fmt: skip
     finally:
         model.eval()
-    history = TrainingHistory(run.train, run.val, run.best_step, run.steps, run.stopped_early)
+    history = TrainingHistory(run.train, run.val, run.best_step, run.steps, run.stopped_early, skipped)
+    _refuse_nonfinite(model, initial, f"the trained {name}", history)
     return history

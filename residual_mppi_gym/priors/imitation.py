@@ -52,9 +52,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from residual_mppi_gym.errors import UntrustedFileError
+from residual_mppi_gym.errors import NonFiniteModelError, UntrustedFileError
 from residual_mppi_gym.priors.base import check_same_box, require_box
 from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
+from residual_mppi_gym.utils.finite import require_finite_model
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
@@ -282,6 +283,9 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
     Raises:
         ValueError: fewer than two demonstration episodes, or no pair left on a side.
         SpaceMismatchError: the demonstrations were made for other spaces than the clone's.
+        NonFiniteDataError: a demonstration row is not finite (named with its episode, step and field).
+        NonFiniteModelError: the trained actor's weights are not finite; it is given back its
+            weights from before the call.
     """
     from residual_mppi_gym.dynamics.training import split_episodes
 
@@ -292,6 +296,7 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
         raise ValueError(
             f"demonstration observations have shape {data.observation_space.shape}, the clone's {clone.observation_space.shape}"
         )
+    data.check_finite("the demonstrations")
     n_episodes = len(data.episode_ids())
     if n_episodes < 2:
         raise ValueError(f"behaviour cloning holds out whole episodes: give at least 2 demonstration episodes, got {n_episodes}")
@@ -301,11 +306,12 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
     train_obs, train_act = _pairs(clone, data, train_starts, config.boundary_eps)
     val_obs, val_act = _pairs(clone, data, val_starts, config.boundary_eps)
     actor = clone.policy.actor
+    initial = {k: v.detach().clone() for k, v in actor.state_dict().items()}
     optimizer = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
     rng = np.random.default_rng(config.seed)
     history = CloningHistory(train_pairs=len(train_obs), val_pairs=len(val_obs))
     actor.set_training_mode(False)
-    initial = _mean_log_prob(actor, val_obs, val_act)  # the untrained clone: step 0, what later weights must beat
+    untrained = _mean_log_prob(actor, val_obs, val_act)  # the untrained clone: step 0, what later weights must beat
     actor.set_training_mode(True)
 
     def step() -> float:
@@ -321,11 +327,16 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
     try:
         run = train_with_early_stopping(
             actor, step, lambda: _mean_log_prob(actor, val_obs, val_act), max_steps=config.max_steps,
-            eval_every=config.eval_every, patience=config.patience, maximize=True, initial=initial,
+            eval_every=config.eval_every, patience=config.patience, maximize=True, initial=untrained,
             desc="behaviour cloning", progress=config.progress,
         )  # fmt: skip
     finally:
         actor.set_training_mode(False)
+    try:
+        require_finite_model(actor, "the behaviour-cloned actor")
+    except NonFiniteModelError as exc:
+        actor.load_state_dict(initial)
+        raise NonFiniteModelError(f"{exc}; the clone was given back its weights from before training") from None
     history.train_log_likelihood, history.val_log_likelihood = run.train, run.val
     history.best_step, history.steps, history.stopped_early = run.best_step, run.steps, run.stopped_early
     return history

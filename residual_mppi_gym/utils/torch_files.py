@@ -3,7 +3,8 @@
 Every payload carries ``"sha256"``, the :func:`~residual_mppi_gym.utils.integrity.content_digest`
 of the rest of it, checked on every load: a file damaged or altered after it was written
 raises :class:`~residual_mppi_gym.errors.CorruptFileError` instead of loading other weights.
-Files of older versions (no ``"sha256"``) still load.
+Files of older versions (no ``"sha256"``) still load. No file is written with a non-finite
+(NaN or inf) floating-point tensor or array in it: a model with NaN weights is refused at save.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from typing import Any
 import torch
 
 from residual_mppi_gym._version import __version__
-from residual_mppi_gym.errors import CorruptFileError
+from residual_mppi_gym.errors import CorruptFileError, NonFiniteModelError
+from residual_mppi_gym.utils.finite import nonfinite_tensors
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, seal, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes
 
@@ -54,9 +56,18 @@ def save_payload(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     which :func:`load_payload` checks.
 
     Raises:
+        NonFiniteModelError: a floating-point tensor or array of ``payload`` holds NaN or inf
+            (named, e.g. ``state_dict['net.0.weight']``); nothing is written.
         TypeError: ``payload`` holds something the checksum cannot cover (not a dict, list,
             string, number, ``None``, array or tensor).
     """
+    bad = nonfinite_tensors(payload)
+    if bad:
+        shown = ", ".join(bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
+        raise NonFiniteModelError(
+            f"refusing to write {path}: expected finite tensors, got NaN or inf in {shown} — nothing was written; "
+            "retrain the model (check its data for NaN/inf) or load its last good file"
+        )
     buffer = io.BytesIO()
     torch.save(seal(payload), buffer)
     atomic_write_bytes(path, buffer.getvalue())

@@ -9,6 +9,7 @@ import gymnasium as gym
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
 from residual_mppi_gym.types import DictRewardFn, RewardFn
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 
@@ -48,6 +49,8 @@ class AddonRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs = self.step_start()
+        if action is not None:  # None: the env below acts on its own (a planning wrapper)
+            require_finite_action(action, "the action given to AddonRewardWrapper.step")
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         addon = transition_reward(self.addon_reward, self._flat(obs), action, self._flat(next_obs))
         self.step_end(next_obs)

@@ -103,9 +103,13 @@ class ExplorationNoiseCollector(TransitionWrapper, gym.utils.RecordConstructorAr
         executed = np.clip(executed, self._box.low, self._box.high).astype(self._box.dtype)
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
         stored = finite_transition(obs, next_obs, reward)
-        if stored:
-            self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+        if stored:  # skips a value beyond float32's range (stored as inf) too
+            skipped = self.dataset.skipped_nonfinite
+            self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated), nonfinite="skip")
+            stored = self.dataset.skipped_nonfinite == skipped
         else:
+            self.dataset.skip(bool(terminated), bool(truncated))  # the transitions around it do not chain
+        if not stored:
             self.skipped_nonfinite += 1
         self.step_end(next_obs)
         self._since_save += 1

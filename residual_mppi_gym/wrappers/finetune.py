@@ -14,7 +14,7 @@ import torch
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, context_of, train_dynamics
-from residual_mppi_gym.errors import ResidualMPPIWarning, SpaceMismatchError
+from residual_mppi_gym.errors import NonFiniteModelError, ResidualMPPIWarning, SpaceMismatchError
 from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.wrappers.common import TransitionWrapper, finite_transition
 
@@ -119,8 +119,12 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         stored = finite_transition(obs, next_obs, reward) and bool(np.all(np.isfinite(executed)))
         if stored:
             self.online_episodes.add(self.dataset.episode)
-            self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated))
+            skipped = self.dataset.skipped_nonfinite  # add skips a value beyond float32's range (stored as inf) too
+            self.dataset.add(obs, executed, next_obs, float(reward), bool(terminated), bool(truncated), nonfinite="skip")
+            stored = self.dataset.skipped_nonfinite == skipped
         else:
+            self.dataset.skip(bool(terminated), bool(truncated))  # the transitions around it do not chain
+        if not stored:
             self.stats["skipped_nonfinite"] += 1
         self.step_end(next_obs)
         self._steps += 1
@@ -139,14 +143,22 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         config = dataclasses.replace(self.config, seed=self.config.seed + len(self.histories))
         focus = np.array(sorted(self.online_episodes), dtype=np.int64)
         before = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
-        history = train_dynamics(self.model, self.dataset, config, focus_episodes=focus, focus_fraction=self.focus_fraction)
+        try:
+            history = train_dynamics(self.model, self.dataset, config, focus_episodes=focus, focus_fraction=self.focus_fraction)
+            broken = ""
+        except NonFiniteModelError as exc:  # train_dynamics never returns non-finite weights: it gives back the old ones
+            if not isinstance(exc.history, TrainingHistory):
+                raise
+            history, broken = exc.history, str(exc)
         self.stats["updates"] += 1
-        broken = [k for k, v in self.model.state_dict().items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        if not broken:  # belt and braces: a model whose training returned non-finite weights anyway
+            bad = [k for k, v in self.model.state_dict().items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+            broken = f"non-finite weights ({bad[:3]})" if bad else ""
         if broken:
             self.model.load_state_dict(before)
             self.stats["rollbacks"] += 1
             warnings.warn(
-                f"fine-tuning round {self.stats['updates']} left non-finite weights ({broken[:3]}); rolled back to the "
+                f"fine-tuning round {self.stats['updates']} left {broken}; rolled back to the "
                 "weights before it (stats['rollbacks'])",
                 ResidualMPPIWarning,
                 stacklevel=2,

@@ -61,6 +61,7 @@ import numpy as np
 from stable_baselines3.common.logger import Logger, configure
 
 from residual_mppi_gym.planner.core import PlanDiagnostics
+from residual_mppi_gym.utils.finite import require_finite_action
 
 if TYPE_CHECKING:
     from residual_mppi_gym.policy import ResidualMPPIPolicy
@@ -196,7 +197,12 @@ class PlanLogger(gym.Wrapper[Any, Any, Any, Any]):
         return self._episodes.num_steps
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        """Step the env below and log what its ``info`` says of the plan and the rewards."""
+        """Step the env below and log what its ``info`` says of the plan and the rewards.
+
+        A non-finite action (``None`` passes: the planner below acts) raises ``NonFiniteActionError``.
+        """
+        if action is not None:
+            require_finite_action(action, "the action given to PlanLogger.step")
         obs, reward, terminated, truncated, info = self.env.step(action)
         plan = info.get("plan")
         if not isinstance(plan, PlanDiagnostics):

@@ -58,6 +58,7 @@ from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
 from residual_mppi_gym.types import DictRewardFn, RewardFn
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 
@@ -104,7 +105,14 @@ class ResidualPolicy:
         self.action_space = require_box(action_space, "env action space")
 
     def compose(self, prior_action: np.ndarray, residual: np.ndarray) -> np.ndarray:
-        """``clip(prior_action + residual)`` in the env's dtype."""
+        """``clip(prior_action + residual)`` in the env's dtype.
+
+        Raises:
+            NonFiniteActionError: the prior's action or the residual is not finite (``np.clip``
+                keeps a NaN: it would be the action).
+        """
+        require_finite_action(prior_action, "the prior's mode (ResidualPolicy)")
+        require_finite_action(residual, "the residual policy's action (ResidualPolicy)")
         out = np.clip(np.asarray(prior_action, dtype=np.float64) + residual, self.action_space.low, self.action_space.high)
         return np.asarray(out, dtype=self.action_space.dtype)
 
@@ -131,6 +139,10 @@ class ResidualActionWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     ``executed_action`` (what the env received, which
     :func:`~residual_mppi_gym.eval.episodes.run_episode` scores the add-on on).
 
+    A residual, a prior's mode or an executed action that is not finite raises
+    :class:`~residual_mppi_gym.errors.NonFiniteActionError` and nothing is executed (``np.clip``
+    keeps a NaN).
+
     Args:
         env: The env (usually a :class:`RQLRewardWrapper`).
         prior: The prior (a :class:`~residual_mppi_gym.priors.PriorPolicy` or an SB3 model)
@@ -153,10 +165,13 @@ class ResidualActionWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs = self.step_start()
-        residual = np.asarray(action, dtype=np.float64).reshape(self.action_space.shape)
+        residual = require_finite_action(action, "the residual action given to ResidualActionWrapper.step")
+        residual = np.asarray(residual, dtype=np.float64).reshape(self.action_space.shape)
         prior_action = self.prior.mode(_rows(obs))[0].double().numpy()  # type: ignore[arg-type]
+        require_finite_action(prior_action, "the prior's mode (ResidualActionWrapper)")
         executed = np.clip(prior_action + residual, self.env_action_space.low, self.env_action_space.high)
         executed = executed.astype(self.env_action_space.dtype)
+        require_finite_action(executed, "the executed action (ResidualActionWrapper)")
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
         self.step_end(next_obs)
         info = dict(info)
@@ -198,6 +213,7 @@ class RQLRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs = self.step_start()
+        require_finite_action(action, "the action given to RQLRewardWrapper.step")
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         u = torch.as_tensor(np.asarray(action), dtype=torch.float32).reshape(1, -1)
         log_prob = float(self.prior.log_prob(_rows(obs), u)[0])  # type: ignore[arg-type]

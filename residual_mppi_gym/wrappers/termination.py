@@ -14,6 +14,8 @@ from typing import Any
 
 import gymnasium as gym
 
+from residual_mppi_gym.utils.finite import require_finite_action
+
 
 def quaternion_up_z(x: float, y: float) -> float:
     """The world z component of a body's up axis from its unit quaternion's ``x`` and ``y``: ``1 − 2(x² + y²)``."""
@@ -76,7 +78,9 @@ class FlipTermination(gym.Wrapper):
         self.min_up_z = float(min_up_z)
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-        """Step the env; terminate if the root is now turned over."""
+        """Step the env; terminate if the root is now turned over (a non-finite action raises ``NonFiniteActionError``)."""
+        if action is not None:  # None: the env below acts on its own
+            require_finite_action(action, "the action given to FlipTermination.step")
         obs, reward, terminated, truncated, info = self.env.step(action)
         up = root_up_z(self.env)
         flipped = up is not None and up < self.min_up_z

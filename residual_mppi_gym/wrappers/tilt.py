@@ -15,6 +15,7 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.wrappers.termination import require_free_root, root_up_z
 
 
@@ -42,7 +43,9 @@ class TiltPenalty(gym.Wrapper):
         self.weight = float(weight)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        """Step the env and charge the tilt after it."""
+        """Step the env and charge the tilt after it (a non-finite action raises ``NonFiniteActionError``)."""
+        if action is not None:  # None: the env below acts on its own
+            require_finite_action(action, "the action given to TiltPenalty.step")
         obs, reward, terminated, truncated, info = self.env.step(action)
         up = root_up_z(self.env)
         assert up is not None  # the constructor checked the free root
