@@ -257,3 +257,16 @@ def test_the_residual_policy_never_returns_a_nan_action():
             ResidualPolicy(Residual(bad), good_prior(), PENDULUM_ACT)(obs)
     with pytest.raises(NonFiniteActionError, match="prior"):
         ResidualPolicy(Residual(0.0), nan_prior(), PENDULUM_ACT)(obs)
+
+
+def test_the_demonstrations_of_behaviour_cloning_never_execute_a_nan_expert_action():
+    from residual_mppi_gym.priors.imitation import collect_demonstrations
+
+    class NaNExpert(NaNPredict):
+        def set_random_seed(self, seed):
+            pass
+
+    log = StrictLog(gym.make("Pendulum-v1", max_episode_steps=5))
+    with pytest.raises(NonFiniteActionError, match="expert's sampled action"):
+        collect_demonstrations(NaNExpert(), log, 1, progress=False)
+    assert log.executed == []

@@ -55,7 +55,7 @@ from tqdm.auto import tqdm
 from residual_mppi_gym.errors import NonFiniteModelError, UntrustedFileError
 from residual_mppi_gym.priors.base import check_same_box, require_box
 from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
-from residual_mppi_gym.utils.finite import require_finite_model
+from residual_mppi_gym.utils.finite import require_finite_action, require_finite_model
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
@@ -186,6 +186,7 @@ def collect_demonstrations(
         done = False
         while not done:
             action, _ = expert.predict(obs, deterministic=False)
+            action = require_finite_action(action, "the expert's sampled action (collect_demonstrations)")
             action = np.clip(action, box.low, box.high).astype(box.dtype)
             next_obs, reward, terminated, truncated, _ = env.step(action)
             data.add(obs, action, next_obs, float(reward), bool(terminated), bool(truncated))
