@@ -121,6 +121,8 @@ def _methods(flag: str, text: str) -> None:
 
 def _existing_dir(name: str, text: str, what: str = "a run directory") -> None:
     """Refuse a positional ``name`` that is not an existing folder (a ``ValueError`` naming it and ``what`` it should be)."""
+    if what == "a run directory" and not os.path.lexists(text):
+        raise ValueError(f"{name}: {text} is not a run directory: it has no run.json (no such folder)")
     try:
         existing_dir(text)
     except argparse.ArgumentTypeError as exc:
