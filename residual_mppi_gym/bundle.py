@@ -46,7 +46,7 @@ from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.policy import ResidualMPPIPolicy
 from residual_mppi_gym.utils.imports import REWARD, check_env_id, import_object
 from residual_mppi_gym.utils.integrity import verify_file
-from residual_mppi_gym.utils.pipeline import write_manifest
+from residual_mppi_gym.utils.pipeline import read_manifest, write_manifest
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 
 #: The ``format`` of a bundle's ``manifest.json`` and ``bundle.json``.
@@ -261,8 +261,8 @@ class CustomizationBundle:
         manifest_path = root / MANIFEST_FILE
         if not manifest_path.is_file():
             raise FileNotFoundError(f"{root} is not a bundle: it has no {MANIFEST_FILE}")
+        manifest = read_manifest(manifest_path, f"{source}'s {MANIFEST_FILE}")
         try:
-            manifest = json.loads(manifest_path.read_text())
             files = manifest["files"]
             if manifest.get("format") != BUNDLE_FORMAT or set(files) != {POLICY_FILE, BUNDLE_FILE}:
                 raise ValueError(f"format {manifest.get('format')!r}, files {sorted(files)}")

@@ -67,7 +67,7 @@ from residual_mppi_gym.priors.algorithms import ALGOS, algo_class
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.priors.sb3 import SB3Prior
 from residual_mppi_gym.utils.imports import DYNAMICS_CLASS, import_object
-from residual_mppi_gym.utils.integrity import content_digest
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, content_digest, verify
 from residual_mppi_gym.utils.io import atomic_path
 from residual_mppi_gym.utils.pipeline import config_from_args, write_manifest
 from residual_mppi_gym.utils.spaces import check_space_dict, space_to_dict
@@ -370,6 +370,8 @@ def _read_members(path: Path) -> tuple[dict[str, Any], dict[str, bytes]]:
                         "records; the file was altered or damaged after it was written"
                     )
                 blobs[name] = blob
+            verify(manifest, f"{path} ({MANIFEST})", "policy file manifest")  # the rest of it: format, versions
+            manifest.pop(CHECKSUM_KEY, None)
     except CorruptFileError:
         raise
     except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError, NotImplementedError, ValueError) as exc:

@@ -33,7 +33,7 @@ from residual_mppi_gym.eval.harness import (
     read_episode,
 )
 from residual_mppi_gym.eval.jobs import EvalSpec
-from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, read_sealed_json, seal, seal_json
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, allow_unverified, read_sealed_json, seal, seal_json
 from residual_mppi_gym.utils.io import (
     NAME_MAX,
     STALE_SECONDS,
@@ -118,7 +118,9 @@ def test_no_bit_flip_in_a_dataset_file_loads_other_data(tmp_path):
     assert tally["altered"] == 0 and tally["refused"] > 0
 
 
-def test_an_altered_value_with_a_valid_layout_is_refused_and_old_files_still_load(tmp_path):
+def test_an_altered_value_with_a_valid_layout_is_refused_and_old_files_load_only_on_opt_in(tmp_path):
+    from residual_mppi_gym.eval.upgrade import upgrade_file
+
     model = MLPDynamics(BOX2, BOX1, hidden=(8,))
     path = tmp_path / "model.pt"
     model.save(path)
@@ -127,9 +129,18 @@ def test_an_altered_value_with_a_valid_layout_is_refused_and_old_files_still_loa
     torch.save(payload, tmp_path / "edited.pt")
     with pytest.raises(CorruptFileError, match=r"edited\.pt: its content does not match its SHA-256 checksum"):
         MLPDynamics.load(tmp_path / "edited.pt")
-    del payload["sha256"]  # a file of a version before checksums
+    del payload["sha256"]  # a file of a version before checksums (or whose checksum key was damaged)
     torch.save(payload, tmp_path / "old.pt")
+    with pytest.raises(CorruptFileError, match=r"old\.pt: this MLPDynamics file carries no SHA-256 checksum"):
+        MLPDynamics.load(tmp_path / "old.pt")
+    with allow_unverified():
+        assert (
+            MLPDynamics.load(tmp_path / "old.pt").state_dict()["net.0.weight"][0, 0]
+            == payload["state_dict"]["net.0.weight"][0, 0]
+        )
+    assert upgrade_file(tmp_path / "old.pt") == "sealed"  # the user vouches for it: rewritten with its checksum
     assert MLPDynamics.load(tmp_path / "old.pt").state_dict()["net.0.weight"][0, 0] == payload["state_dict"]["net.0.weight"][0, 0]
+    assert upgrade_file(tmp_path / "old.pt") == "verified"
 
     data = small_dataset(10)
     data.save(tmp_path / "data.npz")
@@ -141,7 +152,14 @@ def test_an_altered_value_with_a_valid_layout_is_refused_and_old_files_still_loa
         TransitionDataset.load(tmp_path / "edited.npz")
     del meta["sha256"]
     np.savez(tmp_path / "old.npz", meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(CorruptFileError, match="carries no SHA-256 checksum"):
+        TransitionDataset.load(tmp_path / "old.npz")
+    with allow_unverified():
+        assert TransitionDataset.load(tmp_path / "old.npz").arrays()["reward"][3] == 99.0
+    assert upgrade_file(tmp_path / "old.npz") == "sealed"
     assert TransitionDataset.load(tmp_path / "old.npz").arrays()["reward"][3] == 99.0
+    with pytest.raises(CorruptFileError, match="does not match"):
+        upgrade_file(tmp_path / "edited.npz")  # a file whose checksum does not match is never "repaired"
 
 
 # -- (b) kills mid-save ---------------------------------------------------------------------
@@ -310,9 +328,12 @@ def test_a_model_file_of_the_right_format_lacking_entries_names_them(tmp_path):
     torch.save(seal(payload), tmp_path / "sealed.pt")  # written so by a faulty writer
     del payload["sha256"]
     torch.save(payload, tmp_path / "unsealed.pt")  # or by an older version
+    with pytest.raises(CorruptFileError, match=r"unsealed\.pt: this MLPDynamics file carries no SHA-256 checksum"):
+        MLPDynamics.load(tmp_path / "unsealed.pt")  # refused before anything else is read
     for name in ("sealed.pt", "unsealed.pt"):
         with pytest.raises(CorruptFileError, match=rf"{name}: the MLPDynamics file lacks the entries \['kwargs', 'state_dict'\]"):
-            MLPDynamics.load(tmp_path / name)
+            with allow_unverified():
+                MLPDynamics.load(tmp_path / name)
     with pytest.raises(CorruptFileError, match=r"lacks the entries \['track_fingerprint'\]"):
         load_payload(tmp_path / "sealed.pt", "SplitStateDynamics", required=["observation_space", "track_fingerprint"])
 
@@ -327,10 +348,13 @@ def test_a_model_file_of_the_right_format_lacking_entries_names_them(tmp_path):
     for key in ("sha256", "capacity", "episode"):
         del meta[key]
     np.savez(tmp_path / "lacking.npz", meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(CorruptFileError, match=r"lacking\.npz: this TransitionDataset file carries no SHA-256 checksum"):
+        TransitionDataset.load(tmp_path / "lacking.npz")
     with pytest.raises(
         CorruptFileError, match=r"lacking\.npz: the TransitionDataset file's meta lacks the entries \['capacity', 'episode'\]"
     ):
-        TransitionDataset.load(tmp_path / "lacking.npz")
+        with allow_unverified():
+            TransitionDataset.load(tmp_path / "lacking.npz")
     del arrays["step"]
     np.savez(tmp_path / "nostep.npz", meta=np.array(json.dumps(meta)), **arrays)
     with pytest.raises(CorruptFileError, match=r"nostep\.npz is not a readable TransitionDataset file \(KeyError"):
@@ -448,7 +472,7 @@ def test_eval_spec_precision_reaches_the_planner_and_the_identity():
         EvalSpec("pendulum", precision="fp16")
 
 
-def test_read_sealed_json_checks_the_checksum_names_the_file_and_reads_an_unsealed_one_as_it_is(tmp_path):
+def test_read_sealed_json_checks_the_checksum_names_the_file_and_reads_an_unsealed_one_only_on_opt_in(tmp_path):
     path = tmp_path / "plan.json"
     path.write_text(json.dumps(seal_json({"steps": 10, "shape": (2, 3)})))
     assert read_sealed_json(path, "plan", "delete it") == {"steps": 10, "shape": [2, 3]}  # checksum removed
@@ -459,7 +483,10 @@ def test_read_sealed_json_checks_the_checksum_names_the_file_and_reads_an_unseal
     with pytest.raises(CorruptFileError, match=r"plan\.json: this plan was edited$"):
         read_sealed_json(path, "plan", "delete it", mismatch="this plan was edited")
     path.write_text(json.dumps({k: v for k, v in sealed.items() if k != CHECKSUM_KEY} | {"steps": 12}))
-    assert read_sealed_json(path, "plan", "delete it")["steps"] == 12  # an older version's file, no checksum
+    with pytest.raises(CorruptFileError, match=r"plan\.json: this plan file carries no SHA-256 checksum"):
+        read_sealed_json(path, "plan", "delete it", mismatch="this plan was edited")  # an older version's, or a flip
+    with allow_unverified():
+        assert read_sealed_json(path, "plan", "delete it")["steps"] == 12
     path.write_text("[1, 2]")
     with pytest.raises(CorruptFileError, match=r"plan\.json: not a plan \(a JSON object\), got list; delete it"):
         read_sealed_json(path, "plan", "delete it")

@@ -21,7 +21,7 @@ from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
 from residual_mppi_gym.eval.report import read_results, write_report
 from residual_mppi_gym.racing.build_split import SplitBuildConfig, build
 from residual_mppi_gym.tasks import get_task
-from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, sha256_file, verify
+from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, allow_unverified, sha256_file, verify
 from residual_mppi_gym.utils.io import atomic_write_json
 
 TINY = ["--task", "swimmer", "--steps", "100", "--heldout-steps", "50", "--episode-steps", "50", "--train-steps", "20",
@@ -59,7 +59,7 @@ def test_a_rebuilt_model_ships_with_the_sha256_its_loader_checks(tiny_build, tmp
         assets.load_dynamics("swimmer_tiny")
 
 
-def test_an_edited_data_plan_is_reported_and_an_older_one_still_reads(tiny_build, tmp_path):
+def test_an_edited_data_plan_is_reported_and_an_older_one_reads_only_on_opt_in(tiny_build, tmp_path):
     _, data = tiny_build
     plan = json.loads((data / "data.json").read_text())
     assert verify(plan, data / "data.json", "data plan")  # sealed, and it matches
@@ -71,9 +71,11 @@ def test_an_edited_data_plan_is_reported_and_an_older_one_still_reads(tiny_build
         build_dynamics(config, tmp_path / "out", data_dir=folder)
     assert not (tmp_path / "out" / "model.pt").exists()
     edit_json(folder / "data.json", lambda p: p.pop(CHECKSUM_KEY))  # as an older version wrote it
-    assert read_data_plan(folder / "data.json") == {k: v for k, v in plan.items() if k != CHECKSUM_KEY} | {
-        "collect_seconds": plan["collect_seconds"] + 1
-    }
+    with pytest.raises(CorruptFileError, match="carries no SHA-256 checksum"):
+        read_data_plan(folder / "data.json")
+    with allow_unverified():
+        unverified = read_data_plan(folder / "data.json")
+    assert unverified == {k: v for k, v in plan.items() if k != CHECKSUM_KEY} | {"collect_seconds": plan["collect_seconds"] + 1}
     (folder / "data.json").write_text('{"steps": 10')
     with pytest.raises(CorruptFileError, match=r"data\.json: not a readable data plan"):
         read_data_plan(folder / "data.json")
@@ -109,8 +111,11 @@ def test_an_edited_fewshot_round_record_is_reported(tmp_path):
     with pytest.raises(CorruptFileError, match=r"round_0/done\.json: this few-shot round record does not match") as err:
         prep.next_stage()
     assert "delete" in str(err.value) and "round_0 to run that round again" in str(err.value)
-    edit_json(done, lambda r: r.pop(CHECKSUM_KEY))  # a run directory begun before checksums: read as it is
-    assert prep.next_stage()[2][4] == [5]
+    edit_json(done, lambda r: r.pop(CHECKSUM_KEY))  # a run directory begun before checksums: read on opt-in only
+    with pytest.raises(CorruptFileError, match="carries no SHA-256 checksum"):
+        prep.next_stage()
+    with allow_unverified():
+        assert prep.next_stage()[2][4] == [5]
     done.write_text("{")
     with pytest.raises(CorruptFileError, match=r"done\.json: not a readable few-shot round record"):
         prep.next_stage()
@@ -137,8 +142,11 @@ def test_results_json_is_sealed_and_an_edited_run_json_or_results_json_is_report
     edit_json(tmp_path / "results.json", lambda r: r["methods"]["prior"]["total"].update(mean=99.0))
     with pytest.raises(CorruptFileError, match=r"results\.json: its content does not match .*residual-mppi report"):
         read_results(tmp_path / "results.json")
-    edit_json(tmp_path / "results.json", lambda r: r.pop(CHECKSUM_KEY))  # an older version's: read as it is
-    assert read_results(tmp_path)["methods"]["prior"]["total"]["mean"] == 99.0
+    edit_json(tmp_path / "results.json", lambda r: r.pop(CHECKSUM_KEY))  # an older version's: read on opt-in only
+    with pytest.raises(CorruptFileError, match="carries no SHA-256 checksum"):
+        read_results(tmp_path)
+    with allow_unverified():
+        assert read_results(tmp_path)["methods"]["prior"]["total"]["mean"] == 99.0
 
     edit_json(tmp_path / "run.json", lambda r: r["identity"].update(samples=64))
     with pytest.raises(CorruptFileError, match=r"run\.json: its content does not match its SHA-256"):

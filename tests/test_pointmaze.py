@@ -23,6 +23,7 @@ from residual_mppi_gym.tasks.pointmaze import (
     sparse_reward,
     start_and_goal,
 )
+from residual_mppi_gym.utils.integrity import seal_json
 
 TASK = get_task("pointmaze")
 
@@ -276,7 +277,7 @@ def fake_assets(tmp_path, monkeypatch):
     model = SAC("MultiInputPolicy", env, seed=0, **TINY_NET)
     model.save(folder / "model.zip")
     manifest = {"algo": "SAC", "sb3": describe_model(model, folder / "model.zip"), "files": file_hashes(folder, ["model.zip"])}
-    (folder / "manifest.json").write_text(json.dumps(manifest))
+    (folder / "manifest.json").write_text(json.dumps(seal_json(manifest)))  # as write_manifest seals it
     torch.manual_seed(0)
     MLPDynamics(env.observation_space, env.action_space, hidden=(16, 16)).save(root / "dynamics" / "pointmaze_mlp" / "model.pt")
     env.close()

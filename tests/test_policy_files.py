@@ -23,6 +23,7 @@ from residual_mppi_gym.dynamics import MLPDynamics, PendulumDynamics
 from residual_mppi_gym.errors import CorruptFileError, MissingComponentError, SpaceMismatchError, UntrustedFileError
 from residual_mppi_gym.priors import SB3Prior, TorchPrior
 from residual_mppi_gym.rewards.pendulum import pendulum_reward, torque_penalty
+from residual_mppi_gym.utils.integrity import seal_json
 
 CFG = MPPIConfig(horizon=5, samples=64, noise_std=0.5, temperature=1.0, prior_weight=0.5, seed=3)
 SPACE = gym.make("Pendulum-v1").observation_space
@@ -74,7 +75,8 @@ def rehash(members, name):
     """Record ``members[name]``'s SHA-256 in the manifest, as a forger (or a careless edit) would."""
     manifest = json.loads(members["manifest.json"])
     manifest["files"][name]["sha256"] = hashlib.sha256(members[name]).hexdigest()
-    members["manifest.json"] = json.dumps(manifest).encode()
+    manifest.pop("sha256", None)  # and reseals the manifest: a checksum catches damage, not an edit
+    members["manifest.json"] = json.dumps(seal_json(manifest)).encode()
 
 
 # -- round trips -----------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ import pytest
 
 from residual_mppi_gym.eval.report import results_markdown, summarize
 from residual_mppi_gym.eval.run_time import fewshot_wall_s, run_time, run_time_table
+from residual_mppi_gym.utils.integrity import seal_json
 
 
 def _record(seed: int, wall_s: float | None) -> dict:
@@ -19,7 +20,8 @@ def _record(seed: int, wall_s: float | None) -> dict:
 def _fewshot_round(out, index: int, wall_s: float) -> None:
     folder = out / "fewshot" / f"round_{index}"
     folder.mkdir(parents=True)
-    (folder / "done.json").write_text(json.dumps({"result": {}, "history": {}, "planner_episodes": [], "wall_s": wall_s}))
+    record = {"result": {}, "history": {}, "planner_episodes": [], "wall_s": wall_s}
+    (folder / "done.json").write_text(json.dumps(seal_json(record)))  # sealed, as the harness writes it
 
 
 def test_run_time_sums_episodes_and_fewshot_rounds(tmp_path):

@@ -15,6 +15,7 @@ from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
 from residual_mppi_gym.rewards import WeightedSum
 from residual_mppi_gym.rewards.pendulum import pendulum_reward
 from residual_mppi_gym.tasks import get_task
+from residual_mppi_gym.utils.integrity import seal_json
 
 
 def test_pendulum_dynamics_and_reward_match_the_env_over_an_episode():
@@ -208,6 +209,10 @@ def test_a_checkpoint_without_its_replay_buffer_resumes_after_a_refill(tmp_path,
     with_buffer = train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 400}), tmp_path, refill_steps=40)
     assert with_buffer["buffer_refills"] == [{"at_steps": 200, "steps": 40}]  # its buffer was there: no new refill
     (ckpt / "buffer_refills.json").write_text('{"at_steps": 200}')
+    with pytest.raises(CorruptFileError, match=r"buffer_refills\.json: this record of buffer refills file carries no SHA"):
+        train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 500}), tmp_path)
+    refills = {"format": "residual_mppi_gym.buffer_refills/1", "refills": {"at_steps": 200}}
+    (ckpt / "buffer_refills.json").write_text(json.dumps(seal_json(refills)))  # sealed, but not what the trainer writes
     with pytest.raises(CorruptFileError, match=r"buffer_refills.json: expected a JSON list"):
         train_prior(PriorTrainingConfig(**{**cfg.__dict__, "total_steps": 500}), tmp_path)
     assert not (ckpt / "model_500_steps.zip").exists()  # refused before training

@@ -18,7 +18,7 @@ from residual_mppi_gym import assets
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors import SB3Prior, sb3_files
 from residual_mppi_gym.priors.training import algo_class
-from residual_mppi_gym.utils.integrity import content_digest
+from residual_mppi_gym.utils.integrity import content_digest, seal_json
 
 SHIPPED = assets.ASSETS / "priors"
 #: content_digest([obs mean, obs var, count, clip_obs, epsilon]) of the VecNormalize pickles the .npz replaced.
@@ -62,7 +62,7 @@ def evil(tmp_path):
     _malicious_zip(folder / "model.zip", markers["zip"])
     (folder / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(markers["pkl"])))
     manifest = {"algo": "SAC", "env_id": "Pendulum-v1", "vec_normalize": "vecnormalize.pkl"}
-    (folder / "manifest.json").write_text(json.dumps(manifest))
+    (folder / "manifest.json").write_text(json.dumps(seal_json(manifest)))  # sealed: whoever edits a file can seal it
     return folder, markers
 
 
@@ -109,11 +109,11 @@ def test_resume_loads_only_checkpoints_the_trainer_listed(tmp_path):
     cfg = PriorTrainingConfig(env_id="Pendulum-v1", total_steps=64, checkpoint_every=64, eval_episodes=1)
     with pytest.raises(UntrustedFileError, match=r"(?s)record\.json.*--trusted"):
         train_prior(cfg, tmp_path / "out")
-    (ckpt / "record.json").write_text(json.dumps({"format": "residual_mppi_gym.prior_checkpoints/1", "files": {}}))
+    (ckpt / "record.json").write_text(json.dumps(seal_json({"format": "residual_mppi_gym.prior_checkpoints/1", "files": {}})))
     with pytest.raises(UntrustedFileError, match="none of its checkpoints"):
         train_prior(cfg, tmp_path / "out")
     listed = {"model_64_steps.zip": "0" * 64}  # listed, but not what the trainer wrote
-    (ckpt / "record.json").write_text(json.dumps({"format": "residual_mppi_gym.prior_checkpoints/1", "files": listed}))
+    (ckpt / "record.json").write_text(json.dumps(seal_json({"format": "residual_mppi_gym.prior_checkpoints/1", "files": listed})))
     with pytest.raises(CorruptFileError, match="does not match"):
         train_prior(cfg, tmp_path / "out")
     assert not marker.exists()
@@ -203,8 +203,11 @@ def test_a_tampered_shipped_file_is_refused(shipped_copy):
     manifest = json.loads(manifest_path.read_text())
     del manifest["files"]
     manifest_path.write_text(json.dumps(manifest))
+    with pytest.raises(CorruptFileError, match=r"manifest\.json: its content does not match its SHA-256"):
+        assets.load_prior("swimmer_ppo")  # the manifest is sealed too
+    manifest_path.write_text(json.dumps(seal_json({k: v for k, v in manifest.items() if k != "sha256"})))
     with pytest.raises(CorruptFileError, match="records no SHA-256"):
-        assets.load_prior("swimmer_ppo")
+        assets.load_prior("swimmer_ppo")  # resealed by whoever edited it: the files' hashes are still required
 
 
 def test_a_malicious_zip_in_the_shipped_folder_is_never_unpickled(shipped_copy, tmp_path):
@@ -214,7 +217,7 @@ def test_a_malicious_zip_in_the_shipped_folder_is_never_unpickled(shipped_copy, 
     _malicious_zip(folder / "model.zip", marker, source=SHIPPED / "pendulum_sac" / "model.zip")
     manifest = json.loads((folder / "manifest.json").read_text())
     manifest["files"] = sb3_files.file_hashes(folder, ["model.zip"])
-    (folder / "manifest.json").write_text(json.dumps(manifest))
+    (folder / "manifest.json").write_text(json.dumps(seal_json({k: v for k, v in manifest.items() if k != "sha256"})))
     model = assets.load_prior("pendulum_sac")
     assert not marker.exists()
     obs = torch.zeros(2, 3)

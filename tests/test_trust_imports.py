@@ -24,6 +24,7 @@ from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.rewards.pendulum import torque_penalty
 from residual_mppi_gym.utils import imports
 from residual_mppi_gym.utils.imports import DYNAMICS_CLASS, REWARD, check_env_id, import_object, registered
+from residual_mppi_gym.utils.integrity import seal_json
 from residual_mppi_gym.utils.pipeline import write_manifest
 
 CONFIG = MPPIConfig(horizon=2, samples=8, noise_std=0.5, temperature=1.0, prior_weight=0.5, seed=0)
@@ -204,6 +205,9 @@ def test_a_bundle_manifest_entry_without_a_checksum_is_a_corrupt_file(saved_bund
     manifest = json.loads((saved_bundle / "manifest.json").read_text())
     del manifest["files"]["bundle.json"]["sha256"]
     (saved_bundle / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(CorruptFileError, match="does not match its SHA-256"):
+        CustomizationBundle.load(saved_bundle)  # the manifest is sealed too
+    (saved_bundle / "manifest.json").write_text(json.dumps(seal_json({k: v for k, v in manifest.items() if k != "sha256"})))
     with pytest.raises(CorruptFileError, match="records no SHA-256"):
         CustomizationBundle.load(saved_bundle)
 
@@ -219,7 +223,7 @@ def forge_policy(zip_path: Path, dynamics_import: str) -> None:
     members["policy.json"] = json.dumps(policy).encode()
     manifest = json.loads(members["manifest.json"])
     manifest["files"]["policy.json"]["sha256"] = hashlib.sha256(members["policy.json"]).hexdigest()
-    members["manifest.json"] = json.dumps(manifest).encode()
+    members["manifest.json"] = json.dumps(seal_json({k: v for k, v in manifest.items() if k != "sha256"})).encode()
     with zipfile.ZipFile(zip_path, "w") as archive:
         for name, blob in members.items():
             archive.writestr(name, blob)

@@ -48,7 +48,7 @@ def test_warm_start_without_updates_is_the_source_prior(tmp_path):
 def test_resumed_warm_start_keeps_its_record(tmp_path):
     base = {"env_id": "Pendulum-v1", "checkpoint_every": 20, "eval_episodes": 1, "algo_kwargs": NO_UPDATES}
     train_prior(PriorTrainingConfig(total_steps=20, init_from="pendulum_sac", **base), tmp_path / "run")
-    first = json.loads((tmp_path / "run" / "checkpoints" / "init_from.json").read_text())
+    first = json.loads((tmp_path / "run" / "checkpoints" / "init_from.json").read_text())["record"]  # sealed, wrapped
     manifest = train_prior(PriorTrainingConfig(total_steps=40, init_from="pendulum_sac", **base), tmp_path / "run")
     assert manifest["train_steps_last_run"] == 20  # resumed at 20, not started again from the source
     assert manifest["init_from"] == first

@@ -19,7 +19,6 @@ files you made or trust; without ``trusted=True`` it raises
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -135,7 +134,9 @@ def prior_path(name: str) -> Path:
 
 def prior_manifest(name: str) -> dict[str, Any]:
     """The manifest (how it was trained, its evaluation return, its files' hashes) of a shipped prior."""
-    return json.loads((prior_path(name).parent / "manifest.json").read_text())
+    from residual_mppi_gym.utils.pipeline import read_manifest
+
+    return read_manifest(prior_path(name).parent / "manifest.json", f"shipped prior {name!r}'s manifest")
 
 
 def prior_files(name: str) -> list[Path]:
@@ -232,15 +233,18 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
     from residual_mppi_gym.dynamics.files import load_model_file
     from residual_mppi_gym.errors import CorruptFileError
     from residual_mppi_gym.utils.integrity import verify_file
+    from residual_mppi_gym.utils.pipeline import read_manifest
 
     path = dynamics_path(name)
     manifest_path = path.parent / "manifest.json"
-    if manifest_path.exists():
-        try:
-            manifest = json.loads(manifest_path.read_text())
-            expected = ((manifest.get("files") or {}).get(path.name) or {}).get("sha256")
-        except (ValueError, AttributeError) as exc:
-            raise CorruptFileError(f"{manifest_path} is not a readable manifest ({type(exc).__name__}: {exc})") from exc
-        if expected is not None:
-            verify_file(path, str(expected), f"shipped dynamics model {name!r}")
+    if manifest_path.exists():  # without one, the model file's own checksum is what is checked
+        manifest = read_manifest(manifest_path, f"shipped dynamics model {name!r}'s manifest")
+        files = manifest.get("files")
+        entry = files.get(path.name) if isinstance(files, dict) else None
+        expected = entry.get("sha256") if isinstance(entry, dict) else None
+        if not isinstance(expected, str):
+            raise CorruptFileError(
+                f"{manifest_path}: records no SHA-256 for {path.name} (expected files[{path.name!r}]['sha256'])"
+            )
+        verify_file(path, expected, f"shipped dynamics model {name!r}")
     return load_model_file(path, env=env, map_location=device)

@@ -44,6 +44,7 @@ from residual_mppi_gym.dynamics.learn import LearnConfig, collect_transitions, f
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.utils.figures import pyplot
+from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args
 from residual_mppi_gym.wrappers import ExplorationNoiseCollector, OnlineDynamicsFinetuner, ResidualMPPIWrapper
@@ -75,11 +76,11 @@ def stage(out: Path, name: str, fn: Any) -> Any:
     path = out / f"{name}.json"
     if path.exists():
         print(f"[{name}] already done: {path}")
-        return json.loads(path.read_text())
+        return read_sealed_json(path, "study stage", "delete it to run the stage again")
     started = time.time()
     result = fn()
     result["seconds"] = round(time.time() - started, 1)
-    atomic_write_json(path, result)
+    atomic_write_json(path, result, sealed=True)
     print(f"[{name}] {json.dumps(result)[:400]}")
     return result
 

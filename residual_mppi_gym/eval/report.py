@@ -42,6 +42,9 @@ from residual_mppi_gym.utils.figures import pyplot, save_figure
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
 
+#: The ``format`` of ``results.json``.
+RESULTS_FORMAT = "residual_mppi_gym.eval.results/1"
+
 STAT_FIELDS: tuple[str, ...] = ("total", "basic", "metric", "addon", "planning_ms")
 #: Column key -> (header, digits); ``metric``'s header is the task's metric name.
 COLUMNS: dict[str, tuple[str, int]] = {
@@ -542,16 +545,18 @@ def plot_rewards(summary: Mapping[str, Mapping[str, Any]], path: str | Path, tit
 def read_results(path: str | Path) -> dict[str, Any]:
     """The content of a ``results.json`` written by :func:`write_report`, its checksum checked and removed.
 
-    A ``results.json`` of an older version, without a checksum, is read as it is.
+    One without a checksum (an older version's, or a damaged checksum key) is refused, except
+    inside :func:`~residual_mppi_gym.utils.integrity.allow_unverified` (``residual-mppi upgrade``
+    rewrites it sealed).
 
     Args:
         path: The ``results.json`` file (or the run directory holding it).
 
     Raises:
         FileNotFoundError: there is no such file.
-        CorruptFileError: it is not a JSON object, or does not match its checksum (it was edited
-            or damaged after it was written; ``residual-mppi report DIR`` rebuilds it from the
-            episode files).
+        CorruptFileError: it is not a JSON object, or does not match its checksum or carries none
+            (it was edited or damaged after it was written; ``residual-mppi report DIR`` rebuilds
+            it from the episode files).
     """
     path = Path(path)
     if path.is_dir():
@@ -604,6 +609,7 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     length = episode_length(identity)
     early = ended_early(episodes, length) if length is not None else None
     record = {
+        "format": RESULTS_FORMAT,
         "identity": identity,
         "methods": summary,
         "paired_vs_prior": paired,

@@ -21,7 +21,6 @@ the manifest would say rebuilt from its ``rl_baseline.json``
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,8 @@ import numpy as np
 from residual_mppi_gym.eval.episodes import EpisodeResult, run_episode
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.base import Task
+from residual_mppi_gym.utils.io import atomic_write_json
+from residual_mppi_gym.utils.pipeline import read_manifest
 
 
 def _manifest(run_dir: Path) -> dict[str, Any]:
@@ -43,7 +44,7 @@ def _manifest(run_dir: Path) -> dict[str, Any]:
         return {"rl_baseline": read_unfinished_run(run_dir)}
     if not path.exists():
         raise FileNotFoundError(f"expected an RL-baseline run's manifest at {path}, got no such file (not a run folder?)")
-    manifest = json.loads(path.read_text())
+    manifest = read_manifest(path, "RL-baseline run's manifest")
     if "rl_baseline" not in manifest:
         raise ValueError(f"{path} has no 'rl_baseline' section: not made by residual_mppi_gym.priors.rl_baselines")
     return dict(manifest)
@@ -235,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         "steps": args.steps,
         "rows": {k: {"summary": summary(v), "episodes": [r.as_dict() for r in v]} for k, v in rows.items()},
     }
-    out.write_text(json.dumps(data, indent=2) + "\n")
+    atomic_write_json(out, {"format": "residual_mppi_gym.rl_baseline_evaluation/1", **data}, sealed=True)
     metric = task.metric[0] if task.metric else "metric"
     print(f"{'policy':<14} {'total':>18} {'basic':>18} {'add-on':>18} {metric:>14}")
     for label, results in rows.items():

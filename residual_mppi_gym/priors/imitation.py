@@ -56,6 +56,7 @@ from residual_mppi_gym.errors import NonFiniteModelError, UntrustedFileError
 from residual_mppi_gym.priors.base import check_same_box, require_box
 from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
 from residual_mppi_gym.utils.finite import require_finite_action, require_finite_model
+from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
@@ -431,7 +432,7 @@ def _demonstrations(
             "seed": config.seed, "actions": "sampled from the expert's distribution"}  # fmt: skip
     meta_path = data_path.with_suffix(".json")
     if data_path.exists() and meta_path.exists():
-        found = json.loads(meta_path.read_text())
+        found = read_sealed_json(meta_path, "demonstrations record", "delete it and the demonstrations to collect again")
         seconds = found.pop("collect_seconds", None)
         if found != meta:
             raise ValueError(
@@ -443,7 +444,7 @@ def _demonstrations(
     data = collect_demonstrations(expert, env, config.episodes, seed=config.seed, progress=config.training.progress)
     seconds = round(time.time() - started, 1)
     data.save(data_path)
-    atomic_write_json(meta_path, {**meta, "collect_seconds": seconds})
+    atomic_write_json(meta_path, {**meta, "collect_seconds": seconds}, sealed=True)
     return data, seconds
 
 

@@ -7,7 +7,6 @@ that a test can point it elsewhere). This module imports nothing of the assets l
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -15,6 +14,7 @@ from typing import Any
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.priors import sb3_files
 from residual_mppi_gym.priors.algorithms import algo_class
+from residual_mppi_gym.utils.pipeline import read_manifest
 
 #: Where the package's shipped priors are (``residual_mppi_gym/assets/priors``).
 SHIPPED_PRIORS = Path(__file__).resolve().parents[1] / "assets" / "priors"
@@ -47,7 +47,7 @@ def load_shipped_files(folder: Path, name: str, device: str = "cpu") -> tuple[An
             ``.npz``, or the manifest has no ``"sb3"`` section.
     """
     path = folder / "model.zip"
-    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest = read_manifest(folder / "manifest.json", f"shipped prior {name!r}'s manifest")
     stats_name = manifest.get("vec_normalize")
     stats = folder / stats_name if stats_name else None
     if stats is not None and not stats.exists():

@@ -77,6 +77,7 @@ from residual_mppi_gym.priors.training import (
 from residual_mppi_gym.priors.warm_start import CriticWarmup  # (moved there; still importable from here)
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.base import Task
+from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command
 
@@ -272,7 +273,7 @@ def _check_settings(out: Path, config: RLBaselineConfig, prior_sha256: str | Non
     wanted = {"format": "residual_mppi_gym.rl_baseline/1", "settings": settings, "prior_sha256": prior_sha256}
     path = out / SETTINGS
     if path.exists():
-        found = json.loads(path.read_text())
+        found = read_sealed_json(path, "RL-baseline settings file", "use another --out")
         if found != json.loads(json.dumps(wanted)):
             before = {**found.get("settings", {}), "prior_sha256": found.get("prior_sha256")}
             now = {**settings, "prior_sha256": prior_sha256}
@@ -282,7 +283,7 @@ def _check_settings(out: Path, config: RLBaselineConfig, prior_sha256: str | Non
     if (out / "checkpoints").exists() and any((out / "checkpoints").glob("model_*_steps.zip")):
         raise ValueError(f"{out}/checkpoints holds checkpoints but no {SETTINGS}: not an RL-baseline run, use another --out")
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(path, wanted)
+    atomic_write_json(path, wanted, sealed=True)
 
 
 def run_info(config: RLBaselineConfig, task: Task, prior_sha256: str | None, weights: dict[str, Any]) -> dict[str, Any]:
@@ -327,10 +328,13 @@ def read_unfinished_run(out_dir: str | Path) -> dict[str, Any]:
     if not path.exists():
         raise FileNotFoundError(f"expected an RL-baseline run's {SETTINGS} at {path}, got no such file")
     try:
-        found = json.loads(path.read_text())
+        found = read_sealed_json(path, "RL-baseline settings file", "delete it and train again")
+    except CorruptFileError as exc:
+        raise CorruptFileError(f"{path} is not an RL-baseline settings file ({exc})") from exc
+    try:
         settings, prior_sha256 = found["settings"], found["prior_sha256"]
         config = RLBaselineConfig(**settings)
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+    except (KeyError, TypeError) as exc:
         raise CorruptFileError(f"{path} is not an RL-baseline settings file ({type(exc).__name__}: {exc})") from exc
     task = get_task(config.task)
     prior = task.load_prior() if config.method == "residual" else None

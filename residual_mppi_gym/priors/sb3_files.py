@@ -739,18 +739,14 @@ def verify_files(folder: Path, manifest: Mapping[str, Any], names: list[str], *,
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
-    """A manifest JSON file as a dict.
+    """A manifest the package wrote (:func:`~residual_mppi_gym.utils.pipeline.write_manifest`), checked.
 
     Raises:
-        CorruptFileError: not a JSON object.
+        CorruptFileError: not a JSON object, altered, or carrying no checksum.
     """
-    try:
-        manifest = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(f"{path} is not a readable manifest ({exc})") from exc
-    if not isinstance(manifest, dict):
-        raise CorruptFileError(f"{path} should hold a JSON object, got {type(manifest).__name__}")
-    return manifest
+    from residual_mppi_gym.utils.pipeline import read_manifest as read_sealed_manifest
+
+    return read_sealed_manifest(path)
 
 
 def load_user_files(

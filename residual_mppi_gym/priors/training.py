@@ -94,11 +94,13 @@ import numpy as np
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils import cli_args
+from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import (
     add_config_arguments,
     config_from_args,
     file_hashes,
+    read_manifest,
     reproduce_command,
     write_manifest,
 )
@@ -244,6 +246,8 @@ VEC_NORMALIZE = "vecnormalize.npz"
 #: The list of checkpoint files (and their SHA-256) the trainer wrote, in ``checkpoints/``.
 CHECKPOINT_RECORD = "record.json"
 _RECORD_FORMAT = "residual_mppi_gym.prior_checkpoints/1"
+_REFILL_FORMAT = "residual_mppi_gym.buffer_refills/1"
+_INIT_FROM_FORMAT = "residual_mppi_gym.init_from/1"
 
 
 def _vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
@@ -274,10 +278,10 @@ def _read_record(ckpt_dir: Path) -> dict[str, str] | None:
     path = ckpt_dir / CHECKPOINT_RECORD
     if not path.exists():
         return None
+    record = read_sealed_json(path, "checkpoint record", "delete the checkpoints folder to train from scratch")
     try:
-        record = json.loads(path.read_text())
         files = record["files"] if record.get("format") == _RECORD_FORMAT else None
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, AttributeError, TypeError) as exc:
+    except KeyError as exc:
         raise CorruptFileError(f"{path} is not a readable checkpoint record ({type(exc).__name__}: {exc})") from exc
     if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
         raise CorruptFileError(f"{path} should be a checkpoint record of format {_RECORD_FORMAT!r} with a 'files' dict")
@@ -288,7 +292,9 @@ def _write_record(ckpt_dir: Path, files: dict[str, str]) -> None:
     note = ("the checkpoint files residual_mppi_gym.priors.training wrote here, with their SHA-256: a resume "
             "without --trusted loads only these")  # fmt: skip
     atomic_write_json(
-        ckpt_dir / CHECKPOINT_RECORD, {"format": _RECORD_FORMAT, "note": note, "files": dict(sorted(files.items()))}
+        ckpt_dir / CHECKPOINT_RECORD,
+        {"format": _RECORD_FORMAT, "note": note, "files": dict(sorted(files.items()))},
+        sealed=True,
     )
 
 
@@ -477,19 +483,18 @@ def _with_progress(callback: Any, desc: str) -> list[Any]:
 
 
 def _append_refill(ckpt_dir: Path, at_steps: int, steps: int) -> None:
-    atomic_write_json(ckpt_dir / REFILL_RECORD, [*_read_refills(ckpt_dir), {"at_steps": at_steps, "steps": steps}])
+    refills = [*_read_refills(ckpt_dir), {"at_steps": at_steps, "steps": steps}]
+    atomic_write_json(ckpt_dir / REFILL_RECORD, {"format": _REFILL_FORMAT, "refills": refills}, sealed=True)
 
 
 def _read_refills(ckpt_dir: Path) -> list[dict[str, int]]:
     path = ckpt_dir / REFILL_RECORD
     if not path.exists():
         return []
-    try:
-        record = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(
-            f"{path}: not a readable record of buffer refills ({exc}); delete it to resume (the manifest then lists none)"
-        ) from exc
+    stored = read_sealed_json(path, "record of buffer refills", "delete it to resume (the manifest then lists none)")
+    if stored.get("format") != _REFILL_FORMAT:
+        raise CorruptFileError(f"{path}: expected a record of format {_REFILL_FORMAT!r}, got {stored.get('format')!r}")
+    record = stored.get("refills")
     if not isinstance(record, list) or not all(isinstance(r, dict) and set(r) == {"at_steps", "steps"} for r in record):
         raise CorruptFileError(f"{path}: expected a JSON list of {{'at_steps', 'steps'}} objects, got {record!r:.200}")
     return record
@@ -500,10 +505,8 @@ def _init_from_record(init_from: str, ckpt_dir: Path) -> dict[str, Any]:
     path = ckpt_dir / INIT_FROM_RECORD
     if not path.exists():
         return {"from": init_from, "sha256": None, "note": f"resumed from checkpoints without {INIT_FROM_RECORD}"}
-    try:
-        record = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(f"{path} is not readable JSON ({type(exc).__name__}: {exc})") from exc
+    stored = read_sealed_json(path, "warm-start record", "delete the output folder to train again")
+    record = stored.get("record") if stored.get("format") == _INIT_FROM_FORMAT else None
     if not isinstance(record, dict) or record.get("from") != init_from:
         raise CorruptFileError(f"{path} should record a warm start from {init_from!r}, got {record!r}")
     return record
@@ -536,8 +539,8 @@ def _finished_manifest(out: Path, config: PriorTrainingConfig, hooks: TrainingHo
     """The manifest of ``out`` if it is this config's finished run (same config and steps, files intact), else ``None``."""
     path = out / "manifest.json"
     try:
-        manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        manifest = read_manifest(path)
+    except (OSError, CorruptFileError):
         return None  # none, or damaged: train (or resume) and rewrite it
     if not isinstance(manifest, dict) or manifest.get("total_steps") != config.total_steps:
         return None
@@ -620,7 +623,9 @@ def train_prior(
 
         start = warm_start.load_warm_start(config.init_from, config.algo, trusted=trusted)
         warm_start.check_normalization(start, config.normalize, config.init_from)
-        atomic_write_json(ckpt_dir / INIT_FROM_RECORD, start.record(config.init_from))  # a resume's manifest reads it
+        # a resume's manifest reads it; wrapped, as the record's own "sha256" is the source zip's
+        init_from = {"format": _INIT_FROM_FORMAT, "record": start.record(config.init_from)}
+        atomic_write_json(ckpt_dir / INIT_FROM_RECORD, init_from, sealed=True)
     normalizer: VecNormalize | None = None  # the VecNormalize wrapping venv, with config.normalize
     if config.normalize:
         from stable_baselines3.common.vec_env import VecNormalize

@@ -41,7 +41,13 @@ from residual_mppi_gym.envs import RACETRACK_ID
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.split import SplitStateDynamics
 from residual_mppi_gym.utils.io import atomic_write_json
-from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
+from residual_mppi_gym.utils.pipeline import (
+    add_config_arguments,
+    config_from_args,
+    read_manifest,
+    reproduce_command,
+    write_manifest,
+)
 from residual_mppi_gym.utils.provenance import machine_description
 
 ENV_ID = f"residual_mppi_gym.envs:{RACETRACK_ID}"
@@ -289,7 +295,7 @@ def build(
         model = SplitStateDynamics.load(config.init, env=env)
         earlier = {"init": config.init, **{k: model.extra.get(k) for k in ("train_steps", "best_step")}}
         init_manifest = Path(config.init).with_name("manifest.json")
-        made = json.loads(init_manifest.read_text()) if init_manifest.exists() else {}
+        made = read_manifest(init_manifest) if init_manifest.exists() else {}
         lr, earlier["reproduce"] = made.get("config", {}).get("learning_rate"), made.get("reproduce")
         earlier["stages"] = model.extra.get("stages") or [{"lr": lr, "steps": model.extra.get("train_steps")}]
     training = DynamicsTrainingConfig(

@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Any
 
 from residual_mppi_gym._version import __version__
-from residual_mppi_gym.utils.integrity import sha256_file
+from residual_mppi_gym.utils.integrity import read_sealed_json, sha256_file
 from residual_mppi_gym.utils.io import atomic_write_json
 
 #: Distribution name -> manifest key of the packages a manifest's ``"versions"`` records.
@@ -276,7 +276,8 @@ def write_manifest(
         versions: Record :func:`manifest_versions` under ``"versions"``.
 
     Returns:
-        The manifest as written.
+        The manifest as written (without its own ``"sha256"``, the checksum of the rest that the
+        file carries; :func:`read_manifest` checks it).
     """
     written = dict(manifest)
     if files:
@@ -284,5 +285,20 @@ def write_manifest(
     written["reproduce"] = command or ""
     if versions:
         written["versions"] = manifest_versions()
-    atomic_write_json(Path(folder) / "manifest.json", written)
+    atomic_write_json(Path(folder) / "manifest.json", written, sealed=True)
     return written
+
+
+def read_manifest(path: str | os.PathLike[str], what: str = "manifest") -> dict[str, Any]:
+    """A ``manifest.json`` :func:`write_manifest` wrote, its own checksum checked and removed.
+
+    The manifest records the SHA-256 of the files beside it, and how they were made (an SB3 prior's
+    plain-data ``"sb3"`` section rebuilds the model): so it is sealed like every file the package
+    writes, and one without a checksum is refused (except inside
+    :func:`~residual_mppi_gym.utils.integrity.allow_unverified`).
+
+    Raises:
+        FileNotFoundError: no such file.
+        CorruptFileError: not a JSON object, altered after it was written, or carrying no checksum.
+    """
+    return read_sealed_json(path, what, "remake it with the command its 'reproduce' entry records")
