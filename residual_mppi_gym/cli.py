@@ -10,6 +10,7 @@
 ``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.dynamics.learn`)
 ``tune``                    tune a task's planner (:mod:`residual_mppi_gym.tuning`)
 ``run BUNDLE``              replay a customization bundle
+``upgrade PATH...``         rewrite your own files from before checksums, sealed (:mod:`residual_mppi_gym.eval.upgrade`)
 ==========================  ========================================================================
 
 Bad input exits with status 2 and one line on stderr, ``residual-mppi COMMAND: error: ...``
@@ -49,6 +50,7 @@ commands:
   learn-dynamics  learn a dynamics model from a prior: collect with exploration noise, train, held-out errors
   tune          choose σ, λ, ω′ (and K, T under --budget-ms) by short episodes; prints an MPPIConfig(...) line
   run BUNDLE    replay a customization bundle (CustomizationBundle.save): its env, prior, model, config, add-on
+  upgrade PATH...  rewrite your files from before checksums, sealed (a file without a checksum is refused)
 """
 
 #: Per task: (episodes, K) of the demo, sized to a few minutes on a 2-core CPU.
@@ -772,10 +774,37 @@ def _learn_dynamics(argv: Sequence[str]) -> int:
     return learn_main(argv)
 
 
+def upgrade(argv: Sequence[str] | None = None) -> int:
+    """Rewrite files written before checksums, sealed (on your word that they are yours); verify the rest."""
+    from residual_mppi_gym.eval.upgrade import SEALED, VERIFIED
+    from residual_mppi_gym.eval.upgrade import upgrade as upgrade_paths
+
+    parser = argparse.ArgumentParser(
+        prog="residual-mppi upgrade",
+        description=upgrade.__doc__,
+        epilog="A file without a checksum is refused everywhere (it may be an old file, or one whose checksum entry "
+        "was damaged). Upgrade only files you made: this reads them unverified and writes them back sealed.",
+    )
+    parser.add_argument("paths", nargs="+", metavar="PATH", help="files or folders (walked) of run dirs, models, datasets")
+    args = parser.parse_args(argv)
+    try:
+        done = upgrade_paths(args.paths)
+    except FileNotFoundError as exc:
+        return _error("upgrade", exc)
+    for path in done[SEALED]:
+        print(f"sealed    {path}")
+    for entry in done["corrupt"]:
+        print(f"corrupt   {entry}", file=sys.stderr)
+    print(f"{len(done[SEALED])} sealed, {len(done[VERIFIED])} already sealed and verified, {len(done['skipped'])} skipped "
+          f"(not a file this package writes), {len(done['corrupt'])} corrupt (left as they are)")  # fmt: skip
+    return 1 if done["corrupt"] else 0
+
+
 COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "ablate": ablate, "train-prior": _train_prior, "tune": tune}
 COMMANDS["run"] = run
 COMMANDS["pattern"] = pattern
 COMMANDS["learn-dynamics"] = _learn_dynamics
+COMMANDS["upgrade"] = upgrade
 
 
 def main(argv: Sequence[str] | None = None) -> int:

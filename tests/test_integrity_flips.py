@@ -166,3 +166,25 @@ def test_flips_in_a_json_files_checksum_key_and_format_never_load_altered_conten
         needles = [b'"sha256"', b'"format"', b"residual_mppi_gym.demo/1"]
     altered, tries = count_altered(path, load, needles, value_bits_of(path.read_bytes(), value))
     assert tries > 100 and altered == 0
+
+
+def test_the_upgrade_command_seals_old_files_and_reports_corrupt_ones(tmp_path, capsys):
+    from residual_mppi_gym.cli import main as cli_main
+    from residual_mppi_gym.utils.integrity import CHECKSUM_KEY
+
+    make_run_dir(tmp_path)
+    run_json = tmp_path / "run.json"
+    old = {k: v for k, v in json.loads(run_json.read_text()).items() if k != CHECKSUM_KEY}
+    run_json.write_text(json.dumps(old))  # as a version before checksums wrote it
+    with pytest.raises(CorruptFileError, match="carries no SHA-256 checksum"):
+        read_run(run_json)
+    assert cli_main(["upgrade", str(tmp_path)]) == 0
+    assert "1 sealed, 1 already sealed and verified" in capsys.readouterr().out
+    assert read_run(run_json)["identity"]["samples"] == 32
+    episode = episode_path(tmp_path, "prior", 0)
+    episode.write_text(episode.read_text().replace("-163.5", "-103.5"))  # edited after it was sealed
+    assert cli_main(["upgrade", str(tmp_path)]) == 1
+    captured = capsys.readouterr()
+    assert "0 sealed" in captured.out and "1 corrupt" in captured.out and "does not match" in captured.err
+    assert "-103.5" in episode.read_text()  # left as it is, never "repaired"
+    assert cli_main(["upgrade", str(tmp_path / "nowhere")]) == 2
