@@ -194,7 +194,10 @@ def _check_env(spec: EvalSpec, task: Any, flag: str = "--env-kwargs") -> tuple[i
     try:
         env = spec.make_env(task)
         env.reset(seed=0)
-        env.step(env.action_space.sample())  # keywords of the wrong type fail here, not in every episode
+        from residual_mppi_gym.utils.finite import require_finite_action
+
+        # keywords of the wrong type fail here, not in every episode
+        env.step(require_finite_action(env.action_space.sample(), "the env check's sampled action"))
         return gym.spaces.flatdim(env.observation_space), gym.spaces.flatdim(env.action_space)
     except (TypeError, ValueError, ArithmeticError, gym.error.Error) as exc:
         raise ValueError(

@@ -37,6 +37,7 @@ from tqdm.auto import tqdm
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.spaces.codec import flat_reward
 from residual_mppi_gym.types import DictRewardFn, RewardFn
+from residual_mppi_gym.utils.finite import require_finite_action
 
 
 def top_k_gain_share(model_returns: np.ndarray, true_returns: np.ndarray, k: int) -> float:
@@ -207,7 +208,7 @@ def prior_states(
             action = prior.predict(obs, deterministic=True)[0]
             observations.append(obs)
             actions.append(action)
-            obs, _, terminated, truncated, _ = env.step(action)
+            obs, _, terminated, truncated, _ = env.step(require_finite_action(action, "the ranking probe's action"))
             if terminated or truncated:
                 break
         kept += [

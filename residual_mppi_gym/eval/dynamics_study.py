@@ -44,6 +44,7 @@ from residual_mppi_gym.dynamics.learn import LearnConfig, collect_transitions, f
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.utils.figures import pyplot
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args
@@ -105,7 +106,8 @@ def run_planner(env: gym.Env, model: Any, seed: int, steps: int) -> dict[str, fl
     basic = addon = angle = 0.0
     taken = 0
     while taken < steps:
-        obs, _, terminated, truncated, info = env.step(model.predict(obs, deterministic=True)[0])
+        action = require_finite_action(model.predict(obs, deterministic=True)[0], "the study prior's action")
+        obs, _, terminated, truncated, info = env.step(action)
         basic += float(info["basic_reward"])
         addon += float(info["addon_reward"])
         angle += abs(float(obs[HIND_LEG]))
@@ -283,7 +285,7 @@ class _Scored(gym.Wrapper):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs, reward, terminated, truncated, info = self.env.step(require_finite_action(action, "the incoming action"))
         t = torch.as_tensor
         info["basic_reward"] = float(reward)
         info["addon_reward"] = float(hind_leg_penalty(t(self._obs[None]), t(action[None]), t(obs[None]))[0])

@@ -43,6 +43,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from residual_mppi_gym.tasks import get_task
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.wrappers.termination import root_up_z
 
 
@@ -102,7 +103,7 @@ def measure(
         while not done:
             seen = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
             action, _ = model.predict(seen, deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(action)
+            obs, reward, terminated, truncated, info = env.step(require_finite_action(action, "the prior's action"))
             total, steps, done = total + float(reward), steps + 1, bool(terminated or truncated)
             if "x_velocity" in info:
                 speeds.append(float(info["x_velocity"]))

@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.tasks import Task, get_task
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.wrappers import AddonRewardWrapper, ResidualMPPIWrapper
 
 
@@ -69,7 +70,7 @@ def episode_frames(
     frames = [_label(env.render(), f"{label}  add-on 0.0")]
     for _ in tqdm(range(steps), desc=label or "episode", leave=False):
         action = None if prior is None else prior.predict(obs, deterministic=True)[0]
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(require_finite_action(action, "the recorded policy's action"))
         totals["basic"] += float(info["basic_reward"])
         totals["addon"] += float(info["addon_reward"])
         totals["steps"] += 1

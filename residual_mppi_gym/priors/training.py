@@ -94,6 +94,7 @@ import numpy as np
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils import cli_args
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import (
@@ -402,7 +403,7 @@ def evaluate(
         while not done:
             seen = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
             action, _ = model.predict(seen, deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(action)
+            obs, reward, terminated, truncated, info = env.step(require_finite_action(action, "the evaluated policy's action"))
             total += float(reward)
             done = terminated or truncated
             if laps is not None and "lap_time" in info:

@@ -80,6 +80,7 @@ from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.maze import HazardPenalty
 from residual_mppi_gym.tasks.base import Task, shipped_model
 from residual_mppi_gym.utils.deprecation import moved
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.utils.imports import REWARD, registered
 
 Tensor = torch.Tensor
@@ -161,7 +162,7 @@ class HazardInfo(gym.Wrapper):
         self.hazard = hazard
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
-        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs, reward, terminated, truncated, info = self.env.step(require_finite_action(action, "the incoming action"))
         depth = self.hazard.depth_at(obs[self.hazard.key])
         return obs, reward, terminated, truncated, {**info, "hazard_depth": depth, "in_hazard": depth > 0.0}
 

@@ -182,7 +182,7 @@ def collect(
         raise TypeError(f"policy must have predict(obs) or be a callable obs -> action, got {type(policy).__name__}")
     obs, _ = env.reset(seed=seed)
     for _ in tqdm(range(steps), desc="collect", disable=not progress, leave=False):
-        obs, _, terminated, truncated, _ = env.step(act(obs))
+        obs, _, terminated, truncated, _ = env.step(require_finite_action(act(obs), "the collecting policy's action"))
         if terminated or truncated:
             obs, _ = env.reset()
     collector.flush()
