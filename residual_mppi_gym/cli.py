@@ -719,7 +719,12 @@ def run(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("bundle", help="a folder written by CustomizationBundle.save")
     parser.add_argument("--episodes", type=integer(1, MAX_EPISODES, why=EPISODES_WHY), default=5, help="episodes (default: 5)")
     parser.add_argument("--seed0", type=cli_args.seed, default=0, help="first reset seed (default: 0)")
-    parser.add_argument("--trusted", action="store_true", help="allow code outside residual_mppi_gym that the bundle names")
+    parser.add_argument(
+        "--trusted",
+        action="store_true",
+        help="the bundle is yours: allow rewards and models the package has not registered, any env id, "
+        "SB3's unpickling loader (each can run code)",
+    )
     parser.add_argument("--video", type=output_dir, default=None, metavar="DIR", help="record the first episode as an MP4 in DIR")
     args = parser.parse_args(argv)
     try:

@@ -106,6 +106,7 @@ def table(tmp: Path) -> list[tuple[list[str], str]]:
         (["ablate", "--task", "halfcheetah", "--axis", "horizon", "--values", "2", "--out", f], "--out"),
         # train-prior
         (["train-prior", "--env-id", "NoSuchEnv-v0", "--out", out], "--env-id"),
+        (["train-prior", "--env-id", "no_such_module:Pendulum-v1", "--out", out], "--env-id"),
         (["train-prior", "--env-id", "Pendulum-v1", "--steps", "0", "--out", out], "--steps"),
         (["train-prior", "--env-id", "Pendulum-v1", "--env-kwargs", '{"nosuch": 1}', "--out", out], "--env-kwargs"),
         (["train-prior", "--env-id", "Pendulum-v1", "--algo-kwargs", '{"nosuch": 1}', "--out", out], "--algo-kwargs"),
@@ -133,6 +134,8 @@ def table(tmp: Path) -> list[tuple[list[str], str]]:
         ),
         # learn-dynamics
         (["learn-dynamics", "--env-id", "NoSuchEnv-v0", "--prior", "pendulum_sac", "--steps", "10", "--out", out], "--env-id"),
+        (["learn-dynamics", "--env-id", "no_such_module:X-v0", "--prior", "pendulum_sac", "--steps", "40", "--out", out], "--env-id"),
+        (["run", out], "bundle"),
         ([*LEARN, "--env-kwargs", '{"nosuch": 1}', "--out", out], "--env-kwargs"),
         ([*LEARN[:-1], "0", "--out", out], "--steps"),
         ([*LEARN[:-1], str(10**12), "--out", out], "--steps"),

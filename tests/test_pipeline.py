@@ -17,12 +17,13 @@ import torch
 
 from residual_mppi_gym.assets import ASSETS
 from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
-from residual_mppi_gym.utils.integrity import sha256_file
+from residual_mppi_gym.utils.integrity import sha256_file, verify
 from residual_mppi_gym.utils.pipeline import (
     add_config_arguments,
     config_from_args,
     field_docs,
     manifest_versions,
+    read_manifest,
     reproduce_command,
     write_manifest,
 )
@@ -138,7 +139,9 @@ def test_field_docs_reads_the_attributes_section():
 def test_write_manifest_records_files_versions_and_the_command(tmp_path):
     (tmp_path / "model.pt").write_bytes(b"weights")
     written = write_manifest(tmp_path, {"env_id": "X-v0"}, files=["model.pt"], command="python -m x --out y")
-    stored = json.loads((tmp_path / "manifest.json").read_text())
+    raw = json.loads((tmp_path / "manifest.json").read_text())
+    assert verify(raw, tmp_path / "manifest.json", "manifest")  # sealed, like every file the package writes
+    stored = read_manifest(tmp_path / "manifest.json")
     assert stored == written
     assert stored["files"] == {"model.pt": {"sha256": sha256_file(tmp_path / "model.pt")}}
     assert stored["reproduce"] == "python -m x --out y" and stored["versions"] == manifest_versions()

@@ -755,7 +755,12 @@ def _noise(text: str) -> str | float:
 def _check_env_arguments(env_id: str, env_kwargs: dict[str, Any], limit: dict[str, Any]) -> gym.Env:
     """``gym.make(env_id, **env_kwargs)``, its failures naming ``--env-id`` or ``--env-kwargs``."""
     try:
-        gym.spec(env_id)
+        module, sep, name = env_id.rpartition(":")
+        if sep:  # "module:EnvId", as gym.make reads it: the module registers the id (the user's own command line)
+            importlib.import_module(module)
+        gym.spec(name)
+    except ImportError as exc:
+        raise ValueError(f"--env-id: expected an importable module in {env_id!r}, got {exc}") from None
     except gym.error.Error as exc:
         raise ValueError(f"--env-id: expected a registered Gymnasium id, got {env_id!r} ({exc})") from None
     try:

@@ -78,6 +78,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import importlib
 import json
 import math
 import platform
@@ -855,7 +856,12 @@ def check_training_arguments(parser: argparse.ArgumentParser, config: PriorTrain
     import inspect
 
     try:
-        gym.spec(config.env_id)
+        module, sep, name = config.env_id.rpartition(":")
+        if sep:  # "module:EnvId", as gym.make reads it: the module registers the id (the user's own command line)
+            importlib.import_module(module)
+        gym.spec(name)
+    except ImportError as exc:
+        parser.error(f"argument {env_flag}: expected an importable module in {config.env_id!r}, got {exc}")
     except gym.error.Error as exc:
         parser.error(f"argument {env_flag}: expected a registered Gymnasium id, got {config.env_id!r} ({exc})")
     try:

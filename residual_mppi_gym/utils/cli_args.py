@@ -259,8 +259,8 @@ def planning_memory(samples: int, horizon: int, obs_dim: int, action_dim: int, *
     ``B·K`` rows (a 4×256 MLP dynamics and the prior: about :data:`_PER_SAMPLE_FLOATS` floats a row).
 
     Example:
-        >>> planning_memory(1000, 5, 17, 6) // 1024  # HalfCheetah at the paper's K: about 8 MiB
-        8632
+        >>> planning_memory(1000, 5, 17, 6) // 1024  # HalfCheetah at K = 1000: about 8.7 MiB
+        8882
     """
     per_row = 3 * horizon * action_dim + 8 * obs_dim + _PER_SAMPLE_FLOATS
     return int(batch) * int(samples) * per_row * bytes_per
