@@ -134,7 +134,7 @@ def table(tmp: Path) -> list[tuple[list[str], str]]:
         ),
         # learn-dynamics
         (["learn-dynamics", "--env-id", "NoSuchEnv-v0", "--prior", "pendulum_sac", "--steps", "10", "--out", out], "--env-id"),
-        (["learn-dynamics", "--env-id", "no_such_module:X-v0", "--prior", "pendulum_sac", "--steps", "40", "--out", out], "--env-id"),
+        (["learn-dynamics", "--env-id", "no_mod:X-v0", "--prior", "pendulum_sac", "--steps", "40", "--out", out], "--env-id"),
         (["run", out], "bundle"),
         ([*LEARN, "--env-kwargs", '{"nosuch": 1}', "--out", out], "--env-kwargs"),
         ([*LEARN[:-1], "0", "--out", out], "--steps"),
