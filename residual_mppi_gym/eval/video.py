@@ -69,8 +69,9 @@ def episode_frames(
     totals = {"basic": 0.0, "addon": 0.0, "steps": 0.0}
     frames = [_label(env.render(), f"{label}  add-on 0.0")]
     for _ in tqdm(range(steps), desc=label or "episode", leave=False):
-        action = None if prior is None else prior.predict(obs, deterministic=True)[0]
-        obs, _, terminated, truncated, info = env.step(require_finite_action(action, "the recorded policy's action"))
+        # None: the customized env plans (and checks) its own action
+        action = None if prior is None else require_finite_action(prior.predict(obs, deterministic=True)[0], "the prior's action")
+        obs, _, terminated, truncated, info = env.step(action)
         totals["basic"] += float(info["basic_reward"])
         totals["addon"] += float(info["addon_reward"])
         totals["steps"] += 1
