@@ -20,7 +20,7 @@ The folder holds:
 the checksums catch damage, not a deliberate edit (whoever edits ``bundle.json`` can rewrite
 ``manifest.json`` too). So nothing a bundle names runs code without ``trusted=True``: a reward
 loads only if it is registered in ``residual_mppi_gym`` for the purpose
-(:mod:`residual_mppi_gym.utils.imports`; nothing else is imported, no name is walked), the env id
+(:mod:`residual_mppi_gym.trust`; nothing else is imported, no name is walked), the env id
 must be in gymnasium's registry (a ``module:`` part only for the package's env modules), and a
 prior or model that needs SB3's unpickling loader or an import of its own needs trust as well
 (README, *Security*).
@@ -44,7 +44,7 @@ import gymnasium as gym
 
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.policy import ResidualMPPIPolicy
-from residual_mppi_gym.utils.imports import REWARD, check_env_id, import_object
+from residual_mppi_gym.trust import REWARD, check_env_id, import_object
 from residual_mppi_gym.utils.integrity import verify_file
 from residual_mppi_gym.utils.pipeline import read_manifest, write_manifest
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
@@ -125,7 +125,7 @@ class CodeRef:
 
         Raises:
             UntrustedFileError: ``target`` is not a reward registered in ``residual_mppi_gym`` and
-                not ``trusted`` (:func:`~residual_mppi_gym.utils.imports.import_object`): nothing
+                not ``trusted`` (:func:`~residual_mppi_gym.trust.import_object`): nothing
                 else is imported.
             CorruptFileError: it cannot be imported or built, or is not a reward.
         """
@@ -245,7 +245,7 @@ class CustomizationBundle:
         Args:
             folder: The bundle's folder.
             trusted: Allow what runs code: rewards and model classes that are not registered in
-                ``residual_mppi_gym`` (:mod:`residual_mppi_gym.utils.imports`), an env id whose
+                ``residual_mppi_gym`` (:mod:`residual_mppi_gym.trust`), an env id whose
                 ``module:`` part ``gym.make`` would import, a prior that needs SB3's unpickling loader.
             device: Torch device of the planner (default: the saved config's).
 

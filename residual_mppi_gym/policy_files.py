@@ -66,7 +66,7 @@ from residual_mppi_gym.priors import sb3_files
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.priors.sb3 import SB3Prior
-from residual_mppi_gym.utils.imports import DYNAMICS_CLASS, import_object
+from residual_mppi_gym.trust import DYNAMICS_CLASS, import_object
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, content_digest, verify
 from residual_mppi_gym.utils.io import atomic_path
 from residual_mppi_gym.utils.pipeline import config_from_args, write_manifest

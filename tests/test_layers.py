@@ -51,6 +51,7 @@ LAYER_OF = {
     "residual_mppi_gym.policy": "core",
     "residual_mppi_gym.bundle": "core",
     "residual_mppi_gym.policy_files": "core",  # ResidualMPPIPolicy's save/load file
+    "residual_mppi_gym.trust": "core",  # what a file may name without trusted=True (rewards, models, env ids)
     "residual_mppi_gym.envs": "core",
     "residual_mppi_gym.racing": "core",  # the racing case's env, map, model, rewards, split-state model
     # assets: the shipped files and their loaders by name

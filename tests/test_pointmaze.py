@@ -12,15 +12,13 @@ import torch
 from residual_mppi_gym.eval.maze import maze_episode_metrics
 from residual_mppi_gym.priors import SB3Prior
 from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
-from residual_mppi_gym.rewards.maze import HazardPenalty
+from residual_mppi_gym.rewards.maze import GOAL_DISTANCE, HazardPenalty, sparse_reward
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.pointmaze import (
-    GOAL_DISTANCE,
     HAZARD_RADIUS,
     MAZE_MAP,
     HazardInfo,
     cell_centre,
-    sparse_reward,
     start_and_goal,
 )
 from residual_mppi_gym.utils.integrity import seal_json

@@ -17,13 +17,13 @@ from pathlib import Path
 import pytest
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
+from residual_mppi_gym import trust as imports
 from residual_mppi_gym.bundle import CodeRef, CustomizationBundle
 from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import PendulumDynamics
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.rewards.pendulum import torque_penalty
-from residual_mppi_gym.utils import imports
-from residual_mppi_gym.utils.imports import DYNAMICS_CLASS, REWARD, check_env_id, import_object, registered
+from residual_mppi_gym.trust import DYNAMICS_CLASS, REWARD, check_env_id, import_object, registered
 from residual_mppi_gym.utils.integrity import seal_json
 from residual_mppi_gym.utils.pipeline import write_manifest
 
@@ -51,7 +51,7 @@ def reward_gadgets(marker_path: Path, module: str) -> list[tuple[str, dict | Non
         ("residual_mppi_gym.bundle:os.system", {"command": touch}),  # a package module's os
         ("residual_mppi_gym.utils.io:os.system", {"command": touch}),
         ("residual_mppi_gym.eval.harness:subprocess.run", {"args": ["touch", str(marker_path)]}),
-        ("residual_mppi_gym.utils.imports:importlib.import_module", {"name": module}),  # imports outside code
+        ("residual_mppi_gym.trust:importlib.import_module", {"name": module}),  # imports outside code
         ("residual_mppi_gym.rewards.pendulum:torch.hub.load", {"repo_or_dir": str(marker_path.parent), "model": "x"}),
         ("residual_mppi_gym.bundle:gym.make", {"id": f"{module}:Pendulum-v1"}),
         ("residual_mppi_gym.bundle:json.__builtins__", None),
@@ -70,7 +70,7 @@ def reward_gadgets(marker_path: Path, module: str) -> list[tuple[str, dict | Non
         ("residual_mppi_gym.rewards.pendulum:torque_penalty.__globals__", None),
         ("residual_mppi_gym.rewards.pendulum:math.__loader__", None),
         ("residual_mppi_gym.rewards:pendulum.TorquePenalty", {"weight": 1.0}),  # a walk through a module object
-        ("residual_mppi_gym:utils.imports.importlib.import_module", {"name": module}),
+        ("residual_mppi_gym:trust.importlib.import_module", {"name": module}),
     ]
 
 

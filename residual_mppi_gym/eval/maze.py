@@ -21,7 +21,8 @@ import numpy as np
 
 from residual_mppi_gym.eval.hooks import EpisodeMetrics, TaskReport, Trace
 from residual_mppi_gym.eval.methods import label
-from residual_mppi_gym.tasks.pointmaze import GOAL_DISTANCE, HAZARD, MAZE_MAP
+from residual_mppi_gym.rewards.maze import GOAL_DISTANCE
+from residual_mppi_gym.tasks.pointmaze import HAZARD, MAZE_MAP
 from residual_mppi_gym.utils.figures import pyplot, save_figure
 
 

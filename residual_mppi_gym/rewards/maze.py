@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from residual_mppi_gym.utils.imports import REWARD, registered
+from residual_mppi_gym.trust import REWARD, registered
 
 Tensor = torch.Tensor
 
@@ -150,3 +150,31 @@ class HazardPenalty:
     def __repr__(self) -> str:
         discs = ", ".join(f"({x:g}, {y:g}; r={r:g})" for (x, y), r in zip(self.centres, self.radii))
         return f"HazardPenalty([{discs}], weight={self.weight}, key={self.key!r})"
+
+
+#: The env's success distance [m] (``MazeEnv.compute_reward`` / ``compute_terminated``).
+GOAL_DISTANCE = 0.45
+
+
+@registered(REWARD)
+def sparse_reward(obs: Any, action: Tensor, next_obs: Mapping[str, Tensor] | Tensor) -> Tensor:
+    """The env's sparse reward ``1[‖achieved_goal − desired_goal‖ ≤ 0.45]`` of ``next_obs``, ``(N,)``.
+
+    **How exact.** The env's own formula on the observed goals (``MazeEnv.compute_reward``):
+    exact on real transitions, up to float32 rounding of the distance within ~1e-7 m of 0.45.
+
+    Args:
+        obs: Unused (dict of ``(N, ...)`` tensors).
+        action: Unused ``(N, 2)``.
+        next_obs: Dict of ``(N, 2)`` tensors ``achieved_goal`` and ``desired_goal``.
+
+    Example:
+        >>> nxt = {"achieved_goal": torch.zeros(2, 2), "desired_goal": torch.tensor([[0.4, 0.0], [0.5, 0.0]])}
+        >>> sparse_reward(nxt, torch.zeros(2, 2), nxt)
+        tensor([1., 0.])
+    """
+    if not isinstance(next_obs, Mapping) or not {"achieved_goal", "desired_goal"} <= set(next_obs):
+        got = sorted(next_obs) if isinstance(next_obs, Mapping) else type(next_obs).__name__
+        raise ValueError(f"expected next_obs as a dict with 'achieved_goal' and 'desired_goal', got {got}")
+    distance = torch.linalg.vector_norm(next_obs["achieved_goal"] - next_obs["desired_goal"], dim=-1)
+    return (distance <= GOAL_DISTANCE).to(next_obs["achieved_goal"].dtype)

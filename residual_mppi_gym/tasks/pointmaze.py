@@ -13,7 +13,7 @@ env                ``PointMaze_Open-v3``, :data:`MAZE_MAP` (walls round a 5×3 m
                    x ∈ [−2.5, 2.5], y ∈ [−1.5, 1.5]), sparse reward, terminates on success,
                    300 steps of 10 ms at most; observations ``{observation: (x, y, vx, vy),
                    achieved_goal: (x, y), desired_goal: (x, y)}``, actions: forces in [−1, 1]²
-basic ``r``        the env's sparse reward ``1[‖achieved − desired‖ ≤ 0.45]`` (:func:`sparse_reward`)
+basic ``r``        the env's sparse reward ``1[‖achieved − desired‖ ≤ 0.45]`` (``rewards.maze.sparse_reward``)
 add-on ``r_R``     ``−1·ReLU(0.6 − ‖p − (0, 0)‖)`` of the ball's position ``p``
                    (:class:`~residual_mppi_gym.rewards.maze.HazardPenalty`; why ``c = 1``: there)
 metric             fraction of steps inside the hazard; per episode: success (1/0), steps to
@@ -69,7 +69,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -77,11 +77,10 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.rewards.maze import HazardPenalty
+from residual_mppi_gym.rewards.maze import HazardPenalty, sparse_reward
 from residual_mppi_gym.tasks.base import Task, shipped_model
 from residual_mppi_gym.utils.deprecation import moved
 from residual_mppi_gym.utils.finite import require_finite_action
-from residual_mppi_gym.utils.imports import REWARD, registered
 
 Tensor = torch.Tensor
 
@@ -101,8 +100,6 @@ ENV_KWARGS: dict[str, Any] = {"maze_map": MAZE_MAP, "continuing_task": False, "r
 HAZARD_CENTRE, HAZARD_RADIUS = (0.0, 0.0), 0.6
 #: ``c`` of the add-on (see :mod:`residual_mppi_gym.rewards.maze`).
 HAZARD_WEIGHT = 1.0
-#: The env's success distance [m] (``MazeEnv.compute_reward`` / ``compute_terminated``).
-GOAL_DISTANCE = 0.45
 #: Name of the learned model (``assets/dynamics/<name>/model.pt``).
 LEARNED_MODEL = "pointmaze_mlp"
 
@@ -118,30 +115,6 @@ def cell_centre(row: int, col: int, maze_map: Sequence[Sequence[Any]] = MAZE_MAP
     """
     rows, cols = len(maze_map), len(maze_map[0])
     return (col + 0.5) - cols / 2, rows / 2 - (row + 0.5)
-
-
-@registered(REWARD)
-def sparse_reward(obs: Any, action: Tensor, next_obs: Mapping[str, Tensor] | Tensor) -> Tensor:
-    """The env's sparse reward ``1[‖achieved_goal − desired_goal‖ ≤ 0.45]`` of ``next_obs``, ``(N,)``.
-
-    **How exact.** The env's own formula on the observed goals (``MazeEnv.compute_reward``):
-    exact on real transitions, up to float32 rounding of the distance within ~1e-7 m of 0.45.
-
-    Args:
-        obs: Unused (dict of ``(N, ...)`` tensors).
-        action: Unused ``(N, 2)``.
-        next_obs: Dict of ``(N, 2)`` tensors ``achieved_goal`` and ``desired_goal``.
-
-    Example:
-        >>> nxt = {"achieved_goal": torch.zeros(2, 2), "desired_goal": torch.tensor([[0.4, 0.0], [0.5, 0.0]])}
-        >>> sparse_reward(nxt, torch.zeros(2, 2), nxt)
-        tensor([1., 0.])
-    """
-    if not isinstance(next_obs, Mapping) or not {"achieved_goal", "desired_goal"} <= set(next_obs):
-        got = sorted(next_obs) if isinstance(next_obs, Mapping) else type(next_obs).__name__
-        raise ValueError(f"expected next_obs as a dict with 'achieved_goal' and 'desired_goal', got {got}")
-    distance = torch.linalg.vector_norm(next_obs["achieved_goal"] - next_obs["desired_goal"], dim=-1)
-    return (distance <= GOAL_DISTANCE).to(next_obs["achieved_goal"].dtype)
 
 
 class HazardInfo(gym.Wrapper):

@@ -1,4 +1,4 @@
-"""Objects named by import path in a file (``"module:qualname"``): by registry from an untrusted file.
+"""What a file may name without ``trusted=True``: objects by registry (``"module:qualname"``), env ids.
 
 A bundle names its rewards this way and a policy file a parameter-free model class. A file is
 data anyone may have edited, so a name in it is never *walked* (``import_module`` then
@@ -28,7 +28,7 @@ from typing import Any, TypeVar
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 
-PACKAGE = __name__.partition(".")[0]  # "residual_mppi_gym"
+PACKAGE = "residual_mppi_gym"
 
 #: The purposes a file may name an object for.
 REWARD, DYNAMICS_CLASS = "reward", "dynamics class"
@@ -36,13 +36,12 @@ REWARD, DYNAMICS_CLASS = "reward", "dynamics class"
 #: Per purpose, the modules that register objects for it: the only modules imported for an untrusted file.
 PROVIDERS: dict[str, tuple[str, ...]] = {
     REWARD: (
-        f"{PACKAGE}.rewards.pendulum",
-        f"{PACKAGE}.rewards.mujoco",
-        f"{PACKAGE}.rewards.maze",
-        f"{PACKAGE}.racing.rewards",
-        f"{PACKAGE}.tasks.pointmaze",
+        "residual_mppi_gym.rewards.pendulum",
+        "residual_mppi_gym.rewards.mujoco",
+        "residual_mppi_gym.rewards.maze",
+        "residual_mppi_gym.racing.rewards",
     ),
-    DYNAMICS_CLASS: (f"{PACKAGE}.dynamics.analytic",),
+    DYNAMICS_CLASS: ("residual_mppi_gym.dynamics.analytic",),
 }
 
 _REGISTRY: dict[str, dict[str, Any]] = {purpose: {} for purpose in PROVIDERS}
@@ -135,7 +134,7 @@ def import_object(path: str, *, trusted: bool, purpose: str, source: str) -> Any
 
 #: Modules a file's env id may name in gymnasium's ``"module:EnvId"`` form without ``trusted=True``:
 #: the package's own envs and the env packages it depends on (importing them registers their ids).
-ENV_MODULES = (f"{PACKAGE}.envs", "gymnasium_robotics", "highway_env")
+ENV_MODULES = ("residual_mppi_gym.envs", "gymnasium_robotics", "highway_env")
 
 
 def check_env_id(env_id: Any, *, trusted: bool, source: str) -> str:
