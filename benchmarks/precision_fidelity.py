@@ -86,7 +86,7 @@ def sample_scores(planner: ResidualMPPI, obs: np.ndarray, seed: int) -> tuple[to
 
 def scores(args: argparse.Namespace) -> None:
     from residual_mppi_gym.dynamics.ranking import prior_states
-    from residual_mppi_gym.priors.base import as_prior
+    from residual_mppi_gym.priors.adapt import as_prior
     from residual_mppi_gym.tasks import get_task
 
     torch.set_num_threads(args.threads)

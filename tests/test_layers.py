@@ -428,30 +428,61 @@ def test_the_rules_catch_what_they_should(tmp_path):
     }
 
 
-def test_old_paths_still_work_with_a_deprecation_warning():
+def test_no_forward_is_left_and_old_paths_are_gone(graph):
+    """The package is pre-1.0: a moved name is a CHANGELOG.md line, not a forwarding shim (issue 38)."""
     import importlib
 
-    cases = {
-        "residual_mppi_gym.envs.racetrack": "RacetrackEnv",
-        "residual_mppi_gym.envs.racetrack.model": "KinematicCarModel",
-        "residual_mppi_gym.dynamics.split": "SplitStateDynamics",
-        "residual_mppi_gym.dynamics.build_split": "main",
-        "residual_mppi_gym.rewards.highway": "OffCoursePenalty",
-        "residual_mppi_gym.eval.racing": "racing_figures",
+    assert graph.forwards == {}, f"modules that forward names elsewhere: {sorted(graph.forwards)}"
+    sources = {m: p.read_text() for m, p in graph.known.items()}
+    assert not [m for m, text in sources.items() if "DeprecationWarning" in text and "moved to" in text]
+    old = {
+        "residual_mppi_gym.envs.racetrack": None,
+        "residual_mppi_gym.dynamics.split": None,
+        "residual_mppi_gym.dynamics.build_split": None,
+        "residual_mppi_gym.rewards.highway": None,
+        "residual_mppi_gym.eval.racing": None,
+        "residual_mppi_gym.eval.plots": None,
+        "residual_mppi_gym.utils.deprecation": None,
+        "residual_mppi_gym.utils.imports": None,
         "residual_mppi_gym.tasks.racetrack": "lap_metrics",
         "residual_mppi_gym.tasks": "Trace",
         "residual_mppi_gym.tasks.pointmaze": "maze_episode_metrics",
         "residual_mppi_gym.priors.base": "as_prior",
         "residual_mppi_gym.priors": "behaviour_cloning",
         "residual_mppi_gym.dynamics": "build_dynamics",
-        "residual_mppi_gym.eval.plots": "plot_open_loop_errors",
+        "residual_mppi_gym.planner.core": "ResidualMPPI",
     }
-    for old, name in cases.items():
-        with pytest.warns(DeprecationWarning, match=rf"{re.escape(old)}\.{name} moved to residual_mppi_gym\."):
-            value = getattr(importlib.import_module(old), name)
-        assert value is not None
-    from residual_mppi_gym.dynamics import SplitStateDynamics as lazy
-    from residual_mppi_gym.priors.training import algo_class  # still re-exported, no warning
-    from residual_mppi_gym.racing.split import SplitStateDynamics
+    for module, name in old.items():
+        if name is None:
+            with pytest.raises(ModuleNotFoundError):
+                importlib.import_module(module)
+        else:
+            assert not hasattr(importlib.import_module(module), name), f"{module}.{name} still resolves"
+    changelog = (ROOT.parent / "CHANGELOG.md").read_text()
+    missing = [m for m in old if m not in changelog and f"{m}.{old[m]}" not in changelog]
+    assert not missing, f"CHANGELOG.md does not say where these went: {missing}"
 
-    assert lazy is SplitStateDynamics and algo_class("sac").__name__ == "SAC"
+
+def test_importing_the_planner_loads_no_gymnasium_sb3_or_wrapper():
+    """``import residual_mppi_gym.planner`` (and ``.core``) costs only the pure-tensor planner (issue 38)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, json\n"
+        "import residual_mppi_gym.planner, residual_mppi_gym.planner.core\n"
+        "from residual_mppi_gym.planner import MPPIConfig, ResidualMPPICore\n"
+        "print(json.dumps(sorted(sys.modules)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    import json
+
+    loaded = set(json.loads(out))
+    heavy = {"gymnasium", "stable_baselines3", "mujoco", "highway_env", "gymnasium_robotics"}
+    assert not heavy & loaded, sorted(heavy & loaded)
+    assert not [m for m in loaded if m.startswith("residual_mppi_gym.wrappers")]
+    assert len([m for m in loaded if m.startswith("residual_mppi_gym")]) <= 25
+    # and the root still gives every public name, on first use
+    code = "import residual_mppi_gym as r; print(r.ResidualMPPIWrapper.__module__, r.MPPIConfig.__module__, sorted(dir(r))[:2])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "residual_mppi_gym.wrappers.residual_mppi residual_mppi_gym.planner.config" in out

@@ -180,7 +180,7 @@ def test_plans_inside_residual_mppi():
         prior, sim, lambda x, u, x1: -x1[:, 2].abs(), env.action_space, MPPIConfig(horizon=2, samples=32, seed=0)
     )
     before = get_state(env)
-    action = planner.plan(obs, env=env)
+    action = planner.plan(obs, state=planner.initial_state(obs, env))
     assert action.shape == (m,) and np.isfinite(action).all()
     assert np.all(action >= env.action_space.low) and np.all(action <= env.action_space.high)
     assert planner.last_info.valid_fraction[0] == 1.0

@@ -68,7 +68,6 @@ def test_every_shipped_reproduce_command_still_parses(name, argv, monkeypatch, t
     monkeypatch.chdir(tmp_path)
     runners = {
         "residual_mppi_gym.dynamics.build": (build, "build_dynamics"),
-        "residual_mppi_gym.dynamics.build_split": (split, "build"),
         "residual_mppi_gym.racing.build_split": (split, "build"),
         "residual_mppi_gym.priors.training": (training, "train_prior"),
         "residual_mppi_gym.priors.imitation": (imitation, "clone_expert"),

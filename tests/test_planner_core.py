@@ -45,10 +45,12 @@ def test_core_modules_do_not_import_gymnasium(module):
 
 
 def test_public_names_stay_importable():
+    import residual_mppi_gym.planner.core as core
+    from residual_mppi_gym.planner.box import ResidualMPPI as box_planner
     from residual_mppi_gym.planner.core import PlanDiagnostics as core_diagnostics
-    from residual_mppi_gym.planner.core import ResidualMPPI as core_planner
 
-    assert core_planner is ResidualMPPI and core_diagnostics is PlanDiagnostics
+    assert box_planner is ResidualMPPI and core_diagnostics is PlanDiagnostics
+    assert not hasattr(core, "ResidualMPPI")  # the core does not re-export its adapter (CHANGELOG.md)
     assert issubclass(ResidualMPPI, ResidualMPPICore)
     assert residual_mppi_gym.PlanInfo is PlanInfo
 
@@ -84,21 +86,16 @@ def test_box_adapter_refuses_a_non_flat_observation_space():
         ResidualMPPI(prior(), PendulumDynamics(), reward, SPACE, CONFIG, observation_space=gym.spaces.Box(-1, 1, (2, 3)))
 
 
-def test_env_keyword_is_deprecated_and_plans_like_state():
+def test_the_env_keyword_is_gone_and_state_plans():
     env, obs = pendulum_obs()
     planner = ResidualMPPI(prior(), PendulumStateDynamics(), reward, SPACE, CONFIG)
-    with pytest.warns(DeprecationWarning, match=r"state=planner.initial_state\(obs, env\)") as record:
-        old = planner.plan(obs, env=env)
-    assert record[0].filename == __file__  # points at the caller
-    planner.reset(CONFIG.seed)
+    for plan, given in ((planner.plan, obs), (planner.plan_sequence, obs), (planner.plan_batch, obs[None])):
+        with pytest.raises(TypeError, match="env"):
+            plan(given, env=env)  # removed (CHANGELOG.md): state=planner.initial_state(obs, env)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        new = planner.plan(obs, state=planner.initial_state(obs, env))
-    np.testing.assert_array_equal(old, new)
-    with pytest.warns(DeprecationWarning):
-        planner.plan_sequence(obs, env=env)
-    with pytest.warns(DeprecationWarning):
-        planner.plan_batch(obs[None], env=env)
+        action = planner.plan(obs, state=planner.initial_state(obs, env))
+    assert action.shape == SPACE.shape and np.isfinite(action).all()
 
 
 def test_initial_state_reads_the_env_and_is_none_for_a_plain_model():

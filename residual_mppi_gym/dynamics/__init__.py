@@ -1,20 +1,47 @@
-"""Dynamics models the planner rolls samples through, and how to learn them."""
+"""Dynamics models the planner rolls samples through, and how to learn them.
 
-from typing import Any
+The names are imported on first use, so the model protocol (:mod:`residual_mppi_gym.dynamics.base`,
+which the planner uses) loads without gymnasium. The racetrack's split-state model lives with the
+racing case: :class:`residual_mppi_gym.racing.split.SplitStateDynamics`.
+"""
 
-from residual_mppi_gym.dynamics.analytic import PendulumDynamics, PendulumStateDynamics
-from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
-from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
-from residual_mppi_gym.dynamics.mlp import MLPDynamics
-from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
-from residual_mppi_gym.dynamics.training import (
-    DynamicsTrainingConfig,
-    TrainingHistory,
-    multi_step_loss,
-    open_loop_error,
-    train_dynamics,
+from typing import TYPE_CHECKING
+
+from residual_mppi_gym.utils.lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from residual_mppi_gym.dynamics.analytic import PendulumDynamics, PendulumStateDynamics
+    from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
+    from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
+    from residual_mppi_gym.dynamics.mlp import MLPDynamics
+    from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+    from residual_mppi_gym.dynamics.training import (
+        DynamicsTrainingConfig,
+        TrainingHistory,
+        multi_step_loss,
+        open_loop_error,
+        train_dynamics,
+    )
+
+__getattr__, __dir__ = lazy_exports(
+    __name__,
+    [
+        "residual_mppi_gym.dynamics.analytic:PendulumDynamics",
+        "residual_mppi_gym.dynamics.analytic:PendulumStateDynamics",
+        "residual_mppi_gym.dynamics.base:ObservationDynamics",
+        "residual_mppi_gym.dynamics.base:as_stateful",
+        "residual_mppi_gym.dynamics.base:is_stateful",
+        "residual_mppi_gym.dynamics.dataset:TransitionDataset",
+        "residual_mppi_gym.dynamics.dataset:WindowBatch",
+        "residual_mppi_gym.dynamics.mlp:MLPDynamics",
+        "residual_mppi_gym.dynamics.oracle:MuJoCoSimulatorDynamics",
+        "residual_mppi_gym.dynamics.training:DynamicsTrainingConfig",
+        "residual_mppi_gym.dynamics.training:TrainingHistory",
+        "residual_mppi_gym.dynamics.training:multi_step_loss",
+        "residual_mppi_gym.dynamics.training:open_loop_error",
+        "residual_mppi_gym.dynamics.training:train_dynamics",
+    ],
 )
-from residual_mppi_gym.utils.deprecation import moved
 
 __all__ = [
     "DynamicsTrainingConfig",
@@ -23,7 +50,6 @@ __all__ = [
     "ObservationDynamics",
     "PendulumDynamics",
     "PendulumStateDynamics",
-    "SplitStateDynamics",
     "TrainingHistory",
     "TransitionDataset",
     "WindowBatch",
@@ -33,13 +59,3 @@ __all__ = [
     "open_loop_error",
     "train_dynamics",
 ]
-# The builder's names were re-exported here; a core package does not import a pipeline.
-_moved = moved(__name__, "residual_mppi_gym.dynamics.build", {"DynamicsBuildConfig", "build_dynamics"})
-
-
-def __getattr__(name: str) -> Any:
-    if name == "SplitStateDynamics":  # the racetrack's model lives with the racing case; loaded on first use
-        from residual_mppi_gym.racing.split import SplitStateDynamics
-
-        return SplitStateDynamics
-    return _moved(name)

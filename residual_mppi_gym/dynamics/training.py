@@ -6,7 +6,7 @@ observation dimension counts alike). ``horizon=1`` is the usual one-step loss.
 
 Besides :class:`~residual_mppi_gym.dynamics.MLPDynamics`, any ``nn.Module`` with
 ``fit_normalization(dataset)`` and ``rollout_errors(batch) -> (B, H, k)`` (scaled open-loop
-errors) trains here, e.g. :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`; its
+errors) trains here, e.g. :class:`~residual_mppi_gym.racing.split.SplitStateDynamics`; its
 ``context`` attribute (default 0) is the number of transitions before each window it reads as
 history, so windows of ``context + H`` steps are drawn for it.
 

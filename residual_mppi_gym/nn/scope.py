@@ -3,7 +3,7 @@
 The planner runs every plan inside :func:`precision` with its ``MPPIConfig.precision``. The
 package's networks read :func:`current_precision` when they run:
 :class:`~residual_mppi_gym.dynamics.MLPDynamics` and
-:class:`~residual_mppi_gym.dynamics.SplitStateDynamics` through
+:class:`~residual_mppi_gym.racing.split.SplitStateDynamics` through
 :func:`~residual_mppi_gym.nn.forward.mlp_forward`, :class:`~residual_mppi_gym.priors.SB3Prior`
 for its actor, critic and value networks, :class:`~residual_mppi_gym.priors.TorchPrior` by
 running its function under :func:`torch.autocast`. Everything else the planner computes (noise,

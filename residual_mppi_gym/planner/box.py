@@ -9,7 +9,6 @@ against an optional observation ``Box``, plans from NumPy observations (:meth:`R
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -123,7 +122,6 @@ class ResidualMPPI(ResidualMPPICore):
         self,
         obs: Batch,
         *,
-        env: gym.Env[Any, Any] | None = None,
         state: Batch | None = None,
         first_action: Batch | None = None,
     ) -> np.ndarray:
@@ -131,8 +129,6 @@ class ResidualMPPI(ResidualMPPICore):
 
         Keyword arguments are those of :meth:`plan_batch`, for one row.
         """
-        if env is not None:
-            state = self._deprecated_env(obs, env, state)
         sequence = self.plan_sequence(obs, state=state, first_action=first_action)
         first: np.ndarray = sequence[0]
         return first
@@ -141,13 +137,10 @@ class ResidualMPPI(ResidualMPPICore):
         self,
         obs: Batch,
         *,
-        env: gym.Env[Any, Any] | None = None,
         state: Batch | None = None,
         first_action: Batch | None = None,
     ) -> np.ndarray:
         """Plan from one observation ``(n,)``; return the updated sequence ``Û``, ``(T, m)``."""
-        if env is not None:
-            state = self._deprecated_env(obs, env, state)
         obs_t = self._as_batch(obs, single=True)
         first = None if first_action is None else self._as_actions(first_action, 1)
         sequence = self.plan_batch(obs_t, state=state, first_action=first)
@@ -158,7 +151,6 @@ class ResidualMPPI(ResidualMPPICore):
         self,
         obs: Batch,
         *,
-        env: gym.Env[Any, Any] | None = None,
         state: Batch | None = None,
         first_action: Batch | None = None,
     ) -> Tensor:
@@ -166,25 +158,10 @@ class ResidualMPPI(ResidualMPPICore):
 
         Args:
             obs: ``(B, n)`` observations.
-            env: Deprecated (a ``DeprecationWarning``): pass
-                ``state=planner.initial_state(obs, env)`` instead. Handed to a stateful
-                model's ``initial_state(obs, env)`` when ``state`` is not given.
             state: Optional ``(B, d)`` model states, overriding ``initial_state``.
             first_action: Optional ``(B, m)`` actions replacing the nominal's first action.
 
         Returns:
             ``(B, T, m)`` updated action sequences ``Û``. Diagnostics are in :attr:`last_info`.
         """
-        if env is not None:
-            state = self._deprecated_env(obs, env, state)
         return super().plan_batch(obs, state=state, first_action=first_action)
-
-    def _deprecated_env(self, obs: Batch, env: gym.Env[Any, Any], state: Batch | None) -> Batch | None:
-        """Warn about ``env=`` (from a public ``plan*`` method); the state it stands for."""
-        warnings.warn(
-            "ResidualMPPI.plan*(..., env=env) is deprecated: pass state=planner.initial_state(obs, env) "
-            "(the ResidualMPPI wrappers do it themselves)",
-            DeprecationWarning,
-            stacklevel=3,
-        )
-        return state if state is not None else self.initial_state(obs, env)

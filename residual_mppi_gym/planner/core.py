@@ -26,7 +26,7 @@ import functools
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any, Concatenate, ParamSpec, Protocol, TypeVar, cast
+from typing import Any, Concatenate, ParamSpec, Protocol, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -40,9 +40,6 @@ from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics
-
-if TYPE_CHECKING:  # at run time through __getattr__ (box.py imports this module)
-    from residual_mppi_gym.planner.box import ResidualMPPI as ResidualMPPI
 
 Tensor = torch.Tensor
 Batch = Tensor | npt.ArrayLike
@@ -547,12 +544,3 @@ def _bounds(low: Batch, high: Batch, factory: dict[str, Any]) -> tuple[Tensor, T
     if bool(torch.isnan(low_t).any() | torch.isnan(high_t).any()) or not bool((low_t <= high_t).all()):
         raise ValueError(f"the action bounds must satisfy low <= high (no NaN), got low={low_t.tolist()}, high={high_t.tolist()}")
     return low_t, high_t
-
-
-def __getattr__(name: str) -> Any:
-    """``ResidualMPPI`` (the ``Box`` adapter, :mod:`residual_mppi_gym.planner.box`), still importable from here."""
-    if name == "ResidualMPPI":
-        from residual_mppi_gym.planner.box import ResidualMPPI
-
-        return ResidualMPPI
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from residual_mppi_gym.errors import MissingComponentError, SpaceMismatchError, UnsupportedSpaceError
-from residual_mppi_gym.spaces.codec import ObservationCodec
-from residual_mppi_gym.utils.deprecation import moved
+
+if TYPE_CHECKING:  # the interface loads without gymnasium (the planner's core uses it)
+    import gymnasium as gym
+
+    from residual_mppi_gym.spaces.codec import ObservationCodec
 
 Tensor = torch.Tensor
 Observation = Tensor | Mapping[str, Tensor]
@@ -31,6 +33,8 @@ def require_box(space: gym.Space[Any], what: str) -> gym.spaces.Box:
         space: The space to check.
         what: What the space belongs to, for the message (e.g. ``"env action space"``).
     """
+    import gymnasium as gym
+
     if not isinstance(space, gym.spaces.Box):
         raise UnsupportedSpaceError(
             f"Residual-MPPI plans in continuous spaces: the {what} must be a gymnasium.spaces.Box, "
@@ -121,7 +125,3 @@ class PriorPolicy(abc.ABC):
     def to(self, device: torch.device | str | None = None) -> PriorPolicy:
         """Move the prior's networks to ``device`` (no-op by default); returns ``self``."""
         return self
-
-
-# Moved to residual_mppi_gym.priors.adapt (it needs the SB3 adapter, which imports this module).
-__getattr__ = moved(__name__, "residual_mppi_gym.priors.adapt", {"as_prior"})

@@ -256,10 +256,6 @@ def _vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
     return ckpt_dir / f"vecnormalize_{steps}_steps.npz"
 
 
-def _legacy_vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
-    return ckpt_dir / f"vecnormalize_{steps}_steps.pkl"  # written by earlier versions (a pickle)
-
-
 def save_vec_normalize(vec_normalize: Any, path: str | Path) -> None:
     """Write a ``VecNormalize``'s statistics and settings to ``path`` atomically.
 
@@ -337,7 +333,7 @@ def _resume_point(ckpt_dir: Path, normalize: bool, trusted: bool) -> tuple[int, 
         )
     files = [path, ckpt_dir / f"replay_buffer_{steps}_steps.pkl"]
     if normalize:
-        files += [_vec_normalize_checkpoint(ckpt_dir, steps), _legacy_vec_normalize_checkpoint(ckpt_dir, steps)]
+        files.append(_vec_normalize_checkpoint(ckpt_dir, steps))
     for file in files:
         if not file.exists():
             continue
@@ -635,12 +631,8 @@ def train_prior(
         from residual_mppi_gym.priors.sb3_files import read_vec_normalize_npz
 
         stats = _vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
-        legacy = _legacy_vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
         if stats is not None and stats.exists():
             normalizer = read_vec_normalize_npz(stats, venv=venv)
-            normalizer.training = True
-        elif legacy is not None and legacy.exists():  # trusted (or listed): _resume_point checked it
-            normalizer = VecNormalize.load(str(legacy), venv)
             normalizer.training = True
         elif stats is not None and latest is not None:  # (stats is set exactly when latest is)
             raise FileNotFoundError(

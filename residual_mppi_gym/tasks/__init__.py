@@ -15,14 +15,10 @@ from residual_mppi_gym.tasks.mujoco import ANT, HALFCHEETAH, HALFCHEETAH_BC, HOP
 from residual_mppi_gym.tasks.pendulum import PENDULUM
 from residual_mppi_gym.tasks.pointmaze import POINTMAZE
 from residual_mppi_gym.tasks.racetrack import RACETRACK, RACETRACK_GRIP
-from residual_mppi_gym.utils.deprecation import moved
 
 TASKS: dict[str, Task] = {
     task.name: task for task in (PENDULUM, *MUJOCO_TASKS, HALFCHEETAH_BC, RACETRACK, RACETRACK_GRIP, POINTMAZE)
 }
-
-# Trace and EpisodeMetrics are report hooks: they moved to eval (a task is only the problem).
-__getattr__ = moved(__name__, "residual_mppi_gym.eval.hooks", {"EpisodeMetrics", "Trace"})
 
 
 def get_task(name: str) -> Task:

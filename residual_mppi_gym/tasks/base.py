@@ -10,13 +10,6 @@ import gymnasium as gym
 
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.types import RewardFn
-from residual_mppi_gym.utils.deprecation import moved
-
-# Trace and EpisodeMetrics are report hooks: they moved to eval (a task is only the problem).
-__getattr__ = moved(__name__, "residual_mppi_gym.eval.hooks", {"EpisodeMetrics", "Trace"})
-
-#: The fields a Task had for reports, now :class:`residual_mppi_gym.eval.hooks.TaskReport`'s.
-_REPORT_HOOKS = ("trace", "paper", "episode_metrics", "figures")
 
 #: A per-step function of one real transition ``(obs, action, next_obs, info) -> float``.
 StepFn = Callable[[Any, Any, Any, dict[str, Any]], float]
@@ -82,14 +75,6 @@ class Task:
     description: str = ""
     step_addon: StepFn | None = None
     basic_note: str = ""
-
-    def __getattr__(self, name: str) -> Any:
-        if name in _REPORT_HOOKS:
-            raise AttributeError(
-                f"Task.{name} moved to the task's report hooks: "
-                f"residual_mppi_gym.eval.task_reports.task_report({self.name!r}).{name}"
-            )
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """``gym.make(env_id, **env_kwargs, **kwargs)``."""

@@ -79,7 +79,6 @@ import torch
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.maze import HazardPenalty, sparse_reward
 from residual_mppi_gym.tasks.base import Task, shipped_model
-from residual_mppi_gym.utils.deprecation import moved
 from residual_mppi_gym.utils.finite import require_finite_action
 
 Tensor = torch.Tensor
@@ -195,6 +194,3 @@ POINTMAZE = PointMazeTask(
     step_addon=HAZARD.step,
     basic_note="the env's own sparse-reward formula on the observed goals: exact up to float32 rounding at 0.45 m",
 )
-
-# The report hooks moved to eval (a task is only the problem).
-__getattr__ = moved(__name__, "residual_mppi_gym.eval.maze", {"MAZE_METRICS", "maze_episode_metrics"})

@@ -42,7 +42,6 @@ import gymnasium as gym
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.racing.rewards import OffCoursePenalty, ProgressReward
 from residual_mppi_gym.tasks.base import Task, shipped_model
-from residual_mppi_gym.utils.deprecation import moved
 
 ENV_ID = "residual_mppi_gym.envs:Racetrack-v0"
 #: The task's env: highway-env's racetrack-v1, 3 m run-off, 3 laps from the grid at 8–12 m/s.
@@ -138,6 +137,3 @@ RACETRACK_GRIP = dataclasses.replace(
         "fast as its prior while staying on the tarmac"
     ),
 )
-
-# The report hooks moved to the racing package's report (a task is only the problem).
-__getattr__ = moved(__name__, "residual_mppi_gym.racing.report", {"LAP_METRICS", "TABLE2", "lap_metrics"})

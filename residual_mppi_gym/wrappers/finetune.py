@@ -50,7 +50,7 @@ class OnlineDynamicsFinetuner(TransitionWrapper, gym.utils.RecordConstructorArgs
         env: The (planning) env.
         model: The model to fine-tune (the one the planner uses): an ``MLPDynamics`` or another
             model :func:`~residual_mppi_gym.dynamics.train_dynamics` trains (e.g.
-            :class:`~residual_mppi_gym.dynamics.split.SplitStateDynamics`).
+            :class:`~residual_mppi_gym.racing.split.SplitStateDynamics`).
         dataset: Where executed transitions go; may already hold the offline data, so
             fine-tuning mixes old and new. In a Dict env, one made for its Dict space
             (dict observations are stored flattened).
