@@ -121,7 +121,8 @@ def callable_name(fn: Any) -> str | None:
     if hasattr(fn, "__qualname__"):
         return f"{getattr(fn, '__module__', '?')}.{fn.__qualname__}"
     cls = type(fn)
-    shown = repr(fn) if cls.__repr__ is not object.__repr__ else cls.__qualname__
+    own_repr: bool = getattr(cls, "__repr__") is not object.__repr__  # noqa: B009 - Any: mypy sees no overlap
+    shown = repr(fn) if own_repr else cls.__qualname__
     return f"{cls.__module__}.{shown}"
 
 

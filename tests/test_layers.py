@@ -486,3 +486,21 @@ def test_importing_the_planner_loads_no_gymnasium_sb3_or_wrapper():
     code = "import residual_mppi_gym as r; print(r.ResidualMPPIWrapper.__module__, r.MPPIConfig.__module__, sorted(dir(r))[:2])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "residual_mppi_gym.wrappers.residual_mppi residual_mppi_gym.planner.config" in out
+
+
+def test_every_core_module_is_type_checked_strictly(graph):
+    """mypy's strict flags cover every module of the base and core layers (pyproject.toml; issue 38)."""
+    import fnmatch
+
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+ (the package supports 3.10)
+    config = tomllib.loads((ROOT.parent / "pyproject.toml").read_text())["tool"]["mypy"]
+    strict = next(o["module"] for o in config["overrides"] if o.get("disallow_untyped_defs"))
+    ignored = [m for o in config["overrides"] if o.get("ignore_errors") for m in o["module"]]
+    loose = [
+        m
+        for m in graph.known
+        if layer_of(m) in ("base", "core")
+        and not any(fnmatch.fnmatch(m, pattern) or m == pattern.removesuffix(".*") for pattern in strict)
+    ]
+    assert not loose, f"core modules mypy checks in basic mode only: {sorted(loose)}"
+    assert not [m for m in ignored if layer_of(m) in ("base", "core")]

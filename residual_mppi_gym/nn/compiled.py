@@ -26,6 +26,7 @@ import logging
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -40,8 +41,8 @@ MIN_ROWS = 64
 #: One layer: its activations as ``(kind, parameter)`` (``parameter``: ELU's alpha, else 0.0).
 Signature = tuple[tuple[tuple[str, float], ...], ...]
 
-_compiled: dict[tuple, Callable[..., Tensor]] = {}
-_failed: set[tuple] = set()
+_compiled: dict[tuple[Any, ...], Callable[..., Tensor]] = {}
+_failed: set[tuple[Any, ...]] = set()
 
 
 def _activation(kind: str, alpha: float, x: Tensor) -> Tensor:
@@ -59,11 +60,11 @@ def _activation(kind: str, alpha: float, x: Tensor) -> Tensor:
     return x
 
 
-def _stack(signature: Signature, bf16: bool, head_fp32: bool) -> Callable[[Tensor, list, list], Tensor]:
+def _stack(signature: Signature, bf16: bool, head_fp32: bool) -> Callable[[Tensor, list[Tensor], list[Tensor | None]], Tensor]:
     """The block forward of :func:`~residual_mppi_gym.nn.forward.mlp_forward` as a function of tensors only."""
     last = len(signature) - 1
 
-    def stack(h: Tensor, weights: list, biases: list) -> Tensor:
+    def stack(h: Tensor, weights: list[Tensor], biases: list[Tensor | None]) -> Tensor:
         dtype = h.dtype
         x = h
         for i, acts in enumerate(signature):
@@ -80,7 +81,13 @@ def _stack(signature: Signature, bf16: bool, head_fp32: bool) -> Callable[[Tenso
 
 
 def run_compiled(
-    signature: Signature, bf16: bool, head_fp32: bool, block: Tensor, weights: Sequence, biases: Sequence, what: str
+    signature: Signature,
+    bf16: bool,
+    head_fp32: bool,
+    block: Tensor,
+    weights: Sequence[Tensor],
+    biases: Sequence[Tensor | None],
+    what: str,
 ) -> Tensor | None:
     """The compiled block forward's output, or ``None`` when compilation is unavailable for it (run eager)."""
     key = (signature, bf16, head_fp32)

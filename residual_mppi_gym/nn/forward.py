@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Sequence
-from typing import cast
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -56,8 +56,8 @@ _KINDS: dict[type, str] = {Mish: "mish", nn.Mish: "mish", nn.ReLU: "relu", nn.Si
 
 _Layer = tuple[nn.Linear, list[nn.Module]]
 _plans: weakref.WeakKeyDictionary[nn.Module, tuple[tuple[int, ...], list[_Layer] | None]] = weakref.WeakKeyDictionary()
-_bf16: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple, Tensor, Tensor | None]] = weakref.WeakKeyDictionary()
-_stacked: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple, nn.Linear]] = weakref.WeakKeyDictionary()
+_bf16: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple[Any, ...], Tensor, Tensor | None]] = weakref.WeakKeyDictionary()
+_stacked: weakref.WeakKeyDictionary[nn.Linear, tuple[tuple[Any, ...], nn.Linear]] = weakref.WeakKeyDictionary()
 
 
 def _plan(net: nn.Module) -> list[_Layer] | None:
@@ -131,7 +131,7 @@ def _bf16_weights(layer: nn.Linear) -> tuple[Tensor, Tensor | None]:
     return wb, bb
 
 
-def _param_key(layer: nn.Linear) -> tuple:
+def _param_key(layer: nn.Linear) -> tuple[Any, ...]:
     w, b = layer.weight, layer.bias
     return (id(layer), w.data_ptr(), _version(w), w.device) + ((b.data_ptr(), _version(b)) if b is not None else ())
 
@@ -233,7 +233,9 @@ def _describe(layers: list[_Layer]) -> str:
     return "MLP " + "→".join(map(str, widths))
 
 
-def _block_weights(layers: list[_Layer], bf16: bool, head_fp32: bool, dtype: torch.dtype) -> tuple[list, list]:
+def _block_weights(
+    layers: list[_Layer], bf16: bool, head_fp32: bool, dtype: torch.dtype
+) -> tuple[list[Tensor], list[Tensor | None]]:
     """The weights and biases each layer of a compiled block multiplies with (bfloat16 copies where it runs bf16)."""
     weights, biases = [], []
     last = len(layers) - 1

@@ -31,4 +31,5 @@ def algo_class(name: str) -> type[BaseAlgorithm]:
 
     if not hasattr(sb3, name):
         raise ValueError(f"unknown algorithm {name!r}; expected one of {ALGOS}")
-    return getattr(sb3, name)
+    algo: type[BaseAlgorithm] = getattr(sb3, name)
+    return algo

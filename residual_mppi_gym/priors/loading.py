@@ -20,7 +20,7 @@ from residual_mppi_gym.utils.pipeline import read_manifest
 SHIPPED_PRIORS = Path(__file__).resolve().parents[1] / "assets" / "priors"
 
 
-def shipped_prior_name(path: str | os.PathLike, root: str | os.PathLike = SHIPPED_PRIORS) -> str | None:
+def shipped_prior_name(path: str | os.PathLike[str], root: str | os.PathLike[str] = SHIPPED_PRIORS) -> str | None:
     """The shipped prior a path points at (its folder or its ``model.zip``) under ``root``, else ``None``."""
     try:
         target = Path(path).resolve()
@@ -64,12 +64,12 @@ def load_shipped_files(folder: Path, name: str, device: str = "cpu") -> tuple[An
 
 
 def load_prior_files(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     *,
     algo: str | None = None,
     trusted: bool = False,
     device: str = "cpu",
-    shipped: str | os.PathLike = SHIPPED_PRIORS,
+    shipped: str | os.PathLike[str] = SHIPPED_PRIORS,
 ) -> tuple[Any, Any | None]:
     """The SB3 model and (or ``None``) the frozen ``VecNormalize`` of a prior at ``path``.
 

@@ -305,7 +305,8 @@ class RacetrackEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn('RacetrackEnv.render() needs render_mode="rgb_array" at construction')
             return None
-        return self._highway.render()
+        frame: np.ndarray | None = self._highway.render()
+        return frame
 
     def close(self) -> None:
         """Close highway-env's viewer."""

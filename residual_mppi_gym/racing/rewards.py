@@ -122,7 +122,8 @@ class ProgressReward:
 
         def station(rows: Tensor, hint: Tensor | None) -> Tensor:
             segment, t, _ = track.project(rows[:, layout.X : layout.Y + 1], hint, self.window)
-            return tr["station"][segment] + t * tr["seg_length"][segment]
+            stations: Tensor = tr["station"][segment] + t * tr["seg_length"][segment]
+            return stations
 
         before = station(obs, None)
         return before, station(next_obs, before)
@@ -137,7 +138,8 @@ class ProgressReward:
         length = self.track.length
         progress = torch.remainder(after - before + 0.5 * length, length) - 0.5 * length
         a = action.clamp(-1.0, 1.0)
-        return progress - self.action_cost * (a * a).sum(dim=-1)
+        reward: Tensor = progress - self.action_cost * (a * a).sum(dim=-1)
+        return reward
 
     def __repr__(self) -> str:
         return f"ProgressReward(track={self.track_name!r}, action_cost={self.action_cost}, window={self.window})"

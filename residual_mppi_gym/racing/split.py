@@ -184,8 +184,8 @@ class SplitStateDynamics(nn.Module):
 
     def __init__(
         self,
-        observation_space: gym.Space,
-        action_space: gym.Space,
+        observation_space: gym.Space[Any],
+        action_space: gym.Space[Any],
         track: str = "racetrack",
         hidden: Sequence[int] = (256, 256, 256),
         activation: str = "mish",
@@ -418,7 +418,7 @@ class SplitStateDynamics(nn.Module):
         return {"track": self.track_name, "hidden": list(self.hidden), "activation": self.activation,
                 "history": self.history, "frame": self.frame, "window": self.window}  # fmt: skip
 
-    def save(self, path: str | os.PathLike, **extra: Any) -> None:
+    def save(self, path: str | os.PathLike[str], **extra: Any) -> None:
         """Save parameters, weights, normalisation, spaces, layout and track, atomically.
 
         Args:
@@ -439,9 +439,9 @@ class SplitStateDynamics(nn.Module):
     @classmethod
     def load(
         cls,
-        path: str | os.PathLike,
-        observation_space: gym.Space | None = None,
-        action_space: gym.Space | None = None,
+        path: str | os.PathLike[str],
+        observation_space: gym.Space[Any] | None = None,
+        action_space: gym.Space[Any] | None = None,
         env: gym.Env | None = None,
         map_location: str | torch.device = "cpu",
     ) -> SplitStateDynamics:

@@ -56,7 +56,8 @@ def _advancing(points: np.ndarray, tangents: np.ndarray, step: float) -> np.ndar
 def _circular_smooth(values: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing along axis 0 of a periodic sequence; ``sigma`` in samples."""
     if sigma <= 0:
-        return values.copy()
+        same: np.ndarray = values.copy()
+        return same
     half = math.ceil(4 * sigma)
     kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
     kernel /= kernel.sum()
@@ -302,7 +303,8 @@ class Track:
         rem = s - laps * self.length
         i = np.clip(np.searchsorted(self.station, rem, side="right") - 1, 0, len(self.station) - 1)
         t = (rem - self.station[i]) / self.seg_length[i]
-        return self.heading[i] + t * (self.heading_next[i] - self.heading[i]) + laps * self.winding
+        heading: np.ndarray = self.heading[i] + t * (self.heading_next[i] - self.heading[i]) + laps * self.winding
+        return heading
 
     def features_at(self, state: np.ndarray, segment: int, t: float, d_center: float) -> np.ndarray:
         """Map features of one car state at a known projection (see :meth:`locate`).

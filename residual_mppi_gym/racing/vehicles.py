@@ -25,6 +25,7 @@ lanes of its current and next edge only (the same answer on a loop, ~4× cheaper
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
@@ -32,7 +33,7 @@ from highway_env.vehicle.dynamics import BicycleVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 
-class KinematicCar(Vehicle):
+class KinematicCar(Vehicle):  # type: ignore[misc]  # highway-env ships no type information
     """highway-env's kinematic ``Vehicle`` whose lane is set by the env, not searched."""
 
     def on_state_update(self) -> None:  # noqa: D102
@@ -83,7 +84,7 @@ class GripCar(KinematicCar):
         grip: The friction circle's radius [m/s²].
     """
 
-    def __init__(self, road, position, heading: float = 0.0, speed: float = 0.0, grip: float = 30.0) -> None:
+    def __init__(self, road: Any, position: Any, heading: float = 0.0, speed: float = 0.0, grip: float = 30.0) -> None:
         super().__init__(road, position, heading, speed)
         self.grip = float(grip)
 
@@ -114,7 +115,7 @@ class GripCar(KinematicCar):
         return float(lateral), float(lateral / (self.LENGTH / 2))
 
 
-class DynamicCar(BicycleVehicle):
+class DynamicCar(BicycleVehicle):  # type: ignore[misc]  # highway-env ships no type information
     """highway-env's ``BicycleVehicle`` with saturating lateral tyre forces.
 
     Args:
@@ -125,7 +126,7 @@ class DynamicCar(BicycleVehicle):
         grip: Largest lateral acceleration the tyres can give [m/s²] (each axle ``grip·m/2``).
     """
 
-    def __init__(self, road, position, heading: float = 0.0, speed: float = 0.0, grip: float = 30.0) -> None:
+    def __init__(self, road: Any, position: Any, heading: float = 0.0, speed: float = 0.0, grip: float = 30.0) -> None:
         super().__init__(road, position, heading, speed)
         self.grip = float(grip)
 
@@ -136,7 +137,7 @@ class DynamicCar(BicycleVehicle):
         """``(lateral_speed, yaw_rate)`` of the bicycle state."""
         return float(self.lateral_speed), float(self.yaw_rate)
 
-    def derivative_func(self, time: float, state: np.ndarray, **kwargs) -> np.ndarray:
+    def derivative_func(self, time: float, state: np.ndarray, **kwargs: Any) -> np.ndarray:
         """highway-env's (Rajamani, ch. 2) bicycle derivative with each tyre force clipped to ``±grip·m/2``."""
         del time
         heading, speed, lateral_speed, yaw_rate = state[2:, 0]
@@ -164,7 +165,7 @@ class DynamicCar(BicycleVehicle):
         )
 
 
-class LoopIDMVehicle(IDMVehicle):
+class LoopIDMVehicle(IDMVehicle):  # type: ignore[misc]  # highway-env ships no type information
     """highway-env's ``IDMVehicle`` searching its closest lane among the current and next edge's lanes."""
 
     lane_index: tuple[str, str, int]  # highway-env's LaneIndex (its package carries no types)

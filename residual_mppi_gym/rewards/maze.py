@@ -117,7 +117,8 @@ class HazardPenalty:
         """``(N, D)`` distances to the rims, ``‖p − centre_j‖ − r_j`` (negative inside disc ``j``)."""
         p = self._position(next_obs)
         centres, radii = self._tensors(p.dtype, p.device)
-        return torch.linalg.vector_norm(p[:, None, :] - centres, dim=-1) - radii
+        depth: Tensor = torch.linalg.vector_norm(p[:, None, :] - centres, dim=-1) - radii
+        return depth
 
     def depth(self, next_obs: Mapping[str, Tensor] | Tensor) -> Tensor:
         """``Σ_j ReLU(r_j − ‖p − centre_j‖)`` [m], ``(N,)``, from a dict of ``(N, ...)`` tensors or ``(N, >= 2)`` positions."""
@@ -177,4 +178,5 @@ def sparse_reward(obs: Any, action: Tensor, next_obs: Mapping[str, Tensor] | Ten
         got = sorted(next_obs) if isinstance(next_obs, Mapping) else type(next_obs).__name__
         raise ValueError(f"expected next_obs as a dict with 'achieved_goal' and 'desired_goal', got {got}")
     distance = torch.linalg.vector_norm(next_obs["achieved_goal"] - next_obs["desired_goal"], dim=-1)
-    return (distance <= GOAL_DISTANCE).to(next_obs["achieved_goal"].dtype)
+    reward: Tensor = (distance <= GOAL_DISTANCE).to(next_obs["achieved_goal"].dtype)
+    return reward

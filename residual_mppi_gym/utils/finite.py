@@ -100,7 +100,8 @@ def nonfinite_rows(array: Any) -> np.ndarray:
     if values.dtype.kind != "f":
         return np.zeros(len(values), bool)
     bad = ~(np.abs(values) <= FLOAT32_MAX)  # NaN compares False: caught with inf and float32 overflow
-    return bad.reshape(len(values), -1).any(axis=1) if values.ndim > 1 else bad
+    rows: np.ndarray = bad.reshape(len(values), -1).any(axis=1) if values.ndim > 1 else bad
+    return rows
 
 
 def nonfinite_tensors(tree: Any, prefix: str = "") -> list[str]:

@@ -73,7 +73,7 @@ def unverified_allowed() -> bool:
     return _UNVERIFIED_ALLOWED.get()
 
 
-def missing_checksum_error(path: str | os.PathLike, what: str) -> CorruptFileError:
+def missing_checksum_error(path: str | os.PathLike[str], what: str) -> CorruptFileError:
     """The error for a file that carries no checksum, outside :func:`allow_unverified`."""
     return CorruptFileError(
         f"{path}: this {what} file carries no SHA-256 checksum, so it cannot be verified: it was written before "
@@ -83,7 +83,7 @@ def missing_checksum_error(path: str | os.PathLike, what: str) -> CorruptFileErr
     )
 
 
-def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
     """The SHA-256 hex digest of a file's bytes."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -136,8 +136,9 @@ def _as_numpy(obj: Any) -> np.ndarray:
     if str(tensor.dtype) == "torch.bfloat16":  # numpy has no bfloat16: hash its raw 16-bit patterns
         import torch
 
-        return tensor.contiguous().view(torch.int16).numpy()
-    return tensor.numpy()
+        tensor = tensor.contiguous().view(torch.int16)
+    array: np.ndarray = tensor.numpy()
+    return array
 
 
 def content_digest(obj: Any) -> str:
@@ -171,7 +172,7 @@ def seal_json(payload: Mapping[str, Any], default: Callable[[Any], Any] | None =
     return seal(jsonable(dict(payload), default))
 
 
-def verify(payload: Mapping[str, Any], path: str | os.PathLike, what: str, key: str = CHECKSUM_KEY) -> bool:
+def verify(payload: Mapping[str, Any], path: str | os.PathLike[str], what: str, key: str = CHECKSUM_KEY) -> bool:
     """Check the digest a payload carries.
 
     Returns:
@@ -200,7 +201,7 @@ def verify(payload: Mapping[str, Any], path: str | os.PathLike, what: str, key: 
     return True
 
 
-def read_sealed_json(path: str | os.PathLike, what: str, redo: str, mismatch: str | None = None) -> dict[str, Any]:
+def read_sealed_json(path: str | os.PathLike[str], what: str, redo: str, mismatch: str | None = None) -> dict[str, Any]:
     """A JSON object the package wrote with :func:`seal_json`, its checksum checked and removed.
 
     A file without a checksum is refused, except inside :func:`allow_unverified`.
@@ -234,7 +235,7 @@ def read_sealed_json(path: str | os.PathLike, what: str, redo: str, mismatch: st
     return payload
 
 
-def verify_file(path: str | os.PathLike, expected: str, what: str) -> None:
+def verify_file(path: str | os.PathLike[str], expected: str, what: str) -> None:
     """Check a file's bytes against a SHA-256 recorded elsewhere (e.g. in a manifest).
 
     Raises:

@@ -56,7 +56,7 @@ def temporary_stem(name: str, suffix: str = "") -> str:
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it onto ``path`` on success.
 
     The temporary file lives in the same directory, so the final ``os.replace`` is atomic
@@ -104,7 +104,7 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def orphaned_temporaries(path: str | os.PathLike, suffix: str = "", now: float | None = None) -> list[Path]:
+def orphaned_temporaries(path: str | os.PathLike[str], suffix: str = "", now: float | None = None) -> list[Path]:
     """Temporary files of :func:`atomic_path` for ``path`` whose writer is gone.
 
     A ``.<name>.<pid>.<random><suffix>.tmp`` whose process ``<pid>`` no longer exists (never
@@ -148,7 +148,7 @@ def orphaned_temporaries(path: str | os.PathLike, suffix: str = "", now: float |
     return sorted(found)
 
 
-def remove_orphaned_temporaries(path: str | os.PathLike, suffix: str = "") -> list[Path]:
+def remove_orphaned_temporaries(path: str | os.PathLike[str], suffix: str = "") -> list[Path]:
     """Remove :func:`orphaned_temporaries` of ``path``; returns those removed."""
     removed = []
     for tmp in orphaned_temporaries(path, suffix):
@@ -168,7 +168,7 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
@@ -178,7 +178,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def atomic_write_json(
-    path: str | os.PathLike, obj: Any, *, default: Callable[[Any], Any] | None = str, sealed: bool = False
+    path: str | os.PathLike[str], obj: Any, *, default: Callable[[Any], Any] | None = str, sealed: bool = False
 ) -> None:
     """Write ``obj`` as indented JSON to ``path`` atomically.
 

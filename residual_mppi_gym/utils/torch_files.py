@@ -23,7 +23,9 @@ from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, seal, verify
 from residual_mppi_gym.utils.io import atomic_write_bytes
 
 
-def save_model(path: str | os.PathLike, model: Any, fmt: str, kwargs: dict[str, Any], extra: dict[str, Any], **more: Any) -> None:
+def save_model(
+    path: str | os.PathLike[str], model: Any, fmt: str, kwargs: dict[str, Any], extra: dict[str, Any], **more: Any
+) -> None:
     """Save a planning model's file atomically: what every model file holds, plus ``more``.
 
     Args:
@@ -49,7 +51,7 @@ def save_model(path: str | os.PathLike, model: Any, fmt: str, kwargs: dict[str, 
     save_payload(path, payload)
 
 
-def save_payload(path: str | os.PathLike, payload: dict[str, Any]) -> None:
+def save_payload(path: str | os.PathLike[str], payload: dict[str, Any]) -> None:
     """``torch.save`` a dict to ``path`` atomically (a crash never leaves half a file), sealed.
 
     The file holds ``payload`` plus ``"sha256"`` (:func:`~residual_mppi_gym.utils.integrity.seal`),
@@ -74,7 +76,7 @@ def save_payload(path: str | os.PathLike, payload: dict[str, Any]) -> None:
 
 
 def load_payload(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     what: str,
     formats: Sequence[str] | None = None,
     map_location: str | torch.device = "cpu",
