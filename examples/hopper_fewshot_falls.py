@@ -30,14 +30,13 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
-from residual_mppi_gym.eval import jobs
+from residual_mppi_gym.eval import jobs, rundir
 from residual_mppi_gym.eval.methods import METHODS, build_env, planner_config
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.mujoco import HOPPER_ANGLE
@@ -47,27 +46,19 @@ TOP = 10
 
 def replay(run: Path, method: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """The episode's states ``(N, 11)`` and executed actions ``(N, 3)``, rerun with the harness's ``episode_job``."""
-    record = json.loads((run / "episodes" / method / f"{seed}.json").read_text())
+    record = rundir.read_episode(rundir.episode_path(run, method, seed), method, seed)  # its checksum checked
+    if record is None:
+        raise SystemExit(f"no finished episode of {method} seed {seed} in {run}")
     steps = int(record["result"]["steps"])
     states, actions = [], []
-    original = jobs._on_step_trace
 
-    def recording(report, trace):
-        inner = original(report, trace)
+    def recording(obs, action, next_obs, info):
+        states.append(np.array(obs, dtype=np.float64))
+        actions.append(np.array(action, dtype=np.float64))
 
-        def on_step(obs, action, next_obs, info):
-            states.append(np.array(obs, dtype=np.float64))
-            actions.append(np.array(action, dtype=np.float64))
-            inner(obs, action, next_obs, info)
-
-        return on_step
-
-    jobs._on_step_trace = recording
-    try:
-        model = (run / "fewshot_model.pt").read_bytes() if method == "residual-fewshot" else None
-        out = jobs.episode_job(jobs.EvalSpec("hopper", max_steps=steps), method, seed, model_bytes=model, threads=1)
-    finally:
-        jobs._on_step_trace = original
+    model = (run / "fewshot_model.pt").read_bytes() if method == "residual-fewshot" else None
+    spec = jobs.EvalSpec("hopper", max_steps=steps)
+    out = jobs.episode_job(spec, method, seed, model_bytes=model, threads=1, on_step=recording)
     key = "angle" if "angle" in record["trace"] else "z"  # files written before 2026-12-23 21:10 hold x and z only
     gap = np.abs(np.asarray(out["trace"][key]) - np.asarray(record["trace"][key][:steps])).max()
     print(f"replayed {method} seed {seed}: {steps} steps, largest {key} difference from the episode file {gap:.2e}")

@@ -281,3 +281,14 @@ def test_pending_episodes_are_generated_lazily_in_run_order(tmp_path):
     assert finished_episodes(config, tmp_path) == []
     with pytest.raises(ValueError, match="largest seed"):
         EvalConfig(TINY_SPEC, ("prior",), episodes=2, seed0=2**32 - 1)
+
+
+def test_episode_job_calls_on_step_with_every_executed_transition():
+    from residual_mppi_gym.eval.jobs import EvalSpec, episode_job
+
+    seen = []
+    out = episode_job(EvalSpec("pendulum", max_steps=6), "prior", 3, on_step=lambda o, a, n, i: seen.append((o, a, n)))
+    assert len(seen) == out["result"]["steps"] == 6
+    assert all(np.array_equal(seen[t][2], seen[t + 1][0]) for t in range(5))  # each next_obs is the next step's obs
+    again = episode_job(EvalSpec("pendulum", max_steps=6), "prior", 3)
+    assert again["result"] == out["result"]  # the hook observes, it changes nothing

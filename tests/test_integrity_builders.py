@@ -16,7 +16,8 @@ from residual_mppi_gym.dynamics.build import DynamicsBuildConfig, build_dynamics
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.eval import harness
 from residual_mppi_gym.eval.ablation import run_ablation
-from residual_mppi_gym.eval.harness import RESULT_FIELDS, _FewShotPreparation, episode_path, open_run_dir
+from residual_mppi_gym.eval.fewshot import FewShotPreparation
+from residual_mppi_gym.eval.harness import RESULT_FIELDS, episode_path, open_run_dir
 from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
 from residual_mppi_gym.eval.report import read_results, write_report
 from residual_mppi_gym.racing.build_split import SplitBuildConfig, build
@@ -97,7 +98,7 @@ def test_a_rebuilt_split_model_ships_with_its_sha256_and_a_sealed_data_plan(tmp_
 
 def test_an_edited_fewshot_round_record_is_reported(tmp_path):
     spec = EvalSpec("halfcheetah", fewshot=FewShotConfig(collect_steps=10, episodes=3, train_steps=1))
-    prep = _FewShotPreparation(tmp_path, spec, get_task("halfcheetah"))
+    prep = FewShotPreparation(tmp_path, spec, get_task("halfcheetah"))
     (tmp_path / "fewshot").mkdir()
     (tmp_path / "fewshot" / "data.npz").write_bytes(b"collected")
     record = {"model": b"model", "data": b"data", "result": {"total": 1.5}, "history": {"steps": 1}, "wall_s": 2.0}

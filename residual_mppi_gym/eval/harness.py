@@ -38,7 +38,7 @@ from tqdm.auto import tqdm
 from residual_mppi_gym.eval import jobs
 from residual_mppi_gym.eval.executors import RayExecutor, SerialExecutor, make_executor
 from residual_mppi_gym.eval.fewshot import FewShotPreparation
-from residual_mppi_gym.eval.identity import model_fingerprint, prior_identity, run_identity, versions
+from residual_mppi_gym.eval.identity import model_fingerprint, run_identity, versions
 from residual_mppi_gym.eval.jobs import EvalSpec
 from residual_mppi_gym.eval.methods import METHODS, TABLE1, Method, build_env, parse_methods, planner_config
 from residual_mppi_gym.eval.report import write_report
@@ -57,9 +57,6 @@ from residual_mppi_gym.eval.scheduling import Job, schedule
 from residual_mppi_gym.tasks import Task, get_task
 from residual_mppi_gym.utils.cli_args import MAX_SEED
 
-# The harness's parts live in modules of their own; their names stay importable from here.
-_SerialExecutor, _RayExecutor, _FewShotPreparation, _Job = SerialExecutor, RayExecutor, FewShotPreparation, Job
-_prior_identity, _schedule = prior_identity, schedule
 __all__ = [
     "OPTIONAL_IDENTITY",
     "ORDERS",

@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -25,10 +24,6 @@ if TYPE_CHECKING:
 
 #: Distribution -> key of the packages a run directory's ``versions`` records.
 RUN_PACKAGES = {"torch": "torch", "gymnasium": "gymnasium", "stable-baselines3": "stable-baselines3", "mujoco": "mujoco"}
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def model_fingerprint(model: Any) -> dict[str, Any]:

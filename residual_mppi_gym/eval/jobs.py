@@ -261,6 +261,7 @@ def _run(
     seed: int,
     episode_metrics: dict[str, list[float]] | None = None,
     policy: Any = None,
+    user_step: Callable[[Any, Any, Any, dict[str, Any]], None] | None = None,
 ) -> tuple[dict[str, Any], dict[str, list[float]]]:
     """One episode: its result fields and per-step trace; ``episode_metrics`` receives the task's, if it has them."""
     report = task_report(task.name)
@@ -268,13 +269,17 @@ def _run(
     record = _on_step_trace(report, trace)
     infos: list[dict[str, Any]] = []
 
+    metrics_hook = report.episode_metrics
+    wanted = metrics_hook is not None and episode_metrics is not None
+
     def on_step(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> None:
         if record is not None:
             record(obs, action, next_obs, info)
-        infos.append(info)
+        if wanted:
+            infos.append(info)
+        if user_step is not None:
+            user_step(obs, action, next_obs, info)
 
-    metrics_hook = report.episode_metrics
-    wanted = metrics_hook is not None and episode_metrics is not None
     result = run_episode(
         env,
         actor(method, env, prior, policy),
@@ -283,7 +288,7 @@ def _run(
         basic_weight=task.basic_weight,
         metric=task.metric[1] if task.metric is not None else None,
         step_addon=task.step_addon,
-        on_step=on_step if wanted else record,
+        on_step=on_step if wanted or user_step is not None else record,
     )
     if metrics_hook is not None and episode_metrics is not None:
         episode_metrics.update({k: [float(v) for v in values] for k, values in metrics_hook.compute(infos).items()})
@@ -316,6 +321,7 @@ def episode_job(
     *,
     threads: int = 1,
     video_folder: str | os.PathLike[str] | None = None,
+    on_step: Callable[[Any, Any, Any, dict[str, Any]], None] | None = None,
 ) -> dict:
     """Run one evaluation episode of ``method_name`` with reset seed ``seed``.
 
@@ -327,6 +333,8 @@ def episode_job(
         threads: Torch threads (0: leave as is).
         video_folder: Record the episode as ``<method>-seed<seed>-episode-0.mp4`` there (the
             ``video`` extra; the env renders ``rgb_array`` frames, which costs time per step).
+        on_step: Called after every step with ``(obs, action, next_obs, info)`` (the executed
+            action), e.g. to record an episode's states for a replay; it sees what the trace sees.
 
     Returns:
         ``{"method", "seed", "result": EpisodeResult fields, "trace": {key: [per step]}, "wall_s", "host"}``,
@@ -348,7 +356,7 @@ def episode_job(
         env = build_env(method, task, base, prior, dynamics, config)
         policy = load_trained(spec, method) if method.trained is not None else None
         metrics: dict[str, list[float]] = {}
-        result, trace = _run(task, env, method, prior, seed, metrics, policy)
+        result, trace = _run(task, env, method, prior, seed, metrics, policy, on_step)
     finally:
         env.close()
         if dynamics is not None and hasattr(dynamics, "close"):
