@@ -31,6 +31,7 @@ import torch
 
 from residual_mppi_gym import AddonRewardWrapper, ResidualMPPIWrapper
 from residual_mppi_gym.errors import ResidualMPPIWarning
+from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.tasks import get_task
 
 
@@ -42,30 +43,24 @@ def zero_addon(obs, action, next_obs):
 def episode(task, prior, model, config, addon, seed, steps):
     """One episode (the prior alone when ``config`` is None): its basic return and per-step records."""
     env = task.make_env(max_episode_steps=steps)
+    records = []
     if config is not None:
         env = ResidualMPPIWrapper(env, prior, addon, model, config=config, basic_reward=task.basic_reward)
+        act = None  # the wrapper plans
+
+        def record(obs, action, next_obs, info):
+            records.append({"action": action, "prior": info["prior_action"], "plan": info["plan"], "addon": info["addon_reward"]})
     else:
         env = AddonRewardWrapper(env, task.addon_reward)  # reports each step's add-on
-    obs, _ = env.reset(seed=seed)
-    basic, records, done = 0.0, [], False
-    while not done:
-        if config is None:
-            action, _ = prior.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(action)
+
+        def act(obs):
+            return prior.predict(obs, deterministic=True)[0]
+
+        def record(obs, action, next_obs, info):
             records.append({"action": action, "addon": info["addon_reward"]})
-        else:
-            obs, _, terminated, truncated, info = env.step(None)  # the wrapper plans
-            records.append(
-                {
-                    "action": info["executed_action"],
-                    "prior": info["prior_action"],
-                    "plan": info["plan"],
-                    "addon": info["addon_reward"],
-                }
-            )
-        basic += info["basic_reward"]
-        done = terminated or truncated
-    return basic, records
+
+    result = run_episode(env, act, task.addon_reward, seed=seed, on_step=record)
+    return result.basic, records
 
 
 def spreads(task, prior, model, config, seeds, steps):

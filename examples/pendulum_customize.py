@@ -10,6 +10,7 @@ calls the prior itself (the SB3-style alternative, ResidualMPPIPolicy, plugs int
 import numpy as np
 
 from residual_mppi_gym import AddonRewardWrapper, MPPIConfig, ResidualMPPIWrapper
+from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.tasks import get_task
 
 task = get_task("pendulum")
@@ -21,28 +22,15 @@ SEEDS = range(5)
 def prior_episode(seed: int) -> tuple[float, float, float]:
     """The prior alone: (basic return, add-on return, ms per step)."""
     env = AddonRewardWrapper(task.make_env(), task.addon_reward)  # reports the add-on of each step
-    obs, _ = env.reset(seed=seed)
-    basic = addon = 0.0
-    done = False
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        basic, addon, done = basic + info["basic_reward"], addon + info["addon_reward"], terminated or truncated
-    return basic, addon, 0.0
+    result = run_episode(env, lambda obs: model.predict(obs, deterministic=True)[0], task.addon_reward, seed=seed)
+    return result.basic, result.addon, 0.0
 
 
 def planner_episode(seed: int) -> tuple[float, float, float]:
     """The prior under Residual-MPPI: (basic return, add-on return, ms per step)."""
     env = ResidualMPPIWrapper(task.make_env(), model, task.addon_reward, task.dynamics(), config=config)
-    env.reset(seed=seed)  # also reseeds the planner
-    basic = addon = 0.0
-    planning_ms = []
-    done = False
-    while not done:
-        _, _, terminated, truncated, info = env.step(None)  # the wrapper plans: no action to compute
-        basic, addon, done = basic + info["basic_reward"], addon + info["addon_reward"], terminated or truncated
-        planning_ms.append(info["plan"].planning_ms)
-    return basic, addon, float(np.mean(planning_ms))
+    result = run_episode(env, None, task.addon_reward, seed=seed)  # None: the wrapper plans (step(None))
+    return result.basic, result.addon, result.planning_ms
 
 
 if __name__ == "__main__":

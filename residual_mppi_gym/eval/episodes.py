@@ -42,7 +42,7 @@ class EpisodeResult:
 
 def run_episode(
     env: gym.Env,
-    act: Callable[[np.ndarray], np.ndarray],
+    act: Callable[[np.ndarray], np.ndarray] | None,
     addon_reward: RewardFn,
     *,
     seed: int,
@@ -59,7 +59,8 @@ def run_episode(
 
     Args:
         env: The env (plain, or wrapped by the planner).
-        act: ``obs -> action`` of the policy.
+        act: ``obs -> action`` of the policy, or ``None`` when ``env`` plans its own action (a
+            :class:`~residual_mppi_gym.ResidualMPPIWrapper`: ``step(None)``, checked there).
         addon_reward: The batched add-on ``r_R``.
         seed: The reset seed.
         basic_weight: ``ω`` of the total ``ω·basic + addon``.
@@ -72,7 +73,7 @@ def run_episode(
     metric_sum, steps, planning = 0.0, 0, 0.0
     done = False
     while not done:
-        action = require_finite_action(act(obs), "the evaluated policy's action")
+        action = None if act is None else require_finite_action(act(obs), "the evaluated policy's action")
         next_obs, reward, terminated, truncated, info = env.step(action)
         executed = info.get("executed_action", action)
         basic += float(info.get("basic_reward", reward))
