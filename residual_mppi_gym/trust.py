@@ -22,67 +22,21 @@ Example:
 from __future__ import annotations
 
 import importlib
-import inspect
-from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.utils.registry import DYNAMICS_CLASS, PROVIDERS, REGISTRY, REWARD
+
+__all__ = ["DYNAMICS_CLASS", "ENV_MODULES", "REWARD", "check_env_id", "import_object", "is_registered", "registered_names"]
 
 PACKAGE = "residual_mppi_gym"
-
-#: The purposes a file may name an object for.
-REWARD, DYNAMICS_CLASS = "reward", "dynamics class"
-
-#: Per purpose, the modules that register objects for it: the only modules imported for an untrusted file.
-PROVIDERS: dict[str, tuple[str, ...]] = {
-    REWARD: (
-        "residual_mppi_gym.rewards.pendulum",
-        "residual_mppi_gym.rewards.mujoco",
-        "residual_mppi_gym.rewards.maze",
-        "residual_mppi_gym.racing.rewards",
-    ),
-    DYNAMICS_CLASS: ("residual_mppi_gym.dynamics.analytic",),
-}
-
-_REGISTRY: dict[str, dict[str, Any]] = {purpose: {} for purpose in PROVIDERS}
-
-T = TypeVar("T")
-
-
-def registered(purpose: str) -> Callable[[T], T]:
-    """Decorator: a function or class a file may name for ``purpose`` without ``trusted=True``.
-
-    Args:
-        purpose: :data:`REWARD` or :data:`DYNAMICS_CLASS`.
-
-    Raises:
-        ValueError: an unknown purpose, or a module that :data:`PROVIDERS` does not list for it
-            (add it there: that list is what an untrusted file may make the package import).
-        TypeError: neither a function nor a class, or one that cannot be named from another
-            process (a lambda, a local).
-    """
-    if purpose not in PROVIDERS:
-        raise ValueError(f"purpose must be one of {sorted(PROVIDERS)}, got {purpose!r}")
-
-    def register(obj: T) -> T:
-        if not (inspect.isfunction(obj) or inspect.isclass(obj)):
-            raise TypeError(f"only functions and classes are registered, got a {type(obj).__name__}")
-        module, qualname = obj.__module__, obj.__qualname__
-        if "<" in qualname or "." in qualname:
-            raise TypeError(f"{module}:{qualname} is not a module-level function or class")
-        if module not in PROVIDERS[purpose]:
-            raise ValueError(f"{module} registers a {purpose} but PROVIDERS[{purpose!r}] does not list it; add it there")
-        _REGISTRY[purpose][f"{module}:{qualname}"] = obj
-        return obj
-
-    return register
 
 
 def registered_names(purpose: str) -> list[str]:
     """Every ``"module:qualname"`` registered for ``purpose`` (importing its :data:`PROVIDERS`)."""
     for module in PROVIDERS[purpose]:
         importlib.import_module(module)
-    return sorted(_REGISTRY[purpose])
+    return sorted(REGISTRY[purpose])
 
 
 def is_registered(path: str, purpose: str) -> bool:
@@ -91,7 +45,7 @@ def is_registered(path: str, purpose: str) -> bool:
     if module not in PROVIDERS.get(purpose, ()):
         return False
     importlib.import_module(module)
-    return path in _REGISTRY[purpose]
+    return path in REGISTRY[purpose]
 
 
 def import_object(path: str, *, trusted: bool, purpose: str, source: str) -> Any:
@@ -100,7 +54,8 @@ def import_object(path: str, *, trusted: bool, purpose: str, source: str) -> Any
     Args:
         path: ``"module:qualname"``.
         trusted: Import and walk any path (the caller made or trusts the file that names it).
-        purpose: :data:`REWARD` or :data:`DYNAMICS_CLASS`: without ``trusted``, ``path`` must be
+        purpose: ``REWARD`` or ``DYNAMICS_CLASS`` (:mod:`residual_mppi_gym.utils.registry`): without
+            ``trusted``, ``path`` must be
             registered for it.
         source: The file that names it, for messages.
 
@@ -121,7 +76,7 @@ def import_object(path: str, *, trusted: bool, purpose: str, source: str) -> Any
                 f"({', '.join(registered_names(purpose))}), since importing anything else can run code; pass "
                 "trusted=True only for files you made or trust"
             )
-        return _REGISTRY[purpose][path]
+        return REGISTRY[purpose][path]
     module, _, qualname = path.partition(":")
     try:
         obj: Any = importlib.import_module(module)

@@ -23,9 +23,10 @@ from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import PendulumDynamics
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.rewards.pendulum import torque_penalty
-from residual_mppi_gym.trust import DYNAMICS_CLASS, REWARD, check_env_id, import_object, registered
+from residual_mppi_gym.trust import DYNAMICS_CLASS, REWARD, check_env_id, import_object
 from residual_mppi_gym.utils.integrity import seal_json
 from residual_mppi_gym.utils.pipeline import write_manifest
+from residual_mppi_gym.utils.registry import registered
 
 CONFIG = MPPIConfig(horizon=2, samples=8, noise_std=0.5, temperature=1.0, prior_weight=0.5, seed=0)
 
@@ -109,7 +110,7 @@ def test_trusted_import_walks_and_registered_names_load_untrusted(marker, tmp_pa
 
 def test_registration_is_only_for_listed_modules_functions_and_classes():
     with pytest.raises(ValueError, match="PROVIDERS"):
-        registered(REWARD)(lambda_free_function)
+        registered(REWARD)(lambda_free_function)  # a module PROVIDERS does not list may not register
     with pytest.raises(TypeError, match="functions and classes"):
         registered(REWARD)(torque_penalty(1.0))
     with pytest.raises(ValueError, match="purpose must be one of"):

@@ -6,7 +6,7 @@ from typing import Any
 
 import torch
 
-from residual_mppi_gym.trust import DYNAMICS_CLASS, registered
+from residual_mppi_gym.utils.registry import DYNAMICS_CLASS, registered
 
 Tensor = torch.Tensor
 

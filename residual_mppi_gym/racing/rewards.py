@@ -29,7 +29,7 @@ import torch
 
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.layout import D_CENTER, HALF_WIDTH
-from residual_mppi_gym.trust import REWARD, registered
+from residual_mppi_gym.utils.registry import REWARD, registered
 
 Tensor = torch.Tensor
 

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from residual_mppi_gym.trust import REWARD, registered
+from residual_mppi_gym.utils.registry import REWARD, registered
 
 Tensor = torch.Tensor
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import torch
 
-from residual_mppi_gym.trust import REWARD, registered
+from residual_mppi_gym.utils.registry import REWARD, registered
 
 Tensor = torch.Tensor
 

@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from residual_mppi_gym.trust import REWARD, registered
+from residual_mppi_gym.utils.registry import REWARD, registered
 
 Tensor = torch.Tensor
 
