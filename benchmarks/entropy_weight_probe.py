@@ -35,8 +35,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _shared import machine_line
 
+from residual_mppi_gym.pipelines.train_rl_baseline import prior_entropy_coefficient
 from residual_mppi_gym.priors.adapt import as_prior
-from residual_mppi_gym.priors.rl_baselines import prior_entropy_coefficient
 from residual_mppi_gym.tasks import get_task
 
 

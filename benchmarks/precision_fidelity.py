@@ -2,7 +2,7 @@
 
 Two checks (issue 15, item 4):
 
-``scores`` — on the states of :mod:`residual_mppi_gym.eval.fidelity`
+``scores`` — on the states of :mod:`residual_mppi_gym.pipelines.fidelity`
 (:func:`residual_mppi_gym.dynamics.ranking.prior_states`: the prior's own episodes, seeds
 0.., a state every ``--every`` steps) for each task, the planner's sample scores ``S_k`` with
 ``precision="bf16"`` against ``precision="fp32"`` on the same noise (same seed, so the same
@@ -193,7 +193,7 @@ def demo(args: argparse.Namespace) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="check", required=True)
-    s = sub.add_parser("scores", help="S_k of bf16 vs fp32 on eval.fidelity's states")
+    s = sub.add_parser("scores", help="S_k of bf16 vs fp32 on pipelines.fidelity's states")
     s.add_argument("--tasks", default="halfcheetah,ant")
     s.add_argument("--episodes", type=int, default=3)
     s.add_argument("--every", type=int, default=50)

@@ -24,7 +24,7 @@ import torch
 
 from residual_mppi_gym import ResidualMPPIPolicy
 from residual_mppi_gym.assets import load_prior
-from residual_mppi_gym.dynamics.learn import LearnConfig, learn_dynamics
+from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
 from residual_mppi_gym.tuning import SearchSpace, compare_configs, parse_config_line, tune_config
 from residual_mppi_gym.tuning.objective import parse_seeds
 

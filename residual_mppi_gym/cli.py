@@ -6,8 +6,8 @@
 ``report DIR``              rebuild a run directory's tables and figures from its episode files
 ``pattern DIR...``          the paper's pattern (Residual-MPPI against each baseline, paired by seed)
 ``ablate``                  the paper's planning ablations: one hyperparameter varied, a figure
-``train-prior``             train a prior (:mod:`residual_mppi_gym.priors.training`)
-``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.dynamics.learn`)
+``train-prior``             train a prior (:mod:`residual_mppi_gym.pipelines.train_prior`)
+``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.pipelines.learn_dynamics`)
 ``tune``                    tune a task's planner (:mod:`residual_mppi_gym.tuning`)
 ``run BUNDLE``              replay a customization bundle
 ``upgrade PATH...``         rewrite your own files from before checksums, sealed (:mod:`residual_mppi_gym.eval.upgrade`)
@@ -770,14 +770,14 @@ def run(argv: Sequence[str] | None = None) -> int:
 
 
 def _train_prior(argv: Sequence[str]) -> int:
-    from residual_mppi_gym.priors.training import main as train_main
+    from residual_mppi_gym.pipelines.train_prior import main as train_main
 
     train_main(argv, prog="residual-mppi train-prior")
     return 0
 
 
 def _learn_dynamics(argv: Sequence[str]) -> int:
-    from residual_mppi_gym.dynamics.learn import main as learn_main
+    from residual_mppi_gym.pipelines.learn_dynamics import main as learn_main
 
     return learn_main(argv)
 

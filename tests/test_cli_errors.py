@@ -238,7 +238,7 @@ def test_debug_lets_the_traceback_through(tmp_path):
 
 
 def test_every_numeric_option_of_every_command_has_a_bounded_type():
-    from residual_mppi_gym.dynamics.learn import build_parser
+    from residual_mppi_gym.pipelines.learn_dynamics import build_parser
 
     parser = build_parser()
     plain = [a.dest for a in parser._actions if a.type in (int, float)]

@@ -9,8 +9,8 @@ import torch
 
 from residual_mppi_gym.assets import ASSETS, load_dynamics
 from residual_mppi_gym.dynamics import MLPDynamics, TransitionDataset, open_loop_error
-from residual_mppi_gym.dynamics.build import DynamicsBuildConfig, build_dynamics, collect_dataset, main
 from residual_mppi_gym.errors import SpaceMismatchError
+from residual_mppi_gym.pipelines.build_dynamics import DynamicsBuildConfig, build_dynamics, collect_dataset, main
 from residual_mppi_gym.tasks import get_task
 
 TINY = ["--task", "swimmer", "--steps", "100", "--heldout-steps", "50", "--episode-steps", "50", "--train-steps", "20",
@@ -42,7 +42,7 @@ def test_tiny_build_writes_the_shipped_manifest_format(tiny_build):
     assert manifest["heldout"] == {"transitions": 50, "episodes": 1, "seed": 3}
     assert manifest["model"].startswith("MLPDynamics, 4x256 Mish")
     argv = [*TINY, "--out", str(tiny_build), "--data", str(data)]
-    assert manifest["reproduce"] == "python -m residual_mppi_gym.dynamics.build " + " ".join(argv)
+    assert manifest["reproduce"] == "python -m residual_mppi_gym.pipelines.build_dynamics " + " ".join(argv)
     error = np.array(manifest["open_loop_error_per_step"])
     assert error.shape == (8,) and np.all(np.isfinite(error)) and error[-1] > error[0]  # open-loop errors compound
     median = np.array(manifest["open_loop_error_median_per_step"])

@@ -1,4 +1,4 @@
-"""Planning fidelity (eval/fidelity.py): a perfect model ranks samples as the simulator does, a noisy one does not."""
+"""Planning fidelity (pipelines/fidelity.py): a perfect model ranks samples as the simulator does, a noisy one does not."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from residual_mppi_gym.eval.fidelity import FidelityConfig, measure_fidelity, top_k_gain_share
+from residual_mppi_gym.pipelines.fidelity import FidelityConfig, measure_fidelity, top_k_gain_share
 from residual_mppi_gym.tasks import get_task
 
 

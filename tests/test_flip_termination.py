@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from residual_mppi_gym.priors.training import PriorTrainingConfig, _env_factory
+from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, _env_factory
 from residual_mppi_gym.wrappers.termination import FlipTermination, root_up_z
 
 ANT = {"healthy_z_range": (0.2, float("inf")), "include_cfrc_ext_in_observation": False}  # the ant task's env

@@ -10,8 +10,7 @@ from stable_baselines3 import PPO, SAC
 
 from residual_mppi_gym.assets import load_prior, prior_manifest
 from residual_mppi_gym.dynamics import TransitionDataset
-from residual_mppi_gym.priors import SB3Prior
-from residual_mppi_gym.priors.imitation import (
+from residual_mppi_gym.pipelines.imitation import (
     BehaviourCloningConfig,
     ImitationConfig,
     behaviour_cloning,
@@ -22,6 +21,7 @@ from residual_mppi_gym.priors.imitation import (
     main,
     make_clone,
 )
+from residual_mppi_gym.priors import SB3Prior
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -127,7 +127,7 @@ def test_pipeline_writes_a_model_sb3prior_loads(tmp_path, expert, capsys):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["algo"] == "SAC" and manifest["env_id"] == "HalfCheetah-v5" and manifest["critic_trained"] is False
     assert manifest["demonstrations"]["transitions"] == 150 and manifest["training"]["steps"] == 40
-    assert manifest["reproduce"].startswith("python -m residual_mppi_gym.priors.imitation --expert halfcheetah_sac")
+    assert manifest["reproduce"].startswith("python -m residual_mppi_gym.pipelines.imitation --expert halfcheetah_sac")
     assert np.isfinite(manifest["eval_return_mean"]) and set(manifest["versions"]) >= {"torch", "stable_baselines3"}
     prior = SB3Prior(SAC.load(out / "model.zip", device="cpu"))
     obs = torch.randn(8, 17, dtype=torch.float64)

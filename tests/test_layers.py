@@ -59,15 +59,8 @@ LAYER_OF = {
     # tasks: problem presets
     "residual_mppi_gym.tasks": "tasks",
     # pipelines: what builds shipped files (data -> model, env -> prior) and studies that build on it
-    "residual_mppi_gym.dynamics.build": "pipelines",
-    "residual_mppi_gym.dynamics.build_split": "pipelines",
-    "residual_mppi_gym.dynamics.learn": "pipelines",
-    "residual_mppi_gym.racing.build_split": "pipelines",
-    "residual_mppi_gym.priors.training": "pipelines",
-    "residual_mppi_gym.priors.imitation": "pipelines",
-    "residual_mppi_gym.priors.rl_baselines": "pipelines",  # Residual-SAC / Fulltask-SAC: train_prior with hooks
-    "residual_mppi_gym.eval.fidelity": "pipelines",
-    "residual_mppi_gym.eval.dynamics_study": "pipelines",
+    "residual_mppi_gym.pipelines": "pipelines",
+    "residual_mppi_gym.racing.build_split": "pipelines",  # the racing case's builder, beside its model
     # eval: the harness, reports, figures, each task's report hooks
     "residual_mppi_gym.eval": "eval",
     "residual_mppi_gym.racing.report": "eval",
@@ -504,3 +497,27 @@ def test_every_core_module_is_type_checked_strictly(graph):
     ]
     assert not loose, f"core modules mypy checks in basic mode only: {sorted(loose)}"
     assert not [m for m in ignored if layer_of(m) in ("base", "core")]
+
+
+def folder_of(module: str) -> str:
+    """The top-level folder (or root module) of ``module`` under the package: ``residual_mppi_gym.eval.jobs`` -> ``eval``."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def folder_pairs(graph: Graph) -> set[frozenset[str]]:
+    """Pairs of top-level folders that import each other, counting every kind of import."""
+    edges = {(folder_of(e.source), folder_of(e.target)) for e in graph.edges}
+    return {frozenset((a, b)) for a, b in edges if a and b and a != b and (b, a) in edges}
+
+
+#: The folder pairs left (docs/architecture.md, "Folders that still import each other"): the racing case's folder
+#: holds three layers. A new pair fails the test below; removing one means deleting it here.
+KNOWN_FOLDER_PAIRS = {frozenset(("dynamics", "racing")), frozenset(("envs", "racing")), frozenset(("eval", "racing"))}
+
+
+def test_no_new_pair_of_folders_imports_each_other(graph):
+    pairs = folder_pairs(graph)
+    assert pairs <= KNOWN_FOLDER_PAIRS, f"folders importing each other: {sorted(sorted(p) for p in pairs - KNOWN_FOLDER_PAIRS)}"
+    gone = sorted(sorted(p) for p in KNOWN_FOLDER_PAIRS - pairs)
+    assert not gone, f"these pairs no longer import each other: delete them from KNOWN_FOLDER_PAIRS: {gone}"

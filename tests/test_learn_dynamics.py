@@ -12,7 +12,9 @@ import torch
 
 from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import MLPDynamics, open_loop_error
-from residual_mppi_gym.dynamics.learn import (
+from residual_mppi_gym.dynamics.ranking import spearman, window_ranking
+from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.pipelines.learn_dynamics import (
     DynamicsReport,
     LearnConfig,
     collect_transitions,
@@ -20,8 +22,6 @@ from residual_mppi_gym.dynamics.learn import (
     split_sizes,
     zero_model_error,
 )
-from residual_mppi_gym.dynamics.ranking import spearman, window_ranking
-from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.rewards.pendulum import pendulum_reward, torque_penalty
 from residual_mppi_gym.utils.integrity import sha256_file
 

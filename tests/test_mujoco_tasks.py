@@ -173,7 +173,7 @@ def test_imitation_prior_task_refuses_the_valued_baseline():
 def test_train_prior_takes_a_task_presets_env(tmp_path):
     import json
 
-    from residual_mppi_gym.priors.training import main as train_main
+    from residual_mppi_gym.pipelines.train_prior import main as train_main
 
     argv = ["--task", "ant", "--algo", "PPO", "--steps", "64", "--checkpoint-every", "64", "--eval-episodes", "1"]
     train_main([*argv, "--algo-kwargs", '{"n_steps": 64, "batch_size": 64}', "--out", str(tmp_path)])

@@ -12,7 +12,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
-from residual_mppi_gym.dynamics.learn import LearnConfig, learn_dynamics
+from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
 from residual_mppi_gym.tuning import tune_config
 
 

@@ -37,5 +37,5 @@ def test_no_requirement_is_listed_in_two_extras():
 
 
 def test_rich_stays_a_dependency_for_sb3s_progress_bar():
-    # Nothing here imports rich, but priors/training.py's `learn(progress_bar=True)` imports tqdm.rich.
+    # Nothing here imports rich, but pipelines/train_prior.py's `learn(progress_bar=True)` imports tqdm.rich.
     assert "rich" in {_name(r) for r in PROJECT["dependencies"]}

@@ -57,21 +57,21 @@ def _shipped_commands() -> list[tuple[str, list[str]]]:
 
 @pytest.mark.parametrize("name,argv", _shipped_commands(), ids=lambda v: v if isinstance(v, str) else "")
 def test_every_shipped_reproduce_command_still_parses(name, argv, monkeypatch, tmp_path):
-    import residual_mppi_gym.dynamics.build as build
-    import residual_mppi_gym.eval.dynamics_study as study
-    import residual_mppi_gym.priors.imitation as imitation
-    import residual_mppi_gym.priors.training as training
+    import residual_mppi_gym.pipelines.build_dynamics as build
+    import residual_mppi_gym.pipelines.dynamics_study as study
+    import residual_mppi_gym.pipelines.imitation as imitation
+    import residual_mppi_gym.pipelines.train_prior as training
     import residual_mppi_gym.racing.build_split as split
 
     assert argv[:2] == ["python", "-m"], argv
     module, rest = argv[2], argv[3:]
     monkeypatch.chdir(tmp_path)
     runners = {
-        "residual_mppi_gym.dynamics.build": (build, "build_dynamics"),
+        "residual_mppi_gym.pipelines.build_dynamics": (build, "build_dynamics"),
         "residual_mppi_gym.racing.build_split": (split, "build"),
-        "residual_mppi_gym.priors.training": (training, "train_prior"),
-        "residual_mppi_gym.priors.imitation": (imitation, "clone_expert"),
-        "residual_mppi_gym.eval.dynamics_study": (study, "load_study_prior"),
+        "residual_mppi_gym.pipelines.train_prior": (training, "train_prior"),
+        "residual_mppi_gym.pipelines.imitation": (imitation, "clone_expert"),
+        "residual_mppi_gym.pipelines.dynamics_study": (study, "load_study_prior"),
     }
     target, function = runners[module]
     seen = _capture(monkeypatch, target, function)
@@ -81,14 +81,14 @@ def test_every_shipped_reproduce_command_still_parses(name, argv, monkeypatch, t
             target.main(rest)
     finally:
         torch.set_num_threads(threads)
-    if module == "residual_mppi_gym.dynamics.build":
+    if module == "residual_mppi_gym.pipelines.build_dynamics":
         assert seen[0].task in name and seen[0].steps >= 20_000
-    if module == "residual_mppi_gym.priors.training":
+    if module == "residual_mppi_gym.pipelines.train_prior":
         assert seen[0].total_steps == int(rest[rest.index("--steps") + 1])
 
 
 def test_the_dynamics_builders_flags_and_defaults_are_what_they_were():
-    from residual_mppi_gym.dynamics.build import DynamicsBuildConfig
+    from residual_mppi_gym.pipelines.build_dynamics import DynamicsBuildConfig
 
     parser = argparse.ArgumentParser()
     skip = ("val_fraction", "hidden", "activation")
@@ -107,7 +107,7 @@ def test_the_dynamics_builders_flags_and_defaults_are_what_they_were():
 
 
 def test_types_of_the_mapping(tmp_path):
-    from residual_mppi_gym.priors.training import PriorTrainingConfig
+    from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig
     from residual_mppi_gym.racing.build_split import SplitBuildConfig
 
     parser = argparse.ArgumentParser()
@@ -128,7 +128,7 @@ def test_types_of_the_mapping(tmp_path):
 
 
 def test_field_docs_reads_the_attributes_section():
-    from residual_mppi_gym.dynamics.learn import LearnConfig
+    from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig
 
     docs = field_docs(LearnConfig)
     assert set(docs) == {f.name for f in fields(LearnConfig)}

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from residual_mppi_gym.eval.maze import maze_episode_metrics
+from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
 from residual_mppi_gym.priors import SB3Prior
-from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
 from residual_mppi_gym.rewards.maze import GOAL_DISTANCE, HazardPenalty, sparse_reward
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.pointmaze import (
@@ -287,7 +287,7 @@ def test_a_missing_learned_model_says_how_to_build_it(tmp_path, monkeypatch):
     import residual_mppi_gym.assets as assets
 
     monkeypatch.setattr(assets, "ASSETS", tmp_path)
-    with pytest.raises(FileNotFoundError, match=r"'pointmaze_mlp' is not shipped yet .*dynamics\.build --task pointmaze"):
+    with pytest.raises(FileNotFoundError, match=r"'pointmaze_mlp' is not shipped yet .*pipelines\.build_dynamics --task pointmaze"):
         TASK.dynamics()
 
 

@@ -10,7 +10,7 @@ import torch
 from residual_mppi_gym.assets import ASSETS, NormalizedSB3Model, load_prior, load_vec_normalize, prior_manifest
 from residual_mppi_gym.eval.harness import EvalConfig, episode_path, evaluate, read_episode
 from residual_mppi_gym.eval.jobs import EvalSpec
-from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
+from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.model import KinematicCarModel
 from residual_mppi_gym.racing.report import lap_metrics

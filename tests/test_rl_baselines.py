@@ -14,7 +14,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from residual_mppi_gym.assets import load_prior
 from residual_mppi_gym.eval.rl_baselines import evaluate_rl_baseline, load_rl_baseline
-from residual_mppi_gym.priors.rl_baselines import (
+from residual_mppi_gym.pipelines.train_rl_baseline import (
     CriticWarmup,
     RLBaselineConfig,
     init_residual_actor,

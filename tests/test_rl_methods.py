@@ -15,7 +15,7 @@ from residual_mppi_gym.eval.jobs import EvalSpec
 from residual_mppi_gym.eval.report import load_episodes
 from residual_mppi_gym.eval.rl_baselines import load_rl_baseline, parse_reference, portable_path, run_policy
 from residual_mppi_gym.eval.rundir import RunDirMismatchError
-from residual_mppi_gym.priors.rl_baselines import RLBaselineConfig, train_rl_baseline
+from residual_mppi_gym.pipelines.train_rl_baseline import RLBaselineConfig, train_rl_baseline
 from residual_mppi_gym.tasks import get_task
 
 TINY = {"policy_kwargs": {"net_arch": [16, 16]}, "batch_size": 16, "learning_starts": 10, "buffer_size": 2_000}

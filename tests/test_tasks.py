@@ -11,7 +11,7 @@ from residual_mppi_gym.assets import available_priors, load_prior, prior_manifes
 from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import PendulumDynamics
 from residual_mppi_gym.errors import CorruptFileError
-from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
+from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
 from residual_mppi_gym.rewards import WeightedSum
 from residual_mppi_gym.rewards.pendulum import pendulum_reward
 from residual_mppi_gym.tasks import get_task
@@ -143,7 +143,7 @@ def test_ant_prior_is_shipped_normalizes_and_walks_forward():
 
 @pytest.mark.slow
 def test_dynamics_study_end_to_end_on_a_tiny_budget(tmp_path):
-    from residual_mppi_gym.eval.dynamics_study import main as study
+    from residual_mppi_gym.pipelines.dynamics_study import main as study
 
     args = ["--prior", str(prior_path("halfcheetah_sac")), "--out", str(tmp_path), "--steps", "600", "--train-steps", "10",
             "--samples", "16", "--episode-steps", "10", "--heldout-steps", "300"]  # fmt: skip
@@ -169,7 +169,7 @@ def test_every_shipped_prior_has_a_manifest_and_loads():
 def test_refill_collects_with_the_policy_and_leaves_it_unchanged():
     from stable_baselines3 import SAC
 
-    from residual_mppi_gym.priors.training import refill_replay_buffer
+    from residual_mppi_gym.pipelines.train_prior import refill_replay_buffer
 
     model = SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, seed=0, verbose=0)
     model.learn(50)

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from residual_mppi_gym.priors.training import PriorTrainingConfig, _env_factory
+from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, _env_factory
 from residual_mppi_gym.wrappers import FlipTermination, TiltPenalty
 from residual_mppi_gym.wrappers.termination import root_up_z
 

@@ -16,8 +16,8 @@ import torch
 
 from residual_mppi_gym import assets
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.pipelines.train_prior import algo_class
 from residual_mppi_gym.priors import SB3Prior, sb3_files
-from residual_mppi_gym.priors.training import algo_class
 from residual_mppi_gym.utils.integrity import content_digest, seal_json
 
 SHIPPED = assets.ASSETS / "priors"
@@ -76,14 +76,14 @@ def test_user_paths_need_trusted_and_nothing_runs_without_it(evil, tmp_path):
         assets.load_vec_normalize(folder / "vecnormalize.pkl")
     with pytest.raises(UntrustedFileError, match=r"load_prior\(path=\.\.\., trusted=True\)"):
         assets.load_prior(str(folder))  # a path given as a name, as load_prior("/some/dir") once accepted
-    from residual_mppi_gym.eval.dynamics_study import load_study_prior
-    from residual_mppi_gym.priors.imitation import ImitationConfig, load_expert
+    from residual_mppi_gym.pipelines.dynamics_study import load_study_prior
+    from residual_mppi_gym.pipelines.imitation import ImitationConfig, load_expert
 
     with pytest.raises(UntrustedFileError, match="trusted=True"):
         load_expert(ImitationConfig(expert=str(folder / "model.zip"), env_id="Pendulum-v1", episodes=2))
     with pytest.raises(UntrustedFileError, match="trusted=True"):
         load_study_prior(str(folder / "model.zip"))
-    from residual_mppi_gym.priors.imitation import main as imitation_main
+    from residual_mppi_gym.pipelines.imitation import main as imitation_main
 
     threads = torch.get_num_threads()  # the pipeline sets its own
     with pytest.raises(SystemExit):
@@ -100,7 +100,7 @@ def test_user_paths_need_trusted_and_nothing_runs_without_it(evil, tmp_path):
 
 
 def test_resume_loads_only_checkpoints_the_trainer_listed(tmp_path):
-    from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
+    from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
 
     marker = tmp_path / "ran"
     ckpt = tmp_path / "out" / "checkpoints"

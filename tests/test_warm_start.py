@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from residual_mppi_gym.assets import prior_manifest
+from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
 from residual_mppi_gym.priors.loading import load_prior_files
-from residual_mppi_gym.priors.training import PriorTrainingConfig, train_prior
 from residual_mppi_gym.priors.warm_start import source_path
 from residual_mppi_gym.tasks import get_task
 

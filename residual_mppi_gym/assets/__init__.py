@@ -1,7 +1,7 @@
 """Shipped model files (priors, dynamics) with their manifests; loading needs no network.
 
 A prior trained on normalized observations (``--normalize``, see
-:mod:`residual_mppi_gym.priors.training`) ships its SB3 ``VecNormalize`` statistics as
+:mod:`residual_mppi_gym.pipelines.train_prior`) ships its SB3 ``VecNormalize`` statistics as
 ``vecnormalize.npz`` beside ``model.zip`` (named by the manifest's ``"vec_normalize"``).
 :func:`load_prior` then returns a :class:`NormalizedSB3Model`: a
 :class:`~residual_mppi_gym.priors.SB3Prior` (batched torch, normalizing) that also has the SB3

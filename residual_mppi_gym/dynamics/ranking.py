@@ -17,7 +17,7 @@ matters is whether the model *ranks* action sequences by their add-on return
   prior's own episodes, ``K`` sequences ``clip(nominal + σ·ε)`` around the prior's next ``T``
   actions go through the simulator (from the env's physics state) and through each model;
   the correlation of the two ``R`` over the ``K`` samples and the top-k gain share
-  (:func:`top_k_gain_share`) are averaged over the states. :mod:`residual_mppi_gym.eval.fidelity`
+  (:func:`top_k_gain_share`) are averaged over the states. :mod:`residual_mppi_gym.pipelines.fidelity`
   runs it for the task presets.
 
 Both score the add-on alone (``log π`` and the basic reward are left out): it is the part of

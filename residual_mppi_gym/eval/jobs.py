@@ -86,7 +86,7 @@ class EvalSpec:
             (``MPPIConfig.precision``; docs/benchmarks.md says when bf16 pays).
         rl_baselines: The run folder of each trained baseline the run evaluates
             (``{"residual-sac": "DIR"}``, or ``"DIR@STEPS"`` for a checkpoint;
-            :mod:`residual_mppi_gym.priors.rl_baselines` made it).
+            :mod:`residual_mppi_gym.pipelines.train_rl_baseline` made it).
         trusted: Load those folders with SB3's own (unpickling) loader: they are yours.
     """
 
@@ -181,7 +181,7 @@ def load_trained(spec: EvalSpec, method: Method) -> Any:
     if method.name not in spec.rl_baselines:
         raise ValueError(
             f"method {method.name!r} acts with a trained SAC: give its run folder (--rl-baseline {method.name}=DIR[@STEPS]; "
-            "python -m residual_mppi_gym.priors.rl_baselines trains one)"
+            "python -m residual_mppi_gym.pipelines.train_rl_baseline trains one)"
         )
     folder, steps = parse_reference(spec.rl_baselines[method.name])
     return _cached_rl_baseline(folder, steps, spec.trusted, model_file(folder, steps).stat().st_mtime_ns)

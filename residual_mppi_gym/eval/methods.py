@@ -17,7 +17,7 @@ method                        what acts
 ============================  =========================================================================
 
 The trained baselines act deterministically from a run folder of
-:mod:`residual_mppi_gym.priors.rl_baselines` (``EvalSpec.rl_baselines``, ``--rl-baseline
+:mod:`residual_mppi_gym.pipelines.train_rl_baseline` (``EvalSpec.rl_baselines``, ``--rl-baseline
 residual-sac=DIR[@STEPS]``), as the prior does; they neither plan nor use the model.
 
 The planner methods plan with the run's model (``--dynamics``: the task's learned model or the
@@ -51,7 +51,7 @@ from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 #: Where a planner method's model comes from: the run's ``--dynamics`` choice, always the true
 #: simulator, or the few-shot fine-tuned model.
 ModelSource = Literal["run", "simulator", "finetuned"]
-#: The trained RL baselines of the paper's Table 1 (:mod:`residual_mppi_gym.priors.rl_baselines`).
+#: The trained RL baselines of the paper's Table 1 (:mod:`residual_mppi_gym.pipelines.train_rl_baseline`).
 TrainedBaseline = Literal["residual", "fulltask"]
 DYNAMICS_CHOICES: tuple[str, ...] = ("learned", "simulator")
 

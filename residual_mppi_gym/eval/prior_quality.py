@@ -16,7 +16,7 @@ planner does (docs/results.md). This measures, for the deterministic prior on th
   an episode on its back).
 
 ``--checkpoints RUN`` measures every ``model_<steps>_steps.zip`` of a training run folder
-(:mod:`residual_mppi_gym.priors.training`, its ``vecnormalize_<steps>_steps.npz`` beside it),
+(:mod:`residual_mppi_gym.pipelines.train_prior`, its ``vecnormalize_<steps>_steps.npz`` beside it),
 which is how a checkpoint is chosen to ship; checkpoints load with SB3's own loader and need
 ``--trusted``.
 

@@ -1,6 +1,6 @@
 """Residual-SAC and Fulltask-SAC as Table 1 rows: per-episode basic, add-on and total returns on fixed seeds.
 
-A run folder of :mod:`residual_mppi_gym.priors.rl_baselines` (its final ``model.zip``, or a
+A run folder of :mod:`residual_mppi_gym.pipelines.train_rl_baseline` (its final ``model.zip``, or a
 checkpoint ``checkpoints/model_<steps>_steps.zip``: the paper's 200K row from a longer run) is
 loaded as a policy of the env's own action space (:func:`load_rl_baseline`: for Residual-SAC the
 task's shipped prior plus the trained residual,
@@ -15,7 +15,7 @@ has one, total ``ω·basic + add-on``, the add-on metric)::
 ``--trusted`` is needed for a run folder outside the shipped assets: SB3's loader unpickles.
 A run still training has no manifest yet: its checkpoints load all the same (``--steps``), what
 the manifest would say rebuilt from its ``rl_baseline.json``
-(:func:`~residual_mppi_gym.priors.rl_baselines.read_unfinished_run`).
+(:func:`~residual_mppi_gym.pipelines.train_rl_baseline.read_unfinished_run`).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from residual_mppi_gym.utils.pipeline import read_manifest
 
 def _manifest(run_dir: Path) -> dict[str, Any]:
     """The run's manifest; for a run still training (no manifest, its ``rl_baseline.json`` there), its rebuilt section."""
-    from residual_mppi_gym.priors.rl_baselines import SETTINGS, read_unfinished_run
+    from residual_mppi_gym.pipelines.train_rl_baseline import SETTINGS, read_unfinished_run
 
     path = run_dir / "manifest.json"
     if not path.exists() and (run_dir / SETTINGS).exists():
@@ -46,7 +46,7 @@ def _manifest(run_dir: Path) -> dict[str, Any]:
         raise FileNotFoundError(f"expected an RL-baseline run's manifest at {path}, got no such file (not a run folder?)")
     manifest = read_manifest(path, "RL-baseline run's manifest")
     if "rl_baseline" not in manifest:
-        raise ValueError(f"{path} has no 'rl_baseline' section: not made by residual_mppi_gym.priors.rl_baselines")
+        raise ValueError(f"{path} has no 'rl_baseline' section: not made by residual_mppi_gym.pipelines.train_rl_baseline")
     return dict(manifest)
 
 
@@ -216,7 +216,7 @@ def summary(results: Sequence[EpisodeResult]) -> dict[str, dict[str, float]]:
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point: print (and write) the rows."""
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
-    parser.add_argument("run_dir", help="an RL-baseline run folder (residual_mppi_gym.priors.rl_baselines --out)")
+    parser.add_argument("run_dir", help="an RL-baseline run folder (residual_mppi_gym.pipelines.train_rl_baseline --out)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="reset seeds (default: 0 1 2 3 4)")
     parser.add_argument("--steps", type=int, default=None, help="evaluate checkpoint model_<STEPS>_steps.zip instead")
     parser.add_argument("--prior", action="store_true", help="also run the task's shipped prior on the same seeds")

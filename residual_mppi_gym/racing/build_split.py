@@ -34,10 +34,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from residual_mppi_gym.dynamics.build import read_data_plan
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, train_dynamics
 from residual_mppi_gym.envs import RACETRACK_ID
+from residual_mppi_gym.pipelines.build_dynamics import read_data_plan
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.split import SplitStateDynamics
 from residual_mppi_gym.utils.io import atomic_write_json
@@ -167,10 +167,10 @@ def make_env(vehicle: str, episode_steps: int, **car: Any) -> gym.Env:
 def collect_racing(config: SplitBuildConfig, path: Path, steps: int, seed: int, vehicle: str) -> TransitionDataset:
     """``steps`` noisy transitions of the configured policy, saved to (and reused from) ``path``.
 
-    :func:`~residual_mppi_gym.dynamics.learn.collect_transitions` with Gaussian noise
+    :func:`~residual_mppi_gym.pipelines.learn_dynamics.collect_transitions` with Gaussian noise
     ``config.noise_std`` around the policy's action (the prior's mode or the scripted driver's).
     """
-    from residual_mppi_gym.dynamics.learn import collect_transitions
+    from residual_mppi_gym.pipelines.learn_dynamics import collect_transitions
 
     env = make_env(**config.car_kwargs(vehicle), episode_steps=config.episode_steps)
     try:

@@ -153,7 +153,7 @@ def _learned_model() -> Any:
     return shipped_model(
         LEARNED_MODEL,
         "the pointmaze task's learned model",
-        "build it with `python -m residual_mppi_gym.dynamics.build --task pointmaze ...` once the prior is shipped",
+        "build it with `python -m residual_mppi_gym.pipelines.build_dynamics --task pointmaze ...` once the prior is shipped",
     )
 
 

@@ -5,7 +5,7 @@ keeps the weights of the best evaluation and stops when ``patience`` evaluations
 improve on it; at the end (or on an exception) the best weights are loaded back. What a step or
 an evaluation is, the caller says: the dynamics trainer (:func:`~residual_mppi_gym.dynamics.train_dynamics`,
 a multi-step loss, lower is better) and behaviour cloning
-(:func:`~residual_mppi_gym.priors.imitation.behaviour_cloning`, a log-likelihood, higher is better)
+(:func:`~residual_mppi_gym.pipelines.imitation.behaviour_cloning`, a log-likelihood, higher is better)
 both run it.
 
 Example:

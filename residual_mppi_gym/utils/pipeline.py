@@ -1,7 +1,7 @@
 """What every builder shares: a frozen config's command line, the command that reproduces a run, one manifest writer.
 
-The builders (``dynamics/build.py``, ``dynamics/learn.py``, ``racing/build_split.py``,
-``priors/training.py``, ``priors/imitation.py``, ``eval/fidelity.py``, ``eval/dynamics_study.py``)
+The builders (``pipelines/build_dynamics.py``, ``pipelines/learn_dynamics.py``, ``racing/build_split.py``,
+``pipelines/train_prior.py``, ``pipelines/imitation.py``, ``pipelines/fidelity.py``, ``pipelines/dynamics_study.py``)
 each read a frozen config from the command line and write a manifest. The mapping between the
 two is written once, here:
 
@@ -222,8 +222,8 @@ def reproduce_command(program: str, argv: Sequence[str] | None) -> str:
     """``program`` followed by ``argv`` (default: this process's arguments), shell-quoted: a manifest's ``"reproduce"``.
 
     Example:
-        >>> reproduce_command("python -m residual_mppi_gym.dynamics.build", ["--task", "swimmer", "--out", "a b"])
-        "python -m residual_mppi_gym.dynamics.build --task swimmer --out 'a b'"
+        >>> reproduce_command("python -m residual_mppi_gym.pipelines.build_dynamics", ["--task", "swimmer", "--out", "a b"])
+        "python -m residual_mppi_gym.pipelines.build_dynamics --task swimmer --out 'a b'"
     """
     argv_list = list(argv) if argv is not None else sys.argv[1:]
     return f"{program} {shlex.join(argv_list)}"

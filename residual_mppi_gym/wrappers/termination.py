@@ -5,7 +5,7 @@ on its back stays "healthy" for the rest of the episode (its torso is still abov
 the return punishes a flip only through the progress it loses. A prior trained with
 :class:`FlipTermination` loses every later reward by flipping instead, which is the incentive
 ``healthy_reward`` gives against falling (``--terminate-on-flip`` of
-:mod:`residual_mppi_gym.priors.training`). Evaluation runs on the env as it is.
+:mod:`residual_mppi_gym.pipelines.train_prior`). Evaluation runs on the env as it is.
 """
 
 from __future__ import annotations

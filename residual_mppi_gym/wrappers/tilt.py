@@ -5,7 +5,7 @@ happened; the return says nothing about the tilt that led to it until the body i
 prior trained with :class:`TiltPenalty` pays on every step in proportion to how far its root
 leans, ``weight · (1 − up_z)`` (0 upright, ``weight`` on its side, ``2·weight`` on its back),
 a signal that grows before the flip (``--tilt-penalty`` of
-:mod:`residual_mppi_gym.priors.training`). Evaluation runs on the env as it is.
+:mod:`residual_mppi_gym.pipelines.train_prior`). Evaluation runs on the env as it is.
 """
 
 from __future__ import annotations

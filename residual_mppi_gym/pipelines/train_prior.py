@@ -2,7 +2,7 @@
 
 Run as a module::
 
-    python -m residual_mppi_gym.priors.training --env-id HalfCheetah-v5 --algo SAC \
+    python -m residual_mppi_gym.pipelines.train_prior --env-id HalfCheetah-v5 --algo SAC \
         --steps 300000 --out runs/halfcheetah_sac
 
 The output folder holds ``checkpoints/`` (model + replay buffer every ``--checkpoint-every``
@@ -287,7 +287,7 @@ def _read_record(ckpt_dir: Path) -> dict[str, str] | None:
 
 
 def _write_record(ckpt_dir: Path, files: dict[str, str]) -> None:
-    note = ("the checkpoint files residual_mppi_gym.priors.training wrote here, with their SHA-256: a resume "
+    note = ("the checkpoint files residual_mppi_gym.pipelines.train_prior wrote here, with their SHA-256: a resume "
             "without --trusted loads only these")  # fmt: skip
     atomic_write_json(
         ckpt_dir / CHECKPOINT_RECORD,
@@ -899,7 +899,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> None:
     except ValueError as exc:
         parser.error(str(exc))
     check_training_arguments(parser, config, "--env-id" if args.task is None else "--task")
-    command = reproduce_command("python -m residual_mppi_gym.priors.training", argv)
+    command = reproduce_command("python -m residual_mppi_gym.pipelines.train_prior", argv)
     try:
         manifest = train_prior(config, args.out, command=command, trusted=args.trusted, refill_steps=args.refill_steps)
     except UntrustedFileError as exc:

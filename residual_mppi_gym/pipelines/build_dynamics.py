@@ -2,7 +2,7 @@
 
 Run as a module::
 
-    python -m residual_mppi_gym.dynamics.build --task swimmer --steps 20000 --train-steps 3000 --out runs/swimmer_mlp
+    python -m residual_mppi_gym.pipelines.build_dynamics --task swimmer --steps 20000 --train-steps 3000 --out runs/swimmer_mlp
 
 The paper's offline pipeline (Appendix "Offline Dynamics Training"), for one task preset
 (:func:`residual_mppi_gym.tasks.get_task`):
@@ -44,7 +44,8 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
-from residual_mppi_gym.dynamics.learn import (  # noqa: F401 - median_open_loop_error: re-exported here
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
+from residual_mppi_gym.pipelines.learn_dynamics import (  # noqa: F401 - median_open_loop_error: re-exported here
     LearnConfig,
     collect_transitions,
     describe_data,
@@ -52,7 +53,6 @@ from residual_mppi_gym.dynamics.learn import (  # noqa: F401 - median_open_loop_
     fit_dynamics,
     median_open_loop_error,
 )
-from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
@@ -125,7 +125,7 @@ class DynamicsBuildConfig:
         self.training_config()  # validates the training fields
 
     def learn_config(self) -> LearnConfig:
-        """The :class:`~residual_mppi_gym.dynamics.learn.LearnConfig` of the model and its training."""
+        """The :class:`~residual_mppi_gym.pipelines.learn_dynamics.LearnConfig` of the model and its training."""
         return LearnConfig(
             train_steps=self.train_steps,
             horizon=self.horizon,
@@ -171,7 +171,7 @@ def collect_dataset(
 ) -> TransitionDataset:
     """``steps`` transitions of ``prior`` sampled from its own distribution, saved to ``path`` and reused.
 
-    :func:`~residual_mppi_gym.dynamics.learn.collect_transitions` in the task's env.
+    :func:`~residual_mppi_gym.pipelines.learn_dynamics.collect_transitions` in the task's env.
 
     Args:
         task: The task (its ``make_env`` builds the env).
@@ -322,7 +322,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                          help={"task": "task preset (swimmer, halfcheetah, hopper, ant, pointmaze)"})  # fmt: skip
     args = parser.parse_args(argv)
     config = config_from_args(DynamicsBuildConfig, args)
-    command = reproduce_command("python -m residual_mppi_gym.dynamics.build", argv)
+    command = reproduce_command("python -m residual_mppi_gym.pipelines.build_dynamics", argv)
     manifest = build_dynamics(config, args.out, data_dir=args.data, command=command)
     print(json.dumps({k: manifest[k] for k in ("env_id", "open_loop_error_per_step", "train_seconds", "collect_seconds")}))
 

@@ -1,7 +1,7 @@
 """The dynamics issue's evidence on HalfCheetah-v5, in one resumable command.
 
-    python -m residual_mppi_gym.eval.dynamics_study --prior halfcheetah_sac --out runs/dynamics_study
-    python -m residual_mppi_gym.eval.dynamics_study --prior runs/my_sac/model.zip --trusted --out runs/dynamics_study
+    python -m residual_mppi_gym.pipelines.dynamics_study --prior halfcheetah_sac --out runs/dynamics_study
+    python -m residual_mppi_gym.pipelines.dynamics_study --prior runs/my_sac/model.zip --trusted --out runs/dynamics_study
 
 ``--prior`` is a shipped prior's name (loaded pickle-free and hash-checked) or a SAC
 ``model.zip`` / prior folder: SB3's loader unpickles a zip's serialized entries, which can
@@ -40,8 +40,8 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics import MLPDynamics, TransitionDataset, open_loop_error
-from residual_mppi_gym.dynamics.learn import LearnConfig, collect_transitions, fit_dynamics, load_prior_argument
 from residual_mppi_gym.errors import UntrustedFileError
+from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, collect_transitions, fit_dynamics, load_prior_argument
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.utils.figures import pyplot
 from residual_mppi_gym.utils.finite import require_finite_action
@@ -89,7 +89,7 @@ def stage(out: Path, name: str, fn: Any) -> Any:
 def dataset(out: Path, name: str, model: Any, steps: int, noisy: bool, seed: int) -> TransitionDataset:
     """Load ``out/name.npz`` or collect it: prior samples (``noisy``) or its deterministic actions.
 
-    :func:`~residual_mppi_gym.dynamics.learn.collect_transitions`, saved every 5000 steps (an
+    :func:`~residual_mppi_gym.pipelines.learn_dynamics.collect_transitions`, saved every 5000 steps (an
     interrupted collection continues).
     """
     path = out / f"{name}.npz"
@@ -125,7 +125,7 @@ def customized(prior: Any, dynamics: Any, samples: int, env: gym.Env | None = No
 def load_study_prior(prior: str, *, trusted: bool = False) -> Any:
     """The study's HalfCheetah prior: a shipped prior's name, or (``trusted``) a SAC ``model.zip`` / prior folder.
 
-    :func:`residual_mppi_gym.dynamics.learn.load_prior_argument` with ``algo="SAC"``.
+    :func:`residual_mppi_gym.pipelines.learn_dynamics.load_prior_argument` with ``algo="SAC"``.
 
     Raises:
         UntrustedFileError: a path outside the shipped assets without ``trusted=True``.

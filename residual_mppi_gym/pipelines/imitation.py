@@ -27,8 +27,8 @@ loads pickle-free and hash-checked.
 
 Run as a module::
 
-    python -m residual_mppi_gym.priors.imitation --expert halfcheetah_sac --episodes 50 --out runs/halfcheetah_bc
-    python -m residual_mppi_gym.priors.imitation --expert runs/my_sac/model.zip --trusted --env-id HalfCheetah-v5 --out runs/bc
+    python -m residual_mppi_gym.pipelines.imitation --expert halfcheetah_sac --episodes 50 --out runs/halfcheetah_bc
+    python -m residual_mppi_gym.pipelines.imitation --expert runs/my_sac/model.zip --trusted --env-id HalfCheetah-v5 --out runs/bc
 
 ``--out`` receives ``model.zip`` and ``manifest.json``; the demonstrations go to
 ``--demonstrations`` (default ``OUT/demonstrations.npz``, with a ``.json`` of how they were
@@ -358,7 +358,7 @@ class ImitationConfig:
         episode_steps: Time limit of the demonstration episodes (``None``: the env's own).
         eval_episodes: Episodes of the deterministic clone for the manifest's return.
         seed: Seed of the demonstrations (resets ``seed + i``), the clone's initial weights and
-            the cloning; the evaluation resets with ``seed + 10000 + i``, like ``priors.training``.
+            the cloning; the evaluation resets with ``seed + 10000 + i``, like ``pipelines.train_prior``.
         torch_threads: ``torch.set_num_threads`` for the run.
         training: How the actor is fitted.
     """
@@ -470,7 +470,7 @@ def clone_expert(
         The manifest written to ``out_dir / "manifest.json"``.
     """
     from residual_mppi_gym.dynamics.training import split_episodes
-    from residual_mppi_gym.priors.training import evaluate
+    from residual_mppi_gym.pipelines.train_prior import evaluate
 
     torch.set_num_threads(config.torch_threads)
     expert, env_id, env_kwargs, expert_manifest = load_expert(config, trusted=trusted)  # before anything is written
@@ -565,7 +565,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     training = config_from_args(BehaviourCloningConfig, args, seed=args.seed)
     config = config_from_args(ImitationConfig, args, training=training)
-    command = reproduce_command("python -m residual_mppi_gym.priors.imitation", argv)
+    command = reproduce_command("python -m residual_mppi_gym.pipelines.imitation", argv)
     try:
         manifest = clone_expert(config, args.out, demonstrations=args.demonstrations, command=command, trusted=args.trusted)
     except UntrustedFileError as exc:

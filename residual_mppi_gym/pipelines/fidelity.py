@@ -1,6 +1,6 @@
 """Planning fidelity: does a learned model rank the planner's samples as the true simulator does?
 
-    python -m residual_mppi_gym.eval.fidelity --task ant --models residual_mppi_gym/assets/dynamics/ant_mlp/model.pt
+    python -m residual_mppi_gym.pipelines.fidelity --task ant --models residual_mppi_gym/assets/dynamics/ant_mlp/model.pt
 
 A model's open-loop error says how far its predictions are from the truth; MPPI only needs the
 model to *order* its samples right, since a bias shared by all samples cancels in the softmax

@@ -2,11 +2,11 @@
 
 Run as a module::
 
-    python -m residual_mppi_gym.priors.rl_baselines --task halfcheetah --method residual \
+    python -m residual_mppi_gym.pipelines.train_rl_baseline --task halfcheetah --method residual \
         --steps 200000 --out runs/rl_baselines/halfcheetah_residual_sac
 
 Training, checkpoints, resume (and its trust rules), the final ``model.zip`` and ``manifest.json``
-are :func:`residual_mppi_gym.priors.training.train_prior`'s, with :class:`TrainingHooks` for what
+are :func:`residual_mppi_gym.pipelines.train_prior.train_prior`'s, with :class:`TrainingHooks` for what
 differs; the manifest's ``"rl_baseline"`` says how to rebuild the policy (prior, ω′, scale), and
 ``rl_baseline.json`` in the output folder holds the settings a resume must share (another
 setting refuses the folder, listing the differences; ``--steps`` may grow). Per-episode basic,
@@ -66,7 +66,7 @@ from typing import Any, Literal
 import gymnasium as gym
 
 from residual_mppi_gym.errors import UntrustedFileError
-from residual_mppi_gym.priors.training import (
+from residual_mppi_gym.pipelines.train_prior import (
     DEFAULT_REFILL_STEPS,
     PriorTrainingConfig,
     TrainingHooks,
@@ -356,10 +356,11 @@ def train_rl_baseline(
         config: What to train.
         out_dir: Output folder; its checkpoints are resumed from (same settings only).
         command: The command line the manifest records.
-        trusted: Resume from checkpoints the record does not list (see :func:`~residual_mppi_gym.priors.training.train_prior`).
+        trusted: Resume from checkpoints the record does not list (see
+            :func:`~residual_mppi_gym.pipelines.train_prior.train_prior`).
         callbacks: More SB3 callbacks (logging, or a test's interruption).
         refill_steps: A resume from a checkpoint without its replay buffer collects this many steps
-            first (:func:`~residual_mppi_gym.priors.training.refill_replay_buffer`).
+            first (:func:`~residual_mppi_gym.pipelines.train_prior.refill_replay_buffer`).
 
     Returns:
         The manifest.
@@ -413,7 +414,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     add_refill_argument(parser)
     args = parser.parse_args(argv)
     config = config_from_args(RLBaselineConfig, args)
-    command = reproduce_command("python -m residual_mppi_gym.priors.rl_baselines", argv)
+    command = reproduce_command("python -m residual_mppi_gym.pipelines.train_rl_baseline", argv)
     try:
         manifest = train_rl_baseline(config, args.out, command=command, trusted=args.trusted, refill_steps=args.refill_steps)
     except (UntrustedFileError, ValueError) as exc:

@@ -17,7 +17,7 @@ or the command line, writing ``model.pt`` and ``manifest.json`` as the shipped m
         --addon halfcheetah --simulator --out runs/cheetah_mlp
 
 The paper's offline recipe (Appendix "Offline Dynamics Training"), which the task presets'
-builder (:mod:`residual_mppi_gym.dynamics.build`) runs through the same functions:
+builder (:mod:`residual_mppi_gym.pipelines.build_dynamics`) runs through the same functions:
 
 1. **Data** (:func:`collect_transitions`). ``steps`` transitions of the prior with exploration
    noise: by default the executed action is a *sample* of the prior's own distribution, as the

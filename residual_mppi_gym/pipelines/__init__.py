@@ -1,0 +1,15 @@
+"""Pipelines: what builds the shipped files and studies built on them, each a runnable module writing a manifest.
+
+======================================  ==================================================================
+:mod:`~.learn_dynamics`                 a dynamics model from a prior: collect with noise, train, held-out errors
+:mod:`~.build_dynamics`                 the shipped MLP dynamics models of the MuJoCo tasks
+:mod:`~.train_prior`                    an SB3 prior with checkpoints, resumable, and its manifest
+:mod:`~.imitation`                      a behaviour-cloned prior from an expert's demonstrations
+:mod:`~.train_rl_baseline`              the paper's Residual-SAC and Fulltask-SAC baselines (on ``train_prior``)
+:mod:`~.fidelity`                       how well a model ranks the planner's samples against the simulator
+:mod:`~.dynamics_study`                 the dynamics-model study (architectures, data, horizons)
+======================================  ==================================================================
+
+They sit above the core (planner, priors, dynamics models, wrappers), the assets and the task presets,
+and below the evaluation harness and the command line (``tests/test_layers.py``).
+"""
