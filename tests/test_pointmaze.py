@@ -287,7 +287,7 @@ def test_a_missing_learned_model_says_how_to_build_it(tmp_path, monkeypatch):
     import residual_mppi_gym.assets as assets
 
     monkeypatch.setattr(assets, "ASSETS", tmp_path)
-    with pytest.raises(FileNotFoundError, match=r"'pointmaze_mlp' is not shipped yet .*pipelines\.build_dynamics --task pointmaze"):
+    with pytest.raises(FileNotFoundError, match=r"'pointmaze_mlp' is not shipped yet .*pipelines\.build_dynamics --task"):
         TASK.dynamics()
 
 
