@@ -142,7 +142,7 @@ def replan(
         samples: ``K`` instead of the task's (``None``: the task's, as the run planned).
     """
     task, spec = get_task("hopper"), jobs.EvalSpec("hopper", samples=samples)
-    prior = jobs.load_prior(task)
+    prior = jobs.load_task_prior(task)
     for start in starts:
         if not 0 <= start < len(states):
             raise ValueError(f"--replan {start}: the replayed episode has states 0..{len(states) - 1}")

@@ -217,7 +217,7 @@ def _check_memory(spec: EvalSpec, task: Any, dims: tuple[int, int], flags: str =
     cli_args.check_planning_memory(config.samples, config.horizon, *dims, flags=flags)
 
 
-def demo(argv: Sequence[str] | None = None) -> int:
+def demo_command(argv: Sequence[str] | None = None) -> int:
     """Prior vs Residual-MPPI on one task, in-process; prints a Markdown table."""
     import torch
     from tqdm.auto import tqdm
@@ -227,7 +227,7 @@ def demo(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.report import markdown_table, summarize
     from residual_mppi_gym.nn.scope import PRECISIONS
 
-    parser = argparse.ArgumentParser(prog="residual-mppi demo", description=demo.__doc__)
+    parser = argparse.ArgumentParser(prog="residual-mppi demo", description=demo_command.__doc__)
     parser.add_argument("--task", default="halfcheetah", help="a task with a shipped prior and model (default: halfcheetah)")
     parser.add_argument("--episodes", type=integer(1, MAX_DEMO_EPISODES), default=None, help="episodes per policy (default: 5)")
     parser.add_argument("--samples", type=cli_args.samples, default=None, help="K (default: 1000; pendulum: the task's 256)")
@@ -290,7 +290,7 @@ def demo(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def evaluate(argv: Sequence[str] | None = None) -> int:
+def evaluate_command(argv: Sequence[str] | None = None) -> int:
     """Run the paper's Table 1 study for one task: every (method, seed) episode, resumable, then the report."""
     from residual_mppi_gym.errors import UntrustedFileError
     from residual_mppi_gym.eval.harness import ORDERS, EvalConfig, evaluate, failed_summary
@@ -301,7 +301,7 @@ def evaluate(argv: Sequence[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(
         prog="residual-mppi evaluate",
-        description=evaluate.__doc__,
+        description=evaluate_command.__doc__,
         epilog="methods: " + "; ".join(f"{m.name}: {m.description}" for m in METHODS.values()),
     )
     parser.add_argument("--task", required=True, help=TASK_HELP)
@@ -489,11 +489,11 @@ def default_out(spec: EvalSpec) -> Path:
     return Path("runs") / "table1" / name
 
 
-def report(argv: Sequence[str] | None = None) -> int:
+def report_command(argv: Sequence[str] | None = None) -> int:
     """Rebuild results.json, results.md and the figures of a run directory from its episode files."""
     from residual_mppi_gym.eval.report import write_report
 
-    parser = argparse.ArgumentParser(prog="residual-mppi report", description=report.__doc__)
+    parser = argparse.ArgumentParser(prog="residual-mppi report", description=report_command.__doc__)
     parser.add_argument("out", help="the run directory (made by `residual-mppi evaluate`)")
     parser.add_argument("--no-figures", action="store_true", help="tables only")
     args = parser.parse_args(argv)
@@ -507,7 +507,7 @@ def report(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def pattern(argv: Sequence[str] | None = None) -> int:
+def pattern_command(argv: Sequence[str] | None = None) -> int:
     """Print the pattern table (Residual-MPPI against each baseline, paired by seed) of run directories."""
     from residual_mppi_gym.eval.pattern import main as pattern_main
 
@@ -520,12 +520,12 @@ def pattern(argv: Sequence[str] | None = None) -> int:
         return _error("pattern", exc)
 
 
-def ablate(argv: Sequence[str] | None = None) -> int:
+def ablate_command(argv: Sequence[str] | None = None) -> int:
     """The paper's planning ablation: one hyperparameter varied, Guided- vs Residual-MPPI; a JSON and a figure."""
     from residual_mppi_gym.eval.ablation import AXES, parse_values, run_ablation
     from residual_mppi_gym.eval.jobs import EvalSpec
 
-    parser = argparse.ArgumentParser(prog="residual-mppi ablate", description=ablate.__doc__)
+    parser = argparse.ArgumentParser(prog="residual-mppi ablate", description=ablate_command.__doc__)
     parser.add_argument("--task", required=True, help=TASK_HELP)
     parser.add_argument("--axis", required=True, choices=list(AXES), help="the hyperparameter to vary")
     parser.add_argument("--values", required=True, help="comma-separated values of the axis")
@@ -578,7 +578,7 @@ def ablate(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def tune(argv: Sequence[str] | None = None) -> int:
+def tune_command(argv: Sequence[str] | None = None) -> int:
     """Tune a task's planner: σ, λ, ω′ and, under --budget-ms, K and T, on short episodes (an Optuna study)."""
     import dataclasses
 
@@ -587,7 +587,7 @@ def tune(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.jobs import EvalSpec
     from residual_mppi_gym.tuning import SearchSpace, compare_configs, parse_config_line, tune_config
 
-    parser = argparse.ArgumentParser(prog="residual-mppi tune", description=tune.__doc__)
+    parser = argparse.ArgumentParser(prog="residual-mppi tune", description=tune_command.__doc__)
     parser.add_argument("--task", required=True, help=TASK_HELP)
     parser.add_argument(
         "--trials", type=integer(1, 100_000), default=20, help="finished trials the study should hold (default: 20)"
@@ -707,7 +707,7 @@ def tune(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def run(argv: Sequence[str] | None = None) -> int:
+def run_command(argv: Sequence[str] | None = None) -> int:
     """Replay a customization bundle: its env, prior, model, config and add-on, for N episodes."""
     import numpy as np
 
@@ -715,7 +715,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError, UntrustedFileError
     from residual_mppi_gym.eval.episodes import run_episode
 
-    parser = argparse.ArgumentParser(prog="residual-mppi run", description=run.__doc__)
+    parser = argparse.ArgumentParser(prog="residual-mppi run", description=run_command.__doc__)
     parser.add_argument("bundle", help="a folder written by CustomizationBundle.save")
     parser.add_argument("--episodes", type=integer(1, MAX_EPISODES, why=EPISODES_WHY), default=5, help="episodes (default: 5)")
     parser.add_argument("--seed0", type=cli_args.seed, default=0, help="first reset seed (default: 0)")
@@ -782,14 +782,14 @@ def _learn_dynamics(argv: Sequence[str]) -> int:
     return learn_main(argv)
 
 
-def upgrade(argv: Sequence[str] | None = None) -> int:
+def upgrade_command(argv: Sequence[str] | None = None) -> int:
     """Rewrite files written before checksums, sealed (on your word that they are yours); verify the rest."""
     from residual_mppi_gym.eval.upgrade import SEALED, VERIFIED
     from residual_mppi_gym.eval.upgrade import upgrade as upgrade_paths
 
     parser = argparse.ArgumentParser(
         prog="residual-mppi upgrade",
-        description=upgrade.__doc__,
+        description=upgrade_command.__doc__,
         epilog="A file without a checksum is refused everywhere (it may be an old file, or one whose checksum entry "
         "was damaged). Upgrade only files you made: this reads them unverified and writes them back sealed.",
     )
@@ -808,11 +808,18 @@ def upgrade(argv: Sequence[str] | None = None) -> int:
     return 1 if done["corrupt"] else 0
 
 
-COMMANDS = {"demo": demo, "evaluate": evaluate, "report": report, "ablate": ablate, "train-prior": _train_prior, "tune": tune}
-COMMANDS["run"] = run
-COMMANDS["pattern"] = pattern
-COMMANDS["learn-dynamics"] = _learn_dynamics
-COMMANDS["upgrade"] = upgrade
+COMMANDS = {
+    "demo": demo_command,
+    "evaluate": evaluate_command,
+    "report": report_command,
+    "pattern": pattern_command,
+    "ablate": ablate_command,
+    "train-prior": _train_prior,
+    "learn-dynamics": _learn_dynamics,
+    "tune": tune_command,
+    "run": run_command,
+    "upgrade": upgrade_command,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

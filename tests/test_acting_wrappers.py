@@ -39,7 +39,7 @@ from residual_mppi_gym.wrappers import (
     PlanLogger,
     TiltPenalty,
 )
-from residual_mppi_gym.wrappers.residual_policy import ResidualActionWrapper, ResidualPolicy, RQLRewardWrapper
+from residual_mppi_gym.wrappers.residual_sac import ResidualActionWrapper, ResidualPolicy, RQLRewardWrapper
 
 GUARANTEES = Path(__file__).resolve().parents[1] / "docs" / "guarantees.md"
 BAD_VALUES = {"nan": np.nan, "inf": np.inf, "-inf": -np.inf}

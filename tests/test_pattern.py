@@ -8,7 +8,15 @@ import pytest
 
 from residual_mppi_gym.cli import main as cli
 from residual_mppi_gym.eval.harness import RESULT_FIELDS, episode_path, open_run_dir
-from residual_mppi_gym.eval.pattern import COMPARISONS, NOT_RUN, Comparison, compare, pattern_markdown, pattern_row, verdict
+from residual_mppi_gym.eval.pattern import (
+    COMPARISONS,
+    NOT_RUN,
+    PatternComparison,
+    compare,
+    pattern_markdown,
+    pattern_row,
+    verdict,
+)
 from residual_mppi_gym.utils.io import atomic_write_json
 
 
@@ -93,8 +101,8 @@ def test_markdown_and_cli(run_dir, capsys):
 
 def test_a_comparison_without_shared_seeds_is_not_a_cell(run_dir):
     _episode(run_dir, "valued", 7, 1.0)  # seed 7: no other method ran it
-    row = pattern_row(run_dir, (Comparison("Residual > Valued", "residual", "valued"),))
+    row = pattern_row(run_dir, (PatternComparison("Residual > Valued", "residual", "valued"),))
     assert row["seeds"]["valued"] == 1 and row["cells"]["Residual > Valued"] is None
-    assert compare({"prior": []}, Comparison("x", "residual", "prior")) is None
+    assert compare({"prior": []}, PatternComparison("x", "residual", "prior")) is None
     one = {m: [{"seed": 0, "result": {"total": t}}] for m, t in (("prior", 1.0), ("residual", 3.0))}
     assert compare(one, COMPARISONS[0]).text() == "level: +2.0 (no SE: one seed), higher on 1 of 1"

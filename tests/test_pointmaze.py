@@ -265,7 +265,8 @@ def fake_assets(tmp_path, monkeypatch):
 
     import residual_mppi_gym.assets as assets
     from residual_mppi_gym.dynamics import MLPDynamics
-    from residual_mppi_gym.priors.sb3_files import describe_model, file_hashes
+    from residual_mppi_gym.priors.sb3_files import describe_model
+    from residual_mppi_gym.utils.pipeline import file_hashes
 
     root = tmp_path / "assets"
     (root / "priors" / "pointmaze_sac").mkdir(parents=True)

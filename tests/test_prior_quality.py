@@ -78,17 +78,17 @@ def test_table_marks_what_was_not_measured():
 def test_as_evaluated_reproduces_the_harness_prior_episode():
     """``--as-evaluated`` acts as ``residual-mppi evaluate``'s prior: the same seed gives the same return."""
     from residual_mppi_gym.eval.episodes import run_episode
-    from residual_mppi_gym.eval.jobs import load_prior
+    from residual_mppi_gym.eval.jobs import load_task_prior
     from residual_mppi_gym.eval.methods import METHODS, actor
     from residual_mppi_gym.eval.prior_quality import as_evaluated
-    from residual_mppi_gym.priors.loading import load_prior_files
+    from residual_mppi_gym.priors.loading import read_prior_folder
     from residual_mppi_gym.priors.warm_start import source_path
     from residual_mppi_gym.tasks import get_task
 
     task = get_task("ant")
     env = task.make_env(max_episode_steps=150)
-    harness = run_episode(env, actor(METHODS["prior"], env, load_prior(task)), task.addon_reward, seed=3)
-    model, vec = load_prior_files(source_path(task.prior).parent)  # what the CLI loads
+    harness = run_episode(env, actor(METHODS["prior"], env, load_task_prior(task)), task.addon_reward, seed=3)
+    model, vec = read_prior_folder(source_path(task.prior).parent)  # what the CLI loads
     assert vec is not None and as_evaluated(model, None) == (model, None)
     evaluated, _ = as_evaluated(model, vec)
     quality = measure(evaluated, task.env_id, {**task.env_kwargs, "max_episode_steps": 150}, episodes=1, seed_base=3)

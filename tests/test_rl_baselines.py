@@ -24,7 +24,7 @@ from residual_mppi_gym.pipelines.train_rl_baseline import (
     training_env_wrapper,
 )
 from residual_mppi_gym.tasks import get_task
-from residual_mppi_gym.wrappers.residual_policy import ResidualPolicy
+from residual_mppi_gym.wrappers.residual_sac import ResidualPolicy
 
 TASK = get_task("halfcheetah")
 HIND_LEG = 2

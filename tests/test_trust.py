@@ -19,6 +19,7 @@ from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.pipelines.train_prior import algo_class
 from residual_mppi_gym.priors import SB3Prior, sb3_files
 from residual_mppi_gym.utils.integrity import content_digest, seal_json
+from residual_mppi_gym.utils.pipeline import file_hashes
 
 SHIPPED = assets.ASSETS / "priors"
 #: content_digest([obs mean, obs var, count, clip_obs, epsilon]) of the VecNormalize pickles the .npz replaced.
@@ -216,7 +217,7 @@ def test_a_malicious_zip_in_the_shipped_folder_is_never_unpickled(shipped_copy, 
     folder = shipped_copy / "pendulum_sac"
     _malicious_zip(folder / "model.zip", marker, source=SHIPPED / "pendulum_sac" / "model.zip")
     manifest = json.loads((folder / "manifest.json").read_text())
-    manifest["files"] = sb3_files.file_hashes(folder, ["model.zip"])
+    manifest["files"] = file_hashes(folder, ["model.zip"])
     (folder / "manifest.json").write_text(json.dumps(seal_json({k: v for k, v in manifest.items() if k != "sha256"})))
     model = assets.load_prior("pendulum_sac")
     assert not marker.exists()

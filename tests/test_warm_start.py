@@ -10,7 +10,7 @@ import torch
 
 from residual_mppi_gym.assets import prior_manifest
 from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
-from residual_mppi_gym.priors.loading import load_prior_files
+from residual_mppi_gym.priors.loading import read_prior_folder
 from residual_mppi_gym.priors.warm_start import source_path
 from residual_mppi_gym.tasks import get_task
 
@@ -32,8 +32,8 @@ def test_warm_start_without_updates_is_the_source_prior(tmp_path):
         init_from="pendulum_sac",
     )
     manifest = train_prior(config, tmp_path / "run")
-    source, _ = load_prior_files(source_path("pendulum_sac").parent)
-    trained, _ = load_prior_files(tmp_path / "run", trusted=True)
+    source, _ = read_prior_folder(source_path("pendulum_sac").parent)
+    trained, _ = read_prior_folder(tmp_path / "run", trusted=True)
     ours, theirs = _params(trained.policy), _params(source.policy)
     assert ours.keys() == theirs.keys() and any("critic_target" in k for k in ours)  # critics and targets came too
     for key in ours:
@@ -61,8 +61,8 @@ def test_critic_warmup_holds_the_actor_and_trains_the_critic(tmp_path):
         init_from="pendulum_sac", critic_warmup=60,
     )  # fmt: skip
     train_prior(config, tmp_path / "run")
-    source, _ = load_prior_files(source_path("pendulum_sac").parent)
-    trained, _ = load_prior_files(tmp_path / "run", trusted=True)
+    source, _ = read_prior_folder(source_path("pendulum_sac").parent)
+    trained, _ = read_prior_folder(tmp_path / "run", trusted=True)
     for key, value in _params(source.actor).items():
         assert torch.equal(_params(trained.actor)[key], value), key
     moved = [k for k, v in _params(source.critic).items() if not torch.equal(_params(trained.critic)[k], v)]
@@ -123,8 +123,8 @@ def test_warm_start_from_a_checkpoint_file_loads_that_checkpoint(tmp_path):
     with pytest.raises(UntrustedFileError):
         train_prior(config, tmp_path / "b")
     train_prior(config, tmp_path / "b", trusted=True)
-    ours, _ = load_prior_files(tmp_path / "b", trusted=True)
-    at_20, _ = load_prior_files(checkpoint, algo="SAC", trusted=True)
-    final, _ = load_prior_files(tmp_path / "a", trusted=True)
+    ours, _ = read_prior_folder(tmp_path / "b", trusted=True)
+    at_20, _ = read_prior_folder(checkpoint, algo="SAC", trusted=True)
+    final, _ = read_prior_folder(tmp_path / "a", trusted=True)
     assert all(torch.equal(v, _params(at_20.policy)[k]) for k, v in _params(ours.policy).items())
     assert not all(torch.equal(v, _params(final.policy)[k]) for k, v in _params(ours.policy).items())

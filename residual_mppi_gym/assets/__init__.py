@@ -27,6 +27,7 @@ import numpy as np
 
 from residual_mppi_gym.priors import loading
 from residual_mppi_gym.priors.sb3 import SB3Prior
+from residual_mppi_gym.priors.sb3_files import load_vec_normalize as load_vec_normalize  # re-exported: statistics by path
 
 ASSETS = Path(__file__).resolve().parent
 
@@ -78,23 +79,6 @@ class NormalizedSB3Model(SB3Prior):
         return f"NormalizedSB3Model({type(self.model).__name__}, clip_obs={self.vec_normalize.clip_obs})"
 
 
-def load_vec_normalize(path: str | Path, *, trusted: bool = False) -> Any:
-    """Saved SB3 ``VecNormalize`` statistics without an env, frozen: ``training=False``.
-
-    A ``vecnormalize.npz`` (what shipped and newly trained priors have) is read as arrays and
-    needs no trust; any other file is an SB3 ``VecNormalize`` pickle, which can execute code
-    when loaded: it needs ``trusted=True``
-    (:func:`residual_mppi_gym.priors.sb3_files.load_vec_normalize`).
-
-    Raises:
-        UntrustedFileError: a pickle without ``trusted=True``.
-        CorruptFileError: the file is unreadable or holds no ``VecNormalize``.
-    """
-    from residual_mppi_gym.priors.sb3_files import load_vec_normalize as load
-
-    return load(path, trusted=trusted)
-
-
 def available_priors() -> list[str]:
     """Names of the shipped priors."""
     return sorted(p.name for p in (ASSETS / "priors").iterdir() if (p / "model.zip").exists())
@@ -116,7 +100,7 @@ def _check_name(name: Any) -> str:
 
 def shipped_prior_name(path: str | os.PathLike) -> str | None:
     """The shipped prior a path points at (its folder or its ``model.zip``), else ``None``."""
-    return loading.shipped_prior_name(path, ASSETS / "priors")
+    return loading.shipped_name_of(path, ASSETS / "priors")
 
 
 def prior_path(name: str) -> Path:
@@ -157,12 +141,12 @@ def load_prior_files(
     """The SB3 model and (or ``None``) the frozen ``VecNormalize`` of a prior at ``path``.
 
     A path into the shipped assets loads as the shipped prior (safe, hash-checked); any other
-    needs ``trusted=True`` (:func:`residual_mppi_gym.priors.loading.load_prior_files`).
+    needs ``trusted=True`` (:func:`residual_mppi_gym.priors.loading.read_prior_folder`).
 
     Raises:
         UntrustedFileError: a user path without ``trusted=True``.
     """
-    return loading.load_prior_files(path, algo=algo, trusted=trusted, device=device, shipped=ASSETS / "priors")
+    return loading.read_prior_folder(path, algo=algo, trusted=trusted, device=device, shipped=ASSETS / "priors")
 
 
 def load_prior(

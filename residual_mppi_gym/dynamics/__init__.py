@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
     from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
     from residual_mppi_gym.dynamics.mlp import MLPDynamics
-    from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+    from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
     from residual_mppi_gym.dynamics.training import (
         DynamicsTrainingConfig,
         TrainingHistory,
@@ -34,7 +34,7 @@ __getattr__, __dir__ = lazy_exports(
         "residual_mppi_gym.dynamics.dataset:TransitionDataset",
         "residual_mppi_gym.dynamics.dataset:WindowBatch",
         "residual_mppi_gym.dynamics.mlp:MLPDynamics",
-        "residual_mppi_gym.dynamics.oracle:MuJoCoSimulatorDynamics",
+        "residual_mppi_gym.dynamics.simulator:MuJoCoSimulatorDynamics",
         "residual_mppi_gym.dynamics.training:DynamicsTrainingConfig",
         "residual_mppi_gym.dynamics.training:TrainingHistory",
         "residual_mppi_gym.dynamics.training:multi_step_loss",

@@ -13,7 +13,7 @@ matters is whether the model *ranks* action sequences by their add-on return
   part, and ``change_spearman`` ranks only what each model adds to it (``R − R_zero``). This is
   not MPPI's comparison (K sequences from one state), which needs a simulator to replay.
 * :func:`simulator_ranking`, **with the true simulator** (MuJoCo envs,
-  :class:`~residual_mppi_gym.dynamics.oracle.MuJoCoSimulatorDynamics`): at states of the
+  :class:`~residual_mppi_gym.dynamics.simulator.MuJoCoSimulatorDynamics`): at states of the
   prior's own episodes, ``K`` sequences ``clip(nominal + σ·ε)`` around the prior's next ``T``
   actions go through the simulator (from the env's physics state) and through each model;
   the correlation of the two ``R`` over the ``K`` samples and the top-k gain share
@@ -193,7 +193,7 @@ def prior_states(
     The prior acts deterministically; episode ``i`` resets with seed ``seed + i``; the first state
     is kept at step ``every // 2``. The simulators stay open (close them when done).
     """
-    from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+    from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
 
     kept = []
     for reset_seed in range(seed, seed + episodes):

@@ -267,7 +267,7 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
                 f"task {task.name!r}'s model is a {type(learned).__name__}"
             )
     try:
-        prior = jobs.load_prior(task) if any(m.needs_prior for m in methods) else None
+        prior = jobs.load_task_prior(task) if any(m.needs_prior for m in methods) else None
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"task {task.name!r} has no shipped prior yet: {exc}") from None
     if "valued" in config.methods:

@@ -155,7 +155,7 @@ def _cached_prior(name: str, mtimes_ns: tuple[int, ...]) -> Any:
     return load_prior(name)
 
 
-def load_prior(task: Task) -> Any:
+def load_task_prior(task: Task) -> Any:
     """The task's shipped prior, loaded once per worker process (reloaded if its files change).
 
     An SB3 model, or for a prior trained on normalized observations a
@@ -350,7 +350,7 @@ def episode_job(
         env = base = _recorded_env(spec, task, video_folder, f"{method_name}-seed{seed}")
     dynamics = None
     try:
-        prior = load_prior(task) if method.needs_prior else None
+        prior = load_task_prior(task) if method.needs_prior else None
         dynamics, simulator = planning_model(method, task, base, spec, model_bytes)
         config = planner_config(task, method, **spec.planner_overrides, simulator=simulator) if method.plans else None
         env = build_env(method, task, base, prior, dynamics, config)
@@ -386,7 +386,7 @@ def collect_job(spec: EvalSpec, *, threads: int = 1) -> bytes:
 
     _set_threads(threads)
     task, fewshot = get_task(spec.task), spec.fewshot
-    prior = load_prior(task)
+    prior = load_task_prior(task)
     prior.set_random_seed(fewshot.seed)
     collector = ExplorationNoiseCollector(task.make_env(**spec.env_kwargs), prior=prior, noise_std=None, seed=fewshot.seed)
     try:
@@ -427,7 +427,7 @@ def finetune_job(
     limit = base.spec.max_episode_steps if base.spec is not None and base.spec.max_episode_steps else 1000
     model = model_from_bytes(model_bytes, base)
     dataset = _dataset_from_bytes(data_bytes, base, capacity=fewshot.collect_steps + (fewshot.episodes + 1) * limit + 1)
-    prior = load_prior(task)
+    prior = load_task_prior(task)
     config = planner_config(task, method, **spec.planner_overrides)
     train = dataclasses.replace(
         FINETUNE_DEFAULTS, max_steps=fewshot.train_steps, eval_every=min(100, fewshot.train_steps), seed=round_index

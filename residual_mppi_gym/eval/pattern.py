@@ -16,7 +16,7 @@ Example:
     >>> eps = {"prior": [{"seed": s, "result": {"total": 10.0 + s, "addon": -2.0, "metric": 0.3}} for s in range(4)],
     ...        "residual": [{"seed": s, "result": {"total": 12.0 + s + 0.1 * s, "addon": -1.0, "metric": 0.1}}
     ...                     for s in range(4)]}
-    >>> cell = compare(eps, Comparison("Residual > prior", "residual", "prior"))
+    >>> cell = compare(eps, PatternComparison("Residual > prior", "residual", "prior"))
     >>> cell.verdict, cell.n, cell.higher, round(cell.mean, 2)
     ('yes', 4, 4, 2.15)
     >>> cell.text()
@@ -38,7 +38,7 @@ NOT_RUN = "— (not run)"
 
 
 @dataclass(frozen=True)
-class Comparison:
+class PatternComparison:
     """One column of the pattern table: ``method`` minus ``baseline`` in ``field``, paired by seed.
 
     Attributes:
@@ -55,17 +55,17 @@ class Comparison:
 
 
 #: The columns of docs/results.md's pattern table, in its order.
-COMPARISONS: tuple[Comparison, ...] = (
-    Comparison("Residual total > prior's", "residual", "prior"),
-    Comparison("add-on improves (Residual vs prior)", "residual", "prior", "addon"),
-    Comparison("Residual > Full", "residual", "full"),
-    Comparison("Residual > Guided", "residual", "guided"),
-    Comparison("Residual > Valued", "residual", "valued"),
-    Comparison("Residual > Greedy", "residual", "greedy"),
-    Comparison("few-shot > Greedy", "residual-fewshot", "greedy"),
-    Comparison("Residual > Residual-SAC (200K)", "residual", "residual-sac"),
-    Comparison("Residual > Fulltask-SAC (200K)", "residual", "fulltask-sac"),
-    Comparison("Residual > Residual-SAC (long)", "residual", "residual-sac-long"),
+COMPARISONS: tuple[PatternComparison, ...] = (
+    PatternComparison("Residual total > prior's", "residual", "prior"),
+    PatternComparison("add-on improves (Residual vs prior)", "residual", "prior", "addon"),
+    PatternComparison("Residual > Full", "residual", "full"),
+    PatternComparison("Residual > Guided", "residual", "guided"),
+    PatternComparison("Residual > Valued", "residual", "valued"),
+    PatternComparison("Residual > Greedy", "residual", "greedy"),
+    PatternComparison("few-shot > Greedy", "residual-fewshot", "greedy"),
+    PatternComparison("Residual > Residual-SAC (200K)", "residual", "residual-sac"),
+    PatternComparison("Residual > Fulltask-SAC (200K)", "residual", "fulltask-sac"),
+    PatternComparison("Residual > Residual-SAC (long)", "residual", "residual-sac-long"),
 )
 
 
@@ -109,7 +109,7 @@ class Cell:
         return f"{head}{self.mean:+.1f} ({se}), higher on {self.higher} of {self.n}"
 
 
-def compare(episodes: Mapping[str, Sequence[Mapping[str, Any]]], comparison: Comparison) -> Cell | None:
+def compare(episodes: Mapping[str, Sequence[Mapping[str, Any]]], comparison: PatternComparison) -> Cell | None:
     """The cell of ``comparison`` from a run directory's episodes (:func:`~residual_mppi_gym.eval.report.load_episodes`).
 
     Returns:
@@ -141,7 +141,7 @@ def compare(episodes: Mapping[str, Sequence[Mapping[str, Any]]], comparison: Com
     )
 
 
-def pattern_row(out: str | Path, comparisons: Sequence[Comparison] = COMPARISONS) -> dict[str, Any]:
+def pattern_row(out: str | Path, comparisons: Sequence[PatternComparison] = COMPARISONS) -> dict[str, Any]:
     """The pattern row of run directory ``out``: its task, K, T, and one cell per comparison.
 
     Returns:
@@ -168,7 +168,7 @@ def _escape(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def pattern_markdown(rows: Sequence[Mapping[str, Any]], comparisons: Sequence[Comparison] = COMPARISONS) -> str:
+def pattern_markdown(rows: Sequence[Mapping[str, Any]], comparisons: Sequence[PatternComparison] = COMPARISONS) -> str:
     """A Markdown table of :func:`pattern_row` results, one line per run directory."""
     lines = [
         "| run (task, K, T) | " + " | ".join(_escape(c.header) for c in comparisons) + " |",

@@ -197,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     task = get_task(args.task)
     from residual_mppi_gym.assets import prior_manifest
-    from residual_mppi_gym.priors.loading import load_prior_files
+    from residual_mppi_gym.priors.loading import read_prior_folder
     from residual_mppi_gym.priors.warm_start import source_path
 
     jobs: list[tuple[str, Any, Any]] = []
@@ -207,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             model, vec = load_checkpoint(path, algo, trusted=args.trusted)
             jobs.append((f"{Path(args.checkpoints).name}@{steps}", model, vec))
     for folder in args.prior or ([] if args.checkpoints else [task.prior]):
-        model, vec = load_prior_files(source_path(folder).parent, trusted=args.trusted)  # a shipped name or a folder
+        model, vec = read_prior_folder(source_path(folder).parent, trusted=args.trusted)  # a shipped name or a folder
         jobs.append((str(folder), model, vec))
     rows = []
     for name, model, vec in jobs:

@@ -4,7 +4,7 @@ A run folder of :mod:`residual_mppi_gym.pipelines.train_rl_baseline` (its final 
 checkpoint ``checkpoints/model_<steps>_steps.zip``: the paper's 200K row from a longer run) is
 loaded as a policy of the env's own action space (:func:`load_rl_baseline`: for Residual-SAC the
 task's shipped prior plus the trained residual,
-:class:`~residual_mppi_gym.wrappers.residual_policy.ResidualPolicy`) and run by the harness's
+:class:`~residual_mppi_gym.wrappers.residual_sac.ResidualPolicy`) and run by the harness's
 :func:`~residual_mppi_gym.eval.episodes.run_episode` (the same accounting as every Table 1 row:
 basic ``Σr``, add-on ``Σr_R`` on the executed action, from the task's exact per-step add-on where it
 has one, total ``ω·basic + add-on``, the add-on metric)::
@@ -67,7 +67,7 @@ def load_rl_baseline(
         ValueError: a Residual-SAC run whose prior is not the task's shipped prior any more.
     """
     from residual_mppi_gym.assets import load_prior_files, prior_manifest
-    from residual_mppi_gym.wrappers.residual_policy import ResidualPolicy
+    from residual_mppi_gym.wrappers.residual_sac import ResidualPolicy
 
     run = Path(run_dir)
     info = dict(_manifest(run)["rl_baseline"])

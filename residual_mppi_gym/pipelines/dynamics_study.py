@@ -59,7 +59,7 @@ def hind_leg_penalty(obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Te
     return -10.0 * next_obs[:, HIND_LEG].abs()
 
 
-def planner_config(samples: int) -> MPPIConfig:
+def study_planner_config(samples: int) -> MPPIConfig:
     """The paper's HalfCheetah planning row (noise column read as a variance, as its release does)."""
     return MPPIConfig(
         horizon=2,
@@ -119,7 +119,7 @@ def run_planner(env: gym.Env, model: Any, seed: int, steps: int) -> dict[str, fl
 
 def customized(prior: Any, dynamics: Any, samples: int, env: gym.Env | None = None) -> ResidualMPPIWrapper:
     """HalfCheetah customized with the hind-leg add-on, planning with ``dynamics``."""
-    return ResidualMPPIWrapper(env or gym.make(ENV_ID), prior, hind_leg_penalty, dynamics, config=planner_config(samples))
+    return ResidualMPPIWrapper(env or gym.make(ENV_ID), prior, hind_leg_penalty, dynamics, config=study_planner_config(samples))
 
 
 def load_study_prior(prior: str, *, trusted: bool = False) -> Any:
@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None) -> None:
     results["finetune"] = stage(out, "finetune", finetune)
 
     def learned_vs_simulator() -> dict[str, Any]:
-        from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+        from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
 
         rows: dict[str, list[dict[str, float]]] = {"prior": [], "learned": [], "simulator": []}
         learned = MLPDynamics.load(model_path("multistep_noisy"), env=env)

@@ -10,7 +10,7 @@ weights. This check measures that order on the states a planner meets:
    is kept with the prior's next ``T`` actions (the nominal sequence).
 2. At each kept state, ``K`` sequences ``clip(nominal + σ·ε)`` (the task's ``T``, ``K`` and
    ``σ`` unless overridden) are rolled ``T`` steps through the true simulator
-   (:class:`~residual_mppi_gym.dynamics.oracle.MuJoCoSimulatorDynamics`, from the env's own
+   (:class:`~residual_mppi_gym.dynamics.simulator.MuJoCoSimulatorDynamics`, from the env's own
    physics state) and through each model, and scored with the task's add-on,
    ``R = Σ_t γ^t r_R(x_t, u_t, x_{t+1})``.
 3. Per model: the Pearson correlation of the model's and the simulator's ``R`` over the ``K``

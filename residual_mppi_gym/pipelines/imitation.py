@@ -470,7 +470,7 @@ def clone_expert(
         The manifest written to ``out_dir / "manifest.json"``.
     """
     from residual_mppi_gym.dynamics.training import split_episodes
-    from residual_mppi_gym.pipelines.train_prior import evaluate
+    from residual_mppi_gym.pipelines.train_prior import evaluate_prior
 
     torch.set_num_threads(config.torch_threads)
     expert, env_id, env_kwargs, expert_manifest = load_expert(config, trusted=trusted)  # before anything is written
@@ -493,7 +493,7 @@ def clone_expert(
     from residual_mppi_gym.priors import sb3_files
 
     plain = sb3_files.describe_model(clone, out / "model.zip")  # the clone has the expert's (plain) policy_kwargs
-    mean, std = (evaluate(clone, env_id, env_kwargs, config.eval_episodes, config.seed) if config.eval_episodes
+    mean, std = (evaluate_prior(clone, env_id, env_kwargs, config.eval_episodes, config.seed) if config.eval_episodes
                  else (float("nan"), float("nan")))  # fmt: skip
     env.close()
     manifest = {

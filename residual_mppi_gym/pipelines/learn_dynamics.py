@@ -637,7 +637,7 @@ def load_prior_argument(prior: str, *, trusted: bool = False, algo: str | None =
     return assets.load_prior(path=prior, trusted=trusted, algo=algo)
 
 
-def prior_identity(prior: str) -> dict[str, Any]:
+def prior_record(prior: str) -> dict[str, Any]:
     """What a manifest records of a prior named on a command line: its name or path and its ``model.zip``'s SHA-256."""
     from residual_mppi_gym import assets
     from residual_mppi_gym.utils.integrity import sha256_file
@@ -875,7 +875,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "env_id": args.env_id,
             "env_kwargs": args.env_kwargs,
             "episode_steps": args.episode_steps,
-            "prior": prior_identity(args.prior),
+            "prior": prior_record(args.prior),
             "addon": args.addon,
             "noise": report.noise,
             "seed": args.seed,

@@ -363,7 +363,7 @@ def lap_summary(laps: Sequence[tuple[int, float, int]]) -> dict[str, Any]:
     return out
 
 
-def evaluate(
+def evaluate_prior(
     model: Any,
     env_id: str,
     env_kwargs: dict[str, Any],
@@ -751,7 +751,7 @@ def train_prior(
         plain, plain_note = None, f"model.zip cannot be loaded without unpickling: {exc}"
     laps: list[tuple[int, float, int]] = []
     successes: list[bool] = []
-    mean, std = evaluate(
+    mean, std = evaluate_prior(
         model,
         config.env_id,
         config.env_kwargs,

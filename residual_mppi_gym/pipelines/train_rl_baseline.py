@@ -16,10 +16,10 @@ add-on and total returns on fixed seeds: :mod:`residual_mppi_gym.eval.rl_baselin
 (:class:`~residual_mppi_gym.wrappers.AddonRewardWrapper`), SB3's defaults (``ent_coef="auto"``).
 
 **Residual-SAC**: a new SAC on RQL's augmented reward ``ω′·log π(u|x) + r_R`` (Sec. 2.1), which
-needs the prior but not its reward (:class:`~residual_mppi_gym.wrappers.residual_policy.RQLRewardWrapper`),
+needs the prior but not its reward (:class:`~residual_mppi_gym.wrappers.residual_sac.RQLRewardWrapper`),
 initialised as the paper's "Residual-SAC Training" appendix says: the SAC outputs an additive
 correction ``a`` to the prior's action and the env executes ``u = clip(mode π(x) + a)``
-(:class:`~residual_mppi_gym.wrappers.residual_policy.ResidualActionWrapper`, ``log π`` scored at
+(:class:`~residual_mppi_gym.wrappers.residual_sac.ResidualActionWrapper`, ``log π`` scored at
 that executed ``u``); the actor's last layer starts at zero (:func:`init_residual_actor`: its mean
 head is zero, so the deterministic policy *is* the prior's mode); the randomly initialised critic
 learns alone for ``warmup_steps`` with the actor fixed (:class:`CriticWarmup`), then both learn.
@@ -239,7 +239,7 @@ def init_residual_actor(model: Any, log_std: float) -> None:
 def _residual_env(
     env: gym.Env, *, prior: Any, addon_reward: Any, prior_weight: float, scale: float
 ) -> gym.Env:  # a module function: make_vec_env's wrapper_class
-    from residual_mppi_gym.wrappers.residual_policy import ResidualActionWrapper, RQLRewardWrapper
+    from residual_mppi_gym.wrappers.residual_sac import ResidualActionWrapper, RQLRewardWrapper
 
     return ResidualActionWrapper(RQLRewardWrapper(env, prior, addon_reward, prior_weight), prior, scale=scale)
 

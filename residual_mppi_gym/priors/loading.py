@@ -20,7 +20,7 @@ from residual_mppi_gym.utils.pipeline import read_manifest
 SHIPPED_PRIORS = Path(__file__).resolve().parents[1] / "assets" / "priors"
 
 
-def shipped_prior_name(path: str | os.PathLike[str], root: str | os.PathLike[str] = SHIPPED_PRIORS) -> str | None:
+def shipped_name_of(path: str | os.PathLike[str], root: str | os.PathLike[str] = SHIPPED_PRIORS) -> str | None:
     """The shipped prior a path points at (its folder or its ``model.zip``) under ``root``, else ``None``."""
     try:
         target = Path(path).resolve()
@@ -63,7 +63,7 @@ def load_shipped_files(folder: Path, name: str, device: str = "cpu") -> tuple[An
     return model, (sb3_files.load_vec_normalize(stats) if stats is not None else None)
 
 
-def load_prior_files(
+def read_prior_folder(
     path: str | os.PathLike[str],
     *,
     algo: str | None = None,
@@ -87,7 +87,7 @@ def load_prior_files(
     Raises:
         UntrustedFileError: a user path without ``trusted=True``.
     """
-    name = shipped_prior_name(path, shipped)
+    name = shipped_name_of(path, shipped)
     if name is not None:
         return load_shipped_files(Path(shipped) / name, name, device)
     model, vec, _ = sb3_files.load_user_files(path, algo, trusted=trusted, device=device)

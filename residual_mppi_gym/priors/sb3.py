@@ -186,9 +186,9 @@ class SB3Prior(PriorPolicy):
         Raises:
             UntrustedFileError: a user path without ``trusted=True``.
         """
-        from residual_mppi_gym.priors.loading import load_prior_files
+        from residual_mppi_gym.priors.loading import read_prior_folder
 
-        model, vec_normalize = load_prior_files(path, algo=algo, trusted=trusted, device=device)
+        model, vec_normalize = read_prior_folder(path, algo=algo, trusted=trusted, device=device)
         return cls(model, vec_normalize=vec_normalize, **kwargs)
 
     def _sync(self) -> None:

@@ -52,6 +52,7 @@ from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import algo_class
 from residual_mppi_gym.utils.integrity import seal, verify, verify_file
 from residual_mppi_gym.utils.io import atomic_path
+from residual_mppi_gym.utils.pipeline import read_manifest as read_sealed_manifest
 from residual_mppi_gym.utils.spaces import space_to_dict
 
 #: The format tag of a manifest's ``"sb3"`` section (:func:`describe_model`).
@@ -705,13 +706,6 @@ def _load_vec_normalize_pickle(path: Path) -> Any:
 
 
 # -- manifests -------------------------------------------------------------------------------------
-def file_hashes(folder: str | os.PathLike[str], names: list[str]) -> dict[str, dict[str, str]]:
-    """``{name: {"sha256": ...}}`` of files in ``folder`` (a manifest's ``"files"``)."""
-    from residual_mppi_gym.utils.integrity import sha256_file
-
-    return {name: {"sha256": sha256_file(Path(folder) / name)} for name in names}
-
-
 def verify_files(folder: Path, manifest: Mapping[str, Any], names: list[str], *, required: bool, source: str) -> None:
     """Check ``names`` in ``folder`` against the manifest's ``"files"`` hashes.
 
@@ -736,17 +730,6 @@ def verify_files(folder: Path, manifest: Mapping[str, Any], names: list[str], *,
                 )
             continue
         verify_file(folder / name, entry["sha256"], f"{source} file {name}")
-
-
-def read_manifest(path: Path) -> dict[str, Any]:
-    """A manifest the package wrote (:func:`~residual_mppi_gym.utils.pipeline.write_manifest`), checked.
-
-    Raises:
-        CorruptFileError: not a JSON object, altered, or carrying no checksum.
-    """
-    from residual_mppi_gym.utils.pipeline import read_manifest as read_sealed_manifest
-
-    return read_sealed_manifest(path)
 
 
 def load_user_files(
@@ -778,7 +761,7 @@ def load_user_files(
     if path.is_dir():
         folder, model_path = path, path / "model.zip"
         if (folder / "manifest.json").exists():
-            manifest = read_manifest(folder / "manifest.json")
+            manifest = read_sealed_manifest(folder / "manifest.json")
     else:
         folder, model_path = path.parent, path
     if not model_path.is_file():

@@ -24,7 +24,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from residual_mppi_gym.priors.loading import SHIPPED_PRIORS, load_prior_files
+from residual_mppi_gym.priors.loading import SHIPPED_PRIORS, read_prior_folder
 from residual_mppi_gym.utils.integrity import sha256_file
 
 
@@ -78,7 +78,7 @@ def load_warm_start(init_from: str, algo: str, *, trusted: bool = False) -> Warm
         ValueError: the source was trained with another algorithm.
     """
     path = source_path(init_from)
-    model, vec = load_prior_files(path if path.name != "model.zip" else path.parent, algo=algo, trusted=trusted)
+    model, vec = read_prior_folder(path if path.name != "model.zip" else path.parent, algo=algo, trusted=trusted)
     got = type(model).__name__
     if got.upper() != algo.upper():
         raise ValueError(f"init_from={init_from!r} is a {got} model, expected one of the new run's algorithm {algo.upper()}")

@@ -90,7 +90,7 @@ class Task:
         Raises:
             TypeError: if the env is not a MuJoCo env this package can observe.
         """
-        from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+        from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
 
         return MuJoCoSimulatorDynamics(env)
 

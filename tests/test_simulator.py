@@ -9,7 +9,7 @@ mujoco = pytest.importorskip("mujoco")
 pytest.importorskip("gymnasium.envs.mujoco")
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPI  # noqa: E402
-from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics  # noqa: E402
+from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics  # noqa: E402
 from residual_mppi_gym.errors import ShapeError  # noqa: E402
 from residual_mppi_gym.priors import TorchPrior  # noqa: E402
 

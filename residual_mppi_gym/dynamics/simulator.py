@@ -148,7 +148,7 @@ class MuJoCoSimulatorDynamics:
 
     Example:
         >>> import gymnasium as gym, numpy as np, torch
-        >>> from residual_mppi_gym.dynamics.oracle import MuJoCoSimulatorDynamics
+        >>> from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
         >>> env = gym.make("HalfCheetah-v5")
         >>> obs, _ = env.reset(seed=0)
         >>> sim = MuJoCoSimulatorDynamics(env, nthread=1)
