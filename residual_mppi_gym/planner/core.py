@@ -296,36 +296,69 @@ class ResidualMPPICore:
             ``(B, T, m)`` updated action sequences ``Û``. Diagnostics are in :attr:`last_info`.
         """
         start = time.perf_counter()
-        cfg = self.config
         obs = self._as_batch(obs)
-        batch, samples, horizon, m = obs.shape[0], cfg.samples, cfg.horizon, self.m
-        rows = batch * samples
+        batch = obs.shape[0]
         first = None if first_action is None else self._as_actions(first_action, batch)
+        state_t, rolls_observations = self._start_state(obs, state)
+        nominal = self._nominal(obs, state_t, first)  # (T, B, m): lines 1-3
+        actions, eps = self._sample(nominal)  # (T, B, K, m) each: line 5 and the bounds
+        score, parts, valid = self._score(obs, state_t, rolls_observations, nominal, actions, eps)  # lines 6-8
+        weights, best, fallback, valid = self._weights(score, valid)  # lines 9-12
+        sequence = self._update(nominal, weights, eps)  # lines 13-14: (B, T, m)
+        self.last_info = self._diagnostics(start, nominal, sequence, score, parts, valid, weights, best, fallback)
+        return sequence
+
+    # -- the steps of plan_batch (Algorithm 1), each on the whole batch -----------------------
+    def _start_state(self, obs: Tensor, state: Batch | None) -> tuple[Tensor, bool]:
+        """The ``(B, d)`` model states to roll from, and whether they are the observations themselves."""
         rolls_observations = state is None and self._state_is_observation
         if rolls_observations:
             state = obs
         elif state is None:
             state = self.dynamics.initial_state(obs, None)
         state_t = torch.as_tensor(state).to(device=self.device, dtype=self.dtype)
-        if state_t.shape[0] != batch:
-            raise ShapeError(f"state has {state_t.shape[0]} rows but {batch} observations were given")
+        if state_t.shape[0] != obs.shape[0]:
+            raise ShapeError(f"state has {state_t.shape[0]} rows but {obs.shape[0]} observations were given")
+        return state_t, rolls_observations
 
-        nominal = self._nominal(obs, state_t, first)  # (T, B, m)
+    def _sample(self, nominal: Tensor) -> tuple[Tensor, Tensor]:
+        """Algorithm 1 line 5 and the bounds: ``ε ~ N(0, Σ)`` around the nominal, clipped to the action box.
 
-        # Sample ε ~ N(0, Σ), keep sample 0 as the nominal, clip to bounds, recompute ε.
-        eps = torch.randn((horizon, batch, samples, m), generator=self._generator, device=self.device, dtype=self.dtype)
+        Sample 0 is the nominal itself when ``include_nominal``; ``ε`` is recomputed after the clip
+        so that ``actions = nominal + ε`` exactly.
+
+        Returns:
+            ``(actions, eps)``, each ``(T, B, K, m)``.
+        """
+        horizon, batch, m = nominal.shape
+        eps = torch.randn(
+            (horizon, batch, self.config.samples, m), generator=self._generator, device=self.device, dtype=self.dtype
+        )
         eps.mul_(self.noise_std)
-        if cfg.include_nominal:
+        if self.config.include_nominal:
             eps[:, :, 0].zero_()
         nominal_b = nominal.unsqueeze(2)  # (T, B, 1, m)
         actions = torch.clamp(nominal_b + eps, self._low, self._high)
-        eps = actions - nominal_b
+        return actions, actions - nominal_b
 
-        # Roll all B·K sequences through the model, scoring as we go.
+    def _score(
+        self, obs: Tensor, state: Tensor, rolls_observations: bool, nominal: Tensor, actions: Tensor, eps: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Algorithm 1 lines 6–8: roll all ``B·K`` sequences through the model, scoring as they go.
+
+        The score of a sample is ``Σ_t γ^t (r_t + ω′·log π(u_t|x_t))``, plus the terminal value and
+        minus the control cost when the objective and config have them.
+
+        Returns:
+            ``(score, parts, valid)``: ``(B·K,)`` scores; ``(P, B·K)`` each term's discounted sum
+            on its own (row ``i`` is ``self._term_names[i]``, for ``score_spread``); ``(B·K,)``
+            whether every model step stayed finite.
+        """
+        horizon, batch, samples, m = actions.shape
+        rows = batch * samples
         x = obs.repeat_interleave(samples, dim=0)
-        s = x if rolls_observations else state_t.repeat_interleave(samples, dim=0)
+        s = x if rolls_observations else state.repeat_interleave(samples, dim=0)
         score = torch.zeros(rows, device=self.device, dtype=self.dtype)
-        # Each term's discounted sum on its own (for score_spread): row i is self._term_names[i].
         parts = torch.zeros((len(self._term_names), rows), device=self.device, dtype=self.dtype)
         valid = torch.ones(rows, device=self.device, dtype=torch.bool)
         terms, n_terms = self._terms, len(self._terms)
@@ -351,34 +384,65 @@ class ResidualMPPICore:
             value = self._terminal_discount * self.objective.terminal_value(x)
             score += value
             parts[self._term_names.index("value")] = value
-        control_cost = self._control_cost(nominal_b, eps).reshape(rows)
+        control_cost = self._control_cost(nominal.unsqueeze(2), eps).reshape(rows)
         score -= control_cost
         if self.config.control_cost != "none":
             parts[-1] = control_cost
+        return score, parts, valid
 
-        # Softmax weights over valid (and top-ratio) samples.
-        score = score.view(batch, samples)
-        valid = (valid.view(batch, samples)) & torch.isfinite(score)
+    def _weights(self, score: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Algorithm 1 lines 9–12: softmax weights ``exp((S_k − max S)/λ)`` over the valid (and top-ratio) samples.
+
+        Args:
+            score: ``(B·K,)`` scores.
+            valid: ``(B·K,)`` finite rollouts.
+
+        Returns:
+            ``(weights, best, fallback, valid)``: ``(B, K)`` weights (all 0 in a row with no valid
+            sample), ``(B, 1)`` best scores, ``(B, 1)`` rows with no valid sample, ``(B, K)`` valid
+            samples with a finite score.
+        """
+        cfg = self.config
+        score = score.view(-1, cfg.samples)
+        valid = valid.view(-1, cfg.samples) & torch.isfinite(score)
         masked = torch.where(valid, score, torch.full_like(score, -torch.inf))
-        if cfg.top_k < samples:
+        if cfg.top_k < cfg.samples:
             kth = torch.topk(masked, cfg.top_k, dim=1).values[:, -1:]
             masked = torch.where(masked >= kth, masked, torch.full_like(masked, -torch.inf))
         best = masked.max(dim=1, keepdim=True).values
         fallback = ~torch.isfinite(best)  # (B, 1): no valid sample
         weights = torch.softmax((masked - torch.where(fallback, 0.0, best)) / cfg.temperature, dim=1)
-        weights = torch.where(fallback, 0.0, weights)
+        return torch.where(fallback, 0.0, weights), best, fallback, valid
 
+    def _update(self, nominal: Tensor, weights: Tensor, eps: Tensor) -> Tensor:
+        """Algorithm 1 lines 13–14: ``Û = clip(U + Σ_k w_k ε_k)``, ``(B, T, m)`` (the nominal where no sample was valid)."""
         sequence = nominal + torch.einsum("bk,tbkm->tbm", weights, eps)
-        sequence = torch.clamp(sequence, self._low, self._high).transpose(0, 1).contiguous()  # (B, T, m)
+        return torch.clamp(sequence, self._low, self._high).transpose(0, 1).contiguous()
 
+    def _diagnostics(
+        self,
+        start: float,
+        nominal: Tensor,
+        sequence: Tensor,
+        score: Tensor,
+        parts: Tensor,
+        valid: Tensor,
+        weights: Tensor,
+        best: Tensor,
+        fallback: Tensor,
+    ) -> PlanInfo:
+        """The call's :class:`PlanInfo` (scores as ``(B·K,)``, the rest as :meth:`_weights` returns them)."""
+        batch, samples = valid.shape
+        score = score.view(batch, samples)
         n_valid = valid.sum(dim=1)
         mean_score = torch.where(valid, score, 0.0).sum(dim=1) / n_valid.clamp(min=1)
         spread = self._spread(parts.view(-1, batch, samples), valid, n_valid).cpu().numpy()  # (P, B)
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
-        self.last_info = PlanInfo(
+        ess = (1.0 / weights.pow(2).sum(dim=1).clamp(min=1e-30)).where(~fallback[:, 0], 0.0)
+        return PlanInfo(
             planning_ms=(time.perf_counter() - start) * 1e3,
-            effective_sample_size=(1.0 / weights.pow(2).sum(dim=1).clamp(min=1e-30)).where(~fallback[:, 0], 0.0).cpu().numpy(),
+            effective_sample_size=ess.cpu().numpy(),
             best_score=best[:, 0].cpu().numpy(),
             mean_score=torch.where(n_valid > 0, mean_score, torch.nan).cpu().numpy(),
             valid_fraction=(n_valid.to(self.dtype) / samples).cpu().numpy(),
@@ -387,7 +451,6 @@ class ResidualMPPICore:
             action=sequence[:, 0].cpu().numpy(),
             score_spread=dict(zip(self._term_names, spread, strict=True)),
         )
-        return sequence
 
     @staticmethod
     def _spread(parts: Tensor, valid: Tensor, n_valid: Tensor) -> Tensor:
