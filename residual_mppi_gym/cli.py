@@ -78,7 +78,7 @@ def _error(command: str, exc: BaseException) -> int:
     message = message or type(exc).__name__
     if os.environ.get(DEBUG_ENV) == "1":
         raise exc
-    print(f"residual-mppi {command}: error: {message}", file=sys.stderr)
+    print(f"residual-mppi {command}: error: {cli_args.cli_words(message)}", file=sys.stderr)
     return 2
 
 

@@ -250,3 +250,24 @@ def test_the_command_modules_type_no_option_as_a_bare_int_or_float():
 
     source = Path(cli.__file__).read_text()
     assert re.search(r"type=(int|float)\b", source) is None
+
+
+def test_trust_errors_on_the_command_line_name_the_flag(tmp_path, capsys):
+    """A library says ``trusted=True``; the command line says ``--trusted`` (issue 41)."""
+    import json
+
+    from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
+    from residual_mppi_gym.assets import load_prior
+    from residual_mppi_gym.bundle import CodeRef, CustomizationBundle
+    from residual_mppi_gym.cli import main
+    from residual_mppi_gym.dynamics import PendulumDynamics
+    from residual_mppi_gym.rewards.pendulum import torque_penalty
+
+    config = MPPIConfig(horizon=2, samples=8, noise_std=0.5, temperature=1.0, prior_weight=0.5, seed=0)
+    policy = ResidualMPPIPolicy(load_prior("pendulum_sac"), PendulumDynamics(), torque_penalty(1.0), config=config)
+    bundle = CustomizationBundle(policy, "Pendulum-v1", CodeRef("json:loads"))
+    folder = bundle.save(tmp_path / "b")
+    assert main(["run", str(folder), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "--trusted" in err and "trusted=True" not in err and len(err.strip().splitlines()) == 1
+    assert json.loads((folder / "bundle.json").read_text())["addon_reward"]["target"] == "json:loads"

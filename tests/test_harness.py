@@ -169,7 +169,7 @@ def test_full_plans_from_a_zero_nominal_without_any_prior(monkeypatch):
     def no_prior(task):
         raise AssertionError("full must not load the prior")
 
-    monkeypatch.setattr(jobs, "load_prior", no_prior)
+    monkeypatch.setattr(jobs, "load_task_prior", no_prior)
     record = episode_job(TINY_SPEC, "full", 0)
     assert record["result"]["steps"] == 5 and record["result"]["planning_ms"] > 0
 

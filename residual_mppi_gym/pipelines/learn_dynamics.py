@@ -66,7 +66,7 @@ from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loo
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.priors.base import check_same_box
 from residual_mppi_gym.spaces.codec import observation_codec
-from residual_mppi_gym.utils.cli_args import output_dir
+from residual_mppi_gym.utils.cli_args import cli_words, output_dir
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, json_object, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
@@ -117,7 +117,7 @@ class LearnConfig:
     simulator_samples: int = 256
     simulator_noise_std: float = 0.3
     simulator_episodes: int = 2
-    progress: bool = False
+    progress: bool = True
 
     def __post_init__(self) -> None:
         for name in ("train_steps", "top_k", "simulator_samples", "simulator_episodes"):
@@ -392,7 +392,7 @@ def collect_transitions(
     seed: int = 0,
     path: str | os.PathLike[str] | None = None,
     save_every: int = SAVE_EVERY,
-    progress: bool = False,
+    progress: bool = True,
 ) -> TransitionDataset:
     """``steps`` transitions of ``policy`` in ``env`` with exploration noise; saved to and resumed from ``path``.
 
@@ -815,7 +815,7 @@ def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.Argumen
     parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: 1)")
     add_config_arguments(parser.add_argument_group("model and training"), LearnConfig, flags={"learning_rate": "--lr"},
                          skip=("progress",))  # fmt: skip
-    parser.add_argument("--progress", action="store_true", help="show progress bars")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars (shown on stderr by default)")
     _harden(parser)
     return parser
 
@@ -862,7 +862,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(args.torch_threads)
-        config = config_from_args(LearnConfig, args)
+        config = config_from_args(LearnConfig, args, progress=not args.no_progress)
         addon = addon_argument(args.addon) if args.addon is not None else None
         limit = {} if args.episode_steps is None else {"max_episode_steps": args.episode_steps}
         env = _check_env_arguments(args.env_id, args.env_kwargs, limit)
@@ -885,10 +885,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         manifest = save_learned(args.out, model, report, about, command=reproduce_command("residual-mppi learn-dynamics", argv))
     except UntrustedFileError as exc:
-        print(f"residual-mppi learn-dynamics: error: {exc} (on the command line: --trusted)", file=sys.stderr)
+        print(f"residual-mppi learn-dynamics: error: {cli_words(str(exc))}", file=sys.stderr)
         return 2
     except (ValueError, TypeError, FileNotFoundError, gym.error.Error) as exc:
-        print(f"residual-mppi learn-dynamics: error: {exc}", file=sys.stderr)
+        print(f"residual-mppi learn-dynamics: error: {cli_words(str(exc))}", file=sys.stderr)
         return 2
     finally:
         torch.set_num_threads(previous)

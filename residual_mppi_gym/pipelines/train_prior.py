@@ -95,6 +95,7 @@ import numpy as np
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils import cli_args
+from residual_mppi_gym.utils.cli_args import cli_words
 from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
@@ -903,7 +904,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> None:
     try:
         manifest = train_prior(config, args.out, command=command, trusted=args.trusted, refill_steps=args.refill_steps)
     except UntrustedFileError as exc:
-        parser.error(str(exc))
+        parser.error(cli_words(str(exc)))
     except (ValueError, FileNotFoundError) as exc:
         if str(exc).startswith("init_from="):  # the warm start's errors: name the option
             parser.error(f"argument --init-from: {str(exc).removeprefix('init_from=')}")

@@ -104,7 +104,7 @@ def compare_configs(
     objective: str = "auto",
     loglik_weight: float = 1.0,
     step_addon: StepFn | None = None,
-    progress: bool = False,
+    progress: bool = True,
 ) -> Comparison:
     """The prior and each of ``configs`` for one episode per seed, scored as :func:`tune_config` scores.
 

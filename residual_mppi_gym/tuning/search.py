@@ -284,7 +284,7 @@ def tune_config(
     search_space: SearchSpace | None = None,
     step_addon: StepFn | None = None,
     timing_repeats: int = 5,
-    progress: bool = False,
+    progress: bool = True,
 ) -> TuneResult:
     """Choose σ, λ, ω′ (and under ``budget_ms`` also K and T) for a Residual-MPPI planner.
 

@@ -290,3 +290,14 @@ def check_planning_memory(
             f"{_size(need)} (K·(3·T·{action_dim} actions + 8·{obs_dim} obs + {_PER_SAMPLE_FLOATS} activations) "
             f"floats), over {share:.0%} of the {_size(have)} available — lower K or T"
         )
+
+
+def cli_words(message: str) -> str:
+    """A library message in command-line words: ``trusted=True`` is the ``--trusted`` flag there.
+
+    Example:
+        >>> cli_words("refusing to load x without trusted=True: pass trusted=True (--trusted on the command line) only ...")
+        'refusing to load x without --trusted: pass --trusted only ...'
+    """
+    message = message.replace("trusted=True (--trusted on the command line)", "--trusted")
+    return message.replace("trusted=True", "--trusted")
