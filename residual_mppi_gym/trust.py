@@ -4,9 +4,10 @@ A bundle names its rewards this way and a policy file a parameter-free model cla
 data anyone may have edited, so a name in it is never *walked* (``import_module`` then
 ``getattr`` along the qualname: that reaches whatever a module's globals hold, ``os.system``
 included, and importing a module runs its code). Without ``trusted=True`` a name loads only if
-it is **registered for that purpose**: the object was decorated with :func:`registered` in one
-of the modules :data:`PROVIDERS` lists for the purpose, and is found in the registry under
-exactly ``"its.__module__:its.__qualname__"``. Only those listed modules are ever imported on
+it is **registered for that purpose**: the object was decorated with
+:func:`~residual_mppi_gym.utils.registry.registered` in one of the modules
+:data:`~residual_mppi_gym.utils.registry.PROVIDERS` lists for the purpose, and is found in the
+registry under exactly ``"its.__module__:its.__qualname__"``. Only those listed modules are ever imported on
 behalf of an untrusted file. ``trusted=True`` (the caller made or trusts the file) imports and
 walks any path.
 
@@ -54,9 +55,8 @@ def import_object(path: str, *, trusted: bool, purpose: str, source: str) -> Any
     Args:
         path: ``"module:qualname"``.
         trusted: Import and walk any path (the caller made or trusts the file that names it).
-        purpose: ``REWARD`` or ``DYNAMICS_CLASS`` (:mod:`residual_mppi_gym.utils.registry`): without
-            ``trusted``, ``path`` must be
-            registered for it.
+        purpose: ``REWARD`` or ``DYNAMICS_CLASS`` (:mod:`residual_mppi_gym.utils.registry`):
+            without ``trusted``, ``path`` must be registered for it.
         source: The file that names it, for messages.
 
     Raises:
