@@ -69,26 +69,10 @@ MAX_DEMO_EPISODES = 1000
 WORKERS = integer(0, 4096, why="Ray tasks at a time")
 #: Transitions and gradient steps of the few-shot preparation at most.
 FEWSHOT_STEPS = integer(1, 10_000_000)
-#: Set to ``1`` to let a command's exception propagate with its traceback.
-DEBUG_ENV = "RESIDUAL_MPPI_DEBUG"
 
 
 def _error(command: str, exc: BaseException) -> int:
-    message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-    message = message or type(exc).__name__
-    if os.environ.get(DEBUG_ENV) == "1":
-        raise exc
-    print(f"residual-mppi {command}: error: {cli_args.cli_words(message)}", file=sys.stderr)
-    return 2
-
-
-def _user_errors() -> tuple[type[BaseException], ...]:
-    """The exceptions bad input raises inside a command: printed as one error line, status 2."""
-    import gymnasium as gym
-
-    from residual_mppi_gym.errors import ResidualMPPIError
-
-    return (ResidualMPPIError, ValueError, TypeError, KeyError, OSError, OverflowError, MemoryError, gym.error.Error)
+    return cli_args.report_error(f"residual-mppi {command}", exc)
 
 
 def _seed_list(text: str) -> tuple[int, ...]:
@@ -836,7 +820,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = argv[0]
     try:
         return COMMANDS[command](argv[1:]) or 0
-    except _user_errors() as exc:  # bad input found inside a command: one line, not a traceback
+    except cli_args.user_errors() as exc:  # bad input found inside a command: one line, not a traceback
         return _error(command, exc)
 
 

@@ -271,3 +271,51 @@ def test_trust_errors_on_the_command_line_name_the_flag(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--trusted" in err and "trusted=True" not in err and len(err.strip().splitlines()) == 1
     assert json.loads((folder / "bundle.json").read_text())["addon_reward"]["target"] == "json:loads"
+
+
+MODULE_LINES = [
+    ("residual_mppi_gym.pipelines.build_dynamics", ["--task", "nosuch", "--out", "OUT/a"]),
+    ("residual_mppi_gym.pipelines.build_dynamics", ["--task", "swimmer", "--steps", "-5", "--out", "OUT/b"]),
+    ("residual_mppi_gym.pipelines.imitation", ["--expert", "nosuch", "--env-id", "Pendulum-v1", "--out", "OUT/c"]),
+    ("residual_mppi_gym.pipelines.train_rl_baseline", ["--task", "nosuch", "--out", "OUT/d"]),
+    ("residual_mppi_gym.pipelines.train_prior", ["--env-id", "NoSuchEnv-v0", "--out", "OUT/e"]),
+    ("residual_mppi_gym.pipelines.learn_dynamics", ["--env-id", "Pendulum-v1", "--prior", "x", "--steps", "40", "--out", "OUT"]),
+    ("residual_mppi_gym.eval.rl_baselines", ["OUT/nowhere"]),
+    ("residual_mppi_gym.eval.pattern", ["OUT/nowhere"]),
+]
+
+MODULE_DRIVER = r"""
+import io, json, runpy, sys, traceback, warnings
+warnings.simplefilter("ignore")
+out = []
+for module, argv in json.loads(sys.argv[1]):
+    sys.argv = [module, *argv]
+    err = io.StringIO()
+    old, sys.stderr = sys.stderr, err
+    try:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:
+        code = "escaped"
+        err.write(traceback.format_exc())
+    finally:
+        sys.stderr = old
+    out.append([module, code, err.getvalue()])
+print(json.dumps(out))
+"""
+
+
+def test_every_python_m_entry_point_reports_bad_input_in_one_line(tmp_path):
+    """The pipelines' ``python -m`` commands (their manifests' ``reproduce``) exit 2 with one error line too."""
+    import json
+    import subprocess
+    import sys
+
+    lines = [(module, [a.replace("OUT", str(tmp_path)) for a in argv]) for module, argv in MODULE_LINES]
+    done = subprocess.run([sys.executable, "-c", MODULE_DRIVER, json.dumps(lines)], capture_output=True, text=True, timeout=300)
+    results = json.loads(done.stdout.strip().splitlines()[-1])
+    for (module, code, err), (_, argv) in zip(results, lines, strict=True):
+        errors = [line for line in err.strip().splitlines() if "error:" in line]
+        assert code == 2 and "Traceback" not in err and len(errors) == 1, (module, argv, code, err)

@@ -199,4 +199,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from residual_mppi_gym.utils.cli_args import run_module
+
+    run_module(main, "python -m residual_mppi_gym.eval.pattern")

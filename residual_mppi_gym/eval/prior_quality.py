@@ -228,7 +228,9 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from residual_mppi_gym.utils.cli_args import run_module
+
+    run_module(main, "python -m residual_mppi_gym.eval.prior_quality")
 
 
 __all__ = ["PriorQuality", "checkpoints", "format_table", "load_checkpoint", "measure"]

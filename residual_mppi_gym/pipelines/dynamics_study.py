@@ -294,4 +294,6 @@ class _Scored(gym.Wrapper):
 
 
 if __name__ == "__main__":
-    main()
+    from residual_mppi_gym.utils.cli_args import run_module
+
+    run_module(main, "python -m residual_mppi_gym.pipelines.dynamics_study")

@@ -575,4 +575,6 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from residual_mppi_gym.utils.cli_args import run_module
+
+    run_module(main, "python -m residual_mppi_gym.pipelines.imitation")

@@ -899,4 +899,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from residual_mppi_gym.utils.cli_args import run_module
+
+    run_module(main, "python -m residual_mppi_gym.pipelines.learn_dynamics")

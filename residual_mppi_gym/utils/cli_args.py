@@ -301,3 +301,47 @@ def cli_words(message: str) -> str:
     """
     message = message.replace("trusted=True (--trusted on the command line)", "--trusted")
     return message.replace("trusted=True", "--trusted")
+
+
+#: Set to ``1`` to let a command's exception propagate with its traceback (for developers).
+DEBUG_ENV = "RESIDUAL_MPPI_DEBUG"
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions bad input raises inside a command: printed as one error line, status 2."""
+    import gymnasium as gym
+
+    from residual_mppi_gym.errors import ResidualMPPIError
+
+    return (ResidualMPPIError, ValueError, TypeError, KeyError, OSError, OverflowError, MemoryError, gym.error.Error)
+
+
+def report_error(prog: str, exc: BaseException) -> int:
+    """Print ``"<prog>: error: <message>"`` (one line, in command-line words) to stderr; returns 2.
+
+    Raises:
+        BaseException: ``exc`` itself when ``RESIDUAL_MPPI_DEBUG=1`` (the traceback, for developers).
+    """
+    import os
+    import sys
+
+    message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+    message = str(message) or type(exc).__name__
+    if os.environ.get(DEBUG_ENV) == "1":
+        raise exc
+    print(f"{prog}: error: {cli_words(message)}", file=sys.stderr)
+    return 2
+
+
+def run_module(main: Callable[[], Any], prog: str) -> None:
+    """A module's ``if __name__ == "__main__":`` body: ``main()``, bad input as one line and status 2.
+
+    Exits with ``main``'s return value (0 for ``None``), 2 after a :func:`user_errors` exception.
+    """
+    import sys
+
+    try:
+        code = main()
+    except user_errors() as exc:
+        sys.exit(report_error(prog, exc))
+    sys.exit(code or 0)
