@@ -326,3 +326,22 @@ def test_from_minari_checks_the_stored_spaces_against_the_arrays(minari_root, ke
     path.write_text(json.dumps(metadata))
     with pytest.raises(CorruptFileError, match=rf"'test/spaces-v0'.*episode 0's {fragment}"):
         TransitionDataset.from_minari(minari.load_dataset("test/spaces-v0"))
+
+
+def test_a_sealed_model_file_with_nan_weights_is_refused_on_load(tmp_path):
+    """save_payload never writes NaN; a file of an old version or a crafted one (checksum recomputed) is refused."""
+    import torch
+
+    from residual_mppi_gym.dynamics.mlp import MLPDynamics
+    from residual_mppi_gym.errors import CorruptFileError
+    from residual_mppi_gym.utils.integrity import seal
+
+    box2, box1 = gym.spaces.Box(-1.0, 1.0, (2,)), gym.spaces.Box(-1.0, 1.0, (1,))
+    MLPDynamics(box2, box1, hidden=(8,)).save(tmp_path / "model.pt")
+    payload = torch.load(tmp_path / "model.pt", weights_only=True)
+    payload.pop("sha256")
+    payload["state_dict"]["net.0.weight"][0, 0] = float("nan")
+    torch.save(seal(payload), tmp_path / "nan.pt")  # a valid checksum over NaN weights
+    with pytest.raises(CorruptFileError, match=r"nan\.pt: expected finite tensors .*state_dict\['net\.0\.weight'\]"):
+        MLPDynamics.load(tmp_path / "nan.pt")
+    assert MLPDynamics.load(tmp_path / "model.pt") is not None

@@ -96,8 +96,9 @@ def load_payload(
 
     Raises:
         FileNotFoundError: no such file.
-        CorruptFileError: unreadable or truncated, its content does not match its checksum,
-            not a dict, of another format, or lacking a ``required`` entry (named).
+        CorruptFileError: unreadable or truncated, its content does not match its checksum or
+            carries none, not a dict, of another format, lacking a ``required`` entry (named), or
+            holding a NaN or inf tensor (named).
     """
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
@@ -115,4 +116,8 @@ def load_payload(
     missing = [key for key in required if key not in payload]
     if missing:
         raise CorruptFileError(f"{path}: the {what} file lacks the entries {missing} (written incompletely or edited)")
+    bad = nonfinite_tensors(payload)  # save_payload never writes these: a file of an old version, or a crafted one
+    if bad:
+        shown = ", ".join(bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
+        raise CorruptFileError(f"{path}: expected finite tensors in the {what} file, got NaN or inf in {shown}; remake it")
     return payload
