@@ -193,18 +193,17 @@ def read_episode(path: Path, method: str | None = None, seed: int | None = None)
     except (OSError, ValueError):
         return None
     if isinstance(record, dict):
-        if CHECKSUM_KEY not in record:
-            verify(record, path, "episode")  # refuses it, except inside allow_unverified()
-        else:
-            try:
-                verify(record, path, "episode")
-            except CorruptFileError as exc:
-                raise CorruptFileError(
-                    f"{path}: this episode file does not match its SHA-256 checksum, so it was edited or damaged "
-                    "after the run wrote it; restore it, or delete it to run the episode again (rerun the same "
-                    "evaluate command)"
-                ) from exc
-            record.pop(CHECKSUM_KEY)
+        try:
+            verify(record, path, "episode")
+        except CorruptFileError as exc:
+            if CHECKSUM_KEY not in record:
+                raise  # carries none: verify's own message says what to do
+            raise CorruptFileError(
+                f"{path}: this episode file does not match its SHA-256 checksum, so it was edited or damaged "
+                "after the run wrote it; restore it, or delete it to run the episode again (rerun the same "
+                "evaluate command)"
+            ) from exc
+        record.pop(CHECKSUM_KEY, None)
     if not isinstance(record, dict) or not isinstance(record.get("result"), dict):
         return None
     result = record["result"]

@@ -44,9 +44,9 @@ def _json(path: Path) -> str:
     except (ValueError, UnicodeDecodeError):
         return SKIPPED  # not JSON: not a file of ours
     if isinstance(payload, list) and path.name == "buffer_refills.json":  # the one list-shaped record, before checksums
-        from residual_mppi_gym.pipelines.train_prior import _REFILL_FORMAT
+        from residual_mppi_gym.pipelines.train_prior import REFILL_FORMAT
 
-        payload = {"format": _REFILL_FORMAT, "refills": payload}
+        payload = {"format": REFILL_FORMAT, "refills": payload}
     if not isinstance(payload, dict):
         return SKIPPED
     if CHECKSUM_KEY in payload:

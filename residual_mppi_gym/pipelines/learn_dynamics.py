@@ -66,7 +66,7 @@ from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loo
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.priors.base import check_same_box
 from residual_mppi_gym.spaces.codec import observation_codec
-from residual_mppi_gym.utils.cli_args import cli_words, output_dir
+from residual_mppi_gym.utils.cli_args import cli_words, output_dir, registered_env_spec
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, json_object, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
@@ -755,10 +755,7 @@ def _noise(text: str) -> str | float:
 def _check_env_arguments(env_id: str, env_kwargs: dict[str, Any], limit: dict[str, Any]) -> gym.Env:
     """``gym.make(env_id, **env_kwargs)``, its failures naming ``--env-id`` or ``--env-kwargs``."""
     try:
-        module, sep, name = env_id.rpartition(":")
-        if sep:  # "module:EnvId", as gym.make reads it: the module registers the id (the user's own command line)
-            importlib.import_module(module)
-        gym.spec(name)
+        registered_env_spec(env_id)
     except ImportError as exc:
         raise ValueError(f"--env-id: expected an importable module in {env_id!r}, got {exc}") from None
     except gym.error.Error as exc:

@@ -78,7 +78,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import importlib
 import json
 import math
 import platform
@@ -249,7 +248,7 @@ VEC_NORMALIZE = "vecnormalize.npz"
 #: The list of checkpoint files (and their SHA-256) the trainer wrote, in ``checkpoints/``.
 CHECKPOINT_RECORD = "record.json"
 _RECORD_FORMAT = "residual_mppi_gym.prior_checkpoints/1"
-_REFILL_FORMAT = "residual_mppi_gym.buffer_refills/1"
+REFILL_FORMAT = "residual_mppi_gym.buffer_refills/1"
 _INIT_FROM_FORMAT = "residual_mppi_gym.init_from/1"
 
 
@@ -483,7 +482,7 @@ def _with_progress(callback: Any, desc: str) -> list[Any]:
 
 def _append_refill(ckpt_dir: Path, at_steps: int, steps: int) -> None:
     refills = [*_read_refills(ckpt_dir), {"at_steps": at_steps, "steps": steps}]
-    atomic_write_json(ckpt_dir / REFILL_RECORD, {"format": _REFILL_FORMAT, "refills": refills}, sealed=True)
+    atomic_write_json(ckpt_dir / REFILL_RECORD, {"format": REFILL_FORMAT, "refills": refills}, sealed=True)
 
 
 def _read_refills(ckpt_dir: Path) -> list[dict[str, int]]:
@@ -491,8 +490,8 @@ def _read_refills(ckpt_dir: Path) -> list[dict[str, int]]:
     if not path.exists():
         return []
     stored = read_sealed_json(path, "record of buffer refills", "delete it to resume (the manifest then lists none)")
-    if stored.get("format") != _REFILL_FORMAT:
-        raise CorruptFileError(f"{path}: expected a record of format {_REFILL_FORMAT!r}, got {stored.get('format')!r}")
+    if stored.get("format") != REFILL_FORMAT:
+        raise CorruptFileError(f"{path}: expected a record of format {REFILL_FORMAT!r}, got {stored.get('format')!r}")
     record = stored.get("refills")
     if not isinstance(record, list) or not all(isinstance(r, dict) and set(r) == {"at_steps", "steps"} for r in record):
         raise CorruptFileError(f"{path}: expected a JSON list of {{'at_steps', 'steps'}} objects, got {record!r:.200}")
@@ -849,10 +848,7 @@ def check_training_arguments(parser: argparse.ArgumentParser, config: PriorTrain
     import inspect
 
     try:
-        module, sep, name = config.env_id.rpartition(":")
-        if sep:  # "module:EnvId", as gym.make reads it: the module registers the id (the user's own command line)
-            importlib.import_module(module)
-        gym.spec(name)
+        cli_args.registered_env_spec(config.env_id)
     except ImportError as exc:
         parser.error(f"argument {env_flag}: expected an importable module in {config.env_id!r}, got {exc}")
     except gym.error.Error as exc:

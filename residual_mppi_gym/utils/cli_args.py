@@ -345,3 +345,20 @@ def run_module(main: Callable[[], Any], prog: str) -> None:
     except user_errors() as exc:
         sys.exit(report_error(prog, exc))
     sys.exit(code or 0)
+
+
+def registered_env_spec(env_id: str) -> Any:
+    """The ``EnvSpec`` of a command line's env id, ``"module:EnvId"`` as ``gym.make`` reads it (the module imported first).
+
+    Raises:
+        ImportError: the ``module:`` part cannot be imported.
+        gymnasium.error.Error: the id is not registered.
+    """
+    import importlib
+
+    import gymnasium as gym
+
+    module, sep, name = env_id.rpartition(":")
+    if sep:  # the module registers the id; on the user's own command line importing it is theirs to ask
+        importlib.import_module(module)
+    return gym.spec(name)

@@ -224,13 +224,12 @@ def read_sealed_json(path: str | os.PathLike[str], what: str, redo: str, mismatc
         raise CorruptFileError(f"{path}: not a readable {what} ({type(exc).__name__}: {exc}); {redo}") from exc
     if not isinstance(payload, dict):
         raise CorruptFileError(f"{path}: not a {what} (a JSON object), got {type(payload).__name__}; {redo}")
-    if CHECKSUM_KEY not in payload:
-        verify(payload, path, what)  # refuses it, except inside allow_unverified()
-    else:
-        try:
-            verify(payload, path, what)
-        except CorruptFileError as exc:
-            raise CorruptFileError(f"{path}: {mismatch}" if mismatch else f"{exc}; {redo}") from exc
+    try:
+        verify(payload, path, what)
+    except CorruptFileError as exc:
+        if CHECKSUM_KEY not in payload:
+            raise  # carries none: verify's own message says what to do
+        raise CorruptFileError(f"{path}: {mismatch}" if mismatch else f"{exc}; {redo}") from exc
     payload.pop(CHECKSUM_KEY, None)
     return payload
 
