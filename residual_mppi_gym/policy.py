@@ -64,6 +64,10 @@ class ResidualMPPIPolicy:
             is not finite (a broken prior); by default :meth:`predict` raises
             :class:`~residual_mppi_gym.errors.PriorError` then. Either way ``predict`` never
             returns a non-finite action.
+        vec_normalize: For an SB3 model as ``prior``: the ``VecNormalize`` it was trained under, whose
+            observation statistics (a frozen copy) normalize what it reads. Without it, those of the
+            ``VecNormalize`` ``prior.get_env()`` is or wraps, if any (docs/ecosystem.md, *SB3 models as
+            they come*).
     """
 
     def __init__(
@@ -76,8 +80,10 @@ class ResidualMPPIPolicy:
         basic_reward: RewardFn | DictRewardFn | None = None,
         observation_space: gym.Space[Any] | None = None,
         safe_action: Any | None = None,
+        *,
+        vec_normalize: Any | None = None,
     ) -> None:
-        prior_policy = None if prior is None else as_prior(prior)
+        prior_policy = None if prior is None else as_prior(prior, vec_normalize=vec_normalize)
         if action_space is None:
             if prior_policy is None:
                 raise ValueError("pass action_space when there is no prior")

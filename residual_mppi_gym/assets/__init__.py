@@ -43,17 +43,20 @@ class NormalizedSB3Model(SB3Prior):
         model: The SB3 model.
         vec_normalize: Its frozen ``VecNormalize`` (``training=False``); only the observation
             statistics and ``clip_obs`` are used.
+        source: Where the statistics came from, for ``repr`` (``statistics_source``).
 
     Attributes:
         vec_normalize: The statistics.
     """
 
-    def __init__(self, model: Any, vec_normalize: Any) -> None:
+    def __init__(self, model: Any, vec_normalize: Any, *, source: str | None = None) -> None:
         if not getattr(vec_normalize, "norm_obs", False):
             raise ValueError(f"expected a VecNormalize that normalizes observations, got norm_obs={vec_normalize.norm_obs!r}")
         vec_normalize.training = False
         self.vec_normalize = vec_normalize
         super().__init__(model, vec_normalize=vec_normalize)
+        if source is not None:
+            self.statistics_source = source
 
     def predict(
         self,
@@ -76,7 +79,10 @@ class NormalizedSB3Model(SB3Prior):
         return getattr(self.model, name)
 
     def __repr__(self) -> str:
-        return f"NormalizedSB3Model({type(self.model).__name__}, clip_obs={self.vec_normalize.clip_obs})"
+        return (
+            f"NormalizedSB3Model({type(self.model).__name__}, observations normalized by the VecNormalize statistics of "
+            f"{self.statistics_source}, clip_obs={self.vec_normalize.clip_obs})"
+        )
 
 
 def available_priors() -> list[str]:
@@ -163,7 +169,12 @@ def load_prior(
     files' SHA-256s are checked against its manifest. ``load_prior(path=..., trusted=True)``
     loads a folder with ``model.zip`` (and ``manifest.json``: ``"algo"``, ``"vec_normalize"``,
     ``"files"`` hashes), or a bare ``model.zip`` with ``algo=``, through SB3's own loader, which
-    unpickles the zip's serialized entries: only for files you made or trust.
+    unpickles the zip's serialized entries: only for files you made or trust. SB3's and RL Zoo's
+    own folders load too, their ``VecNormalize`` pickle with them: ``vecnormalize.pkl`` (or
+    ``vec_normalize.pkl``) beside the zip, RL Zoo's ``<algo>/<EnvId>_1/<EnvId>.zip`` with
+    ``<EnvId>_1/<EnvId>/vecnormalize.pkl`` (the algorithm read from the folder's name)
+    (:mod:`residual_mppi_gym.priors.folders`). Without ``trusted=True`` such a folder is refused,
+    and the message names its statistics file.
 
     Args:
         name: A shipped prior (:func:`available_priors`).
@@ -180,14 +191,19 @@ def load_prior(
         FileNotFoundError: if the prior, or the statistics its manifest names, are missing.
         UntrustedFileError: ``path`` (or a path given as ``name``) without ``trusted=True``.
         CorruptFileError: a file differs from its manifest's hash, or cannot be rebuilt.
+        ValueError: a folder with several candidate statistics files, or no algorithm known.
     """
     if (name is None) == (path is None):
         raise TypeError(f"load_prior: give a shipped prior's name or path=, exactly one; got name={name!r}, path={path!r}")
     if path is not None:
         model, vec = load_prior_files(path, algo=algo, trusted=trusted, device=device)
+        source = f"the files of {os.fspath(path)!r}"
     else:
         model, vec = _load_shipped(_check_name(name), device)
-    return model if vec is None else NormalizedSB3Model(model, vec)
+        source = f"the shipped prior {name!r}"
+    if vec is None or not vec.norm_obs:  # statistics that normalize no observation change nothing
+        return model
+    return NormalizedSB3Model(model, vec, source=source)
 
 
 def dynamics_path(name: str) -> Path:

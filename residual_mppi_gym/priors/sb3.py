@@ -9,6 +9,17 @@ Supported algorithms and how each one's ``log π(u|x)`` is computed:
 * **PPO, A2C** — diagonal Gaussian from ``action_net`` and ``log_std``; a fresh
   ``DiagGaussianDistribution``. Equal to ``policy.evaluate_actions``. The mode is the mean
   clipped to the bounds, as SB3's ``predict`` clips.
+* **gSDE** (``use_sde=True``: SAC, TQC, PPO, A2C) — SB3's ``StateDependentNoiseDistribution``:
+  ``N(μ(x), diag(σ²(x)))`` with ``σ²(x)_j = Σ_i z_i(x)² exp(log_std)_ij² + ε`` (``z`` the
+  policy's latent features, ``ε`` = 1e-6), squashed by tanh for SAC/TQC (and PPO with
+  ``squash_output=True``); a fresh distribution with the policy's settings (``full_std``,
+  ``use_expln``, ``epsilon``). This density does not involve the *exploration matrix* (the noise
+  weights SB3 samples and ``reset_noise`` redraws): those only choose which action ``sample()``
+  returns, through the state-dependent noise ``z(x)ᵀW``; the distribution of the action over
+  the weights ``W ~ N(0, exp(log_std)²)`` is this Gaussian. So ``log_prob`` equals SB3's
+  ``policy.get_distribution(obs).log_prob(a)`` / ``evaluate_actions`` (PPO, A2C) and
+  ``actor.action_log_prob`` at its sampled actions (SAC, TQC), whatever noise weights are
+  current, and the mode is ``predict(deterministic=True)``'s action.
 * **TD3, DDPG** — deterministic actors: a Gaussian ``N(μ(x), σ²I)`` of stated std
   ``deterministic_std`` (in SB3's [-1, 1] scale) around the actor's action. This is *our*
   modelling choice — these policies have no likelihood — and makes Residual-MPPI's
@@ -24,6 +35,12 @@ SAC with ``HerReplayBuffer``) are supported: every method takes either flat ``(N
 in the layout of :attr:`SB3Prior.observation_codec` (what the planner passes) or a dict
 ``{key: (N, *shape_k)}`` of tensors, and feeds the networks the dict (SB3's
 ``preprocess_obs`` and ``CombinedExtractor`` run as in SB3's own calls).
+
+**Observation statistics.** A model trained under SB3's ``VecNormalize`` reads normalized
+observations: the prior normalizes the planner's raw ones with a frozen copy of the statistics
+of ``vec_normalize=``, or else of the ``VecNormalize`` the model's own env is or wraps
+(``model.get_env()``), as :mod:`residual_mppi_gym.priors.statistics` describes. ``repr(prior)``
+says which.
 
 **Gradients.** The adapter evaluates the networks under ``torch.no_grad``: priors are
 frozen during planning.
@@ -68,7 +85,7 @@ from residual_mppi_gym.priors.base import Observation, PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec
 
 if TYPE_CHECKING:
-    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.distributions import Distribution
 
 Tensor = torch.Tensor
 
@@ -117,11 +134,20 @@ class SB3Prior(PriorPolicy):
             log-prob (see the module docstring).
         vec_normalize: Optional ``VecNormalize`` whose observation statistics the model
             was trained with; observations are normalized the same way before the networks
-            (for a Dict model, the keys in its ``norm_obs_keys``).
+            (for a Dict model, the keys in its ``norm_obs_keys``). ``None``: those of the
+            ``VecNormalize`` ``model.get_env()`` is or wraps, if any. A frozen copy is kept
+            (:mod:`residual_mppi_gym.priors.statistics`).
 
     Attributes:
         observation_space: The Box of the rows the prior reads (for a Dict model, the flat Box).
         observation_codec: For a Dict model, how flat rows split into its keys; else ``None``.
+        statistics_source: Where the observation statistics came from (``"vec_normalize="``,
+            ``"model.get_env()"``, a file), or ``None`` when the networks read raw observations.
+        use_sde: Whether the policy uses gSDE (SB3's state-dependent noise distribution).
+
+    Raises:
+        TypeError: ``model`` is not a supported SB3 model, or ``vec_normalize`` not a ``VecNormalize``.
+        SpaceMismatchError: ``vec_normalize`` normalizes another observation space than the model's.
     """
 
     def __init__(
@@ -150,14 +176,29 @@ class SB3Prior(PriorPolicy):
             raise ValueError(f"boundary_eps must be in (0, 1), got {boundary_eps}")
         if deterministic_std <= 0:
             raise ValueError(f"deterministic_std must be positive, got {deterministic_std}")
-        if getattr(self.policy, "use_sde", False) or getattr(getattr(self.policy, "actor", None), "use_sde", False):
-            raise NotImplementedError("SB3Prior does not support gSDE policies (use_sde=True)")
+        from residual_mppi_gym.priors.statistics import resolve_statistics
+
         self.deterministic_std = float(deterministic_std)
         self.boundary_eps = float(boundary_eps)
         self.m = int(self.action_space.shape[0])
         self.scaled = self.kind in ("squashed", "deterministic") or bool(getattr(self.policy, "squash_output", False))
-        self._vec_normalize = vec_normalize
+        net = self.policy.actor if self.kind == "squashed" else self.policy
+        self.use_sde = self.kind != "deterministic" and bool(getattr(net, "use_sde", False))
+        # The action distribution whose settings a fresh gSDE distribution copies (never used itself: it keeps state).
+        self._sde_source: Any = net.action_dist if self.use_sde else None
+        # tanh-squashed actions (SAC/TQC, PPO/A2C with gSDE and squash_output): clamped inside ±1 for the log-prob.
+        self._tanh = self.kind == "squashed" or getattr(self._sde_source, "bijector", None) is not None
+        self._vec_normalize, self.statistics_source = resolve_statistics(model, vec_normalize)
         self._sync()
+
+    def __repr__(self) -> str:
+        algo = type(self.model).__name__ + (", gSDE" if self.use_sde else "")
+        if self._vec_normalize is None:
+            return f"{type(self).__name__}({algo}, raw observations)"
+        return (
+            f"{type(self).__name__}({algo}, observations normalized by the VecNormalize statistics of "
+            f"{self.statistics_source} (frozen copy, clip_obs={self._vec_normalize.clip_obs}))"
+        )
 
     @classmethod
     def from_file(
@@ -189,7 +230,10 @@ class SB3Prior(PriorPolicy):
         from residual_mppi_gym.priors.loading import read_prior_folder
 
         model, vec_normalize = read_prior_folder(path, algo=algo, trusted=trusted, device=device)
-        return cls(model, vec_normalize=vec_normalize, **kwargs)
+        prior = cls(model, vec_normalize=vec_normalize, **kwargs)
+        if vec_normalize is not None:
+            prior.statistics_source = f"the files of {os.fspath(path)!r}"
+        return prior
 
     def _sync(self) -> None:
         """Cache device, dtype and scaling tensors of the policy's current placement."""
@@ -258,10 +302,12 @@ class SB3Prior(PriorPolicy):
         return action * self._half_range + self._mid if self.scaled else action
 
     # -- distributions -----------------------------------------------------------------
-    def _params(self, obs: Tensor | dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """``(N, m)`` mean (pre-squash for SAC/TQC) and ``(N, m)`` or ``(m,)`` log-std.
+    def _params(self, obs: Tensor | dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor | None]:
+        """``(N, m)`` mean (pre-squash for SAC/TQC), log-std, and (gSDE) ``(N, d)`` latent features.
 
-        SB3's ``get_action_dist_params`` (SAC/TQC without gSDE, refused in ``__init__``),
+        The log-std is ``(N, m)`` (SAC/TQC, TD3/DDPG), ``(m,)`` (PPO/A2C) or, with gSDE, the
+        ``(d, m)`` (or ``(d, 1)``) parameter of the noise weights; the latent features are
+        ``None`` without gSDE. SB3's ``get_action_dist_params`` (SAC/TQC),
         ``mlp_extractor.forward_actor`` + ``action_net`` (PPO/A2C) or ``actor`` (TD3/DDPG), with
         the MLPs in row blocks (the module docstring's *Precision and speed*).
         """
@@ -271,16 +317,22 @@ class SB3Prior(PriorPolicy):
         if self.kind == "squashed":
             actor = self.policy.actor
             features = self._features(actor, obs, actor.features_extractor, p)
+            if self.use_sde:  # mu: Linear, or Linear + Hardtanh(±clip_mean); latent_sde = latent_pi
+                latent = mlp_forward(actor.latent_pi, features, p)
+                return actor.mu(latent), actor.log_std, latent
             mean, log_std = mlp_heads(actor.latent_pi, features, (actor.mu, actor.log_std), p)
-            return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
+            return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), None
         if self.kind == "gaussian":
             policy = self.policy
             features = self._features(policy, obs, policy.pi_features_extractor, p)
+            if self.use_sde:  # latent_sde = latent_pi
+                latent = mlp_forward(policy.mlp_extractor.policy_net, features, p)
+                return policy.action_net(latent), policy.log_std, latent
             (mean,) = mlp_heads(policy.mlp_extractor.policy_net, features, (policy.action_net,), p)
-            return mean, policy.log_std
+            return mean, policy.log_std, None
         actor = self.policy.actor  # TD3/DDPG: mu = [Linear, ReLU, …, Linear, Tanh]; its last Linear in float32
         mean = mlp_forward(actor.mu, self._features(actor, obs, actor.features_extractor, p), p)
-        return mean, torch.full_like(mean, math.log(self.deterministic_std))
+        return mean, torch.full_like(mean, math.log(self.deterministic_std)), None
 
     def _features(self, owner: Any, obs: Tensor | dict[str, Tensor], extractor: Any, p: str) -> Tensor:
         """SB3's ``extract_features``; under ``"bf16"`` any matmul of the extractor (a CNN, a custom one) in bfloat16."""
@@ -307,17 +359,37 @@ class SB3Prior(PriorPolicy):
         heads = [mlp_forward(q_net, x, p).mean(dim=1) for q_net in critic.q_networks]
         return torch.stack(heads, dim=1).min(dim=1).values
 
-    def _distribution(self, mean: Tensor, log_std: Tensor) -> DiagGaussianDistribution:
-        """A fresh SB3 distribution (never the policy's shared, stateful ``action_dist``)."""
-        from stable_baselines3.common.distributions import DiagGaussianDistribution, SquashedDiagGaussianDistribution
+    def _distribution(self, mean: Tensor, log_std: Tensor, latent_sde: Tensor | None = None) -> Distribution:
+        """A fresh SB3 distribution (never the policy's shared, stateful ``action_dist``).
 
-        cls = SquashedDiagGaussianDistribution if self.kind == "squashed" else DiagGaussianDistribution
+        With gSDE (``latent_sde`` given) a ``StateDependentNoiseDistribution`` of the policy's own
+        settings; its density does not read the exploration matrix (the module docstring).
+        """
+        from stable_baselines3.common.distributions import (
+            DiagGaussianDistribution,
+            SquashedDiagGaussianDistribution,
+            StateDependentNoiseDistribution,
+        )
+
         # torch's argument validation is off here, as under ``python -O``: a non-finite network output
         # then yields NaN actions / log-probs, which the planner reports (PriorError) or masks, the
         # same with and without -O, instead of an obscure "Expected parameter loc ..." ValueError.
         previous = torch.distributions.Distribution._validate_args
         torch.distributions.Distribution.set_default_validate_args(False)
         try:
+            if latent_sde is not None:
+                src = self._sde_source
+                sde = StateDependentNoiseDistribution(
+                    self.m,
+                    full_std=src.full_std,
+                    use_expln=src.use_expln,
+                    squash_output=src.bijector is not None,
+                    learn_features=src.learn_features,
+                    epsilon=src.epsilon,
+                )
+                sde.latent_sde_dim = src.latent_sde_dim  # what get_std reads when full_std is False
+                return sde.proba_distribution(mean, log_std, latent_sde)
+            cls = SquashedDiagGaussianDistribution if self.kind == "squashed" else DiagGaussianDistribution
             return cls(self.m).proba_distribution(mean, log_std)
         finally:
             torch.distributions.Distribution.set_default_validate_args(previous)
@@ -326,7 +398,7 @@ class SB3Prior(PriorPolicy):
         if action.shape[-1] != self.m:
             raise SpaceMismatchError(f"SB3Prior.log_prob: expected actions with {self.m} dimensions, got {tuple(action.shape)}")
         a = self.to_sb3(action)
-        if self.kind == "squashed":
+        if self._tanh:
             bound = 1.0 - self.boundary_eps
             a = torch.clamp(a, -bound, bound)
         return a
@@ -334,8 +406,7 @@ class SB3Prior(PriorPolicy):
     @torch.no_grad()
     def mode(self, obs: Observation) -> Tensor:
         """``(N, n)`` (or a dict of ``(N, *shape_k)``) ``-> (N, m)``: the action SB3's deterministic ``predict`` takes."""
-        mean, log_std = self._params(self._obs(obs))
-        action = self._distribution(mean, log_std).mode()
+        action = self._distribution(*self._params(self._obs(obs))).mode()
         action = torch.clamp(self.from_sb3(action), self._low, self._high)
         ref = self._like(obs)
         return action.to(device=ref.device, dtype=ref.dtype)
@@ -344,8 +415,7 @@ class SB3Prior(PriorPolicy):
     def log_prob(self, obs: Observation, action: Tensor) -> Tensor:
         """``(N, n)`` (or a dict of ``(N, *shape_k)``), ``(N, m) -> (N,)``: SB3's log-likelihood of env-unit actions."""
         a = self._sb3_actions_for_log_prob(action)
-        mean, log_std = self._params(self._obs(obs))
-        lp = self._distribution(mean, log_std).log_prob(a)
+        lp = self._distribution(*self._params(self._obs(obs))).log_prob(a)
         ref = self._like(obs)
         return lp.to(device=ref.device, dtype=ref.dtype)
 
@@ -354,11 +424,13 @@ class SB3Prior(PriorPolicy):
         """``(B, n)`` (or a dict of ``(B, *shape_k)``), ``(B, K, m) -> (B, K)``: one forward per observation."""
         batch, samples, m = action.shape
         a = self._sb3_actions_for_log_prob(action).reshape(batch * samples, m)
-        mean, log_std = self._params(self._obs(obs))
+        mean, log_std, latent = self._params(self._obs(obs))
         mean = mean.repeat_interleave(samples, dim=0)
-        if log_std.dim() == 2:
+        if latent is not None:  # gSDE: the (d, m) log_std is the weights' parameter, shared by every row
+            latent = latent.repeat_interleave(samples, dim=0)
+        elif log_std.dim() == 2:
             log_std = log_std.repeat_interleave(samples, dim=0)
-        lp = self._distribution(mean, log_std).log_prob(a)
+        lp = self._distribution(mean, log_std, latent).log_prob(a)
         ref = self._like(obs)
         return lp.view(batch, samples).to(device=ref.device, dtype=ref.dtype)
 

@@ -28,8 +28,10 @@ whatever the file says, so loading either from an untrusted source executes its 
 
 **User paths.** Loading an SB3 zip or a ``.pkl`` from a path the package does not ship goes
 through SB3's own loader or ``pickle``; it needs ``trusted=True`` and raises
-:class:`~residual_mppi_gym.errors.UntrustedFileError` otherwise (:func:`require_trusted`).
-An ``.npz`` of statistics never needs it: it cannot execute code.
+:class:`~residual_mppi_gym.errors.UntrustedFileError` otherwise (:func:`require_trusted`;
+for a folder holding statistics, :func:`load_user_files`'s refusal names that file).
+An ``.npz`` of statistics never needs it: it cannot execute code. Which files a user folder
+holds (SB3's and RL Zoo's layouts, their ``vecnormalize.pkl``) is :mod:`~residual_mppi_gym.priors.folders`.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import algo_class
+from residual_mppi_gym.priors.folders import find_prior_files, stated_statistics
 from residual_mppi_gym.utils.integrity import seal, verify, verify_file
 from residual_mppi_gym.utils.io import atomic_path
 from residual_mppi_gym.utils.pipeline import read_manifest as read_sealed_manifest
@@ -735,15 +738,19 @@ def verify_files(folder: Path, manifest: Mapping[str, Any], names: list[str], *,
 def load_user_files(
     path: str | os.PathLike[str], algo: str | None = None, *, trusted: bool = False, device: str = "cpu"
 ) -> tuple[Any, Any | None, dict[str, Any] | None]:
-    """A prior from a user path: a ``model.zip``, or a folder with ``model.zip`` and ``manifest.json``.
+    """A prior from a user path: a model zip, or a folder in one of the layouts of :mod:`~residual_mppi_gym.priors.folders`.
 
     The files load with SB3's own ``load`` (and ``pickle`` for a ``.pkl`` of statistics), so
     ``trusted=True`` is required. A folder's manifest names the algorithm (``"algo"``) and the
-    statistics (``"vec_normalize"``); the hashes it records (``"files"``) are checked.
+    statistics (``"vec_normalize"``); the hashes it records (``"files"``) are checked. Without a
+    manifest naming them, SB3's and RL Zoo's ``vecnormalize.pkl`` / ``vec_normalize.pkl`` (beside
+    the zip, or in RL Zoo's ``<EnvId>/`` folder beside it) are the statistics, and RL Zoo's
+    folder names give the algorithm: statistics are never left behind.
 
     Args:
         path: The zip or the folder.
-        algo: The algorithm (``"SAC"``, ``"PPO"``, ...); needed for a bare zip or a manifest without one.
+        algo: The algorithm (``"SAC"``, ``"PPO"``, ...); needed where neither a manifest nor
+            RL Zoo's layout names it.
         trusted: The caller's statement that the files are theirs or trusted.
         device: Torch device.
 
@@ -751,34 +758,49 @@ def load_user_files(
         ``(model, vec_normalize or None, manifest or None)``.
 
     Raises:
-        UntrustedFileError: without ``trusted=True`` (nothing is read).
-        FileNotFoundError: no model where expected.
-        ValueError: no algorithm known, or ``algo`` contradicts the manifest.
+        UntrustedFileError: without ``trusted=True`` (nothing is unpickled; the message names
+            the statistics file the folder holds, if any).
+        FileNotFoundError: no model where expected, or statistics the manifest names are missing.
+        ValueError: no algorithm known, ``algo`` contradicts the manifest, or several candidate
+            statistics files.
     """
     path = Path(path)
-    require_trusted(path, "prior", trusted)
-    manifest: dict[str, Any] | None = None
-    if path.is_dir():
-        folder, model_path = path, path / "model.zip"
-        if (folder / "manifest.json").exists():
-            manifest = read_sealed_manifest(folder / "manifest.json")
-    else:
-        folder, model_path = path.parent, path
-    if not model_path.is_file():
-        raise FileNotFoundError(f"expected an SB3 model zip at {model_path}, got no such file")
+    if trusted is not True:
+        _refuse_untrusted(path)
+    files = find_prior_files(path)  # names only: nothing is opened
+    manifest = read_sealed_manifest(files.manifest) if files.manifest is not None else None  # JSON: no code runs
+    stats = stated_statistics(files, manifest)
     stated = manifest.get("algo") if manifest else None
     if algo is not None and stated is not None and str(algo).upper() != str(stated).upper():
         raise ValueError(f"{path}: algo={algo!r} was given, its manifest says {stated!r}")
-    name = algo or stated
+    name = algo or stated or files.algo
     if name is None:
         raise ValueError(f"{path}: which SB3 algorithm saved it is unknown; pass algo= ('SAC', 'PPO', ...)")
     stats_name = manifest.get("vec_normalize") if manifest else None
     if manifest is not None:
-        verify_files(folder, manifest, [model_path.name, *([stats_name] if stats_name else [])], required=False, source=str(path))
-    model = load_model_trusted(model_path, algo_class(str(name)), trusted=trusted, device=device)
-    if not stats_name:
+        names = [files.model.name, *([str(stats_name)] if stats_name else [])]
+        verify_files(files.folder, manifest, names, required=False, source=str(path))
+    model = load_model_trusted(files.model, algo_class(str(name)), trusted=trusted, device=device)
+    if stats is None:
         return model, None, manifest
-    stats = folder / stats_name
     if not stats.exists():
         raise FileNotFoundError(f"{path} was trained on normalized observations: expected {stats}, got no such file")
     return model, load_vec_normalize(stats, trusted=trusted), manifest
+
+
+def _refuse_untrusted(path: Path) -> None:
+    """The :class:`UntrustedFileError` for a user prior path, naming the statistics file it holds, if any."""
+    try:  # only names and the manifest's JSON are read, to say what would be loaded
+        files = find_prior_files(path)
+        stats = stated_statistics(files, read_sealed_manifest(files.manifest) if files.manifest is not None else None)
+    except (OSError, ValueError, CorruptFileError):
+        stats = None
+    if stats is None:
+        require_trusted(path, "prior", False)
+        return
+    held = "arrays" if stats.suffix == ".npz" else "a pickle"
+    raise UntrustedFileError(
+        f"refusing to load the prior {os.fspath(path)!r} without trusted=True: it holds the VecNormalize statistics "
+        f"{os.fspath(stats)!r} ({held}) that its model {os.fspath(files.model)!r} was trained under, and would load them "
+        f"with it: {_TRUST_HINT}"
+    )

@@ -245,6 +245,10 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             dominate, before a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` (once per
             episode each; ``info["inert"]`` and ``info["control_cost_dominates"]`` flag every such
             step). ``None``: never warn (the flags stay).
+        vec_normalize: For an SB3 model as ``prior``: the ``VecNormalize`` it was trained under, whose
+            observation statistics (a frozen copy) normalize what it reads. Without it, those of the
+            ``VecNormalize`` ``prior.get_env()`` is or wraps, if any (docs/ecosystem.md, *SB3 models as
+            they come*).
 
     **Diagnostics** (docs/quickstart.md, "Diagnostics"): a step is *inert* when one sample took
     all the weight (effective sample size < 1.05) and the plan kept the prior's action (within
@@ -272,6 +276,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         basic_weight: float | None = None,
         safe_action: Any | None = None,
         warn_after: int | None = 10,
+        vec_normalize: Any | None = None,
     ) -> None:
         # The prior, the model and the rewards are shared, not copied, by an env rebuilt from its spec.
         gym.utils.RecordConstructorArgs.__init__(
@@ -287,6 +292,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             basic_weight=basic_weight,
             safe_action=safe_action,
             warn_after=warn_after,
+            vec_normalize=vec_normalize,
         )
         gym.Wrapper.__init__(self, env)
         if isinstance(env.observation_space, gym.spaces.Tuple):
@@ -309,7 +315,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         if not isinstance(config, MPPIConfig):
             hint = " (build one with MPPIConfig(**your_dict))" if isinstance(config, dict) else ""
             raise TypeError(f"config must be an MPPIConfig, got {type(config).__name__}{hint}")
-        prior_policy = None if config.objective == "full" and prior is None else as_prior(prior)
+        prior_policy = None if config.objective == "full" and prior is None else as_prior(prior, vec_normalize=vec_normalize)
         if codec is not None:
             check_dict_components(codec, prior_policy, dynamics)
         else:
