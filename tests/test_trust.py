@@ -17,7 +17,7 @@ import torch
 from residual_mppi_gym import assets
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.pipelines.train_prior import algo_class
-from residual_mppi_gym.priors import SB3Prior, sb3_files
+from residual_mppi_gym.priors import SB3Prior, allowlists
 from residual_mppi_gym.utils.integrity import content_digest, seal_json
 from residual_mppi_gym.utils.pipeline import file_hashes
 
@@ -245,10 +245,10 @@ def test_statistics_npz_carries_its_own_checksum(tmp_path):
 
 
 def test_plain_policy_kwargs_name_allowlisted_classes_only():
-    plain = sb3_files.policy_kwargs_to_plain({"net_arch": (64, 64), "activation_fn": torch.nn.Tanh})
+    plain = allowlists.policy_kwargs_to_plain({"net_arch": (64, 64), "activation_fn": torch.nn.Tanh})
     assert plain == {"net_arch": [64, 64], "activation_fn": "torch.nn.Tanh"}
-    assert sb3_files.policy_kwargs_from_plain(plain)["activation_fn"] is torch.nn.Tanh
+    assert allowlists.policy_kwargs_from_plain(plain)["activation_fn"] is torch.nn.Tanh
     with pytest.raises(ValueError, match="not one of the classes"):
-        sb3_files.policy_kwargs_to_plain({"activation_fn": torch.nn.Bilinear})
+        allowlists.policy_kwargs_to_plain({"activation_fn": torch.nn.Bilinear})
     with pytest.raises(CorruptFileError, match="not one of"):
-        sb3_files.policy_kwargs_from_plain({"activation_fn": "os.system"})
+        allowlists.policy_kwargs_from_plain({"activation_fn": "os.system"})

@@ -12,10 +12,10 @@ whatever the file says, so loading either from an untrusted source executes its 
   unpickles none of them. The values are rebuilt from plain data (the prior manifest's ``"sb3"``
   section, written by :func:`describe_model`): the spaces (:func:`space_description`), the
   policy class (by its alias in the algorithm's ``policy_aliases``), ``policy_kwargs`` in JSON
-  form (classes named from allowlists: :data:`ACTIVATION_FUNCTIONS`, :data:`OPTIMIZERS`,
-  :data:`FEATURES_EXTRACTORS`), constant schedules as numbers, buffer classes from
-  :data:`BUFFER_CLASSES`, ``train_freq`` as ``[n, unit]``; anything else serialized (the last
-  observation, episode-info deques, action noise: not needed to act) becomes ``None``. The zip
+  form (classes named from the allowlists of :mod:`~residual_mppi_gym.priors.allowlists`),
+  constant schedules as numbers, buffer classes from its ``BUFFER_CLASSES``, ``train_freq`` as
+  ``[n, unit]``; anything else serialized (the last observation, episode-info deques, action
+  noise: not needed to act) becomes ``None``. The zip
   is read once into memory, so SB3 parses the very bytes that were checked. The ``.pth``
   entries (weights, optimizer states) are loaded by SB3 with ``torch.load(weights_only=True)``
   (SB3 >= 2.3; checked in 2.9.2's ``save_util.load_from_zip_file``), which unpickles no code.
@@ -43,7 +43,7 @@ import json
 import os
 import zipfile
 from collections import OrderedDict
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,7 @@ import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.priors.algorithms import algo_class
+from residual_mppi_gym.priors.allowlists import BUFFER_CLASSES, policy_kwargs_from_plain, policy_kwargs_to_plain, to_plain
 from residual_mppi_gym.priors.folders import find_prior_files, stated_statistics
 from residual_mppi_gym.utils.integrity import seal, verify, verify_file
 from residual_mppi_gym.utils.io import atomic_path
@@ -115,142 +116,6 @@ def space_from_description(stored: Mapping[str, Any], what: str = "space") -> gy
         raise CorruptFileError(
             f"the stored {what} is not a Box or Dict-of-Box description ({type(exc).__name__}: {exc})"
         ) from exc
-
-
-# -- allowlists of the classes plain data may name -----------------------------------------------
-def _named(*classes: type[Any]) -> dict[str, type[Any]]:
-    return {f"{c.__module__}.{c.__qualname__}": c for c in classes}
-
-
-@functools.cache
-def _activation_functions() -> dict[str, type[Any]]:
-    import torch.nn as nn
-
-    names = ("ReLU", "ReLU6", "LeakyReLU", "ELU", "SELU", "CELU", "GELU", "SiLU", "Mish", "Tanh", "Sigmoid",
-             "Softplus", "Softsign", "Hardtanh", "Hardswish", "Hardsigmoid", "Tanhshrink", "Identity")  # fmt: skip
-    return {f"torch.nn.{n}": getattr(nn, n) for n in names}
-
-
-@functools.cache
-def _optimizers() -> dict[str, type[Any]]:
-    import torch.optim as optim
-
-    out = {f"torch.optim.{n}": getattr(optim, n) for n in ("Adam", "AdamW", "RMSprop", "SGD", "Adamax", "NAdam", "RAdam")}
-    from stable_baselines3.common.sb2_compat.rmsprop_tf_like import RMSpropTFLike
-
-    return {**out, **_named(RMSpropTFLike)}
-
-
-@functools.cache
-def _features_extractors() -> dict[str, type[Any]]:
-    from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
-
-    return _named(FlattenExtractor, CombinedExtractor, NatureCNN)
-
-
-@functools.cache
-def _buffer_classes() -> dict[str, type[Any]]:
-    from stable_baselines3.common.buffers import DictReplayBuffer, DictRolloutBuffer, ReplayBuffer, RolloutBuffer
-
-    out: dict[str, type[Any]] = {c.__name__: c for c in (ReplayBuffer, DictReplayBuffer, RolloutBuffer, DictRolloutBuffer)}
-    try:
-        from stable_baselines3.common.buffers import NStepReplayBuffer
-    except ImportError:  # pragma: no cover - older SB3
-        return out
-    return {**out, "NStepReplayBuffer": NStepReplayBuffer}
-
-
-class _Allowlist(Mapping[str, type[Any]]):
-    """A read-only name -> class mapping built on first use (SB3 and torch are imported lazily)."""
-
-    def __init__(self, build: Callable[[], dict[str, type[Any]]]) -> None:
-        self._build = build
-
-    def __getitem__(self, key: str) -> type[Any]:
-        return self._build()[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._build())
-
-    def __len__(self) -> int:
-        return len(self._build())
-
-
-#: ``policy_kwargs["activation_fn"]`` values plain data may name (``"torch.nn.ReLU"``, ...).
-ACTIVATION_FUNCTIONS: Mapping[str, type[Any]] = _Allowlist(_activation_functions)
-#: ``policy_kwargs["optimizer_class"]`` values (``"torch.optim.Adam"``, ...).
-OPTIMIZERS: Mapping[str, type[Any]] = _Allowlist(_optimizers)
-#: ``policy_kwargs["features_extractor_class"]`` values (SB3's own extractors).
-FEATURES_EXTRACTORS: Mapping[str, type[Any]] = _Allowlist(_features_extractors)
-#: ``replay_buffer_class`` / ``rollout_buffer_class`` values, by class name.
-BUFFER_CLASSES: Mapping[str, type[Any]] = _Allowlist(_buffer_classes)
-
-_CLASS_KWARGS = {"activation_fn": ACTIVATION_FUNCTIONS, "optimizer_class": OPTIMIZERS,
-                 "features_extractor_class": FEATURES_EXTRACTORS}  # fmt: skip
-
-
-def _plain(value: Any, where: str) -> Any:
-    """``value`` as JSON data (tuples become lists); raises ``ValueError`` for anything else."""
-    if value is None or isinstance(value, (bool, str)):
-        return value
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value)
-    if isinstance(value, (list, tuple)):
-        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
-    if isinstance(value, Mapping):
-        if not all(isinstance(k, str) for k in value):
-            raise ValueError(f"{where} has non-string keys {list(value)}: it cannot be stored as plain data")
-        return {k: _plain(v, f"{where}[{k!r}]") for k, v in value.items()}
-    raise ValueError(f"{where} = {value!r} ({type(value).__name__}) cannot be stored as plain data")
-
-
-def policy_kwargs_to_plain(kwargs: Mapping[str, Any] | None) -> dict[str, Any]:
-    """SB3 ``policy_kwargs`` in JSON form: classes by allowlisted name, everything else plain.
-
-    Raises:
-        ValueError: a class outside the allowlists, or a value that is not plain data.
-    """
-    out: dict[str, Any] = {}
-    for key, value in dict(kwargs or {}).items():
-        if key in _CLASS_KWARGS and isinstance(value, type):
-            names = [name for name, cls in _CLASS_KWARGS[key].items() if cls is value]
-            if not names:
-                raise ValueError(
-                    f"policy_kwargs[{key!r}] = {value.__module__}.{value.__qualname__} is not one of the classes plain data "
-                    f"may name: {sorted(_CLASS_KWARGS[key])}"
-                )
-            out[key] = names[0]
-        else:
-            out[key] = _plain(value, f"policy_kwargs[{key!r}]")
-    return out
-
-
-def policy_kwargs_from_plain(plain: Mapping[str, Any], source: str = "the manifest") -> dict[str, Any]:
-    """Inverse of :func:`policy_kwargs_to_plain`.
-
-    Raises:
-        CorruptFileError: a class name outside the allowlists, or a malformed ``net_arch``.
-    """
-    if not isinstance(plain, Mapping):
-        raise CorruptFileError(f"{source}: policy_kwargs should be a dict, got {type(plain).__name__}")
-    out: dict[str, Any] = {}
-    for key, value in plain.items():
-        if key in _CLASS_KWARGS:
-            if value not in _CLASS_KWARGS[key]:
-                raise CorruptFileError(f"{source}: policy_kwargs[{key!r}] = {value!r} is not one of {sorted(_CLASS_KWARGS[key])}")
-            out[key] = _CLASS_KWARGS[key][value]
-        else:
-            out[key] = value
-    arch = out.get("net_arch")
-
-    def ints(v: Any) -> bool:
-        return isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v)
-
-    if arch is not None and not (ints(arch) or (isinstance(arch, Mapping) and all(ints(v) for v in arch.values()))):
-        raise CorruptFileError(f"{source}: policy_kwargs['net_arch'] should be a list of ints or a dict of them, got {arch!r}")
-    return out
 
 
 # -- the zip's data JSON -------------------------------------------------------------------------
@@ -318,8 +183,8 @@ _ENCODERS: dict[str, Any] = {
     "clip_range_vf": lambda model, v: _constant(v, "clip_range_vf"),
     "replay_buffer_class": lambda model, v: _buffer_name(v, "replay_buffer_class"),
     "rollout_buffer_class": lambda model, v: _buffer_name(v, "rollout_buffer_class"),
-    "replay_buffer_kwargs": lambda model, v: _plain(v, "replay_buffer_kwargs"),
-    "rollout_buffer_kwargs": lambda model, v: _plain(v, "rollout_buffer_kwargs"),
+    "replay_buffer_kwargs": lambda model, v: to_plain(v, "replay_buffer_kwargs"),
+    "rollout_buffer_kwargs": lambda model, v: to_plain(v, "rollout_buffer_kwargs"),
     "train_freq": lambda model, v: _train_freq(v),
 }
 
