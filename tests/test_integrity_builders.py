@@ -20,7 +20,7 @@ from residual_mppi_gym.eval.harness import RESULT_FIELDS, episode_path, open_run
 from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
 from residual_mppi_gym.eval.report import read_results, write_report
 from residual_mppi_gym.pipelines.build_dynamics import DynamicsBuildConfig, build_dynamics, main, read_data_plan
-from residual_mppi_gym.racing.build_split import SplitBuildConfig, build
+from residual_mppi_gym.pipelines.build_split import SplitBuildConfig, build
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, allow_unverified, sha256_file, verify
 from residual_mppi_gym.utils.io import atomic_write_json

@@ -60,10 +60,8 @@ LAYER_OF = {
     "residual_mppi_gym.tasks": "tasks",
     # pipelines: what builds shipped files (data -> model, env -> prior) and studies that build on it
     "residual_mppi_gym.pipelines": "pipelines",
-    "residual_mppi_gym.racing.build_split": "pipelines",  # the racing case's builder, beside its model
     # eval: the harness, reports, figures, each task's report hooks
     "residual_mppi_gym.eval": "eval",
-    "residual_mppi_gym.racing.report": "eval",
     "residual_mppi_gym.tuning": "eval",  # tune_config scores configs by episodes (eval.episodes.run_episode)
     # cli: the command line
     "residual_mppi_gym.cli": "cli",
@@ -434,6 +432,8 @@ def test_no_forward_is_left_and_old_paths_are_gone(graph):
         "residual_mppi_gym.dynamics.build_split": None,
         "residual_mppi_gym.rewards.highway": None,
         "residual_mppi_gym.eval.racing": None,
+        "residual_mppi_gym.racing.report": None,
+        "residual_mppi_gym.racing.build_split": None,
         "residual_mppi_gym.eval.plots": None,
         "residual_mppi_gym.utils.deprecation": None,
         "residual_mppi_gym.utils.imports": None,
@@ -511,13 +511,77 @@ def folder_pairs(graph: Graph) -> set[frozenset[str]]:
     return {frozenset((a, b)) for a, b in edges if a and b and a != b and (b, a) in edges}
 
 
-#: The folder pairs left (docs/architecture.md, "Folders that still import each other"): the racing case's folder
-#: holds three layers. A new pair fails the test below; removing one means deleting it here.
-KNOWN_FOLDER_PAIRS = {frozenset(("dynamics", "racing")), frozenset(("envs", "racing")), frozenset(("eval", "racing"))}
+#: The folders (and top-level modules) of the package, lowest first (docs/architecture.md, "Folders"): a folder imports
+#: only those before it, with every kind of import counted. A new folder has to be given its place here.
+FOLDER_ORDER = (
+    # base
+    "_version",
+    "errors",
+    "types",
+    "utils",
+    # core: the method's parts, the racing case's problem code and env registration, the Gymnasium-facing layer
+    "nn",
+    "rewards",
+    "spaces",
+    "priors",
+    "dynamics",
+    "planner",
+    "racing",
+    "envs",
+    "trust",
+    "policy_files",
+    "policy",
+    "wrappers",
+    "bundle",
+    # then one folder a layer
+    "assets",
+    "tasks",
+    "pipelines",
+    "eval",
+    "tuning",
+    "cli",
+)
 
 
-def test_no_new_pair_of_folders_imports_each_other(graph):
+def folders_upward(graph: Graph) -> list[Edge]:
+    """Edges from a folder to one at or after it in :data:`FOLDER_ORDER` (but within a folder)."""
+    rank = {folder: i for i, folder in enumerate(FOLDER_ORDER)}
+    return [
+        e
+        for e in graph.edges
+        if folder_of(e.source) and folder_of(e.target) and folder_of(e.source) != folder_of(e.target)
+        and rank[folder_of(e.target)] > rank[folder_of(e.source)]
+    ]  # fmt: skip
+
+
+def test_every_folder_has_a_place(graph):
+    folders = {folder_of(m) for m in graph.known} - {""}
+    assert not folders - set(FOLDER_ORDER), f"add these folders to FOLDER_ORDER: {sorted(folders - set(FOLDER_ORDER))}"
+    assert len(set(FOLDER_ORDER)) == len(FOLDER_ORDER)
+
+
+def test_no_two_folders_import_each_other(graph):
+    """0 folder pairs (issue 38 item 2; 9 before pipelines/, then 3, all the racing case's)."""
     pairs = folder_pairs(graph)
-    assert pairs <= KNOWN_FOLDER_PAIRS, f"folders importing each other: {sorted(sorted(p) for p in pairs - KNOWN_FOLDER_PAIRS)}"
-    gone = sorted(sorted(p) for p in KNOWN_FOLDER_PAIRS - pairs)
-    assert not gone, f"these pairs no longer import each other: delete them from KNOWN_FOLDER_PAIRS: {gone}"
+    assert not pairs, f"folders importing each other: {sorted(sorted(p) for p in pairs)}"
+
+
+def test_no_folder_imports_one_above_it(graph):
+    """0 arrows back up between folders, so no folder circle of any length: module-level, function-level,
+    ``TYPE_CHECKING`` and lazy imports alike (issue 38 item 2)."""
+    wrong = folders_upward(graph)
+    lines = [f"{e.where()}: {folder_of(e.source)} imports {folder_of(e.target)} ({e.target}, {e.kind})" for e in wrong]
+    assert not wrong, "folders import folders above them (order: " + " < ".join(FOLDER_ORDER) + "):\n" + "\n".join(lines)
+
+
+def test_the_folder_rule_catches_a_circle(tmp_path):
+    """A toy package: two folders importing each other through a function-level and a lazy import."""
+    pkg = tmp_path / PACKAGE
+    for folder in ("", "dynamics", "racing"):
+        (pkg / folder).mkdir(parents=True, exist_ok=True)
+        (pkg / folder / "__init__.py").write_text("")
+    (pkg / "dynamics" / "files.py").write_text("def load():\n    from residual_mppi_gym.racing import split\n")
+    (pkg / "racing" / "split.py").write_text("from residual_mppi_gym.dynamics import files\n")
+    toy = build_graph(pkg)
+    assert folder_pairs(toy) == {frozenset(("dynamics", "racing"))}
+    assert [(folder_of(e.source), folder_of(e.target)) for e in folders_upward(toy)] == [("dynamics", "racing")] * 2

@@ -58,17 +58,17 @@ def _shipped_commands() -> list[tuple[str, list[str]]]:
 @pytest.mark.parametrize("name,argv", _shipped_commands(), ids=lambda v: v if isinstance(v, str) else "")
 def test_every_shipped_reproduce_command_still_parses(name, argv, monkeypatch, tmp_path):
     import residual_mppi_gym.pipelines.build_dynamics as build
+    import residual_mppi_gym.pipelines.build_split as split
     import residual_mppi_gym.pipelines.dynamics_study as study
     import residual_mppi_gym.pipelines.imitation as imitation
     import residual_mppi_gym.pipelines.train_prior as training
-    import residual_mppi_gym.racing.build_split as split
 
     assert argv[:2] == ["python", "-m"], argv
     module, rest = argv[2], argv[3:]
     monkeypatch.chdir(tmp_path)
     runners = {
         "residual_mppi_gym.pipelines.build_dynamics": (build, "build_dynamics"),
-        "residual_mppi_gym.racing.build_split": (split, "build"),
+        "residual_mppi_gym.pipelines.build_split": (split, "build"),
         "residual_mppi_gym.pipelines.train_prior": (training, "train_prior"),
         "residual_mppi_gym.pipelines.imitation": (imitation, "clone_expert"),
         "residual_mppi_gym.pipelines.dynamics_study": (study, "load_study_prior"),
@@ -107,8 +107,8 @@ def test_the_dynamics_builders_flags_and_defaults_are_what_they_were():
 
 
 def test_types_of_the_mapping(tmp_path):
+    from residual_mppi_gym.pipelines.build_split import SplitBuildConfig
     from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig
-    from residual_mppi_gym.racing.build_split import SplitBuildConfig
 
     parser = argparse.ArgumentParser()
     add_config_arguments(parser, SplitBuildConfig, choices={"policy": ("prior", "scripted")})

@@ -10,10 +10,10 @@ import torch
 from residual_mppi_gym.assets import ASSETS, NormalizedSB3Model, load_prior, load_vec_normalize, prior_manifest
 from residual_mppi_gym.eval.harness import EvalConfig, episode_path, evaluate, read_episode
 from residual_mppi_gym.eval.jobs import EvalSpec
+from residual_mppi_gym.eval.racetrack import lap_metrics
 from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.model import KinematicCarModel
-from residual_mppi_gym.racing.report import lap_metrics
 from residual_mppi_gym.racing.rewards import ProgressReward
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.racetrack import LEARNED_MODEL
@@ -136,8 +136,8 @@ def test_prior_training_normalizes_checkpoints_and_resumes(tmp_path):
 
 def test_racing_figures_from_traces(tmp_path):
     """Racing lines and additive actions are drawn from the traces the task records."""
+    from residual_mppi_gym.eval.racetrack import lap_slice, racing_figures
     from residual_mppi_gym.racing.env import get_track
-    from residual_mppi_gym.racing.report import lap_slice, racing_figures
 
     track = get_track("racetrack")
     steps = 90

@@ -26,7 +26,7 @@ def make_env(**kwargs):
 
 def driver(rng):
     """The scripted follower of the shipped model's build, with a fresh target every few steps."""
-    from residual_mppi_gym.racing.build_split import centreline_driver
+    from residual_mppi_gym.pipelines.build_split import centreline_driver
 
     return centreline_driver(rng)
 
@@ -307,7 +307,7 @@ def test_load_dynamics_refuses_an_unreadable_file(tmp_path, monkeypatch):
 
 def test_a_grip_car_build_collects_on_the_grip_car_and_says_so(tmp_path):
     """``vehicle="grip"``: the training and first held-out data are the friction-circle car's, recorded in the plan."""
-    from residual_mppi_gym.racing.build_split import SplitBuildConfig, build
+    from residual_mppi_gym.pipelines.build_split import SplitBuildConfig, build
     from residual_mppi_gym.racing.vehicles import GripCar
 
     config = SplitBuildConfig(

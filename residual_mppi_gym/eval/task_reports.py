@@ -4,7 +4,7 @@ A :class:`~residual_mppi_gym.tasks.Task` is only the problem; its per-step trace
 numbers, whole-episode metrics and figures are a :class:`~residual_mppi_gym.eval.hooks.TaskReport`
 here, found by the task's name: the MuJoCo tasks' in :mod:`residual_mppi_gym.eval.mujoco`,
 pointmaze's in :mod:`residual_mppi_gym.eval.maze`, the racetrack's in
-:mod:`residual_mppi_gym.racing.report`. A task without one gets the generic report (tables and
+:mod:`residual_mppi_gym.eval.racetrack`. A task without one gets the generic report (tables and
 ``rewards.png``). Register one for a task of your own with :func:`register_task_report`.
 
 Example:
@@ -16,16 +16,15 @@ Example:
 
 from __future__ import annotations
 
-from residual_mppi_gym.eval import maze, mujoco
+from residual_mppi_gym.eval import maze, mujoco, racetrack
 from residual_mppi_gym.eval.hooks import TaskReport
-from residual_mppi_gym.racing import report as racing
 
 #: Task name -> its report hooks.
 TASK_REPORTS: dict[str, TaskReport] = {
     **mujoco.REPORTS,
     "pointmaze": maze.REPORT,
-    "racetrack": racing.REPORT,
-    "racetrack-grip": racing.REPORT,  # the same track and metrics on the grip-limited car
+    "racetrack": racetrack.REPORT,
+    "racetrack-grip": racetrack.REPORT,  # the same track and metrics on the grip-limited car
 }
 
 _NONE = TaskReport()

@@ -3,6 +3,7 @@
 ======================================  ==================================================================
 :mod:`~.learn_dynamics`                 a dynamics model from a prior: collect with noise, train, held-out errors
 :mod:`~.build_dynamics`                 the shipped MLP dynamics models of the MuJoCo tasks
+:mod:`~.build_split`                    the shipped split-state models of the racing case
 :mod:`~.train_prior`                    an SB3 prior with checkpoints, resumable, and its manifest
 :mod:`~.imitation`                      a behaviour-cloned prior from an expert's demonstrations
 :mod:`~.train_rl_baseline`              the paper's Residual-SAC and Fulltask-SAC baselines (on ``train_prior``)

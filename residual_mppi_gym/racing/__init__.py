@@ -1,4 +1,4 @@
-"""The racing case study in one package: the paper's GTS task (Sec. 5, Appendix E) on highway-env's racetrack.
+"""The racing case study's problem code: the paper's GTS task (Sec. 5, Appendix E) on highway-env's racetrack.
 
 =================  ===========================================================================
 ``layout``         the observation's columns (19: the car's state, the known map's features)
@@ -10,19 +10,19 @@
 ``metrics``        :func:`lap_stats`: lap times and off-course steps from step infos
 ``rewards``        the off-course add-on and the env's progress reward, batched torch
 ``split``          :class:`~residual_mppi_gym.racing.split.SplitStateDynamics`, the learned model
-``build_split``    the builder of the shipped ``racetrack_split`` model (pipelines layer)
-``report``         the task's report hooks: trace, Table 2, per-lap metrics, figures (eval layer)
 =================  ===========================================================================
 
-The task preset that puts these together, ``get_task("racetrack")``, is
-:mod:`residual_mppi_gym.tasks.racetrack`, beside the other presets: ``tasks/__init__`` builds
-its table of every task when imported, so a preset outside the package would import the
-package back mid-import.
+What builds on it sits in the folder of its layer (``docs/architecture.md``: no folder imports one
+above it): the env's registration in :mod:`residual_mppi_gym.envs` (the env id names that module),
+the task preset ``get_task("racetrack")`` in :mod:`residual_mppi_gym.tasks.racetrack`, the
+shipped split-state model's builder in :mod:`residual_mppi_gym.pipelines.build_split`, and the
+task's report hooks (trace, Table 2, per-lap metrics, figures) in
+:mod:`residual_mppi_gym.eval.racetrack`. Nothing here imports them. The split-state model's
+file format is read through :func:`residual_mppi_gym.dynamics.files.model_class`'s open table
+(``split`` registers its class there), so the core's model-file reader does not import this package.
 
-Each module sits in the layer its role gives it (``docs/architecture.md``): the env, map, model,
-rewards and split-state model are core code, so this package's own names are only those
-(``layout`` eagerly, it is tiny; the rest load highway-env on first use). Import the builder
-and the report from their modules.
+This package's own names load lazily (``layout`` eagerly, it is tiny; the rest load highway-env on
+first use).
 """
 
 from __future__ import annotations

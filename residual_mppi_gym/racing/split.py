@@ -38,7 +38,7 @@ import hashlib
 import math
 import os
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -52,6 +52,7 @@ from residual_mppi_gym.nn import mlp_forward
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.config import RacetrackConfig
+from residual_mppi_gym.utils.registry import MODEL_FILE, registered
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
 from residual_mppi_gym.utils.torch_files import load_payload, save_model
 
@@ -142,6 +143,7 @@ def _heading_change(cos_a: Tensor, sin_a: Tensor, cos_b: Tensor, sin_b: Tensor) 
     return torch.atan2(sin_b * cos_a - cos_b * sin_a, cos_b * cos_a + sin_b * sin_a)
 
 
+@registered(MODEL_FILE)  # dynamics.files.model_class reads files of FORMAT's family with this class
 class SplitStateDynamics(nn.Module):
     """Learned car motion (MLP) + the known map, for the racetrack env.
 
@@ -172,6 +174,9 @@ class SplitStateDynamics(nn.Module):
         context: ``h``: transitions before each training window read as history.
         state_dim: Columns of a model state, ``10 + 9h``.
     """
+
+    #: The file format tag this class writes (dynamics.files.model_class picks it by its family).
+    FORMAT: ClassVar[str] = FORMAT
 
     # The normalization buffers (register_buffer in __init__).
     input_mean: Tensor

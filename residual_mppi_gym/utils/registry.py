@@ -11,8 +11,10 @@ import inspect
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-#: The purposes a file may name an object for.
-REWARD, DYNAMICS_CLASS = "reward", "dynamics class"
+#: The purposes a file may name an object for: a reward, a parameter-free model class, and the class that reads a
+#: saved planning model (chosen by the file's format tag, :func:`residual_mppi_gym.dynamics.files.model_class`;
+#: such a class carries its tag as ``FORMAT``, ``"<family>/<version>"``).
+REWARD, DYNAMICS_CLASS, MODEL_FILE = "reward", "dynamics class", "model file class"
 
 #: Per purpose, the modules that register objects for it: the only modules imported for an untrusted file.
 PROVIDERS: dict[str, tuple[str, ...]] = {
@@ -23,6 +25,7 @@ PROVIDERS: dict[str, tuple[str, ...]] = {
         "residual_mppi_gym.racing.rewards",
     ),
     DYNAMICS_CLASS: ("residual_mppi_gym.dynamics.analytic",),
+    MODEL_FILE: ("residual_mppi_gym.racing.split",),
 }
 
 REGISTRY: dict[str, dict[str, Any]] = {purpose: {} for purpose in PROVIDERS}
@@ -34,7 +37,7 @@ def registered(purpose: str) -> Callable[[T], T]:
     """Decorator: a function or class a file may name for ``purpose`` without ``trusted=True``.
 
     Args:
-        purpose: :data:`REWARD` or :data:`DYNAMICS_CLASS`.
+        purpose: :data:`REWARD`, :data:`DYNAMICS_CLASS` or :data:`MODEL_FILE`.
 
     Raises:
         ValueError: an unknown purpose, or a module that :data:`PROVIDERS` does not list for it

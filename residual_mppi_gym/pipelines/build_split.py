@@ -2,7 +2,7 @@ r"""Build the shipped racetrack split-state model: collect, train, measure, writ
 
 Run as a module::
 
-    python -m residual_mppi_gym.racing.build_split --out residual_mppi_gym/assets/dynamics/racetrack_split \\
+    python -m residual_mppi_gym.pipelines.build_split --out residual_mppi_gym/assets/dynamics/racetrack_split \\
         --data runs/racing_dynamics --policy prior --steps 60000
 
 1. **Data.** ``--steps`` transitions on ``Racetrack-v0`` with ``start="random"`` (the whole loop)
@@ -366,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     out, data, eval_data = args.out, args.data, args.eval_data
     config = config_from_args(SplitBuildConfig, args)
-    command = reproduce_command("python -m residual_mppi_gym.racing.build_split", argv)
+    command = reproduce_command("python -m residual_mppi_gym.pipelines.build_split", argv)
     manifest = build(config, out, data, command, eval_data)
     print(json.dumps({k: manifest[k] for k in ("heldout_errors", "heldout_errors_dynamical", "train_seconds")}, indent=1))
 
@@ -374,4 +374,4 @@ def main(argv: Sequence[str] | None = None) -> None:
 if __name__ == "__main__":
     from residual_mppi_gym.utils.cli_args import run_module
 
-    run_module(main, "python -m residual_mppi_gym.racing.build_split")
+    run_module(main, "python -m residual_mppi_gym.pipelines.build_split")
