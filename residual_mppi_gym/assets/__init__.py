@@ -55,8 +55,7 @@ class NormalizedSB3Model(SB3Prior):
         vec_normalize.training = False
         self.vec_normalize = vec_normalize
         super().__init__(model, vec_normalize=vec_normalize)
-        if source is not None:
-            self.statistics_source = source
+        self.statistics_source = source if source is not None else "the VecNormalize it was loaded with"
 
     def predict(
         self,
