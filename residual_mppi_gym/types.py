@@ -51,6 +51,18 @@ class DictRewardFn(Protocol):
 
 
 @runtime_checkable
+class TerminationFn(Protocol):
+    """The env's termination as a batched predicate: ``(N, n), (N, m), (N, n) -> (N,)`` bool.
+
+    ``True`` where the transition ``obs --action--> next_obs`` ends the episode (a Hopper that
+    leaves its healthy range), as the env's ``terminated`` would say; truncation is not termination.
+    """
+
+    def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+        """Whether each transition of a batch terminates."""
+        ...
+
+
 class DynamicsFn(Protocol):
     """A batched model ``x_{t+1} = F(x_t, u_t)`` on observations: ``(N, n), (N, m) -> (N, n)``."""
 

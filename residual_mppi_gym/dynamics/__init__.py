@@ -13,6 +13,7 @@ if TYPE_CHECKING:
     from residual_mppi_gym.dynamics.analytic import PendulumDynamics, PendulumStateDynamics
     from residual_mppi_gym.dynamics.base import ObservationDynamics, as_stateful, is_stateful
     from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
+    from residual_mppi_gym.dynamics.ensemble import EnsembleDynamics, train_ensemble
     from residual_mppi_gym.dynamics.mlp import MLPDynamics
     from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
     from residual_mppi_gym.dynamics.training import (
@@ -33,6 +34,8 @@ __getattr__, __dir__ = lazy_exports(
         "residual_mppi_gym.dynamics.base:is_stateful",
         "residual_mppi_gym.dynamics.dataset:TransitionDataset",
         "residual_mppi_gym.dynamics.dataset:WindowBatch",
+        "residual_mppi_gym.dynamics.ensemble:EnsembleDynamics",
+        "residual_mppi_gym.dynamics.ensemble:train_ensemble",
         "residual_mppi_gym.dynamics.mlp:MLPDynamics",
         "residual_mppi_gym.dynamics.simulator:MuJoCoSimulatorDynamics",
         "residual_mppi_gym.dynamics.training:DynamicsTrainingConfig",
@@ -45,6 +48,7 @@ __getattr__, __dir__ = lazy_exports(
 
 __all__ = [
     "DynamicsTrainingConfig",
+    "EnsembleDynamics",
     "MLPDynamics",
     "MuJoCoSimulatorDynamics",
     "ObservationDynamics",
@@ -58,4 +62,5 @@ __all__ = [
     "multi_step_loss",
     "open_loop_error",
     "train_dynamics",
+    "train_ensemble",
 ]

@@ -19,7 +19,7 @@ from residual_mppi_gym.errors import SpaceMismatchError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.core import Batch, ResidualMPPICore, checked_config, in_config_precision
 from residual_mppi_gym.priors.base import PriorPolicy, check_same_box, require_box
-from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics
+from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 
 Tensor = torch.Tensor
 
@@ -53,6 +53,7 @@ class ResidualMPPI(ResidualMPPICore):
         config: Planning hyperparameters.
         basic_reward: ``r(obs, act, next_obs) -> (N,)``, needed by guided/full/valued.
         observation_space: Optional observation ``Box`` ``(n,)`` to check observations against.
+        terminated: The env's termination as a batched predicate, for ``MPPIConfig.termination``.
 
     Raises:
         UnsupportedSpaceError: ``action_space`` is not a ``Box``.
@@ -68,6 +69,7 @@ class ResidualMPPI(ResidualMPPICore):
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | None = None,
         observation_space: gym.Space[Any] | None = None,
+        terminated: TerminationFn | None = None,
     ) -> None:
         config = checked_config(config)
         self.action_space = require_box(action_space, "env action space")
@@ -99,6 +101,7 @@ class ResidualMPPI(ResidualMPPICore):
             config=config,
             basic_reward=basic_reward,
             observation_size=observation_size,
+            terminated=terminated,
         )
 
     @in_config_precision

@@ -15,9 +15,13 @@ from residual_mppi_gym.nn.scope import PRECISIONS, Precision
 
 Objective = Literal["residual", "greedy", "guided", "full", "valued"]
 ControlCost = Literal["quadratic", "abs", "none"]
+Termination = Literal["ignore", "stop", "mask"]
 
 OBJECTIVES: tuple[str, ...] = ("residual", "greedy", "guided", "full", "valued")
 CONTROL_COSTS: tuple[str, ...] = ("quadratic", "abs", "none")
+TERMINATIONS: tuple[str, ...] = ("ignore", "stop", "mask")
+#: Objectives a terminal value ``κ·γ^T·V(x_T)`` can be added to (``valued`` has its own, ``full`` has no prior).
+VALUE_OBJECTIVES: tuple[str, ...] = ("residual", "greedy", "guided")
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "float16": torch.float16, "bfloat16": torch.bfloat16}
 #: Dtypes the planner's own arithmetic refuses: its noise, actions, scores and update need a wide float.
 _NARROW_DTYPES = (torch.float16, torch.bfloat16)
@@ -97,6 +101,11 @@ class MPPIConfig:
     dtype: torch.dtype | str = field(default=torch.float32)
     precision: Precision = "fp32"
     compile: bool = False
+    termination: Termination = "ignore"
+    termination_penalty: float = 0.0
+    value_weight: float = 0.0
+    uncertainty_penalty: float = 0.0
+    uncertainty_threshold: float | None = None
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
@@ -116,6 +125,9 @@ class MPPIConfig:
             ("prior_weight", "a finite float >= 0"),
             ("discount", "in (0, 1]"),
             ("basic_weight", "a finite float"),
+            ("termination_penalty", "a finite float >= 0"),
+            ("value_weight", "a finite float >= 0"),
+            ("uncertainty_penalty", "a finite float >= 0"),
         ):
             value = getattr(self, name)
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
@@ -133,6 +145,26 @@ class MPPIConfig:
             fail("discount", "in (0, 1]")
         if not math.isfinite(self.basic_weight):
             fail("basic_weight", "a finite float")
+        for name in ("termination_penalty", "value_weight", "uncertainty_penalty"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                fail(name, "a finite float >= 0")
+        if self.uncertainty_threshold is not None:
+            value = self.uncertainty_threshold
+            if (
+                isinstance(value, (bool, np.bool_))
+                or not isinstance(value, numbers.Real)
+                or not (math.isfinite(value) and value > 0)
+            ):
+                fail("uncertainty_threshold", "None or a finite float > 0")
+            object.__setattr__(self, "uncertainty_threshold", float(value))
+        if self.termination not in TERMINATIONS:
+            fail("termination", f"one of {TERMINATIONS}")
+        if self.value_weight and self.objective not in VALUE_OBJECTIVES:
+            raise ValueError(
+                f"MPPIConfig.value_weight={self.value_weight} adds the prior's critic to objectives {VALUE_OBJECTIVES}; "
+                f"objective={self.objective!r} "
+                + ("has its own terminal value (ω·γ^T·V)" if self.objective == "valued" else "has no prior")
+            )
         if self.objective not in OBJECTIVES:
             fail("objective", f"one of {OBJECTIVES}")
         if self.control_cost not in CONTROL_COSTS:

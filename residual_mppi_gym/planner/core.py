@@ -26,7 +26,7 @@ import functools
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Concatenate, ParamSpec, Protocol, TypeVar, cast
+from typing import Any, Concatenate, NamedTuple, ParamSpec, Protocol, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -37,9 +37,9 @@ from residual_mppi_gym.errors import MissingComponentError, NonFiniteActionError
 from residual_mppi_gym.nn.scope import check_network_setting
 from residual_mppi_gym.nn.scope import precision as network_precision
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective
+from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective, checked_predicate
 from residual_mppi_gym.priors.base import PriorPolicy
-from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics
+from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 
 Tensor = torch.Tensor
 Batch = Tensor | npt.ArrayLike
@@ -94,6 +94,16 @@ class PlanDiagnostics:
         score_spread: ``{term: std}``, each term's standard deviation over the valid samples
             (see :class:`PlanInfo`), e.g. ``{"addon": 0.02, "log_prob": 3.1, "control_cost": 0.4}``:
             the term with the largest spread decides which sample wins.
+        terminated_fraction: Share of the valid samples the termination predicate ends within
+            the horizon (``None``: the planner does not track terminations).
+        nominal_terminates: Whether the nominal (the prior's actions, rolled) is predicted to
+            terminate within the horizon (``None``: not tracked).
+        disagreement: The nominal rollout's largest model disagreement over the horizon
+            (``None``: the model reports none; :class:`~residual_mppi_gym.dynamics.EnsembleDynamics` does).
+        uncertain_fraction: Share of the samples masked for disagreement above
+            ``MPPIConfig.uncertainty_threshold`` (``None``: no threshold).
+        gated: Whether the nominal's own disagreement exceeded the threshold, so the plan is
+            the nominal (the prior's action).
     """
 
     planning_ms: float = field(compare=False)
@@ -105,6 +115,11 @@ class PlanDiagnostics:
     prior_action: np.ndarray = field(compare=False)
     action: np.ndarray = field(compare=False)
     score_spread: dict[str, float] = field(default_factory=dict)
+    terminated_fraction: float | None = None
+    nominal_terminates: bool | None = None
+    disagreement: float | None = None
+    uncertain_fraction: float | None = None
+    gated: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         """A plain dict (e.g. for logging)."""
@@ -131,7 +146,17 @@ class PlanInfo:
             ``ω′ > 0``), ``"value"`` ``ω γ^T V(x_T)`` (valued) and ``"control_cost"``
             ``λ Σ_t û_tᵀΣ⁻¹ε_t`` (or its ``|ε|`` form; absent for ``control_cost="none"``).
             The weights are ``softmax(S/λ)``: a term whose spread is far above ``λ`` picks one
-            sample alone, one far below ``λ`` barely moves the plan.
+            sample alone, one far below ``λ`` barely moves the plan. With the do-no-harm
+            options, ``"termination"`` (``−γ^t c`` at a predicted termination) and
+            ``"uncertainty"`` (``−β Σ_t γ^t d_t``) too.
+        terminated_fraction: ``(B,)`` share of the valid samples predicted to terminate within
+            the horizon, or ``None`` (terminations not tracked: ``MPPIConfig.termination="ignore"``).
+        nominal_terminates: ``(B,)`` whether the nominal is predicted to terminate, or ``None``.
+        disagreement: ``(B,)`` the nominal rollout's largest model disagreement, or ``None``
+            (the model has no ``step_with_disagreement``).
+        uncertain_fraction: ``(B,)`` share of samples masked by ``uncertainty_threshold``, or ``None``.
+        gated: ``(B,)`` rows whose nominal exceeded ``uncertainty_threshold``: their plan is the
+            nominal (``None`` without a threshold).
     """
 
     planning_ms: float
@@ -143,6 +168,11 @@ class PlanInfo:
     prior_action: np.ndarray
     action: np.ndarray
     score_spread: dict[str, np.ndarray] = field(default_factory=dict)
+    terminated_fraction: np.ndarray | None = None
+    nominal_terminates: np.ndarray | None = None
+    disagreement: np.ndarray | None = None
+    uncertain_fraction: np.ndarray | None = None
+    gated: np.ndarray | None = None
 
     def row(self, index: int = 0) -> PlanDiagnostics:
         """The diagnostics of observation ``index``."""
@@ -156,7 +186,17 @@ class PlanInfo:
             prior_action=self.prior_action[index].copy(),
             action=self.action[index].copy(),
             score_spread={name: float(spread[index]) for name, spread in self.score_spread.items()},
+            terminated_fraction=_entry(self.terminated_fraction, index, float),
+            nominal_terminates=_entry(self.nominal_terminates, index, bool),
+            disagreement=_entry(self.disagreement, index, float),
+            uncertain_fraction=_entry(self.uncertain_fraction, index, float),
+            gated=bool(_entry(self.gated, index, bool)),
         )
+
+
+def _entry(values: np.ndarray | None, index: int, kind: type[float] | type[bool]) -> Any:
+    """``kind(values[index])``, or ``None`` for an absent diagnostic."""
+    return None if values is None else kind(values[index])
 
 
 class ResidualMPPICore:
@@ -194,6 +234,9 @@ class ResidualMPPICore:
         config: Planning hyperparameters.
         basic_reward: ``r(obs, act, next_obs) -> (N,)``, needed by guided/full/valued.
         observation_size: ``n``, if known: observations of another size are refused.
+        terminated: ``(obs, act, next_obs) -> (N,)`` bool, the env's termination as a batched
+            predicate (e.g. Hopper leaving its healthy range), needed by
+            ``MPPIConfig.termination`` ``"stop"``/``"mask"``; ignored with ``"ignore"``.
 
     Attributes:
         m: The action size.
@@ -212,6 +255,7 @@ class ResidualMPPICore:
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | None = None,
         observation_size: int | None = None,
+        terminated: TerminationFn | None = None,
     ) -> None:
         self.config = config = checked_config(config)
         if prior is not None and not isinstance(prior, PriorPolicy):
@@ -229,7 +273,9 @@ class ResidualMPPICore:
             basic_reward=basic_reward,
             prior_weight=config.prior_weight,
             basic_weight=config.basic_weight,
+            value_weight=config.value_weight,
         )
+        self.terminated, self._disagreement_step = self._safety_components(config, terminated)
         self.device = torch.device(config.device)
         check_network_setting(config.precision, self.device, config.compile)
         self.dtype = cast(torch.dtype, config.dtype)  # MPPIConfig turns a dtype's name into the dtype
@@ -258,6 +304,8 @@ class ResidualMPPICore:
             ("log_prob",) * bool(self.objective.log_prob_weight)
             + ("value",) * (self.objective.terminal_value is not None)
             + ("control_cost",) * (config.control_cost != "none")
+            + ("termination",) * (self.terminated is not None and config.termination_penalty > 0)
+            + ("uncertainty",) * (self._disagreement_step is not None and config.uncertainty_penalty > 0)
         )
         self.reset(config.seed)
         self.last_info: PlanInfo | None = None
@@ -300,12 +348,12 @@ class ResidualMPPICore:
         batch = obs.shape[0]
         first = None if first_action is None else self._as_actions(first_action, batch)
         state_t, rolls_observations = self._start_state(obs, state)
-        nominal = self._nominal(obs, state_t, first)  # (T, B, m): lines 1-3
+        nominal, nominal_safety = self._nominal(obs, state_t, first)  # (T, B, m): lines 1-3
         actions, eps = self._sample(nominal)  # (T, B, K, m) each: line 5 and the bounds
-        score, parts, valid = self._score(obs, state_t, rolls_observations, nominal, actions, eps)  # lines 6-8
-        weights, best, fallback, valid = self._weights(score, valid)  # lines 9-12
+        rollout = self._score(obs, state_t, rolls_observations, nominal, actions, eps)  # lines 6-8
+        weights, best, fallback, valid = self._weights(rollout, nominal_safety)  # lines 9-12
         sequence = self._update(nominal, weights, eps)  # lines 13-14: (B, T, m)
-        self.last_info = self._diagnostics(start, nominal, sequence, score, parts, valid, weights, best, fallback)
+        self.last_info = self._diagnostics(start, nominal, sequence, rollout, nominal_safety, valid, weights, best, fallback)
         return sequence
 
     # -- the steps of plan_batch (Algorithm 1), each on the whole batch -----------------------
@@ -343,59 +391,72 @@ class ResidualMPPICore:
 
     def _score(
         self, obs: Tensor, state: Tensor, rolls_observations: bool, nominal: Tensor, actions: Tensor, eps: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor]:
+    ) -> _Rollout:
         """Algorithm 1 lines 6–8: roll all ``B·K`` sequences through the model, scoring as they go.
 
         The score of a sample is ``Σ_t γ^t (r_t + ω′·log π(u_t|x_t))``, plus the terminal value and
-        minus the control cost when the objective and config have them.
-
-        Returns:
-            ``(score, parts, valid)``: ``(B·K,)`` scores; ``(P, B·K)`` each term's discounted sum
-            on its own (row ``i`` is ``self._term_names[i]``, for ``score_spread``); ``(B·K,)``
-            whether every model step stayed finite.
+        minus the control cost when the objective and config have them. With terminations
+        tracked, a sample earns nothing after the step it terminates (and pays ``γ^t c`` there);
+        with a model that reports disagreement, ``β Σ_t γ^t d_t`` is subtracted.
         """
         horizon, batch, samples, m = actions.shape
+        cfg = self.config
         rows = batch * samples
         x = obs.repeat_interleave(samples, dim=0)
         s = x if rolls_observations else state.repeat_interleave(samples, dim=0)
         score = torch.zeros(rows, device=self.device, dtype=self.dtype)
         parts = torch.zeros((len(self._term_names), rows), device=self.device, dtype=self.dtype)
         valid = torch.ones(rows, device=self.device, dtype=torch.bool)
+        safety = _Safety.start(rows, self.device, self.dtype, self.terminated is not None, self._disagreement_step is not None)
         terms, n_terms = self._terms, len(self._terms)
         prior_weight = self.objective.log_prob_weight
         for t in range(horizon):
             u = actions[t].reshape(rows, m)
-            s, x_next, finite = self._step(s, x, u)
+            s, x_next, finite, disagreement = self._step(s, x, u)
             valid &= finite
             discount = self._discounts[t]
-            reward = _term_reward(terms[0], x, u, x_next)
+            alive = safety.alive_weight()  # None unless terminations are tracked: the step counts while alive
+            reward = _term_reward(terms[0], x, u, x_next, alive)
             parts[0].add_(reward, alpha=discount)
             for i in range(1, n_terms):  # ω·r + r_R: summed as the objective's step_reward sums them
-                term_reward = _term_reward(terms[i], x, u, x_next)
+                term_reward = _term_reward(terms[i], x, u, x_next, alive)
                 reward = reward + term_reward
                 parts[i].add_(term_reward, alpha=discount)
             if prior_weight:
                 log_prob = prior_weight * self._log_prob(obs, x, u, actions[0], first=t == 0)
+                log_prob = log_prob if alive is None else log_prob * alive
                 reward = reward + log_prob
                 parts[n_terms].add_(log_prob, alpha=discount)
             score += discount * reward
+            if self.terminated is not None:
+                penalty = safety.terminate(self.terminated(x, u, x_next), discount * cfg.termination_penalty)
+                if penalty is not None:
+                    score -= penalty
+                    parts[self._term_names.index("termination")] -= penalty
+            if disagreement is not None:
+                cost = safety.disagree(disagreement, discount * cfg.uncertainty_penalty, alive)
+                if cost is not None:
+                    score -= cost
+                    parts[self._term_names.index("uncertainty")] -= cost
             x = x_next
         if self.objective.terminal_value is not None:
             value = self._terminal_discount * self.objective.terminal_value(x)
+            alive = safety.alive_weight()
+            value = value if alive is None else value * alive  # a terminated episode has no value left
             score += value
             parts[self._term_names.index("value")] = value
         control_cost = self._control_cost(nominal.unsqueeze(2), eps).reshape(rows)
         score -= control_cost
-        if self.config.control_cost != "none":
-            parts[-1] = control_cost
-        return score, parts, valid
+        if cfg.control_cost != "none":
+            parts[self._term_names.index("control_cost")] = control_cost
+        return _Rollout(score, parts, valid, safety)
 
-    def _weights(self, score: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def _weights(self, rollout: _Rollout, nominal: _Safety | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Algorithm 1 lines 9–12: softmax weights ``exp((S_k − max S)/λ)`` over the valid (and top-ratio) samples.
 
-        Args:
-            score: ``(B·K,)`` scores.
-            valid: ``(B·K,)`` finite rollouts.
+        Samples the do-no-harm options rule out (a termination under ``"mask"``, a disagreement
+        above the threshold) get no weight; a row whose nominal is above the threshold gets none
+        at all, so its plan is the nominal.
 
         Returns:
             ``(weights, best, fallback, valid)``: ``(B, K)`` weights (all 0 in a row with no valid
@@ -403,16 +464,21 @@ class ResidualMPPICore:
             samples with a finite score.
         """
         cfg = self.config
-        score = score.view(-1, cfg.samples)
-        valid = valid.view(-1, cfg.samples) & torch.isfinite(score)
-        masked = torch.where(valid, score, torch.full_like(score, -torch.inf))
+        score = rollout.score.view(-1, cfg.samples)
+        valid = rollout.valid.view(-1, cfg.samples) & torch.isfinite(score)
+        keep = valid & rollout.safety.keep(cfg, cfg.samples, valid)
+        masked = torch.where(keep, score, torch.full_like(score, -torch.inf))
         if cfg.top_k < cfg.samples:
             kth = torch.topk(masked, cfg.top_k, dim=1).values[:, -1:]
             masked = torch.where(masked >= kth, masked, torch.full_like(masked, -torch.inf))
         best = masked.max(dim=1, keepdim=True).values
         fallback = ~torch.isfinite(best)  # (B, 1): no valid sample
         weights = torch.softmax((masked - torch.where(fallback, 0.0, best)) / cfg.temperature, dim=1)
-        return torch.where(fallback, 0.0, weights), best, fallback, valid
+        weights = torch.where(fallback, 0.0, weights)
+        gated = _gated(cfg, nominal)
+        if gated is not None:
+            weights = torch.where(gated.unsqueeze(1), 0.0, weights)
+        return weights, best, fallback, valid
 
     def _update(self, nominal: Tensor, weights: Tensor, eps: Tensor) -> Tensor:
         """Algorithm 1 lines 13–14: ``Û = clip(U + Σ_k w_k ε_k)``, ``(B, T, m)`` (the nominal where no sample was valid)."""
@@ -424,22 +490,38 @@ class ResidualMPPICore:
         start: float,
         nominal: Tensor,
         sequence: Tensor,
-        score: Tensor,
-        parts: Tensor,
+        rollout: _Rollout,
+        nominal_safety: _Safety | None,
         valid: Tensor,
         weights: Tensor,
         best: Tensor,
         fallback: Tensor,
     ) -> PlanInfo:
-        """The call's :class:`PlanInfo` (scores as ``(B·K,)``, the rest as :meth:`_weights` returns them)."""
+        """The call's :class:`PlanInfo` (the rollout's scores as ``(B·K,)``, the rest as :meth:`_weights` returns them)."""
         batch, samples = valid.shape
-        score = score.view(batch, samples)
+        score = rollout.score.view(batch, samples)
         n_valid = valid.sum(dim=1)
         mean_score = torch.where(valid, score, 0.0).sum(dim=1) / n_valid.clamp(min=1)
-        spread = self._spread(parts.view(-1, batch, samples), valid, n_valid).cpu().numpy()  # (P, B)
+        spread = self._spread(rollout.parts.view(-1, batch, samples), valid, n_valid).cpu().numpy()  # (P, B)
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         ess = (1.0 / weights.pow(2).sum(dim=1).clamp(min=1e-30)).where(~fallback[:, 0], 0.0)
+        safety = rollout.safety
+        share = n_valid.clamp(min=1).to(self.dtype)
+        terminated_fraction = nominal_terminates = disagreement = uncertain_fraction = gated = None
+        if safety.survived is not None:
+            ended = (safety.survived.view(batch, samples) < len(self._discounts)) & valid
+            terminated_fraction = (ended.sum(dim=1).to(self.dtype) / share).cpu().numpy()
+        if nominal_safety is not None and nominal_safety.survived is not None:
+            nominal_terminates = (nominal_safety.survived < len(self._discounts)).cpu().numpy()
+        if nominal_safety is not None and nominal_safety.peak is not None:
+            disagreement = nominal_safety.peak.cpu().numpy()
+        threshold = self.config.uncertainty_threshold
+        if threshold is not None and safety.peak is not None:
+            uncertain = (safety.peak.view(batch, samples) > threshold) & valid
+            uncertain_fraction = (uncertain.sum(dim=1).to(self.dtype) / share).cpu().numpy()
+            gated_rows = _gated(self.config, nominal_safety)
+            gated = None if gated_rows is None else gated_rows.cpu().numpy()
         return PlanInfo(
             planning_ms=(time.perf_counter() - start) * 1e3,
             effective_sample_size=ess.cpu().numpy(),
@@ -450,6 +532,11 @@ class ResidualMPPICore:
             prior_action=nominal[0].cpu().numpy(),
             action=sequence[:, 0].cpu().numpy(),
             score_spread=dict(zip(self._term_names, spread, strict=True)),
+            terminated_fraction=terminated_fraction,
+            nominal_terminates=nominal_terminates,
+            disagreement=disagreement,
+            uncertain_fraction=uncertain_fraction,
+            gated=gated,
         )
 
     @staticmethod
@@ -462,16 +549,28 @@ class ResidualMPPICore:
         return torch.where(n_valid > 0, std, torch.nan)
 
     # -- steps of the algorithm ----------------------------------------------------------
-    def _nominal(self, obs: Tensor, state: Tensor, first_action: Tensor | None) -> Tensor:
-        """Algorithm 1 lines 1–3: ``(T, B, m)`` prior modes rolled through the model."""
+    def _nominal(self, obs: Tensor, state: Tensor, first_action: Tensor | None) -> tuple[Tensor, _Safety | None]:
+        """Algorithm 1 lines 1–3: ``(T, B, m)`` prior modes rolled through the model.
+
+        With terminations tracked or a model that reports disagreement, the nominal's last
+        action is rolled too, and its :class:`_Safety` (survival, peak disagreement) comes back
+        beside it; else ``None``.
+        """
         horizon = self.config.horizon
         prior = self.prior
+        batch = obs.shape[0]
+        track = self.terminated is not None or self._disagreement_step is not None
+        safety = _Safety.start(batch, self.device, self.dtype, self.terminated is not None, self._disagreement_step is not None)
         if not self.objective.prior_nominal or prior is None:  # build_objective gives a prior nominal only with a prior
-            zero = torch.zeros((horizon, obs.shape[0], self.m), device=self.device, dtype=self.dtype)
+            zero = torch.zeros((horizon, batch, self.m), device=self.device, dtype=self.dtype)
             nominal = torch.clamp(zero, self._low, self._high)
             if first_action is not None:
                 nominal[0] = torch.clamp(first_action, self._low, self._high)
-            return nominal
+            if track:
+                x, s = obs, state
+                for t in range(horizon):
+                    s, x = self._track(safety, s, x, nominal[t])
+            return nominal, safety if track else None
         actions: list[Tensor] = []
         x, s = obs, state
         for t in range(horizon):
@@ -479,8 +578,8 @@ class ResidualMPPICore:
                 u = first_action
             else:
                 u = prior.mode(x)
-                if u.shape != (obs.shape[0], self.m):
-                    raise ShapeError(f"prior.mode returned shape {tuple(u.shape)}, expected {(obs.shape[0], self.m)}")
+                if u.shape != (batch, self.m):
+                    raise ShapeError(f"prior.mode returned shape {tuple(u.shape)}, expected {(batch, self.m)}")
                 u = u.to(self.dtype)
                 finite = torch.isfinite(u).all(dim=-1)
                 if not bool(finite.all()):
@@ -491,9 +590,21 @@ class ResidualMPPICore:
                     u = torch.where(finite.unsqueeze(-1), u, actions[-1])
             u = torch.clamp(u.to(self.dtype), self._low, self._high)
             actions.append(u)
-            if t < horizon - 1:
-                s, x, _ = self._step(s, x, u)
-        return torch.stack(actions)
+            if track:
+                s, x = self._track(safety, s, x, u)
+            elif t < horizon - 1:
+                s, x, _, _ = self._step(s, x, u)
+        return torch.stack(actions), safety if track else None
+
+    def _track(self, safety: _Safety, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """One nominal step with its termination and disagreement recorded in ``safety``."""
+        s, x_next, _, disagreement = self._step(s, x, u)
+        alive = safety.alive_weight()
+        if self.terminated is not None:
+            safety.terminate(self.terminated(x, u, x_next), 0.0)
+        if disagreement is not None:
+            safety.disagree(disagreement, 0.0, alive)
+        return s, x_next
 
     @staticmethod
     def _prior_error(obs: Tensor, action: Tensor, finite: Tensor) -> PriorError:
@@ -523,7 +634,7 @@ class ResidualMPPICore:
             raise ShapeError(f"prior log-prob returned shape {tuple(lp.shape)}, expected {expected}")
         return lp.reshape(-1)
 
-    def _step(self, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def _step(self, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
         """One model step; rows that turn non-finite keep their previous state and are flagged.
 
         Args:
@@ -532,9 +643,16 @@ class ResidualMPPICore:
             u: ``(N, m)`` actions.
 
         Returns:
-            ``(N, d)`` next states, ``(N, n)`` next observations and ``(N,)`` whether each row stayed finite.
+            ``(N, d)`` next states, ``(N, n)`` next observations, ``(N,)`` whether each row stayed
+            finite, and ``(N,)`` the model's disagreement (``None`` for a model without
+            ``step_with_disagreement``; a non-finite one counts as infinite).
         """
-        s_next = self.dynamics.step(s, u)
+        disagreement = None
+        if self._disagreement_step is None:
+            s_next = self.dynamics.step(s, u)
+        else:
+            s_next, disagreement = self._disagreement_step(s, u)
+            disagreement = torch.nan_to_num(disagreement.to(self.dtype), nan=torch.inf)
         x_next = self.dynamics.observe(s_next)
         if x_next.shape != x.shape:
             raise ShapeError(
@@ -544,11 +662,36 @@ class ResidualMPPICore:
         finite = torch.isfinite(x_next).all(dim=-1)
         if self._state_is_observation:  # one tensor: s_next is x_next
             x_next = torch.where(finite.unsqueeze(-1), x_next, x)
-            return x_next, x_next, finite
+            return x_next, x_next, finite, disagreement
         finite &= torch.isfinite(s_next.reshape(s_next.shape[0], -1)).all(dim=-1)
         s_next = torch.where(finite.view(-1, *([1] * (s_next.dim() - 1))), s_next, s)
         x_next = torch.where(finite.unsqueeze(-1), x_next, x)
-        return s_next, x_next, finite
+        return s_next, x_next, finite, disagreement
+
+    def _safety_components(
+        self, config: MPPIConfig, terminated: TerminationFn | None
+    ) -> tuple[TerminationFn | None, Callable[[Tensor, Tensor], tuple[Tensor, Tensor]] | None]:
+        """The checked termination predicate (``None`` unless tracked) and the model's disagreement step, if any.
+
+        Raises:
+            MissingComponentError: a termination mode without a predicate, or an uncertainty
+                option with a model that reports no disagreement.
+        """
+        if terminated is not None and not callable(terminated):
+            raise TypeError(f"terminated must be callable (obs, action, next_obs) -> (N,) bool, got {type(terminated).__name__}")
+        if config.termination != "ignore" and terminated is None:
+            raise MissingComponentError(
+                f"MPPIConfig.termination={config.termination!r} needs the env's termination as a batched predicate: "
+                "pass terminated=(obs, action, next_obs) -> (N,) bool (e.g. the task preset's)"
+            )
+        step = getattr(self.dynamics, "step_with_disagreement", None)
+        if (config.uncertainty_penalty or config.uncertainty_threshold is not None) and not callable(step):
+            raise MissingComponentError(
+                "MPPIConfig.uncertainty_penalty/uncertainty_threshold read the model's disagreement; "
+                f"{type(self.dynamics).__name__} has no step_with_disagreement (use an EnsembleDynamics)"
+            )
+        predicate = None if config.termination == "ignore" or terminated is None else checked_predicate(terminated)
+        return predicate, step if callable(step) else None
 
     def _control_cost(self, nominal: Tensor, eps: Tensor) -> Tensor:
         """``λ Σ_t û_tᵀΣ⁻¹ε_t`` (or its ``|ε|`` variant), ``(B, K)``."""
@@ -590,10 +733,88 @@ class ResidualMPPICore:
         return act
 
 
-def _term_reward(term: ScoreTerm, x: Tensor, u: Tensor, x_next: Tensor) -> Tensor:
-    """One step's ``(N,)`` reward of one score term, weighted."""
+@dataclass
+class _Safety:
+    """What the do-no-harm options track along ``N`` rollouts (each ``None`` when not tracked).
+
+    Attributes:
+        alive: ``(N,)`` not yet terminated.
+        survived: ``(N,)`` steps survived (the horizon for a rollout that never terminates).
+        peak: ``(N,)`` the largest model disagreement while alive.
+    """
+
+    alive: Tensor | None
+    survived: Tensor | None
+    peak: Tensor | None
+    dtype: torch.dtype
+
+    @classmethod
+    def start(cls, rows: int, device: torch.device, dtype: torch.dtype, terminations: bool, disagreement: bool) -> _Safety:
+        """Nothing terminated yet, no disagreement seen."""
+        alive = torch.ones(rows, device=device, dtype=torch.bool) if terminations else None
+        survived = torch.zeros(rows, device=device, dtype=torch.int64) if terminations else None
+        peak = torch.zeros(rows, device=device, dtype=dtype) if disagreement else None
+        return cls(alive, survived, peak, dtype)
+
+    def alive_weight(self) -> Tensor | None:
+        """``(N,)`` 1 for rollouts still alive, 0 for those that terminated (``None``: not tracked)."""
+        return None if self.alive is None else self.alive.to(self.dtype)
+
+    def terminate(self, done: Tensor, penalty: float) -> Tensor | None:
+        """Record this step's terminations; return the ``(N,)`` penalty they cost (``None`` for 0)."""
+        assert self.alive is not None and self.survived is not None
+        ended = done & self.alive
+        self.alive &= ~ended
+        self.survived += self.alive
+        return penalty * ended.to(self.dtype) if penalty else None
+
+    def disagree(self, disagreement: Tensor, weight: float, alive: Tensor | None) -> Tensor | None:
+        """Record this step's disagreement (while alive); return its ``(N,)`` cost ``weight·d`` (``None`` for 0)."""
+        assert self.peak is not None
+        counted = disagreement if alive is None else disagreement * alive
+        torch.maximum(self.peak, counted, out=self.peak)
+        return weight * counted if weight else None
+
+    def keep(self, config: MPPIConfig, samples: int, valid: Tensor) -> Tensor:
+        """``(B, K)`` samples the options leave weight: longest survivors (``"mask"``), disagreement ≤ ``τ``."""
+        keep = torch.ones_like(valid)
+        if config.termination == "mask" and self.survived is not None:
+            survived = self.survived.view(-1, samples)
+            longest = torch.where(valid, survived, -1).max(dim=1, keepdim=True).values
+            keep &= survived >= longest
+        if config.uncertainty_threshold is not None and self.peak is not None:
+            keep &= self.peak.view(-1, samples) <= config.uncertainty_threshold
+        return keep
+
+
+class _Rollout(NamedTuple):
+    """The scored samples of one plan, ``B·K`` rows.
+
+    Attributes:
+        score: ``(B·K,)`` scores.
+        parts: ``(P, B·K)`` each term's discounted sum (row ``i`` is ``_term_names[i]``).
+        valid: ``(B·K,)`` whether every model step stayed finite.
+        safety: Terminations and disagreement along the rollouts.
+    """
+
+    score: Tensor
+    parts: Tensor
+    valid: Tensor
+    safety: _Safety
+
+
+def _gated(config: MPPIConfig, nominal: _Safety | None) -> Tensor | None:
+    """``(B,)`` rows whose nominal's disagreement exceeds ``uncertainty_threshold`` (``None``: no threshold or no reading)."""
+    if config.uncertainty_threshold is None or nominal is None or nominal.peak is None:
+        return None
+    return nominal.peak > config.uncertainty_threshold
+
+
+def _term_reward(term: ScoreTerm, x: Tensor, u: Tensor, x_next: Tensor, alive: Tensor | None = None) -> Tensor:
+    """One step's ``(N,)`` reward of one score term, weighted (and times ``alive`` where terminations are tracked)."""
     reward = term.reward(x, u, x_next)
-    return reward if term.weight is None else term.weight * reward
+    reward = reward if term.weight is None else term.weight * reward
+    return reward if alive is None else reward * alive
 
 
 def _bounds(low: Batch, high: Batch, factory: dict[str, Any]) -> tuple[Tensor, Tensor]:

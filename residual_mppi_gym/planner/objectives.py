@@ -10,6 +10,9 @@ callable and flags, so the hot path has no branching on the objective's name.
 | guided     | prior mode, rolled   | ``ω r + r_R``               | —                   |
 | full       | zeros (no prior)     | ``ω r + r_R``               | —                   |
 | valued     | prior mode, rolled   | ``ω r + r_R``               | ``ω V(x_T)``        |
+
+``MPPIConfig.value_weight = κ > 0`` adds the terminal ``κ V(x_T)`` to residual, greedy and
+guided (docs/algorithm.md, "A terminal value on the residual objective").
 """
 
 from __future__ import annotations
@@ -88,6 +91,24 @@ def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
     return call
 
 
+def checked_predicate(fn: Callable[..., Tensor], name: str = "terminated") -> Callable[..., Tensor]:
+    """Wrap a batched termination predicate: ``(N,)`` bool out (0/1 numbers accepted), else a clear ``ShapeError``."""
+
+    def call(obs: Tensor, *args: Tensor) -> Tensor:
+        out = fn(obs, *args)
+        n_rows = obs.shape[0]
+        if not isinstance(out, torch.Tensor) or out.shape != (n_rows,):
+            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+            raise ShapeError(
+                f"{name} must return a torch tensor of shape (N,) = ({n_rows},) of bools for a batch of {n_rows} "
+                f"transitions (True where the episode would end), got {got}"
+            )
+        return out if out.dtype == torch.bool else out != 0
+
+    call.__name__ = f"checked_{name}"
+    return call
+
+
 def build_objective(
     name: str,
     *,
@@ -96,6 +117,7 @@ def build_objective(
     basic_reward: RewardFn | None,
     prior_weight: float,
     basic_weight: float,
+    value_weight: float = 0.0,
 ) -> Objective:
     """Resolve an objective's name and components into an :class:`Objective`.
 
@@ -121,23 +143,28 @@ def build_objective(
         # full_reward's sum, term by term: the planner adds them in this order (the same float result).
         full_terms = (ScoreTerm("basic", r_basic, basic_weight), ScoreTerm("addon", r_add))
     addon_terms = (ScoreTerm("addon", r_add),)
+    added_value = _critic(prior, value_weight, name) if value_weight else None
     if name == "residual":
-        return Objective(name, True, r_add, log_prob_weight=float(prior_weight), terms=addon_terms)
+        return Objective(name, True, r_add, log_prob_weight=float(prior_weight), terminal_value=added_value, terms=addon_terms)
     if name == "greedy":
-        return Objective(name, True, r_add, terms=addon_terms)
+        return Objective(name, True, r_add, terminal_value=added_value, terms=addon_terms)
     if name == "guided":
-        return Objective(name, True, full_reward, terms=full_terms)
+        return Objective(name, True, full_reward, terminal_value=added_value, terms=full_terms)
     if name == "full":
         return Objective(name, False, full_reward, terms=full_terms)
     if name == "valued":
-        if prior is None or not prior.has_value:  # prior is not None: refused above
-            raise MissingComponentError(
-                f"objective='valued' needs a prior with a value function; {type(prior).__name__} has none"
-            )
-        value = checked(prior.value, "prior.value")
-
-        def terminal(obs: Tensor) -> Tensor:
-            return basic_weight * value(obs)
-
-        return Objective(name, True, full_reward, terminal_value=terminal, terms=full_terms)
+        return Objective(name, True, full_reward, terminal_value=_critic(prior, basic_weight, name), terms=full_terms)
     raise ValueError(f"unknown objective {name!r}")
+
+
+def _critic(prior: PriorPolicy | None, weight: float, objective: str) -> Callable[[Tensor], Tensor]:
+    """``x_T -> weight·V(x_T)`` from the prior's critic, ``(N, n) -> (N,)``."""
+    if prior is None or not prior.has_value:
+        what = "objective='valued'" if objective == "valued" else f"MPPIConfig.value_weight on objective={objective!r}"
+        raise MissingComponentError(f"{what} needs a prior with a value function; {type(prior).__name__} has none")
+    value = checked(prior.value, "prior.value")
+
+    def terminal(obs: Tensor) -> Tensor:
+        return weight * value(obs)
+
+    return terminal

@@ -179,6 +179,34 @@ class LocomotionReward:
         )
 
 
+@registered(REWARD)
+class LeavesHealthyRange:
+    """The termination of a v5 locomotion env as a batched predicate: ``not reward.healthy(next_obs)``.
+
+    What the planner's ``terminated=`` takes (``MPPIConfig.termination``): Hopper and Ant end an
+    episode when they leave their healthy range (``terminate_when_unhealthy``, the default).
+
+    Args:
+        reward: The :class:`LocomotionReward` whose health check the env applies.
+
+    Example:
+        >>> done = LeavesHealthyRange(HOPPER_REWARD)
+        >>> done(torch.zeros(2, 11), torch.zeros(2, 3), torch.tensor([[1.2] + [0.0] * 10, [0.5] + [0.0] * 10]))
+        tensor([False,  True])
+    """
+
+    def __init__(self, reward: LocomotionReward) -> None:
+        if not isinstance(reward, LocomotionReward):
+            raise TypeError(f"reward must be a LocomotionReward, got {type(reward).__name__}")
+        self.reward = reward
+
+    def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:  # noqa: D102
+        return ~self.reward.healthy(next_obs)
+
+    def __repr__(self) -> str:
+        return f"LeavesHealthyRange({self.reward!r})"
+
+
 INF = float("inf")
 
 #: HalfCheetah-v5: ``Δx/Δt − 0.1‖u‖²``.
@@ -198,3 +226,8 @@ HOPPER_REWARD = LocomotionReward(
 SWIMMER_REWARD = LocomotionReward(velocity_index=3, ctrl_weight=1e-4)
 #: Ant-v5 (27-dim obs, healthy z in [0.2, ∞) as the paper): ``1[healthy] + Δx/Δt − 0.5‖u‖²``, contact cost left out.
 ANT_REWARD = LocomotionReward(velocity_index=13, ctrl_weight=0.5, healthy_reward=1.0, z_index=0, z_range=(0.2, INF), closed=True)
+
+#: Hopper-v5's termination: z ≤ 0.7, |angle| ≥ 0.2 or a state entry outside (−100, 100).
+HOPPER_TERMINATED = LeavesHealthyRange(HOPPER_REWARD)
+#: Ant-v5's termination (the paper's healthy range): z < 0.2.
+ANT_TERMINATED = LeavesHealthyRange(ANT_REWARD)

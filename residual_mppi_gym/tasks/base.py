@@ -9,7 +9,7 @@ from typing import Any
 import gymnasium as gym
 
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.types import RewardFn, TerminationFn
 
 #: A per-step function of one real transition ``(obs, action, next_obs, info) -> float``.
 StepFn = Callable[[Any, Any, Any, dict[str, Any]], float]
@@ -57,6 +57,9 @@ class Task:
             (``info``), where the batched :attr:`addon_reward` only estimates it from
             observations (Ant's ``Δy/Δt``); ``None`` when :attr:`addon_reward` is exact.
         basic_note: How exact :attr:`basic_reward` is, for humans.
+        terminated: The env's termination as a batched predicate ``(obs, action, next_obs) -> (N,)``
+            bool (Hopper's and Ant's healthy ranges), for ``MPPIConfig.termination``; ``None`` for
+            envs that never terminate.
 
     What a report records and draws for a task (its per-step trace, the paper's numbers, episode
     metrics, figures) is not part of the problem: :mod:`residual_mppi_gym.eval.task_reports`.
@@ -75,6 +78,7 @@ class Task:
     description: str = ""
     step_addon: StepFn | None = None
     basic_note: str = ""
+    terminated: TerminationFn | None = None
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """``gym.make(env_id, **env_kwargs, **kwargs)``."""

@@ -36,8 +36,10 @@ import numpy as np
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.rewards.mujoco import (
     ANT_REWARD,
+    ANT_TERMINATED,
     HALFCHEETAH_REWARD,
     HOPPER_REWARD,
+    HOPPER_TERMINATED,
     SWIMMER_REWARD,
     HeightBonus,
     JointAnglePenalty,
@@ -115,6 +117,7 @@ HOPPER = Task(
     description="hop forward (basic) and jump higher: 10·(z − 1) (add-on)",
     basic_note=_TRAPEZOID
     + " (error/std 0.002); healthy bonus exact except the ±100 check of joint velocities the observation clips to ±10",
+    terminated=HOPPER_TERMINATED,
 )
 
 SWIMMER = Task(
@@ -145,6 +148,7 @@ ANT = Task(
     description="walk forward along x (basic) and also along y: Δy/Δt (add-on, orthogonal to the basic task)",
     step_addon=_y_velocity,
     basic_note=_TRAPEZOID + " (error/std 0.05); healthy bonus exact; the contact cost (≤ 0.042 per step) left out",
+    terminated=ANT_TERMINATED,
 )
 
 #: HalfCheetah with the imitation-learned prior (behaviour cloning of ``halfcheetah_sac``), the

@@ -19,7 +19,7 @@ from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
-from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics
+from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
@@ -103,6 +103,37 @@ def control_cost_advice(plan: PlanDiagnostics, config: MPPIConfig, steps: int) -
         "noise_std σ (in exp(S/λ) the control cost weighs ûᵀΣ⁻¹ε whatever λ, and less as σ grows, while the other "
         "terms weigh their spread/λ). See docs/quickstart.md, 'Diagnostics'. Warned once per episode; "
         "info['control_cost_dominates'] flags each such step"
+    )
+
+
+#: The model is outside its data when the nominal's disagreement exceeds this many times the
+#: ensemble's own disagreement on its training data (``EnsembleDynamics.in_data_disagreement``).
+OUTSIDE_DATA_FACTOR = 3.0
+
+
+def outside_data_advice(plan: PlanDiagnostics, config: MPPIConfig, in_data: float | None) -> str | None:
+    """The outside-the-data warning's text, or ``None`` when the model is trusted where it plans.
+
+    Warned when the nominal's own rollout exceeds ``MPPIConfig.uncertainty_threshold`` (the plan
+    was gated to the prior's action), or, without a threshold, exceeds
+    :data:`OUTSIDE_DATA_FACTOR` times the model's disagreement on its training data.
+    """
+    if plan.disagreement is None:
+        return None
+    if plan.gated:
+        reason = f"above uncertainty_threshold={config.uncertainty_threshold:.3g}: this step executed the prior's action"
+    elif in_data is not None and in_data > 0 and plan.disagreement > OUTSIDE_DATA_FACTOR * in_data:
+        reason = (
+            f"{plan.disagreement / in_data:.1f}× its disagreement on its training data ({in_data:.3g}); "
+            "set MPPIConfig.uncertainty_threshold to execute the prior's action there"
+        )
+    else:
+        return None
+    return (
+        f"the dynamics model's members disagree about the prior's own plan (disagreement {plan.disagreement:.3g}, "
+        f"{reason}). The model is outside what it was trained on: its ranking of the samples is not to be trusted. "
+        "Collect data where the customized policy goes and retrain (docs/do_no_harm.md). Warned once per episode; "
+        "info['plan'].disagreement has every step's"
     )
 
 
@@ -249,6 +280,9 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             observation statistics (a frozen copy) normalize what it reads. Without it, those of the
             ``VecNormalize`` ``prior.get_env()`` is or wraps, if any (docs/ecosystem.md, *SB3 models as
             they come*).
+        terminated: The env's termination as a batched predicate ``(obs, action, next_obs) -> (N,)``
+            bool (dicts of tensors in a Dict env), for ``MPPIConfig.termination`` ``"stop"``/``"mask"``
+            (docs/do_no_harm.md); the task presets' is ``task.terminated``.
 
     **Diagnostics** (docs/quickstart.md, "Diagnostics"): a step is *inert* when one sample took
     all the weight (effective sample size < 1.05) and the plan kept the prior's action (within
@@ -277,6 +311,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         safe_action: Any | None = None,
         warn_after: int | None = 10,
         vec_normalize: Any | None = None,
+        terminated: TerminationFn | DictRewardFn | None = None,
     ) -> None:
         # The prior, the model and the rewards are shared, not copied, by an env rebuilt from its spec.
         gym.utils.RecordConstructorArgs.__init__(
@@ -293,6 +328,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             safe_action=safe_action,
             warn_after=warn_after,
             vec_normalize=vec_normalize,
+            terminated=terminated,
         )
         gym.Wrapper.__init__(self, env)
         if isinstance(env.observation_space, gym.spaces.Tuple):
@@ -322,6 +358,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             check_model_spaces(dynamics, obs_space, act_space)
         planner_addon = flat_reward(addon_reward, codec)  # on the planner's flat rows
         planner_basic = None if basic_reward is None else flat_reward(basic_reward, codec)
+        planner_terminated = None if terminated is None else flat_reward(terminated, codec)
         self.observation_codec = codec
         self.safe_action = check_safe_action(safe_action, act_space)
         self._warned_safe_action = False
@@ -333,6 +370,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             config=config,
             basic_reward=planner_basic,
             observation_space=obs_space,
+            terminated=planner_terminated,
         )
         probe_components(obs_space, act_space, dynamics, planner_addon, self.planner.dtype)
         self.addon_reward = planner_addon
@@ -342,7 +380,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self.warn_after = warn_after
         self._noise_std = self.planner.noise_std.cpu().numpy()
         self._inert_run = self._dominance_run = 0
-        self._warned_inert = self._warned_control_cost = False
+        self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
 
     def on_reset(self, seed: int | None) -> None:
         """A seeded reset also reseeds the planner, so seeded runs repeat exactly."""
@@ -350,7 +388,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             self.planner.reset(seed)
         self._warned_safe_action = False
         self._inert_run = self._dominance_run = 0
-        self._warned_inert = self._warned_control_cost = False
+        self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
 
     def _diagnose(self, plan: PlanDiagnostics, planned: bool) -> tuple[bool, bool]:
         """This step's ``(inert, control_cost_dominates)``; warns once per episode when one held ``warn_after`` steps."""
@@ -365,6 +403,11 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         if limit is not None and self._dominance_run >= limit and not self._warned_control_cost:
             warnings.warn(control_cost_advice(plan, config, limit), ResidualMPPIWarning, stacklevel=3)
             self._warned_control_cost = True
+        if planned and not self._warned_uncertain:
+            advice = outside_data_advice(plan, self.planner.config, getattr(self.planner.dynamics, "in_data_disagreement", None))
+            if advice is not None:
+                warnings.warn(advice, ResidualMPPIWarning, stacklevel=3)
+                self._warned_uncertain = True
         return inert, dominates
 
     def _safe_plan(self, safe_action: np.ndarray) -> PlanDiagnostics:

@@ -1,0 +1,291 @@
+"""Do-no-harm planning: ensembles and their disagreement, termination-aware scoring, a terminal value, gating."""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from residual_mppi_gym import MPPIConfig
+from residual_mppi_gym.dynamics import DynamicsTrainingConfig, EnsembleDynamics, MLPDynamics, TransitionDataset, train_ensemble
+from residual_mppi_gym.errors import CorruptFileError, MissingComponentError, ShapeError
+from residual_mppi_gym.planner import ResidualMPPICore
+from residual_mppi_gym.priors import TorchPrior
+from residual_mppi_gym.rewards.mujoco import HOPPER_TERMINATED
+
+BOX3 = gym.spaces.Box(-np.inf, np.inf, (3,))
+BOX1 = gym.spaces.Box(-1.0, 1.0, (1,))
+
+
+def _member(seed: int, hidden: tuple[int, ...] = (16, 16)) -> MLPDynamics:
+    torch.manual_seed(seed)
+    return MLPDynamics(BOX3, BOX1, hidden=hidden)
+
+
+# -- ensembles -------------------------------------------------------------------------------------
+def test_an_ensemble_of_identical_members_is_the_single_model():
+    single = _member(0)
+    ensemble = EnsembleDynamics([copy.deepcopy(single) for _ in range(4)])
+    x, u = torch.randn(50, 3), torch.rand(50, 1) * 2 - 1
+    next_obs, disagreement = ensemble.step_with_disagreement(x, u)
+    with torch.no_grad():
+        expected = single(x, u)
+    torch.testing.assert_close(next_obs, expected, rtol=1e-5, atol=1e-5)
+    assert disagreement.abs().max().item() < 1e-5
+    fixed = EnsembleDynamics([copy.deepcopy(single) for _ in range(4)], propagation="fixed")
+    torch.testing.assert_close(fixed(x, u), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_one_batched_forward_gives_each_members_own_prediction():
+    members = [_member(seed) for seed in range(3)]
+    ensemble = EnsembleDynamics(members, propagation="fixed")
+    x, u = torch.randn(7, 3), torch.randn(7, 1)
+    every = ensemble.predict_members(x, u)
+    with torch.no_grad():
+        for e, member in enumerate(members):
+            torch.testing.assert_close(every[e], member(x, u), rtol=1e-5, atol=1e-5)
+        rows = torch.arange(7)
+        torch.testing.assert_close(ensemble(x, u), every[rows % 3, rows])  # row i follows member i mod E
+    _, spread = ensemble.step_with_disagreement(x, u)
+    torch.testing.assert_close(EnsembleDynamics(members)(x, u), every.mean(0))
+    scale = torch.stack([m.obs_std for m in members]).mean(0)
+    torch.testing.assert_close(spread, (every.var(0, unbiased=False) / scale**2).mean(-1).sqrt())
+
+
+def test_the_planner_plans_the_same_with_identical_members_as_with_the_single_model():
+    single = _member(0)
+    prior = TorchPrior(lambda x: torch.distributions.Normal(torch.zeros(x.shape[0], 1), 0.5), action_space=BOX1)
+    cfg = MPPIConfig(horizon=3, samples=64, noise_std=0.3, temperature=0.1, prior_weight=0.1)
+    plans = []
+    for model in (single, EnsembleDynamics([copy.deepcopy(single) for _ in range(3)])):
+        planner = ResidualMPPICore(prior, model, lambda x, u, x1: x1[:, 0], torch.tensor([-1.0]), torch.tensor([1.0]), cfg)
+        plans.append(planner.plan_batch(torch.zeros(2, 3)))
+    torch.testing.assert_close(plans[0], plans[1], rtol=1e-4, atol=1e-5)
+    assert planner.last_info.disagreement is not None and float(np.max(planner.last_info.disagreement)) < 1e-5
+
+
+def _linear_data(episodes: int = 20, steps: int = 50, seed: int = 0) -> TransitionDataset:
+    """``x' = x + 0.1·[u, 2u, -u]`` from states near the origin (|x| ≲ 1)."""
+    rng = np.random.default_rng(seed)
+    data = TransitionDataset(BOX3, BOX1)
+    b = np.array([0.1, 0.2, -0.1])
+    for _ in range(episodes):
+        x = rng.normal(0, 0.3, 3)
+        for t in range(steps):
+            u = rng.uniform(-1, 1, 1)
+            nxt = 0.9 * x + b * u
+            data.add(x, u, nxt, 0.0, False, t == steps - 1)
+            x = nxt
+    return data
+
+
+def test_disagreement_is_near_zero_on_the_training_data_of_a_linear_system_and_grows_off_it(one_thread):
+    data = _linear_data()
+    config = DynamicsTrainingConfig(horizon=2, batch_size=64, max_steps=300, eval_every=100, patience=100, progress=False)
+    ensemble, history = train_ensemble(data, members=4, config=config, hidden=(32, 32), activation="tanh", seed=0)
+    assert len(history.members) == 4 and len({tuple(e) for e in history.episodes}) > 1  # bootstrapped: resamples differ
+    arrays = data.arrays()
+    x, u = torch.as_tensor(arrays["obs"]), torch.as_tensor(arrays["action"])
+    _, on_data = ensemble.step_with_disagreement(x, u)
+    far = []
+    for scale in (3.0, 10.0, 30.0):
+        _, d = ensemble.step_with_disagreement(x * scale, u)
+        far.append(float(d.mean()))
+    near = float(on_data.mean())
+    assert near < 0.05, near  # members agree within 5% of the data's spread where the data was
+    assert far[0] > 3 * near and far[1] > far[0] and far[2] > far[1], (near, far)  # and drift apart away from it
+    assert ensemble.in_data_disagreement is not None and ensemble.in_data_disagreement >= near
+
+
+def test_an_ensemble_file_round_trips_and_refuses_an_altered_one(tmp_path):
+    ensemble = EnsembleDynamics([_member(s) for s in range(3)], propagation="fixed")
+    ensemble.in_data_disagreement = 0.25
+    path = tmp_path / "ensemble.pt"
+    ensemble.save(path, made_by="test")
+    loaded = EnsembleDynamics.load(path, BOX3, BOX1)
+    x, u = torch.randn(5, 3), torch.randn(5, 1)
+    torch.testing.assert_close(loaded(x, u), ensemble(x, u))
+    assert loaded.propagation == "fixed" and loaded.in_data_disagreement == 0.25 and loaded.extra["made_by"] == "test"
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError):
+        EnsembleDynamics.load(path)
+
+
+def test_members_of_different_architectures_are_refused():
+    with pytest.raises(ValueError, match="one architecture"):
+        EnsembleDynamics([_member(0), _member(1, hidden=(8,))])
+    with pytest.raises(ValueError, match="at least two"):
+        EnsembleDynamics([_member(0)])
+
+
+# -- gating and penalties --------------------------------------------------------------------------
+class _Uncertain:
+    """``x' = x + 0.1u`` whose disagreement is ``level`` everywhere (or ``level·|u|`` with ``by_action``)."""
+
+    state_is_observation = True
+
+    def __init__(self, level: float, by_action: bool = False) -> None:
+        self.level, self.by_action = level, by_action
+
+    def initial_state(self, obs, env=None):
+        return obs
+
+    def observe(self, state):
+        return state
+
+    def step(self, state, action):
+        return state + 0.1 * action
+
+    def step_with_disagreement(self, state, action):
+        level = self.level * (action.abs().sum(-1) if self.by_action else torch.ones(state.shape[0]))
+        return self.step(state, action), level
+
+
+PRIOR = TorchPrior(lambda x: torch.distributions.Normal(-0.5 * x, 0.3), action_space=BOX1)
+
+
+def _planner(dynamics, **config):
+    cfg = MPPIConfig(horizon=4, samples=256, noise_std=0.3, temperature=0.1, prior_weight=0.1, **config)
+    addon = lambda x, u, x1: -((x1 - 1.0) ** 2).sum(-1)  # noqa: E731 - move to x = 1
+    return ResidualMPPICore(PRIOR, dynamics, addon, torch.tensor([-1.0]), torch.tensor([1.0]), cfg)
+
+
+def test_gating_returns_the_priors_action_when_every_sample_is_uncertain():
+    obs = torch.zeros(3, 1)
+    free = _planner(_Uncertain(1.0)).plan_batch(obs)
+    assert float(free[:, 0].abs().min()) > 0.05  # ungated, the add-on moves the plan off the prior's 0
+    gated = _planner(_Uncertain(1.0), uncertainty_threshold=0.5)
+    plan = gated.plan_batch(obs)
+    torch.testing.assert_close(plan, torch.zeros_like(plan))  # the nominal: the prior's mode -0.5·x = 0, rolled
+    info = gated.last_info
+    assert info.gated.tolist() == [True] * 3 and info.uncertain_fraction.tolist() == [1.0] * 3
+    assert info.row(0).gated and info.row(0).disagreement == pytest.approx(1.0)
+    trusted = _planner(_Uncertain(1.0), uncertainty_threshold=2.0)
+    torch.testing.assert_close(trusted.plan_batch(obs), free)  # below the threshold nothing changes
+    assert not trusted.last_info.gated.any()
+
+
+def test_samples_above_the_threshold_get_no_weight_and_a_penalty_prefers_agreement():
+    obs = torch.zeros(1, 1)
+    masked = _planner(_Uncertain(1.0, by_action=True), uncertainty_threshold=0.2)
+    plan = masked.plan_batch(obs)
+    assert float(plan.abs().max()) <= 0.2 + 1e-6  # every kept sample had |u_t| ≤ 0.2 at every step
+    assert 0.0 < masked.last_info.uncertain_fraction[0] < 1.0
+    free = _planner(_Uncertain(1.0, by_action=True)).plan_batch(obs)
+    penalised = _planner(_Uncertain(1.0, by_action=True), uncertainty_penalty=5.0).plan_batch(obs)
+    assert float(penalised[0, 0, 0]) < float(free[0, 0, 0])  # larger actions disagree more: the penalty holds back
+
+
+def test_uncertainty_options_need_a_model_that_reports_disagreement():
+    with pytest.raises(MissingComponentError, match="step_with_disagreement"):
+        _planner(lambda x, u: x + 0.1 * u, uncertainty_threshold=1.0)
+    with pytest.raises(ValueError, match="uncertainty_threshold"):
+        MPPIConfig(uncertainty_threshold=0.0)
+
+
+# -- terminations and a terminal value: a cliff just past the horizon --------------------------------
+CLIFF = 1.0
+
+
+def _cart(s, u):
+    """``(x, v)``: a cart with momentum; braking from speed ``v`` takes ``~v²/2`` of distance."""
+    v = s[:, 1] + 0.1 * u[:, 0]
+    return torch.stack([s[:, 0] + 0.1 * v, v], -1)
+
+
+def _progress(s, u, s1):
+    return 10.0 * (s1[:, 0] - s[:, 0])
+
+
+def _off_the_cliff(s, u, s1):
+    return s1[:, 0] > CLIFF
+
+
+def _prior_value(s):
+    """The prior's critic: alive (10) unless its stopping point lies past the cliff."""
+    stop = s[:, 0] + s[:, 1].clamp(min=0) ** 2 / 2
+    return 10.0 * torch.sigmoid((CLIFF - stop) / 0.05)
+
+
+CART_PRIOR = TorchPrior(
+    lambda s: torch.distributions.Normal(-s[:, 1:2], 0.5), action_space=BOX1, value=_prior_value
+)  # the prior brakes
+
+
+def _drive(steps: int = 150, **config) -> tuple[bool, float]:
+    cfg = MPPIConfig(horizon=4, samples=512, noise_std=0.5, temperature=0.05, prior_weight=0.01, **config)
+    planner = ResidualMPPICore(
+        CART_PRIOR, _cart, _progress, torch.tensor([-1.0]), torch.tensor([1.0]), cfg, terminated=_off_the_cliff
+    )
+    s = torch.zeros(1, 2)
+    for _ in range(steps):
+        s = _cart(s, planner.plan_batch(s)[:, 0])
+        if bool(_off_the_cliff(None, None, s)[0]):
+            return True, float(s[0, 0])
+    return False, float(s[0, 0])
+
+
+@pytest.mark.parametrize("termination", ["ignore", "stop", "mask"])
+def test_the_plain_objective_drives_off_a_cliff_it_sees_too_late(termination, one_thread):
+    fell, _ = _drive(termination=termination)
+    assert fell  # within T = 4 steps the cliff shows only when the cart is too fast to stop
+
+
+def test_the_terminal_value_stops_before_the_cliff_and_still_makes_progress(one_thread):
+    fell, x = _drive(termination="stop", value_weight=1.0)
+    assert not fell and 0.7 < x < CLIFF
+
+
+def test_a_terminated_sample_earns_nothing_after_it_ends():
+    def stay(s, u):
+        return s
+
+    def ends_at_once(s, u, s1):
+        return torch.ones(s.shape[0], dtype=torch.bool)
+
+    prior = TorchPrior(lambda s: torch.distributions.Normal(torch.zeros(s.shape[0], 1), 1.0), action_space=BOX1)
+    cfg = dict(horizon=5, samples=8, noise_std=0.1, temperature=1.0, prior_weight=0.0, discount=1.0, include_nominal=True)
+    scores = {}
+    for mode in ("ignore", "stop"):
+        planner = ResidualMPPICore(
+            prior, stay, lambda s, u, s1: torch.ones(s.shape[0]), torch.tensor([-1.0]), torch.tensor([1.0]),
+            MPPIConfig(termination=mode, termination_penalty=3.0, **cfg), terminated=ends_at_once,
+        )  # fmt: skip
+        planner.plan_batch(torch.zeros(1, 1))
+        scores[mode] = float(planner.last_info.best_score[0])
+    assert scores == {"ignore": 5.0, "stop": 1.0 - 3.0}  # one step's reward, then the penalty; nothing after
+    assert planner.last_info.terminated_fraction[0] == 1.0 and planner.last_info.nominal_terminates[0]
+
+
+def test_termination_modes_need_a_predicate_of_the_right_shape():
+    with pytest.raises(MissingComponentError, match="terminated="):
+        ResidualMPPICore(PRIOR, _cart, _progress, torch.tensor([-1.0]), torch.tensor([1.0]), MPPIConfig(termination="stop"))
+    planner = ResidualMPPICore(
+        PRIOR, lambda x, u: x, _progress, torch.tensor([-1.0]), torch.tensor([1.0]),
+        MPPIConfig(horizon=2, samples=4, termination="mask"), terminated=lambda s, u, s1: s1,  # (N, 1), not (N,)
+    )  # fmt: skip
+    with pytest.raises(ShapeError, match=r"shape \(N,\)"):
+        planner.plan_batch(torch.zeros(1, 1))
+    with pytest.raises(ValueError, match="value_weight"):
+        MPPIConfig(objective="valued", value_weight=1.0)
+
+
+def test_the_hopper_preset_terminates_where_the_env_does():
+    env = gym.make("Hopper-v5")
+    obs, _ = env.reset(seed=0)
+    ends = []
+    for _ in range(200):
+        action = np.full(3, -1.0, dtype=np.float32)  # it falls
+        next_obs, _, terminated, _, _ = env.step(action)
+        predicted = HOPPER_TERMINATED(torch.as_tensor(obs)[None], torch.as_tensor(action)[None], torch.as_tensor(next_obs)[None])
+        ends.append((bool(predicted[0]), terminated))
+        obs = next_obs
+        if terminated:
+            break
+    env.close()
+    assert ends[-1] == (True, True) and all(p == t for p, t in ends)
