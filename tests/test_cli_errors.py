@@ -248,7 +248,7 @@ def test_every_numeric_option_of_every_command_has_a_bounded_type():
 def test_the_command_modules_type_no_option_as_a_bare_int_or_float():
     import residual_mppi_gym.cli as cli
 
-    source = Path(cli.__file__).read_text()
+    source = "".join(path.read_text() for path in sorted(Path(cli.__file__).parent.glob("*.py")))  # the cli package
     assert re.search(r"type=(int|float)\b", source) is None
 
 

@@ -169,7 +169,7 @@ def test_every_shipped_prior_has_a_manifest_and_loads():
 def test_refill_collects_with_the_policy_and_leaves_it_unchanged():
     from stable_baselines3 import SAC
 
-    from residual_mppi_gym.pipelines.train_prior import refill_replay_buffer
+    from residual_mppi_gym.pipelines.replay_refill import refill_replay_buffer
 
     model = SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, seed=0, verbose=0)
     model.learn(50)

@@ -7,7 +7,7 @@ a run directory's episode files alone, so each cell's command reproduces it::
     residual-mppi pattern results/table1/halfcheetah-K10000 results/table1/hopper-K10000
 
 A cell compares two methods on the seeds both ran (a paired difference, as in
-:func:`~residual_mppi_gym.eval.report.paired_differences`) and reads it with a two-standard-error
+:func:`~residual_mppi_gym.eval.tables.paired_differences`) and reads it with a two-standard-error
 rule: **yes** when the difference is more than 2 SE above zero, **no** when more than 2 SE below,
 **level** otherwise (the mean's sign is printed either way). A comparison whose baseline is not in
 the run directory reads "— (not run)".
@@ -32,7 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from residual_mppi_gym.eval.report import paired_differences, read_run_dir, task_named
+from residual_mppi_gym.eval.report import read_run_dir, task_named
+from residual_mppi_gym.eval.tables import paired_differences
 
 NOT_RUN = "— (not run)"
 

@@ -44,7 +44,7 @@ def _json(path: Path) -> str:
     except (ValueError, UnicodeDecodeError):
         return SKIPPED  # not JSON: not a file of ours
     if isinstance(payload, list) and path.name == "buffer_refills.json":  # the one list-shaped record, before checksums
-        from residual_mppi_gym.pipelines.train_prior import REFILL_FORMAT
+        from residual_mppi_gym.pipelines.replay_refill import REFILL_FORMAT
 
         payload = {"format": REFILL_FORMAT, "refills": payload}
     if not isinstance(payload, dict):

@@ -11,6 +11,10 @@
 :mod:`~.dynamics_study`                 the dynamics-model study (architectures, data, horizons)
 ======================================  ==================================================================
 
+Their parts, one concept a module: :mod:`~.collection` (the data a model learns from), :mod:`~.dynamics_report`
+(what it is worth on held-out episodes), :mod:`~.arguments` (a prior and an add-on from command-line words),
+:mod:`~.prior_checkpoints`, :mod:`~.prior_evaluation` and :mod:`~.replay_refill` (a prior training run's).
+
 They sit above the core (planner, priors, dynamics models, wrappers), the assets and the task presets,
 and below the evaluation harness and the command line (``tests/test_layers.py``).
 """

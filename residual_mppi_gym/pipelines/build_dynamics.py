@@ -45,14 +45,8 @@ import torch
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
-from residual_mppi_gym.pipelines.learn_dynamics import (  # noqa: F401 - median_open_loop_error: re-exported here
-    LearnConfig,
-    collect_transitions,
-    describe_data,
-    describe_noise,
-    fit_dynamics,
-    median_open_loop_error,
-)
+from residual_mppi_gym.pipelines.collection import collect_transitions, describe_data, describe_noise
+from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, fit_dynamics
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
@@ -171,7 +165,7 @@ def collect_dataset(
 ) -> TransitionDataset:
     """``steps`` transitions of ``prior`` sampled from its own distribution, saved to ``path`` and reused.
 
-    :func:`~residual_mppi_gym.pipelines.learn_dynamics.collect_transitions` in the task's env.
+    :func:`~residual_mppi_gym.pipelines.collection.collect_transitions` in the task's env.
 
     Args:
         task: The task (its ``make_env`` builds the env).

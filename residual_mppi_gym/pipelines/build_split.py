@@ -167,10 +167,10 @@ def make_env(vehicle: str, episode_steps: int, **car: Any) -> gym.Env:
 def collect_racing(config: SplitBuildConfig, path: Path, steps: int, seed: int, vehicle: str) -> TransitionDataset:
     """``steps`` noisy transitions of the configured policy, saved to (and reused from) ``path``.
 
-    :func:`~residual_mppi_gym.pipelines.learn_dynamics.collect_transitions` with Gaussian noise
+    :func:`~residual_mppi_gym.pipelines.collection.collect_transitions` with Gaussian noise
     ``config.noise_std`` around the policy's action (the prior's mode or the scripted driver's).
     """
-    from residual_mppi_gym.pipelines.learn_dynamics import collect_transitions
+    from residual_mppi_gym.pipelines.collection import collect_transitions
 
     env = make_env(**config.car_kwargs(vehicle), episode_steps=config.episode_steps)
     try:

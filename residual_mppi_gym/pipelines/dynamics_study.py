@@ -41,7 +41,9 @@ import torch
 
 from residual_mppi_gym.dynamics import MLPDynamics, TransitionDataset, open_loop_error
 from residual_mppi_gym.errors import UntrustedFileError
-from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, collect_transitions, fit_dynamics, load_prior_argument
+from residual_mppi_gym.pipelines.arguments import load_prior_argument
+from residual_mppi_gym.pipelines.collection import collect_transitions
+from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, fit_dynamics
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.utils.figures import pyplot
 from residual_mppi_gym.utils.finite import require_finite_action
@@ -89,7 +91,7 @@ def stage(out: Path, name: str, fn: Any) -> Any:
 def dataset(out: Path, name: str, model: Any, steps: int, noisy: bool, seed: int) -> TransitionDataset:
     """Load ``out/name.npz`` or collect it: prior samples (``noisy``) or its deterministic actions.
 
-    :func:`~residual_mppi_gym.pipelines.learn_dynamics.collect_transitions`, saved every 5000 steps (an
+    :func:`~residual_mppi_gym.pipelines.collection.collect_transitions`, saved every 5000 steps (an
     interrupted collection continues).
     """
     path = out / f"{name}.npz"
@@ -125,7 +127,7 @@ def customized(prior: Any, dynamics: Any, samples: int, env: gym.Env | None = No
 def load_study_prior(prior: str, *, trusted: bool = False) -> Any:
     """The study's HalfCheetah prior: a shipped prior's name, or (``trusted``) a SAC ``model.zip`` / prior folder.
 
-    :func:`residual_mppi_gym.pipelines.learn_dynamics.load_prior_argument` with ``algo="SAC"``.
+    :func:`residual_mppi_gym.pipelines.arguments.load_prior_argument` with ``algo="SAC"``.
 
     Raises:
         UntrustedFileError: a path outside the shipped assets without ``trusted=True``.

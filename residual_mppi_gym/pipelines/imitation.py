@@ -470,7 +470,7 @@ def clone_expert(
         The manifest written to ``out_dir / "manifest.json"``.
     """
     from residual_mppi_gym.dynamics.training import split_episodes
-    from residual_mppi_gym.pipelines.train_prior import evaluate_prior
+    from residual_mppi_gym.pipelines.prior_evaluation import evaluate_prior
 
     torch.set_num_threads(config.torch_threads)
     expert, env_id, env_kwargs, expert_manifest = load_expert(config, trusted=trusted)  # before anything is written

@@ -44,8 +44,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
-import json
 import math
 import os
 import sys
@@ -61,20 +59,33 @@ import torch
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
-from residual_mppi_gym.dynamics.ranking import WindowRanking, simulator_ranking, window_ranking
+from residual_mppi_gym.dynamics.ranking import simulator_ranking, window_ranking
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loop_error, train_dynamics
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.pipelines.arguments import (
+    addon_argument,
+    load_prior_argument,
+    prior_record,
+)
+from residual_mppi_gym.pipelines.collection import (
+    PRIOR_NOISE,
+    _check_noise,
+    _noise_std,
+    _require_mujoco,
+    collect_transitions,
+    describe_data,
+    describe_noise,
+)
+from residual_mppi_gym.pipelines.dynamics_report import (
+    DynamicsReport,
+    median_open_loop_error,
+    zero_model_error,
+)
 from residual_mppi_gym.priors.base import check_same_box
 from residual_mppi_gym.spaces.codec import observation_codec
 from residual_mppi_gym.utils.cli_args import cli_words, output_dir, registered_env_spec
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, json_object, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
-from residual_mppi_gym.wrappers.collect import ExplorationNoiseCollector, collect
-
-#: ``noise`` meaning "sample the prior's own distribution" (also ``None``).
-PRIOR_NOISE = "prior"
-#: Steps between atomic saves of a dataset collected to a file.
-SAVE_EVERY = 5000
 
 
 @dataclass(frozen=True)
@@ -145,101 +156,6 @@ class LearnConfig:
             seed=seed,
             progress=self.progress,
         )
-
-
-@dataclass(frozen=True)
-class DynamicsReport:
-    """What :func:`learn_dynamics` (or :func:`fit_dynamics`) measured. Errors are ``‖(s_t − ŝ_t)/σ_s‖²/n``.
-
-    Attributes:
-        horizon: ``H``, open-loop steps measured.
-        open_loop_error: ``(H,)`` mean error over the held-out windows at each open-loop step.
-        open_loop_error_median: ``(H,)`` the median (a few bad windows can dominate the mean).
-        zero_model_error: ``(H,)`` mean error of the zero-change model ``ŝ_t = s_0`` on the same
-            windows: the reference a model must beat.
-        train_transitions: Transitions trained on (validation episodes included).
-        train_episodes: Their episodes.
-        heldout_transitions: Held-out transitions.
-        heldout_episodes: Their episodes.
-        heldout_windows: Held-out windows of ``H`` steps measured.
-        gradient_steps: Gradient steps taken.
-        best_step: Step whose weights were kept.
-        stopped_early: Whether the validation loss stopped improving before ``train_steps``.
-        val_loss: ``(step, loss)`` at each validation evaluation.
-        train_loss: ``(step, mean loss)`` over each evaluation interval.
-        noise: How the actions were explored.
-        train_seconds: Seconds of training.
-        collect_seconds: Seconds of collection.
-        ranking: How the model ranks held-out windows by their add-on return (with an add-on).
-        simulator: The K-sample ranking against the true simulator (``simulator=True``):
-            ``{"states", "addon_spread", "prior_term_spread", "models": {"model": {"correlation",
-            "top_k_gain_share", "abs_bias"}}}``.
-    """
-
-    horizon: int
-    open_loop_error: tuple[float, ...]
-    open_loop_error_median: tuple[float, ...]
-    zero_model_error: tuple[float, ...]
-    train_transitions: int
-    train_episodes: int
-    heldout_transitions: int
-    heldout_episodes: int
-    heldout_windows: int
-    gradient_steps: int
-    best_step: int
-    stopped_early: bool
-    val_loss: tuple[tuple[int, float], ...]
-    train_loss: tuple[tuple[int, float], ...]
-    noise: str
-    train_seconds: float
-    collect_seconds: float = 0.0
-    ranking: WindowRanking | None = None
-    simulator: dict[str, Any] | None = None
-
-    @property
-    def best_val_loss(self) -> float | None:
-        """The lowest validation loss (``None`` without validation episodes)."""
-        return min(loss for _, loss in self.val_loss) if self.val_loss else None
-
-    def to_dict(self) -> dict[str, Any]:
-        """The fields (and ``best_val_loss``) as a JSON-able dict."""
-        out = asdict(self)
-        out["ranking"] = self.ranking.to_dict() if self.ranking is not None else None
-        out["best_val_loss"] = self.best_val_loss
-        return json.loads(json.dumps(out))
-
-    def summary(self) -> str:
-        """A few lines for humans: data, training, held-out errors against the zero-change model, rankings."""
-        steps = sorted({1, 2, 4, self.horizon} & set(range(1, self.horizon + 1)))
-        cells = "  ".join(f"{t:>9}" for t in steps)
-        model = "  ".join(f"{self.open_loop_error[t - 1]:9.4g}" for t in steps)
-        zero = "  ".join(f"{self.zero_model_error[t - 1]:9.4g}" for t in steps)
-        lines = [
-            f"data: {self.train_transitions:,} training transitions ({self.train_episodes} episodes), "
-            f"{self.heldout_transitions:,} held-out ({self.heldout_episodes} episodes); {self.noise}",
-            f"training: {self.gradient_steps} gradient steps, best at {self.best_step}"
-            + (", stopped early" if self.stopped_early else "")
-            + (f", validation loss {self.best_val_loss:.4g}" if self.best_val_loss is not None else "")
-            + f" ({self.train_seconds:.0f} s)",
-            f"held-out open-loop error, {self.heldout_windows} windows (normalised squared error per dimension):",
-            f"  {'step':<12}{cells}",
-            f"  {'model':<12}{model}",
-            f"  {'zero-change':<12}{zero}",
-        ]
-        if self.ranking is not None:
-            r = self.ranking
-            lines.append(
-                f"add-on ranking of {r.windows} held-out windows (T={r.horizon}): Spearman {r.spearman:.3f} "
-                f"(zero-change model {r.zero_model_spearman:.3f}), of the change {r.change_spearman:.3f}, "
-                f"top-{r.top_k} gain share {r.top_k_gain_share:.3f}"
-            )
-        if self.simulator is not None:
-            row = self.simulator["models"]["model"]
-            lines.append(
-                f"against the simulator, {self.simulator['states']} states: correlation {row['correlation']:.3f}, "
-                f"top-k gain share {row['top_k_gain_share']:.3f}"
-            )
-        return "\n".join(lines)
 
 
 # -- checks ------------------------------------------------------------------------------------
@@ -331,141 +247,6 @@ def split_sizes(steps: int, held_out: float | int, horizon: int) -> tuple[int, i
             "(or lower the horizon)"
         )
     return train, heldout
-
-
-def _noise_std(noise: Any) -> float | np.ndarray | None:
-    """``None`` for the prior's own distribution, else the Gaussian std (checked by the collector)."""
-    if noise is None or (isinstance(noise, str) and noise == PRIOR_NOISE):
-        return None
-    if isinstance(noise, str):
-        try:
-            return float(noise)
-        except ValueError:
-            raise ValueError(
-                f"noise must be {PRIOR_NOISE!r} (the prior's own distribution) or a std σ >= 0, got {noise!r}"
-            ) from None
-    return noise
-
-
-def _check_noise(std: float | np.ndarray | None, space: gym.spaces.Box) -> None:
-    """Refuse a Gaussian std that is negative, not finite, or not one per action dimension."""
-    if std is None:
-        return
-    try:
-        values = np.broadcast_to(np.asarray(std, dtype=float), space.shape)
-    except (TypeError, ValueError):
-        raise ValueError(f"noise must be one std or one per action dimension (shape {space.shape}), got {std!r}") from None
-    if not np.all(np.isfinite(values)) or np.any(values < 0):
-        raise ValueError(f"noise must be a finite std >= 0 (or {PRIOR_NOISE!r} for the prior's own distribution), got {std!r}")
-
-
-def describe_noise(noise: Any) -> str:
-    """How the actions are explored, in words (what a manifest records)."""
-    std = _noise_std(noise)
-    if std is None:
-        return "actions sampled from the prior's own distribution"
-    if np.all(np.asarray(std) == 0):
-        return "the prior's deterministic actions (no exploration noise)"
-    return f"the prior's deterministic actions plus Gaussian noise of std {np.asarray(std).tolist()}"
-
-
-def _require_mujoco(env: gym.Env) -> None:
-    """Refuse ``simulator=True`` for an env the true simulator cannot replay (not a Gymnasium MuJoCo env)."""
-    try:
-        from gymnasium.envs.mujoco import MujocoEnv
-    except ImportError as exc:  # pragma: no cover - mujoco is an optional dependency
-        raise ValueError(f"simulator=True needs MuJoCo ({exc}): pip install 'residual-mppi-gym[mujoco]'") from None
-    if not isinstance(env.unwrapped, MujocoEnv):
-        raise ValueError(
-            f"simulator=True replays the true MuJoCo simulator, and {type(env.unwrapped).__name__} is not a Gymnasium "
-            "MujocoEnv: leave simulator off (the held-out ranking needs no simulator)"
-        )
-
-
-# -- the recipe ----------------------------------------------------------------------------------
-def collect_transitions(
-    env: gym.Env,
-    policy: Any,
-    steps: int,
-    *,
-    noise: Any = None,
-    seed: int = 0,
-    path: str | os.PathLike[str] | None = None,
-    save_every: int = SAVE_EVERY,
-    progress: bool = True,
-) -> TransitionDataset:
-    """``steps`` transitions of ``policy`` in ``env`` with exploration noise; saved to and resumed from ``path``.
-
-    Args:
-        env: The env (left open; it is wrapped in an
-            :class:`~residual_mppi_gym.wrappers.ExplorationNoiseCollector` for the collection).
-        policy: An SB3 model (``noise=None``: sampled, ``predict(deterministic=False)``), or with
-            ``noise=σ`` also a callable ``obs -> action``.
-        steps: Transitions wanted in all.
-        noise: ``None`` (or ``"prior"``): the executed action is a sample of the prior's own
-            distribution; ``σ`` (scalar or per action dimension, action units): ``N(0, σ²)`` added
-            to the policy's deterministic action (``0``: none).
-        seed: Seed of the first reset and of the sampling or noise (a resumed collection offsets
-            both by the transitions already there).
-        path: An ``.npz`` the dataset is saved to atomically (every ``save_every`` steps and at the
-            end) and read back from: a file holding ``steps`` transitions is returned as it is, one
-            holding fewer is continued.
-        save_every: Steps between saves.
-        progress: Show a tqdm progress bar.
-
-    Raises:
-        ValueError: ``path`` holds more transitions than ``steps``.
-    """
-    std = _noise_std(noise)
-    file = Path(path) if path is not None else None
-    if file is not None and file.exists():
-        dataset = TransitionDataset.load(file, env.observation_space, env.action_space, capacity=steps)
-        if len(dataset) > steps:
-            raise ValueError(f"{file} holds {len(dataset)} transitions, more than the {steps} asked for")
-        if len(dataset) == steps:
-            return dataset
-        print(f"resuming {file}: {len(dataset)} of {steps} transitions", flush=True)
-    else:
-        dataset = TransitionDataset(env.observation_space, env.action_space, capacity=steps)
-    done = len(dataset)
-    if std is None:
-        collector = ExplorationNoiseCollector(env, dataset, noise_std=None, prior=policy, save_path=file, save_every=save_every)
-        policy.set_random_seed(seed + done)
-        collect(collector, None, steps - done, seed=seed + done, progress=progress)  # the prior's samples act
-    else:
-        collector = ExplorationNoiseCollector(
-            env, dataset, noise_std=std, seed=seed + done, save_path=file, save_every=save_every
-        )
-        collect(collector, policy, steps - done, seed=seed + done, progress=progress)
-    collector.flush()
-    return dataset
-
-
-@torch.no_grad()
-def median_open_loop_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray) -> np.ndarray:
-    """Median over windows of ``‖(s_t − ŝ_t)/σ_s‖²/n`` at each open-loop step, ``(H,)``.
-
-    :func:`~residual_mppi_gym.dynamics.open_loop_error` reports the mean, which a few large
-    errors can dominate; the median shows the typical window.
-    """
-    batch = dataset.windows(starts, horizon)
-    pred, medians = batch.obs, []
-    for t in range(horizon):
-        pred = model(pred, batch.actions[:, t])
-        medians.append(model.scaled_error(pred, batch.next_obs[:, t]).pow(2).mean(-1).median().item())
-    return np.array(medians)
-
-
-@torch.no_grad()
-def zero_model_error(model: MLPDynamics, dataset: TransitionDataset, horizon: int, starts: np.ndarray) -> np.ndarray:
-    """``(H,)`` mean ``‖(s_t − s_0)/σ_s‖²/n``: the error of predicting no change, in the model's scaling."""
-    batch = dataset.windows(starts, horizon)
-    return np.array([model.scaled_error(batch.obs, batch.next_obs[:, t]).pow(2).mean().item() for t in range(horizon)])
-
-
-def describe_data(data: TransitionDataset) -> str:
-    """``"1,000 transitions (5 episodes)"``."""
-    return f"{len(data):,} transitions ({len(data.episode_ids())} episodes)"
 
 
 def fit_dynamics(
@@ -612,64 +393,6 @@ def learn_dynamics(
         )  # fmt: skip
         report = dataclasses.replace(report, simulator=measured)
     return model, report
-
-
-# -- files and the command line ----------------------------------------------------------------------
-def load_prior_argument(prior: str, *, trusted: bool = False, algo: str | None = None) -> Any:
-    """A prior named on a command line: a shipped prior's name, or (``trusted``) an SB3 ``model.zip`` / prior folder.
-
-    A path into the shipped assets loads as the shipped prior (pickle-free, hash-checked); any
-    other goes through SB3's own loader, which unpickles and can execute code: it needs
-    ``trusted=True`` (:func:`residual_mppi_gym.assets.load_prior`).
-
-    Raises:
-        UntrustedFileError: a path outside the shipped assets without ``trusted=True``.
-        FileNotFoundError: neither a shipped name nor an existing path.
-    """
-    from residual_mppi_gym import assets
-
-    if prior in assets.available_priors():
-        return assets.load_prior(prior)
-    if not Path(prior).exists():
-        raise FileNotFoundError(
-            f"--prior {prior!r} is neither a shipped prior ({assets.available_priors()}) nor an existing path"
-        )
-    return assets.load_prior(path=prior, trusted=trusted, algo=algo)
-
-
-def prior_record(prior: str) -> dict[str, Any]:
-    """What a manifest records of a prior named on a command line: its name or path and its ``model.zip``'s SHA-256."""
-    from residual_mppi_gym import assets
-    from residual_mppi_gym.utils.integrity import sha256_file
-
-    name = prior if prior in assets.available_priors() else assets.shipped_prior_name(prior)
-    if name is not None:
-        return {"name": name, "sha256": sha256_file(assets.prior_path(name))}
-    path = Path(prior)
-    zip_file = path / "model.zip" if path.is_dir() else path
-    return {"path": str(path), "sha256": sha256_file(zip_file)}
-
-
-def addon_argument(text: str) -> Any:
-    """An add-on named on a command line: a task preset's name (its add-on) or ``MODULE:NAME`` of a reward function.
-
-    Raises:
-        ValueError: neither names one.
-    """
-    from residual_mppi_gym.tasks import TASKS
-
-    if text in TASKS:
-        return TASKS[text].addon_reward
-    module, sep, name = text.partition(":")
-    if not sep or not module or not name:
-        raise ValueError(f"--addon must be a task preset ({sorted(TASKS)}) or MODULE:NAME of a reward function, got {text!r}")
-    try:
-        reward = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"--addon {text!r}: cannot import it ({type(exc).__name__}: {exc})") from None
-    if not callable(reward):
-        raise ValueError(f"--addon {text!r} is a {type(reward).__name__}, not a reward function r_R(obs, action, next_obs)")
-    return reward
 
 
 def save_learned(

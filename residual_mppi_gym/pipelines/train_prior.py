@@ -81,7 +81,6 @@ import copy
 import json
 import math
 import platform
-import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -92,11 +91,28 @@ import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.pipelines.prior_checkpoints import (
+    VEC_NORMALIZE,
+    _read_record,
+    _resume_point,
+    _vec_normalize_checkpoint,
+    _write_record,
+    save_vec_normalize,
+)
+from residual_mppi_gym.pipelines.prior_evaluation import evaluate_prior, lap_summary
+from residual_mppi_gym.pipelines.replay_refill import (
+    _INIT_FROM_FORMAT,
+    DEFAULT_REFILL_STEPS,
+    INIT_FROM_RECORD,
+    _append_refill,
+    _init_from_record,
+    _read_refills,
+    _with_progress,
+    refill_replay_buffer,
+)
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils import cli_args
 from residual_mppi_gym.utils.cli_args import cli_words
-from residual_mppi_gym.utils.finite import require_finite_action
-from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import (
     add_config_arguments,
@@ -235,185 +251,6 @@ def _gamma(cls: type[BaseAlgorithm], config: PriorTrainingConfig) -> float:
     return float(config.algo_kwargs.get("gamma", default))
 
 
-def _latest_checkpoint(ckpt_dir: Path) -> tuple[int, Path] | None:
-    found = []
-    for p in ckpt_dir.glob("model_*_steps.zip"):
-        m = re.fullmatch(r"model_(\d+)_steps\.zip", p.name)
-        if m:
-            found.append((int(m.group(1)), p))
-    return max(found) if found else None
-
-
-VEC_NORMALIZE = "vecnormalize.npz"
-#: The list of checkpoint files (and their SHA-256) the trainer wrote, in ``checkpoints/``.
-CHECKPOINT_RECORD = "record.json"
-_RECORD_FORMAT = "residual_mppi_gym.prior_checkpoints/1"
-REFILL_FORMAT = "residual_mppi_gym.buffer_refills/1"
-_INIT_FROM_FORMAT = "residual_mppi_gym.init_from/1"
-
-
-def _vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
-    return ckpt_dir / f"vecnormalize_{steps}_steps.npz"
-
-
-def save_vec_normalize(vec_normalize: Any, path: str | Path) -> None:
-    """Write a ``VecNormalize``'s statistics and settings to ``path`` atomically.
-
-    A ``.npz`` path gets arrays (no pickle, :func:`residual_mppi_gym.priors.sb3_files.save_vec_normalize_npz`);
-    any other gets SB3's own pickle (``VecNormalize.save``), which needs ``trusted=True`` to load.
-    """
-    if Path(path).suffix == ".npz":
-        from residual_mppi_gym.priors.sb3_files import save_vec_normalize_npz
-
-        save_vec_normalize_npz(vec_normalize, path)
-        return
-    with atomic_path(path) as tmp:
-        vec_normalize.save(str(tmp))
-
-
-def _read_record(ckpt_dir: Path) -> dict[str, str] | None:
-    """``{file name: sha256}`` of the checkpoint files this trainer wrote, ``None`` without a record."""
-    path = ckpt_dir / CHECKPOINT_RECORD
-    if not path.exists():
-        return None
-    record = read_sealed_json(path, "checkpoint record", "delete the checkpoints folder to train from scratch")
-    try:
-        files = record["files"] if record.get("format") == _RECORD_FORMAT else None
-    except KeyError as exc:
-        raise CorruptFileError(f"{path} is not a readable checkpoint record ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
-        raise CorruptFileError(f"{path} should be a checkpoint record of format {_RECORD_FORMAT!r} with a 'files' dict")
-    return files
-
-
-def _write_record(ckpt_dir: Path, files: dict[str, str]) -> None:
-    note = ("the checkpoint files residual_mppi_gym.pipelines.train_prior wrote here, with their SHA-256: a resume "
-            "without --trusted loads only these")  # fmt: skip
-    atomic_write_json(
-        ckpt_dir / CHECKPOINT_RECORD,
-        {"format": _RECORD_FORMAT, "note": note, "files": dict(sorted(files.items()))},
-        sealed=True,
-    )
-
-
-def _resume_point(ckpt_dir: Path, normalize: bool, trusted: bool) -> tuple[int, Path] | None:
-    """The checkpoint to resume from: the latest one, or without ``trusted`` the latest one the record lists.
-
-    Raises:
-        UntrustedFileError: without ``trusted``, checkpoints but no record, none listed, or an
-            unlisted statistics pickle or replay buffer beside the chosen one.
-        CorruptFileError: a listed file's SHA-256 differs from the record's.
-    """
-    from residual_mppi_gym.errors import UntrustedFileError
-    from residual_mppi_gym.utils.integrity import verify_file
-
-    latest = _latest_checkpoint(ckpt_dir)
-    if latest is None or trusted:
-        return latest
-    hint = (
-        "resuming loads SB3 checkpoints and pickled replay buffers, which can execute code; pass trusted=True "
-        "(--trusted) to resume from them if you made them"
-    )
-    record = _read_record(ckpt_dir)
-    if record is None:
-        raise UntrustedFileError(
-            f"{ckpt_dir} holds checkpoints (latest {latest[1].name}) but no {CHECKPOINT_RECORD} of this trainer: {hint}"
-        )
-    found = []
-    for p in ckpt_dir.glob("model_*_steps.zip"):
-        m = re.fullmatch(r"model_(\d+)_steps\.zip", p.name)
-        if m and p.name in record:
-            found.append((int(m.group(1)), p))
-    if not found:
-        raise UntrustedFileError(f"{ckpt_dir}: none of its checkpoints is listed in {CHECKPOINT_RECORD}: {hint}")
-    steps, path = max(found)
-    if steps != latest[0]:
-        print(
-            f"{latest[1].name} is not in {CHECKPOINT_RECORD} (its save was interrupted?): resuming from {path.name}", flush=True
-        )
-    files = [path, ckpt_dir / f"replay_buffer_{steps}_steps.pkl"]
-    if normalize:
-        files.append(_vec_normalize_checkpoint(ckpt_dir, steps))
-    for file in files:
-        if not file.exists():
-            continue
-        if file.name not in record:
-            raise UntrustedFileError(f"{file} is not listed in {ckpt_dir / CHECKPOINT_RECORD}: {hint}")
-        verify_file(file, record[file.name], "prior checkpoint file")
-    return steps, path
-
-
-def _stats(values: Sequence[float]) -> dict[str, float | None]:
-    return {"mean": float(np.mean(values)), "std": float(np.std(values))} if len(values) else {"mean": None, "std": None}
-
-
-def lap_summary(laps: Sequence[tuple[int, float, int]]) -> dict[str, Any]:
-    """Mean and std (ddof=0) of lap time and off-course steps, over all laps and the flying ones.
-
-    Args:
-        laps: ``(lap index in its episode, lap time [s], off-course steps)`` of each finished lap.
-    """
-    out: dict[str, Any] = {}
-    for name, chosen in (("all", laps), ("flying", [lap for lap in laps if lap[0] > 0])):
-        out[name] = {
-            "laps": len(chosen),
-            "lap_time": _stats([lap[1] for lap in chosen]),
-            "off_course_steps": _stats([lap[2] for lap in chosen]),
-        }
-    return out
-
-
-def evaluate_prior(
-    model: Any,
-    env_id: str,
-    env_kwargs: dict[str, Any],
-    episodes: int,
-    seed: int,
-    vec_normalize: Any | None = None,
-    laps: list[tuple[int, float, int]] | None = None,
-    successes: list[bool] | None = None,
-    wrap_env: Callable[[gym.Env], gym.Env] | None = None,
-) -> tuple[float, float]:
-    """Mean and std of the deterministic policy's undiscounted return over ``episodes``.
-
-    Args:
-        model: An SB3 model.
-        env_id: Gymnasium id.
-        env_kwargs: Keyword arguments of ``gym.make``.
-        episodes: Episodes, reset seeds ``seed + 10_000 + i``.
-        seed: The training seed.
-        vec_normalize: The ``VecNormalize`` the model was trained with; observations are
-            normalized with it (frozen) before ``model.predict``.
-        laps: If given, receives ``(lap index, lap time, off-course steps)`` of every lap the
-            env reports in its infos (``lap_time``, ``lap_off_course_steps``).
-        successes: If given, receives each episode's last ``info["success"]`` (or
-            ``"is_success"``), for envs that report one (goal-conditioned envs).
-        wrap_env: Wraps the env (the return is then of the wrapped env's reward).
-    """
-    env = gym.make(env_id, **env_kwargs)
-    if wrap_env is not None:
-        env = wrap_env(env)
-    returns = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + 10_000 + i)
-        done, total, lap = False, 0.0, 0
-        while not done:
-            seen = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
-            action, _ = model.predict(seen, deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(require_finite_action(action, "the evaluated policy's action"))
-            total += float(reward)
-            done = terminated or truncated
-            if laps is not None and "lap_time" in info:
-                laps.append((lap, float(info["lap_time"]), int(info["lap_off_course_steps"])))
-                lap += 1
-        returns.append(total)
-        flag = info.get("success", info.get("is_success"))
-        if successes is not None and flag is not None:
-            successes.append(bool(flag))
-    env.close()
-    return float(np.mean(returns)), float(np.std(returns))
-
-
 def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, venv: Any) -> tuple[str, dict[str, Any]]:
     """The SB3 policy name for the env's observations and the algorithm's keyword arguments (HER's added).
 
@@ -439,75 +276,6 @@ def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, ve
         limit = venv.get_attr("spec", [0])[0].max_episode_steps or 0
         kwargs["learning_starts"] = max(default, int(limit) * config.n_envs)
     return policy, kwargs
-
-
-#: What a warm-started run began from (``checkpoints/init_from.json``), for its manifest after a resume.
-INIT_FROM_RECORD = "init_from.json"
-#: Env steps a resume without its replay buffer collects before updates go on (:func:`train_prior`).
-DEFAULT_REFILL_STEPS = 10_000
-#: The record of those refills (beside the checkpoints; the manifest's ``"buffer_refills"``).
-REFILL_RECORD = "buffer_refills.json"
-
-
-def refill_replay_buffer(model: Any, steps: int, callback: Any = None) -> None:
-    """Collect ``steps`` env steps with ``model``'s own (stochastic) policy into its replay buffer, without updates.
-
-    SB3 resumes an off-policy model with an empty buffer when its replay buffer file is gone:
-    with ``num_timesteps`` past ``learning_starts`` it would update from the first step on a
-    buffer of a handful of transitions, which undoes a trained actor within a few hundred
-    updates (measured on Hopper, see the module docstring). This runs SB3's own ``learn`` with
-    ``gradient_steps = 0`` (SB3's documented "no update" case) for ``steps`` steps; they count
-    in ``num_timesteps`` (they are env interactions) and the callbacks see them (checkpoints).
-
-    Args:
-        model: An SB3 off-policy model, its env set.
-        steps: Env steps to collect (``> 0``).
-        callback: SB3 callback(s) for that ``learn`` call.
-    """
-    saved = model.gradient_steps
-    model.gradient_steps = 0
-    try:
-        model.learn(total_timesteps=steps, callback=_with_progress(callback, "refill"), reset_num_timesteps=False)
-    finally:
-        model.gradient_steps = saved
-
-
-def _with_progress(callback: Any, desc: str) -> list[Any]:
-    """``callback`` (``None``, one or a list) with a :class:`~residual_mppi_gym.priors.progress.TrainingProgress` bar."""
-    from residual_mppi_gym.priors.progress import TrainingProgress
-
-    given = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
-    return [*given, TrainingProgress(desc)]
-
-
-def _append_refill(ckpt_dir: Path, at_steps: int, steps: int) -> None:
-    refills = [*_read_refills(ckpt_dir), {"at_steps": at_steps, "steps": steps}]
-    atomic_write_json(ckpt_dir / REFILL_RECORD, {"format": REFILL_FORMAT, "refills": refills}, sealed=True)
-
-
-def _read_refills(ckpt_dir: Path) -> list[dict[str, int]]:
-    path = ckpt_dir / REFILL_RECORD
-    if not path.exists():
-        return []
-    stored = read_sealed_json(path, "record of buffer refills", "delete it to resume (the manifest then lists none)")
-    if stored.get("format") != REFILL_FORMAT:
-        raise CorruptFileError(f"{path}: expected a record of format {REFILL_FORMAT!r}, got {stored.get('format')!r}")
-    record = stored.get("refills")
-    if not isinstance(record, list) or not all(isinstance(r, dict) and set(r) == {"at_steps", "steps"} for r in record):
-        raise CorruptFileError(f"{path}: expected a JSON list of {{'at_steps', 'steps'}} objects, got {record!r:.200}")
-    return record
-
-
-def _init_from_record(init_from: str, ckpt_dir: Path) -> dict[str, Any]:
-    """The manifest's ``"init_from"``: the source's name, ``model.zip`` and SHA-256 when the run began."""
-    path = ckpt_dir / INIT_FROM_RECORD
-    if not path.exists():
-        return {"from": init_from, "sha256": None, "note": f"resumed from checkpoints without {INIT_FROM_RECORD}"}
-    stored = read_sealed_json(path, "warm-start record", "delete the output folder to train again")
-    record = stored.get("record") if stored.get("format") == _INIT_FROM_FORMAT else None
-    if not isinstance(record, dict) or record.get("from") != init_from:
-        raise CorruptFileError(f"{path} should record a warm start from {init_from!r}, got {record!r}")
-    return record
 
 
 def _env_factory(config: PriorTrainingConfig) -> str | Callable[..., gym.Env]:

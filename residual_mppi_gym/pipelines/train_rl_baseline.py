@@ -66,8 +66,8 @@ from typing import Any, Literal
 import gymnasium as gym
 
 from residual_mppi_gym.errors import UntrustedFileError
+from residual_mppi_gym.pipelines.replay_refill import DEFAULT_REFILL_STEPS
 from residual_mppi_gym.pipelines.train_prior import (
-    DEFAULT_REFILL_STEPS,
     PriorTrainingConfig,
     TrainingHooks,
     add_refill_argument,
@@ -360,7 +360,7 @@ def train_rl_baseline(
             :func:`~residual_mppi_gym.pipelines.train_prior.train_prior`).
         callbacks: More SB3 callbacks (logging, or a test's interruption).
         refill_steps: A resume from a checkpoint without its replay buffer collects this many steps
-            first (:func:`~residual_mppi_gym.pipelines.train_prior.refill_replay_buffer`).
+            first (:func:`~residual_mppi_gym.pipelines.replay_refill.refill_replay_buffer`).
 
     Returns:
         The manifest.
