@@ -24,6 +24,7 @@ import torch
 
 from residual_mppi_gym import ResidualMPPIPolicy
 from residual_mppi_gym.assets import load_prior
+from residual_mppi_gym.dynamics import DynamicsTrainingConfig
 from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
 from residual_mppi_gym.tuning import SearchSpace, compare_configs, parse_config_line, tune_config
 from residual_mppi_gym.tuning.objective import parse_seeds
@@ -67,7 +68,8 @@ def main() -> None:
 
     prior = load_prior("pendulum_sac")  # 1. the prior
     hidden = (64, 64) if args.quick else (256, 256, 256, 256)
-    learn = LearnConfig(train_steps=args.train_steps, eval_every=max(50, args.train_steps // 12), hidden=hidden)
+    training = DynamicsTrainingConfig(max_steps=args.train_steps, eval_every=max(50, args.train_steps // 12), patience=8)
+    learn = LearnConfig(training, hidden=hidden)
     model, report = learn_dynamics(make_env(), prior, steps=args.steps, held_out=0.25, config=learn, addon=one_way)  # 3.
     print(report.summary(), f"\n[{time.time() - started:.0f} s]")
     guess = parse_config_line(args.guess)

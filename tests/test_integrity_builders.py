@@ -8,6 +8,7 @@ edited one is a ``CorruptFileError`` naming the file.
 
 import json
 import shutil
+from dataclasses import replace
 
 import pytest
 
@@ -19,8 +20,8 @@ from residual_mppi_gym.eval.fewshot import FewShotPreparation
 from residual_mppi_gym.eval.harness import RESULT_FIELDS, episode_path, open_run_dir
 from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
 from residual_mppi_gym.eval.report import read_results, write_report
-from residual_mppi_gym.pipelines.build_dynamics import DynamicsBuildConfig, build_dynamics, main, read_data_plan
-from residual_mppi_gym.pipelines.build_split import SplitBuildConfig, build
+from residual_mppi_gym.pipelines.build_dynamics import BUILD_TRAINING, DynamicsBuildConfig, build_dynamics, main, read_data_plan
+from residual_mppi_gym.pipelines.build_split import SPLIT_TRAINING, SplitBuildConfig, build
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, allow_unverified, sha256_file, verify
 from residual_mppi_gym.utils.io import atomic_write_json
@@ -67,7 +68,9 @@ def test_an_edited_data_plan_is_reported_and_an_older_one_reads_only_on_opt_in(t
     folder = tmp_path / "data"
     shutil.copytree(data, folder)
     edit_json(folder / "data.json", lambda p: p.update(collect_seconds=p["collect_seconds"] + 1))
-    config = DynamicsBuildConfig(task="swimmer", steps=100, heldout_steps=50, episode_steps=50, train_steps=20)
+    config = DynamicsBuildConfig(
+        task="swimmer", steps=100, heldout_steps=50, episode_steps=50, training=replace(BUILD_TRAINING, max_steps=20)
+    )
     with pytest.raises(CorruptFileError, match=r"data/data\.json: its content does not match its SHA-256"):
         build_dynamics(config, tmp_path / "out", data_dir=folder)
     assert not (tmp_path / "out" / "model.pt").exists()
@@ -83,9 +86,8 @@ def test_an_edited_data_plan_is_reported_and_an_older_one_reads_only_on_opt_in(t
 
 
 def test_a_rebuilt_split_model_ships_with_its_sha256_and_a_sealed_data_plan(tmp_path):
-    config = SplitBuildConfig(
-        policy="scripted", steps=60, heldout_steps=30, episode_steps=30, train_steps=5, hidden=(16, 16), batch_size=8
-    )
+    training = replace(SPLIT_TRAINING, max_steps=5, batch_size=8)
+    config = SplitBuildConfig(policy="scripted", steps=60, heldout_steps=30, episode_steps=30, training=training, hidden=(16, 16))
     manifest = build(config, str(tmp_path / "out"), str(tmp_path / "data"))
     assert manifest["files"] == {"model.pt": {"sha256": sha256_file(tmp_path / "out" / "model.pt")}}
     assert json.loads((tmp_path / "out" / "manifest.json").read_text())["files"] == manifest["files"]

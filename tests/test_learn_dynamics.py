@@ -15,6 +15,7 @@ from residual_mppi_gym.dynamics import MLPDynamics, open_loop_error
 from residual_mppi_gym.dynamics.ranking import spearman, window_ranking
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.pipelines.learn_dynamics import (
+    LEARN_TRAINING,
     DynamicsReport,
     LearnConfig,
     collect_transitions,
@@ -27,8 +28,8 @@ from residual_mppi_gym.utils.integrity import sha256_file
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-SMALL = LearnConfig(train_steps=300, eval_every=100, hidden=(64, 64))
-TINY = LearnConfig(train_steps=20, eval_every=10, hidden=(32, 32))
+SMALL = LearnConfig(dataclasses.replace(LEARN_TRAINING, max_steps=300, eval_every=100), hidden=(64, 64))
+TINY = LearnConfig(dataclasses.replace(LEARN_TRAINING, max_steps=20, eval_every=10), hidden=(32, 32))
 
 
 @pytest.fixture(scope="module")

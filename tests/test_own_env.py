@@ -12,6 +12,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
+from residual_mppi_gym.dynamics import DynamicsTrainingConfig
 from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
 from residual_mppi_gym.tuning import tune_config
 
@@ -31,7 +32,7 @@ def test_the_five_steps_with_a_prior_trained_here(tmp_path, one_thread):
     sac.save(tmp_path / "my_sac")
     prior = SAC.load(tmp_path / "my_sac.zip")  # the user's own file: SB3's own loader
     # 3. the model
-    learn = LearnConfig(train_steps=60, eval_every=20, hidden=(32, 32))
+    learn = LearnConfig(DynamicsTrainingConfig(max_steps=60, eval_every=20), hidden=(32, 32))
     model, report = learn_dynamics(make_env(), prior, steps=600, held_out=0.3, config=learn, addon=one_way, seed=0)
     assert report.train_transitions + report.heldout_transitions == 600
     assert report.open_loop_error[-1] < report.zero_model_error[-1]

@@ -103,7 +103,7 @@ def test_the_dynamics_builders_flags_and_defaults_are_what_they_were():
         parser.parse_args([])  # --task is required: the field has no default
     args = parser.parse_args(["--task", "ant", "--lr", "3e-4", "--episode-steps", "50", "--no-progress"])
     config = config_from_args(DynamicsBuildConfig, args)
-    assert (config.learning_rate, config.episode_steps, config.progress) == (3e-4, 50, False)
+    assert (config.training.learning_rate, config.episode_steps, config.progress) == (3e-4, 50, False)
 
 
 def test_types_of_the_mapping(tmp_path):
@@ -128,11 +128,12 @@ def test_types_of_the_mapping(tmp_path):
 
 
 def test_field_docs_reads_the_attributes_section():
+    from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
     from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig
 
-    docs = field_docs(LearnConfig)
-    assert set(docs) == {f.name for f in fields(LearnConfig)}
-    assert docs["val_fraction"].startswith("Share of the training episodes")
+    for cls in (LearnConfig, DynamicsTrainingConfig):  # LearnConfig composes the training config (its val_fraction)
+        assert set(field_docs(cls)) == {f.name for f in fields(cls)}
+    assert field_docs(DynamicsTrainingConfig)["val_fraction"].startswith("Share of the training episodes")
 
 
 def test_write_manifest_records_files_versions_and_the_command(tmp_path):

@@ -307,11 +307,14 @@ def test_load_dynamics_refuses_an_unreadable_file(tmp_path, monkeypatch):
 
 def test_a_grip_car_build_collects_on_the_grip_car_and_says_so(tmp_path):
     """``vehicle="grip"``: the training and first held-out data are the friction-circle car's, recorded in the plan."""
-    from residual_mppi_gym.pipelines.build_split import SplitBuildConfig, build
+    from dataclasses import replace
+
+    from residual_mppi_gym.pipelines.build_split import SPLIT_TRAINING, SplitBuildConfig, build
     from residual_mppi_gym.racing.vehicles import GripCar
 
+    training = replace(SPLIT_TRAINING, max_steps=5, batch_size=8)
     config = SplitBuildConfig(
-        policy="scripted", steps=60, heldout_steps=30, episode_steps=30, train_steps=5, hidden=(16, 16), batch_size=8,
+        policy="scripted", steps=60, heldout_steps=30, episode_steps=30, training=training, hidden=(16, 16),
         vehicle="grip", grip=12.0,
     )  # fmt: skip
     assert config.car_kwargs() == {"vehicle": "grip", "grip": 12.0} and config.car_kwargs("dynamical") == {"vehicle": "dynamical"}

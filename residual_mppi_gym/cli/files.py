@@ -13,13 +13,7 @@ from residual_mppi_gym.utils.cli_args import integer, output_dir
 if TYPE_CHECKING:
     pass
 
-from residual_mppi_gym.cli.common import (
-    EPISODES_WHY,
-    MAX_EPISODES,
-    _check_seed_range,
-    _error,
-    _existing_dir,
-)
+from residual_mppi_gym.cli.common import EPISODES_WHY, MAX_EPISODES, _check_seed_range, _error, _existing_dir
 
 
 def run_command(argv: Sequence[str] | None = None) -> int:

@@ -13,14 +13,7 @@ from residual_mppi_gym.utils.cli_args import integer, integers, real_range
 if TYPE_CHECKING:
     pass
 
-from residual_mppi_gym.cli.common import (
-    TASK_HELP,
-    _check_env,
-    _error,
-    _seed_list,
-    _storage,
-    _task,
-)
+from residual_mppi_gym.cli.common import TASK_HELP, _check_env, _error, _seed_list, _storage, _task
 
 
 def tune_command(argv: Sequence[str] | None = None) -> int:

@@ -37,9 +37,14 @@ from residual_mppi_gym.utils.finite import NonFinitePolicy, check_nonfinite_poli
 class DynamicsTrainingConfig:
     """How to train a dynamics model.
 
-    Defaults train a 4×256 model on ~10⁴–10⁵ transitions in a few minutes on a 2-core CPU.
-    They depart from the paper's table (lr 1e-5, 200k samples) where that would take hours
-    here: Adam's learning rate is 1e-3 with early stopping on held-out episodes instead.
+    The one set of dynamics-training settings: every builder composes it (a field ``training``) instead of
+    redeclaring its fields. Defaults train a 4×256 model on ~10⁴–10⁵ transitions in a few minutes on a 2-core
+    CPU (the development machine, x86_64, no GPU). They depart from the paper's table (lr 1e-5, 200k samples)
+    where that would take hours here: Adam's learning rate is 1e-3 with early stopping on held-out episodes
+    instead. A builder departs from them only where the files it shipped were made otherwise, by a named default
+    of its own: ``pipelines.learn_dynamics.LEARN_TRAINING`` (3,000 steps, patience 8),
+    ``pipelines.build_dynamics.BUILD_TRAINING`` (3,000 steps, patience 100: the shipped MLPs),
+    ``pipelines.build_split.SPLIT_TRAINING`` (4,000 steps, patience 8: the shipped split-state models).
 
     Attributes:
         horizon: ``H``, steps the model is rolled on its own predictions (paper: 8).
@@ -50,7 +55,7 @@ class DynamicsTrainingConfig:
         max_steps: Gradient steps at most.
         eval_every: Gradient steps between validation evaluations.
         patience: Evaluations without improvement before stopping early.
-        val_fraction: Share of *episodes* held out for validation (0 disables it).
+        val_fraction: Share of the training episodes held out for validation (0 disables it).
         val_windows: Validation windows evaluated at each evaluation (a fixed set).
         fit_normalization: Refit the model's normalisation on the data first (turn off
             when fine-tuning, so the model's input scaling stays what it was).

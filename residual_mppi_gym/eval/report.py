@@ -35,10 +35,7 @@ import numpy as np
 
 from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.eval.methods import METHODS, label
-from residual_mppi_gym.eval.report_figures import (
-    plot_rewards,
-    plot_trace,
-)
+from residual_mppi_gym.eval.report_figures import plot_rewards, plot_trace
 from residual_mppi_gym.eval.run_time import run_time, run_time_table
 from residual_mppi_gym.eval.rundir import read_episode, read_run
 from residual_mppi_gym.eval.tables import (

@@ -13,9 +13,7 @@ from typing import Any
 import numpy as np
 
 from residual_mppi_gym.eval.methods import label
-from residual_mppi_gym.eval.tables import (
-    COLUMNS,
-)
+from residual_mppi_gym.eval.tables import COLUMNS
 from residual_mppi_gym.utils.figures import pyplot, save_figure
 
 

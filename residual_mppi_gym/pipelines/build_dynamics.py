@@ -36,9 +36,9 @@ import json
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -46,13 +46,25 @@ import torch
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
 from residual_mppi_gym.pipelines.collection import collect_transitions, describe_data, describe_noise
-from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, fit_dynamics
+from residual_mppi_gym.pipelines.learn_dynamics import TRAINING_OPTIONS, LearnConfig, fit_dynamics
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
-from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
+from residual_mppi_gym.utils.pipeline import (
+    add_config_arguments,
+    config_from_args,
+    config_record,
+    reproduce_command,
+    write_manifest,
+)
 from residual_mppi_gym.utils.provenance import machine_description
 
 SAVE_EVERY = 5000
+
+
+#: The shipped MLP models' training: :class:`~residual_mppi_gym.dynamics.training.DynamicsTrainingConfig`'s
+#: defaults but 3,000 gradient steps at most and a patience of 100 evaluations, i.e. no early stop within them (the
+#: shipped models' manifests were made with these; their reproduce commands rely on them).
+BUILD_TRAINING = DynamicsTrainingConfig(max_steps=3_000, patience=100)
 
 
 @dataclass(frozen=True)
@@ -63,17 +75,13 @@ class DynamicsBuildConfig:
         task: Task preset name (``halfcheetah``, ``hopper``, ``swimmer``, ``ant``, ...).
         steps: Training transitions to collect.
         heldout_steps: Held-out transitions (other seed) for the open-loop error.
-        train_steps: Gradient steps at most.
         episode_steps: Time limit of the collection episodes (``None``: the env's own).
         collect_seed: Seed of the training data (resets and the prior's sampling).
         heldout_seed: Seed of the held-out data.
-        horizon: ``H`` of the multi-step loss and of the reported open-loop error (paper: 8).
-        discount: ``γ`` of the multi-step loss (paper: 0.9).
-        batch_size: Windows per gradient step (paper: 256).
-        learning_rate: Adam's learning rate.
-        eval_every: Gradient steps between validation evaluations.
-        patience: Evaluations without improvement before stopping early.
-        val_fraction: Share of training episodes held out for validation (weights selection).
+        training: How the model trains (:data:`BUILD_TRAINING` by default; options ``--train-steps``,
+            ``--horizon``, ...: :data:`~residual_mppi_gym.pipelines.learn_dynamics.TRAINING_OPTIONS`); its
+            ``horizon`` is also the reported open-loop error's, its seed and progress bar are :attr:`seed` and
+            :attr:`progress`.
         hidden: Hidden widths of the MLP (paper: 4×256).
         activation: Activation of the MLP (paper: Mish).
         seed: Seed of the model's initial weights and of the training.
@@ -83,20 +91,15 @@ class DynamicsBuildConfig:
             a new prior's model built before the task switches to it.
     """
 
+    NESTED_OPTIONS: ClassVar[dict[str, dict[str, str]]] = {"training": TRAINING_OPTIONS}
+
     task: str
     steps: int = 20_000
     heldout_steps: int = 5_000
-    train_steps: int = 3_000
     episode_steps: int | None = None
     collect_seed: int = 1
     heldout_seed: int = 3
-    horizon: int = 8
-    discount: float = 0.9
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    eval_every: int = 250
-    patience: int = 100
-    val_fraction: float = 0.1
+    training: DynamicsTrainingConfig = BUILD_TRAINING
     hidden: tuple[int, ...] = (256, 256, 256, 256)
     activation: str = "mish"
     seed: int = 0
@@ -105,34 +108,25 @@ class DynamicsBuildConfig:
     prior: str | None = None
 
     def __post_init__(self) -> None:
-        for name in ("steps", "heldout_steps", "train_steps", "horizon", "torch_threads"):
+        if not isinstance(self.training, DynamicsTrainingConfig):
+            raise TypeError(f"DynamicsBuildConfig.training must be a DynamicsTrainingConfig, got {type(self.training).__name__}")
+        for name in ("steps", "heldout_steps", "torch_threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"DynamicsBuildConfig.{name} must be an integer >= 1, got {value!r}")
-        if self.episode_steps is not None and self.episode_steps < self.horizon:
+        horizon = self.training.horizon
+        if self.episode_steps is not None and self.episode_steps < horizon:
             raise ValueError(
-                f"DynamicsBuildConfig.episode_steps ({self.episode_steps}) must be >= horizon ({self.horizon}): "
+                f"DynamicsBuildConfig.episode_steps ({self.episode_steps}) must be >= horizon ({horizon}): "
                 "windows of H steps never cross an episode boundary"
             )
         if self.collect_seed == self.heldout_seed:
             raise ValueError(f"collect_seed and heldout_seed must differ (held-out episodes), both are {self.collect_seed}")
-        self.training_config()  # validates the training fields
+        self.learn_config()  # validates the model's fields
 
     def learn_config(self) -> LearnConfig:
         """The :class:`~residual_mppi_gym.pipelines.learn_dynamics.LearnConfig` of the model and its training."""
-        return LearnConfig(
-            train_steps=self.train_steps,
-            horizon=self.horizon,
-            discount=self.discount,
-            batch_size=self.batch_size,
-            learning_rate=self.learning_rate,
-            eval_every=self.eval_every,
-            patience=self.patience,
-            val_fraction=self.val_fraction,
-            hidden=self.hidden,
-            activation=self.activation,
-            progress=self.progress,
-        )
+        return LearnConfig(self.training, hidden=self.hidden, activation=self.activation, progress=self.progress)
 
     def training_config(self) -> DynamicsTrainingConfig:
         """The :class:`DynamicsTrainingConfig` these settings describe."""
@@ -268,7 +262,7 @@ def build_dynamics(
                                  seed=config.seed, noise=describe_noise(None), collect_seconds=collect_seconds)  # fmt: skip
     env.close()
     error, median, train_seconds = np.array(report.open_loop_error), np.array(report.open_loop_error_median), report.train_seconds
-    model.save(out / "model.pt", task=config.task, env_id=task.env_id, prior=prior_name, horizon=config.horizon,
+    model.save(out / "model.pt", task=config.task, env_id=task.env_id, prior=prior_name, horizon=config.training.horizon,
                train_steps=report.gradient_steps, best_step=report.best_step, open_loop_error=error.tolist())  # fmt: skip
 
     widths = config.hidden
@@ -279,16 +273,16 @@ def build_dynamics(
         "env_id": task.env_id,
         "machine": f"{machine_description()}; {train_seconds:.0f} s of training",
         "model": f"MLPDynamics, {hidden} {config.activation.capitalize()}, predicts \u0394obs with stored normalisation",
-        "open_loop_error_heldout": f"normalised MSE per step over {config.horizon} open-loop steps on "
+        "open_loop_error_heldout": f"normalised MSE per step over {config.training.horizon} open-loop steps on "
         f"{len(heldout.episode_ids())} held-out noisy episodes (seed {config.heldout_seed}): "
         f"{[float(f'{e:.3g}') for e in error]}",
         "training": {
-            "batch_size": config.batch_size,
+            "batch_size": config.training.batch_size,
             "gradient_steps": report.gradient_steps,
-            "learning_rate": config.learning_rate,
-            "loss": f"multi-step, H={config.horizon}, gamma={config.discount}",
+            "learning_rate": config.training.learning_rate,
+            "loss": f"multi-step, H={config.training.horizon}, gamma={config.training.discount}",
             "seed": config.seed,
-            "val_fraction": config.val_fraction,
+            "val_fraction": config.training.val_fraction,
             "best_step": report.best_step,
             "stopped_early": report.stopped_early,
             "val_loss": [list(v) for v in report.val_loss],
@@ -298,7 +292,7 @@ def build_dynamics(
         "open_loop_error_per_step": error.tolist(),
         "open_loop_error_median_per_step": median.tolist(),
         "heldout": {"transitions": len(heldout), "episodes": len(heldout.episode_ids()), "seed": config.heldout_seed},
-        "config": asdict(config),
+        "config": config_record(config),
         "collect_seconds": round(collect_seconds, 1),
         "train_seconds": round(train_seconds, 1),
     }

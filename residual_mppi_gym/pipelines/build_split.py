@@ -22,13 +22,14 @@ Run as a module::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -44,6 +45,7 @@ from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import (
     add_config_arguments,
     config_from_args,
+    config_record,
     read_manifest,
     reproduce_command,
     write_manifest,
@@ -57,6 +59,12 @@ _CURVATURE = layout.OBS_COLUMNS.index("curvature")
 _SIN_ERR, _COS_ERR = layout.OBS_COLUMNS.index("sin_heading_err"), layout.OBS_COLUMNS.index("cos_heading_err")
 
 
+#: The split-state models' training: :class:`~residual_mppi_gym.dynamics.training.DynamicsTrainingConfig`'s
+#: defaults but 4,000 gradient steps at most and a patience of 8 evaluations (the shipped ``racetrack_split`` and
+#: ``racetrack_grip_split`` manifests were made with these; their reproduce commands rely on them).
+SPLIT_TRAINING = DynamicsTrainingConfig(max_steps=4000, patience=8)
+
+
 @dataclass(frozen=True)
 class SplitBuildConfig:
     """What data to collect for the racetrack split model and how to train it.
@@ -68,12 +76,9 @@ class SplitBuildConfig:
         episode_steps: Time limit of the collection episodes [policy steps].
         noise_std: Std of the Gaussian exploration noise on both actions.
         collect_seed: Seed of the training data; held-out data use ``+1`` (kinematic) and ``+2`` (dynamical).
-        horizon: ``H`` of the multi-step loss.
-        discount: ``γ`` of the multi-step loss.
-        train_steps: Gradient steps at most.
-        batch_size: Windows per gradient step.
-        learning_rate: Adam's learning rate.
-        patience: Evaluations without improvement before stopping early.
+        training: How the model trains (:data:`SPLIT_TRAINING` by default; options ``--horizon``, ``--discount``,
+            ``--train-steps``, ``--batch-size``, ``--learning-rate``, ``--patience``); its seed is :attr:`seed`, it
+            shows no progress bar, and a continued model (:attr:`init`) keeps its normalisation.
         hidden: Hidden widths.
         history: Past states the network reads.
         frame: ``"body"`` or ``"world"`` (see :class:`SplitStateDynamics`).
@@ -88,18 +93,24 @@ class SplitBuildConfig:
         grip: The grip car's friction circle [m/s²].
     """
 
+    NESTED_OPTIONS: ClassVar[dict[str, dict[str, str]]] = {
+        "training": {
+            "horizon": "horizon",
+            "discount": "discount",
+            "max_steps": "train_steps",
+            "batch_size": "batch_size",
+            "learning_rate": "learning_rate",
+            "patience": "patience",
+        }
+    }
+
     policy: str = "prior"
     steps: int = 60_000
     heldout_steps: int = 10_000
     episode_steps: int = 200
     noise_std: float = 0.3
     collect_seed: int = 11
-    horizon: int = 8
-    discount: float = 0.9
-    train_steps: int = 4000
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    patience: int = 8
+    training: DynamicsTrainingConfig = SPLIT_TRAINING
     hidden: tuple[int, ...] = (256, 256, 256)
     history: int = 0
     frame: str = "body"
@@ -116,7 +127,9 @@ class SplitBuildConfig:
             raise ValueError(
                 f"vehicle must be 'kinematic' or 'grip' (the dynamical car is the held-out shift), got {self.vehicle!r}"
             )
-        if self.episode_steps < self.horizon + self.history + max(REPORT_STEPS):
+        if not isinstance(self.training, DynamicsTrainingConfig):
+            raise TypeError(f"SplitBuildConfig.training must be a DynamicsTrainingConfig, got {type(self.training).__name__}")
+        if self.episode_steps < self.training.horizon + self.history + max(REPORT_STEPS):
             raise ValueError(f"episode_steps must leave room for {max(REPORT_STEPS)}-step windows, got {self.episode_steps}")
 
     def data_plan(self) -> dict[str, Any]:
@@ -298,11 +311,7 @@ def build(
         made = read_manifest(init_manifest) if init_manifest.exists() else {}
         lr, earlier["reproduce"] = made.get("config", {}).get("learning_rate"), made.get("reproduce")
         earlier["stages"] = model.extra.get("stages") or [{"lr": lr, "steps": model.extra.get("train_steps")}]
-    training = DynamicsTrainingConfig(
-        horizon=config.horizon, discount=config.discount, batch_size=config.batch_size, learning_rate=config.learning_rate,
-        max_steps=config.train_steps, eval_every=250, patience=config.patience, seed=config.seed, progress=False,
-        fit_normalization=config.init is None,
-    )  # fmt: skip
+    training = dataclasses.replace(config.training, seed=config.seed, progress=False, fit_normalization=config.init is None)
     started = time.time()
     history = train_dynamics(model, train, training)
     train_seconds = time.time() - started
@@ -313,7 +322,7 @@ def build(
     for path in eval_data:
         other = TransitionDataset.load(path, env.observation_space, env.action_space)
         others[str(path)] = {"transitions": len(other), **_at(state_errors(model, other, horizon))}
-    stages = [*(earlier["stages"] if earlier else []), {"lr": config.learning_rate, "steps": history.steps}]
+    stages = [*(earlier["stages"] if earlier else []), {"lr": training.learning_rate, "steps": history.steps}]
     model.save(out / "model.pt", env_id=ENV_ID, track=model.track_name, train_steps=history.steps,
                best_step=history.best_step, stages=stages, heldout_errors=_at(errors["kinematic"]))  # fmt: skip
     source = f"the shipped {config.prior} prior's mode" if config.policy == "prior" else "a scripted centre-line follower"
@@ -337,20 +346,20 @@ def build(
         "prior": plan.get("prior"),
         "heldout_errors_per_step": errors,
         "training": {
-            "loss": f"multi-step, H={config.horizon}, gamma={config.discount}, errors scaled by the one-step change's std",
+            "loss": f"multi-step, H={training.horizon}, gamma={training.discount}, errors scaled by the one-step change's std",
             "gradient_steps": history.steps,
             "best_step": history.best_step,
             "stopped_early": history.stopped_early,
-            "batch_size": config.batch_size,
+            "batch_size": training.batch_size,
             "stages": stages,
             "continued_from": earlier,
-            "learning_rate": config.learning_rate,
+            "learning_rate": training.learning_rate,
             "val_loss": history.val_loss,
         },
         "machine": f"{machine_description()}; {train_seconds:.0f} s of training, {collect_seconds:.0f} s of collection",
         "train_seconds": round(train_seconds, 1),
         "collect_seconds": round(collect_seconds, 1),
-        "config": asdict(config),
+        "config": config_record(config),
     }
     return write_manifest(out, manifest, files=["model.pt"], command=command)
 

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics import MLPDynamics, TransitionDataset, open_loop_error
+from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
 from residual_mppi_gym.errors import UntrustedFileError
 from residual_mppi_gym.pipelines.arguments import load_prior_argument
 from residual_mppi_gym.pipelines.collection import collect_transitions
@@ -190,7 +191,8 @@ def main(argv: list[str] | None = None) -> None:
         return out / f"model_{name}.pt"
 
     def train(name: str, data: TransitionDataset, horizon: int) -> dict[str, Any]:
-        cfg = LearnConfig(horizon=horizon, train_steps=study.train_steps, eval_every=250, patience=100, progress=True)
+        training = DynamicsTrainingConfig(horizon=horizon, max_steps=study.train_steps, patience=100)  # no early stop in it
+        cfg = LearnConfig(training, progress=True)
         model, report = fit_dynamics(env.observation_space, env.action_space, data, held_out, cfg, seed=0, report_horizon=8)
         model.save(model_path(name), horizon=horizon, data=name, train_steps=report.gradient_steps)
         val_loss = [list(v) for v in report.val_loss]

@@ -5,7 +5,8 @@ One call::
     >>> import gymnasium as gym
     >>> from residual_mppi_gym.assets import load_prior
     >>> env = gym.make("Pendulum-v1")
-    >>> config = LearnConfig(train_steps=20, eval_every=10, hidden=(32, 32))
+    >>> from residual_mppi_gym.dynamics import DynamicsTrainingConfig
+    >>> config = LearnConfig(DynamicsTrainingConfig(max_steps=20, eval_every=10, patience=8), hidden=(32, 32))
     >>> model, report = learn_dynamics(env, load_prior("pendulum_sac"), steps=500, held_out=0.4, config=config)
     >>> report.train_transitions, report.heldout_transitions, len(report.open_loop_error)
     (300, 200, 8)
@@ -49,9 +50,9 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -62,11 +63,7 @@ from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.ranking import simulator_ranking, window_ranking
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loop_error, train_dynamics
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
-from residual_mppi_gym.pipelines.arguments import (
-    addon_argument,
-    load_prior_argument,
-    prior_record,
-)
+from residual_mppi_gym.pipelines.arguments import addon_argument, load_prior_argument, prior_record
 from residual_mppi_gym.pipelines.collection import (
     PRIOR_NOISE,
     _check_noise,
@@ -76,16 +73,31 @@ from residual_mppi_gym.pipelines.collection import (
     describe_data,
     describe_noise,
 )
-from residual_mppi_gym.pipelines.dynamics_report import (
-    DynamicsReport,
-    median_open_loop_error,
-    zero_model_error,
-)
+from residual_mppi_gym.pipelines.dynamics_report import DynamicsReport, median_open_loop_error, zero_model_error
 from residual_mppi_gym.priors.base import check_same_box
 from residual_mppi_gym.spaces.codec import observation_codec
 from residual_mppi_gym.utils.cli_args import cli_words, output_dir, registered_env_spec
-from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, json_object, write_manifest
+from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, config_record, json_object, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
+
+#: The training options of a dynamics builder's command line and manifest: the composed
+#: :class:`~residual_mppi_gym.dynamics.training.DynamicsTrainingConfig`'s fields -> the option (and manifest key)
+#: names they have always gone by (:func:`~residual_mppi_gym.utils.pipeline.add_config_arguments`).
+TRAINING_OPTIONS = {
+    "max_steps": "train_steps",
+    "horizon": "horizon",
+    "discount": "discount",
+    "batch_size": "batch_size",
+    "learning_rate": "learning_rate",
+    "eval_every": "eval_every",
+    "patience": "patience",
+    "val_fraction": "val_fraction",
+}
+
+#: :func:`learn_dynamics`' training: :class:`~residual_mppi_gym.dynamics.training.DynamicsTrainingConfig`'s
+#: defaults but 3,000 gradient steps at most and a patience of 8 evaluations (its defaults since it was written;
+#: kept, so the runs made with them reproduce).
+LEARN_TRAINING = DynamicsTrainingConfig(max_steps=3000, patience=8)
 
 
 @dataclass(frozen=True)
@@ -93,14 +105,8 @@ class LearnConfig:
     """How :func:`learn_dynamics` trains the model and measures it.
 
     Attributes:
-        train_steps: Gradient steps at most.
-        horizon: H of the multi-step loss and of the reported open-loop error (paper: 8).
-        discount: γ of the multi-step loss (paper: 0.9).
-        batch_size: Windows per gradient step (paper: 256).
-        learning_rate: Adam's learning rate.
-        eval_every: Gradient steps between validation evaluations.
-        patience: Evaluations without improvement before stopping early.
-        val_fraction: Share of the training episodes used for validation (the held-out ones never are).
+        training: How the model trains (:data:`LEARN_TRAINING` by default); its ``horizon`` is also the
+            reported open-loop error's, its ``seed`` and ``progress`` are the run's (:meth:`training_config`).
         hidden: Hidden widths of the MLP (paper: 4x256).
         activation: Activation of the MLP (paper: mish).
         ranking_horizon: T of the add-on returns the rankings compare (None: horizon).
@@ -112,14 +118,9 @@ class LearnConfig:
         progress: Show tqdm progress bars.
     """
 
-    train_steps: int = 3000
-    horizon: int = 8
-    discount: float = 0.9
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    eval_every: int = 250
-    patience: int = 8
-    val_fraction: float = 0.1
+    NESTED_OPTIONS: ClassVar[dict[str, dict[str, str]]] = {"training": TRAINING_OPTIONS}
+
+    training: DynamicsTrainingConfig = LEARN_TRAINING
     hidden: tuple[int, ...] = (256, 256, 256, 256)
     activation: str = "mish"
     ranking_horizon: int | None = None
@@ -131,7 +132,9 @@ class LearnConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("train_steps", "top_k", "simulator_samples", "simulator_episodes"):
+        if not isinstance(self.training, DynamicsTrainingConfig):
+            raise TypeError(f"LearnConfig.training must be a DynamicsTrainingConfig, got {type(self.training).__name__}")
+        for name in ("top_k", "simulator_samples", "simulator_episodes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"LearnConfig.{name} must be an integer >= 1, got {value!r}")
@@ -140,22 +143,10 @@ class LearnConfig:
         if not self.simulator_noise_std >= 0:
             raise ValueError(f"LearnConfig.simulator_noise_std must be >= 0, got {self.simulator_noise_std}")
         MLPDynamics(gym.spaces.Box(-1.0, 1.0, (1,)), gym.spaces.Box(-1.0, 1.0, (1,)), self.hidden, self.activation)
-        self.training_config(0)  # validates the training fields
 
     def training_config(self, seed: int) -> DynamicsTrainingConfig:
-        """The :class:`~residual_mppi_gym.dynamics.DynamicsTrainingConfig` of these settings, with ``seed``."""
-        return DynamicsTrainingConfig(
-            horizon=self.horizon,
-            discount=self.discount,
-            batch_size=self.batch_size,
-            learning_rate=self.learning_rate,
-            max_steps=self.train_steps,
-            eval_every=self.eval_every,
-            patience=self.patience,
-            val_fraction=self.val_fraction,
-            seed=seed,
-            progress=self.progress,
-        )
+        """:attr:`training` with the run's ``seed`` and :attr:`progress`."""
+        return dataclasses.replace(self.training, seed=seed, progress=self.progress)
 
 
 # -- checks ------------------------------------------------------------------------------------
@@ -282,7 +273,7 @@ def fit_dynamics(
             (checked before training).
     """
     config = config or LearnConfig()
-    horizon = report_horizon or config.horizon
+    horizon = report_horizon or config.training.horizon
     starts = heldout.window_starts(horizon)
     if len(starts) == 0:
         raise ValueError(
@@ -368,7 +359,7 @@ def learn_dynamics(
     """
     config = config or LearnConfig()
     check_learnable(env, prior)
-    n_train, n_heldout = split_sizes(steps, held_out, config.horizon)
+    n_train, n_heldout = split_sizes(steps, held_out, config.training.horizon)
     _check_noise(_noise_std(noise), env.action_space)  # type: ignore[arg-type]  # a Box: check_learnable said so
     spec = env.spec
     if simulator and addon is None:
@@ -387,7 +378,7 @@ def learn_dynamics(
     )  # fmt: skip
     if simulator and spec is not None and addon is not None:
         measured = simulator_ranking(
-            lambda: gym.make(spec), prior, addon, {"model": model}, horizon=config.ranking_horizon or config.horizon,
+            lambda: gym.make(spec), prior, addon, {"model": model}, horizon=config.ranking_horizon or config.training.horizon,
             samples=config.simulator_samples, noise_std=config.simulator_noise_std, discount=config.ranking_discount,
             episodes=config.simulator_episodes, top_k=config.top_k, progress=config.progress,
         )  # fmt: skip
@@ -601,7 +592,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "seed": args.seed,
             "held_out": args.held_out,
             "steps": args.steps,
-            "config": asdict(config),
+            "config": config_record(config),
         }
         manifest = save_learned(args.out, model, report, about, command=reproduce_command("residual-mppi learn-dynamics", argv))
     except UntrustedFileError as exc:

@@ -11,6 +11,12 @@ two is written once, here:
   fields are switches (``--name`` for a ``False`` default, ``--no-name`` for a ``True`` one),
   ``tuple[int, ...]`` fields take several values, ``dict`` fields a JSON object, ``Literal``
   fields their choices, ``X | None`` fields an ``X`` (``None`` unless given);
+* a field holding a config of its own (a builder's ``training``, one
+  :class:`~residual_mppi_gym.dynamics.training.DynamicsTrainingConfig` composed by every dynamics
+  builder) is given options for the nested fields its class lists in ``NESTED_OPTIONS``
+  (``{"training": {"max_steps": "train_steps", "horizon": "horizon", ...}}``: nested field -> option
+  name), flat, so a builder's command line and its manifest's ``"config"`` (:func:`config_record`)
+  read as before the fields were composed;
 * :func:`config_from_args` builds the config back from the parsed namespace;
 * :func:`reproduce_command` is the command line a manifest records;
 * :func:`write_manifest` adds the package versions (:func:`manifest_versions`) and the
@@ -149,52 +155,88 @@ def add_config_arguments(
         raise TypeError(f"add_config_arguments needs a dataclass type, got {cls!r}")
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
+    nested = nested_options(cls)
     flags, choices, help = flags or {}, choices or {}, help or {}
     for f in dataclasses.fields(cls):
-        if not f.init or f.name in skip or (only is not None and f.name not in only):
+        if not f.init:
             continue
-        if defaults is not None:
-            default = getattr(defaults, f.name)
-        elif f.default is not dataclasses.MISSING:
-            default = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            default = f.default_factory()
-        else:
-            default = dataclasses.MISSING
-        hint, _ = _unwrap_optional(hints[f.name])
-        text = _help(help.get(f.name, docs.get(f.name, "")), None if default is dataclasses.MISSING else default, show_defaults)
-        flag = flags.get(f.name, "--" + f.name.replace("_", "-"))
-        kwargs: dict[str, Any] = {"dest": f.name, "help": text}
-        if default is dataclasses.MISSING or f.name in required:
-            kwargs["required"] = True
-        else:
-            kwargs["default"] = default
-        origin = typing.get_origin(hint)
-        if hint is bool:
-            if default is True and f.name not in flags:
-                flag = "--no-" + f.name.replace("_", "-")
-            kwargs["action"] = "store_false" if default is True else "store_true"
-            kwargs.pop("required", None)
-            kwargs["default"] = bool(default) if default is not dataclasses.MISSING else False
-        elif origin is tuple:
-            item = typing.get_args(hint)[0]
-            kwargs.update(type=item, nargs="+")
-        elif hint is dict or origin is dict:
-            kwargs.update(type=json_object, metavar="JSON")
-        elif origin is typing.Literal:
-            values = typing.get_args(hint)
-            kwargs.update(type=type(values[0]), choices=values)
-        elif hint in (int, float, str):
-            kwargs["type"] = hint
-        elif dataclasses.is_dataclass(hint):
-            raise TypeError(f"{cls.__name__}.{f.name} is a nested {hint!r}: add its fields with their own call")
-        else:
-            raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for its type {hints[f.name]!r}")
-        if f.name in choices:
-            kwargs["choices"] = tuple(choices[f.name])
-        if kwargs.get("action") is None and "choices" not in kwargs:
-            kwargs.setdefault("metavar", flag.lstrip("-").replace("-", "_").upper())
-        parser.add_argument(flag, **kwargs)
+        default = _field_default(f) if defaults is None else getattr(defaults, f.name)
+        if f.name in nested:
+            inner = typing.get_type_hints(type(default))
+            inner_docs = field_docs(type(default))
+            for sub, name in nested[f.name].items():
+                if name in skip or (only is not None and name not in only):
+                    continue
+                text = help.get(name, docs.get(name, inner_docs.get(sub, "")))
+                _add_option(parser, cls, name, inner[sub], getattr(default, sub), text, flags, choices, required, show_defaults)
+            continue
+        if f.name in skip or (only is not None and f.name not in only):
+            continue
+        text = help.get(f.name, docs.get(f.name, ""))
+        _add_option(parser, cls, f.name, hints[f.name], default, text, flags, choices, required, show_defaults)
+
+
+def nested_options(cls: type) -> dict[str, dict[str, str]]:
+    """``cls.NESTED_OPTIONS``: per field holding a config of its own, its fields -> their option names (``{}``: none)."""
+    return {name: dict(fields) for name, fields in getattr(cls, "NESTED_OPTIONS", {}).items()}
+
+
+def _field_default(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return dataclasses.MISSING
+
+
+def _add_option(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    cls: type,
+    name: str,
+    annotation: Any,
+    default: Any,
+    doc: str,
+    flags: Mapping[str, str],
+    choices: Mapping[str, Sequence[Any]],
+    required: Collection[str],
+    show_defaults: bool,
+) -> None:
+    """One option ``--name`` (``dest=name``) of the type ``annotation`` (see :func:`add_config_arguments`)."""
+    hint, _ = _unwrap_optional(annotation)
+    text = _help(doc, None if default is dataclasses.MISSING else default, show_defaults)
+    flag = flags.get(name, "--" + name.replace("_", "-"))
+    kwargs: dict[str, Any] = {"dest": name, "help": text}
+    if default is dataclasses.MISSING or name in required:
+        kwargs["required"] = True
+    else:
+        kwargs["default"] = default
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if default is True and name not in flags:
+            flag = "--no-" + name.replace("_", "-")
+        kwargs["action"] = "store_false" if default is True else "store_true"
+        kwargs.pop("required", None)
+        kwargs["default"] = bool(default) if default is not dataclasses.MISSING else False
+    elif origin is tuple:
+        item = typing.get_args(hint)[0]
+        kwargs.update(type=item, nargs="+")
+    elif hint is dict or origin is dict:
+        kwargs.update(type=json_object, metavar="JSON")
+    elif origin is typing.Literal:
+        values = typing.get_args(hint)
+        kwargs.update(type=type(values[0]), choices=values)
+    elif hint in (int, float, str):
+        kwargs["type"] = hint
+    elif dataclasses.is_dataclass(hint):
+        raise TypeError(f"{cls.__name__}.{name} is a nested {hint!r}: list its fields in NESTED_OPTIONS, or add them with "
+                        "their own call")  # fmt: skip
+    else:
+        raise TypeError(f"{cls.__name__}.{name}: no command-line form for its type {annotation!r}")
+    if name in choices:
+        kwargs["choices"] = tuple(choices[name])
+    if kwargs.get("action") is None and "choices" not in kwargs:
+        kwargs.setdefault("metavar", flag.lstrip("-").replace("-", "_").upper())
+    parser.add_argument(flag, **kwargs)
 
 
 def config_from_args(cls: type, args: argparse.Namespace | Mapping[str, Any], **overrides: Any) -> Any:
@@ -205,9 +247,17 @@ def config_from_args(cls: type, args: argparse.Namespace | Mapping[str, Any], **
     """
     values = dict(vars(args)) if isinstance(args, argparse.Namespace) else dict(args)
     hints = typing.get_type_hints(cls)
+    nested = nested_options(cls)
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
-        if not f.init or f.name not in values:
+        if not f.init:
+            continue
+        if f.name in nested:
+            inner = overrides.pop(f.name, _field_default(f))
+            given = {sub: values[name] for sub, name in nested[f.name].items() if name in values}
+            kwargs[f.name] = dataclasses.replace(inner, **_tuples(type(inner), given))
+            continue
+        if f.name not in values:
             continue
         value = values[f.name]
         hint, _ = _unwrap_optional(hints[f.name])
@@ -216,6 +266,34 @@ def config_from_args(cls: type, args: argparse.Namespace | Mapping[str, Any], **
         kwargs[f.name] = value
     kwargs.update(overrides)
     return cls(**kwargs)
+
+
+def _tuples(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` with lists given for ``tuple`` fields of ``cls`` as tuples."""
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for name, value in values.items():
+        hint, _ = _unwrap_optional(hints[name])
+        out[name] = tuple(value) if typing.get_origin(hint) is tuple and isinstance(value, list) else value
+    return out
+
+
+def config_record(config: Any) -> dict[str, Any]:
+    """A builder's config as its manifest's ``"config"`` records it: flat, one key an option.
+
+    :func:`dataclasses.asdict`, but a nested config's fields listed in ``NESTED_OPTIONS`` under their option names
+    (and its other fields left out), as they were recorded before the fields were composed.
+    """
+    nested = nested_options(type(config))
+    record: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if f.name in nested:
+            record.update({name: getattr(value, sub) for sub, name in nested[f.name].items()})
+        else:
+            is_config = dataclasses.is_dataclass(value) and not isinstance(value, type)
+            record[f.name] = dataclasses.asdict(value) if is_config else value
+    return record
 
 
 def reproduce_command(program: str, argv: Sequence[str] | None) -> str:
