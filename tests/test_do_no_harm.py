@@ -289,3 +289,41 @@ def test_the_hopper_preset_terminates_where_the_env_does():
             break
     env.close()
     assert ends[-1] == (True, True) and all(p == t for p, t in ends)
+
+
+# -- the prior's critic as a floor, and the one-option mode ------------------------------------------
+def _floor_planner(**config):
+    """``x' = x + 0.3u``; the add-on pulls to x = 1, the prior (and its critic ``V = 1 − x²``) holds x = 0."""
+    prior = TorchPrior(lambda x: torch.distributions.Normal(-x, 0.3), action_space=BOX1, value=lambda x: 1.0 - x[:, 0] ** 2)
+    cfg = MPPIConfig(horizon=4, samples=512, noise_std=0.3, temperature=0.1, prior_weight=0.1, **config)
+    addon = lambda x, u, x1: -((x1 - 1.0) ** 2).sum(-1)  # noqa: E731
+    return ResidualMPPICore(prior, lambda x, u: x + 0.3 * u, addon, torch.tensor([-1.0]), torch.tensor([1.0]), cfg)
+
+
+def _end_value(plan: torch.Tensor) -> float:
+    """The critic's ``1 − x_T²`` where the planned sequence ends, from x = 0 (the dynamics are linear)."""
+    return 1.0 - (0.3 * float(plan[0, :, 0].sum())) ** 2
+
+
+def test_a_value_margin_keeps_the_plan_where_the_priors_critic_loses_at_most_that_share():
+    obs = torch.zeros(1, 1)
+    free = _end_value(_floor_planner().plan_batch(obs))
+    assert free < 0.97  # unconstrained, the add-on takes the plan where the prior's critic loses > 3%
+    for margin in (0.0, 0.01, 0.05):
+        planner = _floor_planner(value_margin=margin)
+        kept = _end_value(planner.plan_batch(obs))
+        # the nominal ends at x = 0 (V = 1); each kept sample ends with V ≥ 1 − δ, and so does their mean (V is concave)
+        assert kept >= 1.0 - margin - 1e-6, (margin, kept)
+        assert 0.0 < planner.last_info.below_prior_fraction[0] < 1.0
+        assert planner.last_info.row(0).below_prior_fraction == pytest.approx(float(planner.last_info.below_prior_fraction[0]))
+
+
+def test_do_no_harm_is_one_option_that_needs_the_priors_critic():
+    cfg = MPPIConfig(do_no_harm=True)
+    assert (cfg.termination, cfg.value_margin) == ("mask", 0.01)
+    assert MPPIConfig(do_no_harm=True, termination="stop", value_margin=0.2).value_margin == 0.2  # explicit settings win
+    _floor_planner(do_no_harm=True).plan_batch(torch.zeros(1, 1))  # no predicate: an env that never terminates
+    with pytest.raises(MissingComponentError, match="do_no_harm"):
+        _planner(lambda x, u: x + 0.1 * u, do_no_harm=True)  # PRIOR has no critic
+    with pytest.raises(ValueError, match="value_margin"):
+        MPPIConfig(objective="full", do_no_harm=True)

@@ -11,6 +11,7 @@ method                        what acts
 ``residual``                  Residual-MPPI: ``r_R + ω′·log π(u|x)`` around the prior (zero-shot)
 ``residual-fewshot``          Residual-MPPI with a model fine-tuned online first (few-shot)
 ``residual-sim``              Residual-MPPI planning with the true simulator (a model-error diagnostic)
+``residual-safe``             Residual-MPPI in its do-no-harm mode (``MPPIConfig(do_no_harm=True)``)
 ``residual-sac``              Residual-SAC (RQL): the prior plus a residual trained on ``ω′·log π + r_R``
 ``residual-sac-long``         the same from a longer run (the paper's 200K and 4M rows side by side)
 ``fulltask-sac``              Fulltask-SAC: a SAC trained on ``ω·r + r_R`` from scratch
@@ -70,6 +71,8 @@ class Method:
         description: One line for humans.
         trained: For a trained RL baseline, which one (``"residual"``: Residual-SAC,
             ``"fulltask"``: Fulltask-SAC); it acts from its run folder. ``None``: not one.
+        do_no_harm: Plan in the do-no-harm mode (``MPPIConfig.do_no_harm``, with the task's
+            termination predicate; docs/do_no_harm.md).
     """
 
     name: str
@@ -79,6 +82,7 @@ class Method:
     paper_key: str | None = None
     description: str = ""
     trained: TrainedBaseline | None = None
+    do_no_harm: bool = False
 
     @property
     def plans(self) -> bool:
@@ -124,6 +128,13 @@ METHODS: dict[str, Method] = {
             "residual",
             model="simulator",
             description="the paper's method planning with the true simulator",
+        ),
+        Method(
+            "residual-safe",
+            "Residual-MPPI (do no harm)",
+            "residual",
+            description="the paper's method in its do-no-harm mode: terminations masked, the prior's critic as a floor",
+            do_no_harm=True,
         ),
         Method(
             "residual-sac",
@@ -214,6 +225,8 @@ def planner_config(
     if method.objective is None:
         raise ValueError(f"method {method.name!r} does not plan")
     overrides: dict[str, Any] = {"objective": method.objective, "basic_weight": task.basic_weight}
+    if method.do_no_harm:
+        overrides["do_no_harm"] = True
     given = {"samples": samples, "horizon": horizon, "temperature": temperature, "noise_std": noise_std}
     given["prior_weight"] = prior_weight
     overrides.update({k: v for k, v in given.items() if v is not None})
@@ -252,6 +265,7 @@ def build_env(
         config=config,
         basic_reward=task.basic_reward,
         basic_weight=task.basic_weight,
+        terminated=task.terminated,
     )
 
 

@@ -58,8 +58,19 @@ PER_MEMBER_IDENTITY: tuple[str, ...] = ("rl_baselines",)
 
 #: Settings recorded only since a later version of the package, and the value every run before
 #: them had: a run directory that lacks one was made with that value (``planner.precision`` and
-#: ``planner.compile`` arrived with issue 15; every earlier run planned in float32, uncompiled).
-ADDED_LATER: dict[tuple[str, str], Any] = {("planner", "precision"): "fp32", ("planner", "compile"): False}
+#: ``planner.compile`` arrived with issue 15; every earlier run planned in float32, uncompiled; the
+#: do-no-harm options with issue 39, every earlier run planning the paper's objective).
+ADDED_LATER: dict[tuple[str, str], Any] = {
+    ("planner", "precision"): "fp32",
+    ("planner", "compile"): False,
+    ("planner", "termination"): "ignore",
+    ("planner", "termination_penalty"): 0.0,
+    ("planner", "value_weight"): 0.0,
+    ("planner", "uncertainty_penalty"): 0.0,
+    ("planner", "uncertainty_threshold"): None,
+    ("planner", "value_margin"): None,
+    ("planner", "do_no_harm"): False,
+}
 
 
 def with_later_defaults(identity: dict[str, Any]) -> dict[str, Any]:

@@ -22,6 +22,8 @@ CONTROL_COSTS: tuple[str, ...] = ("quadratic", "abs", "none")
 TERMINATIONS: tuple[str, ...] = ("ignore", "stop", "mask")
 #: Objectives a terminal value ``κ·γ^T·V(x_T)`` can be added to (``valued`` has its own, ``full`` has no prior).
 VALUE_OBJECTIVES: tuple[str, ...] = ("residual", "greedy", "guided")
+#: ``do_no_harm=True``'s ``value_margin``: a sample may end at most 1% below the prior's own plan's value.
+DO_NO_HARM_MARGIN = 0.01
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "float16": torch.float16, "bfloat16": torch.bfloat16}
 #: Dtypes the planner's own arithmetic refuses: its noise, actions, scores and update need a wide float.
 _NARROW_DTYPES = (torch.float16, torch.bfloat16)
@@ -83,6 +85,34 @@ class MPPIConfig:
             (:mod:`residual_mppi_gym.nn.compiled`): faster (the bf16 model forward ~0.65× the
             eager one here), but the first plan compiles for a few seconds (announced when the
             planner is built); if compilation fails, a warning and the eager forwards. Off by default.
+        termination: What a predicted termination does to a sample (the planner's
+            ``terminated(obs, action, next_obs) -> (N,) bool`` predicate, e.g. Hopper's healthy
+            range; docs/do_no_harm.md): ``"ignore"`` (default, the paper's objective: the
+            predicate is not called), ``"stop"`` (after the step that terminates, the sample
+            earns no reward, ``log π`` or terminal value, as the episode would have ended, and
+            ``termination_penalty`` is subtracted at that step) or ``"mask"`` (``"stop"``, and
+            only the samples that survive longest keep weight: any sample that survives the
+            horizon outranks every one that does not).
+        termination_penalty: ``c ≥ 0`` subtracted as ``γ^t·c`` from a sample at the step
+            ``t`` it terminates (``"stop"`` and ``"mask"``), in score units.
+        value_weight: ``κ ≥ 0``: add ``κ·γ^T·V(x_T)`` from the prior's critic at the horizon's
+            end to the residual, greedy or guided score (0 for a sample that terminated);
+            docs/algorithm.md, "A terminal value on the residual objective", says what the sum
+            estimates. ``objective="valued"`` has its own (``ω·γ^T·V``).
+        uncertainty_penalty: ``β ≥ 0``: subtract ``β·Σ_t γ^t d_t`` from each sample, ``d_t``
+            the model's disagreement at that step (a model with ``step_with_disagreement``,
+            e.g. :class:`~residual_mppi_gym.dynamics.EnsembleDynamics`; other models have none).
+        uncertainty_threshold: ``τ > 0`` or ``None``: a sample whose disagreement exceeds ``τ``
+            at any step gets no weight, and where the nominal's own rollout exceeds ``τ`` the
+            plan is the nominal itself (the prior's actions): the model is not trusted there.
+        value_margin: ``δ ≥ 0`` or ``None``: a sample whose end state the prior's critic values
+            below the nominal's (the prior's own plan) by more than ``δ·|V(x_T^nominal)|`` gets no
+            weight: the add-on is served only where the prior's critic says its own goals lose at
+            most a share ``δ`` (a terminated sample's value is 0). Needs a prior with a critic.
+        do_no_harm: The do-no-harm mode in one option: ``termination="mask"`` (where the planner
+            is given a ``terminated`` predicate; an env that never terminates needs none) and
+            ``value_margin`` :data:`DO_NO_HARM_MARGIN` unless set; docs/do_no_harm.md says what it
+            promises, measured.
     """
 
     horizon: int = 5
@@ -106,6 +136,8 @@ class MPPIConfig:
     value_weight: float = 0.0
     uncertainty_penalty: float = 0.0
     uncertainty_threshold: float | None = None
+    value_margin: float | None = None
+    do_no_harm: bool = False
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
@@ -157,6 +189,28 @@ class MPPIConfig:
             ):
                 fail("uncertainty_threshold", "None or a finite float > 0")
             object.__setattr__(self, "uncertainty_threshold", float(value))
+        if not isinstance(self.do_no_harm, (bool, np.bool_)):
+            fail("do_no_harm", "True or False")
+        object.__setattr__(self, "do_no_harm", bool(self.do_no_harm))
+        if self.do_no_harm:
+            if self.termination == "ignore":
+                object.__setattr__(self, "termination", "mask")
+            if self.value_margin is None:
+                object.__setattr__(self, "value_margin", DO_NO_HARM_MARGIN)
+        if self.value_margin is not None:
+            value = self.value_margin
+            if (
+                isinstance(value, (bool, np.bool_))
+                or not isinstance(value, numbers.Real)
+                or not (math.isfinite(value) and value >= 0)
+            ):
+                fail("value_margin", "None or a finite float >= 0")
+            object.__setattr__(self, "value_margin", float(value))
+            if self.objective not in VALUE_OBJECTIVES:
+                raise ValueError(
+                    f"MPPIConfig.value_margin (and do_no_harm) compare samples by the prior's critic, for objectives "
+                    f"{VALUE_OBJECTIVES}; got objective={self.objective!r}"
+                )
         if self.termination not in TERMINATIONS:
             fail("termination", f"one of {TERMINATIONS}")
         if self.value_weight and self.objective not in VALUE_OBJECTIVES:

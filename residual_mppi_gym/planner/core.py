@@ -37,7 +37,7 @@ from residual_mppi_gym.errors import MissingComponentError, NonFiniteActionError
 from residual_mppi_gym.nn.scope import check_network_setting
 from residual_mppi_gym.nn.scope import precision as network_precision
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective, checked_predicate
+from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective, checked_predicate, with_critic
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 
@@ -104,6 +104,7 @@ class PlanDiagnostics:
             ``MPPIConfig.uncertainty_threshold`` (``None``: no threshold).
         gated: Whether the nominal's own disagreement exceeded the threshold, so the plan is
             the nominal (the prior's action).
+        below_prior_fraction: Share of the valid samples masked by ``value_margin`` (``None``: no margin).
     """
 
     planning_ms: float = field(compare=False)
@@ -120,6 +121,7 @@ class PlanDiagnostics:
     disagreement: float | None = None
     uncertain_fraction: float | None = None
     gated: bool = False
+    below_prior_fraction: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """A plain dict (e.g. for logging)."""
@@ -157,6 +159,8 @@ class PlanInfo:
         uncertain_fraction: ``(B,)`` share of samples masked by ``uncertainty_threshold``, or ``None``.
         gated: ``(B,)`` rows whose nominal exceeded ``uncertainty_threshold``: their plan is the
             nominal (``None`` without a threshold).
+        below_prior_fraction: ``(B,)`` share of the valid samples masked by ``value_margin``: their
+            end state's value is below the nominal's by more than the margin (``None``: no margin).
     """
 
     planning_ms: float
@@ -173,6 +177,7 @@ class PlanInfo:
     disagreement: np.ndarray | None = None
     uncertain_fraction: np.ndarray | None = None
     gated: np.ndarray | None = None
+    below_prior_fraction: np.ndarray | None = None
 
     def row(self, index: int = 0) -> PlanDiagnostics:
         """The diagnostics of observation ``index``."""
@@ -191,6 +196,7 @@ class PlanInfo:
             disagreement=_entry(self.disagreement, index, float),
             uncertain_fraction=_entry(self.uncertain_fraction, index, float),
             gated=bool(_entry(self.gated, index, bool)),
+            below_prior_fraction=_entry(self.below_prior_fraction, index, float),
         )
 
 
@@ -275,6 +281,8 @@ class ResidualMPPICore:
             basic_weight=config.basic_weight,
             value_weight=config.value_weight,
         )
+        if config.value_margin is not None:
+            self.objective = with_critic(self.objective, prior)
         self.terminated, self._disagreement_step = self._safety_components(config, terminated)
         self.device = torch.device(config.device)
         check_network_setting(config.precision, self.device, config.compile)
@@ -439,6 +447,7 @@ class ResidualMPPICore:
                     score -= cost
                     parts[self._term_names.index("uncertainty")] -= cost
             x = x_next
+        safety.finish(self.objective.critic, x)
         if self.objective.terminal_value is not None:
             value = self._terminal_discount * self.objective.terminal_value(x)
             alive = safety.alive_weight()
@@ -466,7 +475,7 @@ class ResidualMPPICore:
         cfg = self.config
         score = rollout.score.view(-1, cfg.samples)
         valid = rollout.valid.view(-1, cfg.samples) & torch.isfinite(score)
-        keep = valid & rollout.safety.keep(cfg, cfg.samples, valid)
+        keep = valid & rollout.safety.keep(cfg, cfg.samples, valid, nominal)
         masked = torch.where(keep, score, torch.full_like(score, -torch.inf))
         if cfg.top_k < cfg.samples:
             kth = torch.topk(masked, cfg.top_k, dim=1).values[:, -1:]
@@ -522,6 +531,10 @@ class ResidualMPPICore:
             uncertain_fraction = (uncertain.sum(dim=1).to(self.dtype) / share).cpu().numpy()
             gated_rows = _gated(self.config, nominal_safety)
             gated = None if gated_rows is None else gated_rows.cpu().numpy()
+        below_prior_fraction = None
+        below = safety.below_prior(self.config, samples, nominal_safety)
+        if below is not None:
+            below_prior_fraction = ((below & valid).sum(dim=1).to(self.dtype) / share).cpu().numpy()
         return PlanInfo(
             planning_ms=(time.perf_counter() - start) * 1e3,
             effective_sample_size=ess.cpu().numpy(),
@@ -537,6 +550,7 @@ class ResidualMPPICore:
             disagreement=disagreement,
             uncertain_fraction=uncertain_fraction,
             gated=gated,
+            below_prior_fraction=below_prior_fraction,
         )
 
     @staticmethod
@@ -559,7 +573,7 @@ class ResidualMPPICore:
         horizon = self.config.horizon
         prior = self.prior
         batch = obs.shape[0]
-        track = self.terminated is not None or self._disagreement_step is not None
+        track = self.terminated is not None or self._disagreement_step is not None or self.objective.critic is not None
         safety = _Safety.start(batch, self.device, self.dtype, self.terminated is not None, self._disagreement_step is not None)
         if not self.objective.prior_nominal or prior is None:  # build_objective gives a prior nominal only with a prior
             zero = torch.zeros((horizon, batch, self.m), device=self.device, dtype=self.dtype)
@@ -570,6 +584,7 @@ class ResidualMPPICore:
                 x, s = obs, state
                 for t in range(horizon):
                     s, x = self._track(safety, s, x, nominal[t])
+                safety.finish(self.objective.critic, x)
             return nominal, safety if track else None
         actions: list[Tensor] = []
         x, s = obs, state
@@ -594,6 +609,8 @@ class ResidualMPPICore:
                 s, x = self._track(safety, s, x, u)
             elif t < horizon - 1:
                 s, x, _, _ = self._step(s, x, u)
+        if track:
+            safety.finish(self.objective.critic, x)
         return torch.stack(actions), safety if track else None
 
     def _track(self, safety: _Safety, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
@@ -679,7 +696,7 @@ class ResidualMPPICore:
         """
         if terminated is not None and not callable(terminated):
             raise TypeError(f"terminated must be callable (obs, action, next_obs) -> (N,) bool, got {type(terminated).__name__}")
-        if config.termination != "ignore" and terminated is None:
+        if config.termination != "ignore" and terminated is None and not config.do_no_harm:  # do_no_harm: an env that never ends
             raise MissingComponentError(
                 f"MPPIConfig.termination={config.termination!r} needs the env's termination as a batched predicate: "
                 "pass terminated=(obs, action, next_obs) -> (N,) bool (e.g. the task preset's)"
@@ -741,12 +758,14 @@ class _Safety:
         alive: ``(N,)`` not yet terminated.
         survived: ``(N,)`` steps survived (the horizon for a rollout that never terminates).
         peak: ``(N,)`` the largest model disagreement while alive.
+        end_value: ``(N,)`` the prior's critic at the rollout's end (0 if it terminated), for ``value_margin``.
     """
 
     alive: Tensor | None
     survived: Tensor | None
     peak: Tensor | None
     dtype: torch.dtype
+    end_value: Tensor | None = None
 
     @classmethod
     def start(cls, rows: int, device: torch.device, dtype: torch.dtype, terminations: bool, disagreement: bool) -> _Safety:
@@ -775,9 +794,22 @@ class _Safety:
         torch.maximum(self.peak, counted, out=self.peak)
         return weight * counted if weight else None
 
-    def keep(self, config: MPPIConfig, samples: int, valid: Tensor) -> Tensor:
-        """``(B, K)`` samples the options leave weight: longest survivors (``"mask"``), disagreement ≤ ``τ``."""
+    def finish(self, critic: Callable[[Tensor], Tensor] | None, x: Tensor) -> None:
+        """Record the critic's value of the rollouts' last observations ``x`` (0 where they terminated)."""
+        if critic is not None:
+            value = critic(x)
+            self.end_value = value if self.alive is None else torch.where(self.alive, value, 0.0)
+
+    def keep(self, config: MPPIConfig, samples: int, valid: Tensor, nominal: _Safety | None = None) -> Tensor:
+        """``(B, K)`` samples the options leave weight.
+
+        The longest survivors (``"mask"``), disagreement ≤ ``τ``, and an end value within
+        ``value_margin`` of the nominal's (``nominal``: the nominal's own rollout).
+        """
         keep = torch.ones_like(valid)
+        below = self.below_prior(config, samples, nominal)
+        if below is not None:
+            keep &= ~below
         if config.termination == "mask" and self.survived is not None:
             survived = self.survived.view(-1, samples)
             longest = torch.where(valid, survived, -1).max(dim=1, keepdim=True).values
@@ -785,6 +817,13 @@ class _Safety:
         if config.uncertainty_threshold is not None and self.peak is not None:
             keep &= self.peak.view(-1, samples) <= config.uncertainty_threshold
         return keep
+
+    def below_prior(self, config: MPPIConfig, samples: int, nominal: _Safety | None) -> Tensor | None:
+        """``(B, K)`` samples whose end value is below the nominal's by more than ``value_margin·|V|`` (``None``: no margin)."""
+        if config.value_margin is None or self.end_value is None or nominal is None or nominal.end_value is None:
+            return None
+        floor = nominal.end_value - config.value_margin * nominal.end_value.abs()  # (B,)
+        return self.end_value.view(-1, samples) < floor.unsqueeze(1)
 
 
 class _Rollout(NamedTuple):

@@ -17,6 +17,7 @@ guided (docs/algorithm.md, "A terminal value on the residual objective").
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -63,6 +64,7 @@ class Objective:
         terms: ``step_reward`` split into its terms, in the order they are summed; the planner
             scores them one by one, so it can report each term's spread over the samples
             (``PlanInfo.score_spread``). Empty: ``step_reward`` is one term, ``"reward"``.
+        critic: ``(N, n) -> (N,)`` the prior's unweighted value ``V``, for ``value_margin``, or ``None``.
     """
 
     name: str
@@ -71,6 +73,7 @@ class Objective:
     log_prob_weight: float = 0.0
     terminal_value: Callable[[Tensor], Tensor] | None = None
     terms: tuple[ScoreTerm, ...] = ()
+    critic: Callable[[Tensor], Tensor] | None = None
 
 
 def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
@@ -157,10 +160,17 @@ def build_objective(
     raise ValueError(f"unknown objective {name!r}")
 
 
+def with_critic(objective: Objective, prior: PriorPolicy | None) -> Objective:
+    """``objective`` with its :attr:`Objective.critic` set: the prior's value, unweighted (``value_margin``)."""
+    return dataclasses.replace(objective, critic=_critic(prior, 1.0, "value_margin"))
+
+
 def _critic(prior: PriorPolicy | None, weight: float, objective: str) -> Callable[[Tensor], Tensor]:
     """``x_T -> weight·V(x_T)`` from the prior's critic, ``(N, n) -> (N,)``."""
     if prior is None or not prior.has_value:
-        what = "objective='valued'" if objective == "valued" else f"MPPIConfig.value_weight on objective={objective!r}"
+        what = {"valued": "objective='valued'", "value_margin": "MPPIConfig.value_margin (and do_no_harm)"}.get(
+            objective, f"MPPIConfig.value_weight on objective={objective!r}"
+        )
         raise MissingComponentError(f"{what} needs a prior with a value function; {type(prior).__name__} has none")
     value = checked(prior.value, "prior.value")
 
