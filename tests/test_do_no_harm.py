@@ -327,3 +327,26 @@ def test_do_no_harm_is_one_option_that_needs_the_priors_critic():
         _planner(lambda x, u: x + 0.1 * u, do_no_harm=True)  # PRIOR has no critic
     with pytest.raises(ValueError, match="value_margin"):
         MPPIConfig(objective="full", do_no_harm=True)
+
+
+def test_the_ant_preset_sees_a_flip_onto_its_back():
+    from residual_mppi_gym.eval.mujoco import ant_up_z
+    from residual_mppi_gym.tasks import get_task
+
+    task = get_task("ant")
+    env = task.make_env()
+    env.reset(seed=0)
+    base = env.unwrapped
+    qpos, qvel = base.data.qpos.copy(), base.data.qvel.copy()
+    flipped = qpos.copy()
+    flipped[3:7] = (0.0, 1.0, 0.0, 0.0)  # rotated by π about x: on its back, torso still high
+    flipped[2] = 0.6
+    base.set_state(flipped, qvel)
+    on_back = base._get_obs()
+    base.set_state(qpos, qvel)
+    upright = base._get_obs()
+    env.close()
+    rows = torch.as_tensor(np.stack([upright, on_back]), dtype=torch.float32)
+    done = task.terminated(rows, torch.zeros(2, 8), rows)
+    assert done.tolist() == [False, True] and ant_up_z(on_back) < 0 < ant_up_z(upright)
+    assert bool(task.basic_reward.healthy(rows)[1])  # the env's own check calls the ant on its back healthy

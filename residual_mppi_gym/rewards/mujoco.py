@@ -207,6 +207,39 @@ class LeavesHealthyRange:
         return f"LeavesHealthyRange({self.reward!r})"
 
 
+@registered(REWARD)
+class LeavesHealthyRangeOrFlips:
+    """Ant's termination for planning: the env's (``not reward.healthy(next_obs)``) or a flip onto its back.
+
+    Gymnasium's Ant stays "healthy" on its back (its torso is still above 0.2 m) and stalls for the
+    rest of the episode (docs/results.md, "Stalls"): a flip ends it in all but name. The torso's up
+    axis is read from the observation's orientation quaternion ``(w, x, y, z)`` at ``quaternion``:
+    ``up_z = 1 − 2(x² + y²)``, a flip is ``up_z < 0``.
+
+    Args:
+        reward: The :class:`LocomotionReward` whose health check the env applies.
+        quaternion: Observation index of the quaternion's ``w`` (Ant-v5 without positions: 1).
+
+    Example:
+        >>> done = LeavesHealthyRangeOrFlips(ANT_REWARD)
+        >>> upright, on_back = [0.6, 1.0, 0.0, 0.0, 0.0] + [0.0] * 22, [0.6, 0.0, 1.0, 0.0, 0.0] + [0.0] * 22
+        >>> done(torch.zeros(2, 27), torch.zeros(2, 8), torch.tensor([upright, on_back]))
+        tensor([False,  True])
+    """
+
+    def __init__(self, reward: LocomotionReward, quaternion: int = 1) -> None:
+        if not isinstance(reward, LocomotionReward):
+            raise TypeError(f"reward must be a LocomotionReward, got {type(reward).__name__}")
+        self.reward, self.quaternion = reward, int(quaternion)
+
+    def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:  # noqa: D102
+        qx, qy = next_obs[:, self.quaternion + 1], next_obs[:, self.quaternion + 2]
+        return ~self.reward.healthy(next_obs) | (1.0 - 2.0 * (qx * qx + qy * qy) < 0.0)
+
+    def __repr__(self) -> str:
+        return f"LeavesHealthyRangeOrFlips({self.reward!r}, quaternion={self.quaternion})"
+
+
 INF = float("inf")
 
 #: HalfCheetah-v5: ``Δx/Δt − 0.1‖u‖²``.
@@ -229,5 +262,5 @@ ANT_REWARD = LocomotionReward(velocity_index=13, ctrl_weight=0.5, healthy_reward
 
 #: Hopper-v5's termination: z ≤ 0.7, |angle| ≥ 0.2 or a state entry outside (−100, 100).
 HOPPER_TERMINATED = LeavesHealthyRange(HOPPER_REWARD)
-#: Ant-v5's termination (the paper's healthy range): z < 0.2.
-ANT_TERMINATED = LeavesHealthyRange(ANT_REWARD)
+#: Ant-v5's termination for planning: z < 0.2 (the paper's healthy range), or a flip onto its back.
+ANT_TERMINATED = LeavesHealthyRangeOrFlips(ANT_REWARD)

@@ -58,8 +58,8 @@ class Task:
             observations (Ant's ``Δy/Δt``); ``None`` when :attr:`addon_reward` is exact.
         basic_note: How exact :attr:`basic_reward` is, for humans.
         terminated: The env's termination as a batched predicate ``(obs, action, next_obs) -> (N,)``
-            bool (Hopper's and Ant's healthy ranges), for ``MPPIConfig.termination``; ``None`` for
-            envs that never terminate.
+            bool, for ``MPPIConfig.termination``: Hopper's healthy range; Ant's, or a flip onto its
+            back, which ends an Ant episode in all but name; ``None`` for envs that never terminate.
 
     What a report records and draws for a task (its per-step trace, the paper's numbers, episode
     metrics, figures) is not part of the problem: :mod:`residual_mppi_gym.eval.task_reports`.
