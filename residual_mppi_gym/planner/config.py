@@ -105,6 +105,14 @@ class MPPIConfig:
         uncertainty_threshold: ``τ > 0`` or ``None``: a sample whose disagreement exceeds ``τ``
             at any step gets no weight, and where the nominal's own rollout exceeds ``τ`` the
             plan is the nominal itself (the prior's actions): the model is not trusted there.
+        deadline_ms: A wall-clock budget for one plan (ms), or ``None`` (default: every sample is
+            scored). Samples are scored in blocks of ``deadline_block``; before each block after the
+            first, if the time so far plus the last block's time would pass the deadline, the plan
+            weights the samples scored so far (the nominal is sample 0 of the first block); if the
+            nominal's rollout alone used up the budget, the plan is the nominal (the prior's
+            actions). ``PlanInfo.samples_used`` and ``deadline_met`` say what happened.
+        deadline_block: Samples per scored block under ``deadline_ms`` (the latency can overrun
+            the deadline by up to about one block's time).
         value_margin: ``δ ≥ 0`` or ``None``: a sample whose end state the prior's critic values
             below the nominal's (the prior's own plan) by more than ``δ·|V(x_T^nominal)|`` gets no
             weight: the add-on is served only where the prior's critic says its own goals lose at
@@ -138,12 +146,14 @@ class MPPIConfig:
     uncertainty_threshold: float | None = None
     value_margin: float | None = None
     do_no_harm: bool = False
+    deadline_ms: float | None = None
+    deadline_block: int = 1024
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
             raise ValueError(f"MPPIConfig.{name} must be {expected}, got {getattr(self, name)!r}")
 
-        for name in ("horizon", "samples"):
+        for name in ("horizon", "samples", "deadline_block"):
             value = getattr(self, name)
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or int(value) < 1:
                 fail(name, "an integer >= 1")
@@ -180,15 +190,8 @@ class MPPIConfig:
         for name in ("termination_penalty", "value_weight", "uncertainty_penalty"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 fail(name, "a finite float >= 0")
-        if self.uncertainty_threshold is not None:
-            value = self.uncertainty_threshold
-            if (
-                isinstance(value, (bool, np.bool_))
-                or not isinstance(value, numbers.Real)
-                or not (math.isfinite(value) and value > 0)
-            ):
-                fail("uncertainty_threshold", "None or a finite float > 0")
-            object.__setattr__(self, "uncertainty_threshold", float(value))
+        self._optional_float("uncertainty_threshold", zero_allowed=False)
+        self._optional_float("deadline_ms", zero_allowed=False, unit=" (milliseconds)")
         if not isinstance(self.do_no_harm, (bool, np.bool_)):
             fail("do_no_harm", "True or False")
         object.__setattr__(self, "do_no_harm", bool(self.do_no_harm))
@@ -197,15 +200,8 @@ class MPPIConfig:
                 object.__setattr__(self, "termination", "mask")
             if self.value_margin is None:
                 object.__setattr__(self, "value_margin", DO_NO_HARM_MARGIN)
+        self._optional_float("value_margin", zero_allowed=True)
         if self.value_margin is not None:
-            value = self.value_margin
-            if (
-                isinstance(value, (bool, np.bool_))
-                or not isinstance(value, numbers.Real)
-                or not (math.isfinite(value) and value >= 0)
-            ):
-                fail("value_margin", "None or a finite float >= 0")
-            object.__setattr__(self, "value_margin", float(value))
             if self.objective not in VALUE_OBJECTIVES:
                 raise ValueError(
                     f"MPPIConfig.value_margin (and do_no_harm) compare samples by the prior's critic, for objectives "
@@ -250,6 +246,17 @@ class MPPIConfig:
             torch.device(self.device)
         except (RuntimeError, TypeError):
             fail("device", "a torch device string such as 'cpu' or 'cuda'")
+
+    def _optional_float(self, name: str, *, zero_allowed: bool, unit: str = "") -> None:
+        """Check the field ``name`` is ``None`` or a finite real ``> 0`` (``>= 0`` with ``zero_allowed``); make it a float."""
+        value = getattr(self, name)
+        if value is None:
+            return
+        bad = isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not math.isfinite(value)
+        if bad or value < 0 or (value == 0 and not zero_allowed):
+            bound = ">=" if zero_allowed else ">"
+            raise ValueError(f"MPPIConfig.{name} must be None or a finite float {bound} 0{unit}, got {value!r}")
+        object.__setattr__(self, name, float(value))
 
     @property
     def top_k(self) -> int:

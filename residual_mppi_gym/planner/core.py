@@ -23,6 +23,7 @@ has none left, its nominal (the prior's own actions) is returned and ``info.fall
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -105,6 +106,10 @@ class PlanDiagnostics:
         gated: Whether the nominal's own disagreement exceeded the threshold, so the plan is
             the nominal (the prior's action).
         below_prior_fraction: Share of the valid samples masked by ``value_margin`` (``None``: no margin).
+        samples_used: How many of the ``K`` samples were scored (fewer under ``deadline_ms``; 0:
+            the deadline passed before any, and the plan is the prior's).
+        deadline_met: Whether the plan finished within ``deadline_ms`` (``None``: no deadline).
+            Like ``planning_ms``, these two are left out of equality (they depend on the clock).
     """
 
     planning_ms: float = field(compare=False)
@@ -122,6 +127,8 @@ class PlanDiagnostics:
     uncertain_fraction: float | None = None
     gated: bool = False
     below_prior_fraction: float | None = None
+    samples_used: int = field(default=0, compare=False)
+    deadline_met: bool | None = field(default=None, compare=False)
 
     def as_dict(self) -> dict[str, Any]:
         """A plain dict (e.g. for logging)."""
@@ -161,6 +168,8 @@ class PlanInfo:
             nominal (``None`` without a threshold).
         below_prior_fraction: ``(B,)`` share of the valid samples masked by ``value_margin``: their
             end state's value is below the nominal's by more than the margin (``None``: no margin).
+        samples_used: Samples scored (``K``, or fewer under ``deadline_ms``; 0: none, the prior's plan).
+        deadline_met: Whether the call finished within ``deadline_ms`` (``None``: no deadline).
     """
 
     planning_ms: float
@@ -178,6 +187,8 @@ class PlanInfo:
     uncertain_fraction: np.ndarray | None = None
     gated: np.ndarray | None = None
     below_prior_fraction: np.ndarray | None = None
+    samples_used: int = 0
+    deadline_met: bool | None = None
 
     def row(self, index: int = 0) -> PlanDiagnostics:
         """The diagnostics of observation ``index``."""
@@ -197,6 +208,8 @@ class PlanInfo:
             uncertain_fraction=_entry(self.uncertain_fraction, index, float),
             gated=bool(_entry(self.gated, index, bool)),
             below_prior_fraction=_entry(self.below_prior_fraction, index, float),
+            samples_used=self.samples_used,
+            deadline_met=self.deadline_met,
         )
 
 
@@ -317,6 +330,7 @@ class ResidualMPPICore:
         )
         self.reset(config.seed)
         self.last_info: PlanInfo | None = None
+        self._block_seconds: float | None = None  # under deadline_ms: the last scored block's time, per full block
 
     @property
     def low(self) -> Tensor:
@@ -358,9 +372,13 @@ class ResidualMPPICore:
         state_t, rolls_observations = self._start_state(obs, state)
         nominal, nominal_safety = self._nominal(obs, state_t, first)  # (T, B, m): lines 1-3
         actions, eps = self._sample(nominal)  # (T, B, K, m) each: line 5 and the bounds
-        rollout = self._score(obs, state_t, rolls_observations, nominal, actions, eps)  # lines 6-8
+        rollout = self._score_in_time(start, obs, state_t, rolls_observations, nominal, actions, eps)  # lines 6-8
+        if rollout is None:  # the deadline passed before any sample was scored: the prior's plan
+            sequence = nominal.transpose(0, 1).contiguous()
+            self.last_info = self._unscored_info(start, nominal)
+            return sequence
         weights, best, fallback, valid = self._weights(rollout, nominal_safety)  # lines 9-12
-        sequence = self._update(nominal, weights, eps)  # lines 13-14: (B, T, m)
+        sequence = self._update(nominal, weights, eps[:, :, : valid.shape[1]])  # lines 13-14: (B, T, m)
         self.last_info = self._diagnostics(start, nominal, sequence, rollout, nominal_safety, valid, weights, best, fallback)
         return sequence
 
@@ -458,7 +476,35 @@ class ResidualMPPICore:
         score -= control_cost
         if cfg.control_cost != "none":
             parts[self._term_names.index("control_cost")] = control_cost
-        return _Rollout(score, parts, valid, safety)
+        return _Rollout(score, parts, valid, safety, samples)
+
+    def _score_in_time(
+        self, start: float, obs: Tensor, state: Tensor, rolls_observations: bool, nominal: Tensor, actions: Tensor, eps: Tensor
+    ) -> _Rollout | None:
+        """:meth:`_score` on all samples, or, under ``deadline_ms``, on blocks of them while time remains.
+
+        Returns:
+            The rollout of the samples scored (the first ``K′ ≤ K``), or ``None`` when the
+            deadline had passed before the first block (the nominal's own rollout used it up).
+        """
+        cfg = self.config
+        if cfg.deadline_ms is None:
+            return self._score(obs, state, rolls_observations, nominal, actions, eps)
+        budget = cfg.deadline_ms / 1e3
+        blocks: list[_Rollout] = []
+        used, samples = 0, cfg.samples
+        while used < samples:
+            estimate = self._block_seconds if blocks or self._block_seconds is not None else 0.0
+            if time.perf_counter() - start + (estimate or 0.0) > budget:
+                break
+            end = min(used + cfg.deadline_block, samples)
+            began = time.perf_counter()
+            blocks.append(self._score(obs, state, rolls_observations, nominal, actions[:, :, used:end], eps[:, :, used:end]))
+            self._block_seconds = (time.perf_counter() - began) * cfg.deadline_block / (end - used)
+            used = end
+        if not blocks:
+            return None
+        return blocks[0] if len(blocks) == 1 else _Rollout.joined(blocks, obs.shape[0])
 
     def _weights(self, rollout: _Rollout, nominal: _Safety | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Algorithm 1 lines 9–12: softmax weights ``exp((S_k − max S)/λ)`` over the valid (and top-ratio) samples.
@@ -473,12 +519,14 @@ class ResidualMPPICore:
             samples with a finite score.
         """
         cfg = self.config
-        score = rollout.score.view(-1, cfg.samples)
-        valid = rollout.valid.view(-1, cfg.samples) & torch.isfinite(score)
-        keep = valid & rollout.safety.keep(cfg, cfg.samples, valid, nominal)
+        samples = rollout.samples
+        score = rollout.score.view(-1, samples)
+        valid = rollout.valid.view(-1, samples) & torch.isfinite(score)
+        keep = valid & rollout.safety.keep(cfg, samples, valid, nominal)
         masked = torch.where(keep, score, torch.full_like(score, -torch.inf))
-        if cfg.top_k < cfg.samples:
-            kth = torch.topk(masked, cfg.top_k, dim=1).values[:, -1:]
+        top_k = samples if cfg.top_ratio is None else max(1, math.ceil(cfg.top_ratio * samples))
+        if top_k < samples:
+            kth = torch.topk(masked, top_k, dim=1).values[:, -1:]
             masked = torch.where(masked >= kth, masked, torch.full_like(masked, -torch.inf))
         best = masked.max(dim=1, keepdim=True).values
         fallback = ~torch.isfinite(best)  # (B, 1): no valid sample
@@ -551,6 +599,32 @@ class ResidualMPPICore:
             uncertain_fraction=uncertain_fraction,
             gated=gated,
             below_prior_fraction=below_prior_fraction,
+            samples_used=samples,
+            deadline_met=self._deadline_met(start),
+        )
+
+    def _deadline_met(self, start: float) -> bool | None:
+        """Whether the call that began at ``start`` is within ``deadline_ms`` now (``None``: no deadline)."""
+        if self.config.deadline_ms is None:
+            return None
+        return (time.perf_counter() - start) * 1e3 <= self.config.deadline_ms
+
+    def _unscored_info(self, start: float, nominal: Tensor) -> PlanInfo:
+        """The :class:`PlanInfo` of a call whose deadline passed before any sample was scored: the nominal was returned."""
+        batch = nominal.shape[1]
+        first = nominal[0].cpu().numpy()
+        return PlanInfo(
+            planning_ms=(time.perf_counter() - start) * 1e3,
+            effective_sample_size=np.zeros(batch),
+            best_score=np.full(batch, -np.inf),
+            mean_score=np.full(batch, np.nan),
+            valid_fraction=np.zeros(batch),
+            fallback=np.ones(batch, dtype=bool),
+            prior_action=first,
+            action=first.copy(),
+            score_spread={name: np.full(batch, np.nan) for name in self._term_names},
+            samples_used=0,
+            deadline_met=self._deadline_met(start),
         )
 
     @staticmethod
@@ -840,6 +914,35 @@ class _Rollout(NamedTuple):
     parts: Tensor
     valid: Tensor
     safety: _Safety
+    samples: int
+
+    @staticmethod
+    def joined(blocks: list[_Rollout], batch: int) -> _Rollout:
+        """The rollouts of consecutive sample blocks as one, rows ``b·K′ + k`` (``K′`` their samples together)."""
+
+        def cat(tensors: list[Tensor]) -> Tensor:  # (..., B·K_i) -> (..., B·ΣK_i), sample-major within each row
+            lead = tensors[0].shape[:-1]
+            return torch.cat([t.reshape(*lead, batch, -1) for t in tensors], dim=-1).reshape(*lead, -1)
+
+        def cat_optional(values: list[Tensor | None]) -> Tensor | None:
+            present = [v for v in values if v is not None]
+            return cat(present) if len(present) == len(values) else None
+
+        safeties = [block.safety for block in blocks]
+        safety = _Safety(
+            cat_optional([s.alive for s in safeties]),
+            cat_optional([s.survived for s in safeties]),
+            cat_optional([s.peak for s in safeties]),
+            safeties[0].dtype,
+            cat_optional([s.end_value for s in safeties]),
+        )
+        return _Rollout(
+            cat([b.score for b in blocks]),
+            cat([b.parts for b in blocks]),
+            cat([b.valid for b in blocks]),
+            safety,
+            sum(b.samples for b in blocks),
+        )
 
 
 def _gated(config: MPPIConfig, nominal: _Safety | None) -> Tensor | None:
