@@ -26,7 +26,7 @@ from residual_mppi_gym import ResidualMPPIPolicy
 from residual_mppi_gym.assets import load_prior
 from residual_mppi_gym.dynamics import DynamicsTrainingConfig
 from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
-from residual_mppi_gym.tuning import SearchSpace, compare_configs, parse_config_line, tune_config
+from residual_mppi_gym.tuning import SearchSpace, TuningProblem, compare_configs, parse_config_line, tune_config
 from residual_mppi_gym.tuning.objective import parse_seeds
 
 
@@ -73,16 +73,15 @@ def main() -> None:
     model, report = learn_dynamics(make_env(), prior, steps=args.steps, held_out=0.25, config=learn, addon=one_way)  # 3.
     print(report.summary(), f"\n[{time.time() - started:.0f} s]")
     guess = parse_config_line(args.guess)
-    result = tune_config(make_env, prior, model, one_way, basic_reward=env_reward, base_config=guess,
-                         trials=args.trials, episode_steps=args.episode_steps, seeds=parse_seeds(args.seeds),
-                         search_space=NARROW if args.narrow else None)  # fmt: skip  # 4.
+    problem = TuningProblem(make_env, prior, model, one_way, basic_reward=env_reward)
+    result = tune_config(problem, base_config=guess, trials=args.trials, episode_steps=args.episode_steps,
+                         seeds=parse_seeds(args.seeds), search_space=NARROW if args.narrow else None)  # fmt: skip  # 4.
     print(result.table(), "\n" + result.config_line(), f"\n[{time.time() - started:.0f} s]")
     with tempfile.TemporaryDirectory() as folder:  # 5. the tuned planner as a policy file, loaded back
         path = ResidualMPPIPolicy(prior, model, one_way, config=result.config).save(Path(folder) / "one_way")
         policy = ResidualMPPIPolicy.load(path, one_way, env=make_env())
     configs = {"first guess": guess, "tuned": policy.planner.config}
-    check = compare_configs(make_env, configs, seeds=parse_seeds(args.holdout_seeds), episode_steps=args.episode_steps,
-                            prior=prior, dynamics=model, addon_reward=one_way, basic_reward=env_reward)  # fmt: skip
+    check = compare_configs(problem, configs, seeds=parse_seeds(args.holdout_seeds), episode_steps=args.episode_steps)
     print(f"held out, seeds {args.holdout_seeds}, {args.episode_steps} steps:\n{check.table()}")
     print(f"[{time.time() - started:.0f} s in all]", "" if math.isfinite(result.value) else "(no trial finished)")
 

@@ -14,7 +14,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
 from residual_mppi_gym.dynamics import DynamicsTrainingConfig
 from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
-from residual_mppi_gym.tuning import tune_config
+from residual_mppi_gym.tuning import TuningProblem, tune_config
 
 
 def make_env():
@@ -38,7 +38,7 @@ def test_the_five_steps_with_a_prior_trained_here(tmp_path, one_thread):
     assert report.open_loop_error[-1] < report.zero_model_error[-1]
     # 4. tuning: the first guess is trial 0, and the result is never worse than it on the tuning seeds
     guess = MPPIConfig(horizon=3, samples=32, noise_std=0.5, temperature=1.0, prior_weight=0.5)
-    result = tune_config(make_env, prior, model, one_way, base_config=guess, trials=3, episode_steps=30, seeds=[0])
+    result = tune_config(TuningProblem(make_env, prior, model, one_way), base_config=guess, trials=3, episode_steps=30, seeds=[0])
     assert result.trials[0].hand_picked and result.trials[0].state == "complete"
     assert result.value >= result.hand_picked_value
     assert result.config.samples == guess.samples and result.config.horizon == guess.horizon  # no budget: K, T kept

@@ -9,15 +9,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.tasks.base import StepFn, Task
-from residual_mppi_gym.tuning.objective import EpisodeScore, check_seeds, make_problem, resolve_objective
-from residual_mppi_gym.types import RewardFn
+from residual_mppi_gym.tasks.base import Task
+from residual_mppi_gym.tuning.objective import EpisodeScore, TuningProblem, check_seeds, make_problem, resolve_objective
 
 PRIOR = "prior"
 #: The per-episode quantities a comparison reports, and their column labels.
@@ -91,37 +89,25 @@ class Comparison:
 
 
 def compare_configs(
-    problem: Task | Callable[[], gym.Env],
+    problem: TuningProblem | Task | Callable[[], gym.Env],
     configs: Mapping[str, MPPIConfig],
     *,
     seeds: Sequence[int],
     episode_steps: int = 200,
-    prior: Any = None,
-    dynamics: Any = None,
-    addon_reward: RewardFn | None = None,
-    basic_reward: RewardFn | None = None,
-    basic_weight: float | None = None,
     objective: str = "auto",
     loglik_weight: float = 1.0,
-    step_addon: StepFn | None = None,
     progress: bool = True,
 ) -> Comparison:
     """The prior and each of ``configs`` for one episode per seed, scored as :func:`tune_config` scores.
 
     Args:
-        problem: A task preset or an env factory (as :func:`~residual_mppi_gym.tuning.tune_config`).
+        problem: What is compared on (as :func:`~residual_mppi_gym.tuning.tune_config`'s ``problem``).
         configs: Name -> configuration (``{"hand-picked": task.config, "tuned": result.config}``); the
             first is the reference of the paired differences.
         seeds: Reset seeds (use seeds the tuning did not see).
         episode_steps: The episodes' length limit.
-        prior: See :func:`~residual_mppi_gym.tuning.tune_config`.
-        dynamics: See :func:`~residual_mppi_gym.tuning.tune_config`.
-        addon_reward: See :func:`~residual_mppi_gym.tuning.tune_config`.
-        basic_reward: See :func:`~residual_mppi_gym.tuning.tune_config`.
-        basic_weight: See :func:`~residual_mppi_gym.tuning.tune_config`.
         objective: See :func:`~residual_mppi_gym.tuning.tune_config`.
         loglik_weight: See :func:`~residual_mppi_gym.tuning.tune_config`.
-        step_addon: See :func:`~residual_mppi_gym.tuning.tune_config`.
         progress: Show a tqdm bar.
 
     Raises:
@@ -133,16 +119,7 @@ def compare_configs(
     configs = dict(configs)
     if not configs or PRIOR in configs or not all(isinstance(c, MPPIConfig) for c in configs.values()):
         raise ValueError(f"configs must map names other than {PRIOR!r} to MPPIConfig objects, got {configs!r}")
-    prob, known = make_problem(
-        problem,
-        prior,
-        dynamics,
-        addon_reward,
-        basic_reward=basic_reward,
-        basic_weight=basic_weight,
-        step_addon=step_addon,
-        episode_steps=episode_steps,
-    )
+    prob, known = make_problem(problem, episode_steps=episode_steps)
     goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
     episodes: dict[str, tuple[EpisodeScore, ...]] = {}
     with tqdm(total=len(seeds) * (1 + len(configs)), desc="compare", unit="episode", disable=not progress) as bar:

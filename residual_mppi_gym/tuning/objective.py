@@ -281,27 +281,57 @@ class Problem:
         return self._episode(env, lambda obs: centre, seed, planned=True)
 
 
-def make_problem(
-    problem: Task | Callable[[], gym.Env],
-    prior: Any = None,
-    dynamics: Any = None,
-    addon_reward: RewardFn | None = None,
-    *,
-    basic_reward: RewardFn | None = None,
-    basic_weight: float | None = None,
-    base_config: MPPIConfig | None = None,
-    step_addon: StepFn | None = None,
-    episode_steps: int,
-) -> tuple[Problem, bool]:
-    """A :class:`Problem` from a task preset or an env factory, and whether the basic reward is known.
+@dataclass(frozen=True)
+class TuningProblem:
+    """What is tuned and compared on: a task preset or an env factory, and the parts a preset would bring.
 
-    A :class:`~residual_mppi_gym.tasks.Task` fills in every argument left ``None`` (its prior, its
-    default model, add-on, basic reward, ``ω``, planning row and exact add-on); an env factory needs
+    The one description of the problem that :func:`~residual_mppi_gym.tuning.tune_config` and
+    :func:`~residual_mppi_gym.tuning.compare_configs` take (they also take a task or a factory itself:
+    ``TuningProblem(task)``). A :class:`~residual_mppi_gym.tasks.Task` fills in every part left ``None``
+    (its prior, its default model, add-on, basic reward, ``ω`` and exact add-on); an env factory needs
     ``prior``, ``dynamics`` and ``addon_reward``.
+
+    Attributes:
+        source: A task preset, or a callable returning the env.
+        prior: The prior (an SB3 model or a ``PriorPolicy``); a task's shipped one if ``None``.
+        dynamics: The planning model, shared by all trials; a task's default if ``None``.
+        addon_reward: ``r_R``; a task's if ``None``.
+        basic_reward: The batched basic reward, where known (a task's if ``None``): its presence
+            makes ``objective="auto"`` the full-task total, scored with the env's own reward.
+        basic_weight: ``ω`` (a task's if ``None``, else 1).
+        step_addon: The exact per-step add-on from the simulator's quantities (a task's if ``None``).
+    """
+
+    source: Task | Callable[[], gym.Env]
+    prior: Any = None
+    dynamics: Any = None
+    addon_reward: RewardFn | None = None
+    basic_reward: RewardFn | None = None
+    basic_weight: float | None = None
+    step_addon: StepFn | None = None
+
+    @classmethod
+    def of(cls, problem: TuningProblem | Task | Callable[[], gym.Env]) -> TuningProblem:
+        """``problem`` itself, or a task or env factory as a :class:`TuningProblem` with nothing else given."""
+        return problem if isinstance(problem, TuningProblem) else cls(problem)
+
+
+def make_problem(
+    spec: TuningProblem | Task | Callable[[], gym.Env], *, base_config: MPPIConfig | None = None, episode_steps: int
+) -> tuple[Problem, bool]:
+    """A :class:`Problem` from a :class:`TuningProblem` (or a task or env factory), and whether the basic reward is known.
+
+    Args:
+        spec: What is tuned (see :class:`TuningProblem`).
+        base_config: The hand-picked row (a task's planning row if ``None``, else ``MPPIConfig()``).
+        episode_steps: The episodes' length limit.
 
     Raises:
         ValueError: a missing component, or ``episode_steps < 1``.
     """
+    spec = TuningProblem.of(spec)
+    problem, prior, dynamics, addon_reward = spec.source, spec.prior, spec.dynamics, spec.addon_reward
+    basic_reward, basic_weight, step_addon = spec.basic_reward, spec.basic_weight, spec.step_addon
     if isinstance(episode_steps, bool) or not isinstance(episode_steps, int) or episode_steps < 1:
         raise ValueError(f"episode_steps must be an integer >= 1, got {episode_steps!r}")
     if isinstance(problem, Task):

@@ -38,11 +38,18 @@ import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.tasks.base import StepFn, Task
+from residual_mppi_gym.tasks.base import Task
 from residual_mppi_gym.tuning.budget import PlanTimer, check_budget, machine_key
-from residual_mppi_gym.tuning.objective import EpisodeScore, Problem, TuneObjective, check_seeds, make_problem, resolve_objective
+from residual_mppi_gym.tuning.objective import (
+    EpisodeScore,
+    Problem,
+    TuneObjective,
+    TuningProblem,
+    check_seeds,
+    make_problem,
+    resolve_objective,
+)
 from residual_mppi_gym.tuning.space import SearchSpace, config_line, parse_config_line
-from residual_mppi_gym.types import RewardFn
 
 #: Over-budget asks tolerated per wanted trial before giving up (each costs a cached lookup at most).
 _OVER_BUDGET_PER_TRIAL = 50
@@ -264,13 +271,8 @@ def _row(trial: Any, budgeted: bool) -> TrialRow:
 
 
 def tune_config(
-    problem: Task | Callable[[], gym.Env],
-    prior: Any = None,
-    dynamics: Any = None,
-    addon_reward: RewardFn | None = None,
+    problem: TuningProblem | Task | Callable[[], gym.Env],
     *,
-    basic_reward: RewardFn | None = None,
-    basic_weight: float | None = None,
     base_config: MPPIConfig | None = None,
     objective: str = "auto",
     loglik_weight: float = 1.0,
@@ -282,7 +284,6 @@ def tune_config(
     study_name: str | None = None,
     seed: int = 0,
     search_space: SearchSpace | None = None,
-    step_addon: StepFn | None = None,
     timing_repeats: int = 5,
     progress: bool = True,
 ) -> TuneResult:
@@ -303,14 +304,9 @@ def tune_config(
         True
 
     Args:
-        problem: A task preset (it brings the env, prior, model, rewards, ``ω`` and planning row), or
-            a callable returning the env.
-        prior: The prior (an SB3 model or a ``PriorPolicy``); a task's shipped one if ``None``.
-        dynamics: The planning model, shared by all trials; a task's default if ``None``.
-        addon_reward: ``r_R``; a task's if ``None``.
-        basic_reward: The batched basic reward, where known (a task's if ``None``): its presence
-            makes ``objective="auto"`` the full-task total, scored with the env's own reward.
-        basic_weight: ``ω`` (a task's if ``None``, else 1).
+        problem: A :class:`~residual_mppi_gym.tuning.objective.TuningProblem` (an env factory with its
+            prior, model and rewards), or a task preset itself (it brings the env, prior, model, rewards, ``ω``
+            and planning row).
         base_config: The hand-picked row: the first trial, and every field not searched
             (a task's planning row if ``None``, else ``MPPIConfig()``).
         objective: ``"auto"``, ``"total"`` or ``"tradeoff"`` (the basic reward unknown).
@@ -324,7 +320,6 @@ def tune_config(
         study_name: The study's name; ``None``: the problem's name and a digest of the settings.
         seed: The TPE sampler's seed.
         search_space: The ranges (:class:`SearchSpace`); σ's from the action box by default.
-        step_addon: The exact per-step add-on from the simulator's quantities (a task's if ``None``).
         timing_repeats: Timed planning calls per ``(K, T)`` (their median is the timing).
         progress: Show a tqdm bar.
 
@@ -346,17 +341,7 @@ def tune_config(
     space = SearchSpace() if search_space is None else search_space
     if not isinstance(space, SearchSpace):
         raise ValueError(f"search_space must be a SearchSpace, got {type(space).__name__}")
-    prob, known = make_problem(
-        problem,
-        prior,
-        dynamics,
-        addon_reward,
-        basic_reward=basic_reward,
-        basic_weight=basic_weight,
-        base_config=base_config,
-        step_addon=step_addon,
-        episode_steps=episode_steps,
-    )
+    prob, known = make_problem(problem, base_config=base_config, episode_steps=episode_steps)
     goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
     budgeted = budget_ms is not None
     space = _space_for(space, prob.base, prob.env.action_space, budgeted)
