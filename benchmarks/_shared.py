@@ -52,19 +52,19 @@ class UserModel(nn.Module):
 
 
 class _WholeBatchCalls:
-    """``SB3Prior._params`` / ``_critic_value`` by SB3's own calls on the whole batch (float32)."""
+    """``SB3Prior._params`` / ``_critic_value`` by SB3's own calls on the whole batch (float32; no gSDE: latent ``None``)."""
 
     def _params(self, obs):
         from stable_baselines3.common.policies import BasePolicy
 
         if self.kind == "squashed":
             mean, log_std, _ = self.policy.actor.get_action_dist_params(obs)
-            return mean, log_std
+            return mean, log_std, None
         if self.kind == "gaussian":
             features = BasePolicy.extract_features(self.policy, obs, self.policy.pi_features_extractor)
-            return self.policy.action_net(self.policy.mlp_extractor.forward_actor(features)), self.policy.log_std
+            return self.policy.action_net(self.policy.mlp_extractor.forward_actor(features)), self.policy.log_std, None
         mean = self.policy.actor(obs)
-        return mean, torch.full_like(mean, math.log(self.deterministic_std))
+        return mean, torch.full_like(mean, math.log(self.deterministic_std)), None
 
     def _critic_value(self, obs):
         if self.kind == "gaussian":

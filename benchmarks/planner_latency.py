@@ -12,6 +12,11 @@ ratios printed as a Markdown table, one row per precision:
   nominal's ``T`` prior modes and ``T−1`` model steps at batch 1, then ``T`` model forwards at
   batch ``K`` and the prior's log-prob, once at batch 1 for the shared ``x_0`` and ``T−1``
   times at batch ``K``;
+* **GEMMs** — the matrix products of the plan's batch-``K`` forwards alone, nothing else: every
+  ``Linear`` of the model ``T`` times and of the prior's actor ``T−1`` times, as ``torch.mm`` of
+  ``(K, in) @ (in, out)`` in precision ``p`` (bfloat16 operands for bf16), no bias, activation or
+  normalisation. ``residual / GEMMs`` is how close the whole plan is to the machine's own matmul
+  speed on these shapes (1.0: the plan costs its matmuls and nothing more), on any CPU or GPU;
 * **pytorch_mppi fp32 (user)** — pytorch_mppi 0.9.1's plain ``MPPI.command`` as a user runs
   it: float32, the same weights written in plain torch (``nn.Mish``, whole batch;
   ``_shared.UserModel``), under ``torch.inference_mode`` (it never disables autograd itself);
@@ -157,6 +162,7 @@ def build_runs(setting, prior, shipped, space, x0, device, precisions, with_pm):
                         prior.log_prob(xb, ub)
 
         runs[f"bare {p}"] = bare
+        runs[f"gemm {p}"] = gemm_run(model, prior, samples, horizon, prec, device)
         if with_pm:
             ref = make_pytorch_mppi(with_precision(model, prec, compile=compiled), samples, horizon, device)
             state0 = torch.as_tensor(x0, device=device)
@@ -171,6 +177,28 @@ def build_runs(setting, prior, shipped, space, x0, device, precisions, with_pm):
     now = ResidualMPPI(prior, model, addon, space, base)
     diff = float(np.abs(now.plan_sequence(x0) - ResidualMPPI(old_prior, user, addon, space, base).plan_sequence(x0)).max())
     return runs, diff
+
+
+def linear_shapes(module: torch.nn.Module) -> list[tuple[int, int]]:
+    """``(in, out)`` of every ``nn.Linear`` in ``module``, in order."""
+    return [(layer.in_features, layer.out_features) for layer in module.modules() if isinstance(layer, torch.nn.Linear)]
+
+
+def gemm_run(model, prior, samples: int, horizon: int, prec: str, device: torch.device) -> Callable[[], object]:
+    """The plan's batch-``K`` matmuls alone: the model's layers ``T`` times, the prior actor's ``T−1`` times."""
+    dtype = torch.bfloat16 if prec == "bf16" else torch.float32
+    actor = getattr(prior.policy, "actor", prior.policy)
+    shapes = linear_shapes(model) * horizon + linear_shapes(actor) * (horizon - 1)
+    operands = [
+        (torch.randn(samples, i, device=device, dtype=dtype), torch.randn(i, o, device=device, dtype=dtype)) for i, o in shapes
+    ]
+
+    def run() -> None:
+        with torch.inference_mode():
+            for a, b in operands:
+                torch.mm(a, b)
+
+    return run
 
 
 def main() -> None:
@@ -226,11 +254,11 @@ def main() -> None:
         return "n/a" if value is None else f"{value:.{digits}f}"
 
     print(
-        "\n| setting | threads | precision | residual ms | greedy ms | bare ms | pytorch_mppi fp32 (user) ms | "
-        "pytorch_mppi (same model) ms | before ms | residual / bare | residual / pytorch_mppi fp32 | "
+        "\n| setting | threads | precision | residual ms | greedy ms | bare ms | GEMMs ms | pytorch_mppi fp32 (user) ms | "
+        "pytorch_mppi (same model) ms | before ms | residual / bare | residual / GEMMs | residual / pytorch_mppi fp32 | "
         "residual / pytorch_mppi (same model) | before / residual |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in results:
         med = row["median_ms"]
         user = med.get("pytorch_mppi user")
@@ -238,7 +266,8 @@ def main() -> None:
             res, same = med[f"residual {p}"], med.get(f"pytorch_mppi {p}")
             print(
                 f"| {row['setting']} | {row['threads']} | {p} | {res:.1f} | {med[f'greedy {p}']:.1f} | {med[f'bare {p}']:.1f} | "
-                f"{cell(user)} | {cell(same)} | {med['before']:.1f} | {res / med[f'bare {p}']:.2f} | "
+                f"{med[f'gemm {p}']:.1f} | {cell(user)} | {cell(same)} | {med['before']:.1f} | {res / med[f'bare {p}']:.2f} | "
+                f"{res / med[f'gemm {p}']:.2f} | "
                 f"{cell(None if user is None else res / user, 2)} | {cell(None if same is None else res / same, 2)} | "
                 f"{med['before'] / res:.2f} |"
             )
