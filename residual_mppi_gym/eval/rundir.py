@@ -59,7 +59,8 @@ PER_MEMBER_IDENTITY: tuple[str, ...] = ("rl_baselines",)
 #: Settings recorded only since a later version of the package, and the value every run before
 #: them had: a run directory that lacks one was made with that value (``planner.precision`` and
 #: ``planner.compile`` arrived with issue 15; every earlier run planned in float32, uncompiled; the
-#: do-no-harm options with issue 39, every earlier run planning the paper's objective).
+#: do-no-harm options with issue 39, every earlier run planning the paper's objective; the deadline
+#: with issue 40, every earlier run scoring all its samples).
 ADDED_LATER: dict[tuple[str, str], Any] = {
     ("planner", "precision"): "fp32",
     ("planner", "compile"): False,
@@ -70,6 +71,8 @@ ADDED_LATER: dict[tuple[str, str], Any] = {
     ("planner", "uncertainty_threshold"): None,
     ("planner", "value_margin"): None,
     ("planner", "do_no_harm"): False,
+    ("planner", "deadline_ms"): None,
+    ("planner", "deadline_block"): 1024,
 }
 
 

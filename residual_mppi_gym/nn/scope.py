@@ -125,6 +125,28 @@ def cpu_has_bf16_units() -> bool | None:
     return None
 
 
+#: What ``precision="auto"`` may resolve to, and the probe that decides (:func:`resolve_precision`).
+AUTO = "auto"
+
+
+def resolve_precision(value: str, device: torch.device) -> str:
+    """The precision a planner multiplies in: ``value`` itself, or for ``"auto"`` the fastest one here.
+
+    ``"auto"`` is ``"bf16"`` where the hardware has bfloat16 matrix units — a CUDA device for
+    which ``torch.cuda.is_bf16_supported()``, a CPU whose flags (``/proc/cpuinfo``,
+    :func:`cpu_has_bf16_units`) include AMX-BF16 or AVX512-BF16 — and ``"fp32"`` elsewhere (an
+    AVX2-only CPU multiplies bfloat16 ~47× slower than float32, docs/benchmarks.md), including where
+    the probe cannot tell.
+    """
+    if value != AUTO:
+        return check_precision(value)
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "fp32"
+    if device.type == "cpu":
+        return "bf16" if cpu_has_bf16_units() is True else "fp32"
+    return "fp32"
+
+
 def check_network_setting(value: str, device: torch.device, compile: bool = False) -> None:
     """Warn about a precision that is slow here; announce a ``compile=True`` warm-up (a planner calls this once).
 

@@ -11,7 +11,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from residual_mppi_gym.nn.scope import PRECISIONS, Precision
+from residual_mppi_gym.nn.scope import AUTO, PRECISIONS, Precision
 
 Objective = Literal["residual", "greedy", "guided", "full", "valued"]
 ControlCost = Literal["quadratic", "abs", "none"]
@@ -80,7 +80,10 @@ class MPPIConfig:
             ``SplitStateDynamics``, ``SB3Prior``, ``TorchPrior``), everything else in ``dtype``.
             1.6–2.9× faster per plan at the paper's K on the development CPU (AMX-BF16), slower
             on CPUs without bfloat16 units; sample scores agree with fp32's to a Pearson
-            correlation of 0.999 (docs/benchmarks.md, "bf16 fidelity").
+            correlation of 0.999 (docs/benchmarks.md, "bf16 fidelity"). ``"auto"``: ``"bf16"``
+            where the device has bfloat16 matrix units, else ``"fp32"``, decided once when the
+            planner is built (:func:`residual_mppi_gym.nn.scope.resolve_precision`; the choice is
+            ``PlanInfo.precision``).
         compile: Run the package's MLP forwards on CPU through ``torch.compile``
             (:mod:`residual_mppi_gym.nn.compiled`): faster (the bf16 model forward ~0.65× the
             eager one here), but the first plan compiles for a few seconds (announced when the
@@ -137,7 +140,7 @@ class MPPIConfig:
     seed: int | None = 0
     device: str = "cpu"
     dtype: torch.dtype | str = field(default=torch.float32)
-    precision: Precision = "fp32"
+    precision: Precision | Literal["auto"] = "fp32"
     compile: bool = False
     termination: Termination = "ignore"
     termination_penalty: float = 0.0
@@ -237,8 +240,8 @@ class MPPIConfig:
                 "weights, update), which needs float32 or float64. For bfloat16 network forwards keep dtype=torch.float32 "
                 "and set MPPIConfig(precision='bf16')"
             )
-        if not isinstance(self.precision, str) or self.precision not in PRECISIONS:
-            fail("precision", f"one of {PRECISIONS}")
+        if not isinstance(self.precision, str) or self.precision not in (*PRECISIONS, AUTO):
+            fail("precision", f"one of {(*PRECISIONS, AUTO)}")
         if not isinstance(self.compile, (bool, np.bool_)):
             fail("compile", "True or False")
         object.__setattr__(self, "compile", bool(self.compile))

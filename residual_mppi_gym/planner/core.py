@@ -35,7 +35,7 @@ import torch
 
 from residual_mppi_gym.dynamics.base import as_stateful, state_is_observation
 from residual_mppi_gym.errors import MissingComponentError, NonFiniteActionError, PriorError, ShapeError, SpaceMismatchError
-from residual_mppi_gym.nn.scope import check_network_setting
+from residual_mppi_gym.nn.scope import check_network_setting, resolve_precision
 from residual_mppi_gym.nn.scope import precision as network_precision
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective, checked_predicate, with_critic
@@ -52,17 +52,18 @@ _R = TypeVar("_R")
 
 class _Configured(Protocol):
     config: MPPIConfig
+    precision: str
 
 
 _C = TypeVar("_C", bound=_Configured)
 
 
 def in_config_precision(method: Callable[Concatenate[_C, _P], _R]) -> Callable[Concatenate[_C, _P], _R]:
-    """Run a planning method with the network forwards in ``self.config.precision`` (``MPPIConfig.precision``)."""
+    """Run a planning method with the network forwards in ``self.precision`` (``MPPIConfig.precision``, resolved)."""
 
     @functools.wraps(method)
     def wrapped(self: _C, /, *args: _P.args, **kwargs: _P.kwargs) -> _R:
-        with network_precision(self.config.precision, compile=self.config.compile):
+        with network_precision(self.precision, compile=self.config.compile):
             return method(self, *args, **kwargs)
 
     return wrapped
@@ -110,6 +111,8 @@ class PlanDiagnostics:
             the deadline passed before any, and the plan is the prior's).
         deadline_met: Whether the plan finished within ``deadline_ms`` (``None``: no deadline).
             Like ``planning_ms``, these two are left out of equality (they depend on the clock).
+        precision: The precision the networks multiplied in (``MPPIConfig.precision``, ``"auto"``
+            resolved; left out of equality, as it depends on the machine).
     """
 
     planning_ms: float = field(compare=False)
@@ -129,6 +132,7 @@ class PlanDiagnostics:
     below_prior_fraction: float | None = None
     samples_used: int = field(default=0, compare=False)
     deadline_met: bool | None = field(default=None, compare=False)
+    precision: str = field(default="fp32", compare=False)
 
     def as_dict(self) -> dict[str, Any]:
         """A plain dict (e.g. for logging)."""
@@ -170,6 +174,7 @@ class PlanInfo:
             end state's value is below the nominal's by more than the margin (``None``: no margin).
         samples_used: Samples scored (``K``, or fewer under ``deadline_ms``; 0: none, the prior's plan).
         deadline_met: Whether the call finished within ``deadline_ms`` (``None``: no deadline).
+        precision: The precision the networks multiplied in (``MPPIConfig.precision``, ``"auto"`` resolved).
     """
 
     planning_ms: float
@@ -189,6 +194,7 @@ class PlanInfo:
     below_prior_fraction: np.ndarray | None = None
     samples_used: int = 0
     deadline_met: bool | None = None
+    precision: str = "fp32"
 
     def row(self, index: int = 0) -> PlanDiagnostics:
         """The diagnostics of observation ``index``."""
@@ -210,6 +216,7 @@ class PlanInfo:
             below_prior_fraction=_entry(self.below_prior_fraction, index, float),
             samples_used=self.samples_used,
             deadline_met=self.deadline_met,
+            precision=self.precision,
         )
 
 
@@ -298,7 +305,9 @@ class ResidualMPPICore:
             self.objective = with_critic(self.objective, prior)
         self.terminated, self._disagreement_step = self._safety_components(config, terminated)
         self.device = torch.device(config.device)
-        check_network_setting(config.precision, self.device, config.compile)
+        #: The precision the networks multiply in: ``config.precision``, with ``"auto"`` resolved for this device.
+        self.precision = resolve_precision(config.precision, self.device)
+        check_network_setting(self.precision, self.device, config.compile)
         self.dtype = cast(torch.dtype, config.dtype)  # MPPIConfig turns a dtype's name into the dtype
         factory: dict[str, Any] = {"device": self.device, "dtype": self.dtype}
         self._low, self._high = _bounds(low, high, factory)
@@ -601,6 +610,7 @@ class ResidualMPPICore:
             below_prior_fraction=below_prior_fraction,
             samples_used=samples,
             deadline_met=self._deadline_met(start),
+            precision=self.precision,
         )
 
     def _deadline_met(self, start: float) -> bool | None:
@@ -625,6 +635,7 @@ class ResidualMPPICore:
             score_spread={name: np.full(batch, np.nan) for name in self._term_names},
             samples_used=0,
             deadline_met=self._deadline_met(start),
+            precision=self.precision,
         )
 
     @staticmethod

@@ -1,0 +1,46 @@
+"""``MPPIConfig(precision="auto")``: bf16 where the device has bfloat16 matrix units, fp32 elsewhere."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+import torch
+
+from residual_mppi_gym import MPPIConfig
+from residual_mppi_gym.nn import scope
+from residual_mppi_gym.planner import ResidualMPPICore
+from residual_mppi_gym.priors import TorchPrior
+
+BOX1 = gym.spaces.Box(-1.0, 1.0, (1,))
+
+
+def _planner(precision: str) -> ResidualMPPICore:
+    prior = TorchPrior(lambda x: torch.distributions.Normal(-0.5 * x, 0.3), action_space=BOX1)
+    cfg = MPPIConfig(horizon=2, samples=16, precision=precision)
+    low, high = torch.tensor([-1.0]), torch.tensor([1.0])
+    return ResidualMPPICore(prior, lambda x, u: x + 0.1 * u, lambda x, u, x1: -x1[:, 0], low, high, cfg)
+
+
+@pytest.mark.parametrize(("units", "expected"), [(True, "bf16"), (False, "fp32"), (None, "fp32")])
+def test_auto_follows_the_cpus_bf16_units(monkeypatch, units, expected):
+    monkeypatch.setattr(scope, "cpu_has_bf16_units", lambda: units)
+    assert scope.resolve_precision("auto", torch.device("cpu")) == expected
+    planner = _planner("auto")
+    planner.plan_batch(torch.zeros(1, 1))
+    assert planner.precision == expected and planner.last_info.precision == expected
+    assert planner.last_info.row(0).precision == expected and planner.config.precision == "auto"
+
+
+@pytest.mark.parametrize(("available", "bf16", "expected"), [(True, True, "bf16"), (True, False, "fp32"), (False, False, "fp32")])
+def test_auto_on_cuda_asks_torch_for_bf16(monkeypatch, available, bf16, expected):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: available)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: bf16)
+    assert scope.resolve_precision("auto", torch.device("cuda")) == expected
+
+
+def test_an_explicit_precision_is_kept_whatever_the_machine(monkeypatch):
+    monkeypatch.setattr(scope, "cpu_has_bf16_units", lambda: True)
+    assert _planner("fp32").precision == "fp32"
+    assert scope.resolve_precision("bf16", torch.device("cpu")) == "bf16"
+    with pytest.raises(ValueError, match="precision"):
+        MPPIConfig(precision="fp16")
