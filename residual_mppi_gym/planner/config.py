@@ -108,6 +108,13 @@ class MPPIConfig:
         uncertainty_threshold: ``τ > 0`` or ``None``: a sample whose disagreement exceeds ``τ``
             at any step gets no weight, and where the nominal's own rollout exceeds ``τ`` the
             plan is the nominal itself (the prior's actions): the model is not trusted there.
+        warm_start: Sample around the previous plan shifted by one step (its last step the
+            nominal's) instead of around the nominal, with the importance weights corrected so the
+            estimate still targets Algorithm 1's distribution (docs/algorithm.md, "Warm start and
+            iterations"); the nominal stays sample 0. Off by default; ``reset()`` forgets the plan.
+        iterations: ``I ≥ 1`` MPPI updates per plan, the ``K`` samples shared among them (``K/I``
+            each): each samples around the previous update's estimate, weights toward the same
+            target, and the last one's estimate is the plan. 1 (default): Algorithm 1 as it is.
         deadline_ms: A wall-clock budget for one plan (ms), or ``None`` (default: every sample is
             scored). Samples are scored in blocks of ``deadline_block``; before each block after the
             first, if the time so far plus the last block's time would pass the deadline, the plan
@@ -151,12 +158,14 @@ class MPPIConfig:
     do_no_harm: bool = False
     deadline_ms: float | None = None
     deadline_block: int = 1024
+    warm_start: bool = False
+    iterations: int = 1
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
             raise ValueError(f"MPPIConfig.{name} must be {expected}, got {getattr(self, name)!r}")
 
-        for name in ("horizon", "samples", "deadline_block"):
+        for name in ("horizon", "samples", "deadline_block", "iterations"):
             value = getattr(self, name)
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or int(value) < 1:
                 fail(name, "an integer >= 1")
@@ -195,6 +204,12 @@ class MPPIConfig:
                 fail(name, "a finite float >= 0")
         self._optional_float("uncertainty_threshold", zero_allowed=False)
         self._optional_float("deadline_ms", zero_allowed=False, unit=" (milliseconds)")
+        if self.iterations > self.samples:
+            fail("iterations", f"at most samples={self.samples} (each iteration scores samples/iterations)")
+        for name in ("warm_start",):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                fail(name, "True or False")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         if not isinstance(self.do_no_harm, (bool, np.bool_)):
             fail("do_no_harm", "True or False")
         object.__setattr__(self, "do_no_harm", bool(self.do_no_harm))

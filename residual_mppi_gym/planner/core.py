@@ -220,6 +220,12 @@ class PlanInfo:
         )
 
 
+def _shares(samples: int, iterations: int) -> list[int]:
+    """``samples`` split over ``iterations`` as evenly as possible, the larger shares first."""
+    base, extra = divmod(samples, iterations)
+    return [base + (i < extra) for i in range(iterations)]
+
+
 def _entry(values: np.ndarray | None, index: int, kind: type[float] | type[bool]) -> Any:
     """``kind(values[index])``, or ``None`` for an absent diagnostic."""
     return None if values is None else kind(values[index])
@@ -334,12 +340,14 @@ class ResidualMPPICore:
             ("log_prob",) * bool(self.objective.log_prob_weight)
             + ("value",) * (self.objective.terminal_value is not None)
             + ("control_cost",) * (config.control_cost != "none")
+            + ("proposal",) * (config.control_cost == "none" and (config.warm_start or config.iterations > 1))
             + ("termination",) * (self.terminated is not None and config.termination_penalty > 0)
             + ("uncertainty",) * (self._disagreement_step is not None and config.uncertainty_penalty > 0)
         )
         self.reset(config.seed)
         self.last_info: PlanInfo | None = None
         self._block_seconds: float | None = None  # under deadline_ms: the last scored block's time, per full block
+        self._previous: Tensor | None = None  # under warm_start: the last plan, (T, B, m)
 
     @property
     def low(self) -> Tensor:
@@ -354,6 +362,7 @@ class ResidualMPPICore:
     # -- public API ----------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
         """Reseed the planner's generator (``None``: a fresh seed from the OS)."""
+        self._previous = None  # a new episode: no plan to warm-start from
         if seed is None:
             self._generator.seed()
         else:
@@ -380,15 +389,24 @@ class ResidualMPPICore:
         first = None if first_action is None else self._as_actions(first_action, batch)
         state_t, rolls_observations = self._start_state(obs, state)
         nominal, nominal_safety = self._nominal(obs, state_t, first)  # (T, B, m): lines 1-3
-        actions, eps = self._sample(nominal)  # (T, B, K, m) each: line 5 and the bounds
-        rollout = self._score_in_time(start, obs, state_t, rolls_observations, nominal, actions, eps)  # lines 6-8
-        if rollout is None:  # the deadline passed before any sample was scored: the prior's plan
-            sequence = nominal.transpose(0, 1).contiguous()
+        mean, scored, outcome = self._warm_mean(nominal), 0, None
+        for i, samples in enumerate(_shares(self.config.samples, self.config.iterations)):
+            nominal_first = nominal if i == 0 and self.config.include_nominal else None
+            actions, eps = self._sample(mean, samples, nominal_first)  # (T, B, K_i, m) each: line 5 and the bounds
+            rollout = self._score_in_time(start, obs, state_t, rolls_observations, self._cost_offset(mean, nominal), actions, eps)
+            if rollout is None:  # the deadline passed before any sample of this iteration was scored
+                break
+            weights, best, fallback, valid, to_nominal = self._weights(rollout, nominal_safety)  # lines 9-12
+            mean = self._update(mean, nominal, weights, eps[:, :, : rollout.samples], to_nominal)  # lines 13-14
+            scored += rollout.samples
+            outcome = (rollout, valid, weights, best, fallback)
+        if self.config.warm_start:
+            self._previous = mean
+        sequence = mean.transpose(0, 1).contiguous()  # (B, T, m)
+        if outcome is None:  # not even the first block: the prior's plan
             self.last_info = self._unscored_info(start, nominal)
             return sequence
-        weights, best, fallback, valid = self._weights(rollout, nominal_safety)  # lines 9-12
-        sequence = self._update(nominal, weights, eps[:, :, : valid.shape[1]])  # lines 13-14: (B, T, m)
-        self.last_info = self._diagnostics(start, nominal, sequence, rollout, nominal_safety, valid, weights, best, fallback)
+        self.last_info = self._diagnostics(start, nominal, sequence, nominal_safety, scored, *outcome)
         return sequence
 
     # -- the steps of plan_batch (Algorithm 1), each on the whole batch -----------------------
@@ -404,28 +422,46 @@ class ResidualMPPICore:
             raise ShapeError(f"state has {state_t.shape[0]} rows but {obs.shape[0]} observations were given")
         return state_t, rolls_observations
 
-    def _sample(self, nominal: Tensor) -> tuple[Tensor, Tensor]:
-        """Algorithm 1 line 5 and the bounds: ``ε ~ N(0, Σ)`` around the nominal, clipped to the action box.
+    def _sample(self, mean: Tensor, samples: int, nominal: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Algorithm 1 line 5 and the bounds: ``ε ~ N(0, Σ)`` around ``mean``, clipped to the action box.
 
-        Sample 0 is the nominal itself when ``include_nominal``; ``ε`` is recomputed after the clip
-        so that ``actions = nominal + ε`` exactly.
+        ``mean`` is the nominal (Algorithm 1), or under ``warm_start``/``iterations`` the
+        proposal's mean. Sample 0 is ``nominal`` itself when given (``include_nominal``, first
+        iteration); ``ε`` is recomputed after the clip so that ``actions = mean + ε`` exactly.
 
         Returns:
-            ``(actions, eps)``, each ``(T, B, K, m)``.
+            ``(actions, eps)``, each ``(T, B, K_i, m)``.
         """
-        horizon, batch, m = nominal.shape
-        eps = torch.randn(
-            (horizon, batch, self.config.samples, m), generator=self._generator, device=self.device, dtype=self.dtype
-        )
+        horizon, batch, m = mean.shape
+        eps = torch.randn((horizon, batch, samples, m), generator=self._generator, device=self.device, dtype=self.dtype)
         eps.mul_(self.noise_std)
-        if self.config.include_nominal:
-            eps[:, :, 0].zero_()
-        nominal_b = nominal.unsqueeze(2)  # (T, B, 1, m)
-        actions = torch.clamp(nominal_b + eps, self._low, self._high)
-        return actions, actions - nominal_b
+        mean_b = mean.unsqueeze(2)  # (T, B, 1, m)
+        if nominal is not None:
+            eps[:, :, 0] = nominal - mean
+        actions = torch.clamp(mean_b + eps, self._low, self._high)
+        return actions, actions - mean_b
+
+    def _warm_mean(self, nominal: Tensor) -> Tensor:
+        """``(T, B, m)`` the first proposal's mean: the nominal, or (``warm_start``) the previous plan shifted by one step."""
+        previous = self._previous
+        if not self.config.warm_start or previous is None or previous.shape != nominal.shape:
+            return nominal
+        return torch.clamp(torch.cat([previous[1:], nominal[-1:]]), self._low, self._high)
+
+    def _cost_offset(self, mean: Tensor, nominal: Tensor) -> Tensor | None:
+        """``(T, B, m)`` the ``û`` of the score's ``λ Σ_t û_tᵀΣ⁻¹ε_t`` term, or ``None`` where the term is 0.
+
+        The term is the importance correction from the proposal ``N(mean, Σ)`` to the target's base
+        measure: ``N(0, Σ)`` for ``control_cost="quadratic"`` (``û = mean``: Algorithm 1's with
+        ``mean`` the nominal), ``N(nominal, Σ)`` for ``"none"`` (``û = mean − nominal``: 0 unless
+        warm-started or iterating); ``"abs"`` keeps the released code's ``|ε|`` form with ``û = mean``.
+        """
+        if self.config.control_cost != "none":
+            return mean
+        return None if mean is nominal else mean - nominal
 
     def _score(
-        self, obs: Tensor, state: Tensor, rolls_observations: bool, nominal: Tensor, actions: Tensor, eps: Tensor
+        self, obs: Tensor, state: Tensor, rolls_observations: bool, offset: Tensor | None, actions: Tensor, eps: Tensor
     ) -> _Rollout:
         """Algorithm 1 lines 6–8: roll all ``B·K`` sequences through the model, scoring as they go.
 
@@ -481,14 +517,21 @@ class ResidualMPPICore:
             value = value if alive is None else value * alive  # a terminated episode has no value left
             score += value
             parts[self._term_names.index("value")] = value
-        control_cost = self._control_cost(nominal.unsqueeze(2), eps).reshape(rows)
-        score -= control_cost
-        if cfg.control_cost != "none":
-            parts[self._term_names.index("control_cost")] = control_cost
+        if offset is not None:
+            control_cost = self._control_cost(offset.unsqueeze(2), eps).reshape(rows)
+            score -= control_cost
+            parts[self._term_names.index("control_cost" if cfg.control_cost != "none" else "proposal")] = control_cost
         return _Rollout(score, parts, valid, safety, samples)
 
     def _score_in_time(
-        self, start: float, obs: Tensor, state: Tensor, rolls_observations: bool, nominal: Tensor, actions: Tensor, eps: Tensor
+        self,
+        start: float,
+        obs: Tensor,
+        state: Tensor,
+        rolls_observations: bool,
+        offset: Tensor | None,
+        actions: Tensor,
+        eps: Tensor,
     ) -> _Rollout | None:
         """:meth:`_score` on all samples, or, under ``deadline_ms``, on blocks of them while time remains.
 
@@ -498,24 +541,24 @@ class ResidualMPPICore:
         """
         cfg = self.config
         if cfg.deadline_ms is None:
-            return self._score(obs, state, rolls_observations, nominal, actions, eps)
+            return self._score(obs, state, rolls_observations, offset, actions, eps)
         budget = cfg.deadline_ms / 1e3
         blocks: list[_Rollout] = []
-        used, samples = 0, cfg.samples
+        used, samples = 0, actions.shape[2]
         while used < samples:
             estimate = self._block_seconds if blocks or self._block_seconds is not None else 0.0
             if time.perf_counter() - start + (estimate or 0.0) > budget:
                 break
             end = min(used + cfg.deadline_block, samples)
             began = time.perf_counter()
-            blocks.append(self._score(obs, state, rolls_observations, nominal, actions[:, :, used:end], eps[:, :, used:end]))
+            blocks.append(self._score(obs, state, rolls_observations, offset, actions[:, :, used:end], eps[:, :, used:end]))
             self._block_seconds = (time.perf_counter() - began) * cfg.deadline_block / (end - used)
             used = end
         if not blocks:
             return None
         return blocks[0] if len(blocks) == 1 else _Rollout.joined(blocks, obs.shape[0])
 
-    def _weights(self, rollout: _Rollout, nominal: _Safety | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def _weights(self, rollout: _Rollout, nominal: _Safety | None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Algorithm 1 lines 9–12: softmax weights ``exp((S_k − max S)/λ)`` over the valid (and top-ratio) samples.
 
         Samples the do-no-harm options rule out (a termination under ``"mask"``, a disagreement
@@ -523,9 +566,10 @@ class ResidualMPPICore:
         at all, so its plan is the nominal.
 
         Returns:
-            ``(weights, best, fallback, valid)``: ``(B, K)`` weights (all 0 in a row with no valid
-            sample), ``(B, 1)`` best scores, ``(B, 1)`` rows with no valid sample, ``(B, K)`` valid
-            samples with a finite score.
+            ``(weights, best, fallback, valid, to_nominal)``: ``(B, K)`` weights (all 0 in a row with
+            no valid sample), ``(B, 1)`` best scores, ``(B, 1)`` rows with no valid sample, ``(B, K)``
+            valid samples with a finite score, ``(B, 1)`` rows whose plan is the nominal (no valid
+            sample, or gated).
         """
         cfg = self.config
         samples = rollout.samples
@@ -541,29 +585,37 @@ class ResidualMPPICore:
         fallback = ~torch.isfinite(best)  # (B, 1): no valid sample
         weights = torch.softmax((masked - torch.where(fallback, 0.0, best)) / cfg.temperature, dim=1)
         weights = torch.where(fallback, 0.0, weights)
+        to_nominal = fallback
         gated = _gated(cfg, nominal)
         if gated is not None:
             weights = torch.where(gated.unsqueeze(1), 0.0, weights)
-        return weights, best, fallback, valid
+            to_nominal = fallback | gated.unsqueeze(1)
+        return weights, best, fallback, valid, to_nominal
 
-    def _update(self, nominal: Tensor, weights: Tensor, eps: Tensor) -> Tensor:
-        """Algorithm 1 lines 13–14: ``Û = clip(U + Σ_k w_k ε_k)``, ``(B, T, m)`` (the nominal where no sample was valid)."""
-        sequence = nominal + torch.einsum("bk,tbkm->tbm", weights, eps)
-        return torch.clamp(sequence, self._low, self._high).transpose(0, 1).contiguous()
+    def _update(self, mean: Tensor, nominal: Tensor, weights: Tensor, eps: Tensor, to_nominal: Tensor) -> Tensor:
+        """Algorithm 1 lines 13–14: ``Û = clip(M + Σ_k w_k ε_k)``, ``(T, B, m)``, ``M`` the proposal's mean.
+
+        Rows in ``to_nominal`` (``(B, 1)``: no valid sample, or gated) get the nominal.
+        """
+        sequence = torch.clamp(mean + torch.einsum("bk,tbkm->tbm", weights, eps), self._low, self._high)
+        if mean is nominal:  # their weights are 0: the nominal already
+            return sequence
+        return torch.where(to_nominal.view(1, -1, 1), nominal, sequence)
 
     def _diagnostics(
         self,
         start: float,
         nominal: Tensor,
         sequence: Tensor,
-        rollout: _Rollout,
         nominal_safety: _Safety | None,
+        scored: int,
+        rollout: _Rollout,
         valid: Tensor,
         weights: Tensor,
         best: Tensor,
         fallback: Tensor,
     ) -> PlanInfo:
-        """The call's :class:`PlanInfo` (the rollout's scores as ``(B·K,)``, the rest as :meth:`_weights` returns them)."""
+        """The call's :class:`PlanInfo`: the last iteration's rollout and weights, ``scored`` samples in all."""
         batch, samples = valid.shape
         score = rollout.score.view(batch, samples)
         n_valid = valid.sum(dim=1)
@@ -608,7 +660,7 @@ class ResidualMPPICore:
             uncertain_fraction=uncertain_fraction,
             gated=gated,
             below_prior_fraction=below_prior_fraction,
-            samples_used=samples,
+            samples_used=scored,
             deadline_met=self._deadline_met(start),
             precision=self.precision,
         )
@@ -795,13 +847,10 @@ class ResidualMPPICore:
         predicate = None if config.termination == "ignore" or terminated is None else checked_predicate(terminated)
         return predicate, step if callable(step) else None
 
-    def _control_cost(self, nominal: Tensor, eps: Tensor) -> Tensor:
-        """``λ Σ_t û_tᵀΣ⁻¹ε_t`` (or its ``|ε|`` variant), ``(B, K)``."""
-        kind = self.config.control_cost
-        if kind == "none":
-            return torch.zeros(eps.shape[1:3], device=self.device, dtype=self.dtype)
-        noise = eps.abs() if kind == "abs" else eps
-        return self.config.temperature * torch.einsum("tbkm,tbkm->bk", (nominal * self._sigma_inv).expand_as(noise), noise)
+    def _control_cost(self, offset: Tensor, eps: Tensor) -> Tensor:
+        """``λ Σ_t û_tᵀΣ⁻¹ε_t`` (``control_cost="abs"``: its ``|ε|`` variant), ``(B, K)``; ``offset``: ``û``, ``(T, B, 1, m)``."""
+        noise = eps.abs() if self.config.control_cost == "abs" else eps
+        return self.config.temperature * torch.einsum("tbkm,tbkm->bk", (offset * self._sigma_inv).expand_as(noise), noise)
 
     # -- conversions -----------------------------------------------------------------------
     def _as_batch(self, obs: Batch, single: bool = False) -> Tensor:
