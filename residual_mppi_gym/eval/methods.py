@@ -12,6 +12,8 @@ method                        what acts
 ``residual-fewshot``          Residual-MPPI with a model fine-tuned online first (few-shot)
 ``residual-sim``              Residual-MPPI planning with the true simulator (a model-error diagnostic)
 ``residual-safe``             Residual-MPPI in its do-no-harm mode (``MPPIConfig(do_no_harm=True)``)
+``residual-warm``             Residual-MPPI sampling around its previous plan (``MPPIConfig(warm_start=True)``)
+``residual-iter2``            Residual-MPPI with two updates per step, K/2 samples each (``iterations=2``)
 ``residual-sac``              Residual-SAC (RQL): the prior plus a residual trained on ``ω′·log π + r_R``
 ``residual-sac-long``         the same from a longer run (the paper's 200K and 4M rows side by side)
 ``fulltask-sac``              Fulltask-SAC: a SAC trained on ``ω·r + r_R`` from scratch
@@ -71,8 +73,9 @@ class Method:
         description: One line for humans.
         trained: For a trained RL baseline, which one (``"residual"``: Residual-SAC,
             ``"fulltask"``: Fulltask-SAC); it acts from its run folder. ``None``: not one.
-        do_no_harm: Plan in the do-no-harm mode (``MPPIConfig.do_no_harm``, with the task's
-            termination predicate; docs/do_no_harm.md).
+        planner: ``MPPIConfig`` fields this method sets over the task's row, as ``(name, value)``
+            pairs: ``do_no_harm`` (with the task's termination predicate; docs/do_no_harm.md),
+            ``warm_start``, ``iterations``.
     """
 
     name: str
@@ -82,7 +85,7 @@ class Method:
     paper_key: str | None = None
     description: str = ""
     trained: TrainedBaseline | None = None
-    do_no_harm: bool = False
+    planner: tuple[tuple[str, Any], ...] = ()
 
     @property
     def plans(self) -> bool:
@@ -134,7 +137,21 @@ METHODS: dict[str, Method] = {
             "Residual-MPPI (do no harm)",
             "residual",
             description="the paper's method in its do-no-harm mode: terminations masked, the prior's critic as a floor",
-            do_no_harm=True,
+            planner=(("do_no_harm", True),),
+        ),
+        Method(
+            "residual-warm",
+            "Residual-MPPI (warm start)",
+            "residual",
+            description="the paper's method sampling around its previous plan, shifted (importance-corrected)",
+            planner=(("warm_start", True),),
+        ),
+        Method(
+            "residual-iter2",
+            "Residual-MPPI (2 iterations)",
+            "residual",
+            description="the paper's method with two MPPI updates per step, half the samples each",
+            planner=(("iterations", 2),),
         ),
         Method(
             "residual-sac",
@@ -225,8 +242,7 @@ def planner_config(
     if method.objective is None:
         raise ValueError(f"method {method.name!r} does not plan")
     overrides: dict[str, Any] = {"objective": method.objective, "basic_weight": task.basic_weight}
-    if method.do_no_harm:
-        overrides["do_no_harm"] = True
+    overrides.update(dict(method.planner))
     given = {"samples": samples, "horizon": horizon, "temperature": temperature, "noise_std": noise_std}
     given["prior_weight"] = prior_weight
     overrides.update({k: v for k, v in given.items() if v is not None})

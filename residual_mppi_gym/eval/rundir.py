@@ -73,6 +73,8 @@ ADDED_LATER: dict[tuple[str, str], Any] = {
     ("planner", "do_no_harm"): False,
     ("planner", "deadline_ms"): None,
     ("planner", "deadline_block"): 1024,
+    ("planner", "warm_start"): False,
+    ("planner", "iterations"): 1,
 }
 
 
