@@ -134,7 +134,7 @@ def test_tiny_model_recovers_a_linear_system():
     torch.manual_seed(0)
     model = MLPDynamics(BOX2, BOX1, hidden=(32, 32), activation="relu")
     history = train_dynamics(model, data, DynamicsTrainingConfig(horizon=4, max_steps=1500, eval_every=250, progress=False))
-    assert history.val_loss[-1][1] < history.val_loss[0][1]
+    assert history.val[-1][1] < history.val[0][1]
     x = torch.tensor([[0.5, -0.3], [-1.0, 0.8]])
     u = torch.tensor([[0.4], [-0.7]])
     expected = x @ torch.as_tensor(A, dtype=torch.float32).T + u @ torch.as_tensor(B, dtype=torch.float32).T

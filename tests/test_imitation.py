@@ -73,10 +73,10 @@ def test_cloning_recovers_a_known_squashed_gaussian():
 
     dist = SquashedDiagGaussianDistribution(1).proba_distribution(obs[:, :1], torch.full((len(obs), 1), np.log(0.3)))
     truth = dist.log_prob(act.clamp(-0.999, 0.999)).mean().item()
-    best = max(v for _, v in history.val_log_likelihood)
-    assert history.val_log_likelihood[0][1] < truth - 0.5  # the untrained clone is far off
+    best = max(v for _, v in history.val)
+    assert history.val[0][1] < truth - 0.5  # the untrained clone is far off
     assert truth - 0.1 < best < truth + 0.1
-    assert history.best_step > 0 and history.train_pairs + history.val_pairs == len(data)
+    assert history.best_step > 0 and history.train_size + history.val_size == len(data)
 
 
 def test_clone_log_prob_matches_sb3s_own():
@@ -113,8 +113,8 @@ def test_tiny_clone_gains_likelihood_and_approaches_the_expert_mean(expert):
     before = torch.mean((squashed_mode(clone, heldout) - target) ** 2).item()
     history = behaviour_cloning(clone, data, BehaviourCloningConfig(max_steps=300, eval_every=100, progress=False))
     after = torch.mean((squashed_mode(clone, heldout) - target) ** 2).item()
-    initial = history.val_log_likelihood[0][1]
-    assert max(v for _, v in history.val_log_likelihood) > initial + 2.0
+    initial = history.val[0][1]
+    assert max(v for _, v in history.val) > initial + 2.0
     assert after < 0.5 * before
     assert clone.policy.actor.latent_pi[0].weight.shape == expert.policy.actor.latent_pi[0].weight.shape
 

@@ -156,7 +156,7 @@ def test_fitting_lowers_the_multi_step_error(env, dataset):
     config = DynamicsTrainingConfig(horizon=4, max_steps=120, eval_every=40, batch_size=64, val_windows=256, progress=False)
     history = train_dynamics(model, dataset, config)
     after = open_loop_error(model, dataset, 5)
-    assert history.steps == 120 and history.val_loss
+    assert history.steps == 120 and history.val
     assert after[-1] < 0.5 * before[-1] and after.mean() < 0.5 * before.mean()
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,6 +29,7 @@ import torch
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.errors import NonFiniteModelError, SpaceMismatchError
+from residual_mppi_gym.utils.early_stopping import TrainingHistory as TrainingHistory  # the one record, returned here
 from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
 from residual_mppi_gym.utils.finite import NonFinitePolicy, check_nonfinite_policy, require_finite_model
 
@@ -90,28 +91,6 @@ class DynamicsTrainingConfig:
             raise ValueError(f"DynamicsTrainingConfig.val_fraction must be in [0, 1), got {self.val_fraction}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"DynamicsTrainingConfig.learning_rate must be > 0, got {self.learning_rate}")
-
-
-@dataclass
-class TrainingHistory:
-    """What happened during training.
-
-    Attributes:
-        train_loss: ``(step, loss)`` every ``eval_every`` steps (mean over the interval).
-        val_loss: ``(step, loss)`` at each evaluation (empty without a validation split).
-        best_step: Step whose weights were kept.
-        steps: Gradient steps taken.
-        stopped_early: Whether patience ran out.
-        skipped_nonfinite: Rows of the dataset left out because they were not finite
-            (``nonfinite="skip"``).
-    """
-
-    train_loss: list[tuple[int, float]] = field(default_factory=list)
-    val_loss: list[tuple[int, float]] = field(default_factory=list)
-    best_step: int = 0
-    steps: int = 0
-    stopped_early: bool = False
-    skipped_nonfinite: int = 0
 
 
 def _refuse_nonfinite(model: Any, initial: dict[str, torch.Tensor], what: str, history: TrainingHistory | None) -> None:
@@ -326,6 +305,7 @@ def train_dynamics(
         )  # fmt: skip
     finally:
         model.eval()
-    history = TrainingHistory(run.train, run.val, run.best_step, run.steps, run.stopped_early, skipped)
+    history = run
+    history.skipped_nonfinite = skipped
     _refuse_nonfinite(model, initial, f"the trained {name}", history)
     return history

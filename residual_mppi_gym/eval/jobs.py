@@ -442,8 +442,8 @@ def finetune_job(
     summary = {
         "steps": history.steps if history else 0,
         "best_step": history.best_step if history else 0,
-        "val_loss": history.val_loss if history else [],
-        "train_loss": history.train_loss if history else [],
+        "val_loss": history.val if history else [],
+        "train_loss": history.train if history else [],
     }
     episodes = sorted(tuner.online_episodes)
     extra = {"fewshot_round": round_index, "fewshot": dataclasses.asdict(fewshot), "task": task.name, "samples": config.samples}

@@ -354,7 +354,7 @@ def build(
             "stages": stages,
             "continued_from": earlier,
             "learning_rate": training.learning_rate,
-            "val_loss": history.val_loss,
+            "val_loss": history.val,
         },
         "machine": f"{machine_description()}; {train_seconds:.0f} s of training, {collect_seconds:.0f} s of collection",
         "train_seconds": round(train_seconds, 1),

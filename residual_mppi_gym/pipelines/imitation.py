@@ -54,7 +54,7 @@ from tqdm.auto import tqdm
 
 from residual_mppi_gym.errors import NonFiniteModelError, UntrustedFileError
 from residual_mppi_gym.priors.base import check_same_box, require_box
-from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
+from residual_mppi_gym.utils.early_stopping import TrainingHistory, train_with_early_stopping
 from residual_mppi_gym.utils.finite import require_finite_action, require_finite_model
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
@@ -110,30 +110,6 @@ class BehaviourCloningConfig:
             raise ValueError(f"BehaviourCloningConfig.learning_rate must be > 0, got {self.learning_rate}")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ValueError(f"BehaviourCloningConfig.grad_clip must be > 0 or None, got {self.grad_clip}")
-
-
-@dataclass
-class CloningHistory:
-    """What happened while cloning.
-
-    Attributes:
-        train_log_likelihood: ``(step, mean log π(a|x))`` over each ``eval_every`` interval.
-        val_log_likelihood: ``(step, mean log π(a|x))`` on the held-out episodes; step 0 is the
-            untrained clone.
-        best_step: Step whose weights were kept.
-        steps: Gradient steps taken.
-        stopped_early: Whether patience ran out.
-        train_pairs: Demonstration pairs trained on.
-        val_pairs: Held-out pairs.
-    """
-
-    train_log_likelihood: list[tuple[int, float]] = field(default_factory=list)
-    val_log_likelihood: list[tuple[int, float]] = field(default_factory=list)
-    best_step: int = 0
-    steps: int = 0
-    stopped_early: bool = False
-    train_pairs: int = 0
-    val_pairs: int = 0
 
 
 def _check_sac(model: Any, what: str) -> None:
@@ -254,7 +230,7 @@ def _mean_log_prob(actor: Any, obs: Tensor, actions: Tensor, chunk: int = 65_536
     return total / len(obs)
 
 
-def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourCloningConfig | None = None) -> CloningHistory:
+def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourCloningConfig | None = None) -> TrainingHistory:
     """Fit ``clone``'s actor to ``data`` by maximum likelihood; keep the best validation weights.
 
     Example:
@@ -280,7 +256,9 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
         config: Training settings.
 
     Returns:
-        The log-likelihood curves and where training stopped.
+        The :class:`~residual_mppi_gym.utils.early_stopping.TrainingHistory`: its scores are the mean
+        log-likelihood ``log π(a|x)`` (``val``'s step 0 is the untrained clone), ``train_size`` and ``val_size``
+        the demonstration pairs on each side.
 
     Raises:
         ValueError: fewer than two demonstration episodes, or no pair left on a side.
@@ -311,7 +289,6 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
     initial = {k: v.detach().clone() for k, v in actor.state_dict().items()}
     optimizer = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
     rng = np.random.default_rng(config.seed)
-    history = CloningHistory(train_pairs=len(train_obs), val_pairs=len(val_obs))
     actor.set_training_mode(False)
     untrained = _mean_log_prob(actor, val_obs, val_act)  # the untrained clone: step 0, what later weights must beat
     actor.set_training_mode(True)
@@ -339,9 +316,8 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
     except NonFiniteModelError as exc:
         actor.load_state_dict(initial)
         raise NonFiniteModelError(f"{exc}; the clone was given back its weights from before training") from None
-    history.train_log_likelihood, history.val_log_likelihood = run.train, run.val
-    history.best_step, history.steps, history.stopped_early = run.best_step, run.steps, run.stopped_early
-    return history
+    run.train_size, run.val_size = len(train_obs), len(val_obs)
+    return run
 
 
 # -- the pipeline -------------------------------------------------------------------------------
@@ -520,15 +496,15 @@ def clone_expert(
             **asdict(config.training),
             "objective": "maximise mean log π(a|x), SB3 SquashedDiagGaussianDistribution on actor.get_action_dist_params",
             "policy_kwargs": dict(expert.policy_kwargs),
-            "train_pairs": history.train_pairs,
-            "val_pairs": history.val_pairs,
+            "train_pairs": history.train_size,
+            "val_pairs": history.val_size,
             "steps": history.steps,
             "best_step": history.best_step,
             "stopped_early": history.stopped_early,
-            "val_log_likelihood_initial": history.val_log_likelihood[0][1],
-            "val_log_likelihood_best": max(v for _, v in history.val_log_likelihood),
+            "val_log_likelihood_initial": history.val[0][1],
+            "val_log_likelihood_best": max(v for _, v in history.val),
             "val_log_likelihood_expert": expert_val,
-            "val_log_likelihood": history.val_log_likelihood,
+            "val_log_likelihood": history.val,
             "train_seconds": round(train_seconds, 1),
         },
         "seed": config.seed,

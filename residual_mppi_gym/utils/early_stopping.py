@@ -36,15 +36,25 @@ from tqdm.auto import tqdm
 
 
 @dataclass
-class EarlyStoppingResult:
-    """What the loop did.
+class TrainingHistory:
+    """What a training run did: the one record of every trainer of the package.
+
+    :func:`train_with_early_stopping` fills it; :func:`~residual_mppi_gym.dynamics.train_dynamics` (scores:
+    the multi-step loss, lower is better) and behaviour cloning
+    (:func:`~residual_mppi_gym.pipelines.imitation.behaviour_cloning`, scores: the mean log-likelihood
+    ``log π(a|x)``, higher is better) return it with what they add.
 
     Attributes:
         train: ``(step, mean of the step values)`` over each ``eval_every`` interval.
-        val: ``(step, score)`` at each evaluation (with ``initial``, first ``(0, initial)``).
+        val: ``(step, score)`` at each evaluation (with ``initial``, first ``(0, initial)``; empty
+            without a validation split).
         best_step: Step whose weights were kept (0: the initial ones).
         steps: Steps taken.
         stopped_early: Whether patience ran out.
+        skipped_nonfinite: Rows of the dataset left out because they were not finite
+            (``train_dynamics(..., nonfinite="skip")``).
+        train_size: Items trained on, where the trainer counts them (behaviour cloning: demonstration pairs).
+        val_size: Items validated on (behaviour cloning: held-out pairs).
     """
 
     train: list[tuple[int, float]] = field(default_factory=list)
@@ -52,6 +62,9 @@ class EarlyStoppingResult:
     best_step: int = 0
     steps: int = 0
     stopped_early: bool = False
+    skipped_nonfinite: int = 0
+    train_size: int = 0
+    val_size: int = 0
 
 
 def train_with_early_stopping(
@@ -66,12 +79,12 @@ def train_with_early_stopping(
     initial: float | None = None,
     desc: str = "training",
     progress: bool = True,
-) -> EarlyStoppingResult:
+) -> TrainingHistory:
     """Run ``step`` up to ``max_steps`` times; keep ``module``'s weights of the best ``validate`` score.
 
     Args:
         module: Whose ``state_dict`` is kept and restored (the weights ``step`` trains).
-        step: One gradient step; returns the value averaged into :attr:`EarlyStoppingResult.train`.
+        step: One gradient step; returns the value averaged into :attr:`TrainingHistory.train`.
         validate: The validation score of the current weights, called every ``eval_every``
             steps and at the last; ``None``: no validation, the latest weights are kept.
         max_steps: Steps at most.
@@ -84,9 +97,9 @@ def train_with_early_stopping(
         progress: Show a tqdm progress bar.
 
     Returns:
-        The :class:`EarlyStoppingResult`; ``module`` holds the kept weights.
+        The :class:`TrainingHistory`; ``module`` holds the kept weights.
     """
-    result = EarlyStoppingResult()
+    result = TrainingHistory()
     best = (-math.inf if maximize else math.inf) if initial is None else initial
     if initial is not None:
         result.val.append((0, initial))
