@@ -350,3 +350,15 @@ def test_the_ant_preset_sees_a_flip_onto_its_back():
     done = task.terminated(rows, torch.zeros(2, 8), rows)
     assert done.tolist() == [False, True] and ant_up_z(on_back) < 0 < ant_up_z(upright)
     assert bool(task.basic_reward.healthy(rows)[1])  # the env's own check calls the ant on its back healthy
+
+
+def test_a_value_floor_holds_the_plan_above_it_or_no_worse_than_the_prior():
+    obs = torch.zeros(1, 1)
+    held = _floor_planner(value_floor=0.98)
+    assert _end_value(held.plan_batch(obs)) >= 0.98 - 1e-6  # the nominal ends at V = 1, above the floor
+    assert 0.0 < held.last_info.below_prior_fraction[0] < 1.0
+    # a floor above every value: the nominal ends under it, so samples may not end under the nominal's V = 1
+    unreachable = _floor_planner(value_floor=2.0)
+    assert _end_value(unreachable.plan_batch(obs)) >= 1.0 - 1e-4
+    with pytest.raises(ValueError, match="value_floor"):
+        MPPIConfig(value_floor=float("nan"))

@@ -70,6 +70,7 @@ ADDED_LATER: dict[tuple[str, str], Any] = {
     ("planner", "uncertainty_penalty"): 0.0,
     ("planner", "uncertainty_threshold"): None,
     ("planner", "value_margin"): None,
+    ("planner", "value_floor"): None,
     ("planner", "do_no_harm"): False,
     ("planner", "deadline_ms"): None,
     ("planner", "deadline_block"): 1024,

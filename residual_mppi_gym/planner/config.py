@@ -127,6 +127,11 @@ class MPPIConfig:
             below the nominal's (the prior's own plan) by more than ``δ·|V(x_T^nominal)|`` gets no
             weight: the add-on is served only where the prior's critic says its own goals lose at
             most a share ``δ`` (a terminated sample's value is 0). Needs a prior with a critic.
+        value_floor: An absolute floor on the prior's critic at a sample's end, or ``None``: a
+            sample ending below it gets no weight while the nominal ends above it; where the nominal
+            ends below it, samples ending below the nominal's value get none (never worse than the
+            prior's own plan). In the critic's units (e.g. a share of its values on the prior's own
+            states). Needs a prior with a critic.
         do_no_harm: The do-no-harm mode in one option: ``termination="mask"`` (where the planner
             is given a ``terminated`` predicate; an env that never terminates needs none) and
             ``value_margin`` :data:`DO_NO_HARM_MARGIN` unless set; docs/do_no_harm.md says what it
@@ -155,6 +160,7 @@ class MPPIConfig:
     uncertainty_penalty: float = 0.0
     uncertainty_threshold: float | None = None
     value_margin: float | None = None
+    value_floor: float | None = None
     do_no_harm: bool = False
     deadline_ms: float | None = None
     deadline_block: int = 1024
@@ -219,7 +225,13 @@ class MPPIConfig:
             if self.value_margin is None:
                 object.__setattr__(self, "value_margin", DO_NO_HARM_MARGIN)
         self._optional_float("value_margin", zero_allowed=True)
-        if self.value_margin is not None:
+        if self.value_floor is not None:
+            if isinstance(self.value_floor, (bool, np.bool_)) or not isinstance(self.value_floor, numbers.Real):
+                fail("value_floor", "None or a finite float")
+            if not math.isfinite(self.value_floor):
+                fail("value_floor", "None or a finite float")
+            object.__setattr__(self, "value_floor", float(self.value_floor))
+        if self.value_margin is not None or self.value_floor is not None:
             if self.objective not in VALUE_OBJECTIVES:
                 raise ValueError(
                     f"MPPIConfig.value_margin (and do_no_harm) compare samples by the prior's critic, for objectives "

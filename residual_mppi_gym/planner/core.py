@@ -307,7 +307,7 @@ class ResidualMPPICore:
             basic_weight=config.basic_weight,
             value_weight=config.value_weight,
         )
-        if config.value_margin is not None:
+        if config.value_margin is not None or config.value_floor is not None:
             self.objective = with_critic(self.objective, prior)
         self.terminated, self._disagreement_step = self._safety_components(config, terminated)
         self.device = torch.device(config.device)
@@ -953,11 +953,22 @@ class _Safety:
         return keep
 
     def below_prior(self, config: MPPIConfig, samples: int, nominal: _Safety | None) -> Tensor | None:
-        """``(B, K)`` samples whose end value is below the nominal's by more than ``value_margin·|V|`` (``None``: no margin)."""
-        if config.value_margin is None or self.end_value is None or nominal is None or nominal.end_value is None:
+        """``(B, K)`` samples whose end value breaks ``value_margin`` or ``value_floor`` (``None``: neither is set).
+
+        Below the margin: more than ``value_margin·|V|`` under the nominal's end value. Below the
+        floor: under ``value_floor``, or, where the nominal itself ends under it, under the nominal's.
+        """
+        if self.end_value is None or nominal is None or nominal.end_value is None:
             return None
-        floor = nominal.end_value - config.value_margin * nominal.end_value.abs()  # (B,)
-        return self.end_value.view(-1, samples) < floor.unsqueeze(1)
+        if config.value_margin is None and config.value_floor is None:
+            return None
+        reference = nominal.end_value  # (B,)
+        lowest = torch.full_like(reference, -torch.inf)
+        if config.value_margin is not None:
+            lowest = reference - config.value_margin * reference.abs()
+        if config.value_floor is not None:
+            lowest = torch.maximum(lowest, torch.clamp(reference, max=config.value_floor))
+        return self.end_value.view(-1, samples) < lowest.unsqueeze(1)
 
 
 class _Rollout(NamedTuple):
