@@ -362,3 +362,28 @@ def test_a_value_floor_holds_the_plan_above_it_or_no_worse_than_the_prior():
     assert _end_value(unreachable.plan_batch(obs)) >= 1.0 - 1e-4
     with pytest.raises(ValueError, match="value_floor"):
         MPPIConfig(value_floor=float("nan"))
+
+
+def test_an_episode_that_terminates_under_planning_is_flagged_and_warned_once():
+    from residual_mppi_gym import ResidualMPPIWrapper
+    from residual_mppi_gym.errors import ResidualMPPIWarning
+    from residual_mppi_gym.priors import TorchPrior as Prior
+
+    env = gym.make("Hopper-v5")
+    prior = Prior(lambda x: torch.distributions.Normal(torch.full((x.shape[0], 3), -1.0), 0.1), action_space=env.action_space)
+    wrapped = ResidualMPPIWrapper(
+        env, prior, lambda x, u, x1: x1[:, 0], lambda x, u: x, config=MPPIConfig(horizon=2, samples=8)
+    )  # the prior falls (every joint at -1); the model is a placeholder
+    wrapped.reset(seed=0)
+    flags = []
+    with pytest.warns(ResidualMPPIWarning, match="ended by termination") as caught:
+        for _ in range(2):
+            terminated = False
+            while not terminated:
+                _, _, terminated, truncated, info = wrapped.step(None)
+                flags.append(info["terminated_under_planning"])
+                assert not truncated
+            wrapped.reset(seed=1)
+    assert flags[-1] and sum(flags) == 2 and not any(flags[:-1][: flags.index(True)])
+    assert sum("ended by termination" in str(w.message) for w in caught) == 1  # once per wrapper
+    wrapped.close()

@@ -137,6 +137,22 @@ def outside_data_advice(plan: PlanDiagnostics, config: MPPIConfig, in_data: floa
     )
 
 
+def termination_advice(config: MPPIConfig, tracked: bool) -> str:
+    """The warning's text when an episode ends by termination (a fall) while the planner acts."""
+    if tracked:
+        how = f"the planner already scores terminations (termination={config.termination!r})"
+    else:
+        how = (
+            "the planner does not see terminations: pass terminated=(obs, action, next_obs) -> (N,) bool and "
+            "MPPIConfig(do_no_harm=True) (or termination='mask')"
+        )
+    return (
+        "the episode ended by termination (terminated=True) while Residual-MPPI planned: compare with the prior alone "
+        f"on the same seeds before trusting the customization; {how}. See docs/do_no_harm.md. Warned once per wrapper; "
+        "info['terminated_under_planning'] flags the step"
+    )
+
+
 def probe_components(
     observation_space: gym.spaces.Box,
     action_space: gym.spaces.Box,
@@ -362,6 +378,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self.observation_codec = codec
         self.safe_action = check_safe_action(safe_action, act_space)
         self._warned_safe_action = False
+        self._warned_termination = False
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
@@ -431,9 +448,11 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         ``addon_reward``, ``basic_reward``, ``plan``, a
         :class:`~residual_mppi_gym.planner.PlanDiagnostics` (``plan.planning_ms``,
         ``plan.effective_sample_size``, ``plan.score_spread``, ``plan.fallback``, ...), and the
-        flags ``inert`` and ``control_cost_dominates`` (see the class's *Diagnostics*). The
-        planning time lives in ``plan`` only: its equality ignores wall-clock time, so seeded
-        steps compare equal.
+        flags ``inert`` and ``control_cost_dominates`` (see the class's *Diagnostics*) and
+        ``terminated_under_planning`` (the env ended the episode by termination, e.g. a fall, while
+        the planner acted: a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` says so once per
+        wrapper unless ``warn_after=None``). The planning time lives in ``plan`` only: its equality
+        ignores wall-clock time, so seeded steps compare equal.
 
         Args:
             action: The incoming action: recorded (``info["incoming_action"]``), or with
@@ -489,7 +508,12 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             safe_action_executed=safe_used,
             inert=inert,
             control_cost_dominates=dominates,
+            terminated_under_planning=bool(terminated),
         )
+        if terminated and self.warn_after is not None and not self._warned_termination:
+            tracked = self.planner.terminated is not None
+            warnings.warn(termination_advice(self.planner.config, tracked), ResidualMPPIWarning, stacklevel=2)
+            self._warned_termination = True
         if self.reward_mode == "env":
             out_reward: SupportsFloat = env_reward
         elif self.reward_mode == "addon":
