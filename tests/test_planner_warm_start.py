@@ -36,7 +36,7 @@ def _warm_error(task, target, samples, seeds, corrected=True, **kw):
         planner = _planner(task, samples, seed, warm_start=True, **kw)
         planner.plan_sequence(X0 + 0.3)  # a previous plan from elsewhere: the proposal's mean is off the target
         if not corrected:  # the ablation: sample around it but weight as if it were the nominal
-            planner._cost_offset = lambda mean, nominal: nominal  # noqa: SLF001
+            planner._cost_offset = lambda mean, nominal: nominal
         errors.append(np.abs(planner.plan_sequence(X0) - target).max())
     return float(np.mean(errors))
 

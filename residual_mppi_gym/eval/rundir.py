@@ -79,10 +79,16 @@ ADDED_LATER: dict[tuple[str, str], Any] = {
 }
 
 
-def with_later_defaults(identity: dict[str, Any]) -> dict[str, Any]:
-    """``identity`` with each :data:`ADDED_LATER` setting it lacks filled in with the value it had."""
+def with_later_defaults(identity: dict[str, Any], asked: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``identity`` with each :data:`ADDED_LATER` setting it lacks filled in with the value it had.
+
+    With ``asked``, only the settings ``asked`` records are filled in (a setting neither records
+    is nothing to compare).
+    """
     out = dict(identity)
     for (section, key), value in ADDED_LATER.items():
+        if asked is not None and not (isinstance(asked.get(section), dict) and key in asked[section]):
+            continue
         if isinstance(out.get(section), dict) and key not in out[section]:
             out[section] = {**out[section], key: value}
     return out
@@ -109,7 +115,7 @@ def merge_identity(stored: dict[str, Any], asked: dict[str, Any], where: str) ->
     Raises:
         RunDirMismatchError: listing every entry where they differ.
     """
-    stored = with_later_defaults(stored)
+    stored = with_later_defaults(stored, asked)
     merged = dict(stored)
     diffs = []
     for key in sorted(set(stored) | set(asked)):
