@@ -18,6 +18,13 @@ One call of :meth:`ResidualMPPICore.plan_batch`, for ``B`` observations at once:
 
 Samples whose model state, observation or score is not finite get no weight; if a row
 has none left, its nominal (the prior's own actions) is returned and ``info.fallback`` says so.
+
+Options that leave those steps' order as it is (each off by default, docs/do_no_harm.md and
+docs/real_time.md): steps 2–5 repeat ``iterations`` times around the last estimate, the first
+time around the previous plan with ``warm_start`` (step 3's ``û`` is then the proposal's mean,
+the importance correction); step 3 runs in blocks under ``deadline_ms``; a termination
+predicate, the prior's critic and a model's disagreement change step 3's score and which
+samples step 4 weights.
 """
 
 from __future__ import annotations
