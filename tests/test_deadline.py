@@ -79,3 +79,13 @@ def test_a_deadline_must_be_positive():
         MPPIConfig(deadline_ms=0.0)
     with pytest.raises(ValueError, match="deadline_block"):
         MPPIConfig(deadline_ms=5.0, deadline_block=0)
+
+
+def test_a_warm_started_plan_that_scores_nothing_is_still_the_priors():
+    planner = _planner(_Slow(0.0), horizon=2, samples=256, deadline_ms=10.0, warm_start=True)
+    obs = torch.tensor([[0.4]])
+    planner.plan_batch(obs)  # a plan to warm-start from, in time
+    planner.dynamics.fn.seconds = 0.03  # now the nominal's rollout alone overruns
+    plan = planner.plan_batch(obs)
+    assert planner.last_info.samples_used == 0
+    assert plan[0, 0, 0].item() == pytest.approx(-0.5 * 0.4)  # the prior's mode, not the shifted previous plan

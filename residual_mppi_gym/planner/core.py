@@ -407,10 +407,12 @@ class ResidualMPPICore:
             mean = self._update(mean, nominal, weights, eps[:, :, : rollout.samples], to_nominal)  # lines 13-14
             scored += rollout.samples
             outcome = (rollout, valid, weights, best, fallback)
+        if outcome is None:  # not even the first block: the prior's plan (not a warm start's mean)
+            mean = nominal
         if self.config.warm_start:
             self._previous = mean
         sequence = mean.transpose(0, 1).contiguous()  # (B, T, m)
-        if outcome is None:  # not even the first block: the prior's plan
+        if outcome is None:
             self.last_info = self._unscored_info(start, nominal)
             return sequence
         self.last_info = self._diagnostics(start, nominal, sequence, nominal_safety, scored, *outcome)
