@@ -230,3 +230,30 @@ def test_bad_settings_are_refused(pendulum):
     with pytest.raises(ValueError, match="unbounded"):
         SearchSpace().resolve(gym.spaces.Box(-np.inf, np.inf, (1,)))
     assert torch.get_num_threads() == 1
+
+
+def test_a_termination_the_prior_does_not_have_ranks_below_the_prior_on_that_seed():
+    from residual_mppi_gym.tuning.objective import EpisodeScore, TuneObjective
+
+    def episode(total, steps=200, terminated=False, addon=10.0):
+        return EpisodeScore(0, steps, total - addon, addon, total, 0.0, 0.1, 1.0, terminated)
+
+    prior = episode(100.0)
+    goal = TuneObjective("total")
+    assert goal.score(episode(150.0), prior) == 150.0
+    assert goal.score(episode(150.0, steps=90, terminated=True), prior) == 100.0 - 100.0  # min(150, 100) − |100|
+    assert goal.score(episode(40.0, steps=90, terminated=True), prior) == 40.0 - 100.0
+    ended_prior = episode(100.0, steps=120, terminated=True)
+    assert goal.score(episode(150.0, steps=90, terminated=True), ended_prior) == 150.0  # the prior fell too: no rule
+    trade = TuneObjective("tradeoff", loglik_weight=0.0)
+    assert trade.score(episode(150.0, addon=20.0, steps=100, terminated=True), prior) < trade.score(prior, prior)
+
+
+def test_compare_tables_show_episode_length_and_terminations(pendulum):
+    from residual_mppi_gym.tuning import compare_configs
+
+    result = compare_configs(pendulum, {"plain": pendulum.config}, seeds=[0, 1], episode_steps=5)
+    table = result.table()
+    assert table.splitlines()[0].endswith("| steps | terminated |")
+    assert all(row.rstrip().endswith("0/2 |") for row in table.splitlines()[2:4])  # Pendulum never terminates
+    assert all(not e.terminated and e.steps == 5 for eps in result.episodes.values() for e in eps)

@@ -26,6 +26,8 @@ class EpisodeResult:
         total: ``ω·basic + addon``.
         metric: Mean of the task's add-on metric per step (``nan`` if none).
         planning_ms: Mean planning time per step (0 for a plain policy).
+        terminated: Whether the env ended the episode by termination (a fall, a goal), not by
+            truncation or a step limit (``None``: not recorded, in files written before it was).
     """
 
     seed: int
@@ -35,6 +37,7 @@ class EpisodeResult:
     total: float
     metric: float
     planning_ms: float
+    terminated: bool | None = None
 
     def as_dict(self) -> dict[str, Any]:  # noqa: D102
         return asdict(self)
@@ -98,4 +101,5 @@ def run_episode(
         total=basic_weight * basic + addon,
         metric=metric_sum / steps if metric is not None else float("nan"),
         planning_ms=planning / steps,
+        terminated=bool(terminated),
     )

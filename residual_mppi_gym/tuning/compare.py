@@ -68,11 +68,13 @@ class Comparison:
 
     def table(self) -> str:
         """Markdown: each policy's mean ± SE, then the paired differences (each config − the first, − the prior)."""
-        head = ["policy", *FIELDS.values(), "ms/step"]
+        head = ["policy", *FIELDS.values(), "ms/step", "steps", "terminated"]
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for name in self.episodes:
             cells = [_pm(*mean_se(self.values(name, f))) for f in FIELDS]
             cells.append(f"{np.mean(self.values(name, 'planning_ms')):.3g}")
+            cells.append(f"{np.mean(self.values(name, 'steps')):.4g}")
+            cells.append(f"{sum(e.terminated for e in self.episodes[name])}/{len(self.seeds)}")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         n = len(self.seeds)
         names = list(self.configs)

@@ -58,6 +58,7 @@ class EpisodeScore:
         deviation: ``mean_t mean_i |u_t,i − ū_i(x_t)|``: how far the executed actions are from the
             prior's (0: the planner changed nothing).
         planning_ms: Mean planning time per step (0 for the prior).
+        terminated: Whether the env ended the episode by termination (a fall) before the step limit.
     """
 
     seed: int
@@ -68,9 +69,17 @@ class EpisodeScore:
     loglik_gap: float
     deviation: float
     planning_ms: float
+    terminated: bool = False
 
     def as_dict(self) -> dict[str, Any]:  # noqa: D102
         return asdict(self)
+
+
+#: How a trial's episode that terminates where the prior's does not is scored (:meth:`TuneObjective.score`).
+TERMINATION_RULE = (
+    "a seed the planner terminates and the prior does not scores min(s, s_prior) − P, "
+    "P = |s_prior| (total) or |the prior's mean add-on per step| (tradeoff), 1 if 0"
+)
 
 
 @dataclass(frozen=True)
@@ -98,11 +107,24 @@ class TuneObjective:
             object.__setattr__(self, field, float(value))
 
     def score(self, episode: EpisodeScore, prior: EpisodeScore) -> float:
-        """The score of ``episode``, given the prior's episode of the same seed."""
+        """The score of ``episode``, given the prior's episode of the same seed.
+
+        **A termination the prior does not have** (the planner fell where the prior did not): the
+        seed scores ``min(s, s_prior) − P`` instead of ``s`` (:data:`TERMINATION_RULE`), strictly below
+        the prior's score on that seed whatever the add-on gained before the fall. ``P`` is the size
+        of the prior's score, ``|s_prior|`` (``"total"``); for ``"tradeoff"``, whose prior scores 0 by
+        construction, the size of the prior's mean add-on per step (1 if that is 0 too).
+        """
         if self.name == "total":
-            return episode.total
-        gain = episode.addon / episode.steps - prior.addon / prior.steps
-        return gain + self.loglik_weight * episode.loglik_gap
+            value = episode.total
+        else:
+            gain = episode.addon / episode.steps - prior.addon / prior.steps
+            value = gain + self.loglik_weight * episode.loglik_gap
+        if episode.terminated and not prior.terminated:
+            reference = self.score(prior, prior)
+            size = abs(reference) if self.name == "total" else abs(prior.addon / prior.steps)
+            return min(value, reference) - (size if size > 0 else 1.0)
+        return value
 
     def describe(self) -> str:
         """One line: what is maximised."""
@@ -259,7 +281,10 @@ class Problem:
                 on_step=on_step if planned else None,
             )
         gap, deviation = self._loglik_and_deviation(rows) if planned else (0.0, 0.0)
-        return EpisodeScore(seed, result.steps, result.basic, result.addon, result.total, gap, deviation, result.planning_ms)
+        return EpisodeScore(
+            seed, result.steps, result.basic, result.addon, result.total, gap, deviation, result.planning_ms,
+            bool(result.terminated),
+        )  # fmt: skip
 
     def prior_episode(self, seed: int) -> EpisodeScore:
         """The prior acting alone (its mode) for one episode."""

@@ -75,6 +75,8 @@ class TrialRow:
         total: Mean ``ω·Σr + Σr_R`` over the seeds.
         addon: Mean ``Σr_R``.
         deviation: Mean ``|u − ū|`` (0: the executed actions are the prior's).
+        steps: Mean episode length over the seeds.
+        terminated: Episodes that ended by termination (a fall), of the seeds.
     """
 
     number: int
@@ -91,6 +93,8 @@ class TrialRow:
     total: float
     addon: float
     deviation: float
+    steps: float = math.nan
+    terminated: int = 0
 
 
 @dataclass(frozen=True)
@@ -131,12 +135,20 @@ class TuneResult:
 
     def table(self) -> str:
         """The trials as a Markdown table: the prior alone first, the hand-picked row marked ``*``, the best in bold."""
-        head = "| # | state | value | σ | λ | ω′ | K | T | plan ms | ms/step | total | add-on | mean abs(u − ū) |"
+        head = (
+            "| # | state | value | σ | λ | ω′ | K | T | plan ms | ms/step | total | add-on | mean abs(u − ū) | steps | "
+            "terminated |"
+        )
         lines = [head, "|" + "---|" * (head.count("|") - 1)]
         best = max((r.value for r in self.trials if r.state == "complete"), default=math.nan)
         prior = self.prior_episodes
         total, addon = (float(np.mean([getattr(e, k) for e in prior])) for k in ("total", "addon"))
-        lines.append(f"| prior | — | {self.prior_value:.4g} | — | — | — | — | — | — | — | {total:.4g} | {addon:.4g} | 0 |")
+        n = len(prior)
+        steps, ended = float(np.mean([e.steps for e in prior])), sum(e.terminated for e in prior)
+        lines.append(
+            f"| prior | — | {self.prior_value:.4g} | — | — | — | — | — | — | — | {total:.4g} | {addon:.4g} | 0 | "
+            f"{steps:.4g} | {ended}/{n} |"
+        )
         for r in self.trials:
             value = _fmt(r.value, ".4g")
             if r.state == "complete" and r.value == best:
@@ -155,6 +167,8 @@ class TuneResult:
                 _fmt(r.total, ".4g"),
                 _fmt(r.addon, ".4g"),
                 _fmt(r.deviation, ".3g"),
+                _fmt(r.steps, ".4g"),
+                f"{r.terminated}/{n}" if r.state == "complete" or not math.isnan(r.value) else "—",
             ]
             lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines)
@@ -267,6 +281,8 @@ def _row(trial: Any, budgeted: bool) -> TrialRow:
         total=mean("total"),
         addon=mean("addon"),
         deviation=mean("deviation"),
+        steps=mean("steps"),
+        terminated=sum(bool(e.get("terminated", False)) for e in episodes),
     )
 
 
