@@ -387,3 +387,14 @@ def test_an_episode_that_terminates_under_planning_is_flagged_and_warned_once():
     assert flags[-1] and sum(flags) == 2 and not any(flags[:-1][: flags.index(True)])
     assert sum("ended by termination" in str(w.message) for w in caught) == 1  # once per wrapper
     wrapped.close()
+
+
+def test_an_ensemble_file_loads_through_the_model_file_table(tmp_path):
+    from residual_mppi_gym.dynamics.files import load_model_file
+
+    ensemble = EnsembleDynamics([_member(s) for s in range(2)])
+    ensemble.save(tmp_path / "e.pt")
+    loaded = load_model_file(tmp_path / "e.pt")
+    assert isinstance(loaded, EnsembleDynamics) and loaded.size == 2
+    x, u = torch.randn(4, 3), torch.randn(4, 1)
+    torch.testing.assert_close(loaded(x, u), ensemble(x, u))

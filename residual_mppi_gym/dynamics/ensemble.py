@@ -45,6 +45,7 @@ from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, Training
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.nn.mish import mish_
 from residual_mppi_gym.priors.base import require_box
+from residual_mppi_gym.utils.registry import MODEL_FILE, registered
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
 from residual_mppi_gym.utils.torch_files import load_payload, save_model
 
@@ -54,6 +55,7 @@ PROPAGATIONS: tuple[str, ...] = ("mean", "fixed")
 FORMAT = "residual_mppi_gym.EnsembleDynamics/1"
 
 
+@registered(MODEL_FILE)  # dynamics.files.model_class reads files of FORMAT's family with this class
 class EnsembleDynamics(nn.Module):
     """``E`` MLP dynamics models of one architecture, predicting together.
 
@@ -79,6 +81,8 @@ class EnsembleDynamics(nn.Module):
 
     #: The planner's flag: states are observations (the planner rolls the observation rows).
     state_is_observation = True
+    #: The file format tag (:mod:`residual_mppi_gym.dynamics.files` picks this class for it).
+    FORMAT = FORMAT
 
     def __init__(self, members: Sequence[MLPDynamics], propagation: Propagation = "mean") -> None:
         super().__init__()

@@ -25,7 +25,7 @@ PROVIDERS: dict[str, tuple[str, ...]] = {
         "residual_mppi_gym.racing.rewards",
     ),
     DYNAMICS_CLASS: ("residual_mppi_gym.dynamics.analytic",),
-    MODEL_FILE: ("residual_mppi_gym.racing.split",),
+    MODEL_FILE: ("residual_mppi_gym.dynamics.ensemble", "residual_mppi_gym.racing.split"),
 }
 
 REGISTRY: dict[str, dict[str, Any]] = {purpose: {} for purpose in PROVIDERS}
