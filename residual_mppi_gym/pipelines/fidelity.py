@@ -114,17 +114,17 @@ def measure_fidelity(
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point: prints one JSON line per model."""
-    from residual_mppi_gym.dynamics.mlp import MLPDynamics
+    from residual_mppi_gym.dynamics.files import load_model_file
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", required=True, help="a MuJoCo task preset (halfcheetah, hopper, swimmer, ant)")
-    parser.add_argument("--models", nargs="+", required=True, help="MLPDynamics files (model.pt)")
+    parser.add_argument("--models", nargs="+", required=True, help="model files (MLPDynamics or EnsembleDynamics .pt)")
     add_config_arguments(parser, FidelityConfig, skip=("sample_seed",))
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     config = config_from_args(FidelityConfig, args)
     task = get_task(args.task)
-    models = {path: MLPDynamics.load(path) for path in args.models}
+    models = {path: load_model_file(path) for path in args.models}
     result = measure_fidelity(task, models, config, progress=not args.no_progress)
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in result.items() if k != "models"}))
     for name, row in result["models"].items():
