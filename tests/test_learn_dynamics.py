@@ -205,3 +205,22 @@ def test_report_fields_are_documented():
     documented = DynamicsReport.__doc__ or ""
     for field in dataclasses.fields(DynamicsReport):
         assert f"{field.name}:" in documented
+
+
+def test_the_command_trains_an_ensemble_with_members(tmp_path):
+    from residual_mppi_gym.dynamics import EnsembleDynamics
+    from residual_mppi_gym.dynamics.files import load_model_file
+
+    out = tmp_path / "pendulum_ensemble"
+    argv = ["learn-dynamics", "--env-id", "Pendulum-v1", "--prior", "pendulum_sac", "--steps", "600", "--held-out", "200",
+            "--train-steps", "20", "--eval-every", "10", "--hidden", "32", "32", "--members", "3", "--addon", "pendulum",
+            "--out", str(out)]  # fmt: skip
+    assert cli_main(argv) == 0
+    env = gym.make("Pendulum-v1")
+    model = load_model_file(out / "model.pt", env=env)
+    assert isinstance(model, EnsembleDynamics) and model.size == 3 and model.hidden == (32, 32)
+    assert model.in_data_disagreement is not None and model.in_data_disagreement > 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["model"].startswith("EnsembleDynamics of 3 MLPs") and manifest["config"]["members"] == 3
+    assert len(manifest["open_loop_error_per_step"]) == 8  # measured on the ensemble, as for one model
+    env.close()

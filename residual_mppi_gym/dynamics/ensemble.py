@@ -211,6 +211,11 @@ class EnsembleDynamics(nn.Module):
         self.in_data_disagreement = float(torch.quantile(values.double(), quantile))
         return self.in_data_disagreement
 
+    def scaled_error(self, pred: Tensor, target: Tensor) -> Tensor:
+        """``(..., n), (..., n) -> (..., n)``: ``(x − x̂)/σ_x``, ``σ_x`` the members' mean ``obs_std`` (as a single model's)."""
+        scale: Tensor = self._stacked()["obs_std"].mean(dim=0)[0]  # (n,)
+        return (pred - target) / scale.to(pred.dtype)
+
     # -- files ------------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str], **extra: Any) -> None:
         """Save the members, the propagation, the spaces and ``extra`` metadata atomically (sealed).

@@ -59,6 +59,7 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.ensemble import EnsembleDynamics, train_ensemble
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.ranking import simulator_ranking, window_ranking
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loop_error, train_dynamics
@@ -107,6 +108,10 @@ class LearnConfig:
     Attributes:
         training: How the model trains (:data:`LEARN_TRAINING` by default); its ``horizon`` is also the
             reported open-loop error's, its ``seed`` and ``progress`` are the run's (:meth:`training_config`).
+        members: ``E``: 1 (default) trains one MLP; more train an
+            :class:`~residual_mppi_gym.dynamics.EnsembleDynamics` of ``E`` MLPs, each on its own
+            bootstrap resample of the training episodes (:func:`~residual_mppi_gym.dynamics.train_ensemble`;
+            the report's training curve and steps are member 0's, its errors and rankings the ensemble's).
         hidden: Hidden widths of the MLP (paper: 4x256).
         activation: Activation of the MLP (paper: mish).
         ranking_horizon: T of the add-on returns the rankings compare (None: horizon).
@@ -121,6 +126,7 @@ class LearnConfig:
     NESTED_OPTIONS: ClassVar[dict[str, dict[str, str]]] = {"training": TRAINING_OPTIONS}
 
     training: DynamicsTrainingConfig = LEARN_TRAINING
+    members: int = 1
     hidden: tuple[int, ...] = (256, 256, 256, 256)
     activation: str = "mish"
     ranking_horizon: int | None = None
@@ -134,7 +140,7 @@ class LearnConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.training, DynamicsTrainingConfig):
             raise TypeError(f"LearnConfig.training must be a DynamicsTrainingConfig, got {type(self.training).__name__}")
-        for name in ("top_k", "simulator_samples", "simulator_episodes"):
+        for name in ("members", "top_k", "simulator_samples", "simulator_episodes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"LearnConfig.{name} must be an integer >= 1, got {value!r}")
@@ -147,6 +153,13 @@ class LearnConfig:
     def training_config(self, seed: int) -> DynamicsTrainingConfig:
         """:attr:`training` with the run's ``seed`` and :attr:`progress`."""
         return dataclasses.replace(self.training, seed=seed, progress=self.progress)
+
+
+def _model_kind(model: Any) -> str:
+    """``"MLPDynamics"``, or ``"EnsembleDynamics of E MLPs"``, for the manifest."""
+    if isinstance(model, EnsembleDynamics):
+        return f"EnsembleDynamics of {model.size} MLPs (bootstrapped episodes, mean propagation)"
+    return "MLPDynamics"
 
 
 # -- checks ------------------------------------------------------------------------------------
@@ -252,7 +265,7 @@ def fit_dynamics(
     noise: str = "",
     collect_seconds: float = 0.0,
     report_horizon: int | None = None,
-) -> tuple[MLPDynamics, DynamicsReport]:
+) -> tuple[MLPDynamics | EnsembleDynamics, DynamicsReport]:
     """Train an :class:`~residual_mppi_gym.dynamics.MLPDynamics` on ``train``; measure it on ``heldout``.
 
     Args:
@@ -280,10 +293,17 @@ def fit_dynamics(
             f"the held-out data ({describe_data(heldout)}) holds no window of {horizon} steps: episodes ended sooner "
             "(terminations); collect more held-out transitions or lower the horizon"
         )
-    torch.manual_seed(seed)
-    model = MLPDynamics(observation_space, action_space, hidden=config.hidden, activation=config.activation)
     started = time.time()
-    history = train_dynamics(model, train, config.training_config(seed))
+    model: Any
+    if config.members > 1:
+        model, trained = train_ensemble(
+            train, config.members, config.training_config(seed), hidden=config.hidden, activation=config.activation, seed=seed
+        )
+        history = trained.members[0]
+    else:
+        torch.manual_seed(seed)
+        model = MLPDynamics(observation_space, action_space, hidden=config.hidden, activation=config.activation)
+        history = train_dynamics(model, train, config.training_config(seed))
     train_seconds = time.time() - started
     error = open_loop_error(model, heldout, horizon, starts)
     ranking = None
@@ -325,7 +345,7 @@ def learn_dynamics(
     seed: int = 0,
     addon: Any | None = None,
     simulator: bool = False,
-) -> tuple[MLPDynamics, DynamicsReport]:
+) -> tuple[MLPDynamics | EnsembleDynamics, DynamicsReport]:
     """Collect with exploration noise, keep held-out episodes apart, train the multi-step model, measure it.
 
     Args:
@@ -387,7 +407,12 @@ def learn_dynamics(
 
 
 def save_learned(
-    out: str | os.PathLike[str], model: MLPDynamics, report: DynamicsReport, about: dict[str, Any], *, command: str = ""
+    out: str | os.PathLike[str],
+    model: MLPDynamics | EnsembleDynamics,
+    report: DynamicsReport,
+    about: dict[str, Any],
+    *,
+    command: str = "",
 ) -> dict[str, Any]:
     """Write ``model.pt`` and ``manifest.json`` (the shipped models' format: ``files`` records ``model.pt``'s SHA-256).
 
@@ -412,7 +437,7 @@ def save_learned(
         **about,
         "data": f"{report.train_transitions:,} transitions ({report.train_episodes} episodes), {report.noise}",
         "machine": f"{machine_description()}; {report.train_seconds:.0f} s of training",
-        "model": f"MLPDynamics, {hidden} {model.activation.capitalize()}, predicts \u0394obs with stored normalisation",
+        "model": f"{_model_kind(model)}, {hidden} {model.activation.capitalize()}, predicts \u0394obs with stored normalisation",
         "open_loop_error_heldout": f"normalised MSE per step over {report.horizon} open-loop steps on "
         f"{report.heldout_episodes} held-out episodes (never trained on): {[float(f'{e:.3g}') for e in report.open_loop_error]}; "
         f"zero-change model: {[float(f'{e:.3g}') for e in report.zero_model_error]}",
