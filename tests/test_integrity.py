@@ -495,3 +495,18 @@ def test_read_sealed_json_checks_the_checksum_names_the_file_and_reads_an_unseal
         read_sealed_json(path, "plan", "delete it")
     with pytest.raises(FileNotFoundError):
         read_sealed_json(tmp_path / "missing.json", "plan", "delete it")
+
+
+def test_episode_files_written_before_a_result_field_existed_still_read():
+    """A field added to EpisodeResult later (``terminated``) is optional in a file: every committed episode still reads."""
+    from pathlib import Path
+
+    from residual_mppi_gym.eval.rundir import OPTIONAL_RESULT_FIELDS, RESULT_FIELDS, read_episode
+
+    assert "terminated" in OPTIONAL_RESULT_FIELDS and "terminated" not in RESULT_FIELDS
+    files = sorted(Path(__file__).resolve().parents[1].glob("results/table1/*/episodes/*/*.json"))
+    assert len(files) > 100
+    old = [f for f in files if "terminated" not in json.loads(f.read_text())["result"]]
+    assert old  # the committed files predate the field
+    unread = [str(f) for f in files if read_episode(f, f.parent.name, int(f.stem)) is None]
+    assert not unread, unread[:3]

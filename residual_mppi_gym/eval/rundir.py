@@ -23,7 +23,10 @@ from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, verify
 from residual_mppi_gym.utils.io import atomic_write_json
 
 RUN_FORMAT = "residual_mppi_gym.eval.run/1"
-RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeResult))
+#: The numbers every episode file's ``result`` holds (a file without one is not an episode). The
+#: optional ones, which files written before them lack, are :data:`OPTIONAL_RESULT_FIELDS`.
+OPTIONAL_RESULT_FIELDS: tuple[str, ...] = ("terminated",)
+RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeResult) if f.name not in OPTIONAL_RESULT_FIELDS)
 
 
 class RunDirMismatchError(ValueError):
