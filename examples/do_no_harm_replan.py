@@ -13,6 +13,12 @@ Usage::
         --first 380 --every 10 --save /tmp/seed6.npz
     python examples/do_no_harm_replan.py /tmp/seed6.npz --start 330 --steps 70 \
         --variant residual 'valued01:value_weight=0.1,termination=stop' 'valued1:value_weight=1,termination=stop'
+
+With ``--prior-alone``, the prior acts by itself (its mode, the real simulator, no planning) from each start
+for ``--steps`` steps, and the line says whether and when it falls and what its critic read at the start: is the
+state already lost to the prior itself? (Hopper seed 6: from step 208 on it is, while the critic reads ~305.)
+
+    python examples/do_no_harm_replan.py /tmp/seed6.npz --prior-alone --steps 800 --start 200 204 208 212 232
 """
 
 from __future__ import annotations
@@ -77,6 +83,30 @@ def replan(task_name: str, states: np.ndarray, start: int, steps: int, name: str
     return f"from step {start}, {name}, planner seed {seed}: {outcome}{mean}"
 
 
+def prior_alone(task_name: str, states: np.ndarray, start: int, steps: int) -> str:
+    """The prior by itself from ``states[start]``: a line saying whether and when it falls, and its critic there."""
+    from residual_mppi_gym.priors.adapt import as_prior
+
+    task = get_task(task_name)
+    model = load_task_prior(task)
+    value = float(as_prior(model).value(torch.as_tensor(states[start : start + 1], dtype=torch.float32))[0])
+    env = task.make_env()
+    try:
+        env.reset(seed=0)
+        base = env.unwrapped
+        n_pos = base.model.nq - 1
+        base.set_state(np.concatenate([[0.0], states[start, :n_pos]]), states[start, n_pos:])
+        obs = base._get_obs()
+        for taken in range(1, steps + 1):
+            action, _ = model.predict(obs.astype(np.float32), deterministic=True)
+            obs, _, ended, _, _ = env.step(action)
+            if ended:
+                return f"from step {start}, the prior alone: falls at step {start + taken} (its critic there: {value:.1f})"
+    finally:
+        env.close()
+    return f"from step {start}, the prior alone: no fall in {steps} steps (its critic there: {value:.1f})"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("states", type=Path, help=".npz with obs (N, n): the replayed states")
@@ -86,9 +116,14 @@ def main() -> None:
     parser.add_argument("--variant", nargs="+", default=["residual"], help="NAME or NAME:field=value,...")
     parser.add_argument("--planner-seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--samples", type=int, help="K instead of the task's")
+    parser.add_argument("--prior-alone", action="store_true", help="run the prior by itself from each start instead")
     args = parser.parse_args()
     torch.set_num_threads(1)
     states = np.load(args.states)["obs"]
+    if args.prior_alone:
+        for start in args.start:
+            print(prior_alone(args.task, states, start, args.steps), flush=True)
+        return
     for start in args.start:
         for text in args.variant:
             name, overrides = parse_variant(text)
