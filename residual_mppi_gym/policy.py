@@ -18,7 +18,7 @@ from residual_mppi_gym.policy_files import read_policy_file, write_policy_file
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
-from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics
+from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
 
 
@@ -68,6 +68,9 @@ class ResidualMPPIPolicy:
             observation statistics (a frozen copy) normalize what it reads. Without it, those of the
             ``VecNormalize`` ``prior.get_env()`` is or wraps, if any (docs/ecosystem.md, *SB3 models as
             they come*).
+        terminated: The env's termination as a batched predicate ``(obs, action, next_obs) -> (N,)``
+            bool, for ``MPPIConfig.termination`` / ``do_no_harm`` (code: not saved, pass it to
+            :meth:`load` again).
     """
 
     def __init__(
@@ -82,6 +85,7 @@ class ResidualMPPIPolicy:
         safe_action: Any | None = None,
         *,
         vec_normalize: Any | None = None,
+        terminated: TerminationFn | DictRewardFn | None = None,
     ) -> None:
         prior_policy = None if prior is None else as_prior(prior, vec_normalize=vec_normalize)
         if action_space is None:
@@ -111,6 +115,7 @@ class ResidualMPPIPolicy:
             config=config,
             basic_reward=None if basic_reward is None else flat_reward(basic_reward, codec),
             observation_space=observation_space,
+            terminated=None if terminated is None else flat_reward(terminated, codec),
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -170,6 +175,7 @@ class ResidualMPPIPolicy:
         env: gym.Env[Any, Any] | None = None,
         trusted: bool = False,
         device: str | None = None,
+        terminated: TerminationFn | DictRewardFn | None = None,
     ) -> ResidualMPPIPolicy:
         """A policy :meth:`save` wrote, with its rewards given again; it plans as the saved one did.
 
@@ -187,6 +193,8 @@ class ResidualMPPIPolicy:
                 data cannot name (SB3's own loader), a model class outside this package (its
                 import). Only for files you made or trust.
             device: Torch device of the planner and the networks (default: the saved config's).
+            terminated: The termination predicate, needed when it was saved with
+                ``termination="stop"``/``"mask"`` (code, not saved).
 
         Raises:
             MissingComponentError: no ``addon_reward``, or no ``basic_reward`` for an objective that uses one.
@@ -216,6 +224,7 @@ class ResidualMPPIPolicy:
             basic_reward=basic_reward,
             observation_space=parts.observation_space,
             safe_action=parts.safe_action,
+            terminated=terminated,
         )
 
     def reset(self, seed: int | None = None) -> None:
