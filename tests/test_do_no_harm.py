@@ -411,3 +411,16 @@ def test_the_vector_policy_takes_the_termination_predicate_too(tmp_path):
     assert actions.shape == (2, 1) and policy.planner.last_info.terminated_fraction is not None
     with pytest.raises(MissingComponentError, match="terminated="):
         ResidualMPPIPolicy(PRIOR, lambda x, u: x + 0.1 * u, addon, config=cfg)
+
+
+def test_a_bootstrap_resample_keeps_every_row_of_the_episodes_it_draws():
+    from residual_mppi_gym.dynamics.ensemble import bootstrap_episodes
+
+    data = TransitionDataset(BOX3, BOX1)
+    for episode, length in enumerate((2, 30)):  # one short and one long episode: a resample can outgrow the data
+        for t in range(length):
+            data.add(np.full(3, episode), np.zeros(1), np.full(3, episode), 0.0, False, t == length - 1)
+    for seed in range(6):
+        copy, drawn = bootstrap_episodes(data, np.random.default_rng(seed))
+        assert len(copy) == sum(30 if e == 1 else 2 for e in drawn)
+        assert len(copy.episode_ids()) == len(drawn) == 2

@@ -306,8 +306,9 @@ def bootstrap_episodes(dataset: TransitionDataset, rng: np.random.Generator) -> 
     arrays = dataset.arrays()
     ids = dataset.episode_ids()
     drawn = rng.choice(ids, size=len(ids), replace=True)
-    copy = TransitionDataset(dataset.observation_space, dataset.action_space, capacity=max(1, len(dataset)))
     by_episode = {int(e): np.flatnonzero(arrays["episode"] == e) for e in ids}
+    size = sum(len(by_episode[int(e)]) for e in drawn)  # the resample may hold more rows than the data: keep them all
+    copy = TransitionDataset(dataset.observation_space, dataset.action_space, capacity=max(1, size))
     for episode in drawn:
         rows = by_episode[int(episode)]
         for j, i in enumerate(rows):
