@@ -34,7 +34,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Concatenate, NamedTuple, ParamSpec, Protocol, TypeVar, cast
+from typing import Any, Concatenate, ParamSpec, Protocol, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -46,6 +46,7 @@ from residual_mppi_gym.nn.scope import check_network_setting, resolve_precision
 from residual_mppi_gym.nn.scope import precision as network_precision
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.objectives import Objective, ScoreTerm, build_objective, checked_predicate, with_critic
+from residual_mppi_gym.planner.rollout import Rollout, Safety, gated_rows
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 
@@ -471,7 +472,7 @@ class ResidualMPPICore:
 
     def _score(
         self, obs: Tensor, state: Tensor, rolls_observations: bool, offset: Tensor | None, actions: Tensor, eps: Tensor
-    ) -> _Rollout:
+    ) -> Rollout:
         """Algorithm 1 lines 6–8: roll all ``B·K`` sequences through the model, scoring as they go.
 
         The score of a sample is ``Σ_t γ^t (r_t + ω′·log π(u_t|x_t))``, plus the terminal value and
@@ -487,7 +488,7 @@ class ResidualMPPICore:
         score = torch.zeros(rows, device=self.device, dtype=self.dtype)
         parts = torch.zeros((len(self._term_names), rows), device=self.device, dtype=self.dtype)
         valid = torch.ones(rows, device=self.device, dtype=torch.bool)
-        safety = _Safety.start(rows, self.device, self.dtype, self.terminated is not None, self._disagreement_step is not None)
+        safety = Safety.start(rows, self.device, self.dtype, self.terminated is not None, self._disagreement_step is not None)
         terms, n_terms = self._terms, len(self._terms)
         prior_weight = self.objective.log_prob_weight
         for t in range(horizon):
@@ -530,7 +531,7 @@ class ResidualMPPICore:
             control_cost = self._control_cost(offset.unsqueeze(2), eps).reshape(rows)
             score -= control_cost
             parts[self._term_names.index("control_cost" if cfg.control_cost != "none" else "proposal")] = control_cost
-        return _Rollout(score, parts, valid, safety, samples)
+        return Rollout(score, parts, valid, safety, samples)
 
     def _score_in_time(
         self,
@@ -541,7 +542,7 @@ class ResidualMPPICore:
         offset: Tensor | None,
         actions: Tensor,
         eps: Tensor,
-    ) -> _Rollout | None:
+    ) -> Rollout | None:
         """:meth:`_score` on all samples, or, under ``deadline_ms``, on blocks of them while time remains.
 
         Returns:
@@ -552,7 +553,7 @@ class ResidualMPPICore:
         if cfg.deadline_ms is None:
             return self._score(obs, state, rolls_observations, offset, actions, eps)
         budget = cfg.deadline_ms / 1e3
-        blocks: list[_Rollout] = []
+        blocks: list[Rollout] = []
         used, samples = 0, actions.shape[2]
         while used < samples:
             estimate = self._block_seconds if blocks or self._block_seconds is not None else 0.0
@@ -565,9 +566,9 @@ class ResidualMPPICore:
             used = end
         if not blocks:
             return None
-        return blocks[0] if len(blocks) == 1 else _Rollout.joined(blocks, obs.shape[0])
+        return blocks[0] if len(blocks) == 1 else Rollout.joined(blocks, obs.shape[0])
 
-    def _weights(self, rollout: _Rollout, nominal: _Safety | None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    def _weights(self, rollout: Rollout, nominal: Safety | None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Algorithm 1 lines 9–12: softmax weights ``exp((S_k − max S)/λ)`` over the valid (and top-ratio) samples.
 
         Samples the do-no-harm options rule out (a termination under ``"mask"``, a disagreement
@@ -595,7 +596,7 @@ class ResidualMPPICore:
         weights = torch.softmax((masked - torch.where(fallback, 0.0, best)) / cfg.temperature, dim=1)
         weights = torch.where(fallback, 0.0, weights)
         to_nominal = fallback
-        gated = _gated(cfg, nominal)
+        gated = gated_rows(cfg, nominal)
         if gated is not None:
             weights = torch.where(gated.unsqueeze(1), 0.0, weights)
             to_nominal = fallback | gated.unsqueeze(1)
@@ -616,9 +617,9 @@ class ResidualMPPICore:
         start: float,
         nominal: Tensor,
         sequence: Tensor,
-        nominal_safety: _Safety | None,
+        nominal_safety: Safety | None,
         scored: int,
-        rollout: _Rollout,
+        rollout: Rollout,
         valid: Tensor,
         weights: Tensor,
         best: Tensor,
@@ -647,8 +648,8 @@ class ResidualMPPICore:
         if threshold is not None and safety.peak is not None:
             uncertain = (safety.peak.view(batch, samples) > threshold) & valid
             uncertain_fraction = (uncertain.sum(dim=1).to(self.dtype) / share).cpu().numpy()
-            gated_rows = _gated(self.config, nominal_safety)
-            gated = None if gated_rows is None else gated_rows.cpu().numpy()
+            nominal_gated = gated_rows(self.config, nominal_safety)
+            gated = None if nominal_gated is None else nominal_gated.cpu().numpy()
         below_prior_fraction = None
         below = safety.below_prior(self.config, samples, nominal_safety)
         if below is not None:
@@ -709,18 +710,18 @@ class ResidualMPPICore:
         return torch.where(n_valid > 0, std, torch.nan)
 
     # -- steps of the algorithm ----------------------------------------------------------
-    def _nominal(self, obs: Tensor, state: Tensor, first_action: Tensor | None) -> tuple[Tensor, _Safety | None]:
+    def _nominal(self, obs: Tensor, state: Tensor, first_action: Tensor | None) -> tuple[Tensor, Safety | None]:
         """Algorithm 1 lines 1–3: ``(T, B, m)`` prior modes rolled through the model.
 
         With terminations tracked or a model that reports disagreement, the nominal's last
-        action is rolled too, and its :class:`_Safety` (survival, peak disagreement) comes back
+        action is rolled too, and its :class:`Safety` (survival, peak disagreement) comes back
         beside it; else ``None``.
         """
         horizon = self.config.horizon
         prior = self.prior
         batch = obs.shape[0]
         track = self.terminated is not None or self._disagreement_step is not None or self.objective.critic is not None
-        safety = _Safety.start(batch, self.device, self.dtype, self.terminated is not None, self._disagreement_step is not None)
+        safety = Safety.start(batch, self.device, self.dtype, self.terminated is not None, self._disagreement_step is not None)
         if not self.objective.prior_nominal or prior is None:  # build_objective gives a prior nominal only with a prior
             zero = torch.zeros((horizon, batch, self.m), device=self.device, dtype=self.dtype)
             nominal = torch.clamp(zero, self._low, self._high)
@@ -759,7 +760,7 @@ class ResidualMPPICore:
             safety.finish(self.objective.critic, x)
         return torch.stack(actions), safety if track else None
 
-    def _track(self, safety: _Safety, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+    def _track(self, safety: Safety, s: Tensor, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """One nominal step with its termination and disagreement recorded in ``safety``."""
         s, x_next, _, disagreement = self._step(s, x, u)
         alive = safety.alive_weight()
@@ -891,145 +892,6 @@ class ResidualMPPICore:
                 f"first_action (the incoming action that becomes the nominal's first) is not finite: {act.cpu().numpy()}"
             )
         return act
-
-
-@dataclass
-class _Safety:
-    """What the do-no-harm options track along ``N`` rollouts (each ``None`` when not tracked).
-
-    Attributes:
-        alive: ``(N,)`` not yet terminated.
-        survived: ``(N,)`` steps survived (the horizon for a rollout that never terminates).
-        peak: ``(N,)`` the largest model disagreement while alive.
-        end_value: ``(N,)`` the prior's critic at the rollout's end (0 if it terminated), for ``value_margin``.
-    """
-
-    alive: Tensor | None
-    survived: Tensor | None
-    peak: Tensor | None
-    dtype: torch.dtype
-    end_value: Tensor | None = None
-
-    @classmethod
-    def start(cls, rows: int, device: torch.device, dtype: torch.dtype, terminations: bool, disagreement: bool) -> _Safety:
-        """Nothing terminated yet, no disagreement seen."""
-        alive = torch.ones(rows, device=device, dtype=torch.bool) if terminations else None
-        survived = torch.zeros(rows, device=device, dtype=torch.int64) if terminations else None
-        peak = torch.zeros(rows, device=device, dtype=dtype) if disagreement else None
-        return cls(alive, survived, peak, dtype)
-
-    def alive_weight(self) -> Tensor | None:
-        """``(N,)`` 1 for rollouts still alive, 0 for those that terminated (``None``: not tracked)."""
-        return None if self.alive is None else self.alive.to(self.dtype)
-
-    def terminate(self, done: Tensor, penalty: float) -> Tensor | None:
-        """Record this step's terminations; return the ``(N,)`` penalty they cost (``None`` for 0)."""
-        assert self.alive is not None and self.survived is not None
-        ended = done & self.alive
-        self.alive &= ~ended
-        self.survived += self.alive
-        return penalty * ended.to(self.dtype) if penalty else None
-
-    def disagree(self, disagreement: Tensor, weight: float, alive: Tensor | None) -> Tensor | None:
-        """Record this step's disagreement (while alive); return its ``(N,)`` cost ``weight·d`` (``None`` for 0)."""
-        assert self.peak is not None
-        counted = disagreement if alive is None else disagreement * alive
-        torch.maximum(self.peak, counted, out=self.peak)
-        return weight * counted if weight else None
-
-    def finish(self, critic: Callable[[Tensor], Tensor] | None, x: Tensor) -> None:
-        """Record the critic's value of the rollouts' last observations ``x`` (0 where they terminated)."""
-        if critic is not None:
-            value = critic(x)
-            self.end_value = value if self.alive is None else torch.where(self.alive, value, 0.0)
-
-    def keep(self, config: MPPIConfig, samples: int, valid: Tensor, nominal: _Safety | None = None) -> Tensor:
-        """``(B, K)`` samples the options leave weight.
-
-        The longest survivors (``"mask"``), disagreement ≤ ``τ``, and an end value within
-        ``value_margin`` of the nominal's (``nominal``: the nominal's own rollout).
-        """
-        keep = torch.ones_like(valid)
-        below = self.below_prior(config, samples, nominal)
-        if below is not None:
-            keep &= ~below
-        if config.termination == "mask" and self.survived is not None:
-            survived = self.survived.view(-1, samples)
-            longest = torch.where(valid, survived, -1).max(dim=1, keepdim=True).values
-            keep &= survived >= longest
-        if config.uncertainty_threshold is not None and self.peak is not None:
-            keep &= self.peak.view(-1, samples) <= config.uncertainty_threshold
-        return keep
-
-    def below_prior(self, config: MPPIConfig, samples: int, nominal: _Safety | None) -> Tensor | None:
-        """``(B, K)`` samples whose end value breaks ``value_margin`` or ``value_floor`` (``None``: neither is set).
-
-        Below the margin: more than ``value_margin·|V|`` under the nominal's end value. Below the
-        floor: under ``value_floor``, or, where the nominal itself ends under it, under the nominal's.
-        """
-        if self.end_value is None or nominal is None or nominal.end_value is None:
-            return None
-        if config.value_margin is None and config.value_floor is None:
-            return None
-        reference = nominal.end_value  # (B,)
-        lowest = torch.full_like(reference, -torch.inf)
-        if config.value_margin is not None:
-            lowest = reference - config.value_margin * reference.abs()
-        if config.value_floor is not None:
-            lowest = torch.maximum(lowest, torch.clamp(reference, max=config.value_floor))
-        return self.end_value.view(-1, samples) < lowest.unsqueeze(1)
-
-
-class _Rollout(NamedTuple):
-    """The scored samples of one plan, ``B·K`` rows.
-
-    Attributes:
-        score: ``(B·K,)`` scores.
-        parts: ``(P, B·K)`` each term's discounted sum (row ``i`` is ``_term_names[i]``).
-        valid: ``(B·K,)`` whether every model step stayed finite.
-        safety: Terminations and disagreement along the rollouts.
-    """
-
-    score: Tensor
-    parts: Tensor
-    valid: Tensor
-    safety: _Safety
-    samples: int
-
-    @staticmethod
-    def joined(blocks: list[_Rollout], batch: int) -> _Rollout:
-        """The rollouts of consecutive sample blocks as one, rows ``b·K′ + k`` (``K′`` their samples together)."""
-
-        def cat(tensors: list[Tensor]) -> Tensor:  # (..., B·K_i) -> (..., B·ΣK_i), sample-major within each row
-            lead = tensors[0].shape[:-1]
-            return torch.cat([t.reshape(*lead, batch, -1) for t in tensors], dim=-1).reshape(*lead, -1)
-
-        def cat_optional(values: list[Tensor | None]) -> Tensor | None:
-            present = [v for v in values if v is not None]
-            return cat(present) if len(present) == len(values) else None
-
-        safeties = [block.safety for block in blocks]
-        safety = _Safety(
-            cat_optional([s.alive for s in safeties]),
-            cat_optional([s.survived for s in safeties]),
-            cat_optional([s.peak for s in safeties]),
-            safeties[0].dtype,
-            cat_optional([s.end_value for s in safeties]),
-        )
-        return _Rollout(
-            cat([b.score for b in blocks]),
-            cat([b.parts for b in blocks]),
-            cat([b.valid for b in blocks]),
-            safety,
-            sum(b.samples for b in blocks),
-        )
-
-
-def _gated(config: MPPIConfig, nominal: _Safety | None) -> Tensor | None:
-    """``(B,)`` rows whose nominal's disagreement exceeds ``uncertainty_threshold`` (``None``: no threshold or no reading)."""
-    if config.uncertainty_threshold is None or nominal is None or nominal.peak is None:
-        return None
-    return nominal.peak > config.uncertainty_threshold
 
 
 def _term_reward(term: ScoreTerm, x: Tensor, u: Tensor, x_next: Tensor, alive: Tensor | None = None) -> Tensor:
