@@ -53,6 +53,13 @@ def parse_variant(text: str) -> tuple[str, dict[str, Any]]:
     return name, overrides
 
 
+def set_replayed_state(base: Any, state: np.ndarray) -> np.ndarray:
+    """Put a MuJoCo env (unwrapped) in a replayed observation's state (``qpos[1:], qvel``; x set to 0); its observation."""
+    n_pos = base.model.nq - 1
+    base.set_state(np.concatenate([[0.0], state[:n_pos]]), state[n_pos:])
+    return base._get_obs()
+
+
 def replan(task_name: str, states: np.ndarray, start: int, steps: int, name: str, overrides: dict[str, Any], seed: int) -> str:
     """One fresh planner from ``states[start]``; a line saying whether (and when) it fell and its mean add-on metric."""
     task = get_task(task_name)
@@ -66,10 +73,7 @@ def replan(task_name: str, states: np.ndarray, start: int, steps: int, name: str
     values, ended, taken = [], False, 0
     try:
         env.reset(seed=seed)  # a seeded reset reseeds the planner
-        n_pos = base.unwrapped.model.nq - 1
-        qpos, qvel = np.concatenate([[0.0], states[start, :n_pos]]), states[start, n_pos:]
-        base.unwrapped.set_state(qpos, qvel)
-        obs = base.unwrapped._get_obs()
+        obs = set_replayed_state(base.unwrapped, states[start])
         env.last_obs = obs
         while taken < steps and not ended:
             next_obs, _, ended, _, info = env.step(None)
@@ -93,10 +97,7 @@ def prior_alone(task_name: str, states: np.ndarray, start: int, steps: int) -> s
     env = task.make_env()
     try:
         env.reset(seed=0)
-        base = env.unwrapped
-        n_pos = base.model.nq - 1
-        base.set_state(np.concatenate([[0.0], states[start, :n_pos]]), states[start, n_pos:])
-        obs = base._get_obs()
+        obs = set_replayed_state(env.unwrapped, states[start])
         for taken in range(1, steps + 1):
             action, _ = model.predict(obs.astype(np.float32), deterministic=True)
             obs, _, ended, _, _ = env.step(action)

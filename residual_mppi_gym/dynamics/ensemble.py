@@ -43,7 +43,7 @@ from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, train_dynamics
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
-from residual_mppi_gym.nn.mish import mish_
+from residual_mppi_gym.nn.forward import activate_, tensor_version
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.utils.registry import MODEL_FILE, registered
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
@@ -173,14 +173,14 @@ class EnsembleDynamics(nn.Module):
         for i, (weight, bias) in enumerate(zip(p["weights"], p["biases"], strict=True)):
             h = torch.baddbmm(bias, h, weight)
             if i < last:
-                h = _activate_(self.activation, h)
+                h = activate_(p["activations"][i], h)
         predictions: Tensor = x + h * p["delta_std"] + p["delta_mean"]
         return predictions
 
     def _stacked(self) -> dict[str, Any]:
-        """The members' weights stacked ``(E, in, out)`` and statistics ``(E, 1, ·)``, rebuilt when any changes."""
+        """The members' weights stacked ``(E, in, out)``, statistics ``(E, 1, ·)`` and activations, rebuilt when any changes."""
         tensors = [t for member in self.members for t in (*member.parameters(), *member.buffers())]
-        key = tuple((id(t), t.data_ptr(), _version(t)) for t in tensors)
+        key = tuple((id(t), t.data_ptr(), tensor_version(t)) for t in tensors)
         if key != self._stack_key:
             with torch.no_grad():
                 members = cast(list[MLPDynamics], list(self.members))
@@ -190,6 +190,7 @@ class EnsembleDynamics(nn.Module):
                         torch.stack([ls[i].weight.t() for ls in linears]).float().contiguous() for i in range(len(linears[0]))
                     ],
                     "biases": [torch.stack([ls[i].bias for ls in linears]).float().unsqueeze(1) for i in range(len(linears[0]))],
+                    "activations": [layer for layer in members[0].net if not isinstance(layer, nn.Linear)],
                 }
                 for name in ("obs_mean", "obs_std", "act_mean", "act_std", "delta_mean", "delta_std"):
                     stack[name] = torch.stack([getattr(member, name) for member in self.members]).float().unsqueeze(1)
@@ -368,28 +369,6 @@ def train_ensemble(
     ensemble = EnsembleDynamics(models, propagation=propagation)
     ensemble.calibrate(dataset)
     return ensemble, EnsembleHistory(histories, drawn)
-
-
-def _activate_(kind: str, x: Tensor) -> Tensor:
-    """The members' activation, in place."""
-    if kind == "mish":
-        return mish_(x)
-    if kind == "relu":
-        return x.relu_()
-    if kind == "silu":
-        return nn.functional.silu(x, inplace=True)
-    if kind == "tanh":
-        return x.tanh_()
-    if kind == "elu":
-        return nn.functional.elu_(x)
-    raise ValueError(f"unknown activation {kind!r}")  # pragma: no cover - MLPDynamics refuses it first
-
-
-def _version(t: Tensor) -> int:
-    try:
-        return int(t._version)
-    except RuntimeError:  # an inference tensor has no version counter
-        return -1
 
 
 __all__ = ["EnsembleDynamics", "EnsembleHistory", "bootstrap_episodes", "train_ensemble"]

@@ -86,8 +86,8 @@ def _plan(net: nn.Module) -> list[_Layer] | None:
     return plan
 
 
-def _activate_(module: nn.Module, x: Tensor) -> Tensor:
-    """Apply an elementwise activation in place (CPU, float32/float64 ``x``)."""
+def activate_(module: nn.Module, x: Tensor) -> Tensor:
+    """Apply the elementwise activation ``module`` (one of :data:`ACTIVATIONS`) to float32/float64 ``x`` in place."""
     kind = type(module)
     if kind is Mish or kind is nn.Mish:
         return mish_(x)
@@ -110,7 +110,8 @@ def _activate(module: nn.Module, x: Tensor) -> Tensor:
     return x if kind is nn.Identity else module(x)
 
 
-def _version(t: Tensor) -> int:
+def tensor_version(t: Tensor) -> int:
+    """``t``'s in-place version counter (-1 for an inference tensor, which has none): a cache key that changes with ``t``."""
     try:
         return t._version
     except RuntimeError:  # an inference tensor has no version counter (and cannot be changed in place outside one)
@@ -120,7 +121,7 @@ def _version(t: Tensor) -> int:
 def _bf16_weights(layer: nn.Linear) -> tuple[Tensor, Tensor | None]:
     """Cached bfloat16 copies of a layer's weight and bias, rebuilt when either changes."""
     w, b = layer.weight, layer.bias
-    key = (w.data_ptr(), _version(w), w.device) + ((b.data_ptr(), _version(b)) if b is not None else ())
+    key = (w.data_ptr(), tensor_version(w), w.device) + ((b.data_ptr(), tensor_version(b)) if b is not None else ())
     cached = _bf16.get(layer)
     if cached is not None and cached[0] == key:
         return cached[1], cached[2]
@@ -133,7 +134,7 @@ def _bf16_weights(layer: nn.Linear) -> tuple[Tensor, Tensor | None]:
 
 def _param_key(layer: nn.Linear) -> tuple[Any, ...]:
     w, b = layer.weight, layer.bias
-    return (id(layer), w.data_ptr(), _version(w), w.device) + ((b.data_ptr(), _version(b)) if b is not None else ())
+    return (id(layer), w.data_ptr(), tensor_version(w), w.device) + ((b.data_ptr(), tensor_version(b)) if b is not None else ())
 
 
 def _stacked_head(heads: Sequence[nn.Linear]) -> nn.Linear:
@@ -172,7 +173,7 @@ def _run_fp(layers: list[_Layer], h: Tensor) -> Tensor:
     for layer, acts in layers:
         h = F.linear(h, layer.weight, layer.bias)
         for act in acts:
-            h = _activate_(act, h)
+            h = activate_(act, h)
     return h
 
 
@@ -191,19 +192,19 @@ def _run_bf16(layers: list[_Layer], h: Tensor, head_fp32: bool) -> Tensor:
             x = wide if wide is not None else narrow.to(dtype)  # type: ignore[union-attr]
             out = F.linear(x, layer.weight.to(dtype), None if layer.bias is None else layer.bias.to(dtype))
             for act in acts:
-                out = _activate_(act, out)
+                out = activate_(act, out)
             return out
         if narrow is None:
             narrow = wide.to(torch.bfloat16)  # type: ignore[union-attr]
         y = F.linear(narrow, *_bf16_weights(layer))
         if i < last and all(type(a) in (nn.ReLU, nn.Identity) for a in acts):  # exact in bfloat16
             for act in acts:
-                y = _activate_(act, y)
+                y = activate_(act, y)
             narrow, wide = y, None
             continue
         wide, narrow = y.to(dtype), None  # the last layer's output is cast anyway: its ReLU is cheaper in float32
         for act in acts:
-            wide = _activate_(act, wide)
+            wide = activate_(act, wide)
     return wide  # type: ignore[return-value]
 
 

@@ -208,8 +208,8 @@ class MPPIConfig:
         for name in ("termination_penalty", "value_weight", "uncertainty_penalty"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 fail(name, "a finite float >= 0")
-        self._optional_float("uncertainty_threshold", zero_allowed=False)
-        self._optional_float("deadline_ms", zero_allowed=False, unit=" (milliseconds)")
+        self._optional_float("uncertainty_threshold", lowest=">")
+        self._optional_float("deadline_ms", lowest=">", unit=" (milliseconds)")
         if self.iterations > self.samples:
             fail("iterations", f"at most samples={self.samples} (each iteration scores samples/iterations)")
         for name in ("warm_start",):
@@ -224,13 +224,8 @@ class MPPIConfig:
                 object.__setattr__(self, "termination", "mask")
             if self.value_margin is None:
                 object.__setattr__(self, "value_margin", DO_NO_HARM_MARGIN)
-        self._optional_float("value_margin", zero_allowed=True)
-        if self.value_floor is not None:
-            if isinstance(self.value_floor, (bool, np.bool_)) or not isinstance(self.value_floor, numbers.Real):
-                fail("value_floor", "None or a finite float")
-            if not math.isfinite(self.value_floor):
-                fail("value_floor", "None or a finite float")
-            object.__setattr__(self, "value_floor", float(self.value_floor))
+        self._optional_float("value_margin", lowest=">=")
+        self._optional_float("value_floor", lowest=None)
         if self.value_margin is not None or self.value_floor is not None:
             if self.objective not in VALUE_OBJECTIVES:
                 raise ValueError(
@@ -277,15 +272,15 @@ class MPPIConfig:
         except (RuntimeError, TypeError):
             fail("device", "a torch device string such as 'cpu' or 'cuda'")
 
-    def _optional_float(self, name: str, *, zero_allowed: bool, unit: str = "") -> None:
-        """Check the field ``name`` is ``None`` or a finite real ``> 0`` (``>= 0`` with ``zero_allowed``); make it a float."""
+    def _optional_float(self, name: str, *, lowest: Literal[">", ">="] | None, unit: str = "") -> None:
+        """Check the field ``name`` is ``None`` or a finite real (``> 0`` or ``>= 0`` as ``lowest`` says); make it a float."""
         value = getattr(self, name)
         if value is None:
             return
         bad = isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or not math.isfinite(value)
-        if bad or value < 0 or (value == 0 and not zero_allowed):
-            bound = ">=" if zero_allowed else ">"
-            raise ValueError(f"MPPIConfig.{name} must be None or a finite float {bound} 0{unit}, got {value!r}")
+        if bad or (lowest == ">" and value <= 0) or (lowest == ">=" and value < 0):
+            bound = "" if lowest is None else f" {lowest} 0"
+            raise ValueError(f"MPPIConfig.{name} must be None or a finite float{bound}{unit}, got {value!r}")
         object.__setattr__(self, name, float(value))
 
     @property

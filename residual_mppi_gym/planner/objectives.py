@@ -76,8 +76,8 @@ class Objective:
     critic: Callable[[Tensor], Tensor] | None = None
 
 
-def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
-    """Wrap a batched reward so a wrong output shape raises a clear ``ShapeError``."""
+def _rows_checked(fn: Callable[..., Tensor], name: str, kind: str, meaning: str, advice: str) -> Callable[..., Tensor]:
+    """Wrap a batched function of ``(N, ...)`` rows so an output that is not one value per row raises ``ShapeError``."""
 
     def call(obs: Tensor, *args: Tensor) -> Tensor:
         out = fn(obs, *args)
@@ -85,8 +85,8 @@ def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
         if not isinstance(out, torch.Tensor) or out.shape != (n_rows,):
             got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
             raise ShapeError(
-                f"{name} must return a torch tensor of shape (N,) = ({n_rows},) for a batch of {n_rows} "
-                f"transitions, got {got}; reduce per-dimension terms with .sum(-1) and return one reward per row"
+                f"{name} must return a torch tensor of shape (N,) = ({n_rows},){kind} for a batch of {n_rows} "
+                f"transitions{meaning}, got {got}{advice}"
             )
         return out
 
@@ -94,22 +94,21 @@ def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
     return call
 
 
+def checked(fn: Callable[..., Tensor], name: str) -> Callable[..., Tensor]:
+    """Wrap a batched reward so a wrong output shape raises a clear ``ShapeError``."""
+    return _rows_checked(fn, name, "", "", "; reduce per-dimension terms with .sum(-1) and return one reward per row")
+
+
 def checked_predicate(fn: Callable[..., Tensor], name: str = "terminated") -> Callable[..., Tensor]:
     """Wrap a batched termination predicate: ``(N,)`` bool out (0/1 numbers accepted), else a clear ``ShapeError``."""
+    call = _rows_checked(fn, name, " of bools", " (True where the episode would end)", "")
 
-    def call(obs: Tensor, *args: Tensor) -> Tensor:
-        out = fn(obs, *args)
-        n_rows = obs.shape[0]
-        if not isinstance(out, torch.Tensor) or out.shape != (n_rows,):
-            got = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
-            raise ShapeError(
-                f"{name} must return a torch tensor of shape (N,) = ({n_rows},) of bools for a batch of {n_rows} "
-                f"transitions (True where the episode would end), got {got}"
-            )
+    def predicate(obs: Tensor, *args: Tensor) -> Tensor:
+        out = call(obs, *args)
         return out if out.dtype == torch.bool else out != 0
 
-    call.__name__ = f"checked_{name}"
-    return call
+    predicate.__name__ = call.__name__
+    return predicate
 
 
 def build_objective(
