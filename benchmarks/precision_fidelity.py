@@ -55,7 +55,7 @@ def sample_scores(planner: ResidualMPPI, obs: np.ndarray, seed: int) -> tuple[to
         x0 = planner._as_batch(obs, single=True)
         state = planner.dynamics.initial_state(x0, None)
         state = torch.as_tensor(state).to(device=planner.device, dtype=planner.dtype)
-        nominal = planner._nominal(x0, state, None)
+        nominal, _ = planner._nominal(x0, state, None)
         samples, horizon, m = cfg.samples, cfg.horizon, planner.m
         eps = torch.randn((horizon, 1, samples, m), generator=planner._generator, device=planner.device, dtype=planner.dtype)
         eps.mul_(planner.noise_std)
@@ -70,15 +70,15 @@ def sample_scores(planner: ResidualMPPI, obs: np.ndarray, seed: int) -> tuple[to
         weight = planner.objective.log_prob_weight
         for t in range(horizon):
             u = actions[t].reshape(samples, m)
-            s, x_next, _ = planner._step(s, x, u)
+            s, x_next, _, _ = planner.scorer.step(s, x, u)
             reward = planner.objective.step_reward(x, u, x_next)
             if weight:
-                reward = reward + weight * planner._log_prob(x0, x, u, actions[0], first=t == 0)
-            score += planner._discounts[t] * reward
+                reward = reward + weight * planner.scorer.log_prob(x0, x, u, actions[0], first=t == 0)
+            score += planner.scorer.discounts[t] * reward
             x = x_next
         if planner.objective.terminal_value is not None:
-            score += planner._terminal_discount * planner.objective.terminal_value(x)
-        score -= planner._control_cost(nominal_b, eps).reshape(samples)
+            score += planner.scorer.terminal_discount * planner.objective.terminal_value(x)
+        score -= planner.scorer.control_cost(nominal_b, eps).reshape(samples)
         weights = torch.softmax((score - score.max()) / cfg.temperature, dim=0)
         plan = torch.clamp(nominal[:, 0] + torch.einsum("k,tkm->tm", weights, eps[:, 0]), planner._low, planner._high)
     return score, plan

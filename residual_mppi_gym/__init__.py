@@ -16,7 +16,7 @@ from residual_mppi_gym.utils.lazy import lazy_exports
 if TYPE_CHECKING:
     from residual_mppi_gym.planner.box import ResidualMPPI
     from residual_mppi_gym.planner.config import MPPIConfig
-    from residual_mppi_gym.planner.core import PlanInfo
+    from residual_mppi_gym.planner.diagnostics import PlanInfo
     from residual_mppi_gym.policy import ResidualMPPIPolicy
     from residual_mppi_gym.wrappers.addon import AddonRewardWrapper
     from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
@@ -26,7 +26,7 @@ __getattr__, __dir__ = lazy_exports(
     [
         "residual_mppi_gym.planner.box:ResidualMPPI",
         "residual_mppi_gym.planner.config:MPPIConfig",
-        "residual_mppi_gym.planner.core:PlanInfo",
+        "residual_mppi_gym.planner.diagnostics:PlanInfo",
         "residual_mppi_gym.policy:ResidualMPPIPolicy",
         "residual_mppi_gym.wrappers.addon:AddonRewardWrapper",
         "residual_mppi_gym.wrappers.residual_mppi:ResidualMPPIWrapper",

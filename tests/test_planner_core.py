@@ -47,7 +47,7 @@ def test_core_modules_do_not_import_gymnasium(module):
 def test_public_names_stay_importable():
     import residual_mppi_gym.planner.core as core
     from residual_mppi_gym.planner.box import ResidualMPPI as box_planner
-    from residual_mppi_gym.planner.core import PlanDiagnostics as core_diagnostics
+    from residual_mppi_gym.planner.diagnostics import PlanDiagnostics as core_diagnostics
 
     assert box_planner is ResidualMPPI and core_diagnostics is PlanDiagnostics
     assert not hasattr(core, "ResidualMPPI")  # the core does not re-export its adapter (CHANGELOG.md)

@@ -11,7 +11,8 @@ from residual_mppi_gym.utils.lazy import lazy_exports
 if TYPE_CHECKING:
     from residual_mppi_gym.planner.box import ResidualMPPI
     from residual_mppi_gym.planner.config import MPPIConfig
-    from residual_mppi_gym.planner.core import PlanDiagnostics, PlanInfo, ResidualMPPICore
+    from residual_mppi_gym.planner.core import ResidualMPPICore
+    from residual_mppi_gym.planner.diagnostics import PlanDiagnostics, PlanInfo
     from residual_mppi_gym.planner.objectives import Objective, build_objective
 
 __getattr__, __dir__ = lazy_exports(
@@ -19,9 +20,9 @@ __getattr__, __dir__ = lazy_exports(
     [
         "residual_mppi_gym.planner.box:ResidualMPPI",
         "residual_mppi_gym.planner.config:MPPIConfig",
-        "residual_mppi_gym.planner.core:PlanDiagnostics",
-        "residual_mppi_gym.planner.core:PlanInfo",
         "residual_mppi_gym.planner.core:ResidualMPPICore",
+        "residual_mppi_gym.planner.diagnostics:PlanDiagnostics",
+        "residual_mppi_gym.planner.diagnostics:PlanInfo",
         "residual_mppi_gym.planner.objectives:Objective",
         "residual_mppi_gym.planner.objectives:build_objective",
     ],

@@ -17,7 +17,8 @@ import torch
 
 from residual_mppi_gym.errors import SpaceMismatchError
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.core import Batch, ResidualMPPICore, checked_config, in_config_precision
+from residual_mppi_gym.planner.core import ResidualMPPICore
+from residual_mppi_gym.planner.inputs import Batch, checked_config, in_config_precision
 from residual_mppi_gym.priors.base import PriorPolicy, check_same_box, require_box
 from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 

@@ -4,15 +4,17 @@
 blocks joined); :class:`Safety` is what the do-no-harm options read along it — which rollouts the
 termination predicate ended and when, the model's largest disagreement, the prior's critic at the end
 — and which samples they leave weight (docs/do_no_harm.md). The planner
-(:class:`~residual_mppi_gym.planner.core.ResidualMPPICore`) fills both.
+(:class:`~residual_mppi_gym.planner.core.ResidualMPPICore`, through :class:`~residual_mppi_gym.planner.scoring.Scorer`)
+fills both; :func:`safety_diagnostics` is what its ``PlanInfo`` reports of them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, TypedDict
 
+import numpy as np
 import torch
 
 from residual_mppi_gym.planner.config import MPPIConfig
@@ -157,3 +159,54 @@ def gated_rows(config: MPPIConfig, nominal: Safety | None) -> Tensor | None:
     if config.uncertainty_threshold is None or nominal is None or nominal.peak is None:
         return None
     return nominal.peak > config.uncertainty_threshold
+
+
+class SafetyDiagnostics(TypedDict):
+    """What a :class:`~residual_mppi_gym.planner.core.PlanInfo` reports of the do-no-harm state, ``(B,)`` each or ``None``."""
+
+    terminated_fraction: np.ndarray | None
+    nominal_terminates: np.ndarray | None
+    disagreement: np.ndarray | None
+    uncertain_fraction: np.ndarray | None
+    gated: np.ndarray | None
+    below_prior_fraction: np.ndarray | None
+
+
+def safety_diagnostics(
+    config: MPPIConfig, horizon: int, rollout: Rollout, nominal: Safety | None, valid: Tensor
+) -> SafetyDiagnostics:
+    """The do-no-harm fields of a plan's ``PlanInfo``, from the last iteration's ``rollout`` and its ``(B, K)`` ``valid`` samples.
+
+    Each fraction is a share of the valid samples; a field is ``None`` where the planner does not track it.
+    """
+    batch, samples = valid.shape
+    safety = rollout.safety
+    share = valid.sum(dim=1).clamp(min=1).to(safety.dtype)
+
+    def fraction(rows: Tensor) -> np.ndarray:
+        counted: np.ndarray = ((rows & valid).sum(dim=1).to(safety.dtype) / share).cpu().numpy()
+        return counted
+
+    found = SafetyDiagnostics(
+        terminated_fraction=None,
+        nominal_terminates=None,
+        disagreement=None,
+        uncertain_fraction=None,
+        gated=None,
+        below_prior_fraction=None,
+    )
+    if safety.survived is not None:
+        found["terminated_fraction"] = fraction(safety.survived.view(batch, samples) < horizon)
+    if nominal is not None and nominal.survived is not None:
+        found["nominal_terminates"] = (nominal.survived < horizon).cpu().numpy()
+    if nominal is not None and nominal.peak is not None:
+        found["disagreement"] = nominal.peak.cpu().numpy()
+    threshold = config.uncertainty_threshold
+    if threshold is not None and safety.peak is not None:
+        found["uncertain_fraction"] = fraction(safety.peak.view(batch, samples) > threshold)
+        nominal_gated = gated_rows(config, nominal)
+        found["gated"] = None if nominal_gated is None else nominal_gated.cpu().numpy()
+    below = safety.below_prior(config, samples, nominal)
+    if below is not None:
+        found["below_prior_fraction"] = fraction(below)
+    return found

@@ -60,7 +60,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.logger import Logger, configure
 
-from residual_mppi_gym.planner.core import PlanDiagnostics
+from residual_mppi_gym.planner.diagnostics import PlanDiagnostics
 from residual_mppi_gym.utils.finite import require_finite_action
 
 if TYPE_CHECKING:

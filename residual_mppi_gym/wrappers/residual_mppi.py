@@ -14,7 +14,7 @@ from residual_mppi_gym.dynamics.base import is_stateful
 from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, ShapeError, SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.core import PlanDiagnostics
+from residual_mppi_gym.planner.diagnostics import PlanDiagnostics
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.rewards.base import transition_reward
