@@ -46,6 +46,9 @@ class DynamicsReport:
         simulator: The K-sample ranking against the true simulator (``simulator=True``):
             ``{"states", "addon_spread", "prior_term_spread", "models": {"model": {"correlation",
             "top_k_gain_share", "abs_bias"}}}``.
+        coverage: With ``plan=PlanRounds(...)``: one
+            :class:`~residual_mppi_gym.pipelines.plan_data.PlanCoverage` per round, that round's model on
+            held-out episodes of the planner built on it (the last is the returned model's).
     """
 
     horizon: int
@@ -67,6 +70,7 @@ class DynamicsReport:
     collect_seconds: float = 0.0
     ranking: WindowRanking | None = None
     simulator: dict[str, Any] | None = None
+    coverage: tuple[Any, ...] = ()
 
     @property
     def best_val_loss(self) -> float | None:
@@ -77,6 +81,7 @@ class DynamicsReport:
         """The fields (and ``best_val_loss``) as a JSON-able dict."""
         out = asdict(self)
         out["ranking"] = self.ranking.to_dict() if self.ranking is not None else None
+        out["coverage"] = [c.to_dict() for c in self.coverage]
         out["best_val_loss"] = self.best_val_loss
         return json.loads(json.dumps(out))
 
@@ -111,6 +116,7 @@ class DynamicsReport:
                 f"against the simulator, {self.simulator['states']} states: correlation {row['correlation']:.3f}, "
                 f"top-k gain share {row['top_k_gain_share']:.3f}"
             )
+        lines += [coverage.summary() for coverage in self.coverage]
         return "\n".join(lines)
 
 

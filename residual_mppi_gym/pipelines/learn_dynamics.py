@@ -75,6 +75,7 @@ from residual_mppi_gym.pipelines.collection import (
     describe_noise,
 )
 from residual_mppi_gym.pipelines.dynamics_report import DynamicsReport, median_open_loop_error, zero_model_error
+from residual_mppi_gym.pipelines.plan_data import PlanRounds, collect_planned, plan_coverage, planner_policy, warn_outside
 from residual_mppi_gym.priors.base import check_same_box
 from residual_mppi_gym.spaces.codec import observation_codec
 from residual_mppi_gym.utils.cli_args import cli_words, output_dir, registered_env_spec
@@ -345,8 +346,14 @@ def learn_dynamics(
     seed: int = 0,
     addon: Any | None = None,
     simulator: bool = False,
+    plan: PlanRounds | None = None,
 ) -> tuple[MLPDynamics | EnsembleDynamics, DynamicsReport]:
     """Collect with exploration noise, keep held-out episodes apart, train the multi-step model, measure it.
+
+    With ``plan``, also where the customized planner goes (:mod:`~residual_mppi_gym.pipelines.plan_data`): after
+    each round the planner on that round's model runs held-out episodes and the model is measured on them
+    (``report.coverage``); each round after the first collects ``plan.steps`` transitions with that planner (plus
+    noise) and trains the model again on everything collected.
 
     Args:
         env: The env (``Box`` actions; ``Box`` or ``Dict``-of-``Box`` observations). Its own time
@@ -366,6 +373,9 @@ def learn_dynamics(
             (:attr:`DynamicsReport.ranking`).
         simulator: Also rank ``K`` samples against the true simulator (a Gymnasium MuJoCo env made
             again from ``env.spec``; needs ``addon``): :attr:`DynamicsReport.simulator`.
+        plan: :class:`~residual_mppi_gym.pipelines.plan_data.PlanRounds` (needs ``addon``): the planner the
+            data are for, the rounds, their steps and noise. A :class:`~residual_mppi_gym.errors.ResidualMPPIWarning`
+            says when the last round's planner still leaves the training data.
 
     Returns:
         ``(model, report)``: the trained model (eval mode) and the :class:`DynamicsReport`.
@@ -384,6 +394,10 @@ def learn_dynamics(
     spec = env.spec
     if simulator and addon is None:
         raise ValueError("simulator=True ranks samples by the add-on's return: give addon= (the add-on reward r_R)")
+    if plan is not None and not isinstance(plan, PlanRounds):
+        raise TypeError(f"plan must be a PlanRounds (residual_mppi_gym.pipelines.plan_data), got {type(plan).__name__}")
+    if plan is not None and addon is None:
+        raise ValueError("plan= runs the customized planner, which needs the add-on: give addon= (the add-on reward r_R)")
     if simulator and spec is None:
         raise ValueError("simulator=True rebuilds the env from env.spec: give an env made with gym.make")
     if simulator:
@@ -396,6 +410,8 @@ def learn_dynamics(
         env.observation_space, env.action_space, train, heldout, config, seed=seed, addon=addon,
         noise=describe_noise(noise), collect_seconds=collect_seconds,
     )  # fmt: skip
+    if plan is not None and addon is not None:
+        model, report = _plan_rounds(env, prior, addon, plan, model, report, train, heldout, config, seed)
     if simulator and spec is not None and addon is not None:
         measured = simulator_ranking(
             lambda: gym.make(spec), prior, addon, {"model": model}, horizon=config.ranking_horizon or config.training.horizon,
@@ -403,6 +419,51 @@ def learn_dynamics(
             episodes=config.simulator_episodes, top_k=config.top_k, progress=config.progress,
         )  # fmt: skip
         report = dataclasses.replace(report, simulator=measured)
+    return model, report
+
+
+def _plan_rounds(
+    env: gym.Env,
+    prior: Any,
+    addon: Any,
+    plan: PlanRounds,
+    model: Any,
+    report: DynamicsReport,
+    train: TransitionDataset,
+    heldout: TransitionDataset,
+    config: LearnConfig,
+    seed: int,
+) -> tuple[Any, DynamicsReport]:
+    """``plan``'s rounds after the first (:func:`learn_dynamics`): measure, collect with the planner, retrain."""
+    horizon = config.training.horizon
+    first_train, coverage = len(train), []
+    collect_seconds = report.collect_seconds
+    for round_ in range(1, plan.rounds + 1):
+        policy = planner_policy(prior, model, addon, env, plan)
+        started = time.time()
+        planned = collect_planned(
+            env, policy, plan.heldout_steps(first_train), plan, seed=seed + 1000 + 2 * round_ + 1, progress=config.progress
+        )
+        collect_seconds += time.time() - started
+        measured = plan_coverage(model, train, heldout, planned, addon, round=round_, horizon=config.ranking_horizon or horizon,
+                                 discount=config.ranking_discount, top_k=config.top_k, seed=seed)  # fmt: skip
+        coverage.append(measured)
+        if round_ == plan.rounds:
+            break
+        started = time.time()
+        more = collect_planned(env, policy, plan.round_steps(first_train), plan, seed=seed + 1000 + 2 * round_,
+                               progress=config.progress)  # fmt: skip
+        collect_seconds += time.time() - started
+        union = TransitionDataset(train.observation_codec or train.observation_space, train.action_space,
+                                  capacity=len(train) + len(more))  # fmt: skip
+        union.extend(train)
+        union.extend(more)
+        train = union
+        noise = f"{report.noise}; then {round_} round(s) of the customized planner with noise {plan.noise} of the half range"
+        model, report = fit_dynamics(env.observation_space, env.action_space, train, heldout, config, seed=seed,
+                                     addon=addon, noise=noise, collect_seconds=collect_seconds)  # fmt: skip
+    report = dataclasses.replace(report, coverage=tuple(coverage), collect_seconds=collect_seconds)
+    warn_outside(coverage[-1], plan.rounds)
     return model, report
 
 
