@@ -23,7 +23,7 @@ members (read by name, never extracted as paths the file chooses):
   statistics as arrays. A prior whose classes cannot be named in plain data (a custom policy
   class, a non-constant schedule) is saved all the same and then needs ``trusted=True`` to load;
 * ``dynamics.pt``: a model with a file format of its own (``MLPDynamics``, ``SplitStateDynamics``;
-  :func:`~residual_mppi_gym.dynamics.files.load_model_file` reads it back by its format tag).
+  :func:`~residual_mppi_gym.trust.load_model_file` reads it back by its format tag).
   A model class whose instances hold no parameters of their own (``PendulumDynamics()``) is
   recorded by its import path instead; importing a module outside this package runs its code, so
   such a path needs ``trusted=True``.
@@ -59,7 +59,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from residual_mppi_gym.dynamics.files import load_model_file, model_class
+from residual_mppi_gym.trust import load_model_file, model_class
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.priors import sb3_files

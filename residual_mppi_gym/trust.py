@@ -8,8 +8,14 @@ it is **registered for that purpose**: the object was decorated with
 :func:`~residual_mppi_gym.utils.registry.registered` in one of the modules
 :data:`~residual_mppi_gym.utils.registry.PROVIDERS` lists for the purpose, and is found in the
 registry under exactly ``"its.__module__:its.__qualname__"``. Only those listed modules are ever imported on
-behalf of an untrusted file. ``trusted=True`` (the caller made or trusts the file) imports and
+behalf of an untrusted file, and only here. ``trusted=True`` (the caller made or trusts the file) imports and
 walks any path.
+
+A saved planning model names its reader by its format tag: :func:`load_model_file` reads any of the package's
+model files with the class :func:`model_class` finds for the tag among those registered for
+:data:`~residual_mppi_gym.utils.registry.MODEL_FILE` (each carrying its tag as ``FORMAT``, as the racing case's
+:class:`~residual_mppi_gym.racing.split.SplitStateDynamics` does), else ``MLPDynamics``. So the tag only chooses
+among registered classes, and the model modules below this one name no case study.
 
 Example:
     >>> import_object("residual_mppi_gym.rewards.pendulum:TorquePenalty", trusted=False, purpose=REWARD, source="b")
@@ -23,12 +29,26 @@ Example:
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
 
-from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
-from residual_mppi_gym.utils.registry import DYNAMICS_CLASS, PROVIDERS, REGISTRY, REWARD
+import torch
 
-__all__ = ["DYNAMICS_CLASS", "ENV_MODULES", "REWARD", "check_env_id", "import_object", "is_registered", "registered_names"]
+from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.utils.registry import DYNAMICS_CLASS, MODEL_FILE, PROVIDERS, REGISTRY, REWARD
+from residual_mppi_gym.utils.torch_files import load_payload
+
+__all__ = [
+    "DYNAMICS_CLASS",
+    "ENV_MODULES",
+    "REWARD",
+    "check_env_id",
+    "import_object",
+    "is_registered",
+    "load_model_file",
+    "model_class",
+    "registered_names",
+]
 
 PACKAGE = "residual_mppi_gym"
 
@@ -133,3 +153,47 @@ def check_env_id(env_id: Any, *, trusted: bool, source: str) -> str:
             "registers it first, or check the id)"
         )
     return env_id
+
+
+def _registered_reader(fmt: str) -> type | None:
+    """The registered :data:`MODEL_FILE` class whose format family (its ``FORMAT`` up to ``/``) starts ``fmt``."""
+    for cls in REGISTRY[MODEL_FILE].values():
+        if fmt.startswith(str(cls.FORMAT).partition("/")[0] + "/"):
+            return cls  # type: ignore[no-any-return]
+    return None
+
+
+def model_class(fmt: str) -> type:
+    """The class whose ``load`` reads files of format ``fmt``: a registered reader of its family, else ``MLPDynamics``.
+
+    The registered readers' modules are imported only for a format that is not ``MLPDynamics``'s
+    (an MLP model file loads without the racing case). ``MLPDynamics.load`` refuses any format
+    that is not its own, naming it.
+    """
+    from residual_mppi_gym.dynamics.mlp import FORMAT as MLP_FORMAT
+    from residual_mppi_gym.dynamics.mlp import MLPDynamics
+
+    fmt = str(fmt)
+    if not fmt.startswith(MLP_FORMAT.partition("/")[0] + "/"):
+        found = _registered_reader(fmt)
+        if found is None:
+            for module in PROVIDERS[MODEL_FILE]:  # the listed modules register their readers when imported
+                importlib.import_module(module)
+            found = _registered_reader(fmt)
+        if found is not None:
+            return found
+    return MLPDynamics
+
+
+def load_model_file(path: str | os.PathLike[str], env: Any | None = None, map_location: str | torch.device = "cpu") -> Any:
+    """Load a saved planning model of any of the package's formats; with ``env``, checked against its spaces.
+
+    :func:`~residual_mppi_gym.assets.load_dynamics` (shipped models), the harness's fine-tuned model
+    (:func:`residual_mppi_gym.eval.jobs.model_from_bytes`) and a policy file's model all load through it.
+
+    Raises:
+        CorruptFileError: unreadable, altered after it was written, or of an unknown format.
+        SpaceMismatchError: made for other spaces than ``env``'s.
+    """
+    fmt = load_payload(path, "dynamics model").get("format", "")
+    return model_class(fmt).load(path, env=env, map_location=map_location)  # type: ignore[attr-defined]

@@ -390,7 +390,7 @@ def test_an_episode_that_terminates_under_planning_is_flagged_and_warned_once():
 
 
 def test_an_ensemble_file_loads_through_the_model_file_table(tmp_path):
-    from residual_mppi_gym.dynamics.files import load_model_file
+    from residual_mppi_gym.trust import load_model_file
 
     ensemble = EnsembleDynamics([_member(s) for s in range(2)])
     ensemble.save(tmp_path / "e.pt")

@@ -5,6 +5,9 @@ Every module of ``residual_mppi_gym`` is parsed with ``ast`` (nothing is importe
 * **runtime**: an ``import`` or ``from ... import`` anywhere (module level, inside functions and ``try``) and
   ``importlib.import_module("<literal>")``. Importing ``a.b.c`` from outside the package ``a.b`` also runs
   ``a/b/__init__.py``, so that is an edge too (not for the root package, which always runs first);
+* **providers**: a module that imports ``PROVIDERS`` (:mod:`residual_mppi_gym.utils.registry`, the modules an
+  untrusted file may make the package import) and calls ``importlib.import_module`` on a name imports every
+  module ``PROVIDERS`` lists (a runtime edge: it imports them inside its functions);
 * **type-only**: inside ``if TYPE_CHECKING:``;
 * **lazy**: inside a module-level ``__getattr__`` (a re-export resolved on first access, after the module
   is initialised), the module names a lazily re-exporting ``__init__`` keeps in strings for importlib, and
@@ -246,15 +249,39 @@ class Graph:
         return {m for m, fw in self.forwards.items() if any(names is None for _, names, _ in fw)}
 
 
+REGISTRY_MODULE = f"{PACKAGE}.utils.registry"
+
+
+def providers(known: dict[str, Path]) -> list[str]:
+    """The modules ``PROVIDERS`` (:mod:`residual_mppi_gym.utils.registry`) lists, read from its dict literal."""
+    path = known.get(REGISTRY_MODULE)
+    if path is None:
+        return []
+    for node in ast.parse(path.read_text()).body:
+        target = node.target if isinstance(node, ast.AnnAssign) else node.targets[0] if isinstance(node, ast.Assign) else None
+        if isinstance(target, ast.Name) and target.id == "PROVIDERS" and node.value is not None:
+            return sorted({name for name in _literal_strings(node.value) if name in known})
+    return []
+
+
 def build_graph(root: Path = ROOT) -> Graph:
-    """Parse every module under ``root`` into a :class:`Graph`, with the implicit package-``__init__`` edges."""
+    """Parse every module under ``root`` into a :class:`Graph`, with the implicit package-``__init__`` edges.
+
+    A module that imports ``PROVIDERS`` and calls ``importlib.import_module`` on a name it does not spell out
+    imports what ``PROVIDERS`` lists: an edge to each (:func:`providers`).
+    """
     known = modules(root)
+    listed = providers(known)
     edges: list[Edge] = []
     forwards = {}
     for module, path in known.items():
         visitor = _Imports(module, path, root, known)
         visitor.run(ast.parse(path.read_text(), str(path)))
         edges += visitor.edges
+        reads_providers = any(e.target == REGISTRY_MODULE and "PROVIDERS" in e.names for e in visitor.edges)
+        if reads_providers and visitor.dynamic_importlib:
+            line = next(e.line for e in visitor.edges if e.target == REGISTRY_MODULE and "PROVIDERS" in e.names)
+            edges += [Edge(module, target, visitor.path, line, RUNTIME) for target in listed if target != module]
         if visitor.forwards:
             forwards[module] = visitor.forwards
     implicit = []
@@ -419,6 +446,26 @@ def test_the_rules_catch_what_they_should(tmp_path):
     }
 
 
+def test_the_modules_providers_lists_are_imports_of_who_imports_them(tmp_path):
+    """A toy package: ``PROVIDERS`` names a case module in a string; the module that imports them by name climbs."""
+    pkg = tmp_path / PACKAGE
+    for folder in ("", "utils", "dynamics", "racing"):
+        (pkg / folder).mkdir(parents=True, exist_ok=True)
+        (pkg / folder / "__init__.py").write_text("")
+    (pkg / "utils" / "registry.py").write_text('PROVIDERS: dict = {"model": ("residual_mppi_gym.racing.split",)}\n')
+    (pkg / "racing" / "split.py").write_text("from residual_mppi_gym.utils.registry import PROVIDERS\n")
+    (pkg / "dynamics" / "files.py").write_text(
+        "import importlib\nfrom residual_mppi_gym.utils.registry import PROVIDERS\n"
+        "def load():\n    for module in PROVIDERS['model']:\n        importlib.import_module(module)\n"
+    )
+    toy = build_graph(pkg)
+    assert providers(toy.known) == ["residual_mppi_gym.racing.split"]
+    assert [(e.source, e.target, e.kind) for e in toy.edges if e.target == "residual_mppi_gym.racing.split"] == [
+        ("residual_mppi_gym.dynamics.files", "residual_mppi_gym.racing.split", RUNTIME)
+    ]
+    assert [(folder_of(e.source), folder_of(e.target)) for e in folders_upward(toy)] == [("dynamics", "racing")] * 2
+
+
 def test_no_forward_is_left_and_old_paths_are_gone(graph):
     """The package is pre-1.0: a moved name is a CHANGELOG.md line, not a forwarding shim (issue 38)."""
     import importlib
@@ -444,6 +491,7 @@ def test_no_forward_is_left_and_old_paths_are_gone(graph):
         "residual_mppi_gym.priors": "behaviour_cloning",
         "residual_mppi_gym.dynamics": "build_dynamics",
         "residual_mppi_gym.planner.core": "ResidualMPPI",
+        "residual_mppi_gym.dynamics.files": None,
     }
     for module, name in old.items():
         if name is None:
@@ -481,8 +529,13 @@ def test_importing_the_planner_loads_no_gymnasium_sb3_or_wrapper():
     assert "residual_mppi_gym.wrappers.residual_mppi residual_mppi_gym.planner.config" in out
 
 
+#: The Gymnasium-facing folders of the core layer (docs/architecture.md): the wrappers, the SB3 policy, its file, the bundle.
+GYMNASIUM_FOLDERS = ("wrappers", "policy", "policy_files", "bundle")
+
+
 def test_every_core_module_is_type_checked_strictly(graph):
-    """mypy's strict flags cover every module of the base and core layers (pyproject.toml; issue 38)."""
+    """mypy's strict flags cover every module of the base and core layers, the Gymnasium-facing ones included
+    (pyproject.toml; issue 38 item 7)."""
     import fnmatch
 
     tomllib = pytest.importorskip("tomllib")  # Python 3.11+ (the package supports 3.10)
@@ -497,6 +550,9 @@ def test_every_core_module_is_type_checked_strictly(graph):
     ]
     assert not loose, f"core modules mypy checks in basic mode only: {sorted(loose)}"
     assert not [m for m in ignored if layer_of(m) in ("base", "core")]
+    gymnasium_layer = [m for m in graph.known if folder_of(m) in GYMNASIUM_FOLDERS]
+    assert {folder_of(m) for m in gymnasium_layer} == set(GYMNASIUM_FOLDERS)
+    assert all(layer_of(m) == "core" for m in gymnasium_layer)  # so the check above covers them
 
 
 def folder_of(module: str) -> str:

@@ -209,7 +209,7 @@ def test_report_fields_are_documented():
 
 def test_the_command_trains_an_ensemble_with_members(tmp_path):
     from residual_mppi_gym.dynamics import EnsembleDynamics
-    from residual_mppi_gym.dynamics.files import load_model_file
+    from residual_mppi_gym.trust import load_model_file
 
     out = tmp_path / "pendulum_ensemble"
     argv = ["learn-dynamics", "--env-id", "Pendulum-v1", "--prior", "pendulum_sac", "--steps", "600", "--held-out", "200",

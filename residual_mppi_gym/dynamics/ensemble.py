@@ -55,7 +55,7 @@ PROPAGATIONS: tuple[str, ...] = ("mean", "fixed")
 FORMAT = "residual_mppi_gym.EnsembleDynamics/1"
 
 
-@registered(MODEL_FILE)  # dynamics.files.model_class reads files of FORMAT's family with this class
+@registered(MODEL_FILE)  # trust.model_class reads files of FORMAT's family with this class
 class EnsembleDynamics(nn.Module):
     """``E`` MLP dynamics models of one architecture, predicting together.
 
@@ -81,7 +81,7 @@ class EnsembleDynamics(nn.Module):
 
     #: The planner's flag: states are observations (the planner rolls the observation rows).
     state_is_observation = True
-    #: The file format tag (:mod:`residual_mppi_gym.dynamics.files` picks this class for it).
+    #: The file format tag (:func:`residual_mppi_gym.trust.model_class` picks this class for it).
     FORMAT = FORMAT
 
     def __init__(self, members: Sequence[MLPDynamics], propagation: Propagation = "mean") -> None:

@@ -206,7 +206,7 @@ def model_from_bytes(data: bytes, env: gym.Env) -> Any:
     An :class:`~residual_mppi_gym.dynamics.MLPDynamics`, or a
     :class:`~residual_mppi_gym.racing.split.SplitStateDynamics` when the file says so.
     """
-    from residual_mppi_gym.dynamics.files import load_model_file
+    from residual_mppi_gym.trust import load_model_file
 
     with _scratch() as tmp:
         path = tmp / "model.pt"

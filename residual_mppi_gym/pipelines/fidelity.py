@@ -114,7 +114,7 @@ def measure_fidelity(
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command-line entry point: prints one JSON line per model."""
-    from residual_mppi_gym.dynamics.files import load_model_file
+    from residual_mppi_gym.trust import load_model_file
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", required=True, help="a MuJoCo task preset (halfcheetah, hopper, swimmer, ant)")

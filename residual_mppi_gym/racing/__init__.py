@@ -18,7 +18,7 @@ the task preset ``get_task("racetrack")`` in :mod:`residual_mppi_gym.tasks.racet
 shipped split-state model's builder in :mod:`residual_mppi_gym.pipelines.build_split`, and the
 task's report hooks (trace, Table 2, per-lap metrics, figures) in
 :mod:`residual_mppi_gym.eval.racetrack`. Nothing here imports them. The split-state model's
-file format is read through :func:`residual_mppi_gym.dynamics.files.model_class`'s open table
+file format is read through :func:`residual_mppi_gym.trust.model_class`'s open table
 (``split`` registers its class there), so the core's model-file reader does not import this package.
 
 This package's own names load lazily (``layout`` eagerly, it is tiny; the rest load highway-env on

@@ -143,7 +143,7 @@ def _heading_change(cos_a: Tensor, sin_a: Tensor, cos_b: Tensor, sin_b: Tensor) 
     return torch.atan2(sin_b * cos_a - cos_b * sin_a, cos_b * cos_a + sin_b * sin_a)
 
 
-@registered(MODEL_FILE)  # dynamics.files.model_class reads files of FORMAT's family with this class
+@registered(MODEL_FILE)  # trust.model_class reads files of FORMAT's family with this class
 class SplitStateDynamics(nn.Module):
     """Learned car motion (MLP) + the known map, for the racetrack env.
 
@@ -175,7 +175,7 @@ class SplitStateDynamics(nn.Module):
         state_dim: Columns of a model state, ``10 + 9h``.
     """
 
-    #: The file format tag this class writes (dynamics.files.model_class picks it by its family).
+    #: The file format tag this class writes (trust.model_class picks it by its family).
     FORMAT: ClassVar[str] = FORMAT
 
     # The normalization buffers (register_buffer in __init__).

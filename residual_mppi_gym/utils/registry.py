@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 #: The purposes a file may name an object for: a reward, a parameter-free model class, and the class that reads a
-#: saved planning model (chosen by the file's format tag, :func:`residual_mppi_gym.dynamics.files.model_class`;
+#: saved planning model (chosen by the file's format tag, :func:`residual_mppi_gym.trust.model_class`;
 #: such a class carries its tag as ``FORMAT``, ``"<family>/<version>"``).
 REWARD, DYNAMICS_CLASS, MODEL_FILE = "reward", "dynamics class", "model file class"
 
