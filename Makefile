@@ -2,6 +2,7 @@
 #   make demo   -- customize the shipped HalfCheetah prior with Residual-MPPI (about 3 minutes)
 #   make test   -- the whole test suite (what .ci/run calls, after make lint)
 #   make lint   -- ruff (check and format) and mypy (pyproject.toml's [tool.mypy]: strict for the core)
+#   make docs   -- the site and its API reference (mkdocs.yml), warnings as errors; into site/
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -9,7 +10,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml residual_mppi_gym/_version.py | cksum | cut -d' ' -f1)
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test lint docs bench clean
 
 $(STAMP): pyproject.toml residual_mppi_gym/_version.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -31,8 +32,11 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check . && $(VENV)/bin/mypy
 
+docs: $(STAMP)
+	$(VENV)/bin/mkdocs build --strict --site-dir site
+
 bench: $(STAMP)
 	$(PY) benchmarks/planner_latency.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache *.egg-info
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache *.egg-info site

@@ -16,37 +16,37 @@ Tensor = torch.Tensor
 
 @runtime_checkable
 class RewardFn(Protocol):
-    """A batched reward ``r(x_t, u_t, x_{t+1})``.
-
-    Args:
-        obs: ``(N, n)`` observations ``x_t``.
-        action: ``(N, m)`` actions ``u_t`` in the env's units.
-        next_obs: ``(N, n)`` observations ``x_{t+1}``.
-
-    Returns:
-        ``(N,)`` rewards.
-    """
+    """A batched reward ``r(x_t, u_t, x_{t+1})``."""
 
     def __call__(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
-        """Evaluate the reward on a batch of transitions."""
+        """Evaluate the reward on a batch of transitions.
+
+        Args:
+            obs: ``(N, n)`` observations ``x_t``.
+            action: ``(N, m)`` actions ``u_t`` in the env's units.
+            next_obs: ``(N, n)`` observations ``x_{t+1}``.
+
+        Returns:
+            ``(N,)`` rewards.
+        """
         ...
 
 
 @runtime_checkable
 class DictRewardFn(Protocol):
-    """A batched reward on Dict observations (goal-conditioned envs), as the wrapper calls it.
-
-    Args:
-        obs: ``{key: (N, *shape_k)}`` observations ``x_t``, e.g. ``obs["achieved_goal"]``.
-        action: ``(N, m)`` actions ``u_t`` in the env's units.
-        next_obs: ``{key: (N, *shape_k)}`` observations ``x_{t+1}``.
-
-    Returns:
-        ``(N,)`` rewards.
-    """
+    """A batched reward on Dict observations (goal-conditioned envs), as the wrapper calls it."""
 
     def __call__(self, obs: Mapping[str, Tensor], action: Tensor, next_obs: Mapping[str, Tensor]) -> Tensor:
-        """Evaluate the reward on a batch of transitions."""
+        """Evaluate the reward on a batch of transitions.
+
+        Args:
+            obs: ``{key: (N, *shape_k)}`` observations ``x_t``, e.g. ``obs["achieved_goal"]``.
+            action: ``(N, m)`` actions ``u_t`` in the env's units.
+            next_obs: ``{key: (N, *shape_k)}`` observations ``x_{t+1}``.
+
+        Returns:
+            ``(N,)`` rewards.
+        """
         ...
 
 

@@ -112,3 +112,34 @@ def test_replanning_from_a_state_reports_the_fall_that_must_come_and_none_where_
     ]
     with pytest.raises(ValueError, match=r"--replan 2: the replayed episode has states 0..1"):
         script["replan"](run, states, starts=[2], **kwargs)
+
+
+def rendered_objects(page: Path) -> list[object]:
+    """The objects a docs/api page renders: each `::: path` target, or the members its `options:` block lists,
+    or (a module with neither) the module's `__all__`."""
+    import importlib
+
+    import yaml
+
+    rendered: list[object] = []
+    for path, block in re.findall(r"^::: ([\w.]+)\n((?:    .*\n|\n)*)", page.read_text(), flags=re.M):
+        options = (yaml.safe_load(block) or {}).get("options", {}) if block.strip() else {}
+        try:
+            target = importlib.import_module(path)
+        except ModuleNotFoundError:
+            module, _, name = path.rpartition(".")
+            rendered.append(getattr(importlib.import_module(module), name))
+            continue
+        members = options.get("members", getattr(target, "__all__", []))
+        rendered.extend(getattr(target, name) for name in (members or []))
+    return rendered
+
+
+def test_every_public_name_of_the_package_is_in_the_api_reference():
+    """Each name of ``residual_mppi_gym.__all__`` is rendered by a docs/api page (a `:::` block or its members),
+    so the reference cannot silently miss one."""
+    import residual_mppi_gym
+
+    rendered = [obj for page in sorted((ROOT / "docs" / "api").glob("*.md")) for obj in rendered_objects(page)]
+    missing = [name for name in residual_mppi_gym.__all__ if not any(getattr(residual_mppi_gym, name) is obj for obj in rendered)]
+    assert not missing, f"docs/api renders no page for {missing}: add a `::: residual_mppi_gym.<module>.<name>` block"
