@@ -73,12 +73,12 @@ def main() -> None:
     model, report = learn_dynamics(make_env(), prior, steps=args.steps, held_out=0.25, config=learn, addon=one_way)  # 3.
     print(report.summary(), f"\n[{time.time() - started:.0f} s]")
     guess = parse_config_line(args.guess)
-    problem = TuningProblem(make_env, prior, model, one_way, basic_reward=env_reward)
+    problem = TuningProblem(make_env, prior, one_way, model, basic_reward=env_reward)
     result = tune_config(problem, base_config=guess, trials=args.trials, episode_steps=args.episode_steps,
                          seeds=parse_seeds(args.seeds), search_space=NARROW if args.narrow else None)  # fmt: skip  # 4.
     print(result.table(), "\n" + result.config_line(), f"\n[{time.time() - started:.0f} s]")
     with tempfile.TemporaryDirectory() as folder:  # 5. the tuned planner as a policy file, loaded back
-        path = ResidualMPPIPolicy(prior, model, one_way, config=result.config).save(Path(folder) / "one_way")
+        path = ResidualMPPIPolicy(prior, one_way, model, config=result.config).save(Path(folder) / "one_way")
         policy = ResidualMPPIPolicy.load(path, one_way, env=make_env())
     configs = {"first guess": guess, "tuned": policy.planner.config}
     check = compare_configs(problem, configs, seeds=parse_seeds(args.holdout_seeds), episode_steps=args.episode_steps)

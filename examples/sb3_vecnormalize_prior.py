@@ -78,7 +78,7 @@ def main() -> None:
         returns = [episode_return(act, seed) for seed in range(5)]
         print(f"prior alone, {name}: {np.mean(returns):.0f} (seeds 0-4: {', '.join(f'{r:.0f}' for r in returns)})")
     if args.customize:
-        env = ResidualMPPIWrapper(gym.make("Pendulum-v1"), model, torque_penalty(), PendulumDynamics(), MPPIConfig())
+        env = ResidualMPPIWrapper(gym.make("Pendulum-v1"), model, torque_penalty(), PendulumDynamics(), config=MPPIConfig())
         env.reset(seed=0)
         total, done = 0.0, False
         while not done:  # the wrapper plans each action itself; the one passed to step is only recorded

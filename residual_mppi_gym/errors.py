@@ -24,6 +24,10 @@ class ShapeError(ResidualMPPIError, ValueError):
     """A user callable (dynamics, reward, prior) returned a tensor of the wrong shape."""
 
 
+class ComponentError(ResidualMPPIError, TypeError):
+    """An argument holds another argument's kind of component (a reward as ``dynamics=``, a prior as a reward, ...)."""
+
+
 class MissingComponentError(ResidualMPPIError, ValueError):
     """An objective needs a component that was not given (e.g. ``basic_reward``)."""
 

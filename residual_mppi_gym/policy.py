@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from residual_mppi_gym.components import check_components, probe_components
 from residual_mppi_gym.errors import MissingComponentError, PriorError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
@@ -43,7 +44,7 @@ class ResidualMPPIPolicy:
         >>> from residual_mppi_gym.dynamics import PendulumDynamics
         >>> from residual_mppi_gym.rewards.pendulum import torque_penalty
         >>> venv = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
-        >>> policy = ResidualMPPIPolicy(SAC("MlpPolicy", venv, seed=0), PendulumDynamics(), torque_penalty(),
+        >>> policy = ResidualMPPIPolicy(SAC("MlpPolicy", venv, seed=0), torque_penalty(), PendulumDynamics(),
         ...                             action_space=venv.action_space, config=MPPIConfig(samples=32))
         >>> actions, _ = policy.predict(venv.reset())
         >>> actions.shape
@@ -51,8 +52,10 @@ class ResidualMPPIPolicy:
 
     Args:
         prior: A :class:`~residual_mppi_gym.priors.PriorPolicy` or an SB3 model.
-        dynamics: ``f(obs, action) -> next_obs`` batched, or a stateful model.
         addon_reward: ``r_R(obs, action, next_obs) -> (N,)``.
+        dynamics: ``f(obs, action) -> next_obs`` batched, or a stateful model. The three come in the
+            wrapper's order (``ResidualMPPIWrapper(env, prior, addon_reward, dynamics)``); every argument
+            after them is keyword-only.
         action_space: The env's action ``Box`` (defaults to the prior's).
         config: Planning hyperparameters.
         basic_reward: For guided/full/valued objectives.
@@ -71,22 +74,32 @@ class ResidualMPPIPolicy:
         terminated: The env's termination as a batched predicate ``(obs, action, next_obs) -> (N,)``
             bool, for ``MPPIConfig.termination`` / ``do_no_harm`` (code: not saved, pass it to
             :meth:`load` again).
+
+    Raises:
+        ComponentError: an argument is plainly another's kind (a reward as ``dynamics``, a model as
+            ``addon_reward``, a prior in either place): the message names it and the swap
+            (:mod:`residual_mppi_gym.components`, the wrapper's check).
+        ShapeError: with a known Box observation space, the model or a reward returns the wrong
+            shape on two probe rows of the spaces.
     """
 
     def __init__(
         self,
         prior: PriorPolicy | Any,
-        dynamics: DynamicsFn | StatefulDynamics,
         addon_reward: RewardFn | DictRewardFn,
+        dynamics: DynamicsFn | StatefulDynamics,
+        *,
         action_space: gym.Space[Any] | None = None,
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | DictRewardFn | None = None,
         observation_space: gym.Space[Any] | None = None,
         safe_action: Any | None = None,
-        *,
         vec_normalize: Any | None = None,
         terminated: TerminationFn | DictRewardFn | None = None,
     ) -> None:
+        objective = config.objective if isinstance(config, MPPIConfig) else None
+        check_components(prior=prior, addon_reward=addon_reward, dynamics=dynamics, basic_reward=basic_reward,
+                         owner="ResidualMPPIPolicy", prior_optional=objective == "full")  # fmt: skip
         prior_policy = None if prior is None else as_prior(prior, vec_normalize=vec_normalize)
         if action_space is None:
             if prior_policy is None:
@@ -107,16 +120,21 @@ class ResidualMPPIPolicy:
         self.dynamics, self.addon_reward, self.basic_reward = dynamics, addon_reward, basic_reward
         self.observation_codec = codec
         self.safe_action = check_safe_action(safe_action, self.action_space)
+        planner_addon = flat_reward(addon_reward, codec)  # on the planner's flat rows
+        planner_basic = None if basic_reward is None else flat_reward(basic_reward, codec)
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
-            addon_reward=flat_reward(addon_reward, codec),  # on the planner's flat rows
+            addon_reward=planner_addon,
             action_space=self.action_space,
             config=config,
-            basic_reward=None if basic_reward is None else flat_reward(basic_reward, codec),
+            basic_reward=planner_basic,
             observation_space=observation_space,
             terminated=None if terminated is None else flat_reward(terminated, codec),
         )
+        if isinstance(observation_space, gym.spaces.Box) and len(observation_space.shape) == 1:
+            probe_components(observation_space, self.action_space, dynamics, planner_addon, self.planner.dtype,
+                             basic_reward=planner_basic, owner="ResidualMPPIPolicy", device=self.planner.device)  # fmt: skip
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the policy's data to one zip, atomically (``.zip`` appended when ``path`` has no suffix).
@@ -133,7 +151,7 @@ class ResidualMPPIPolicy:
             >>> from residual_mppi_gym.dynamics import PendulumDynamics
             >>> from residual_mppi_gym.rewards.pendulum import torque_penalty
             >>> from stable_baselines3 import SAC
-            >>> policy = ResidualMPPIPolicy(SAC("MlpPolicy", "Pendulum-v1", seed=0), PendulumDynamics(), torque_penalty(),
+            >>> policy = ResidualMPPIPolicy(SAC("MlpPolicy", "Pendulum-v1", seed=0), torque_penalty(), PendulumDynamics(),
             ...                             config=MPPIConfig(samples=16))
             >>> folder = tempfile.mkdtemp()
             >>> policy.save(os.path.join(folder, "policy")).name
@@ -217,8 +235,8 @@ class ResidualMPPIPolicy:
             )
         return cls(
             parts.prior,
-            parts.dynamics,
             addon_reward,
+            parts.dynamics,
             action_space=parts.action_space,
             config=parts.config,
             basic_reward=basic_reward,

@@ -244,7 +244,7 @@ BAD_INPUTS = [
     ),
     (
         "planner-nan-observation",
-        lambda p: ResidualMPPIPolicy(good_prior(), PendulumDynamics(), torque_penalty(1.0), config=CFG).predict(
+        lambda p: ResidualMPPIPolicy(good_prior(), torque_penalty(1.0), PendulumDynamics(), config=CFG).predict(
             np.array([np.nan, 0.0, 0.0], np.float32)
         ),
         ValueError,
@@ -342,11 +342,11 @@ def test_prior_broken_only_at_model_states_still_plans_finite_actions():
 def test_policy_predict_never_returns_nan():
     bad_row = lambda x: x[:, 0] > 0.0  # noqa: E731 - row 1 below is the broken one
     batch = np.array([[-0.5, 0.1, 0.0], [0.5, 0.1, 0.0]], np.float32)
-    policy = ResidualMPPIPolicy(nan_prior(bad_row), PendulumDynamics(), torque_penalty(1.0), config=CFG)
+    policy = ResidualMPPIPolicy(nan_prior(bad_row), torque_penalty(1.0), PendulumDynamics(), config=CFG)
     with pytest.raises(PriorError, match=r"row\(s\) \[1\] of 2"):
         policy.predict(batch)
     safe = np.array([-0.3], np.float32)
-    policy = ResidualMPPIPolicy(nan_prior(bad_row), PendulumDynamics(), torque_penalty(1.0), config=CFG, safe_action=safe)
+    policy = ResidualMPPIPolicy(nan_prior(bad_row), torque_penalty(1.0), PendulumDynamics(), config=CFG, safe_action=safe)
     actions, _ = policy.predict(batch)
     assert np.all(np.isfinite(actions))
     np.testing.assert_array_equal(actions[1], safe)

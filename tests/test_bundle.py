@@ -10,7 +10,7 @@ from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
 from residual_mppi_gym.bundle import CodeRef, CustomizationBundle
 from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import PendulumDynamics
-from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
+from residual_mppi_gym.errors import ComponentError, CorruptFileError, UntrustedFileError
 from residual_mppi_gym.rewards.pendulum import torque_penalty
 
 CONFIG = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=1.0, prior_weight=0.5, seed=3)
@@ -18,7 +18,7 @@ CONFIG = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=1.0, prior
 
 @pytest.fixture
 def bundle(pendulum_sac):
-    policy = ResidualMPPIPolicy(pendulum_sac, PendulumDynamics(), torque_penalty(2.0), config=CONFIG)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), PendulumDynamics(), config=CONFIG)
     return CustomizationBundle(policy, "Pendulum-v1", torque_penalty(2.0), env_kwargs={"max_episode_steps": 8})
 
 
@@ -62,7 +62,9 @@ def test_refusals(bundle, tmp_path):
     bundle.save(other)
     with pytest.raises(UntrustedFileError, match="refusing to import 'json:loads'"):
         CustomizationBundle.load(other)
-    assert CustomizationBundle.load(other, trusted=True).addon.target == "json:loads"
+    # trusted, it is imported, and then refused as the policy refuses any add-on that is not a reward
+    with pytest.raises(ComponentError, match=r"addon_reward= failed when called .*loads\(\) takes 1 positional argument"):
+        CustomizationBundle.load(other, trusted=True)
     with pytest.raises(FileNotFoundError, match="not a bundle"):
         CustomizationBundle.load(tmp_path)
     with pytest.raises(TypeError, match="cannot be imported by name"):

@@ -264,7 +264,7 @@ def test_trust_errors_on_the_command_line_name_the_flag(tmp_path, capsys):
     from residual_mppi_gym.rewards.pendulum import torque_penalty
 
     config = MPPIConfig(horizon=2, samples=8, noise_std=0.5, temperature=1.0, prior_weight=0.5, seed=0)
-    policy = ResidualMPPIPolicy(load_prior("pendulum_sac"), PendulumDynamics(), torque_penalty(1.0), config=config)
+    policy = ResidualMPPIPolicy(load_prior("pendulum_sac"), torque_penalty(1.0), PendulumDynamics(), config=config)
     bundle = CustomizationBundle(policy, "Pendulum-v1", CodeRef("json:loads"))
     folder = bundle.save(tmp_path / "b")
     assert main(["run", str(folder), "--episodes", "1"]) == 2

@@ -350,7 +350,7 @@ def test_policy_predict_takes_vecenv_dict_observations(maze_data, her_sac, pendu
 
     space, _ = maze_data
     model = MLPDynamics(space, Box(-1.0, 1.0, (2,)), hidden=(16,))
-    policy = ResidualMPPIPolicy(her_sac, model, goal_reward, config=MPPIConfig(horizon=2, samples=16, noise_std=0.3))
+    policy = ResidualMPPIPolicy(her_sac, goal_reward, model, config=MPPIConfig(horizon=2, samples=16, noise_std=0.3))
     assert policy.observation_codec is not None and policy.observation_codec.keys == tuple(space.spaces)
     venv = make_vec_env(lambda: maze(), n_envs=2, seed=0)
     obs = venv.reset()
@@ -358,6 +358,6 @@ def test_policy_predict_takes_vecenv_dict_observations(maze_data, her_sac, pendu
     assert actions.shape == (2, 2) and np.all(np.abs(actions) <= 1.0)
     one, _ = policy.predict({k: v[1] for k, v in obs.items()})
     assert one.shape == (2,)
-    box_policy = ResidualMPPIPolicy(pendulum_sac, lambda x, u: x, lambda x, u, x1: x1[:, 0], config=MPPIConfig(samples=8))
+    box_policy = ResidualMPPIPolicy(pendulum_sac, lambda x, u, x1: x1[:, 0], lambda x, u: x, config=MPPIConfig(samples=8))
     with pytest.raises(TypeError, match="dict observation"):
         box_policy.predict(obs)

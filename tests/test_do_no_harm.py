@@ -406,11 +406,11 @@ def test_the_vector_policy_takes_the_termination_predicate_too(tmp_path):
     done = lambda x, u, x1: x1[:, 0] > 0.25  # noqa: E731
     cfg = MPPIConfig(horizon=3, samples=64, noise_std=0.3, temperature=0.1, prior_weight=0.1, termination="mask")
     addon = lambda x, u, x1: -((x1 - 1.0) ** 2).sum(-1)  # noqa: E731
-    policy = ResidualMPPIPolicy(PRIOR, lambda x, u: x + 0.1 * u, addon, config=cfg, terminated=done)
+    policy = ResidualMPPIPolicy(PRIOR, addon, lambda x, u: x + 0.1 * u, config=cfg, terminated=done)
     actions, _ = policy.predict(np.array([[0.0], [0.2]], dtype=np.float32))
     assert actions.shape == (2, 1) and policy.planner.last_info.terminated_fraction is not None
     with pytest.raises(MissingComponentError, match="terminated="):
-        ResidualMPPIPolicy(PRIOR, lambda x, u: x + 0.1 * u, addon, config=cfg)
+        ResidualMPPIPolicy(PRIOR, addon, lambda x, u: x + 0.1 * u, config=cfg)
 
 
 def test_a_bootstrap_resample_keeps_every_row_of_the_episodes_it_draws():

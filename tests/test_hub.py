@@ -46,7 +46,7 @@ def test_a_hub_repo_in_the_cache_loads_as_a_prior_and_plans(tmp_path):
     assert (prior.zoo.algo, prior.zoo.env_id, prior.zoo.env_kwargs) == ("SAC", "Pendulum-v1", {})
     obs = np.array([[0.3, 0.9, -1.2], [-1.0, 0.1, 4.0]], dtype=np.float32)
     np.testing.assert_allclose(prior.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
-    policy = ResidualMPPIPolicy(prior, PendulumDynamics(), torque_penalty(2.0), config=MPPIConfig(horizon=3, samples=16))
+    policy = ResidualMPPIPolicy(prior, torque_penalty(2.0), PendulumDynamics(), config=MPPIConfig(horizon=3, samples=16))
     assert policy.predict(obs[0])[0].shape == (1,)
 
 

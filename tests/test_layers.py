@@ -54,6 +54,7 @@ LAYER_OF = {
     "residual_mppi_gym.policy": "core",
     "residual_mppi_gym.bundle": "core",
     "residual_mppi_gym.policy_files": "core",  # ResidualMPPIPolicy's save/load file
+    "residual_mppi_gym.components": "core",  # is each argument the kind its name says (wrapper, policy, tuner)
     "residual_mppi_gym.trust": "core",  # what a file may name without trusted=True (rewards, models, env ids)
     "residual_mppi_gym.envs": "core",
     "residual_mppi_gym.racing": "core",  # the racing case's env, map, model, rewards, split-state model
@@ -585,6 +586,7 @@ FOLDER_ORDER = (
     "racing",
     "envs",
     "trust",
+    "components",
     "policy_files",
     "policy",
     "wrappers",

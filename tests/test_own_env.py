@@ -38,12 +38,12 @@ def test_the_five_steps_with_a_prior_trained_here(tmp_path, one_thread):
     assert report.open_loop_error[-1] < report.zero_model_error[-1]
     # 4. tuning: the first guess is trial 0, and the result is never worse than it on the tuning seeds
     guess = MPPIConfig(horizon=3, samples=32, noise_std=0.5, temperature=1.0, prior_weight=0.5)
-    result = tune_config(TuningProblem(make_env, prior, model, one_way), base_config=guess, trials=3, episode_steps=30, seeds=[0])
+    result = tune_config(TuningProblem(make_env, prior, one_way, model), base_config=guess, trials=3, episode_steps=30, seeds=[0])
     assert result.trials[0].hand_picked and result.trials[0].state == "complete"
     assert result.value >= result.hand_picked_value
     assert result.config.samples == guess.samples and result.config.horizon == guess.horizon  # no budget: K, T kept
     # 5. the policy: evaluated as SB3 models are, saved, loaded, planning the same
-    policy = ResidualMPPIPolicy(prior, model, one_way, config=result.config)
+    policy = ResidualMPPIPolicy(prior, one_way, model, config=result.config)
     venv = make_vec_env(make_env, n_envs=2, seed=7)
     rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, return_episode_rewards=True)
     assert lengths == [30, 30] and all(np.isfinite(rewards))

@@ -98,7 +98,7 @@ def test_an_sb3_logger_of_the_users_formats_and_the_wrappers_basic_weight(prior,
 
 def test_callback_logs_the_policys_rows_under_evaluate_policy(prior, tmp_path):
     pytest.importorskip("tensorboard")
-    policy = ResidualMPPIPolicy(prior, PendulumDynamics(), torque_penalty(2.0), config=CONFIG)
+    policy = ResidualMPPIPolicy(prior, torque_penalty(2.0), PendulumDynamics(), config=CONFIG)
     policy.reset(0)
     env = AddonRewardWrapper(gym.make("Pendulum-v1", max_episode_steps=5), torque_penalty(2.0))  # reports the add-on
     seen = []
@@ -128,6 +128,6 @@ def test_clear_errors(prior, tmp_path):
         PlanLogger(customized(prior), tmp_path / "b", formats=("csv",), log_every=0)
     with pytest.raises(TypeError, match="SB3 Logger or a folder"):
         PlanLogger(customized(prior), 3)
-    policy = ResidualMPPIPolicy(prior, PendulumDynamics(), torque_penalty(2.0), config=CONFIG)
+    policy = ResidualMPPIPolicy(prior, torque_penalty(2.0), PendulumDynamics(), config=CONFIG)
     with pytest.raises(ValueError, match="has not planned yet"):
         PlanLogCallback(policy, tmp_path / "c", formats=("csv",))({"i": 0, "reward": 0.0, "done": False}, {})

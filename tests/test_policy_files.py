@@ -56,7 +56,7 @@ def mlp_model():
 @pytest.fixture
 def saved(pendulum_sac, tmp_path):
     """A Pendulum policy with the exact model, saved."""
-    policy = ResidualMPPIPolicy(pendulum_sac, PendulumDynamics(), torque_penalty(2.0), config=CFG)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), PendulumDynamics(), config=CFG)
     return policy, policy.save(tmp_path / "policy")
 
 
@@ -83,7 +83,7 @@ def rehash(members, name):
 @pytest.mark.parametrize("model", ["analytic", "mlp"])
 def test_a_saved_then_loaded_policy_plans_bit_identically(pendulum_sac, tmp_path, model):
     dynamics = PendulumDynamics() if model == "analytic" else mlp_model()
-    policy = ResidualMPPIPolicy(pendulum_sac, dynamics, torque_penalty(2.0), config=CFG)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), dynamics, config=CFG)
     path = policy.save(tmp_path / "policy")
     assert path == tmp_path / "policy.zip"  # SB3's convention: .zip appended
     loaded = ResidualMPPIPolicy.load(tmp_path / "policy", torque_penalty(2.0), env=gym.make("Pendulum-v1"))
@@ -113,7 +113,7 @@ def test_normalized_prior_and_safe_action_round_trip_with_nothing_unpickled(pend
     vec.obs_rms.mean, vec.obs_rms.var = np.array([0.2, -0.1, 0.5]), np.array([0.5, 0.8, 4.0])
     vec.training = False
     prior = SB3Prior(pendulum_sac, vec_normalize=vec, boundary_eps=2e-3)
-    policy = ResidualMPPIPolicy(prior, mlp_model(), torque_penalty(2.0), config=CFG, safe_action=np.array([0.5]))
+    policy = ResidualMPPIPolicy(prior, torque_penalty(2.0), mlp_model(), config=CFG, safe_action=np.array([0.5]))
     path = policy.save(tmp_path / "normalized.zip")
 
     def forbidden(*args, **kwargs):
@@ -144,7 +144,7 @@ def test_a_dict_observation_policy_round_trips(tmp_path):
         return -(next_obs["achieved_goal"] - next_obs["desired_goal"]).norm(dim=-1)
 
     config = MPPIConfig(horizon=3, samples=32, noise_std=0.3)
-    policy = ResidualMPPIPolicy(load_prior("pointmaze_sac"), load_dynamics("pointmaze_mlp"), goal_reward, config=config)
+    policy = ResidualMPPIPolicy(load_prior("pointmaze_sac"), goal_reward, load_dynamics("pointmaze_mlp"), config=config)
     loaded = ResidualMPPIPolicy.load(policy.save(tmp_path / "maze"), goal_reward)
     space = policy.observation_codec.space
     assert loaded.observation_codec.space == space
@@ -158,7 +158,7 @@ def test_a_policy_without_a_prior_round_trips(tmp_path):
     full = MPPIConfig(horizon=3, samples=16, noise_std=0.5, objective="full")
     space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
     policy = ResidualMPPIPolicy(
-        None, PendulumDynamics(), torque_penalty(), action_space=space, config=full, basic_reward=pendulum_reward,
+        None, torque_penalty(), PendulumDynamics(), action_space=space, config=full, basic_reward=pendulum_reward,
         observation_space=SPACE,
     )  # fmt: skip
     loaded = ResidualMPPIPolicy.load(policy.save(tmp_path / "full"), torque_penalty(), basic_reward=pendulum_reward)
@@ -172,7 +172,7 @@ def test_a_missing_reward_is_a_clear_error(saved, pendulum_sac, tmp_path):
     with pytest.raises(MissingComponentError, match=r"addon_reward=.*TorquePenalty\(weight=2.0\)"):
         ResidualMPPIPolicy.load(path)
     guided = MPPIConfig(horizon=3, samples=16, objective="guided")
-    policy = ResidualMPPIPolicy(pendulum_sac, PendulumDynamics(), torque_penalty(), config=guided, basic_reward=pendulum_reward)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(), PendulumDynamics(), config=guided, basic_reward=pendulum_reward)
     path = policy.save(tmp_path / "guided")
     with pytest.raises(MissingComponentError, match=r"basic_reward=.*pendulum_reward"):
         ResidualMPPIPolicy.load(path, torque_penalty())
@@ -291,7 +291,7 @@ def test_nothing_is_unpickled_or_imported_from_a_file_unless_trusted(saved, tmp_
         ResidualMPPIPolicy.load(path, torque_penalty(2.0))
     assert not marker.exists()
 
-    outside = ResidualMPPIPolicy(policy.planner.prior, StillPendulum(), torque_penalty(2.0), config=CFG)
+    outside = ResidualMPPIPolicy(policy.planner.prior, torque_penalty(2.0), StillPendulum(), config=CFG)
     path = outside.save(tmp_path / "outside")
     with pytest.raises(UntrustedFileError, match=r"StillPendulum.*trusted=True"):
         ResidualMPPIPolicy.load(path, torque_penalty(2.0))
@@ -317,7 +317,7 @@ def test_what_is_code_is_refused_on_save_and_nothing_is_written(pendulum_sac, tm
         dynamics = lambda x, u: x  # noqa: E731
     else:
         dynamics = PendulumDynamics(g=9.81)
-    policy = ResidualMPPIPolicy(prior, dynamics, torque_penalty(), action_space=space, config=CFG, observation_space=SPACE)
+    policy = ResidualMPPIPolicy(prior, torque_penalty(), dynamics, action_space=space, config=CFG, observation_space=SPACE)
     with pytest.raises(TypeError, match=words):
         policy.save(tmp_path / "refused")
     assert list(tmp_path.iterdir()) == []

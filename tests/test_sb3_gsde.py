@@ -116,7 +116,7 @@ def test_gsde_squashed_boundary_actions_are_finite():
 
 def test_gsde_sac_prior_plans_in_the_wrapper():
     env = ResidualMPPIWrapper(
-        pendulum(), gsde_model(SAC), torque_penalty(), PendulumDynamics(), MPPIConfig(samples=32, horizon=3)
+        pendulum(), gsde_model(SAC), torque_penalty(), PendulumDynamics(), config=MPPIConfig(samples=32, horizon=3)
     )
     env.reset(seed=0)
     _, _, _, _, info = env.step(env.action_space.sample())

@@ -68,9 +68,9 @@ def test_model_whose_env_is_a_vecnormalize(trained, obs):
 def test_wrapper_and_policy_take_the_model_as_it_comes(trained, obs):
     model, venv = trained
     wrapper = ResidualMPPIWrapper(
-        gym.make("Pendulum-v1"), model, torque_penalty(), PendulumDynamics(), MPPIConfig(samples=16, horizon=2)
+        gym.make("Pendulum-v1"), model, torque_penalty(), PendulumDynamics(), config=MPPIConfig(samples=16, horizon=2)
     )
-    policy = ResidualMPPIPolicy(model, PendulumDynamics(), torque_penalty(), config=MPPIConfig(samples=16, horizon=2))
+    policy = ResidualMPPIPolicy(model, torque_penalty(), PendulumDynamics(), config=MPPIConfig(samples=16, horizon=2))
     for prior in (wrapper.planner.prior, policy.planner.prior):
         assert_acts_like_sb3(prior, model, venv, obs)
 
@@ -83,9 +83,9 @@ def test_vec_normalize_argument_on_a_model_without_env(trained, obs, tmp_path):
     assert "raw observations" in repr(as_prior(loaded))
     config = MPPIConfig(samples=16, horizon=2)
     wrapper = ResidualMPPIWrapper(
-        gym.make("Pendulum-v1"), loaded, torque_penalty(), PendulumDynamics(), config, vec_normalize=venv
+        gym.make("Pendulum-v1"), loaded, torque_penalty(), PendulumDynamics(), config=config, vec_normalize=venv
     )
-    policy = ResidualMPPIPolicy(loaded, PendulumDynamics(), torque_penalty(), config=config, vec_normalize=venv)
+    policy = ResidualMPPIPolicy(loaded, torque_penalty(), PendulumDynamics(), config=config, vec_normalize=venv)
     for prior in (as_prior(loaded, vec_normalize=venv), wrapper.planner.prior, policy.planner.prior):
         assert prior.statistics_source == "vec_normalize="
         assert_acts_like_sb3(prior, loaded, venv, obs)
@@ -93,7 +93,7 @@ def test_vec_normalize_argument_on_a_model_without_env(trained, obs, tmp_path):
 
 def test_a_saved_policy_keeps_the_statistics(trained, obs, tmp_path):
     model, venv = trained
-    policy = ResidualMPPIPolicy(model, PendulumDynamics(), torque_penalty(), config=MPPIConfig(samples=16, horizon=2))
+    policy = ResidualMPPIPolicy(model, torque_penalty(), PendulumDynamics(), config=MPPIConfig(samples=16, horizon=2))
     again = ResidualMPPIPolicy.load(policy.save(tmp_path / "policy"), torque_penalty())
     assert_acts_like_sb3(again.planner.prior, model, venv, obs)
 

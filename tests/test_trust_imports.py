@@ -140,7 +140,7 @@ def test_every_task_presets_reward_that_can_be_named_loads_without_trust():
 
 @pytest.fixture
 def saved_bundle(pendulum_sac, tmp_path):
-    policy = ResidualMPPIPolicy(pendulum_sac, PendulumDynamics(), torque_penalty(2.0), config=CONFIG)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), PendulumDynamics(), config=CONFIG)
     bundle = CustomizationBundle(policy, "Pendulum-v1", torque_penalty(2.0), env_kwargs={"max_episode_steps": 4})
     return bundle.save(tmp_path / "bundle")
 
@@ -232,7 +232,7 @@ def forge_policy(zip_path: Path, dynamics_import: str) -> None:
 
 def test_an_edited_policy_files_model_class_runs_no_gadget(pendulum_sac, tmp_path, marker):
     path, module = marker
-    policy = ResidualMPPIPolicy(pendulum_sac, PendulumDynamics(), torque_penalty(2.0), config=CONFIG)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), PendulumDynamics(), config=CONFIG)
     zip_path = policy.save(tmp_path / "policy")
     assert isinstance(ResidualMPPIPolicy.load(zip_path, torque_penalty(2.0)).dynamics, PendulumDynamics)
     gadgets = [target for target, _ in reward_gadgets(path, module)] + [

@@ -64,7 +64,7 @@ def test_tune_finds_a_config_whose_addon_beats_the_prior(pendulum):
 def test_tradeoff_objective_without_the_basic_reward(pendulum_sac):
     """An env factory and no basic reward: the stated trade-off, the prior scoring 0."""
     result = tune_config(
-        TuningProblem(lambda: gym.make("Pendulum-v1"), pendulum_sac, PendulumDynamics(), torque_penalty(2.0)),
+        TuningProblem(lambda: gym.make("Pendulum-v1"), pendulum_sac, torque_penalty(2.0), PendulumDynamics()),
         loglik_weight=0.01,
         trials=3,
         **FAST,
@@ -72,7 +72,7 @@ def test_tradeoff_objective_without_the_basic_reward(pendulum_sac):
     assert result.objective.startswith("tradeoff") and result.prior_value == 0.0
     assert result.value > 0  # more add-on per step than the prior at a log-likelihood cost worth less
     with pytest.raises(ValueError, match="needs the basic reward"):
-        problem = TuningProblem(lambda: gym.make("Pendulum-v1"), pendulum_sac, PendulumDynamics(), torque_penalty(2.0))
+        problem = TuningProblem(lambda: gym.make("Pendulum-v1"), pendulum_sac, torque_penalty(2.0), PendulumDynamics())
         tune_config(problem, objective="total")
     with pytest.raises(ValueError, match="needs prior, dynamics"):
         tune_config(lambda: gym.make("Pendulum-v1"))

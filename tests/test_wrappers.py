@@ -90,7 +90,7 @@ def test_evaluate_policy_on_a_dummy_vec_env(pendulum_sac):
 
 def test_policy_predict_batched_over_a_vec_env(pendulum_sac):
     venv = make_vec_env(lambda: gym.make("Pendulum-v1", max_episode_steps=10), n_envs=3, seed=0)
-    policy = ResidualMPPIPolicy(pendulum_sac, PendulumDynamics(), torque_penalty(), config=CFG)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(), PendulumDynamics(), config=CFG)
     obs = venv.reset()
     actions, state = policy.predict(obs)
     assert actions.shape == (3, 1) and state is None
@@ -104,7 +104,7 @@ def test_policy_predict_batched_over_a_vec_env(pendulum_sac):
 def test_policy_plans_the_same_as_the_wrapper(pendulum_sac):
     env = wrapped(pendulum_sac)
     obs, _ = env.reset(seed=5)
-    policy = ResidualMPPIPolicy(pendulum_sac, PendulumDynamics(), torque_penalty(2.0), config=CFG)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), PendulumDynamics(), config=CFG)
     policy.reset(5)
     action, _ = policy.predict(obs)
     np.testing.assert_allclose(env.step(action)[4]["executed_action"], action, rtol=1e-6)

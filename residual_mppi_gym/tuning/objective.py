@@ -21,13 +21,14 @@ import math
 import numbers
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from dataclasses import KW_ONLY, asdict, dataclass
+from typing import Any, Literal, cast
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from residual_mppi_gym.components import check_components, probe_components
 from residual_mppi_gym.errors import ResidualMPPIWarning
 from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.planner.config import MPPIConfig
@@ -316,11 +317,15 @@ class TuningProblem:
     (its prior, its default model, add-on, basic reward, ``ω`` and exact add-on); an env factory needs
     ``prior``, ``dynamics`` and ``addon_reward``.
 
+    ``source, prior, addon_reward, dynamics`` come in the wrapper's order
+    (``ResidualMPPIWrapper(env, prior, addon_reward, dynamics)``), the rest by keyword only; each part is
+    checked to be what its name says when the problem is made (:mod:`residual_mppi_gym.components`).
+
     Attributes:
         source: A task preset, or a callable returning the env.
         prior: The prior (an SB3 model or a ``PriorPolicy``); a task's shipped one if ``None``.
-        dynamics: The planning model, shared by all trials; a task's default if ``None``.
         addon_reward: ``r_R``; a task's if ``None``.
+        dynamics: The planning model, shared by all trials; a task's default if ``None``.
         basic_reward: The batched basic reward, where known (a task's if ``None``): its presence
             makes ``objective="auto"`` the full-task total, scored with the env's own reward.
         basic_weight: ``ω`` (a task's if ``None``, else 1).
@@ -329,8 +334,9 @@ class TuningProblem:
 
     source: Task | Callable[[], gym.Env]
     prior: Any = None
-    dynamics: Any = None
     addon_reward: RewardFn | None = None
+    dynamics: Any = None
+    _: KW_ONLY
     basic_reward: RewardFn | None = None
     basic_weight: float | None = None
     step_addon: StepFn | None = None
@@ -353,6 +359,8 @@ def make_problem(
 
     Raises:
         ValueError: a missing component, or ``episode_steps < 1``.
+        ComponentError: a part is plainly another's kind (a reward as ``dynamics``, ...), the message naming it.
+        ShapeError: on a Box env, the model or a reward returns the wrong shape on two probe rows.
     """
     spec = TuningProblem.of(spec)
     problem, prior, dynamics, addon_reward = spec.source, spec.prior, spec.dynamics, spec.addon_reward
@@ -382,6 +390,12 @@ def make_problem(
         raise ValueError(f"expected a Task preset or a callable returning a gymnasium.Env, got {type(problem).__name__}")
     if base_config is not None and not isinstance(base_config, MPPIConfig):
         raise ValueError(f"base_config must be an MPPIConfig, got {type(base_config).__name__}")
+    check_components(prior=prior, addon_reward=addon_reward, dynamics=dynamics, basic_reward=basic_reward, owner="TuningProblem")
+    base = base_config if base_config is not None else MPPIConfig()
+    observation_space, action_space = env.observation_space, env.action_space
+    if isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box):
+        probe_components(observation_space, action_space, dynamics, addon_reward, cast(torch.dtype, base.dtype),
+                         basic_reward=basic_reward, owner="TuningProblem", device=base.device)  # fmt: skip
     known = basic_reward is not None
     problem_ = Problem(
         label=label,
@@ -391,7 +405,7 @@ def make_problem(
         addon_reward=addon_reward,  # type: ignore[arg-type]  # checked above for a factory, the task's otherwise
         basic_reward=basic_reward,
         basic_weight=1.0 if basic_weight is None else float(basic_weight),
-        base=base_config if base_config is not None else MPPIConfig(),
+        base=base,
         step_addon=step_addon,
     )
     return problem_, known

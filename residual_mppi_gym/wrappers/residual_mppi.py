@@ -8,10 +8,9 @@ from typing import Any, Literal, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
-import torch
 
-from residual_mppi_gym.dynamics.base import is_stateful
-from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, ShapeError, SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.components import check_components, probe_components
+from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, SpaceMismatchError, UnsupportedSpaceError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.diagnostics import PlanDiagnostics
@@ -153,37 +152,6 @@ def termination_advice(config: MPPIConfig, tracked: bool) -> str:
     )
 
 
-def probe_components(
-    observation_space: gym.spaces.Box,
-    action_space: gym.spaces.Box,
-    dynamics: DynamicsFn | StatefulDynamics,
-    addon_reward: RewardFn,
-    dtype: torch.dtype,
-) -> None:
-    """Call a plain dynamics model and the add-on reward once on two rows; fail clearly on bad shapes.
-
-    Raises:
-        ShapeError: if the model's output is not ``(2, n)`` or the reward's not ``(2,)``.
-    """
-    n, m = observation_space.shape[0], action_space.shape[0]
-    obs = torch.as_tensor(np.clip(np.zeros(n), observation_space.low, observation_space.high), dtype=dtype).expand(2, n)
-    act = torch.as_tensor((action_space.low + action_space.high) / 2.0, dtype=dtype).expand(2, m)
-    with torch.inference_mode():
-        next_obs = obs
-        if not is_stateful(dynamics):
-            next_obs = dynamics(obs, act)
-            if not isinstance(next_obs, torch.Tensor) or next_obs.shape != (2, n):
-                got = tuple(next_obs.shape) if isinstance(next_obs, torch.Tensor) else type(next_obs).__name__
-                raise ShapeError(
-                    f"dynamics(obs, action) must map (N, {n}) observations and (N, {m}) actions to (N, {n}); "
-                    f"for N=2 it returned {got}. Is the model made for this env?"
-                )
-        reward = addon_reward(obs, act, next_obs)
-    if not isinstance(reward, torch.Tensor) or reward.shape != (2,):
-        got = tuple(reward.shape) if isinstance(reward, torch.Tensor) else type(reward).__name__
-        raise ShapeError(f"addon_reward(obs, action, next_obs) must return shape (N,) = (2,) for N=2 rows, got {got}")
-
-
 def check_model_spaces(
     dynamics: DynamicsFn | StatefulDynamics, observation_space: gym.spaces.Box, action_space: gym.spaces.Box
 ) -> None:
@@ -274,7 +242,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             the wrapper asks a stateful model for its state, ``initial_state(obs, env)`` with
             this wrapper's inner env, and plans from it. In a Dict env it maps flat ``(N, n)``
             rows to flat rows.
-        config: Planning hyperparameters.
+        config: Planning hyperparameters. This and every argument after it are keyword-only.
         basic_reward: ``r(obs, action, next_obs) -> (N,)`` for guided/full/valued objectives
             (dicts of tensors in a Dict env, like ``addon_reward``).
         nominal_from_action: If True, the action passed to ``step`` becomes the nominal's
@@ -306,6 +274,12 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     the *control cost dominates* when its spread over the samples
     (``info["plan"].score_spread["control_cost"]``) exceeds all other terms' together.
 
+    Raises (at construction):
+        ComponentError: an argument is plainly another's kind (a reward as ``dynamics``, a model
+            as ``addon_reward``, a prior in either place): the message names it and the swap
+            (:mod:`residual_mppi_gym.components`).
+        ShapeError: the model or a reward returns the wrong shape on two probe rows of the spaces.
+
     Raises (in ``step``):
         PriorError: the prior's action at the current observation is not finite (and no
             ``safe_action`` was given).
@@ -318,9 +292,9 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         prior: PriorPolicy | Any,
         addon_reward: RewardFn | DictRewardFn,
         dynamics: DynamicsFn | StatefulDynamics,
+        *,
         config: MPPIConfig | None = None,
         basic_reward: RewardFn | DictRewardFn | None = None,
-        *,
         nominal_from_action: bool = False,
         reward: RewardMode = "env",
         basic_weight: float | None = None,
@@ -367,6 +341,8 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         if not isinstance(config, MPPIConfig):
             hint = " (build one with MPPIConfig(**your_dict))" if isinstance(config, dict) else ""
             raise TypeError(f"config must be an MPPIConfig, got {type(config).__name__}{hint}")
+        check_components(prior=prior, addon_reward=addon_reward, dynamics=dynamics, basic_reward=basic_reward,
+                         owner="ResidualMPPIWrapper", prior_optional=config.objective == "full")  # fmt: skip
         prior_policy = None if config.objective == "full" and prior is None else as_prior(prior, vec_normalize=vec_normalize)
         if codec is not None:
             check_dict_components(codec, prior_policy, dynamics)
@@ -389,7 +365,8 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             observation_space=obs_space,
             terminated=planner_terminated,
         )
-        probe_components(obs_space, act_space, dynamics, planner_addon, self.planner.dtype)
+        probe_components(obs_space, act_space, dynamics, planner_addon, self.planner.dtype, basic_reward=planner_basic,
+                         device=self.planner.device)  # fmt: skip
         self.addon_reward = planner_addon
         self.nominal_from_action = nominal_from_action
         self.reward_mode = reward
