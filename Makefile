@@ -1,7 +1,8 @@
 # Two entry points, each doing its own idempotent set-up on a fresh machine:
 #   make demo   -- customize the shipped HalfCheetah prior with Residual-MPPI (about 3 minutes)
 #   make test   -- the whole test suite (what .ci/run calls, after make lint)
-#   make lint   -- ruff (check and format) and mypy (pyproject.toml's [tool.mypy]: strict for the core)
+#   make lint   -- ruff (check and format), mypy (pyproject.toml's [tool.mypy]: strict for the core) and vulture
+#                  (dead code, pyproject.toml's [tool.vulture])
 #   make docs   -- the site and its API reference (mkdocs.yml), warnings as errors; into site/
 PYTHON ?= python3
 VENV   ?= .venv
@@ -30,7 +31,7 @@ test: $(STAMP)
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 0; fi; exit $$rc
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check . && $(VENV)/bin/mypy
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check . && $(VENV)/bin/mypy && $(VENV)/bin/vulture
 
 docs: $(STAMP)
 	$(VENV)/bin/mkdocs build --strict --site-dir site

@@ -59,14 +59,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from residual_mppi_gym.trust import load_model_file, model_class
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.priors import sb3_files
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.priors.sb3 import SB3Prior
-from residual_mppi_gym.trust import DYNAMICS_CLASS, import_object
+from residual_mppi_gym.trust import DYNAMICS_CLASS, import_object, load_model_file, model_class
 from residual_mppi_gym.utils.integrity import CHECKSUM_KEY, content_digest, verify
 from residual_mppi_gym.utils.io import atomic_path
 from residual_mppi_gym.utils.pipeline import config_from_args, write_manifest

@@ -229,8 +229,8 @@ def load_dynamics(name: str, env: Any | None = None, device: str = "cpu") -> Any
         CorruptFileError: the file is unreadable, of an unknown format, or differs from what its
             manifest records (altered or damaged); the manifest is unreadable.
     """
-    from residual_mppi_gym.trust import load_model_file
     from residual_mppi_gym.errors import CorruptFileError
+    from residual_mppi_gym.trust import load_model_file
     from residual_mppi_gym.utils.integrity import verify_file
     from residual_mppi_gym.utils.pipeline import read_manifest
 

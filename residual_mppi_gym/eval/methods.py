@@ -209,10 +209,6 @@ def parse_methods(methods: str | Iterable[str]) -> tuple[Method, ...]:
     return tuple(METHODS[n] for n in dict.fromkeys(names))
 
 
-#: The planning hyperparameters a run may set instead of the task's (the paper's ablation axes).
-PLANNER_OVERRIDES: tuple[str, ...] = ("samples", "horizon", "temperature", "noise_std", "prior_weight")
-
-
 def planner_config(
     task: Task,
     method: Method,

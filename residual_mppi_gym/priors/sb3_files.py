@@ -63,8 +63,6 @@ from residual_mppi_gym.utils.spaces import space_to_dict
 SB3_FORMAT = "residual_mppi_gym.sb3_model/1"
 #: The format tag of a statistics ``.npz`` (:func:`save_vec_normalize_npz`).
 STATS_FORMAT = "residual_mppi_gym.vec_normalize/1"
-#: The file name of a prior's statistics.
-STATS_FILE = "vecnormalize.npz"
 
 _TRUST_HINT = (
     "SB3 model zips (their pickled 'data' entries) and pickles such as a VecNormalize .pkl can execute "
