@@ -9,6 +9,7 @@
 ``train-prior``             train a prior (:mod:`residual_mppi_gym.pipelines.train_prior`)
 ``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.pipelines.learn_dynamics`)
 ``tune``                    tune a task's planner (:mod:`residual_mppi_gym.tuning`)
+``bench-row``               the largest K a task's planner affords at ``--hz`` on this machine (:mod:`~.bench`)
 ``run BUNDLE``              replay a customization bundle
 ``upgrade PATH...``         rewrite your own files from before checksums, sealed (:mod:`residual_mppi_gym.eval.upgrade`)
 ==========================  ========================================================================
@@ -20,7 +21,8 @@ starts, ``K``·``T`` are checked against the memory available, and the env is bu
 ``--env-kwargs`` first. Set ``RESIDUAL_MPPI_DEBUG=1`` to get the traceback instead (for developers).
 
 One module per group of commands, each thin (parse, check, call the package, print): :mod:`~.harness`
-(``demo``, ``evaluate``, ``report``, ``pattern``, ``ablate``), :mod:`~.tune`, :mod:`~.files` (``run``, ``upgrade``);
+(``demo``, ``evaluate``, ``report``, ``pattern``, ``ablate``), :mod:`~.tune`, :mod:`~.bench` (``bench-row``),
+:mod:`~.files` (``run``, ``upgrade``);
 ``train-prior`` and ``learn-dynamics`` are the pipelines' own parsers; :mod:`~.common` holds what they share.
 """
 
@@ -29,6 +31,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+from residual_mppi_gym.cli.bench import bench_row_command
 from residual_mppi_gym.cli.common import _error
 from residual_mppi_gym.cli.files import run_command, upgrade_command
 from residual_mppi_gym.cli.harness import ablate_command, demo_command, evaluate_command, pattern_command, report_command
@@ -46,6 +49,7 @@ commands:
   train-prior   train a prior with checkpoints and a manifest
   learn-dynamics  learn a dynamics model from a prior: collect with exploration noise, train, held-out errors
   tune          choose σ, λ, ω′ (and K, T under --budget-ms) by short episodes; prints an MPPIConfig(...) line
+  bench-row     time a task's planner on this machine: the largest K whose p99 step keeps to --hz, and a deadline
   run BUNDLE    replay a customization bundle (CustomizationBundle.save): its env, prior, model, config, add-on
   upgrade PATH...  rewrite your files from before checksums, sealed (a file without a checksum is refused)
 """
@@ -73,6 +77,7 @@ COMMANDS = {
     "train-prior": _train_prior,
     "learn-dynamics": _learn_dynamics,
     "tune": tune_command,
+    "bench-row": bench_row_command,
     "run": run_command,
     "upgrade": upgrade_command,
 }
