@@ -28,6 +28,11 @@ class EpisodeResult:
         planning_ms: Mean planning time per step (0 for a plain policy).
         terminated: Whether the env ended the episode by termination (a fall, a goal), not by
             truncation or a step limit (``None``: not recorded, in files written before it was).
+        deadline_misses: Planned steps whose plan overran ``MPPIConfig.deadline_ms``
+            (``PlanDiagnostics.deadline_met`` false; ``None``: no deadline, or not recorded).
+        samples_used_median: Median over planned steps of the samples each plan scored (``None``:
+            no deadline, every plan scored its ``K``, or not recorded).
+        samples_used_min: The fewest samples a plan scored (0: a step fell back to the prior's plan).
     """
 
     seed: int
@@ -38,6 +43,14 @@ class EpisodeResult:
     metric: float
     planning_ms: float
     terminated: bool | None = None
+    deadline_misses: int | None = None
+    samples_used_median: float | None = None
+    samples_used_min: int | None = None
+
+    @property
+    def deadline_miss_rate(self) -> float | None:
+        """``deadline_misses / steps`` (``None`` without a deadline)."""
+        return None if self.deadline_misses is None else self.deadline_misses / max(self.steps, 1)
 
     def as_dict(self) -> dict[str, Any]:  # noqa: D102
         return asdict(self)
@@ -74,6 +87,8 @@ def run_episode(
     obs, _ = env.reset(seed=seed)
     basic = addon = 0.0
     metric_sum, steps, planning = 0.0, 0, 0.0
+    met: list[bool] = []  # per planned step under a deadline
+    used: list[int] = []
     done = False
     while not done:
         action = None if act is None else require_finite_action(act(obs), "the evaluated policy's action")
@@ -90,7 +105,11 @@ def run_episode(
             metric_sum += metric(obs, executed, next_obs, info)
         if on_step is not None:
             on_step(obs, executed, next_obs, info)
-        planning += info["plan"].planning_ms if "plan" in info else 0.0
+        plan = info.get("plan")
+        planning += plan.planning_ms if plan is not None else 0.0
+        if plan is not None and getattr(plan, "deadline_met", None) is not None:
+            met.append(bool(plan.deadline_met))
+            used.append(int(plan.samples_used))
         steps += 1
         obs, done = next_obs, terminated or truncated
     return EpisodeResult(
@@ -102,4 +121,7 @@ def run_episode(
         metric=metric_sum / steps if metric is not None else float("nan"),
         planning_ms=planning / steps,
         terminated=bool(terminated),
+        deadline_misses=met.count(False) if met else None,
+        samples_used_median=float(np.median(used)) if used else None,
+        samples_used_min=min(used) if used else None,
     )

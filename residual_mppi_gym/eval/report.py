@@ -41,6 +41,8 @@ from residual_mppi_gym.eval.rundir import read_episode, read_run
 from residual_mppi_gym.eval.tables import (
     STAT_FIELDS,
     _pooled,
+    deadline_rows,
+    deadline_table,
     ended_early,
     ended_early_table,
     episode_length,
@@ -128,6 +130,7 @@ def results_markdown(
     paired_greedy: Mapping[str, Mapping[str, float]] | None = None,
     times: Mapping[str, Any] | None = None,
     early: Mapping[str, Sequence[Sequence[int]]] | None = None,
+    deadline: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> str:
     """``results.md``: the run's settings, its table, the paired differences, the paper's numbers, the run time.
 
@@ -140,6 +143,8 @@ def results_markdown(
         times: :func:`~residual_mppi_gym.eval.run_time.run_time` of the run's episodes (its own section).
         early: :func:`ended_early` of the run's episodes: a section of its own when any episode
             ended early (not for a task whose report counts laps: its episodes end with them).
+        deadline: :func:`~residual_mppi_gym.eval.tables.deadline_rows` of the run's episodes: a section of its
+            own when a method planned under ``deadline_ms``.
     """
     task = task_named(identity.get("task"))
     hooks = task_report(task.name) if task is not None else TaskReport()
@@ -172,6 +177,16 @@ def results_markdown(
             "and steps.",
             "",
             ended_early_table(summary, early),
+        ]
+    if deadline:
+        lines += [
+            "",
+            "## Deadline",
+            "",
+            "Methods that planned under `deadline_ms`: the plans that overran it (p99 aims at the deadline plus one "
+            "block), and how many of the K samples the plans scored (0: a step executed the prior's plan).",
+            "",
+            deadline_table(summary, deadline),
         ]
     if paired:
         lines += [
@@ -299,6 +314,7 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     times = run_time(episodes, out)
     length = episode_length(identity)
     early = ended_early(episodes, length) if length is not None else None
+    deadline = deadline_rows(episodes)
     record = {
         "format": RESULTS_FORMAT,
         "identity": identity,
@@ -308,9 +324,10 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
         "run_time": times,
         "episode_length": length,
         "ended_early": early,
+        **({"deadline": deadline} if deadline else {}),
     }
     atomic_write_json(out / "results.json", _finite(record), default=None, sealed=True)
-    text = results_markdown(summary, identity, paired, paired_greedy, times, early)
+    text = results_markdown(summary, identity, paired, paired_greedy, times, early, deadline)
     atomic_write_bytes(out / "results.md", text.encode())
     if figures and summary:
         try:

@@ -250,3 +250,44 @@ def ended_early_table(summary: Mapping[str, Mapping[str, Any]], early: Mapping[s
         cells = ", ".join(f"{seed} ({steps})" for seed, steps in which) or "—"
         lines.append(f"| {_escape(row.get('label', label(method)))} | {row['n']} | {len(which)} | {cells} |")
     return "\n".join(lines)
+
+
+def deadline_rows(episodes: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """Per method planned under ``deadline_ms``: its plans that overran it and the samples its plans scored.
+
+    Only methods whose episodes recorded a deadline (``deadline_misses`` not ``None``) have a row:
+    ``{"episodes", "steps", "misses", "miss_rate", "episode_miss_rate_max", "samples_used_median", "samples_used_min"}``
+    (the median of the episodes' medians; the fewest any plan scored, 0 where a step fell back to the prior).
+    """
+    rows: dict[str, dict[str, Any]] = {}
+    for method, records in episodes.items():
+        timed = [r["result"] for r in records if r["result"].get("deadline_misses") is not None]
+        if not timed:
+            continue
+        steps = sum(int(r["steps"]) for r in timed)
+        misses = sum(int(r["deadline_misses"]) for r in timed)
+        rows[method] = {
+            "episodes": len(timed),
+            "steps": steps,
+            "misses": misses,
+            "miss_rate": misses / max(steps, 1),
+            "episode_miss_rate_max": max(int(r["deadline_misses"]) / max(int(r["steps"]), 1) for r in timed),
+            "samples_used_median": float(np.median([float(r["samples_used_median"]) for r in timed])),
+            "samples_used_min": min(int(r["samples_used_min"]) for r in timed),
+        }
+    return rows
+
+
+def deadline_table(summary: Mapping[str, Mapping[str, Any]], rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """Markdown of :func:`deadline_rows`: per method, its miss rate and the samples its plans scored."""
+    lines = [
+        "| Policy | episodes | planned steps | missed | miss rate | worst episode | samples used (median) | fewest |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for method, row in rows.items():
+        name = summary.get(method, {}).get("label", label(method))
+        lines.append(
+            f"| {_escape(name)} | {row['episodes']} | {row['steps']} | {row['misses']} | {100 * row['miss_rate']:.2f} % | "
+            f"{100 * row['episode_miss_rate_max']:.2f} % | {row['samples_used_median']:.4g} | {row['samples_used_min']} |"
+        )
+    return "\n".join(lines)
