@@ -38,10 +38,10 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.base import is_stateful
-from residual_mppi_gym.errors import ComponentError, ShapeError
+from residual_mppi_gym.errors import ComponentError, ShapeError, SpaceMismatchError
 from residual_mppi_gym.priors.base import PriorPolicy
 
-__all__ = ["DYNAMICS", "PRIOR", "REWARD", "check_components", "kind_of", "probe_components"]
+__all__ = ["DYNAMICS", "PRIOR", "REWARD", "check_components", "check_prior_spaces", "kind_of", "probe_components"]
 
 #: The kinds an argument can be told to be (:func:`kind_of`).
 PRIOR, DYNAMICS, REWARD = "prior", "dynamics model", "reward"
@@ -127,18 +127,40 @@ def _looks(obj: Any, kind: str) -> str:
     return LOOKS[kind].format(name=type(obj).__name__, signature=where)
 
 
-def _swap_hint(name: str, kinds: Mapping[str, str | None]) -> str:
+def _arg(name: str, names: Mapping[str, str] | None) -> str:
+    """How the caller spells argument ``name``: ``names[name]`` (e.g. a command line's ``--addon``), else ``name=``."""
+    return names[name] if names and name in names else f"{name}="
+
+
+def _bare(name: str, names: Mapping[str, str] | None) -> str:
+    return names[name] if names and name in names else name
+
+
+def _swap_hint(name: str, kinds: Mapping[str, str | None], names: Mapping[str, str] | None) -> str:
     """Which other argument holds what ``name`` should (``"did you swap a and b?"``), or how to pass them."""
     wanted = EXPECTED[name][0]
     partners = [other for other, kind in kinds.items() if other != name and kind == wanted and EXPECTED[other][0] != kind]
     if partners:
         first, second = sorted((name, partners[0]), key=list(EXPECTED).index)
-        return f"did you swap {first} and {second}?"
+        return f"did you swap {_bare(first, names)} and {_bare(second, names)}?"
+    if names:
+        return "give each its own option (" + ", ".join(_arg(n, names) for n in EXPECTED) + ")"
     return "pass each by its keyword (prior=, addon_reward=, dynamics=, basic_reward=) to be sure which is which"
 
 
+def _prefix(owner: str) -> str:
+    return f"{owner}: " if owner else ""
+
+
 def check_components(
-    *, prior: Any, addon_reward: Any, dynamics: Any, basic_reward: Any = None, owner: str, prior_optional: bool = False
+    *,
+    prior: Any,
+    addon_reward: Any,
+    dynamics: Any,
+    basic_reward: Any = None,
+    owner: str,
+    prior_optional: bool = False,
+    names: Mapping[str, str] | None = None,
 ) -> None:
     """Refuse an argument that plainly is another argument's kind (a reward as ``dynamics=``, a model as a reward, ...).
 
@@ -150,8 +172,11 @@ def check_components(
         addon_reward: The ``addon_reward=`` argument.
         dynamics: The ``dynamics=`` argument.
         basic_reward: The ``basic_reward=`` argument, or ``None``.
-        owner: What was being built, for the message (``"ResidualMPPIWrapper"``, ``"TuningProblem"``, ...).
+        owner: What was being built, for the message (``"ResidualMPPIWrapper"``, ``"TuningProblem"``, ...; ``""``:
+            no prefix).
         prior_optional: Whether ``prior=None`` is allowed.
+        names: How the caller spells each argument, e.g. ``{"addon_reward": "--addon"}`` on a command line
+            (default: ``addon_reward=``).
 
     Raises:
         ComponentError: (a ``TypeError``) naming the argument, what it looks like, and the swap if another
@@ -166,17 +191,15 @@ def check_components(
             continue
         wanted, what = EXPECTED[name]
         kind, value = kinds[name], given[name]
+        arg = _arg(name, names)
         if kind is not None and kind != wanted:
-            raise ComponentError(f"{owner}: {name}= looks like {_looks(value, kind)}, but {name}= must be {what}; "
-                                 f"{_swap_hint(name, kinds)}")  # fmt: skip
+            raise ComponentError(f"{_prefix(owner)}{arg} looks like {_looks(value, kind)}, but {arg} must be {what}; "
+                                 f"{_swap_hint(name, kinds, names)}")  # fmt: skip
         if name != "prior" and not callable(value) and not is_stateful(value):
-            raise ComponentError(f"{owner}: {name}= must be {what}, got a {type(value).__name__}, which is not callable")
-    if "addon_reward" not in given:
-        raise ComponentError(f"{owner}: addon_reward= is required: {EXPECTED['addon_reward'][1]}")
-    if "dynamics" not in given:
-        raise ComponentError(f"{owner}: dynamics= is required: {EXPECTED['dynamics'][1]}")
-    if "prior" not in given and not prior_optional:
-        raise ComponentError(f"{owner}: prior= is required: {EXPECTED['prior'][1]}")
+            raise ComponentError(f"{_prefix(owner)}{arg} must be {what}, got a {type(value).__name__}, which is not callable")
+    for name in ("prior", "addon_reward", "dynamics"):
+        if name not in given and not (name == "prior" and prior_optional):
+            raise ComponentError(f"{_prefix(owner)}{_arg(name, names)} is required: {EXPECTED[name][1]}")
 
 
 def _probe_rows(
@@ -194,14 +217,14 @@ def _shape(value: Any) -> Any:
     return tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
 
 
-def _call(owner: str, name: str, fn: Callable[..., Any], *args: torch.Tensor) -> Any:
+def _call(owner: str, name: str, names: Mapping[str, str] | None, fn: Callable[..., Any], *args: torch.Tensor) -> Any:
     """``fn(*args)``; a ``TypeError`` of the call itself (wrong arguments) becomes a :class:`ComponentError` naming ``name``."""
     try:
         return fn(*args)
     except TypeError as exc:
-        call = "(obs, action)" if len(args) == 2 else "(obs, action, next_obs)"
+        call = "f(obs, action)" if len(args) == 2 else "r(obs, action, next_obs)"
         raise ComponentError(
-            f"{owner}: {name}= failed when called as {name}{call} on two probe rows of the env's spaces "
+            f"{_prefix(owner)}{_arg(name, names)} failed when called as {call} on two probe rows of the env's spaces "
             f"({type(exc).__name__}: {exc}); it must be {EXPECTED[name][1]}"
         ) from exc
 
@@ -216,6 +239,7 @@ def probe_components(
     basic_reward: Any = None,
     owner: str = "ResidualMPPIWrapper",
     device: torch.device | str = "cpu",
+    names: Mapping[str, str] | None = None,
 ) -> None:
     """Call a plain dynamics model and the rewards once on two rows of the (flat) spaces; fail clearly on bad shapes.
 
@@ -228,6 +252,7 @@ def probe_components(
         basic_reward: ``r`` on flat rows, or ``None``.
         owner: What was being built, for the message.
         device: The planner's device (the probe rows are made there).
+        names: How the caller spells each argument (:func:`check_components`).
 
     Raises:
         ShapeError: the model's output is not ``(2, n)`` or a reward's not ``(2,)``; when the shape is the other
@@ -239,24 +264,52 @@ def probe_components(
     with torch.inference_mode():
         next_obs = obs
         if not is_stateful(dynamics):
-            next_obs = _call(owner, "dynamics", dynamics, obs, act)
+            next_obs = _call(owner, "dynamics", names, dynamics, obs, act)
             if not isinstance(next_obs, torch.Tensor) or next_obs.shape != (2, n):
                 got = _shape(next_obs)
                 hint = "Is the model made for this env?"
                 if got == (2,):
-                    hint = "It returned one value per row, as a reward does: did you swap addon_reward and dynamics?"
+                    hint = (
+                        "It returned one value per row, as a reward does: "
+                        f"did you swap {_bare('addon_reward', names)} and {_bare('dynamics', names)}?"
+                    )
                 raise ShapeError(
-                    f"{owner}: dynamics(obs, action) must map (N, {n}) observations and (N, {m}) actions to (N, {n}); "
-                    f"for N=2 it returned {got}. {hint}"
+                    f"{_prefix(owner)}{_arg('dynamics', names)} f(obs, action) must map (N, {n}) observations and "
+                    f"(N, {m}) actions to (N, {n}); for N=2 it returned {got}. {hint}"
                 )
         rewards = [("addon_reward", addon_reward)] + ([("basic_reward", basic_reward)] if basic_reward is not None else [])
         for name, reward_fn in rewards:
-            reward = _call(owner, name, reward_fn, obs, act, next_obs)
+            reward = _call(owner, name, names, reward_fn, obs, act, next_obs)
             if not isinstance(reward, torch.Tensor) or reward.shape != (2,):
                 got = _shape(reward)
                 hint = ""
                 if got == (2, n) and kind_of(reward_fn) != REWARD:
-                    hint = f": it returned (N, n) rows, as a dynamics model does; did you swap {name} and dynamics?"
+                    first, second = _bare(name, names), _bare("dynamics", names)
+                    hint = f": it returned (N, n) rows, as a dynamics model does; did you swap {first} and {second}?"
                 raise ShapeError(
-                    f"{owner}: {name}(obs, action, next_obs) must return shape (N,) = (2,) for N=2 rows, got {got}{hint}"
+                    f"{_prefix(owner)}{_arg(name, names)} r(obs, action, next_obs) must return shape (N,) = (2,) for N=2 "
+                    f"rows, got {got}{hint}"
                 )
+
+
+def check_prior_spaces(
+    prior: PriorPolicy,
+    observation_space: gym.spaces.Box,
+    action_space: gym.spaces.Box,
+    *,
+    owner: str,
+    names: Mapping[str, str] | None = None,
+) -> None:
+    """A prior that states its spaces must read the env's observations and emit its actions (shapes).
+
+    Raises:
+        SpaceMismatchError: naming the argument and both shapes (e.g. the prior of another env).
+    """
+    stated = {"observation": prior.observation_space, "action": prior.action_space}
+    for what, expected in (("observation", observation_space), ("action", action_space)):
+        space = stated[what]
+        if isinstance(space, gym.spaces.Box) and tuple(space.shape) != tuple(expected.shape):
+            raise SpaceMismatchError(
+                f"{_prefix(owner)}{_arg('prior', names)} was made for {what}s of shape {tuple(space.shape)}, but the env's "
+                f"{what} space has shape {tuple(expected.shape)}: is it the prior of another env?"
+            )

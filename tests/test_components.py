@@ -126,13 +126,13 @@ def test_callables_of_no_plain_arity_are_told_by_the_shape_they_return(pendulum_
     def logged(*args, **kwargs):  # a decorator's wrapper hides the reward's (obs, action, next_obs)
         return upright(*args, **kwargs)
 
-    with pytest.raises(ComponentError, match=r"dynamics= failed when called as dynamics\(obs, action\).*missing 1 required"):
+    with pytest.raises(ComponentError, match=r"dynamics= failed when called as f\(obs, action\).*missing 1 required"):
         ResidualMPPIWrapper(env, pendulum_sac, torque_penalty(1.0), logged)
 
 
 def test_a_reward_of_the_wrong_shape_is_not_called_a_swap(pendulum_sac):
     """A plain three-argument reward returning rows is a bug in the reward, not a swapped model."""
-    with pytest.raises(ShapeError, match=r"addon_reward\(obs, action, next_obs\) must return shape \(N,\)") as caught:
+    with pytest.raises(ShapeError, match=r"addon_reward= r\(obs, action, next_obs\) must return shape \(N,\)") as caught:
         ResidualMPPIWrapper(gym.make("Pendulum-v1"), pendulum_sac, lambda x, u, x1: x1, PendulumDynamics())
     assert "swap" not in str(caught.value)
 
@@ -160,3 +160,16 @@ def test_the_packages_own_rewards_and_models_are_their_kind(pendulum_sac):
     assert kind_of(SplitStateDynamics) == DYNAMICS  # stateful: initial_state, step, observe
     assert kind_of(pendulum_sac) == PRIOR
     assert kind_of(torch.nn.Linear(3, 3)) is None  # forward(input): neither kind by its signature
+
+
+def test_a_tuning_problem_refuses_the_prior_of_another_env(pendulum_sac):
+    """The prior acting alone runs before any planner: its spaces are checked when the problem is made."""
+    from residual_mppi_gym.errors import SpaceMismatchError
+    from residual_mppi_gym.tuning import TuningProblem, compare_configs
+
+    def still(obs, action):
+        return obs
+
+    problem = TuningProblem(lambda: gym.make("MountainCarContinuous-v0"), pendulum_sac, torque_penalty(1.0), still)
+    with pytest.raises(SpaceMismatchError, match=r"TuningProblem: prior= was made for observations of shape \(3,\), .* \(2,\)"):
+        compare_configs(problem, {"row": GUIDED}, seeds=[0], episode_steps=3, progress=False)

@@ -8,7 +8,7 @@
 ``ablate``                  the paper's planning ablations: one hyperparameter varied, a figure
 ``train-prior``             train a prior (:mod:`residual_mppi_gym.pipelines.train_prior`)
 ``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.pipelines.learn_dynamics`)
-``tune``                    tune a task's planner (:mod:`residual_mppi_gym.tuning`)
+``tune``                    tune a planner: a task's, or a user env's by flags (:mod:`residual_mppi_gym.tuning`)
 ``bench-row``               the largest K a task's planner affords at ``--hz`` on this machine (:mod:`~.bench`)
 ``run BUNDLE``              replay a customization bundle
 ``upgrade PATH...``         rewrite your own files from before checksums, sealed (:mod:`residual_mppi_gym.eval.upgrade`)
@@ -48,7 +48,7 @@ commands:
   ablate        vary one planning hyperparameter (the paper's ablations): JSON and a figure
   train-prior   train a prior with checkpoints and a manifest
   learn-dynamics  learn a dynamics model from a prior: collect with exploration noise, train, held-out errors
-  tune          choose σ, λ, ω′ (and K, T under --budget-ms) by short episodes; prints an MPPIConfig(...) line
+  tune          choose σ, λ, ω′ (and K, T under --budget-ms) by short episodes, of a --task or your --env-id
   bench-row     time a task's planner on this machine: the largest K whose p99 step keeps to --hz, and a deadline
   run BUNDLE    replay a customization bundle (CustomizationBundle.save): its env, prior, model, config, add-on
   upgrade PATH...  rewrite your files from before checksums, sealed (a file without a checksum is refused)

@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from residual_mppi_gym.components import check_components, probe_components
+from residual_mppi_gym.components import check_components, check_prior_spaces, probe_components
 from residual_mppi_gym.errors import ResidualMPPIWarning
 from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.planner.config import MPPIConfig
@@ -396,11 +396,14 @@ def make_problem(
     if isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box):
         probe_components(observation_space, action_space, dynamics, addon_reward, cast(torch.dtype, base.dtype),
                          basic_reward=basic_reward, owner="TuningProblem", device=base.device)  # fmt: skip
+    prior_policy = as_prior(prior)
+    if isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box):
+        check_prior_spaces(prior_policy, observation_space, action_space, owner="TuningProblem")
     known = basic_reward is not None
     problem_ = Problem(
         label=label,
         env=gym.wrappers.TimeLimit(env, max_episode_steps=episode_steps),
-        prior=as_prior(prior),
+        prior=prior_policy,
         dynamics=dynamics,
         addon_reward=addon_reward,  # type: ignore[arg-type]  # checked above for a factory, the task's otherwise
         basic_reward=basic_reward,

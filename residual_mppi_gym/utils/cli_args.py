@@ -292,15 +292,34 @@ def check_planning_memory(
         )
 
 
+#: Library words a command can reach, and what its command line calls them (:func:`cli_words`): each phrase is the
+#: library's, and every command that can reach it has the flag (``--trusted``; ``--algo`` where a ``--prior`` path
+#: loads, learn-dynamics and tune; ``--simulator`` and ``--addon``, learn-dynamics; the search space's, the study's
+#: and the budget's, tune). tests/test_cli_errors.py runs a command line that reaches each.
+CLI_WORDS = (
+    ("trusted=True (--trusted on the command line)", "--trusted"),
+    ("trusted=True (--trusted)", "--trusted"),
+    ("trusted=True", "--trusted"),
+    ("which SB3 algorithm saved it is unknown; pass algo= (", "which SB3 algorithm saved it is unknown; pass --algo ("),
+    ("simulator=True ranks samples", "--simulator ranks samples"),
+    ("give addon= (the add-on reward r_R)", "give --addon (the add-on reward r_R)"),
+    # tune
+    ("give SearchSpace(noise_std=(low, high))", "give --noise-std-range LOW,HIGH"),
+    ("another study_name (--study-name)", "another --study-name"),
+    ("(more torch threads --threads, precision='bf16')", "(more torch threads --threads, precision='bf16' in --base)"),
+)
+
+
 def cli_words(message: str) -> str:
-    """A library message in command-line words: ``trusted=True`` is the ``--trusted`` flag there.
+    """A library message in command-line words: ``trusted=True`` is the ``--trusted`` flag there (:data:`CLI_WORDS`).
 
     Example:
         >>> cli_words("refusing to load x without trusted=True: pass trusted=True (--trusted on the command line) only ...")
         'refusing to load x without --trusted: pass --trusted only ...'
     """
-    message = message.replace("trusted=True (--trusted on the command line)", "--trusted")
-    return message.replace("trusted=True", "--trusted")
+    for library, command_line in CLI_WORDS:
+        message = message.replace(library, command_line)
+    return message
 
 
 #: Set to ``1`` to let a command's exception propagate with its traceback (for developers).
