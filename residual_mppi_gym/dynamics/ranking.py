@@ -326,7 +326,7 @@ def simulator_ranking(
     max_steps: int | None = None,
     top_k: int = 10,
     sample_seed: int = 0,
-    progress: bool = False,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Correlation and top-k gain share of each model against the true MuJoCo simulator (module docstring).
 
@@ -347,7 +347,7 @@ def simulator_ranking(
         max_steps: Steps per episode at most (``None``: the env's limit).
         top_k: ``k``.
         sample_seed: Seed of the action noise.
-        progress: Show a tqdm bar over the kept states.
+        progress: Show a tqdm bar over the kept states (on stderr; ``False``: none).
 
     Returns:
         :func:`summarize_samples`'s dict.
