@@ -44,3 +44,19 @@ def test_an_explicit_precision_is_kept_whatever_the_machine(monkeypatch):
     assert scope.resolve_precision("bf16", torch.device("cpu")) == "bf16"
     with pytest.raises(ValueError, match="precision"):
         MPPIConfig(precision="fp16")
+
+
+@pytest.mark.parametrize(("units", "expected"), [(True, "bf16"), (False, "fp32"), (None, "fp32")])
+def test_a_run_records_what_auto_resolved_to(monkeypatch, units, expected):
+    """run.json's planner precision is the resolved one, so runs on machines that resolve "auto" apart never mix."""
+    from residual_mppi_gym.eval.harness import EvalConfig
+    from residual_mppi_gym.eval.identity import run_identity
+    from residual_mppi_gym.eval.jobs import EvalSpec
+    from residual_mppi_gym.tasks import get_task
+
+    monkeypatch.setattr(scope, "cpu_has_bf16_units", lambda: units)
+    task = get_task("pendulum")
+    auto = run_identity(EvalConfig(EvalSpec("pendulum", precision="auto"), ("prior",), episodes=1), task, None)
+    assert auto["planner"]["precision"] == expected
+    fixed = run_identity(EvalConfig(EvalSpec("pendulum", precision="fp32"), ("prior",), episodes=1), task, None)
+    assert fixed["planner"]["precision"] == "fp32"

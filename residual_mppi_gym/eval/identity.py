@@ -16,6 +16,7 @@ import torch
 
 from residual_mppi_gym._version import __version__
 from residual_mppi_gym.eval.methods import METHODS, planner_config
+from residual_mppi_gym.nn.scope import resolve_precision
 from residual_mppi_gym.tasks import Task
 from residual_mppi_gym.utils.pipeline import package_versions
 
@@ -89,6 +90,8 @@ def run_identity(config: EvalConfig, task: Task, learned_model: Any | None) -> d
     for key in ("objective", "samples", "horizon"):  # samples and horizon sit at the top
         planner.pop(key)
     planner["dtype"] = str(planner["dtype"]).removeprefix("torch.")
+    # "auto" is recorded as what it resolved to here (bf16 or fp32), so runs on machines that resolve it apart never mix.
+    planner["precision"] = resolve_precision(str(planner["precision"]), torch.device(str(planner["device"])))
     needs_prior = any(m.needs_prior for m in methods)
     identity = {
         "task": task.name,

@@ -28,7 +28,7 @@ from residual_mppi_gym.eval.hooks import TaskReport
 from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, RL_BASELINES, Method, actor, build_env, planner_config
 from residual_mppi_gym.eval.rl_baselines import load_rl_baseline, model_file, parse_reference
 from residual_mppi_gym.eval.task_reports import task_report
-from residual_mppi_gym.nn.scope import PRECISIONS
+from residual_mppi_gym.nn.scope import AUTO, PRECISIONS
 from residual_mppi_gym.tasks import Task, get_task
 
 #: The first seed of the few-shot preparation's planner episodes; evaluation seeds stay below it.
@@ -82,8 +82,9 @@ class EvalSpec:
         env_kwargs: ``gym.make`` keywords over the task's own (a shifted simulator for a
             sim-to-sim check: ``{"vehicle": "dynamical"}``); the prior and the learned model
             stay the task's.
-        precision: ``"fp32"`` or ``"bf16"`` network forwards instead of the task's
-            (``MPPIConfig.precision``; docs/benchmarks.md says when bf16 pays).
+        precision: ``"fp32"``, ``"bf16"`` or ``"auto"`` network forwards instead of the task's
+            (``MPPIConfig.precision``; docs/benchmarks.md says when bf16 pays; ``run.json`` records what
+            ``"auto"`` resolved to on the machine that ran it).
         rl_baselines: The run folder of each trained baseline the run evaluates
             (``{"residual-sac": "DIR"}``, or ``"DIR@STEPS"`` for a checkpoint;
             :mod:`residual_mppi_gym.pipelines.train_rl_baseline` made it).
@@ -120,8 +121,8 @@ class EvalSpec:
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0):
                 raise ValueError(f"{name} must be None or a positive number, got {value!r}")
-        if self.precision is not None and self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be None (the task's) or one of {PRECISIONS}, got {self.precision!r}")
+        if self.precision is not None and self.precision not in (*PRECISIONS, AUTO):
+            raise ValueError(f"precision must be None (the task's) or one of {(*PRECISIONS, AUTO)}, got {self.precision!r}")
         if self.dynamics not in DYNAMICS_CHOICES:
             raise ValueError(f"dynamics must be one of {DYNAMICS_CHOICES}, got {self.dynamics!r}")
         if not isinstance(self.env_kwargs, Mapping) or not all(isinstance(k, str) for k in self.env_kwargs):

@@ -160,7 +160,8 @@ def results_markdown(
     if task is not None and task.description:
         lines += [f"Task: {task.description}.", ""]
     lines += [
-        f"Planning: K={identity.get('samples')}, T={identity.get('horizon')}, dynamics: {identity.get('dynamics')} "
+        f"Planning: K={identity.get('samples')}, T={identity.get('horizon')}, "
+        f"{(identity.get('planner') or {}).get('precision', 'fp32')}, dynamics: {identity.get('dynamics')} "
         f"(residual-fewshot: fine-tuned online; residual-sim: the true simulator). {length}. "
         f"Mean ± std over episodes (ddof=0); the same seeds for every method.",
         "",
