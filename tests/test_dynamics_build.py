@@ -145,3 +145,20 @@ def test_another_shipped_prior_collects_the_data_and_is_recorded(tmp_path):
     with pytest.raises(FileNotFoundError, match="no shipped prior called 'nope'"):
         build_dynamics(DynamicsBuildConfig(task="hopper", prior="nope"), tmp_path / "nope")
     assert not (tmp_path / "nope").exists()
+
+
+def test_an_ensemble_builds_from_the_same_data(tiny_build, tmp_path):
+    """``--members 2`` with ``--data`` of a single model's build: the same datasets, an EnsembleDynamics of 2 MLPs."""
+    from residual_mppi_gym.dynamics import EnsembleDynamics
+
+    _, data = tiny_build
+    before = (data / "train.npz").stat().st_mtime_ns
+    main([*TINY, "--members", "2", "--out", str(tmp_path), "--data", str(data)])
+    assert (data / "train.npz").stat().st_mtime_ns == before  # no new collection
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["model"].startswith("EnsembleDynamics of 2 MLPs") and manifest["config"]["members"] == 2
+    env = get_task("swimmer").make_env()
+    model = EnsembleDynamics.load(tmp_path / "model.pt", env=env)
+    heldout = TransitionDataset.load(data / "heldout.npz", env.observation_space, env.action_space)
+    assert model.size == 2
+    np.testing.assert_allclose(open_loop_error(model, heldout, 8), manifest["open_loop_error_per_step"], rtol=1e-5)

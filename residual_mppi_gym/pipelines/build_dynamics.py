@@ -46,7 +46,7 @@ import torch
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
 from residual_mppi_gym.pipelines.collection import collect_transitions, describe_data, describe_noise
-from residual_mppi_gym.pipelines.learn_dynamics import TRAINING_OPTIONS, LearnConfig, fit_dynamics
+from residual_mppi_gym.pipelines.learn_dynamics import TRAINING_OPTIONS, LearnConfig, fit_dynamics, model_kind
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_write_json
 from residual_mppi_gym.utils.pipeline import (
@@ -84,6 +84,9 @@ class DynamicsBuildConfig:
             :attr:`progress`.
         hidden: Hidden widths of the MLP (paper: 4×256).
         activation: Activation of the MLP (paper: Mish).
+        members: ``E``: 1 (default, the shipped models) builds one MLP; more build an
+            :class:`~residual_mppi_gym.dynamics.EnsembleDynamics` of ``E`` MLPs on bootstrap resamples of the same
+            training episodes (``--members E``; the same datasets, so ``--data`` can reuse a single model's).
         seed: Seed of the model's initial weights and of the training.
         torch_threads: ``torch.set_num_threads`` for the run.
         progress: Show tqdm progress bars.
@@ -102,6 +105,7 @@ class DynamicsBuildConfig:
     training: DynamicsTrainingConfig = BUILD_TRAINING
     hidden: tuple[int, ...] = (256, 256, 256, 256)
     activation: str = "mish"
+    members: int = 1
     seed: int = 0
     torch_threads: int = 1
     progress: bool = True
@@ -126,7 +130,9 @@ class DynamicsBuildConfig:
 
     def learn_config(self) -> LearnConfig:
         """The :class:`~residual_mppi_gym.pipelines.learn_dynamics.LearnConfig` of the model and its training."""
-        return LearnConfig(self.training, hidden=self.hidden, activation=self.activation, progress=self.progress)
+        return LearnConfig(
+            self.training, members=self.members, hidden=self.hidden, activation=self.activation, progress=self.progress
+        )
 
     def training_config(self) -> DynamicsTrainingConfig:
         """The :class:`DynamicsTrainingConfig` these settings describe."""
@@ -272,7 +278,7 @@ def build_dynamics(
         f"(exploration noise as in the paper), collection seed {config.collect_seed}",
         "env_id": task.env_id,
         "machine": f"{machine_description()}; {train_seconds:.0f} s of training",
-        "model": f"MLPDynamics, {hidden} {config.activation.capitalize()}, predicts \u0394obs with stored normalisation",
+        "model": f"{model_kind(model)}, {hidden} {config.activation.capitalize()}, predicts \u0394obs with stored normalisation",
         "open_loop_error_heldout": f"normalised MSE per step over {config.training.horizon} open-loop steps on "
         f"{len(heldout.episode_ids())} held-out noisy episodes (seed {config.heldout_seed}): "
         f"{[float(f'{e:.3g}') for e in error]}",

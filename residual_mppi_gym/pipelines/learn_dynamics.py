@@ -156,7 +156,7 @@ class LearnConfig:
         return dataclasses.replace(self.training, seed=seed, progress=self.progress)
 
 
-def _model_kind(model: Any) -> str:
+def model_kind(model: Any) -> str:
     """``"MLPDynamics"``, or ``"EnsembleDynamics of E MLPs"``, for the manifest."""
     if isinstance(model, EnsembleDynamics):
         return f"EnsembleDynamics of {model.size} MLPs (bootstrapped episodes, mean propagation)"
@@ -498,7 +498,7 @@ def save_learned(
         **about,
         "data": f"{report.train_transitions:,} transitions ({report.train_episodes} episodes), {report.noise}",
         "machine": f"{machine_description()}; {report.train_seconds:.0f} s of training",
-        "model": f"{_model_kind(model)}, {hidden} {model.activation.capitalize()}, predicts \u0394obs with stored normalisation",
+        "model": f"{model_kind(model)}, {hidden} {model.activation.capitalize()}, predicts \u0394obs with stored normalisation",
         "open_loop_error_heldout": f"normalised MSE per step over {report.horizon} open-loop steps on "
         f"{report.heldout_episodes} held-out episodes (never trained on): {[float(f'{e:.3g}') for e in report.open_loop_error]}; "
         f"zero-change model: {[float(f'{e:.3g}') for e in report.zero_model_error]}",
