@@ -147,6 +147,8 @@ def table(tmp: Path) -> list[tuple[list[str], str]]:
         ([*LEARN, "--out", f], "--out"),
         ([*LEARN, "--episode-steps", "0", "--out", out], "--episode-steps"),
         ([*LEARN, "--addon", "nosuch", "--out", out], "--addon"),
+        ([*LEARN, "--addon", "json:loads", "--out", out], "--trusted"),  # an unregistered MODULE:NAME runs its module
+        ([*LEARN, "--addon", "json:nosuch", "--trusted", "--out", out], "--addon"),
         # tune
         ([*TUNE, "--trials", "0"], "--trials"),
         ([*TUNE, "--seeds", "0-10000000000"], "--seeds"),

@@ -6,7 +6,6 @@ A prior (:func:`load_prior_argument`), what a manifest records of it (:func:`pri
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 from typing import Any
 
@@ -47,13 +46,21 @@ def prior_record(prior: str) -> dict[str, Any]:
     return {"path": str(path), "sha256": sha256_file(zip_file)}
 
 
-def addon_argument(text: str) -> Any:
+def addon_argument(text: str, *, trusted: bool = False) -> Any:
     """An add-on named on a command line: a task preset's name (its add-on) or ``MODULE:NAME`` of a reward function.
 
+    A ``MODULE:NAME`` the package registers as a reward (:func:`residual_mppi_gym.trust.registered_names`) loads
+    as it is; any other is imported only with ``trusted`` (``--trusted``: importing a module runs its code), as
+    ``residual-mppi tune`` does.
+
     Raises:
-        ValueError: neither names one.
+        ValueError: neither names one, or it cannot be imported.
+        UntrustedFileError: an unregistered ``MODULE:NAME`` without ``trusted``.
     """
+    from residual_mppi_gym.errors import CorruptFileError
     from residual_mppi_gym.tasks import TASKS
+    from residual_mppi_gym.trust import import_object
+    from residual_mppi_gym.utils.registry import REWARD
 
     if text in TASKS:
         return TASKS[text].addon_reward
@@ -61,9 +68,9 @@ def addon_argument(text: str) -> Any:
     if not sep or not module or not name:
         raise ValueError(f"--addon must be a task preset ({sorted(TASKS)}) or MODULE:NAME of a reward function, got {text!r}")
     try:
-        reward = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"--addon {text!r}: cannot import it ({type(exc).__name__}: {exc})") from None
+        reward = import_object(text, trusted=trusted, purpose=REWARD, source="--addon")
+    except CorruptFileError as exc:
+        raise ValueError(f"--addon {text!r}: cannot import it ({exc})") from None
     if not callable(reward):
         raise ValueError(f"--addon {text!r} is a {type(reward).__name__}, not a reward function r_R(obs, action, next_obs)")
     return reward

@@ -593,8 +593,9 @@ def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.Argumen
     parser.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of gym.make keywords")
     parser.add_argument("--prior", required=True, help="a shipped prior's name (e.g. pendulum_sac) or an SB3 model.zip / "
                         "prior folder (needs --trusted)")  # fmt: skip
-    parser.add_argument("--trusted", action="store_true", help="allow a --prior path: SB3 model zips unpickle entries and can "
-                        "execute code (only for files you made or trust)")  # fmt: skip
+    parser.add_argument("--trusted", action="store_true", help="allow a --prior path (SB3 model zips unpickle entries and can "
+                        "execute code) and an --addon MODULE:NAME the package does not register (importing runs its "
+                        "code): only for files you made or trust")  # fmt: skip
     parser.add_argument("--algo", default=None, help="the SB3 algorithm of a bare --prior model.zip (SAC, PPO, ...)")
     parser.add_argument("--steps", type=int, required=True, help="transitions to collect in all (training and held-out)")
     parser.add_argument("--out", required=True, type=output_dir, help="folder of model.pt and manifest.json")
@@ -660,7 +661,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         torch.set_num_threads(args.torch_threads)
         config = config_from_args(LearnConfig, args, progress=not args.no_progress)
-        addon = addon_argument(args.addon) if args.addon is not None else None
+        addon = addon_argument(args.addon, trusted=args.trusted) if args.addon is not None else None
         limit = {} if args.episode_steps is None else {"max_episode_steps": args.episode_steps}
         env = _check_env_arguments(args.env_id, args.env_kwargs, limit)
         _check_steps_memory(env, args.steps)
