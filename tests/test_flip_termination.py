@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, _env_factory
+from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig, env_factory
 from residual_mppi_gym.wrappers.termination import FlipTermination, root_up_z
 
 ANT = {"healthy_z_range": (0.2, float("inf")), "include_cfrc_ext_in_observation": False}  # the ant task's env
@@ -60,9 +60,9 @@ def test_training_puts_the_wrapper_inside_the_monitor():
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.monitor import Monitor
 
-    assert _env_factory(PriorTrainingConfig(env_id="Ant-v5")) == "Ant-v5"
+    assert env_factory(PriorTrainingConfig(env_id="Ant-v5")) == "Ant-v5"
     config = PriorTrainingConfig(env_id="Ant-v5", terminate_on_flip=True, flip_up_z=0.5, env_kwargs=ANT)
-    venv = make_vec_env(_env_factory(config), n_envs=1, seed=0, env_kwargs=config.env_kwargs)
+    venv = make_vec_env(env_factory(config), n_envs=1, seed=0, env_kwargs=config.env_kwargs)
     monitor = venv.envs[0]
     assert isinstance(monitor, Monitor) and isinstance(monitor.env, FlipTermination)
     assert monitor.env.min_up_z == 0.5

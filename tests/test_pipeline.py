@@ -108,7 +108,7 @@ def test_the_dynamics_builders_flags_and_defaults_are_what_they_were():
 
 def test_types_of_the_mapping(tmp_path):
     from residual_mppi_gym.pipelines.build_split import SplitBuildConfig
-    from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig
+    from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig
 
     parser = argparse.ArgumentParser()
     add_config_arguments(parser, SplitBuildConfig, choices={"policy": ("prior", "scripted")})

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from residual_mppi_gym.eval.maze import maze_episode_metrics
-from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
+from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig
+from residual_mppi_gym.pipelines.train_prior import train_prior
 from residual_mppi_gym.priors import SB3Prior
 from residual_mppi_gym.rewards.maze import GOAL_DISTANCE, HazardPenalty, sparse_reward
 from residual_mppi_gym.tasks import get_task

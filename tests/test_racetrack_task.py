@@ -11,7 +11,8 @@ from residual_mppi_gym.assets import ASSETS, NormalizedSB3Model, load_prior, loa
 from residual_mppi_gym.eval.harness import EvalConfig, episode_path, evaluate, read_episode
 from residual_mppi_gym.eval.jobs import EvalSpec
 from residual_mppi_gym.eval.racetrack import lap_metrics
-from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
+from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig
+from residual_mppi_gym.pipelines.train_prior import train_prior
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.model import KinematicCarModel
 from residual_mppi_gym.racing.rewards import ProgressReward

@@ -11,7 +11,8 @@ from residual_mppi_gym.assets import available_priors, load_prior, prior_manifes
 from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import PendulumDynamics
 from residual_mppi_gym.errors import CorruptFileError
-from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
+from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig
+from residual_mppi_gym.pipelines.train_prior import train_prior
 from residual_mppi_gym.rewards import WeightedSum
 from residual_mppi_gym.rewards.pendulum import pendulum_reward
 from residual_mppi_gym.tasks import get_task

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, _env_factory
+from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig, env_factory
 from residual_mppi_gym.wrappers import FlipTermination, TiltPenalty
 from residual_mppi_gym.wrappers.termination import root_up_z
 
@@ -52,14 +52,14 @@ def test_training_stacks_flip_and_tilt_inside_the_monitor():
     from stable_baselines3.common.monitor import Monitor
 
     config = PriorTrainingConfig(env_id="Ant-v5", tilt_penalty=0.25, env_kwargs=ANT)
-    venv = make_vec_env(_env_factory(config), n_envs=1, seed=0, env_kwargs=config.env_kwargs)
+    venv = make_vec_env(env_factory(config), n_envs=1, seed=0, env_kwargs=config.env_kwargs)
     monitor = venv.envs[0]
     assert isinstance(monitor, Monitor) and isinstance(monitor.env, TiltPenalty)
     assert monitor.env.weight == 0.25 and not isinstance(monitor.env.env, FlipTermination)
     venv.close()
 
     both = PriorTrainingConfig(env_id="Ant-v5", terminate_on_flip=True, tilt_penalty=1.0, env_kwargs=ANT)
-    venv = make_vec_env(_env_factory(both), n_envs=1, seed=0, env_kwargs=both.env_kwargs)
+    venv = make_vec_env(env_factory(both), n_envs=1, seed=0, env_kwargs=both.env_kwargs)
     shaped = venv.envs[0].env
     assert isinstance(shaped, TiltPenalty) and isinstance(shaped.env, FlipTermination)
     venv.close()

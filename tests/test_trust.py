@@ -101,7 +101,8 @@ def test_user_paths_need_trusted_and_nothing_runs_without_it(evil, tmp_path):
 
 
 def test_resume_loads_only_checkpoints_the_trainer_listed(tmp_path):
-    from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
+    from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig
+    from residual_mppi_gym.pipelines.train_prior import train_prior
 
     marker = tmp_path / "ran"
     ckpt = tmp_path / "out" / "checkpoints"

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from residual_mppi_gym.assets import prior_manifest
-from residual_mppi_gym.pipelines.train_prior import PriorTrainingConfig, train_prior
+from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig
+from residual_mppi_gym.pipelines.train_prior import train_prior
 from residual_mppi_gym.priors.loading import read_prior_folder
 from residual_mppi_gym.priors.warm_start import source_path
 from residual_mppi_gym.tasks import get_task

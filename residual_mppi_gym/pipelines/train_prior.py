@@ -77,17 +77,14 @@ manifest's evaluation runs on the env as it is.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
-import math
 import platform
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
@@ -99,6 +96,14 @@ from residual_mppi_gym.pipelines.prior_checkpoints import (
     _write_record,
     save_vec_normalize,
 )
+from residual_mppi_gym.pipelines.prior_config import (
+    HER_KWARGS,
+    PriorTrainingConfig,
+    TrainingHooks,
+    algo_discount,
+    env_factory,
+    policy_and_kwargs,
+)
 from residual_mppi_gym.pipelines.prior_evaluation import evaluate_prior, lap_summary
 from residual_mppi_gym.pipelines.replay_refill import (
     _INIT_FROM_FORMAT,
@@ -109,6 +114,12 @@ from residual_mppi_gym.pipelines.replay_refill import (
     _read_refills,
     _with_progress,
     refill_replay_buffer,
+)
+from residual_mppi_gym.pipelines.trainer_arguments import (
+    add_refill_argument,
+    add_resume_trust_argument,
+    check_training_arguments,
+    harden_training_arguments,
 )
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class  # algo_class: re-exported here too
 from residual_mppi_gym.utils import cli_args
@@ -124,181 +135,7 @@ from residual_mppi_gym.utils.pipeline import (
 )
 
 if TYPE_CHECKING:
-    from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.vec_env import VecNormalize
-
-_ALGOS = ALGOS
-#: The algorithms with a replay buffer (HER needs one).
-_OFF_POLICY = ("SAC", "TQC", "TD3", "DDPG")
-#: The HER settings of ``--her``.
-HER_KWARGS: dict[str, Any] = {"goal_selection_strategy": "future", "n_sampled_goal": 4}
-#: The keys a goal-conditioned (HER) observation space must have.
-GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
-
-
-@dataclass(frozen=True)
-class PriorTrainingConfig:
-    """How to train one prior.
-
-    Attributes:
-        env_id: Gymnasium id of the environment.
-        algo: SB3 (or sb3-contrib) algorithm name, one of SAC, TQC, PPO, A2C, TD3, DDPG.
-        total_steps: Environment steps to train for.
-        seed: Seed of the algorithm and the environment.
-        checkpoint_every: Steps between checkpoints (model and, for off-policy algorithms,
-            the replay buffer).
-        eval_episodes: Episodes of the deterministic policy for the manifest's return.
-        n_envs: Parallel environments (in one process, ``DummyVecEnv``).
-        env_kwargs: Keyword arguments of ``gym.make``.
-        algo_kwargs: Keyword arguments of the algorithm's constructor.
-        torch_threads: ``torch.set_num_threads`` for the training process.
-        normalize: Wrap the training envs in SB3's ``VecNormalize`` (observations) and save
-            its statistics as ``vecnormalize.npz`` beside the model.
-        normalize_reward: With ``normalize``, also scale rewards by a running std of the
-            discounted return (training only: it does not change what the policy reads).
-        her: Train with SB3's ``HerReplayBuffer`` (:data:`HER_KWARGS`); needs an off-policy
-            algorithm and a goal-conditioned ``Dict`` env (:data:`GOAL_KEYS`).
-        init_from: A prior to continue from (a warm start, see the module docstring): a
-            shipped prior's name (``"hopper_sac"``), or a prior folder or ``model.zip`` (that
-            one needs ``trusted``). Its networks (policy, critics and their targets, SAC's
-            entropy coefficient) and observation statistics start the fresh model; the replay
-            buffer and the optimizers start empty. ``None``: a model from scratch.
-        critic_warmup: Env steps from the start during which only the critic learns, the
-            actor held (:class:`~residual_mppi_gym.priors.warm_start.CriticWarmup`; off-policy
-            algorithms). A warm start needs it: updates on a nearly empty buffer undo the actor.
-        terminate_on_flip: End a training episode when the root body turns over
-            (:class:`~residual_mppi_gym.wrappers.termination.FlipTermination`; envs whose first
-            joint is free, such as Ant). The manifest's evaluation runs on the env as it is.
-        flip_up_z: With ``terminate_on_flip``, the z component of the root's up axis below which
-            the episode ends: 0 once it is tilted past 90°, 0.5 past 60° (sooner after the
-            actions that tipped it over).
-        tilt_penalty: Subtract ``tilt_penalty · (1 − up_z)`` from each training step's reward,
-            ``up_z`` the root's up-axis z (:class:`~residual_mppi_gym.wrappers.tilt.TiltPenalty`;
-            envs whose first joint is free): a cost that grows as the body leans, before a flip.
-            0: off. The manifest's evaluation runs on the env as it is.
-    """
-
-    env_id: str
-    algo: str = "SAC"
-    total_steps: int = 100_000
-    seed: int = 0
-    checkpoint_every: int = 25_000
-    eval_episodes: int = 10
-    n_envs: int = 1
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    algo_kwargs: dict[str, Any] = field(default_factory=dict)
-    torch_threads: int = 1
-    normalize: bool = False
-    normalize_reward: bool = False
-    her: bool = False
-    init_from: str | None = None
-    critic_warmup: int = 0
-    terminate_on_flip: bool = False
-    flip_up_z: float = 0.0
-    tilt_penalty: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.algo.upper() not in _ALGOS:
-            raise ValueError(f"algo must be one of {_ALGOS}, got {self.algo!r}")
-        if self.total_steps <= 0 or self.checkpoint_every <= 0:
-            raise ValueError(
-                f"total_steps and checkpoint_every must be positive, got {self.total_steps} and {self.checkpoint_every}"
-            )
-        if self.normalize_reward and not self.normalize:
-            raise ValueError("normalize_reward needs normalize=True (both are VecNormalize settings), got normalize=False")
-        if self.her and self.algo.upper() not in _OFF_POLICY:
-            raise ValueError(
-                f"her=True needs an off-policy algorithm with a replay buffer (one of {_OFF_POLICY}), got {self.algo!r}"
-            )
-        if self.critic_warmup < 0 or (self.critic_warmup and self.algo.upper() not in _OFF_POLICY):
-            raise ValueError(
-                f"critic_warmup must be 0 or, for an off-policy algorithm with an actor and a critic ({_OFF_POLICY}), "
-                f"a positive step count; got {self.critic_warmup} with algo={self.algo!r}"
-            )
-        if not -1.0 < self.flip_up_z < 1.0:
-            raise ValueError(f"flip_up_z must lie in (-1, 1) (the z of a unit axis), got {self.flip_up_z}")
-        if not (math.isfinite(self.tilt_penalty) and self.tilt_penalty >= 0.0):
-            raise ValueError(f"tilt_penalty must be a finite number >= 0 (0: off), got {self.tilt_penalty}")
-        if self.her and "replay_buffer_class" in self.algo_kwargs:
-            given = self.algo_kwargs["replay_buffer_class"]
-            raise ValueError(f"her=True sets the replay buffer itself, got algo_kwargs['replay_buffer_class']={given!r}")
-
-
-@dataclass(frozen=True)
-class TrainingHooks:
-    """What another trainer built on :func:`train_prior` changes (the RL baselines, :mod:`.rl_baselines`).
-
-    Attributes:
-        wrap_env: Wraps each training env (SB3's ``make_vec_env(wrapper_class=...)``, outside its
-            ``Monitor``) and the evaluation env: a new reward or action space.
-        prepare_model: Called on a freshly built model (not on one resumed from a checkpoint),
-            e.g. to initialise its networks.
-        callbacks: SB3 callbacks run beside the checkpointing one (fresh ones for each call).
-        manifest: Entries added to the manifest.
-    """
-
-    wrap_env: Callable[[gym.Env], gym.Env] | None = None
-    prepare_model: Callable[[Any], None] | None = None
-    callbacks: Sequence[Any] = ()
-    manifest: Mapping[str, Any] = field(default_factory=dict)
-
-
-def _gamma(cls: type[BaseAlgorithm], config: PriorTrainingConfig) -> float:
-    """The discount the algorithm will use (``VecNormalize``'s reward scaling tracks that return)."""
-    import inspect
-
-    default = inspect.signature(cls.__init__).parameters["gamma"].default
-    return float(config.algo_kwargs.get("gamma", default))
-
-
-def _policy_and_kwargs(cls: type[BaseAlgorithm], config: PriorTrainingConfig, venv: Any) -> tuple[str, dict[str, Any]]:
-    """The SB3 policy name for the env's observations and the algorithm's keyword arguments (HER's added).
-
-    Raises:
-        ValueError: ``her`` on an env whose observations are not a goal-conditioned ``Dict``.
-    """
-    space = venv.observation_space
-    policy = "MultiInputPolicy" if isinstance(space, gym.spaces.Dict) else "MlpPolicy"
-    kwargs = copy.deepcopy(dict(config.algo_kwargs))  # SB3 edits policy_kwargs in place (adds use_sde): not the config's
-    if not config.her:
-        return policy, kwargs
-    if not isinstance(space, gym.spaces.Dict) or not set(GOAL_KEYS) <= set(space.spaces):
-        got = sorted(space.spaces) if isinstance(space, gym.spaces.Dict) else type(space).__name__
-        raise ValueError(f"her=True needs a goal-conditioned Dict observation space with keys {list(GOAL_KEYS)}, got {got}")
-    from stable_baselines3 import HerReplayBuffer
-
-    kwargs["replay_buffer_class"] = HerReplayBuffer
-    kwargs["replay_buffer_kwargs"] = {**HER_KWARGS, **kwargs.get("replay_buffer_kwargs", {})}
-    if "learning_starts" not in kwargs:  # HER samples finished episodes only: wait for the first
-        import inspect
-
-        default = int(inspect.signature(cls.__init__).parameters["learning_starts"].default)
-        limit = venv.get_attr("spec", [0])[0].max_episode_steps or 0
-        kwargs["learning_starts"] = max(default, int(limit) * config.n_envs)
-    return policy, kwargs
-
-
-def _env_factory(config: PriorTrainingConfig) -> str | Callable[..., gym.Env]:
-    """What ``make_vec_env`` builds each training env from: the id, or with a flip or tilt option a factory.
-
-    The flip and tilt wrappers go inside SB3's ``Monitor``, so an episode the flip ends is one
-    the episode statistics count and the returns they log are the penalised training reward.
-    """
-    if not config.terminate_on_flip and not config.tilt_penalty:
-        return config.env_id
-
-    def make(**kwargs: Any) -> gym.Env:
-        from residual_mppi_gym.wrappers.termination import FlipTermination
-        from residual_mppi_gym.wrappers.tilt import TiltPenalty
-
-        env = gym.make(config.env_id, **kwargs)
-        if config.terminate_on_flip:
-            env = FlipTermination(env, min_up_z=config.flip_up_z)
-        if config.tilt_penalty:
-            env = TiltPenalty(env, weight=config.tilt_penalty)
-        return env
-
-    return make
 
 
 def _finished_manifest(out: Path, config: PriorTrainingConfig, hooks: TrainingHooks) -> dict[str, Any] | None:
@@ -370,7 +207,7 @@ def train_prior(
     _read_refills(ckpt_dir)  # a damaged record fails now, not after the training
     cls = algo_class(config.algo)
     venv = make_vec_env(
-        _env_factory(config), n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs, wrapper_class=hooks.wrap_env
+        env_factory(config), n_envs=config.n_envs, seed=config.seed, env_kwargs=config.env_kwargs, wrapper_class=hooks.wrap_env
     )
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
@@ -408,11 +245,11 @@ def train_prior(
                 "a checkpoint without its statistics cannot be resumed; remove the checkpoints or train without --normalize"
             )
         else:
-            normalizer = VecNormalize(venv, norm_obs=True, norm_reward=config.normalize_reward, gamma=_gamma(cls, config))
+            normalizer = VecNormalize(venv, norm_obs=True, norm_reward=config.normalize_reward, gamma=algo_discount(cls, config))
             if start is not None:
                 warm_start.copy_statistics(start, normalizer)
         venv = normalizer
-    policy, algo_kwargs = _policy_and_kwargs(cls, config, venv)
+    policy, algo_kwargs = policy_and_kwargs(cls, config, venv)
     refill = 0  # steps this run collects without updates into an empty buffer (a checkpoint without one)
     if latest is None:
         model = cls(policy, venv, seed=config.seed, verbose=0, **algo_kwargs)
@@ -569,75 +406,6 @@ def train_prior(
     return written
 
 
-def add_resume_trust_argument(parser: argparse.ArgumentParser) -> None:
-    """``--trusted``: resume from checkpoints the trainer's record does not list (every trainer's command line)."""
-    parser.add_argument(
-        "--trusted",
-        action="store_true",
-        help="resume from any checkpoint in OUT/checkpoints, also those the trainer's record does not list (SB3 checkpoints "
-        "and pickled replay buffers can execute code: only for folders you made)",
-    )
-
-
-def add_refill_argument(parser: argparse.ArgumentParser) -> None:
-    """``--refill-steps``: what a resume collects first when a checkpoint's replay buffer is gone."""
-    parser.add_argument(
-        "--refill-steps",
-        type=int,
-        default=DEFAULT_REFILL_STEPS,
-        help="resuming an off-policy checkpoint without its replay buffer: env steps collected with its policy, "
-        f"without updates, before training goes on (default {DEFAULT_REFILL_STEPS})",
-    )
-
-
-def harden_training_arguments(parser: argparse.ArgumentParser) -> None:
-    """Bounded types for the numeric options of a trainer's command line (every trainer's)."""
-    from residual_mppi_gym.utils.cli_args import harden, integer, non_negative, real, seed, threads
-
-    steps = integer(1, 10**10, why="environment steps")
-    types = {
-        "total_steps": steps,
-        "seed": seed,
-        "checkpoint_every": steps,
-        "eval_episodes": integer(1, 100_000),
-        "n_envs": integer(1, 1024, why="environments in this process"),
-        "torch_threads": threads,
-        "critic_warmup": integer(0, 10**10, why="environment steps"),
-        "flip_up_z": real(-1.0, 1.0, low_open=True, high_open=True, why="the z of a unit axis"),
-        "tilt_penalty": non_negative,
-        "refill_steps": integer(0, 10**10, why="environment steps"),
-    }
-    dests = {action.dest for action in parser._actions}
-    harden(parser, {k: v for k, v in types.items() if k in dests})
-
-
-def check_training_arguments(parser: argparse.ArgumentParser, config: PriorTrainingConfig, env_flag: str) -> None:
-    """Build the env once (``--env-id``, ``--env-kwargs``) and check ``--algo-kwargs`` names; ``parser.error`` if not."""
-    import inspect
-
-    try:
-        cli_args.registered_env_spec(config.env_id)
-    except ImportError as exc:
-        parser.error(f"argument {env_flag}: expected an importable module in {config.env_id!r}, got {exc}")
-    except gym.error.Error as exc:
-        parser.error(f"argument {env_flag}: expected a registered Gymnasium id, got {config.env_id!r} ({exc})")
-    try:
-        env = gym.make(config.env_id, **config.env_kwargs)
-    except (TypeError, ValueError, gym.error.Error) as exc:
-        parser.error(f"argument --env-kwargs: expected gym.make keywords {config.env_id} accepts, got {config.env_kwargs!r} "
-                     f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})")  # fmt: skip
-    env.close()
-    cls = algo_class(config.algo)
-    parameters = inspect.signature(cls.__init__).parameters
-    if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
-        unknown = sorted(set(config.algo_kwargs) - set(parameters) - {"self"})
-        if unknown:
-            parser.error(
-                f"argument --algo-kwargs: expected keywords of {cls.__name__}, got unknown {unknown} — "
-                f"its keywords: {', '.join(k for k in parameters if k not in ('self', 'policy', 'env'))}"
-            )
-
-
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> None:
     """Command-line entry point (``prog``: the program name its usage line shows)."""
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
@@ -645,7 +413,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> None:
     where.add_argument("--env-id", help="Gymnasium id")
     where.add_argument("--task", help="a task preset: its env id and env kwargs (e.g. ant: the paper's 27-dim Ant)")
     add_config_arguments(parser, PriorTrainingConfig, skip=("env_id",), flags={"total_steps": "--steps"},
-                         choices={"algo": _ALGOS})  # fmt: skip
+                         choices={"algo": ALGOS})  # fmt: skip
     parser.add_argument("--out", required=True, type=cli_args.output_dir, help="the run folder (model, checkpoints, manifest)")
     add_resume_trust_argument(parser)
     add_refill_argument(parser)

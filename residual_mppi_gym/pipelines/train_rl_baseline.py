@@ -66,14 +66,10 @@ from typing import Any, Literal
 import gymnasium as gym
 
 from residual_mppi_gym.errors import UntrustedFileError
+from residual_mppi_gym.pipelines.prior_config import PriorTrainingConfig, TrainingHooks
 from residual_mppi_gym.pipelines.replay_refill import DEFAULT_REFILL_STEPS
-from residual_mppi_gym.pipelines.train_prior import (
-    PriorTrainingConfig,
-    TrainingHooks,
-    add_refill_argument,
-    add_resume_trust_argument,
-    train_prior,
-)
+from residual_mppi_gym.pipelines.train_prior import train_prior
+from residual_mppi_gym.pipelines.trainer_arguments import add_refill_argument, add_resume_trust_argument
 from residual_mppi_gym.priors.warm_start import CriticWarmup  # (moved there; still importable from here)
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.base import Task
