@@ -33,6 +33,8 @@ class EpisodeResult:
         samples_used_median: Median over planned steps of the samples each plan scored (``None``:
             no deadline, every plan scored its ``K``, or not recorded).
         samples_used_min: The fewest samples a plan scored (0: a step fell back to the prior's plan).
+        effort: ``Σ_t Σ_i u_t,i²`` of the executed actions, in action units (``None``: not recorded, in
+            files written before it was): the control effort beside the add-on.
     """
 
     seed: int
@@ -46,6 +48,7 @@ class EpisodeResult:
     deadline_misses: int | None = None
     samples_used_median: float | None = None
     samples_used_min: int | None = None
+    effort: float | None = None
 
     @property
     def deadline_miss_rate(self) -> float | None:
@@ -87,6 +90,7 @@ def run_episode(
     obs, _ = env.reset(seed=seed)
     basic = addon = 0.0
     metric_sum, steps, planning = 0.0, 0, 0.0
+    effort = 0.0
     met: list[bool] = []  # per planned step under a deadline
     used: list[int] = []
     done = False
@@ -94,6 +98,7 @@ def run_episode(
         action = None if act is None else require_finite_action(act(obs), "the evaluated policy's action")
         next_obs, reward, terminated, truncated, info = env.step(action)
         executed = info.get("executed_action", action)
+        effort += float(np.square(np.asarray(executed, dtype=np.float64)).sum())
         basic += float(info.get("basic_reward", reward))
         if step_addon is not None:
             addon += float(step_addon(obs, executed, next_obs, info))
@@ -124,4 +129,5 @@ def run_episode(
         deadline_misses=met.count(False) if met else None,
         samples_used_median=float(np.median(used)) if used else None,
         samples_used_min=min(used) if used else None,
+        effort=effort,
     )

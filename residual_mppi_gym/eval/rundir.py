@@ -25,7 +25,13 @@ from residual_mppi_gym.utils.io import atomic_write_json
 RUN_FORMAT = "residual_mppi_gym.eval.run/1"
 #: The numbers every episode file's ``result`` holds (a file without one is not an episode). The
 #: optional ones, which files written before them lack, are :data:`OPTIONAL_RESULT_FIELDS`.
-OPTIONAL_RESULT_FIELDS: tuple[str, ...] = ("terminated", "deadline_misses", "samples_used_median", "samples_used_min")
+OPTIONAL_RESULT_FIELDS: tuple[str, ...] = (
+    "terminated",
+    "deadline_misses",
+    "samples_used_median",
+    "samples_used_min",
+    "effort",
+)
 RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(EpisodeResult) if f.name not in OPTIONAL_RESULT_FIELDS)
 
 

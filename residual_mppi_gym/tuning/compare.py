@@ -19,7 +19,14 @@ from residual_mppi_gym.tuning.objective import EpisodeScore, TuningProblem, chec
 
 PRIOR = "prior"
 #: The per-episode quantities a comparison reports, and their column labels.
-FIELDS = {"score": "score", "total": "total", "basic": "basic", "addon": "add-on", "deviation": "mean abs(u − ū)"}
+FIELDS = {
+    "score": "score",
+    "total": "total",
+    "basic": "basic",
+    "addon": "add-on",
+    "effort": "effort Σu²",
+    "deviation": "mean abs(u − ū)",
+}
 
 
 def mean_se(values: Sequence[float]) -> tuple[float, float]:
@@ -80,12 +87,12 @@ class Comparison:
         names = list(self.configs)
         pairs = [(b, names[0]) for b in names[1:]] + [(a, PRIOR) for a in names]
         if pairs:
-            diff_head = [f"paired difference ({n} seeds)", "score", "wins", "total", "add-on", "mean abs(u − ū)"]
+            diff_head = [f"paired difference ({n} seeds)", "score", "wins", "total", "add-on", "effort Σu²", "mean abs(u − ū)"]
             lines += ["", "| " + " | ".join(diff_head) + " |", "|" + "---|" * len(diff_head)]
             for a, b in pairs:
                 mean, se, wins = self.paired(a, b)
                 cells = [f"{a} − {b}", _pm(mean, se, sign=True), f"{wins}/{n}"]
-                cells += [_pm(*self.paired(a, b, f)[:2], sign=True) for f in ("total", "addon", "deviation")]
+                cells += [_pm(*self.paired(a, b, f)[:2], sign=True) for f in ("total", "addon", "effort", "deviation")]
                 lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines)
 

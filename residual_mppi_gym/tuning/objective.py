@@ -60,6 +60,8 @@ class EpisodeScore:
             prior's (0: the planner changed nothing).
         planning_ms: Mean planning time per step (0 for the prior).
         terminated: Whether the env ended the episode by termination (a fall) before the step limit.
+        effort: ``Σ_t Σ_i u_t,i²`` of the executed actions (action units): the control effort the add-on's
+            gain cost.
     """
 
     seed: int
@@ -71,6 +73,7 @@ class EpisodeScore:
     deviation: float
     planning_ms: float
     terminated: bool = False
+    effort: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:  # noqa: D102
         return asdict(self)
@@ -284,7 +287,7 @@ class Problem:
         gap, deviation = self._loglik_and_deviation(rows) if planned else (0.0, 0.0)
         return EpisodeScore(
             seed, result.steps, result.basic, result.addon, result.total, gap, deviation, result.planning_ms,
-            bool(result.terminated),
+            bool(result.terminated), float(result.effort or 0.0),
         )  # fmt: skip
 
     def prior_episode(self, seed: int) -> EpisodeScore:

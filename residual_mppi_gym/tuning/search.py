@@ -77,6 +77,8 @@ class TrialRow:
         deviation: Mean ``|u − ū|`` (0: the executed actions are the prior's).
         steps: Mean episode length over the seeds.
         terminated: Episodes that ended by termination (a fall), of the seeds.
+        effort: Mean ``Σ_t Σ_i u_t,i²`` of the executed actions (the control effort; ``nan`` in trials stored
+            before it was recorded).
     """
 
     number: int
@@ -95,6 +97,7 @@ class TrialRow:
     deviation: float
     steps: float = math.nan
     terminated: int = 0
+    effort: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -136,17 +139,17 @@ class TuneResult:
     def table(self) -> str:
         """The trials as a Markdown table: the prior alone first, the hand-picked row marked ``*``, the best in bold."""
         head = (
-            "| # | state | value | σ | λ | ω′ | K | T | plan ms | ms/step | total | add-on | mean abs(u − ū) | steps | "
-            "terminated |"
+            "| # | state | value | σ | λ | ω′ | K | T | plan ms | ms/step | total | add-on | effort Σu² | mean abs(u − ū) | "
+            "steps | terminated |"
         )
         lines = [head, "|" + "---|" * (head.count("|") - 1)]
         best = max((r.value for r in self.trials if r.state == "complete"), default=math.nan)
         prior = self.prior_episodes
-        total, addon = (float(np.mean([getattr(e, k) for e in prior])) for k in ("total", "addon"))
+        total, addon, effort = (float(np.mean([getattr(e, k) for e in prior])) for k in ("total", "addon", "effort"))
         n = len(prior)
         steps, ended = float(np.mean([e.steps for e in prior])), sum(e.terminated for e in prior)
         lines.append(
-            f"| prior | — | {self.prior_value:.4g} | — | — | — | — | — | — | — | {total:.4g} | {addon:.4g} | 0 | "
+            f"| prior | — | {self.prior_value:.4g} | — | — | — | — | — | — | — | {total:.4g} | {addon:.4g} | {effort:.4g} | 0 | "
             f"{steps:.4g} | {ended}/{n} |"
         )
         for r in self.trials:
@@ -166,6 +169,7 @@ class TuneResult:
                 _fmt(r.step_ms, ".3g"),
                 _fmt(r.total, ".4g"),
                 _fmt(r.addon, ".4g"),
+                _fmt(r.effort, ".4g"),
                 _fmt(r.deviation, ".3g"),
                 _fmt(r.steps, ".4g"),
                 f"{r.terminated}/{n}" if r.state == "complete" or not math.isnan(r.value) else "—",
@@ -262,7 +266,7 @@ def _row(trial: Any, budgeted: bool) -> TrialRow:
     episodes = attrs.get("episodes", [])
 
     def mean(key: str) -> float:
-        return float(np.mean([e[key] for e in episodes])) if episodes else math.nan
+        return float(np.mean([e.get(key, math.nan) for e in episodes])) if episodes else math.nan  # effort: nan in old studies
 
     name = trial.state.name.lower()
     state = {"pruned": "over budget" if attrs.get("over_budget") else "pruned", "fail": "failed"}.get(name, name)
@@ -283,6 +287,7 @@ def _row(trial: Any, budgeted: bool) -> TrialRow:
         deviation=mean("deviation"),
         steps=mean("steps"),
         terminated=sum(bool(e.get("terminated", False)) for e in episodes),
+        effort=mean("effort"),
     )
 
 

@@ -20,136 +20,19 @@ from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
 from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
+from residual_mppi_gym.wrappers.advice import (
+    control_cost_advice,
+    control_cost_dominates,
+    effort_advice,
+    effort_exceeds,
+    inert_advice,
+    is_inert,
+    outside_data_advice,
+    termination_advice,
+)
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 RewardMode = Literal["env", "addon", "total"]
-
-#: A plan is inert when one sample took (nearly) all the weight, an effective sample size below this, ...
-INERT_ESS = 1.05
-#: ... and no dimension of its first action moved from the nominal's by more than this share of σ.
-INERT_TOLERANCE = 1e-3
-
-
-def is_inert(plan: PlanDiagnostics, noise_std: np.ndarray) -> bool:
-    """Whether a plan kept the nominal's (the prior's) first action although the add-on varied.
-
-    True when one sample took all the weight (``effective_sample_size < INERT_ESS``), the
-    planned first action lies within ``INERT_TOLERANCE·σ`` of the nominal's in every dimension (so
-    that sample was the nominal, or one whose first action is the nominal's), and the add-on's
-    spread over the samples (``plan.score_spread["addon"]``) is not 0: the add-on had something to
-    say and the plan did not follow it. A low effective sample size alone is not inert: the
-    paper's MuJoCo rows execute the best of ``K`` samples (ESS ≈ 1) and change the actions a lot.
-    A fallback plan (no valid sample) is not inert (it has its own flag, ``plan.fallback``).
-    """
-    addon_spread = plan.score_spread.get("addon", plan.score_spread.get("reward", 0.0))
-    if plan.fallback or not addon_spread > 0 or not plan.effective_sample_size < INERT_ESS:
-        return False
-    return bool(np.all(np.abs(plan.action - plan.prior_action) <= INERT_TOLERANCE * noise_std))
-
-
-def control_cost_dominates(plan: PlanDiagnostics) -> bool:
-    """Whether the control cost's spread over the samples exceeds all the other score terms' spreads combined."""
-    spread = plan.score_spread
-    cost = spread.get("control_cost", 0.0)
-    others = sum(value for name, value in spread.items() if name != "control_cost")
-    return bool(cost > others)  # False when NaN (no valid sample)
-
-
-def _spreads(plan: PlanDiagnostics) -> str:
-    return ", ".join(f"{name} {value:.3g}" for name, value in plan.score_spread.items())
-
-
-def inert_advice(plan: PlanDiagnostics, config: MPPIConfig, steps: int) -> str:
-    """The inert warning's text: what happened, the score spreads against λ, what to change."""
-    spread = plan.score_spread
-    addon = spread.get("addon", spread.get("reward", 0.0))
-    others = {name: value for name, value in spread.items() if name not in ("addon", "reward")}
-    largest = max(others, key=lambda name: others[name], default=None)
-    text = (
-        f"the Residual-MPPI plan kept the prior's action for {steps} steps in a row: the customization does nothing "
-        f"(effective sample size {plan.effective_sample_size:.3f} of {config.samples}). Spread of each score term over "
-        f"the samples: {_spreads(plan)}; temperature λ = {config.temperature:.3g}. "
-    )
-    if largest == "log_prob" and others["log_prob"] > addon:
-        text += (
-            f"The prior's log-likelihood ω′·log π (spread {others['log_prob']:.3g}) outweighs the add-on's spread "
-            f"({addon:.3g}), so the unperturbed sample always wins: lower prior_weight ω′ (now {config.prior_weight:.3g}) "
-            f"towards ~{config.prior_weight * addon / others['log_prob']:.2g} (where the two spreads are equal) or lower "
-            "noise_std σ, and set temperature λ near the add-on's spread. "
-        )
-    elif largest == "control_cost" and others["control_cost"] > addon:
-        text += "The control cost outweighs the add-on: use control_cost='none', lower temperature λ or raise noise_std σ. "
-    else:
-        text += (
-            f"The add-on's spread ({addon:.3g}) is too small to move the plan: set temperature λ near it "
-            "(weights are exp(S/λ)), or raise noise_std σ so that samples differ more. "
-        )
-    return text + "See docs/quickstart.md, 'Diagnostics'. Warned once per episode; info['inert'] flags each such step"
-
-
-def control_cost_advice(plan: PlanDiagnostics, config: MPPIConfig, steps: int) -> str:
-    """The control-cost warning's text."""
-    term = (
-        "λ·Σ_t û_tᵀΣ⁻¹ε_t, the implicit action cost (λ/2)·uᵀΣ⁻¹u that pulls plans towards zero action"
-        if config.control_cost == "quadratic"
-        else "λ·Σ_t û_tᵀΣ⁻¹|ε_t|, which favours small perturbations where the prior's action is large"
-    )
-    return (
-        f"for {steps} steps in a row the control cost (control_cost={config.control_cost!r}: {term}) varied more over "
-        f"the samples than all other score terms together, so it, not the add-on, decides the plan. Spreads: "
-        f"{_spreads(plan)}. Use control_cost='none' "
-        "(the default: the plan then changes only where the add-on asks it to), or lower temperature λ or raise "
-        "noise_std σ (in exp(S/λ) the control cost weighs ûᵀΣ⁻¹ε whatever λ, and less as σ grows, while the other "
-        "terms weigh their spread/λ). See docs/quickstart.md, 'Diagnostics'. Warned once per episode; "
-        "info['control_cost_dominates'] flags each such step"
-    )
-
-
-#: The model is outside its data when the nominal's disagreement exceeds this many times the
-#: ensemble's own disagreement on its training data (``EnsembleDynamics.in_data_disagreement``).
-OUTSIDE_DATA_FACTOR = 3.0
-
-
-def outside_data_advice(plan: PlanDiagnostics, config: MPPIConfig, in_data: float | None) -> str | None:
-    """The outside-the-data warning's text, or ``None`` when the model is trusted where it plans.
-
-    Warned when the nominal's own rollout exceeds ``MPPIConfig.uncertainty_threshold`` (the plan
-    was gated to the prior's action), or, without a threshold, exceeds
-    :data:`OUTSIDE_DATA_FACTOR` times the model's disagreement on its training data.
-    """
-    if plan.disagreement is None:
-        return None
-    if plan.gated:
-        reason = f"above uncertainty_threshold={config.uncertainty_threshold:.3g}: this step executed the prior's action"
-    elif in_data is not None and in_data > 0 and plan.disagreement > OUTSIDE_DATA_FACTOR * in_data:
-        reason = (
-            f"{plan.disagreement / in_data:.1f}× its disagreement on its training data ({in_data:.3g}); "
-            "set MPPIConfig.uncertainty_threshold to execute the prior's action there"
-        )
-    else:
-        return None
-    return (
-        f"the dynamics model's members disagree about the prior's own plan (disagreement {plan.disagreement:.3g}, "
-        f"{reason}). The model is outside what it was trained on: its ranking of the samples is not to be trusted. "
-        "Collect data where the customized policy goes and retrain (docs/do_no_harm.md). Warned once per episode; "
-        "info['plan'].disagreement has every step's"
-    )
-
-
-def termination_advice(config: MPPIConfig, tracked: bool) -> str:
-    """The warning's text when an episode ends by termination (a fall) while the planner acts."""
-    if tracked:
-        how = f"the planner already scores terminations (termination={config.termination!r})"
-    else:
-        how = (
-            "the planner does not see terminations: pass terminated=(obs, action, next_obs) -> (N,) bool and "
-            "MPPIConfig(do_no_harm=True) (or termination='mask')"
-        )
-    return (
-        "the episode ended by termination (terminated=True) while Residual-MPPI planned: compare with the prior alone "
-        f"on the same seeds before trusting the customization; {how}. See docs/do_no_harm.md. Warned once per wrapper; "
-        "info['terminated_under_planning'] flags the step"
-    )
 
 
 def check_model_spaces(
@@ -375,6 +258,8 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self._noise_std = self.planner.noise_std.cpu().numpy()
         self._inert_run = self._dominance_run = 0
         self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
+        self._effort = [0.0, 0.0, 0]  # this episode's Σ‖u‖², Σ‖ū‖², planned steps
+        self._warned_effort = False
 
     def on_reset(self, seed: int | None) -> None:
         """A seeded reset also reseeds the planner, so seeded runs repeat exactly."""
@@ -383,6 +268,25 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self._warned_safe_action = False
         self._inert_run = self._dominance_run = 0
         self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
+        self._effort = [0.0, 0.0, 0]
+        self._warned_effort = False
+
+    def _track_effort(self, executed: np.ndarray, prior_action: np.ndarray) -> tuple[float, float]:
+        """This step's ``(Σ_i u_i², Σ_i ū_i²)``; warns once per episode when the sums' ratio passes EFFORT_FACTOR."""
+        effort = float(np.square(np.asarray(executed, dtype=np.float64)).sum())
+        prior = float(np.square(np.asarray(prior_action, dtype=np.float64)).sum())
+        if not np.isfinite(prior):  # a safe action replaced a broken prior: nothing to compare with
+            return effort, prior
+        self._effort[0] += effort
+        self._effort[1] += prior
+        self._effort[2] += 1
+        total, prior_total, steps = self._effort
+        limit = self.warn_after
+        if limit is not None and steps >= limit and not self._warned_effort and effort_exceeds(total, prior_total):
+            warnings.warn(effort_advice(total, prior_total, self.planner.config, int(steps)), ResidualMPPIWarning,
+                          stacklevel=3)  # fmt: skip
+            self._warned_effort = True
+        return effort, prior
 
     def _diagnose(self, plan: PlanDiagnostics, planned: bool) -> tuple[bool, bool]:
         """This step's ``(inert, control_cost_dominates)``; warns once per episode when one held ``warn_after`` steps."""
@@ -422,7 +326,9 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         """Plan from the current observation, execute the plan's first action.
 
         ``info`` gains ``incoming_action``, ``prior_action``, ``executed_action``,
-        ``addon_reward``, ``basic_reward``, ``plan``, a
+        ``addon_reward``, ``basic_reward``, ``effort`` and ``prior_effort`` (``Σ_i u_i²`` of the executed
+        action and of the prior's mode at the same state: a warning says when the episode's sums differ more
+        than ``EFFORT_FACTOR``-fold after ``warn_after`` steps), ``plan``, a
         :class:`~residual_mppi_gym.planner.PlanDiagnostics` (``plan.planning_ms``,
         ``plan.effective_sample_size``, ``plan.score_spread``, ``plan.fallback``, ...), and the
         flags ``inert`` and ``control_cost_dominates`` (see the class's *Diagnostics*) and
@@ -474,6 +380,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         flat_next = next_obs if codec is None else codec.flatten(next_obs)
         addon = transition_reward(self.addon_reward, obs, executed, flat_next, dtype=planner.dtype, device=planner.device)
         self.step_end(next_obs)
+        effort, prior_effort = self._track_effort(executed, plan.prior_action)
         info = dict(info)
         info.update(
             incoming_action=None if action is None else np.asarray(action),
@@ -486,6 +393,8 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             inert=inert,
             control_cost_dominates=dominates,
             terminated_under_planning=bool(terminated),
+            effort=effort,
+            prior_effort=prior_effort,
         )
         if terminated and self.warn_after is not None and not self._warned_termination:
             tracked = self.planner.terminated is not None
