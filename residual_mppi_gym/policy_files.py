@@ -61,7 +61,7 @@ import torch
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.priors import sb3_files
+from residual_mppi_gym.priors import sb3_files, statistics_files
 from residual_mppi_gym.priors.algorithms import ALGOS, algo_class
 from residual_mppi_gym.priors.base import PriorPolicy
 from residual_mppi_gym.priors.sb3 import SB3Prior
@@ -176,7 +176,7 @@ def _save_prior(prior: PriorPolicy | None, stage: Path) -> dict[str, Any] | None
         description, unnamed = None, str(exc)
     vec = prior._vec_normalize  # the statistics SB3Prior normalizes with (None: none)
     if vec is not None:
-        sb3_files.save_vec_normalize_npz(vec, stage / PRIOR_STATS)
+        statistics_files.save_vec_normalize_npz(vec, stage / PRIOR_STATS)
     return {
         "algo": algo,
         "sb3": description,
@@ -202,7 +202,7 @@ def _load_prior(entry: Any, folder: Path, source: str, *, trusted: bool, device:
             model = sb3_files.load_model_trusted(folder / PRIOR_ZIP, algo_cls, trusted=True, device=device)
         else:
             model = sb3_files.load_model_safely(folder / PRIOR_ZIP, algo_cls, entry["sb3"], device=device)
-        vec = sb3_files.load_vec_normalize(folder / PRIOR_STATS) if entry["vec_normalize"] else None
+        vec = statistics_files.load_vec_normalize(folder / PRIOR_STATS) if entry["vec_normalize"] else None
         return SB3Prior(
             model, vec_normalize=vec, deterministic_std=entry["deterministic_std"], boundary_eps=entry["boundary_eps"]
         )
@@ -441,7 +441,7 @@ def read_policy_file(
             (folder / name).parent.mkdir(parents=True, exist_ok=True)
             (folder / name).write_bytes(blob)
         prior = _load_prior(prior_entry, folder, source, trusted=trusted, device=config.device)
-        spaces_env = env if env is not None else sb3_files.StatsOnlyEnv(obs_space, act_space)
+        spaces_env = env if env is not None else statistics_files.StatsOnlyEnv(obs_space, act_space)
         dynamics = _load_dynamics(dynamics_entry, folder, source, spaces_env, trusted=trusted, device=config.device)
     return PolicyParts(
         prior=prior,

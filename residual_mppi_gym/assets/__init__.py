@@ -27,7 +27,7 @@ import numpy as np
 
 from residual_mppi_gym.priors import loading
 from residual_mppi_gym.priors.sb3 import SB3Prior
-from residual_mppi_gym.priors.sb3_files import load_vec_normalize as load_vec_normalize  # re-exported: statistics by path
+from residual_mppi_gym.priors.statistics_files import load_vec_normalize as load_vec_normalize  # re-exported: statistics by path
 
 ASSETS = Path(__file__).resolve().parent
 

@@ -27,7 +27,8 @@ from typing import Any
 from residual_mppi_gym.assets import NormalizedSB3Model
 from residual_mppi_gym.errors import CorruptFileError
 from residual_mppi_gym.priors.algorithms import algo_class
-from residual_mppi_gym.priors.sb3_files import load_model_trusted, load_vec_normalize, require_trusted
+from residual_mppi_gym.priors.sb3_files import load_model_trusted, require_trusted
+from residual_mppi_gym.priors.statistics_files import load_vec_normalize
 
 #: Files of an RL Zoo repo that are not the model.
 _NOT_THE_MODEL = {"train_eval_metrics.zip"}

@@ -154,11 +154,11 @@ def checkpoints(run: str | Path) -> list[tuple[int, Path]]:
 
 def load_checkpoint(path: Path, algo: str, *, trusted: bool) -> tuple[Any, Any | None]:
     """A training checkpoint and its statistics (``vecnormalize_<steps>_steps.npz`` beside it, if any)."""
-    from residual_mppi_gym.priors import sb3_files
+    from residual_mppi_gym.priors import loading, statistics_files
 
-    model, _, _ = sb3_files.load_user_files(path, algo, trusted=trusted)
+    model, _, _ = loading.load_user_files(path, algo, trusted=trusted)
     stats = path.with_name(path.name.replace("model_", "vecnormalize_").replace(".zip", ".npz"))
-    vec = sb3_files.load_vec_normalize(stats) if stats.exists() else None
+    vec = statistics_files.load_vec_normalize(stats) if stats.exists() else None
     return model, vec
 
 

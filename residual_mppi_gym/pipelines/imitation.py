@@ -370,7 +370,7 @@ def load_expert(config: ImitationConfig, *, trusted: bool = False) -> tuple[Any,
         FileNotFoundError: no such path, or no shipped prior of that name.
     """
     from residual_mppi_gym import assets
-    from residual_mppi_gym.priors.sb3_files import load_user_files
+    from residual_mppi_gym.priors.loading import load_user_files
 
     path = Path(config.expert)
     name = config.expert

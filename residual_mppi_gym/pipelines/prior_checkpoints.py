@@ -43,11 +43,11 @@ def _vec_normalize_checkpoint(ckpt_dir: Path, steps: int) -> Path:
 def save_vec_normalize(vec_normalize: Any, path: str | Path) -> None:
     """Write a ``VecNormalize``'s statistics and settings to ``path`` atomically.
 
-    A ``.npz`` path gets arrays (no pickle, :func:`residual_mppi_gym.priors.sb3_files.save_vec_normalize_npz`);
+    A ``.npz`` path gets arrays (no pickle, :func:`residual_mppi_gym.priors.statistics_files.save_vec_normalize_npz`);
     any other gets SB3's own pickle (``VecNormalize.save``), which needs ``trusted=True`` to load.
     """
     if Path(path).suffix == ".npz":
-        from residual_mppi_gym.priors.sb3_files import save_vec_normalize_npz
+        from residual_mppi_gym.priors.statistics_files import save_vec_normalize_npz
 
         save_vec_normalize_npz(vec_normalize, path)
         return

@@ -17,7 +17,7 @@ asset, which then loads with nothing unpickled.
 **Observation normalization** (``--normalize``): the training envs are wrapped in SB3's
 ``VecNormalize`` (observations only, unless ``--normalize-reward`` also scales rewards by a
 running return std). Its statistics are saved as arrays (no pickle,
-:func:`residual_mppi_gym.priors.sb3_files.save_vec_normalize_npz`) next to every checkpoint
+:func:`residual_mppi_gym.priors.statistics_files.save_vec_normalize_npz`) next to every checkpoint
 (``checkpoints/vecnormalize_<steps>_steps.npz``) and the final model (``vecnormalize.npz``,
 frozen: ``training=False``), restored on resume, and recorded in the manifest
 (``"vec_normalize": "vecnormalize.npz"``). The policy only ever sees normalized observations,
@@ -233,7 +233,7 @@ def train_prior(
     if config.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
-        from residual_mppi_gym.priors.sb3_files import read_vec_normalize_npz
+        from residual_mppi_gym.priors.statistics_files import read_vec_normalize_npz
 
         stats = _vec_normalize_checkpoint(ckpt_dir, latest[0]) if latest is not None else None
         if stats is not None and stats.exists():

@@ -1,4 +1,4 @@
-"""SB3 model files and ``VecNormalize`` statistics, loaded without running code from them.
+"""SB3 model zips, loaded without running code from them.
 
 **Why.** An SB3 ``model.zip`` stores some of its class parameters (the policy class, the
 spaces, schedules, buffers, ...) as base64 *cloudpickle* inside its ``data`` JSON, and SB3's
@@ -19,24 +19,16 @@ whatever the file says, so loading either from an untrusted source executes its 
   is read once into memory, so SB3 parses the very bytes that were checked. The ``.pth``
   entries (weights, optimizer states) are loaded by SB3 with ``torch.load(weights_only=True)``
   (SB3 >= 2.3; checked in 2.9.2's ``save_util.load_from_zip_file``), which unpickles no code.
-* :func:`save_vec_normalize_npz` / :func:`read_vec_normalize_npz`: the statistics as arrays in
-  an ``.npz`` (``obs_rms`` mean/var/count, ``ret_rms``, ``clip_obs``, ``clip_reward``, ``gamma``,
-  ``epsilon``, ``norm_obs``, ``norm_reward``, ``norm_obs_keys``, the spaces), read with
-  ``np.load(allow_pickle=False)`` and rebuilt into a real SB3 ``VecNormalize`` (over a
-  ``DummyVecEnv`` of stub envs with the right spaces), so code written for the pickled one keeps
-  working. The file carries a SHA-256 of its content (:mod:`residual_mppi_gym.utils.integrity`).
 
-**User paths.** Loading an SB3 zip or a ``.pkl`` from a path the package does not ship goes
-through SB3's own loader or ``pickle``; it needs ``trusted=True`` and raises
-:class:`~residual_mppi_gym.errors.UntrustedFileError` otherwise (:func:`require_trusted`;
-for a folder holding statistics, :func:`load_user_files`'s refusal names that file).
-An ``.npz`` of statistics never needs it: it cannot execute code. Which files a user folder
-holds (SB3's and RL Zoo's layouts, their ``vecnormalize.pkl``) is :mod:`~residual_mppi_gym.priors.folders`.
+**User paths.** Loading an SB3 zip from a path the package does not ship goes through SB3's own
+loader; it needs ``trusted=True`` and raises :class:`~residual_mppi_gym.errors.UntrustedFileError`
+otherwise (:func:`require_trusted`). The ``VecNormalize`` statistics beside a model are
+:mod:`~residual_mppi_gym.priors.statistics_files`; a user folder's files, found by
+:mod:`~residual_mppi_gym.priors.folders`, load through :func:`~residual_mppi_gym.priors.loading.load_user_files`.
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import io
 import json
@@ -51,20 +43,15 @@ import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.errors import CorruptFileError, UntrustedFileError
-from residual_mppi_gym.priors.algorithms import algo_class
 from residual_mppi_gym.priors.allowlists import BUFFER_CLASSES, policy_kwargs_from_plain, policy_kwargs_to_plain, to_plain
-from residual_mppi_gym.priors.folders import find_prior_files, stated_statistics
-from residual_mppi_gym.utils.integrity import seal, verify, verify_file
-from residual_mppi_gym.utils.io import atomic_path
-from residual_mppi_gym.utils.pipeline import read_manifest as read_sealed_manifest
+from residual_mppi_gym.utils.integrity import verify_file
 from residual_mppi_gym.utils.spaces import space_to_dict
 
 #: The format tag of a manifest's ``"sb3"`` section (:func:`describe_model`).
 SB3_FORMAT = "residual_mppi_gym.sb3_model/1"
-#: The format tag of a statistics ``.npz`` (:func:`save_vec_normalize_npz`).
-STATS_FORMAT = "residual_mppi_gym.vec_normalize/1"
 
-_TRUST_HINT = (
+#: Why a file that unpickles needs ``trusted=True``: the end of every refusal's message.
+TRUST_HINT = (
     "SB3 model zips (their pickled 'data' entries) and pickles such as a VecNormalize .pkl can execute "
     "arbitrary code when loaded; pass trusted=True (--trusted on the command line) only for files you made or trust"
 )
@@ -80,7 +67,7 @@ def require_trusted(path: str | os.PathLike[str], what: str, trusted: bool) -> N
         trusted: The caller's explicit permission.
     """
     if trusted is not True:
-        raise UntrustedFileError(f"refusing to load the {what} {os.fspath(path)!r} without trusted=True: {_TRUST_HINT}")
+        raise UntrustedFileError(f"refusing to load the {what} {os.fspath(path)!r} without trusted=True: {TRUST_HINT}")
 
 
 # -- spaces ------------------------------------------------------------------------------------
@@ -383,287 +370,3 @@ def load_model_trusted(path: str | os.PathLike[str], algo_cls: type[Any], *, tru
     if not Path(path).is_file():
         raise FileNotFoundError(f"expected an SB3 model zip at {os.fspath(path)!r}, got no such file")
     return algo_cls.load(path, device=device)
-
-
-# -- VecNormalize statistics ---------------------------------------------------------------------
-class StatsOnlyEnv(gym.Env):
-    """An env with only spaces: what a ``VecNormalize`` rebuilt from saved statistics wraps.
-
-    Args:
-        observation_space: The observation space the statistics were gathered in.
-        action_space: The action space of that env.
-    """
-
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
-
-    def __init__(self, observation_space: gym.Space[Any], action_space: gym.Space[Any]) -> None:
-        self.observation_space, self.action_space = observation_space, action_space
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:  # noqa: D102
-        raise RuntimeError("this VecNormalize holds saved statistics only; give it a real env with VecNormalize.set_venv")
-
-    def step(self, action: Any) -> Any:  # noqa: D102
-        raise RuntimeError("this VecNormalize holds saved statistics only; give it a real env with VecNormalize.set_venv")
-
-
-def _rms_payload(rms: Any) -> tuple[dict[str, np.ndarray], float]:
-    return {"mean": np.asarray(rms.mean, np.float64), "var": np.asarray(rms.var, np.float64)}, float(rms.count)
-
-
-def save_vec_normalize_npz(vec_normalize: Any, path: str | os.PathLike[str]) -> None:
-    """Write a ``VecNormalize``'s statistics and settings as arrays (no pickle), atomically.
-
-    Args:
-        vec_normalize: An SB3 ``VecNormalize`` (trained or frozen: its ``training`` is kept).
-        path: The ``.npz`` to write.
-    """
-    obs_space = vec_normalize.observation_space
-    keys: list[str] | None = None
-    arrays: dict[str, np.ndarray] = {}
-    counts: list[float] = []
-    if vec_normalize.norm_obs:
-        if isinstance(vec_normalize.obs_rms, Mapping):
-            keys = list(vec_normalize.obs_rms)
-            for i, key in enumerate(keys):
-                parts, count = _rms_payload(vec_normalize.obs_rms[key])
-                arrays |= {f"obs_{name}_{i}": value for name, value in parts.items()}
-                counts.append(count)
-        else:
-            parts, count = _rms_payload(vec_normalize.obs_rms)
-            arrays |= {f"obs_{name}": value for name, value in parts.items()}
-            counts.append(count)
-    ret, ret_count = _rms_payload(vec_normalize.ret_rms)
-    meta = {
-        "format": STATS_FORMAT,
-        "observation_space": space_description(obs_space),
-        "action_space": space_description(vec_normalize.action_space),
-        "num_envs": int(vec_normalize.num_envs),
-        "norm_obs": bool(vec_normalize.norm_obs),
-        "norm_reward": bool(vec_normalize.norm_reward),
-        "norm_obs_keys": None if vec_normalize.norm_obs_keys is None else list(vec_normalize.norm_obs_keys),
-        "obs_rms_keys": keys,
-        "obs_rms_count": counts,
-        "ret_rms": {"mean": float(ret["mean"]), "var": float(ret["var"]), "count": ret_count},
-        "clip_obs": float(vec_normalize.clip_obs),
-        "clip_reward": float(vec_normalize.clip_reward),
-        "gamma": float(vec_normalize.gamma),
-        "epsilon": float(vec_normalize.epsilon),
-        "training": bool(vec_normalize.training),
-    }
-    meta_json = json.dumps(meta, sort_keys=True)
-    sealed = seal({"meta": meta_json, **arrays})
-    with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as f:
-            entries: dict[str, Any] = {k: np.asarray(v) for k, v in sealed.items()}  # Any: numpy types savez's **kwds oddly
-            np.savez(f, **entries)
-
-
-def read_vec_normalize_npz(path: str | os.PathLike[str], venv: Any | None = None) -> Any:
-    """A real SB3 ``VecNormalize`` rebuilt from :func:`save_vec_normalize_npz`'s file, as saved.
-
-    Args:
-        path: The ``.npz``.
-        venv: The vectorized env to wrap (spaces checked); default a ``DummyVecEnv`` of
-            :class:`StatsOnlyEnv` stubs with the saved spaces (enough to normalize).
-
-    Raises:
-        CorruptFileError: the file is unreadable, altered, of another format, or inconsistent.
-        FileNotFoundError: no such file.
-    """
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            payload = {key: f[key] for key in f.files}
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # a damaged zip or a pickled array raise many types
-        raise CorruptFileError(f"{path} is not a readable VecNormalize statistics file ({type(exc).__name__}: {exc})") from exc
-    if "meta" not in payload or "sha256" not in payload:
-        raise CorruptFileError(
-            f"{path}: expected VecNormalize statistics with 'meta' and 'sha256' entries, got {sorted(payload)}"
-        )
-    body = {k: (str(v[()]) if k in ("meta", "sha256") else v) for k, v in payload.items()}
-    verify(body, path, "VecNormalize statistics")
-    try:
-        meta = json.loads(body["meta"])
-        if meta.get("format") != STATS_FORMAT:
-            raise ValueError(f"format {meta.get('format')!r}, expected {STATS_FORMAT!r}")
-        obs_space = space_from_description(meta["observation_space"], f"{path}'s observation space")
-        act_space = space_from_description(meta["action_space"], f"{path}'s action space")
-        if venv is None:
-            venv = DummyVecEnv([functools.partial(StatsOnlyEnv, obs_space, act_space) for _ in range(int(meta["num_envs"]))])
-        elif venv.observation_space != obs_space:
-            raise CorruptFileError(
-                f"{path}: statistics for observations in {obs_space}, got an env observing {venv.observation_space}"
-            )
-        vec = VecNormalize(
-            venv,
-            training=bool(meta["training"]),
-            norm_obs=bool(meta["norm_obs"]),
-            norm_reward=bool(meta["norm_reward"]),
-            clip_obs=float(meta["clip_obs"]),
-            clip_reward=float(meta["clip_reward"]),
-            gamma=float(meta["gamma"]),
-            epsilon=float(meta["epsilon"]),
-            norm_obs_keys=meta["norm_obs_keys"],
-        )
-        if vec.norm_obs:
-            keys, counts = meta["obs_rms_keys"], meta["obs_rms_count"]
-            targets: list[tuple[Any, str]] = (
-                [(vec.obs_rms, "")] if keys is None else [(vec.obs_rms[k], f"_{i}") for i, k in enumerate(keys)]
-            )
-            if keys is not None and sorted(keys) != sorted(vec.obs_rms):
-                raise ValueError(f"statistics for keys {keys}, the space normalizes {list(vec.obs_rms)}")
-            for (rms, suffix), count in zip(targets, counts, strict=True):
-                for name in ("mean", "var"):
-                    value = np.asarray(body[f"obs_{name}{suffix}"], dtype=np.float64)
-                    if value.shape != rms.mean.shape:
-                        raise ValueError(f"obs_{name}{suffix} has shape {value.shape}, the space needs {rms.mean.shape}")
-                    setattr(rms, name, value.copy())
-                rms.count = float(count)
-        vec.ret_rms.mean = np.float64(meta["ret_rms"]["mean"])
-        vec.ret_rms.var = np.float64(meta["ret_rms"]["var"])
-        vec.ret_rms.count = float(meta["ret_rms"]["count"])
-    except CorruptFileError:
-        raise
-    except (KeyError, TypeError, ValueError, json.JSONDecodeError, AssertionError) as exc:
-        raise CorruptFileError(f"{path} is not a VecNormalize statistics file ({type(exc).__name__}: {exc})") from exc
-    return vec
-
-
-def load_vec_normalize(path: str | os.PathLike[str], *, trusted: bool = False) -> Any:
-    """Saved ``VecNormalize`` statistics, frozen (``training=False``, ``norm_reward=False``).
-
-    An ``.npz`` (:func:`save_vec_normalize_npz`) loads without pickle and needs no trust; any
-    other file is read as an SB3 ``VecNormalize`` pickle, which needs ``trusted=True``.
-
-    Raises:
-        UntrustedFileError: a pickle without ``trusted=True``.
-        CorruptFileError: the file is unreadable or holds no ``VecNormalize``.
-        FileNotFoundError: no such file.
-    """
-    path = Path(path)
-    if path.suffix == ".npz":
-        vec = read_vec_normalize_npz(path)
-    else:
-        require_trusted(path, "VecNormalize pickle", trusted)
-        vec = _load_vec_normalize_pickle(path)
-    vec.training, vec.norm_reward = False, False
-    return vec
-
-
-def _load_vec_normalize_pickle(path: Path) -> Any:
-    import pickle
-
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    try:
-        with open(path, "rb") as f:
-            vec = pickle.load(f)
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # a damaged pickle raises many types
-        raise CorruptFileError(f"{path} is not a readable VecNormalize file ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(vec, VecNormalize):
-        raise CorruptFileError(f"{path} should hold an SB3 VecNormalize, got {type(vec).__name__}")
-    return vec
-
-
-# -- manifests -------------------------------------------------------------------------------------
-def verify_files(folder: Path, manifest: Mapping[str, Any], names: list[str], *, required: bool, source: str) -> None:
-    """Check ``names`` in ``folder`` against the manifest's ``"files"`` hashes.
-
-    Args:
-        folder: Where the files are.
-        manifest: The prior's manifest.
-        names: The files about to be loaded.
-        required: Every name must have a recorded hash (shipped priors); otherwise unrecorded
-            files are not checked.
-        source: What the manifest belongs to, for messages.
-
-    Raises:
-        CorruptFileError: a file's hash differs, or (``required``) is not recorded.
-    """
-    files = manifest.get("files") or {}
-    for name in names:
-        entry = files.get(name)
-        if not isinstance(entry, Mapping) or not isinstance(entry.get("sha256"), str):
-            if required:
-                raise CorruptFileError(
-                    f"{source}: its manifest records no SHA-256 for {name} (expected files[{name!r}]['sha256'])"
-                )
-            continue
-        verify_file(folder / name, entry["sha256"], f"{source} file {name}")
-
-
-def load_user_files(
-    path: str | os.PathLike[str], algo: str | None = None, *, trusted: bool = False, device: str = "cpu"
-) -> tuple[Any, Any | None, dict[str, Any] | None]:
-    """A prior from a user path: a model zip, or a folder in one of the layouts of :mod:`~residual_mppi_gym.priors.folders`.
-
-    The files load with SB3's own ``load`` (and ``pickle`` for a ``.pkl`` of statistics), so
-    ``trusted=True`` is required. A folder's manifest names the algorithm (``"algo"``) and the
-    statistics (``"vec_normalize"``); the hashes it records (``"files"``) are checked. Without a
-    manifest naming them, SB3's and RL Zoo's ``vecnormalize.pkl`` / ``vec_normalize.pkl`` (beside
-    the zip, or in RL Zoo's ``<EnvId>/`` folder beside it) are the statistics, and RL Zoo's
-    folder names give the algorithm: statistics are never left behind.
-
-    Args:
-        path: The zip or the folder.
-        algo: The algorithm (``"SAC"``, ``"PPO"``, ...); needed where neither a manifest nor
-            RL Zoo's layout names it.
-        trusted: The caller's statement that the files are theirs or trusted.
-        device: Torch device.
-
-    Returns:
-        ``(model, vec_normalize or None, manifest or None)``.
-
-    Raises:
-        UntrustedFileError: without ``trusted=True`` (nothing is unpickled; the message names
-            the statistics file the folder holds, if any).
-        FileNotFoundError: no model where expected, or statistics the manifest names are missing.
-        ValueError: no algorithm known, ``algo`` contradicts the manifest, or several candidate
-            statistics files.
-    """
-    path = Path(path)
-    if trusted is not True:
-        _refuse_untrusted(path)
-    files = find_prior_files(path)  # names only: nothing is opened
-    manifest = read_sealed_manifest(files.manifest) if files.manifest is not None else None  # JSON: no code runs
-    stats = stated_statistics(files, manifest)
-    stated = manifest.get("algo") if manifest else None
-    if algo is not None and stated is not None and str(algo).upper() != str(stated).upper():
-        raise ValueError(f"{path}: algo={algo!r} was given, its manifest says {stated!r}")
-    name = algo or stated or files.algo
-    if name is None:
-        raise ValueError(f"{path}: which SB3 algorithm saved it is unknown; pass algo= ('SAC', 'PPO', ...)")
-    stats_name = manifest.get("vec_normalize") if manifest else None
-    if manifest is not None:
-        names = [files.model.name, *([str(stats_name)] if stats_name else [])]
-        verify_files(files.folder, manifest, names, required=False, source=str(path))
-    model = load_model_trusted(files.model, algo_class(str(name)), trusted=trusted, device=device)
-    if stats is None:
-        return model, None, manifest
-    if not stats.exists():
-        raise FileNotFoundError(f"{path} was trained on normalized observations: expected {stats}, got no such file")
-    return model, load_vec_normalize(stats, trusted=trusted), manifest
-
-
-def _refuse_untrusted(path: Path) -> None:
-    """The :class:`UntrustedFileError` for a user prior path, naming the statistics file it holds, if any."""
-    try:  # only names and the manifest's JSON are read, to say what would be loaded
-        files = find_prior_files(path)
-        stats = stated_statistics(files, read_sealed_manifest(files.manifest) if files.manifest is not None else None)
-    except (OSError, ValueError, CorruptFileError):
-        stats = None
-    if stats is None:
-        require_trusted(path, "prior", False)
-        return
-    held = "arrays" if stats.suffix == ".npz" else "a pickle"
-    raise UntrustedFileError(
-        f"refusing to load the prior {os.fspath(path)!r} without trusted=True: it holds the VecNormalize statistics "
-        f"{os.fspath(stats)!r} ({held}) that its model {os.fspath(files.model)!r} was trained under, and would load them "
-        f"with it: {_TRUST_HINT}"
-    )

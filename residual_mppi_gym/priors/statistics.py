@@ -75,7 +75,7 @@ def frozen_copy(vec_normalize: Any) -> Any | None:
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from residual_mppi_gym.priors.sb3_files import StatsOnlyEnv
+    from residual_mppi_gym.priors.statistics_files import StatsOnlyEnv
 
     vec = require_vec_normalize(vec_normalize)
     if not vec.norm_obs:
