@@ -163,6 +163,7 @@ def table(tmp: Path) -> list[tuple[list[str], str]]:
         ([*TUNE, "--base", "MPPIConfig(samples=0)"], "--base"),
         ([*TUNE, "--base-samples", "16777216", "--storage", "sqlite:///" + str(tmp / "t.db")], "--base/--base-samples"),
         ([*TUNE, "--storage", "notaurl"], "--storage"),
+        ([*TUNE, "--auto-ranges", "--temperature-range", "1,2"], "--auto-ranges"),
         ([*TUNE, "--storage", "sqlite:///" + f + "/t.db"], "--storage"),
         (["tune", "--task", "nosuch"], "--task"),
         # run

@@ -238,6 +238,8 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
         parser.add_argument(
             f"--{name}-range", type=real_range(0.0), default=None, help=f"LOW,HIGH, log-uniform (default: {default})"
         )
+    parser.add_argument("--auto-ranges", action="store_true", help="λ and ω′ ranges centred on the problem's own score "
+                        "spreads, measured over the first seed's first planned steps (search_space='auto')")  # fmt: skip
     parser.add_argument("--base", default=None, help="the hand-picked row, an 'MPPIConfig(...)' line (default: the task's; "
                         "with --env-id: MPPIConfig()'s defaults)")  # fmt: skip
     parser.add_argument(
@@ -297,10 +299,17 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
                 raise ValueError(f"--base: objective={base.objective!r} scores the basic reward: give it as --basic MODULE:NAME")
         fields = ("samples", "horizons", "noise_std_range", "temperature_range", "prior_weight_range")
         chosen = {k.removesuffix("_range"): getattr(args, k) for k in fields if getattr(args, k) is not None}
-        search_space = SearchSpace(**chosen)
+        search_space: SearchSpace | str = SearchSpace(**chosen)
+        if args.auto_ranges:
+            if chosen:
+                key = next(iter(chosen))
+                flag = {"samples": "--samples", "horizons": "--horizons"}.get(key, f"--{key.replace('_', '-')}-range")
+                raise ValueError(f"--auto-ranges: expected no other range (it sets λ's and ω′'s), got {flag}")
+            search_space = "auto"
         cli_args.check_planning_memory(base.samples, base.horizon, *dims, flags="--base/--base-samples")
         if args.budget_ms is not None:
-            most = (max(search_space.samples), max(search_space.horizons))
+            grid = search_space if isinstance(search_space, SearchSpace) else SearchSpace()
+            most = (max(grid.samples), max(grid.horizons))
             cli_args.check_planning_memory(*most, *dims, flags="--samples/--horizons")
         storage = _storage(args.storage if args.storage is not None else f"sqlite:///runs/tune/{label}.db")
         if args.threads > 0:

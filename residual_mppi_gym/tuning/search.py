@@ -50,6 +50,7 @@ from residual_mppi_gym.tuning.objective import (
     resolve_objective,
 )
 from residual_mppi_gym.tuning.space import SearchSpace, config_line, parse_config_line
+from residual_mppi_gym.tuning.spreads import measure_spreads, spread_space
 
 #: Over-budget asks tolerated per wanted trial before giving up (each costs a cached lookup at most).
 _OVER_BUDGET_PER_TRIAL = 50
@@ -304,7 +305,7 @@ def tune_config(
     storage: str | None = None,
     study_name: str | None = None,
     seed: int = 0,
-    search_space: SearchSpace | None = None,
+    search_space: SearchSpace | str | None = None,
     timing_repeats: int = 5,
     progress: bool = True,
 ) -> TuneResult:
@@ -340,7 +341,9 @@ def tune_config(
         storage: An Optuna storage URL (``"sqlite:///runs/tune/x.db"``) to resume from; ``None``: in memory.
         study_name: The study's name; ``None``: the problem's name and a digest of the settings.
         seed: The TPE sampler's seed.
-        search_space: The ranges (:class:`SearchSpace`); σ's from the action box by default.
+        search_space: The ranges (:class:`SearchSpace`); σ's from the action box by default. ``"auto"``: ``λ`` and
+            ``ω′`` centred on the problem's own score spreads, measured over the first seed's first planned steps
+            with the base configuration (:mod:`residual_mppi_gym.tuning.spreads`).
         timing_repeats: Timed planning calls per ``(K, T)`` (their median is the timing).
         progress: Show a tqdm bar.
 
@@ -359,10 +362,13 @@ def tune_config(
     ):
         raise ValueError(f"budget_ms must be a positive number of milliseconds or None, got {budget_ms!r}")
     seeds = check_seeds(seeds, "seeds")
-    space = SearchSpace() if search_space is None else search_space
+    auto = isinstance(search_space, str) and search_space == "auto"
+    space = SearchSpace() if search_space is None or auto else search_space
     if not isinstance(space, SearchSpace):
-        raise ValueError(f"search_space must be a SearchSpace, got {type(space).__name__}")
+        raise ValueError(f"search_space must be a SearchSpace or 'auto', got {search_space!r}")
     prob, known = make_problem(problem, base_config=base_config, episode_steps=episode_steps)
+    if auto:  # λ and ω′ centred on the problem's own score spreads (tuning.spreads)
+        space = spread_space(measure_spreads(prob, seeds[0]), space)
     goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
     budgeted = budget_ms is not None
     space = _space_for(space, prob.base, prob.env.action_space, budgeted)

@@ -1,0 +1,82 @@
+"""``tune_config(..., search_space="auto")``: λ and ω′ centred on the problem's own score spreads (issue 41)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from residual_mppi_gym import MPPIConfig
+from residual_mppi_gym.errors import ResidualMPPIWarning
+from residual_mppi_gym.priors import TorchPrior
+from residual_mppi_gym.tuning import SearchSpace, TuningProblem, tune_config
+from residual_mppi_gym.tuning.objective import make_problem
+from residual_mppi_gym.tuning.spreads import LAMBDA_RATIO, RHO, Spreads, measure_spreads, spread_space
+
+
+class Line(gym.Env):
+    """``x' = x + 0.1 u``, ``u`` in [-2, 2]."""
+
+    observation_space = gym.spaces.Box(-10.0, 10.0, (1,), dtype=np.float32)
+    action_space = gym.spaces.Box(-2.0, 2.0, (1,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = np.zeros(1, np.float32)
+        return self.x.copy(), {}
+
+    def step(self, action):
+        self.x = (self.x + 0.1 * np.clip(action, -2, 2)).astype(np.float32)
+        return self.x.copy(), float(-(self.x[0] ** 2)), False, False, {}
+
+
+PRIOR = TorchPrior(lambda x: torch.distributions.Normal(-x, 0.5), action_space=Line.action_space)
+
+
+def model(x, u):
+    return x + 0.1 * u
+
+
+def goal(x, u, x1):
+    return -((x1[:, 0] - 1.0) ** 2)
+
+
+def _problem(prior_weight: float, addon=goal):
+    base = MPPIConfig(horizon=4, samples=64, noise_std=0.5, temperature=0.1, prior_weight=prior_weight, seed=0)
+    return make_problem(TuningProblem(Line, PRIOR, addon_reward=addon, dynamics=model), base_config=base, episode_steps=20)[0]
+
+
+def test_the_space_is_centred_on_the_spreads():
+    space = spread_space(Spreads(addon=2.0, log_prob=50.0, steps=20), SearchSpace())
+    assert space.temperature == pytest.approx(tuple(2.0 * r for r in LAMBDA_RATIO))
+    assert space.prior_weight == pytest.approx(tuple(2.0 / 50.0 * r for r in RHO))
+    assert space.noise_std is None and space.samples == SearchSpace().samples  # σ, K and T as the default
+
+
+def test_the_log_likelihoods_spread_is_measured_per_unit_of_prior_weight():
+    assert measure_spreads(_problem(0.1), seed=0).steps == 20
+    small, large = measure_spreads(_problem(0.1), seed=0, steps=1), measure_spreads(_problem(1.0), seed=0, steps=1)
+    assert small.addon > 0 and small.log_prob > 0
+    # one step from the same state with the same seeded samples: the add-on's spread is the same, log π's scales with ω′
+    assert large.addon == pytest.approx(small.addon, rel=1e-5)
+    assert large.log_prob == pytest.approx(small.log_prob, rel=1e-5)
+
+
+def test_an_add_on_that_never_varies_falls_back_to_the_default_ranges():
+    flat = _problem(0.1, addon=lambda x, u, x1: torch.zeros(x.shape[0]))
+    with pytest.warns(ResidualMPPIWarning, match="falls back to the default"):
+        space = spread_space(measure_spreads(flat, seed=0), SearchSpace())
+    assert space == SearchSpace()
+
+
+def test_tune_config_auto_searches_the_centred_ranges():
+    problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
+    base = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=0.1, prior_weight=0.1, seed=0)
+    result = tune_config(problem, base_config=base, search_space="auto", trials=3, episode_steps=10, seeds=(0,),
+                         progress=False)  # fmt: skip
+    spreads = measure_spreads(_problem(0.1), seed=0)
+    low, high = (spreads.addon * r for r in LAMBDA_RATIO)
+    assert all(low <= t.temperature <= high for t in result.trials if not t.hand_picked)
+    with pytest.raises(ValueError, match="a SearchSpace or 'auto'"):
+        tune_config(problem, base_config=base, search_space="wide", trials=1, episode_steps=5, seeds=(0,))
