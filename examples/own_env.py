@@ -3,6 +3,7 @@
 python examples/own_env.py                    # the budget the README's figures were measured with
 python examples/own_env.py --narrow           # the same, σ, λ, ω′ searched a decade or two around the guess
 python examples/own_env.py --quick            # the README block's small budget, then the held-out comparison (~1 min)
+python examples/own_env.py --zero-config      # no first guess, no ranges: MPPIConfig()'s defaults, search_space="auto"
 
 Pendulum-v1 stands in for an env the package knows nothing about: no task preset is used, only the
 shipped SAC as "your" prior, a model learned here (``learn_dynamics``), an add-on written here
@@ -22,7 +23,7 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
-from residual_mppi_gym import ResidualMPPIPolicy
+from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
 from residual_mppi_gym.assets import load_prior
 from residual_mppi_gym.dynamics import DynamicsTrainingConfig
 from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
@@ -56,6 +57,9 @@ def main() -> None:
     parser.add_argument("--holdout-seeds", default="100-109")
     parser.add_argument("--guess", default=GUESS, help="the first guess, an MPPIConfig(...) line")
     parser.add_argument("--narrow", action="store_true", help="σ in 0.1-1, λ in 0.1-10, ω′ in 0.01-10")
+    parser.add_argument("--zero-config", action="store_true", help="no first guess (MPPIConfig()'s defaults) and the "
+                        "ranges centred on the problem's own score spreads (search_space='auto')")  # fmt: skip
+    parser.add_argument("--compare", default=None, help="also compare this MPPIConfig(...) line on the held-out seeds")
     args = parser.parse_args()
     if args.quick:
         args.steps, args.train_steps, args.trials, args.episode_steps, args.seeds = 1600, 300, 4, 60, "0,1"
@@ -72,15 +76,20 @@ def main() -> None:
     learn = LearnConfig(training, hidden=hidden)
     model, report = learn_dynamics(make_env(), prior, steps=args.steps, held_out=0.25, config=learn, addon=one_way)  # 3.
     print(report.summary(), f"\n[{time.time() - started:.0f} s]")
-    guess = parse_config_line(args.guess)
+    guess = MPPIConfig() if args.zero_config else parse_config_line(args.guess)
     problem = TuningProblem(make_env, prior, one_way, model, basic_reward=env_reward)
+    tuning_started = time.time()
     result = tune_config(problem, base_config=guess, trials=args.trials, episode_steps=args.episode_steps,
-                         seeds=parse_seeds(args.seeds), search_space=NARROW if args.narrow else None)  # fmt: skip  # 4.
-    print(result.table(), "\n" + result.config_line(), f"\n[{time.time() - started:.0f} s]")
+                         seeds=parse_seeds(args.seeds),
+                         search_space="auto" if args.zero_config else NARROW if args.narrow else None)  # fmt: skip  # 4.
+    took = f"{time.time() - started:.0f} s; tuning {time.time() - tuning_started:.0f} s"
+    print(result.table(), "\n" + result.config_line(), f"\n[{took}]")
     with tempfile.TemporaryDirectory() as folder:  # 5. the tuned planner as a policy file, loaded back
         path = ResidualMPPIPolicy(prior, one_way, model, config=result.config).save(Path(folder) / "one_way")
         policy = ResidualMPPIPolicy.load(path, one_way, env=make_env())
     configs = {"first guess": guess, "tuned": policy.planner.config}
+    if args.compare:
+        configs["compared"] = parse_config_line(args.compare)
     check = compare_configs(problem, configs, seeds=parse_seeds(args.holdout_seeds), episode_steps=args.episode_steps)
     print(f"held out, seeds {args.holdout_seeds}, {args.episode_steps} steps:\n{check.table()}")
     print(f"[{time.time() - started:.0f} s in all]", "" if math.isfinite(result.value) else "(no trial finished)")
