@@ -260,7 +260,7 @@ def test_the_residual_policy_never_returns_a_nan_action():
 
 
 def test_the_demonstrations_of_behaviour_cloning_never_execute_a_nan_expert_action():
-    from residual_mppi_gym.pipelines.imitation import collect_demonstrations
+    from residual_mppi_gym.pipelines.demonstrations import collect_demonstrations
 
     class NaNExpert(NaNPredict):
         def set_random_seed(self, seed):

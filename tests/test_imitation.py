@@ -10,17 +10,9 @@ from stable_baselines3 import PPO, SAC
 
 from residual_mppi_gym.assets import load_prior, prior_manifest
 from residual_mppi_gym.dynamics import TransitionDataset
-from residual_mppi_gym.pipelines.imitation import (
-    BehaviourCloningConfig,
-    ImitationConfig,
-    behaviour_cloning,
-    clone_expert,
-    clone_log_prob,
-    collect_demonstrations,
-    episode_returns,
-    main,
-    make_clone,
-)
+from residual_mppi_gym.pipelines.cloning import BehaviourCloningConfig, behaviour_cloning, clone_log_prob, make_clone
+from residual_mppi_gym.pipelines.demonstrations import collect_demonstrations, episode_returns
+from residual_mppi_gym.pipelines.imitation import ImitationConfig, clone_expert, main
 from residual_mppi_gym.priors import SB3Prior
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -178,3 +170,37 @@ def test_shipped_halfcheetah_bc_loads_and_acts():
         obs, reward, *_ = env.step(action)
         total += reward
     assert total > 0  # it runs forward
+
+
+def test_the_loop_settings_are_declared_once_and_the_pipeline_clones_with_its_own(monkeypatch):
+    """Issue 38 item 5: both trainers' configs are the one SupervisedTrainingConfig plus their own fields; the
+    pipeline's cloning (its config's default and its command line's) is CLONING_TRAINING."""
+    import dataclasses
+    import inspect
+
+    import residual_mppi_gym.pipelines.imitation as imitation
+    from residual_mppi_gym.dynamics import DynamicsTrainingConfig
+    from residual_mppi_gym.pipelines.cloning import CLONING_TRAINING
+    from residual_mppi_gym.utils.early_stopping import SupervisedTrainingConfig
+
+    shared = {f.name for f in dataclasses.fields(SupervisedTrainingConfig)}
+    assert shared == {"batch_size", "learning_rate", "max_steps", "eval_every", "patience", "val_fraction", "grad_clip",
+                      "seed", "progress"}  # fmt: skip
+    for cls in (DynamicsTrainingConfig, BehaviourCloningConfig):
+        assert issubclass(cls, SupervisedTrainingConfig)
+        assert not shared & set(inspect.get_annotations(cls)), f"{cls.__name__} redeclares a shared field"
+    assert (CLONING_TRAINING.max_steps, CLONING_TRAINING.eval_every, CLONING_TRAINING.patience) == (20_000, 500, 8)
+    assert ImitationConfig(expert="halfcheetah_sac").training == CLONING_TRAINING
+    seen = []
+
+    def capture(config, *args, **kwargs):
+        seen.append(config)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(imitation, "clone_expert", capture)
+    for argv in (["--expert", "halfcheetah_sac", "--out", "x"], ["--expert", "halfcheetah_sac", "--out", "x", "--seed", "3",
+                 "--max-steps", "10", "--lr", "3e-4"]):  # fmt: skip
+        with pytest.raises(SystemExit):
+            imitation.main(argv)
+    assert seen[0].training == CLONING_TRAINING
+    assert seen[1].training == dataclasses.replace(CLONING_TRAINING, seed=3, max_steps=10, learning_rate=3e-4)

@@ -218,7 +218,7 @@ def test_the_split_model_with_a_nan_weight_cannot_be_saved(tmp_path):
 def test_behaviour_cloning_refuses_nonfinite_demonstrations():
     from stable_baselines3 import SAC
 
-    from residual_mppi_gym.pipelines.imitation import BehaviourCloningConfig, behaviour_cloning
+    from residual_mppi_gym.pipelines.cloning import BehaviourCloningConfig, behaviour_cloning
 
     env = gym.make("Pendulum-v1")
     data = TransitionDataset(env.observation_space, env.action_space)

@@ -18,7 +18,6 @@ raises :class:`~residual_mppi_gym.errors.NonFiniteModelError`.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -29,17 +28,20 @@ import torch
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.errors import NonFiniteModelError, SpaceMismatchError
+from residual_mppi_gym.utils.early_stopping import SupervisedTrainingConfig, train_with_early_stopping
 from residual_mppi_gym.utils.early_stopping import TrainingHistory as TrainingHistory  # the one record, returned here
-from residual_mppi_gym.utils.early_stopping import train_with_early_stopping
 from residual_mppi_gym.utils.finite import NonFinitePolicy, check_nonfinite_policy, require_finite_model
 
 
 @dataclass(frozen=True)
-class DynamicsTrainingConfig:
-    """How to train a dynamics model.
+class DynamicsTrainingConfig(SupervisedTrainingConfig):
+    """How to train a dynamics model: the early-stopping loop's settings and the multi-step loss's.
 
     The one set of dynamics-training settings: every builder composes it (a field ``training``) instead of
-    redeclaring its fields. Defaults train a 4×256 model on ~10⁴–10⁵ transitions in a few minutes on a 2-core
+    redeclaring its fields; the loop's own (batch size, learning rate, steps, evaluations, patience, held-out
+    share, gradient clip, seed, progress) are those of
+    :class:`~residual_mppi_gym.utils.early_stopping.SupervisedTrainingConfig`, which behaviour cloning shares.
+    Defaults train a 4×256 model on ~10⁴–10⁵ transitions in a few minutes on a 2-core
     CPU (the development machine, x86_64, no GPU). They depart from the paper's table (lr 1e-5, 200k samples)
     where that would take hours here: Adam's learning rate is 1e-3 with early stopping on held-out episodes
     instead. A builder departs from them only where the files it shipped were made otherwise, by a named default
@@ -48,49 +50,37 @@ class DynamicsTrainingConfig:
     ``pipelines.build_split.SPLIT_TRAINING`` (4,000 steps, patience 8: the shipped split-state models).
 
     Attributes:
-        horizon: ``H``, steps the model is rolled on its own predictions (paper: 8).
-        discount: ``γ`` of the per-step errors (paper: 0.9).
         batch_size: Windows per gradient step (paper: 256).
         learning_rate: Adam's learning rate.
-        weight_decay: Adam's weight decay.
         max_steps: Gradient steps at most.
         eval_every: Gradient steps between validation evaluations.
         patience: Evaluations without improvement before stopping early.
         val_fraction: Share of the training episodes held out for validation (0 disables it).
-        val_windows: Validation windows evaluated at each evaluation (a fixed set).
-        fit_normalization: Refit the model's normalisation on the data first (turn off
-            when fine-tuning, so the model's input scaling stays what it was).
         grad_clip: Max gradient norm (``None``: no clipping).
         seed: Seed of the window sampling and the split.
         progress: Show a tqdm progress bar.
+        horizon: ``H``, steps the model is rolled on its own predictions (paper: 8).
+        discount: ``γ`` of the per-step errors (paper: 0.9).
+        weight_decay: Adam's weight decay.
+        val_windows: Validation windows evaluated at each evaluation (a fixed set).
+        fit_normalization: Refit the model's normalisation on the data first (turn off
+            when fine-tuning, so the model's input scaling stays what it was).
     """
 
     horizon: int = 8
     discount: float = 0.9
-    batch_size: int = 256
-    learning_rate: float = 1e-3
     weight_decay: float = 0.0
-    max_steps: int = 5000
-    eval_every: int = 250
-    patience: int = 6
-    val_fraction: float = 0.1
     val_windows: int = 2048
     fit_normalization: bool = True
-    grad_clip: float | None = 10.0
-    seed: int = 0
-    progress: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("horizon", "batch_size", "max_steps", "eval_every", "patience", "val_windows"):
+        super().__post_init__()
+        for name in ("horizon", "val_windows"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"DynamicsTrainingConfig.{name} must be an integer >= 1, got {value!r}")
         if not 0 < self.discount <= 1:
             raise ValueError(f"DynamicsTrainingConfig.discount must be in (0, 1], got {self.discount}")
-        if not 0 <= self.val_fraction < 1:
-            raise ValueError(f"DynamicsTrainingConfig.val_fraction must be in [0, 1), got {self.val_fraction}")
-        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"DynamicsTrainingConfig.learning_rate must be > 0, got {self.learning_rate}")
 
 
 def _refuse_nonfinite(model: Any, initial: dict[str, torch.Tensor], what: str, history: TrainingHistory | None) -> None:
@@ -299,10 +289,7 @@ def train_dynamics(
         validate = validation_loss
     model.train()
     try:
-        run = train_with_early_stopping(
-            model, step, validate, max_steps=config.max_steps,
-            eval_every=config.eval_every, patience=config.patience, desc="dynamics", progress=config.progress,
-        )  # fmt: skip
+        run = train_with_early_stopping(model, step, validate, desc="dynamics", **config.loop_settings())
     finally:
         model.eval()
     history = run

@@ -4,15 +4,17 @@ Residual-MPPI needs a *stochastic* prior with a log-likelihood (Appendix "Residu
 prior": the paper's IL priors were made with GAIL from its RL experts). This module makes one
 by maximum likelihood instead:
 
-1. **Demonstrations.** The expert acts with actions *sampled* from its own distribution
-   (``predict(deterministic=False)``), so the clone sees the spread of the expert's actions,
-   not only its mode. Observations, actions and episode ids go into a ``TransitionDataset``.
-2. **Cloning.** A fresh SB3 ``SAC`` with the expert's ``policy_kwargs`` (same squashed
-   Gaussian actor) maximises ``(1/N) Σ log π_θ(a_i|x_i)`` over the demonstrations, with SB3's
-   own ``SquashedDiagGaussianDistribution`` on ``actor.get_action_dist_params`` (targets clamped
-   to ``±(1 − boundary_eps)``, as :class:`~residual_mppi_gym.priors.SB3Prior` scores them).
-   Whole episodes are held out for validation; the best validation weights are kept and
-   training stops early when they stop improving.
+1. **Demonstrations** (:mod:`~residual_mppi_gym.pipelines.demonstrations`). The expert acts with
+   actions *sampled* from its own distribution (``predict(deterministic=False)``), so the clone sees
+   the spread of the expert's actions, not only its mode. Observations, actions and episode ids go
+   into a ``TransitionDataset``.
+2. **Cloning** (:mod:`~residual_mppi_gym.pipelines.cloning`). A fresh SB3 ``SAC`` with the expert's
+   ``policy_kwargs`` (same squashed Gaussian actor) maximises ``(1/N) Σ log π_θ(a_i|x_i)`` over the
+   demonstrations, with SB3's own ``SquashedDiagGaussianDistribution`` on
+   ``actor.get_action_dist_params`` (targets clamped to ``±(1 − boundary_eps)``, as
+   :class:`~residual_mppi_gym.priors.SB3Prior` scores them). Whole episodes are held out for
+   validation; the best validation weights are kept and training stops early when they stop
+   improving (:data:`~residual_mppi_gym.pipelines.cloning.CLONING_TRAINING`).
 3. **Files.** The clone is saved as an ordinary SAC ``model.zip`` (load it with
    ``residual_mppi_gym.assets.load_prior(path=..., trusted=True)`` or
    ``SB3Prior.from_file(..., trusted=True)``); the manifest carries the plain data that loads it
@@ -39,6 +41,7 @@ them again.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -48,14 +51,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
-import numpy as np
 import torch
-from tqdm.auto import tqdm
 
-from residual_mppi_gym.errors import NonFiniteModelError, UntrustedFileError
-from residual_mppi_gym.priors.base import check_same_box, require_box
-from residual_mppi_gym.utils.early_stopping import TrainingHistory, train_with_early_stopping
-from residual_mppi_gym.utils.finite import require_finite_action, require_finite_model
+from residual_mppi_gym.errors import UntrustedFileError
+from residual_mppi_gym.pipelines.cloning import (
+    CLONING_TRAINING,
+    BehaviourCloningConfig,
+    behaviour_cloning,
+    check_sac,
+    clone_pairs,
+    make_clone,
+    mean_log_prob,
+)
+from residual_mppi_gym.pipelines.demonstrations import collect_demonstrations, episode_returns
 from residual_mppi_gym.utils.integrity import read_sealed_json
 from residual_mppi_gym.utils.io import atomic_path, atomic_write_json
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, reproduce_command, write_manifest
@@ -64,263 +72,7 @@ from residual_mppi_gym.utils.provenance import machine_description
 if TYPE_CHECKING:  # the dynamics package imports priors.base: import it lazily, not at module load
     from residual_mppi_gym.dynamics.dataset import TransitionDataset
 
-Tensor = torch.Tensor
 
-
-@dataclass(frozen=True)
-class BehaviourCloningConfig:
-    """How to fit the clone's actor to the demonstrations.
-
-    Attributes:
-        batch_size: Demonstration pairs ``(x, a)`` per gradient step.
-        learning_rate: Adam's learning rate.
-        max_steps: Gradient steps at most.
-        eval_every: Gradient steps between validation evaluations.
-        patience: Evaluations without a better validation log-likelihood before stopping.
-        val_fraction: Share of demonstration *episodes* held out for validation (> 0: early
-            stopping and the choice of weights need it).
-        boundary_eps: Target actions are clamped to ``±(1 − boundary_eps)`` (SB3 scale) before
-            their log-prob: SAC's density at exactly ±1 is degenerate.
-        grad_clip: Max gradient norm (``None``: no clipping).
-        seed: Seed of the split and the batch sampling.
-        progress: Show a tqdm progress bar.
-    """
-
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    max_steps: int = 20_000
-    eval_every: int = 500
-    patience: int = 8
-    val_fraction: float = 0.1
-    boundary_eps: float = 1e-3
-    grad_clip: float | None = 10.0
-    seed: int = 0
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("batch_size", "max_steps", "eval_every", "patience"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"BehaviourCloningConfig.{name} must be an integer >= 1, got {value!r}")
-        if not 0 < self.val_fraction < 1:
-            raise ValueError(f"BehaviourCloningConfig.val_fraction must be in (0, 1), got {self.val_fraction}")
-        if not 0 < self.boundary_eps < 1:
-            raise ValueError(f"BehaviourCloningConfig.boundary_eps must be in (0, 1), got {self.boundary_eps}")
-        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"BehaviourCloningConfig.learning_rate must be > 0, got {self.learning_rate}")
-        if self.grad_clip is not None and not self.grad_clip > 0:
-            raise ValueError(f"BehaviourCloningConfig.grad_clip must be > 0 or None, got {self.grad_clip}")
-
-
-def _check_sac(model: Any, what: str) -> None:
-    from stable_baselines3 import SAC
-
-    if not isinstance(model, SAC):
-        raise TypeError(
-            f"behaviour cloning here fits an SB3 SAC actor (a squashed Gaussian); the {what} must be a SAC model, "
-            f"got {type(model).__name__}"
-        )
-    if model.policy.actor.use_sde:
-        raise NotImplementedError(f"the {what} uses gSDE (use_sde=True), which behaviour cloning does not support")
-
-
-def collect_demonstrations(
-    expert: Any,
-    env: gym.Env,
-    episodes: int,
-    *,
-    seed: int = 0,
-    progress: bool = True,
-) -> TransitionDataset:
-    """Run ``episodes`` whole episodes of the expert, sampling its actions from its own distribution.
-
-    Episode ``i`` is reset with seed ``seed + i``; the expert's sampling is seeded with ``seed``.
-
-    Args:
-        expert: An SB3 model (``predict(obs, deterministic=False)`` samples it).
-        env: The env it acts in (Box spaces; its time limit ends the episodes).
-        episodes: Episodes to run.
-        seed: Seed of the resets and of the expert's sampling.
-        progress: Show a tqdm progress bar.
-
-    Returns:
-        The transitions, ``obs`` ``(N, n)``, ``action`` ``(N, m)`` in the env's units, with
-        episode ids ``0 … episodes−1`` and the env's rewards.
-    """
-    from residual_mppi_gym.dynamics.dataset import TransitionDataset
-
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-    box = require_box(env.action_space, "env action space")
-    limit = env.spec.max_episode_steps if env.spec is not None else None
-    if not limit:
-        raise ValueError("collect_demonstrations runs whole episodes: the env needs a time limit (max_episode_steps)")
-    data = TransitionDataset(env.observation_space, box, capacity=episodes * limit)
-    expert.set_random_seed(seed)
-    bar = tqdm(range(episodes), desc="demonstrations", disable=not progress, leave=False)
-    for episode in bar:
-        obs, _ = env.reset(seed=seed + episode)
-        done = False
-        while not done:
-            action, _ = expert.predict(obs, deterministic=False)
-            action = require_finite_action(action, "the expert's sampled action (collect_demonstrations)")
-            action = np.clip(action, box.low, box.high).astype(box.dtype)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            data.add(obs, action, next_obs, float(reward), bool(terminated), bool(truncated))
-            obs, done = next_obs, terminated or truncated
-        data.end_episode()
-    bar.close()
-    return data
-
-
-def episode_returns(data: TransitionDataset) -> np.ndarray:
-    """``(E,)`` undiscounted return of each episode in ``data`` (in episode-id order)."""
-    arrays = data.arrays()
-    ids, inverse = np.unique(arrays["episode"], return_inverse=True)
-    return np.bincount(inverse, weights=arrays["reward"].astype(np.float64), minlength=len(ids))
-
-
-def make_clone(expert: Any, env: gym.Env, seed: int = 0) -> Any:
-    """A fresh, untrained SB3 SAC with the expert's ``policy_kwargs`` (same actor architecture).
-
-    Args:
-        expert: The SB3 SAC expert.
-        env: The env the clone will act in (must have the expert's spaces).
-        seed: Seed of the clone's initial weights.
-    """
-    from stable_baselines3 import SAC
-
-    _check_sac(expert, "expert")
-    check_same_box(expert.action_space, require_box(env.action_space, "env action space"), "clone vs expert actions")
-    if env.observation_space.shape != expert.observation_space.shape:
-        raise ValueError(
-            f"the env's observations have shape {env.observation_space.shape}, the expert's {expert.observation_space.shape}"
-        )
-    return SAC("MlpPolicy", env, policy_kwargs=dict(expert.policy_kwargs), seed=seed, device="cpu", verbose=0)
-
-
-def clone_log_prob(actor: Any, obs: Tensor, actions: Tensor) -> Tensor:
-    """``log π_θ(a|x)`` of an SB3 SAC actor, differentiable in its weights.
-
-    Args:
-        actor: ``model.policy.actor`` of a SAC model.
-        obs: ``(N, n)`` observations.
-        actions: ``(N, m)`` actions in SB3's ``[-1, 1]`` scale, strictly inside it.
-
-    Returns:
-        ``(N,)`` log-densities (SB3's squashed-Gaussian log-prob, tanh correction included).
-    """
-    from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
-
-    mean, log_std, _ = actor.get_action_dist_params(obs)
-    return SquashedDiagGaussianDistribution(actions.shape[-1]).proba_distribution(mean, log_std).log_prob(actions)
-
-
-def _pairs(clone: Any, data: TransitionDataset, starts: np.ndarray, boundary_eps: float) -> tuple[Tensor, Tensor]:
-    """``(N, n)`` observations and ``(N, m)`` clamped SB3-scale actions of the slots ``starts``."""
-    batch = data.windows(starts, 1)
-    actions = clone.policy.scale_action(batch.actions[:, 0].numpy())
-    bound = 1.0 - boundary_eps
-    return batch.obs.float(), torch.as_tensor(np.clip(actions, -bound, bound), dtype=torch.float32)
-
-
-@torch.no_grad()
-def _mean_log_prob(actor: Any, obs: Tensor, actions: Tensor, chunk: int = 65_536) -> float:
-    total = sum(clone_log_prob(actor, obs[i : i + chunk], actions[i : i + chunk]).sum().item() for i in range(0, len(obs), chunk))
-    return total / len(obs)
-
-
-def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourCloningConfig | None = None) -> TrainingHistory:
-    """Fit ``clone``'s actor to ``data`` by maximum likelihood; keep the best validation weights.
-
-    Example:
-        >>> import gymnasium as gym, numpy as np
-        >>> from stable_baselines3 import SAC
-        >>> from residual_mppi_gym.dynamics import TransitionDataset
-        >>> env = gym.make("Pendulum-v1")
-        >>> data = TransitionDataset(env.observation_space, env.action_space)
-        >>> rng = np.random.default_rng(0)
-        >>> for t in range(400):  # the expert: a = 2·tanh(x₀ + 0.3ε), episodes of 100 steps
-        ...     x = rng.normal(size=3).astype(np.float32)
-        ...     a = 2 * np.tanh([x[0] + 0.3 * rng.normal()])
-        ...     data.add(x, a, x, 0.0, False, t % 100 == 99)
-        >>> clone = SAC("MlpPolicy", env, seed=0)
-        >>> history = behaviour_cloning(clone, data, BehaviourCloningConfig(max_steps=20, eval_every=10, progress=False))
-        >>> history.steps, history.best_step > 0  # step 0 is the untrained clone: the kept weights are better
-        (20, True)
-
-    Args:
-        clone: An SB3 SAC model (its actor is trained in place; the critic is left alone).
-        data: Demonstrations (``obs``, ``action`` in the env's units, episode ids); at least
-            two episodes, so that one can be held out.
-        config: Training settings.
-
-    Returns:
-        The :class:`~residual_mppi_gym.utils.early_stopping.TrainingHistory`: its scores are the mean
-        log-likelihood ``log π(a|x)`` (``val``'s step 0 is the untrained clone), ``train_size`` and ``val_size``
-        the demonstration pairs on each side.
-
-    Raises:
-        ValueError: fewer than two demonstration episodes, or no pair left on a side.
-        SpaceMismatchError: the demonstrations were made for other spaces than the clone's.
-        NonFiniteDataError: a demonstration row is not finite (named with its episode, step and field).
-        NonFiniteModelError: the trained actor's weights are not finite; it is given back its
-            weights from before the call.
-    """
-    from residual_mppi_gym.dynamics.training import split_episodes
-
-    config = config or BehaviourCloningConfig()
-    _check_sac(clone, "clone")
-    check_same_box(clone.action_space, data.action_space, "demonstration actions vs the clone's")
-    if data.observation_space.shape != clone.observation_space.shape:
-        raise ValueError(
-            f"demonstration observations have shape {data.observation_space.shape}, the clone's {clone.observation_space.shape}"
-        )
-    data.check_finite("the demonstrations")
-    n_episodes = len(data.episode_ids())
-    if n_episodes < 2:
-        raise ValueError(f"behaviour cloning holds out whole episodes: give at least 2 demonstration episodes, got {n_episodes}")
-    train_starts, val_starts = split_episodes(data, 1, config.val_fraction, config.seed)
-    if len(train_starts) == 0 or len(val_starts) == 0:
-        raise ValueError(f"the split left {len(train_starts)} training and {len(val_starts)} held-out pairs; give more episodes")
-    train_obs, train_act = _pairs(clone, data, train_starts, config.boundary_eps)
-    val_obs, val_act = _pairs(clone, data, val_starts, config.boundary_eps)
-    actor = clone.policy.actor
-    initial = {k: v.detach().clone() for k, v in actor.state_dict().items()}
-    optimizer = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
-    rng = np.random.default_rng(config.seed)
-    actor.set_training_mode(False)
-    untrained = _mean_log_prob(actor, val_obs, val_act)  # the untrained clone: step 0, what later weights must beat
-    actor.set_training_mode(True)
-
-    def step() -> float:
-        idx = torch.as_tensor(rng.integers(0, len(train_obs), config.batch_size))
-        loss = -clone_log_prob(actor, train_obs[idx], train_act[idx]).mean()
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if config.grad_clip is not None:
-            torch.nn.utils.clip_grad_norm_(actor.parameters(), config.grad_clip)
-        optimizer.step()
-        return -loss.item()
-
-    try:
-        run = train_with_early_stopping(
-            actor, step, lambda: _mean_log_prob(actor, val_obs, val_act), max_steps=config.max_steps,
-            eval_every=config.eval_every, patience=config.patience, maximize=True, initial=untrained,
-            desc="behaviour cloning", progress=config.progress,
-        )  # fmt: skip
-    finally:
-        actor.set_training_mode(False)
-    try:
-        require_finite_model(actor, "the behaviour-cloned actor")
-    except NonFiniteModelError as exc:
-        actor.load_state_dict(initial)
-        raise NonFiniteModelError(f"{exc}; the clone was given back its weights from before training") from None
-    run.train_size, run.val_size = len(train_obs), len(val_obs)
-    return run
-
-
-# -- the pipeline -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ImitationConfig:
     """One behaviour-cloned prior: the expert, its demonstrations and the fit.
@@ -336,7 +88,7 @@ class ImitationConfig:
         seed: Seed of the demonstrations (resets ``seed + i``), the clone's initial weights and
             the cloning; the evaluation resets with ``seed + 10000 + i``, like ``pipelines.train_prior``.
         torch_threads: ``torch.set_num_threads`` for the run.
-        training: How the actor is fitted.
+        training: How the actor is fitted (:data:`~residual_mppi_gym.pipelines.cloning.CLONING_TRAINING` by default).
     """
 
     expert: str
@@ -347,7 +99,7 @@ class ImitationConfig:
     eval_episodes: int = 10
     seed: int = 0
     torch_threads: int = 1
-    training: BehaviourCloningConfig = field(default_factory=BehaviourCloningConfig)
+    training: BehaviourCloningConfig = CLONING_TRAINING
 
     def __post_init__(self) -> None:
         if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 2:
@@ -450,7 +202,7 @@ def clone_expert(
 
     torch.set_num_threads(config.torch_threads)
     expert, env_id, env_kwargs, expert_manifest = load_expert(config, trusted=trusted)  # before anything is written
-    _check_sac(expert, "expert")
+    check_sac(expert, "expert")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     limit: dict[str, Any] = {} if config.episode_steps is None else {"max_episode_steps": config.episode_steps}
@@ -463,7 +215,7 @@ def clone_expert(
     history = behaviour_cloning(clone, data, config.training)
     train_seconds = time.time() - started
     _, val_starts = split_episodes(data, 1, config.training.val_fraction, config.training.seed)  # the split cloning used
-    expert_val = _mean_log_prob(expert.policy.actor, *_pairs(clone, data, val_starts, config.training.boundary_eps))
+    expert_val = mean_log_prob(expert.policy.actor, *clone_pairs(clone, data, val_starts, config.training.boundary_eps))
     with atomic_path(out / "model.zip") as tmp:
         clone.save(tmp)
     from residual_mppi_gym.priors import sb3_files
@@ -536,10 +288,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--demonstrations", default=None, help="demonstrations cache (.npz), default OUT/demonstrations.npz")
     # The clone's fit; its seed is --seed (the demonstrations' and the clone's).
-    add_config_arguments(parser.add_argument_group("cloning"), BehaviourCloningConfig, flags={"learning_rate": "--lr"},
-                         skip=("seed", "boundary_eps", "grad_clip"))  # fmt: skip
+    add_config_arguments(parser.add_argument_group("cloning"), BehaviourCloningConfig, defaults=CLONING_TRAINING,
+                         flags={"learning_rate": "--lr"}, skip=("seed", "boundary_eps", "grad_clip"))  # fmt: skip
     args = parser.parse_args(argv)
-    training = config_from_args(BehaviourCloningConfig, args, seed=args.seed)
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(BehaviourCloningConfig) if hasattr(args, f.name)}
+    training = dataclasses.replace(CLONING_TRAINING, **given)  # its seed: --seed
     config = config_from_args(ImitationConfig, args, training=training)
     command = reproduce_command("python -m residual_mppi_gym.pipelines.imitation", argv)
     try:

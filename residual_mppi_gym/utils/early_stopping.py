@@ -1,12 +1,16 @@
-"""One training loop with early stopping on a validation score, for every trainer of the package.
+"""One training loop with early stopping on a validation score, its settings and its record, for every trainer.
 
+:class:`SupervisedTrainingConfig` holds the settings of that loop that every trainer shares (batch, learning
+rate, steps, evaluations, patience, held-out share, gradient clip, seed, progress bar), each declared once:
+:class:`~residual_mppi_gym.dynamics.DynamicsTrainingConfig` and
+:class:`~residual_mppi_gym.pipelines.cloning.BehaviourCloningConfig` are it plus what is theirs.
 :func:`train_with_early_stopping` takes gradient steps, evaluates every ``eval_every`` steps,
 keeps the weights of the best evaluation and stops when ``patience`` evaluations in a row did not
 improve on it; at the end (or on an exception) the best weights are loaded back. What a step or
 an evaluation is, the caller says: the dynamics trainer (:func:`~residual_mppi_gym.dynamics.train_dynamics`,
 a multi-step loss, lower is better) and behaviour cloning
-(:func:`~residual_mppi_gym.pipelines.imitation.behaviour_cloning`, a log-likelihood, higher is better)
-both run it.
+(:func:`~residual_mppi_gym.pipelines.cloning.behaviour_cloning`, a log-likelihood, higher is better)
+both run it; :class:`TrainingHistory` is what it did.
 
 Example:
     >>> import torch
@@ -29,10 +33,64 @@ import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
+
+
+@dataclass(frozen=True)
+class SupervisedTrainingConfig:
+    """The early-stopping loop's settings, shared by every trainer: each field declared here once.
+
+    A trainer's config is this class plus what is its own: :class:`~residual_mppi_gym.dynamics.DynamicsTrainingConfig`
+    (the multi-step loss's horizon and discount, weight decay, validation windows, normalisation) and
+    :class:`~residual_mppi_gym.pipelines.cloning.BehaviourCloningConfig` (the clamp of the target actions).
+    The defaults are the dynamics trainer's (its docstring says where they were measured); a trainer or builder
+    that departs from them does so by a named instance of its own config
+    (:data:`~residual_mppi_gym.pipelines.cloning.CLONING_TRAINING`, ``pipelines.learn_dynamics.LEARN_TRAINING``, ...).
+
+    Attributes:
+        batch_size: Items per gradient step (windows of transitions, demonstration pairs).
+        learning_rate: Adam's learning rate.
+        max_steps: Gradient steps at most.
+        eval_every: Gradient steps between validation evaluations.
+        patience: Evaluations without a better validation score before stopping early.
+        val_fraction: Share of the episodes held out for validation (whole episodes; 0 disables it where the
+            trainer allows it).
+        grad_clip: Max gradient norm (``None``: no clipping).
+        seed: Seed of the split and the batch sampling.
+        progress: Show a tqdm progress bar.
+    """
+
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    max_steps: int = 5000
+    eval_every: int = 250
+    patience: int = 6
+    val_fraction: float = 0.1
+    grad_clip: float | None = 10.0
+    seed: int = 0
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        for field_name in ("batch_size", "max_steps", "eval_every", "patience"):
+            value = getattr(self, field_name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}.{field_name} must be an integer >= 1, got {value!r}")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"{name}.val_fraction must be in [0, 1), got {self.val_fraction}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"{name}.learning_rate must be > 0, got {self.learning_rate}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ValueError(f"{name}.grad_clip must be > 0 or None, got {self.grad_clip}")
+
+    def loop_settings(self) -> dict[str, Any]:
+        """The keywords of :func:`train_with_early_stopping` these settings give (``max_steps``, ..., ``progress``)."""
+        return {"max_steps": self.max_steps, "eval_every": self.eval_every, "patience": self.patience,
+                "progress": self.progress}  # fmt: skip
 
 
 @dataclass
@@ -41,7 +99,7 @@ class TrainingHistory:
 
     :func:`train_with_early_stopping` fills it; :func:`~residual_mppi_gym.dynamics.train_dynamics` (scores:
     the multi-step loss, lower is better) and behaviour cloning
-    (:func:`~residual_mppi_gym.pipelines.imitation.behaviour_cloning`, scores: the mean log-likelihood
+    (:func:`~residual_mppi_gym.pipelines.cloning.behaviour_cloning`, scores: the mean log-likelihood
     ``log π(a|x)``, higher is better) return it with what they add.
 
     Attributes:
