@@ -200,7 +200,7 @@ def test_save_load_round_trip(env, dataset, tmp_path):
 
 def test_map_compared_by_geometry_within_tolerance(env, dataset, tmp_path):
     """A map rebuilt with other floating-point rounding (another CPU) loads; one moved by 2 cm does not."""
-    from residual_mppi_gym.racing.split import MAP_TOLERANCE, map_difference, track_geometry
+    from residual_mppi_gym.racing.map_record import MAP_TOLERANCE, map_difference, track_geometry
 
     model = fitted(env, dataset)
     geometry = track_geometry(model.track)

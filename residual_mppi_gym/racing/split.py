@@ -26,7 +26,8 @@ fine-tunes with :class:`~residual_mppi_gym.wrappers.finetune.OnlineDynamicsFinet
 File format ``residual_mppi_gym.SplitStateDynamics/1``: ``torch.save`` of a dict (weights
 only) with the constructor parameters, the spaces, the observation layout and the track's
 name, fingerprint and geometry (its vertices and half-widths), all checked on load. The map a
-file was made for is compared by geometry, within :data:`MAP_TOLERANCE`: the centre line is
+file was made for is compared by geometry, within :data:`~residual_mppi_gym.racing.map_record.MAP_TOLERANCE`
+(:mod:`~residual_mppi_gym.racing.map_record`): the centre line is
 rebuilt from highway-env's road on every machine, and the last bits of its floating-point
 arithmetic differ between CPUs (the shipped model, made on an Intel CPU, had another rounded
 fingerprint on an AMD one). Files without a geometry (older ones) are compared by fingerprint.
@@ -34,14 +35,12 @@ fingerprint on an AMD one). Files without a geometry (older ones) are compared b
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
-import numpy as np
 import torch
 from torch import nn
 
@@ -52,6 +51,7 @@ from residual_mppi_gym.nn import mlp_forward
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.config import RacetrackConfig
+from residual_mppi_gym.racing.map_record import MAP_TOLERANCE, map_difference, track_fingerprint, track_geometry
 from residual_mppi_gym.utils.registry import MODEL_FILE, registered
 from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
 from residual_mppi_gym.utils.torch_files import load_payload, save_model
@@ -68,74 +68,12 @@ _PREV = [layout.PREV_THROTTLE, layout.PREV_STEERING]
 _REACH = 15.0
 
 
-#: Largest difference [m] between a file's map and this machine's that still counts as the same map
-#: (:func:`map_difference`: vertex-to-line distances and half-width differences).
-MAP_TOLERANCE = 0.01
-
-
 def _racetrack_config(env: gym.Env) -> RacetrackConfig:
     """The configuration of a :class:`~residual_mppi_gym.racing.env.RacetrackEnv` (or of the one a wrapper wraps)."""
     config = getattr(env.unwrapped, "config", None)
     if not isinstance(config, RacetrackConfig):
         raise TypeError(f"expected a RacetrackEnv (or a wrapper of one), got {type(env.unwrapped).__name__}")
     return config
-
-
-def track_geometry(track: Any) -> dict[str, Tensor]:
-    """What a model file keeps of its map: ``points`` ``(M, 2)`` and ``half_width`` ``(M,)`` [m], float64."""
-    return {
-        "points": torch.as_tensor(np.asarray(track.points, dtype=np.float64)),
-        "half_width": torch.as_tensor(np.asarray(track.half_width, dtype=np.float64)),
-    }
-
-
-def _to_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Each point's distance to a closed polyline ``(L, 2)``: ``(N,)`` distances, segment indices, fractions."""
-    start, seg = line, np.roll(line, -1, axis=0) - line
-    rel = points[:, None, :] - start[None, :, :]  # (N, L, 2)
-    frac = np.clip((rel * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12), 0.0, 1.0)
-    dist = np.linalg.norm(rel - frac[..., None] * seg, axis=-1)
-    index = dist.argmin(axis=1)
-    rows = np.arange(len(points))
-    return dist[rows, index], index, frac[rows, index]
-
-
-def map_difference(track: Any, geometry: dict[str, Any]) -> float:
-    """How far ``track`` lies from a stored :func:`track_geometry` [m] (0 for the same map).
-
-    The largest distance from a vertex of either centre line to the other (closed) line, and
-    the largest difference of the half-widths there (the other's half-width of the nearest
-    segment's nearer end), over both directions: a resampled line of the same map differs by
-    its chords' sagitta only (a few mm at 1 m spacing), a moved or reshaped one by the move.
-
-    Raises:
-        CorruptFileError: ``geometry`` is not ``points`` ``(M, 2)`` and ``half_width`` ``(M,)``.
-    """
-    try:
-        ref_points = np.asarray(geometry["points"], dtype=np.float64)
-        ref_half = np.asarray(geometry["half_width"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CorruptFileError(f"a track geometry should hold 'points' and 'half_width' arrays ({exc})") from exc
-    if ref_points.ndim != 2 or ref_points.shape[1] != 2 or ref_half.shape != ref_points.shape[:1] or len(ref_half) < 3:
-        raise CorruptFileError(
-            f"a track geometry should hold points (M, 2) and half_width (M,), got {ref_points.shape} and {ref_half.shape}"
-        )
-    lines = [(np.asarray(track.points, dtype=np.float64), np.asarray(track.half_width, dtype=np.float64)),
-             (ref_points, ref_half)]  # fmt: skip
-    worst = 0.0
-    for (points, half), (other, other_half) in (lines, lines[::-1]):
-        dist, index, frac = _to_polyline(points, other)
-        nearer = np.where(frac < 0.5, index, (index + 1) % len(other))
-        worst = max(worst, float(dist.max()), float(np.abs(half - other_half[nearer]).max()))
-    return worst
-
-
-def track_fingerprint(track: Any) -> str:
-    """A short hash of a track's centre line and widths (what the map features are computed from)."""
-    digest = hashlib.sha256()
-    for array in (track.points, track.heading, track.curvature, track.half_width):
-        digest.update(np.round(np.asarray(array, dtype=np.float64), 6).tobytes())
-    return digest.hexdigest()[:16]
 
 
 def _heading_change(cos_a: Tensor, sin_a: Tensor, cos_b: Tensor, sin_b: Tensor) -> Tensor:
