@@ -1,5 +1,6 @@
 """``tune_config`` / ``residual-mppi tune``: on Pendulum with its exact model, at tiny K, on short episodes."""
 
+import dataclasses
 import math
 import re
 
@@ -257,3 +258,23 @@ def test_compare_tables_show_episode_length_and_terminations(pendulum):
     assert table.splitlines()[0].endswith("| steps | terminated |")
     assert all(row.rstrip().endswith("0/2 |") for row in table.splitlines()[2:4])  # Pendulum never terminates
     assert all(not e.terminated and e.steps == 5 for eps in result.episodes.values() for e in eps)
+
+
+def test_a_tuning_problem_passes_the_termination_predicate_to_the_planner():
+    """``termination='mask'`` (or ``do_no_harm``) needs the env's predicate: a TuningProblem takes it, a task brings its own."""
+    from residual_mppi_gym.errors import MissingComponentError
+    from residual_mppi_gym.tasks import get_task
+    from residual_mppi_gym.tuning.objective import make_problem
+
+    task = get_task("pendulum")
+    done = lambda x, u, x1: x1[:, 2].abs() > 7.0  # noqa: E731 - spinning too fast
+    config = dataclasses.replace(task.config, samples=16, horizon=3, termination="mask")
+    problem = TuningProblem(task.make_env, task.load_prior(), addon_reward=task.addon_reward, dynamics=task.dynamics(),
+                            terminated=done)  # fmt: skip
+    comparison = compare_configs(problem, {"masked": config}, seeds=(0,), episode_steps=5, progress=False)
+    assert len(comparison.episodes["masked"]) == 1
+    without = TuningProblem(task.make_env, task.load_prior(), addon_reward=task.addon_reward, dynamics=task.dynamics())
+    with pytest.raises(MissingComponentError, match="needs the env's termination"):
+        compare_configs(without, {"masked": config}, seeds=(0,), episode_steps=5, progress=False)
+    hopper = get_task("hopper")
+    assert make_problem(hopper, episode_steps=5)[0].terminated is hopper.terminated

@@ -217,6 +217,8 @@ class Problem:
         basic_weight: ``ω``.
         base: The base configuration (the hand-picked row): every field ``tune`` does not choose.
         step_addon: The exact per-step add-on from the simulator's quantities, if any.
+        terminated: The env's termination as a batched predicate, for ``MPPIConfig.termination`` /
+            ``do_no_harm`` (a task's ``Task.terminated``), or ``None``.
     """
 
     label: str
@@ -228,6 +230,7 @@ class Problem:
     basic_weight: float
     base: MPPIConfig
     step_addon: StepFn | None = None
+    terminated: Any | None = None
 
     @property
     def codec(self) -> ObservationCodec | None:
@@ -245,6 +248,7 @@ class Problem:
             config=config,
             basic_reward=self.basic_reward,
             basic_weight=self.basic_weight,
+            terminated=self.terminated,
         )
 
     def plan_call(self, config: MPPIConfig, seed: int) -> Callable[[], Any]:
@@ -333,6 +337,8 @@ class TuningProblem:
             makes ``objective="auto"`` the full-task total, scored with the env's own reward.
         basic_weight: ``ω`` (a task's if ``None``, else 1).
         step_addon: The exact per-step add-on from the simulator's quantities (a task's if ``None``).
+        terminated: The env's termination as a batched predicate ``(obs, action, next_obs) -> (N,)`` bool, for
+            configurations with ``termination="mask"``/``"stop"`` or ``do_no_harm`` (a task's if ``None``).
     """
 
     source: Task | Callable[[], gym.Env]
@@ -343,6 +349,7 @@ class TuningProblem:
     basic_reward: RewardFn | None = None
     basic_weight: float | None = None
     step_addon: StepFn | None = None
+    terminated: Any | None = None
 
     @classmethod
     def of(cls, problem: TuningProblem | Task | Callable[[], gym.Env]) -> TuningProblem:
@@ -368,6 +375,7 @@ def make_problem(
     spec = TuningProblem.of(spec)
     problem, prior, dynamics, addon_reward = spec.source, spec.prior, spec.dynamics, spec.addon_reward
     basic_reward, basic_weight, step_addon = spec.basic_reward, spec.basic_weight, spec.step_addon
+    terminated = spec.terminated
     if isinstance(episode_steps, bool) or not isinstance(episode_steps, int) or episode_steps < 1:
         raise ValueError(f"episode_steps must be an integer >= 1, got {episode_steps!r}")
     if isinstance(problem, Task):
@@ -380,6 +388,7 @@ def make_problem(
         basic_weight = task.basic_weight if basic_weight is None else basic_weight
         base_config = task.config if base_config is None else base_config
         step_addon = task.step_addon if step_addon is None else step_addon
+        terminated = task.terminated if terminated is None else terminated
         label = task.name
     elif callable(problem):
         missing = [n for n, v in (("prior", prior), ("dynamics", dynamics), ("addon_reward", addon_reward)) if v is None]
@@ -413,5 +422,6 @@ def make_problem(
         basic_weight=1.0 if basic_weight is None else float(basic_weight),
         base=base,
         step_addon=step_addon,
+        terminated=terminated,
     )
     return problem_, known
