@@ -14,6 +14,7 @@ method                        what acts
 ``residual-safe``             Residual-MPPI in its do-no-harm mode (``MPPIConfig(do_no_harm=True)``)
 ``residual-warm``             Residual-MPPI sampling around its previous plan (``MPPIConfig(warm_start=True)``)
 ``residual-iter2``            Residual-MPPI with two updates per step, K/2 samples each (``iterations=2``)
+``residual-20hz``             Residual-MPPI under a 50 ms deadline (``deadline_ms=50``: 20 Hz, HalfCheetah's rate)
 ``residual-sac``              Residual-SAC (RQL): the prior plus a residual trained on ``ω′·log π + r_R``
 ``residual-sac-long``         the same from a longer run (the paper's 200K and 4M rows side by side)
 ``fulltask-sac``              Fulltask-SAC: a SAC trained on ``ω·r + r_R`` from scratch
@@ -152,6 +153,13 @@ METHODS: dict[str, Method] = {
             "residual",
             description="the paper's method with two MPPI updates per step, half the samples each",
             planner=(("iterations", 2),),
+        ),
+        Method(
+            "residual-20hz",
+            "Residual-MPPI (50 ms deadline)",
+            "residual",
+            description="the paper's method scoring what fits in 50 ms a step (20 Hz), the prior's plan if nothing does",
+            planner=(("deadline_ms", 50.0),),
         ),
         Method(
             "residual-sac",
