@@ -96,7 +96,7 @@ def test_the_dynamics_builders_flags_and_defaults_are_what_they_were():
     flags = {a for action in parser._actions for a in action.option_strings}
     assert flags == {"-h", "--help", "--task", "--steps", "--heldout-steps", "--train-steps", "--episode-steps", "--collect-seed",
                      "--heldout-seed", "--horizon", "--discount", "--batch-size", "--lr", "--eval-every", "--patience", "--seed",
-                     "--torch-threads", "--no-progress", "--prior"}  # fmt: skip
+                     "--torch-threads", "--no-progress", "--prior", "--members"}  # fmt: skip  # --members: issue 39's ensembles
     assert config_from_args(DynamicsBuildConfig, parser.parse_args(["--task", "swimmer"])) == DynamicsBuildConfig("swimmer")
     assert DynamicsBuildConfig("swimmer").prior is None
     with pytest.raises(SystemExit):
