@@ -20,9 +20,9 @@ from residual_mppi_gym.pipelines.learn_dynamics import (
     LearnConfig,
     collect_transitions,
     learn_dynamics,
-    split_sizes,
     zero_model_error,
 )
+from residual_mppi_gym.pipelines.learn_checks import split_sizes
 from residual_mppi_gym.rewards.pendulum import pendulum_reward, torque_penalty
 from residual_mppi_gym.utils.integrity import sha256_file
 

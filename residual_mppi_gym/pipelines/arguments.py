@@ -1,13 +1,21 @@
 """Command-line words to the objects the dynamics pipelines need.
 
-A prior (:func:`load_prior_argument`), what a manifest records of it (:func:`prior_record`) and an add-on reward
-(:func:`addon_argument`).
+A prior (:func:`load_prior_argument`), what a manifest records of it (:func:`prior_record`), an add-on reward
+(:func:`addon_argument`), and ``learn-dynamics``' own option types and checks (:func:`held_out_argument`,
+:func:`noise_argument`, :func:`make_env_argument`, :func:`check_steps_memory`).
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 from pathlib import Path
 from typing import Any
+
+import gymnasium as gym
+
+from residual_mppi_gym.pipelines.collection import PRIOR_NOISE
+from residual_mppi_gym.utils.cli_args import registered_env_spec
 
 
 # -- files and the command line ----------------------------------------------------------------------
@@ -74,3 +82,68 @@ def addon_argument(text: str, *, trusted: bool = False) -> Any:
     if not callable(reward):
         raise ValueError(f"--addon {text!r} is a {type(reward).__name__}, not a reward function r_R(obs, action, next_obs)")
     return reward
+
+
+#: ``--steps`` at most.
+MAX_STEPS = 10**9
+
+
+def held_out_argument(text: str) -> float | int:
+    """The argparse type of ``--held-out``: a share ``0 < x < 1`` (a float) or a number of transitions (an int)."""
+    expected = f"expected a share (0 < x < 1) or a number of transitions (1..{MAX_STEPS}), got {text!r}"
+    try:
+        count = int(text)
+    except ValueError:
+        try:
+            share = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(expected) from None
+        if not 0.0 < share < 1.0:
+            raise argparse.ArgumentTypeError(expected) from None
+        return share
+    if not 1 <= count <= MAX_STEPS:
+        raise argparse.ArgumentTypeError(expected)
+    return count
+
+
+def noise_argument(text: str) -> str | float:
+    """The argparse type of ``--noise``: ``"prior"`` or a finite std ``σ >= 0`` (kept as its text)."""
+    if text == PRIOR_NOISE:
+        return text
+    try:
+        std = float(text)
+    except ValueError:
+        std = math.nan
+    if not (math.isfinite(std) and std >= 0):
+        raise argparse.ArgumentTypeError(f"expected {PRIOR_NOISE!r} or a finite std σ >= 0, got {text!r}")
+    return text
+
+
+def make_env_argument(env_id: str, env_kwargs: dict[str, Any], limit: dict[str, Any]) -> gym.Env:
+    """``gym.make(env_id, **env_kwargs)``, its failures naming ``--env-id`` or ``--env-kwargs``."""
+    try:
+        registered_env_spec(env_id)
+    except ImportError as exc:
+        raise ValueError(f"--env-id: expected an importable module in {env_id!r}, got {exc}") from None
+    except gym.error.Error as exc:
+        raise ValueError(f"--env-id: expected a registered Gymnasium id, got {env_id!r} ({exc})") from None
+    try:
+        return gym.make(env_id, **env_kwargs, **limit)
+    except (TypeError, ValueError, gym.error.Error) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise ValueError(
+            f"--env-kwargs: expected gym.make keywords {env_id} accepts, got {env_kwargs!r} ({type(exc).__name__}: {first})"
+        ) from None
+
+
+def check_steps_memory(env: gym.Env, steps: int) -> None:
+    """Refuse a ``--steps`` whose transitions (observation, action, next observation) cannot fit in memory."""
+    from residual_mppi_gym.utils.cli_args import available_memory
+
+    per = 4 * (2 * gym.spaces.flatdim(env.observation_space) + gym.spaces.flatdim(env.action_space) + 4)
+    need, have = 2 * steps * per, available_memory()  # the dataset and its training copies
+    if have is not None and need > have / 2:
+        raise ValueError(
+            f"--steps: expected transitions that fit in memory, got {steps}: about {need / 2**30:.3g} GiB "
+            f"({per} bytes each, twice), over half of the {have / 2**30:.3g} GiB available — lower --steps"
+        )

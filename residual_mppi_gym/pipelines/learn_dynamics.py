@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 import time
@@ -55,7 +54,6 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
-import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
@@ -63,8 +61,16 @@ from residual_mppi_gym.dynamics.ensemble import EnsembleDynamics, train_ensemble
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.ranking import simulator_ranking, window_ranking
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loop_error, train_dynamics
-from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
-from residual_mppi_gym.pipelines.arguments import addon_argument, load_prior_argument, prior_record
+from residual_mppi_gym.pipelines.arguments import (
+    MAX_STEPS,
+    addon_argument,
+    check_steps_memory,
+    held_out_argument,
+    load_prior_argument,
+    make_env_argument,
+    noise_argument,
+    prior_record,
+)
 from residual_mppi_gym.pipelines.collection import (
     PRIOR_NOISE,
     _check_noise,
@@ -75,10 +81,9 @@ from residual_mppi_gym.pipelines.collection import (
     describe_noise,
 )
 from residual_mppi_gym.pipelines.dynamics_report import DynamicsReport, median_open_loop_error, zero_model_error
+from residual_mppi_gym.pipelines.learn_checks import check_learnable, split_sizes
 from residual_mppi_gym.pipelines.plan_data import PlanRounds, collect_planned, plan_coverage, planner_policy, warn_outside
-from residual_mppi_gym.priors.base import check_same_box
-from residual_mppi_gym.spaces.codec import observation_codec
-from residual_mppi_gym.utils.cli_args import cli_words, output_dir, registered_env_spec
+from residual_mppi_gym.utils.cli_args import cli_words, output_dir
 from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, config_record, json_object, write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 
@@ -161,97 +166,6 @@ def model_kind(model: Any) -> str:
     if isinstance(model, EnsembleDynamics):
         return f"EnsembleDynamics of {model.size} MLPs (bootstrapped episodes, mean propagation)"
     return "MLPDynamics"
-
-
-# -- checks ------------------------------------------------------------------------------------
-def _space_text(space: Any) -> str:
-    if isinstance(space, gym.spaces.Dict):
-        return "Dict(" + ", ".join(f"{k}: {getattr(v, 'shape', v)}" for k, v in space.spaces.items()) + ")"
-    return f"{type(space).__name__}{getattr(space, 'shape', '')}"
-
-
-def check_learnable(env: gym.Env, prior: Any) -> None:
-    """Refuse an env :func:`learn_dynamics` cannot learn a model of, or a prior made for other spaces.
-
-    Raises:
-        UnsupportedSpaceError: the env's actions are not a ``Box`` (e.g. ``Discrete``), or its
-            observations neither a ``Box`` nor a ``Dict`` of them.
-        SpaceMismatchError: the prior's observation or action space differs from the env's.
-        TypeError: the prior has no ``predict``.
-    """
-    if not isinstance(env.action_space, gym.spaces.Box):
-        raise UnsupportedSpaceError(
-            "learn_dynamics learns a model for continuous control: the env's action space must be a gymnasium.spaces.Box, "
-            f"got {env.action_space}. Residual-MPPI perturbs actions with Gaussian noise, which a "
-            f"{type(env.action_space).__name__} space cannot take: use an env with continuous (Box) actions"
-        )
-    if not isinstance(env.observation_space, gym.spaces.Box):
-        observation_codec(env.observation_space, "env observation space")  # a Dict of Boxes, or a clear error
-    if not callable(getattr(prior, "predict", None)):
-        raise TypeError(f"the prior must have SB3's predict(obs, deterministic=...), got {type(prior).__name__}")
-    hint = "give the prior trained on this env (--prior), or the env it was trained on (--env-id, --env-kwargs)"
-    obs, prior_obs = env.observation_space, getattr(prior, "observation_space", None)
-    if prior_obs is not None:
-        if isinstance(obs, gym.spaces.Dict):
-            same = isinstance(prior_obs, gym.spaces.Dict) and (
-                {k: s.shape for k, s in prior_obs.spaces.items()} == {k: s.shape for k, s in obs.spaces.items()}
-            )
-        else:
-            same = type(prior_obs) is type(obs) and prior_obs.shape == obs.shape
-        if not same:
-            raise SpaceMismatchError(
-                f"the prior was made for observations {_space_text(prior_obs)}, the env has {_space_text(obs)}: {hint}"
-            )
-    prior_act = getattr(prior, "action_space", None)
-    if prior_act is not None:
-        if not isinstance(prior_act, gym.spaces.Box):
-            raise SpaceMismatchError(f"the prior acts in {prior_act}, the env in {env.action_space}: {hint}")
-        try:
-            check_same_box(env.action_space, prior_act, "the prior's actions vs the env's")
-        except SpaceMismatchError as exc:
-            raise SpaceMismatchError(f"{exc}: {hint}") from None
-
-
-def split_sizes(steps: int, held_out: float | int, horizon: int) -> tuple[int, int]:
-    """``(training, held-out)`` transitions of ``steps`` in all.
-
-    Args:
-        steps: Transitions to collect in all.
-        held_out: A share of ``steps`` (a float in (0, 1)) or a number of transitions (an int).
-        horizon: ``H``: each part must hold at least one window of ``H`` steps.
-
-    Raises:
-        ValueError: bad values, or ``steps`` too small for the split (saying the least that fits).
-
-    Example:
-        >>> split_sizes(1000, 0.2, 8), split_sizes(1000, 300, 8)
-        ((800, 200), (700, 300))
-    """
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1 (transitions to collect), got {steps!r}")
-    if isinstance(held_out, bool) or not isinstance(held_out, (int, float, np.integer, np.floating)):
-        raise ValueError(f"held_out must be a share of steps (0 < x < 1) or a number of transitions, got {held_out!r}")
-    if isinstance(held_out, (float, np.floating)):
-        if not 0 < held_out < 1:
-            raise ValueError(f"held_out as a share of steps must lie in (0, 1), got {held_out}")
-
-        share = float(held_out)
-        heldout = round(share * steps)
-        least = next(s for s in range(2, 10**9) if round(share * s) >= horizon and s - round(share * s) >= horizon)
-        fix = f"give steps >= {least}"
-    else:
-        if held_out < 1:
-            raise ValueError(f"held_out as a number of transitions must be >= 1, got {held_out}")
-        heldout = int(held_out)
-        fix = f"give steps >= {heldout + horizon}" if heldout >= horizon else f"give held_out >= {horizon}"
-    train = int(steps) - heldout
-    if heldout < horizon or train < horizon:
-        raise ValueError(
-            f"steps={steps} is too small for the held-out split: it leaves {max(train, 0)} training and {heldout} held-out "
-            f"transitions, and each part needs at least one window of horizon={horizon} steps; {fix} "
-            "(or lower the horizon)"
-        )
-    return train, heldout
 
 
 def fit_dynamics(
@@ -519,69 +433,6 @@ def save_learned(
     return write_manifest(folder, manifest, files=["model.pt"], command=command)
 
 
-#: ``--steps`` at most.
-MAX_STEPS = 10**9
-
-
-def _held_out(text: str) -> float | int:
-    expected = f"expected a share (0 < x < 1) or a number of transitions (1..{MAX_STEPS}), got {text!r}"
-    try:
-        count = int(text)
-    except ValueError:
-        try:
-            share = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(expected) from None
-        if not 0.0 < share < 1.0:
-            raise argparse.ArgumentTypeError(expected) from None
-        return share
-    if not 1 <= count <= MAX_STEPS:
-        raise argparse.ArgumentTypeError(expected)
-    return count
-
-
-def _noise(text: str) -> str | float:
-    if text == PRIOR_NOISE:
-        return text
-    try:
-        std = float(text)
-    except ValueError:
-        std = math.nan
-    if not (math.isfinite(std) and std >= 0):
-        raise argparse.ArgumentTypeError(f"expected {PRIOR_NOISE!r} or a finite std σ >= 0, got {text!r}")
-    return text
-
-
-def _check_env_arguments(env_id: str, env_kwargs: dict[str, Any], limit: dict[str, Any]) -> gym.Env:
-    """``gym.make(env_id, **env_kwargs)``, its failures naming ``--env-id`` or ``--env-kwargs``."""
-    try:
-        registered_env_spec(env_id)
-    except ImportError as exc:
-        raise ValueError(f"--env-id: expected an importable module in {env_id!r}, got {exc}") from None
-    except gym.error.Error as exc:
-        raise ValueError(f"--env-id: expected a registered Gymnasium id, got {env_id!r} ({exc})") from None
-    try:
-        return gym.make(env_id, **env_kwargs, **limit)
-    except (TypeError, ValueError, gym.error.Error) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ValueError(
-            f"--env-kwargs: expected gym.make keywords {env_id} accepts, got {env_kwargs!r} ({type(exc).__name__}: {first})"
-        ) from None
-
-
-def _check_steps_memory(env: gym.Env, steps: int) -> None:
-    """Refuse a ``--steps`` whose transitions (observation, action, next observation) cannot fit in memory."""
-    from residual_mppi_gym.utils.cli_args import available_memory
-
-    per = 4 * (2 * gym.spaces.flatdim(env.observation_space) + gym.spaces.flatdim(env.action_space) + 4)
-    need, have = 2 * steps * per, available_memory()  # the dataset and its training copies
-    if have is not None and need > have / 2:
-        raise ValueError(
-            f"--steps: expected transitions that fit in memory, got {steps}: about {need / 2**30:.3g} GiB "
-            f"({per} bytes each, twice), over half of the {have / 2**30:.3g} GiB available — lower --steps"
-        )
-
-
 def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.ArgumentParser:
     """The command line of :func:`main`."""
     description = (
@@ -599,9 +450,9 @@ def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.Argumen
     parser.add_argument("--algo", default=None, help="the SB3 algorithm of a bare --prior model.zip (SAC, PPO, ...)")
     parser.add_argument("--steps", type=int, required=True, help="transitions to collect in all (training and held-out)")
     parser.add_argument("--out", required=True, type=output_dir, help="folder of model.pt and manifest.json")
-    parser.add_argument("--held-out", type=_held_out, default=0.2, help="held-out share of --steps (0 < x < 1) or number of "
-                        "transitions, collected as episodes of their own (default: 0.2)")  # fmt: skip
-    parser.add_argument("--noise", type=_noise, default=PRIOR_NOISE, help="'prior': actions sampled from the prior's own "
+    parser.add_argument("--held-out", type=held_out_argument, default=0.2, help="held-out share of --steps (0 < x < 1) or "
+                        "number of transitions, collected as episodes of their own (default: 0.2)")  # fmt: skip
+    parser.add_argument("--noise", type=noise_argument, default=PRIOR_NOISE, help="'prior': actions sampled from the prior's own "
                         "distribution "
                         "(default); a number σ: Gaussian noise of std σ around its deterministic action")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of the collection (held-out: seed + 1), weights and training")
@@ -663,8 +514,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = config_from_args(LearnConfig, args, progress=not args.no_progress)
         addon = addon_argument(args.addon, trusted=args.trusted) if args.addon is not None else None
         limit = {} if args.episode_steps is None else {"max_episode_steps": args.episode_steps}
-        env = _check_env_arguments(args.env_id, args.env_kwargs, limit)
-        _check_steps_memory(env, args.steps)
+        env = make_env_argument(args.env_id, args.env_kwargs, limit)
+        check_steps_memory(env, args.steps)
         prior = load_prior_argument(args.prior, trusted=args.trusted, algo=args.algo)
         model, report = learn_dynamics(env, prior, args.steps, held_out=args.held_out, noise=args.noise, config=config,
                                        seed=args.seed, addon=addon, simulator=args.simulator)  # fmt: skip
