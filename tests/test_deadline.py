@@ -59,7 +59,9 @@ def test_the_deadline_holds_within_one_block():
     block_ms = block_calls * 2.0
     slack = 8.0  # sleep and scheduler jitter on a shared CPU
     assert np.percentile(latencies, 99) <= 30.0 + block_ms + slack, latencies
-    assert 128 <= min(used) and max(used) < 4096  # some blocks were scored, not all of them
+    # some blocks were scored, not all of them; a plan after a block timed in a busy moment of a shared CPU may
+    # predict that none fits (samples_used 0), so "some" is most plans, not every one
+    assert sum(u >= 128 for u in used) >= 20 and max(used) < 4096, used
     assert planner.last_info.row(0).samples_used == used[-1]
 
 
@@ -89,3 +91,29 @@ def test_a_warm_started_plan_that_scores_nothing_is_still_the_priors():
     plan = planner.plan_batch(obs)
     assert planner.last_info.samples_used == 0
     assert plan[0, 0, 0].item() == pytest.approx(-0.5 * 0.4)  # the prior's mode, not the shifted previous plan
+
+
+class _Slowing:
+    """``x' = x + 0.1u``: calls ``first .. first + count − 1`` take ``slow`` seconds, the others ``fast`` (a busy moment)."""
+
+    def __init__(self, slow: float, fast: float, first: int, count: int) -> None:
+        self.slow, self.fast, self.first, self.count, self.calls = slow, fast, first, count, 0
+
+    def __call__(self, x, u):
+        busy = self.first <= self.calls < self.first + self.count
+        self.calls += 1
+        time.sleep(self.slow if busy else self.fast)
+        return x + 0.1 * u
+
+
+def test_one_slow_block_does_not_keep_every_later_plan_on_the_prior():
+    """A block timed in a busy moment predicts no block fits; the prediction fades and blocks are scored again."""
+    # T = 2: the first plan's nominal is calls 0-1, its first block calls 2-3, timed at ~100 ms
+    planner = _planner(_Slowing(0.05, 0.0005, first=2, count=2), horizon=2, samples=1024, deadline_ms=40.0,
+                       deadline_block=128)  # fmt: skip
+    used = []
+    for _ in range(40):
+        planner.plan_batch(torch.zeros(1, 1))
+        used.append(planner.last_info.samples_used)
+    assert used[0] == 128 and used[1] == 0  # then the next plan predicts that no block fits
+    assert all(u > 0 for u in used[-10:])  # the prediction faded: every later plan scores blocks again

@@ -56,6 +56,11 @@ from residual_mppi_gym.types import DynamicsFn, RewardFn, StatefulDynamics, Term
 
 Tensor = torch.Tensor
 
+#: Under ``deadline_ms``, a plan that skipped its first block on the predicted block time alone (the time so far
+#: was within the deadline) multiplies that prediction by this, so a block timed in a busy moment stops keeping
+#: later plans on the prior's: about 10 skipped plans halve it, then a block is timed again.
+BLOCK_ESTIMATE_DECAY = 0.93
+
 
 def _shares(samples: int, iterations: int) -> list[int]:
     """``samples`` split over ``iterations`` as evenly as possible, the larger shares first."""
@@ -319,8 +324,12 @@ class ResidualMPPICore:
         blocks: list[Rollout] = []
         used, samples = 0, actions.shape[2]
         while used < samples:
-            estimate = self._block_seconds if blocks or self._block_seconds is not None else 0.0
-            if time.perf_counter() - start + (estimate or 0.0) > budget:
+            elapsed = time.perf_counter() - start
+            if elapsed + (self._block_seconds or 0.0) > budget:
+                if not blocks and elapsed <= budget and self._block_seconds is not None:
+                    # Skipped on the prediction alone: let it fade, or one slow block (a busy moment) would keep
+                    # every later plan on the prior's, since a skipped plan measures no block.
+                    self._block_seconds *= BLOCK_ESTIMATE_DECAY
                 break
             end = min(used + cfg.deadline_block, samples)
             began = time.perf_counter()
