@@ -30,6 +30,7 @@ from residual_mppi_gym.nn.scope import resolve_precision
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.tasks import Task
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.utils.provenance import machine_description
 
 #: ``K`` is rounded to a multiple of this while bisecting.
@@ -132,7 +133,7 @@ def prior_states(task: Task, prior: Any, count: int, seed: int = 0) -> np.ndarra
     for _ in range(count):
         states.append(np.asarray(obs, dtype=np.float32))
         action, _ = prior.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, _ = env.step(action)
+        obs, _, terminated, truncated, _ = env.step(require_finite_action(action, "the prior's action"))
         if terminated or truncated:
             obs, _ = env.reset()
     env.close()

@@ -17,10 +17,13 @@ import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from residual_mppi_gym.errors import ResidualMPPIWarning
+from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.tuning.objective import Problem
 from residual_mppi_gym.tuning.space import SearchSpace
 
@@ -49,18 +52,18 @@ class Spreads:
 
 def measure_spreads(problem: Problem, seed: int, steps: int = SPREAD_STEPS) -> Spreads:
     """Plan ``steps`` steps of episode ``seed`` with ``problem.base`` and take each term's median spread."""
-    env = problem.wrap(problem.base)
-    addon, log_prob = [], []
+    addon: list[float] = []
+    log_prob: list[float] = []
+
+    def record(obs: Any, action: Any, next_obs: Any, info: dict[str, Any]) -> None:
+        spread = info["plan"].score_spread
+        addon.append(spread.get("addon", spread.get("reward", math.nan)))
+        log_prob.append(spread.get("log_prob", math.nan))
+
+    env = gym.wrappers.TimeLimit(problem.wrap(problem.base), max_episode_steps=steps)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ResidualMPPIWarning)
-        env.reset(seed=seed)
-        for _ in range(steps):
-            *_, terminated, truncated, info = env.step(None)
-            spread = info["plan"].score_spread
-            addon.append(spread.get("addon", spread.get("reward", math.nan)))
-            log_prob.append(spread.get("log_prob", math.nan))
-            if terminated or truncated:
-                break
+        run_episode(env, None, problem.addon_reward, seed=seed, on_step=record)  # the wrapper plans every action
     weight = problem.base.prior_weight
     per_unit = float(np.nanmedian(log_prob)) / weight if weight > 0 and not np.all(np.isnan(log_prob)) else math.nan
     return Spreads(addon=float(np.nanmedian(addon)) if not np.all(np.isnan(addon)) else math.nan, log_prob=per_unit,
