@@ -14,6 +14,7 @@ from residual_mppi_gym.cli import main as cli_main
 from residual_mppi_gym.dynamics import MLPDynamics, open_loop_error
 from residual_mppi_gym.dynamics.ranking import spearman, window_ranking
 from residual_mppi_gym.errors import SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.pipelines.learn_checks import split_sizes
 from residual_mppi_gym.pipelines.learn_dynamics import (
     LEARN_TRAINING,
     DynamicsReport,
@@ -22,7 +23,6 @@ from residual_mppi_gym.pipelines.learn_dynamics import (
     learn_dynamics,
     zero_model_error,
 )
-from residual_mppi_gym.pipelines.learn_checks import split_sizes
 from residual_mppi_gym.rewards.pendulum import pendulum_reward, torque_penalty
 from residual_mppi_gym.utils.integrity import sha256_file
 
