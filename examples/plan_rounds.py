@@ -36,7 +36,7 @@ from residual_mppi_gym.errors import ResidualMPPIWarning
 from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics, save_learned
 from residual_mppi_gym.pipelines.plan_data import PlanRounds
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.tuning import TuningProblem, compare_configs
+from residual_mppi_gym.tuning import TuningProblem, compare_configs, config_line
 from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
 
 CART_TARGET = 0.5
@@ -162,10 +162,10 @@ def _pm(values: list[float]) -> str:
 def write(args: argparse.Namespace, case: dict, seeds: tuple[int, ...], rows: dict, reports: dict) -> None:
     """``results.md`` and ``results.json``: per round, the closed-loop row and the coverage; the paired difference."""
     lines = [f"# Data where the plan goes: {args.env}", "",
-             f"Planner `{case['planner']}`; held-out seeds {seeds[0]}–{seeds[-1]}, {args.episode_steps} steps.", "",
+             f"Planner `{config_line(case['planner'])}`; held-out seeds {seeds[0]}–{seeds[-1]}, {args.episode_steps} steps.", "",
              "| model | add-on | basic | total | steps | terminated | outside the data | its planner's 8-step error |",
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    record: dict = {"env": args.env, "planner": repr(case["planner"]), "seeds": list(seeds), "rounds": {}}
+    record: dict = {"env": args.env, "planner": config_line(case["planner"]), "seeds": list(seeds), "rounds": {}}
     for rounds, comparison in rows.items():
         name = f"rounds-{rounds}"
         coverage = reports[rounds]["coverage"][-1]
