@@ -350,7 +350,7 @@ def _plan_rounds(
 ) -> tuple[Any, DynamicsReport]:
     """``plan``'s rounds after the first (:func:`learn_dynamics`): measure, collect with the planner, retrain."""
     horizon = config.training.horizon
-    first_train, coverage = len(train), []
+    first_train, first_noise, coverage = len(train), report.noise, []
     collect_seconds = report.collect_seconds
     for round_ in range(1, plan.rounds + 1):
         policy = planner_policy(prior, model, addon, env, plan)
@@ -373,7 +373,7 @@ def _plan_rounds(
         union.extend(train)
         union.extend(more)
         train = union
-        noise = f"{report.noise}; then {round_} round(s) of the customized planner with noise {plan.noise} of the half range"
+        noise = f"{first_noise}; then {round_} round(s) of the customized planner with noise {plan.noise} of the half range"
         model, report = fit_dynamics(env.observation_space, env.action_space, train, heldout, config, seed=seed,
                                      addon=addon, noise=noise, collect_seconds=collect_seconds)  # fmt: skip
     report = dataclasses.replace(report, coverage=tuple(coverage), collect_seconds=collect_seconds)

@@ -38,6 +38,7 @@ from residual_mppi_gym.errors import ResidualMPPIWarning
 from residual_mppi_gym.pipelines.collection import collect_transitions
 from residual_mppi_gym.pipelines.dynamics_report import zero_model_error
 from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.policy import ResidualMPPIPolicy
 from residual_mppi_gym.spaces.codec import flat_reward
 
 #: :attr:`PlanCoverage.outside_share` above which :func:`warn_outside` warns: five times the ~1 % of rows beyond
@@ -177,8 +178,6 @@ class PlanCoverage:
 
 def planner_policy(prior: Any, model: Any, addon: Any, env: gym.Env, plan: PlanRounds) -> Any:
     """The customized planner on ``model``: a :class:`~residual_mppi_gym.ResidualMPPIPolicy`."""
-    from residual_mppi_gym.policy import ResidualMPPIPolicy
-
     return ResidualMPPIPolicy(
         prior,
         addon_reward=addon,
