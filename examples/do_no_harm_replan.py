@@ -32,7 +32,9 @@ import numpy as np
 import torch
 
 from residual_mppi_gym import ResidualMPPIWrapper
-from residual_mppi_gym.eval.jobs import load_task_prior
+from residual_mppi_gym.eval.episodes import run_episode
+from residual_mppi_gym.eval.jobs import EvalSpec, episode_job, load_task_prior
+from residual_mppi_gym.priors import as_prior
 from residual_mppi_gym.tasks import get_task
 
 
@@ -53,58 +55,33 @@ def parse_variant(text: str) -> tuple[str, dict[str, Any]]:
     return name, overrides
 
 
-def set_replayed_state(base: Any, state: np.ndarray) -> np.ndarray:
-    """Put a MuJoCo env (unwrapped) in a replayed observation's state (``qpos[1:], qvel``; x set to 0); its observation."""
-    n_pos = base.model.nq - 1
-    base.set_state(np.concatenate([[0.0], state[:n_pos]]), state[n_pos:])
-    return base._get_obs()
-
-
 def replan(task_name: str, states: np.ndarray, start: int, steps: int, name: str, overrides: dict[str, Any], seed: int) -> str:
     """One fresh planner from ``states[start]``; a line saying whether (and when) it fell and its mean add-on metric."""
     task = get_task(task_name)
     prior, dynamics = load_task_prior(task), task.dynamics()
     config = dataclasses.replace(task.config, **overrides)
-    base = task.make_env()
+    base = task.make_env(max_episode_steps=steps)
     env = ResidualMPPIWrapper(
         base, prior, task.addon_reward, dynamics, config=config, basic_reward=task.basic_reward, terminated=task.terminated
     )
     metric = task.metric[1] if task.metric is not None else None
-    values, ended, taken = [], False, 0
-    try:
-        env.reset(seed=seed)  # a seeded reset reseeds the planner
-        obs = set_replayed_state(base.unwrapped, states[start])
-        env.last_obs = obs
-        while taken < steps and not ended:
-            next_obs, _, ended, _, info = env.step(None)
-            if metric is not None:
-                values.append(metric(obs, info["executed_action"], next_obs, info))
-            obs, taken = next_obs, taken + 1
+    try:  # a seeded reset reseeds the planner
+        result = run_episode(env, None, task.addon_reward, seed=seed, metric=metric, start_state=states[start])
     finally:
         env.close()
-    outcome = f"falls at step {start + taken}" if ended else f"no fall in {steps} steps"
-    mean = f", mean {task.metric[0]} {np.mean(values):.3f}" if values else ""
+    outcome = f"falls at step {start + result.steps}" if result.terminated else f"no fall in {steps} steps"
+    mean = f", mean {task.metric[0]} {result.metric:.3f}" if task.metric is not None else ""
     return f"from step {start}, {name}, planner seed {seed}: {outcome}{mean}"
 
 
 def prior_alone(task_name: str, states: np.ndarray, start: int, steps: int) -> str:
     """The prior by itself from ``states[start]``: a line saying whether and when it falls, and its critic there."""
-    from residual_mppi_gym.priors.adapt import as_prior
-
     task = get_task(task_name)
-    model = load_task_prior(task)
-    value = float(as_prior(model).value(torch.as_tensor(states[start : start + 1], dtype=torch.float32))[0])
-    env = task.make_env()
-    try:
-        env.reset(seed=0)
-        obs = set_replayed_state(env.unwrapped, states[start])
-        for taken in range(1, steps + 1):
-            action, _ = model.predict(obs.astype(np.float32), deterministic=True)
-            obs, _, ended, _, _ = env.step(action)
-            if ended:
-                return f"from step {start}, the prior alone: falls at step {start + taken} (its critic there: {value:.1f})"
-    finally:
-        env.close()
+    value = float(as_prior(load_task_prior(task)).value(torch.as_tensor(states[start : start + 1], dtype=torch.float32))[0])
+    out = episode_job(EvalSpec(task_name, max_steps=steps), "prior", 0, start_state=states[start], threads=0)
+    if out["result"]["terminated"]:
+        fall = f"falls at step {start + int(out['result']['steps'])}"
+        return f"from step {start}, the prior alone: {fall} (its critic there: {value:.1f})"
     return f"from step {start}, the prior alone: no fall in {steps} steps (its critic there: {value:.1f})"
 
 

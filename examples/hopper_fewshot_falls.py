@@ -36,8 +36,10 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
 from residual_mppi_gym.eval import jobs, rundir
-from residual_mppi_gym.eval.methods import METHODS, build_env, planner_config
+from residual_mppi_gym.eval.episodes import restore_observed_state
+from residual_mppi_gym.eval.methods import METHODS
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.mujoco import HOPPER_ANGLE
 
@@ -73,19 +75,20 @@ def probe(
     config, addon, healthy = task.config, task.addon_reward, task.basic_reward.healthy
     horizon, sigma = config.horizon, float(config.noise_std[0])
     discount = config.discount ** np.arange(horizon)
-    env = task.make_env().unwrapped
+    env = task.make_env()
     env.reset(seed=0)
+    simulator = MuJoCoSimulatorDynamics(env, nthread=1)
     rng = np.random.default_rng(0)
     totals: dict[str, list[tuple[float, float, float]]] = {name: [] for name in [*models, "simulator"]}
     for start in range(first, len(states) - horizon + 1, every):
         noise = rng.normal(0.0, sigma, (samples, horizon, actions.shape[1]))
         plans = np.clip(actions[start : start + horizon][None] + noise, -1, 1)
+        restore_observed_state(env, states[start])
+        state = simulator.initial_state(torch.as_tensor(states[start : start + 1]), env).expand(samples, -1)
         true = np.empty((samples, horizon, states.shape[1]))
-        for k in range(samples):
-            env.set_state(np.concatenate([[0.0], states[start, :5]]), states[start, 5:])
-            for t in range(horizon):
-                env.do_simulation(plans[k, t], env.frame_skip)
-                true[k, t] = env._get_obs()
+        for t in range(horizon):  # every sequence at once through the true simulator, from the replayed state
+            state = simulator.step(state, torch.as_tensor(plans[:, t]))
+            true[:, t] = simulator.observe(state).numpy()
         reached = torch.as_tensor(true.reshape(samples * horizon, -1))
         fell = ~healthy(reached).reshape(samples, horizon).all(1).numpy()
         before = np.concatenate([np.repeat(states[start][None, None], samples, 0), true[:, :-1]], 1)
@@ -112,12 +115,32 @@ def probe(
             falls = round(float(row[1]) * TOP)
             cells.append(f"{name}: best-{TOP} min pitch {row[0]:+.3f}, {falls} of {TOP} fall, add-on corr {row[2]:+.2f}")
         print(f"step {start} ({fell.mean():.1%} of the samples fall): " + "; ".join(cells), flush=True)
+    simulator.close()
+    env.close()
     for name, rows in totals.items():
         mean = np.asarray(rows).mean(0)
         print(
             f"{name:>10s} over {len(rows)} states: best-{TOP} min pitch {mean[0]:+.4f}, "
             f"falling share {mean[1]:.3f}, add-on corr {mean[2]:.3f}"
         )
+
+
+def plan_from(
+    spec: jobs.EvalSpec, method: str, planner_seed: int, model_bytes: bytes | None, state: np.ndarray
+) -> tuple[int, bool, float, float]:
+    """A fresh planner from the replayed ``state`` (the harness's ``episode_job``, ``spec.max_steps`` steps at most).
+
+    Returns:
+        Steps taken, whether it fell (left Hopper's healthy range), its lowest z and most negative pitch (0 at most).
+    """
+    lowest = {"z": np.inf, "pitch": 0.0}
+
+    def track(obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray, info: dict) -> None:
+        lowest["z"], lowest["pitch"] = min(lowest["z"], next_obs[0]), min(lowest["pitch"], next_obs[HOPPER_ANGLE])
+
+    # a seeded reset reseeds the planner
+    out = jobs.episode_job(spec, method, planner_seed, model_bytes, on_step=track, start_state=state)
+    return int(out["result"]["steps"]), bool(out["result"]["terminated"]), float(lowest["z"]), float(lowest["pitch"])
 
 
 def replan(
@@ -141,33 +164,14 @@ def replan(
         steps: Steps each planner runs; it stops at a fall.
         samples: ``K`` instead of the task's (``None``: the task's, as the run planned).
     """
-    task, spec = get_task("hopper"), jobs.EvalSpec("hopper", samples=samples)
-    prior = jobs.load_task_prior(task)
+    spec = jobs.EvalSpec("hopper", samples=samples, max_steps=steps)
     for start in starts:
         if not 0 <= start < len(states):
             raise ValueError(f"--replan {start}: the replayed episode has states 0..{len(states) - 1}")
-        qpos, qvel = np.concatenate([[0.0], states[start, :5]]), states[start, 5:]  # obs = qpos[1:], qvel
         for name in methods:
-            method = METHODS[name]
-            model_bytes = (run / "fewshot_model.pt").read_bytes() if method.model == "finetuned" else None
+            model_bytes = (run / "fewshot_model.pt").read_bytes() if METHODS[name].model == "finetuned" else None
             for planner_seed in planner_seeds:
-                base = spec.make_env(task)
-                dynamics, simulator = jobs.planning_model(method, task, base, spec, model_bytes)
-                config = planner_config(task, method, **spec.planner_overrides, simulator=simulator)
-                env = build_env(method, task, base, prior, dynamics, config)
-                try:
-                    env.reset(seed=planner_seed)  # a seeded reset reseeds the planner
-                    base.unwrapped.set_state(qpos, qvel)
-                    env.last_obs = base.unwrapped._get_obs()
-                    lowest_z, lowest_pitch, fell, taken = np.inf, 0.0, False, 0
-                    while taken < steps and not fell:
-                        obs, _, fell, _, _ = env.step(None)  # terminated: the hopper left its healthy range
-                        taken += 1
-                        lowest_z, lowest_pitch = min(lowest_z, obs[0]), min(lowest_pitch, obs[HOPPER_ANGLE])
-                finally:
-                    env.close()
-                    if hasattr(dynamics, "close"):
-                        dynamics.close()
+                taken, fell, lowest_z, lowest_pitch = plan_from(spec, name, planner_seed, model_bytes, states[start])
                 outcome = f"falls at step {start + taken}" if fell else f"no fall in {steps} steps"
                 print(
                     f"from step {start}, {name}, planner seed {planner_seed}: {outcome} "

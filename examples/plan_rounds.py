@@ -21,7 +21,6 @@ Resumable: each model and the prior are saved when made and read back on a rerun
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import warnings
 from pathlib import Path
@@ -38,6 +37,7 @@ from residual_mppi_gym.pipelines.plan_data import PlanRounds
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.tuning import TuningProblem, compare_configs, config_line
 from residual_mppi_gym.utils.io import atomic_write_bytes, atomic_write_json
+from residual_mppi_gym.utils.pipeline import read_manifest
 
 CART_TARGET = 0.5
 
@@ -110,7 +110,7 @@ def learned(case: dict, rounds: int, out: Path, train_steps: int) -> tuple[MLPDy
     folder = out / f"rounds-{rounds}"
     env = case["make_env"]()
     if (folder / "manifest.json").exists():
-        manifest = json.loads((folder / "manifest.json").read_text())
+        manifest = read_manifest(folder / "manifest.json")  # its checksum checked
         return MLPDynamics.load(folder / "model.pt", env=env), manifest["report"]
     training = DynamicsTrainingConfig(max_steps=train_steps, eval_every=max(50, train_steps // 12), patience=8)
     plan = PlanRounds(case["planner"], rounds=rounds, basic_reward=case["basic"], terminated=case["terminated"])

@@ -32,6 +32,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPIWrapper
 from residual_mppi_gym.dynamics import PendulumDynamics
+from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.priors import as_prior
 from residual_mppi_gym.rewards.pendulum import torque_penalty
 
@@ -47,14 +48,8 @@ def train(steps: int, seed: int = 0) -> PPO:
 
 
 def episode_return(act, seed: int) -> float:
-    """One Pendulum-v1 episode (200 steps) of ``act(obs) -> action``."""
-    env = gym.make("Pendulum-v1")
-    obs, _ = env.reset(seed=seed)
-    total, done = 0.0, False
-    while not done:
-        obs, reward, terminated, truncated, _ = env.step(act(obs))
-        total, done = total + float(reward), terminated or truncated
-    return total
+    """One Pendulum-v1 episode (200 steps) of ``act(obs) -> action``: its return."""
+    return run_episode(gym.make("Pendulum-v1"), act, torque_penalty(), seed=seed).basic
 
 
 def main() -> None:
@@ -79,11 +74,7 @@ def main() -> None:
         print(f"prior alone, {name}: {np.mean(returns):.0f} (seeds 0-4: {', '.join(f'{r:.0f}' for r in returns)})")
     if args.customize:
         env = ResidualMPPIWrapper(gym.make("Pendulum-v1"), model, torque_penalty(), PendulumDynamics(), config=MPPIConfig())
-        env.reset(seed=0)
-        total, done = 0.0, False
-        while not done:  # the wrapper plans each action itself; the one passed to step is only recorded
-            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
-            total, done = total + float(reward), terminated or truncated
+        total = run_episode(env, None, torque_penalty(), seed=0).basic  # None: the wrapper plans each action itself
         print(f"Residual-MPPI (torque penalty), seed 0, basic return: {total:.0f}")
 
 

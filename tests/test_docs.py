@@ -89,17 +89,8 @@ def test_replanning_from_a_state_reports_the_fall_that_must_come_and_none_where_
     at pitch 0.199 and tipping at 5 rad/s (past 0.2 within one 0.008 s step, whatever the action) every one falls at once."""
     import runpy
 
-    import numpy as np
-
-    from residual_mppi_gym.tasks import get_task
-
     script = runpy.run_path(str(ROOT / "examples" / "hopper_fewshot_falls.py"))
-    env = get_task("hopper").make_env()
-    upright, _ = env.reset(seed=0)
-    env.close()
-    tipping = np.array(upright, dtype=np.float64)
-    tipping[1], tipping[7] = 0.199, 5.0  # obs[1] = torso pitch qpos[2], obs[7] = its velocity qvel[2]
-    states = np.stack([upright, tipping])
+    states = _upright_and_tipping()
     run = ROOT / "results" / "table1" / "hopper-K10000"
     kwargs = {"methods": ["residual", "residual-sim"], "planner_seeds": [0], "steps": 3, "samples": 16}
     script["replan"](run, states, starts=[0, 1], **kwargs)
@@ -112,6 +103,62 @@ def test_replanning_from_a_state_reports_the_fall_that_must_come_and_none_where_
     ]
     with pytest.raises(ValueError, match=r"--replan 2: the replayed episode has states 0..1"):
         script["replan"](run, states, starts=[2], **kwargs)
+
+
+def _upright_and_tipping():
+    """Two Hopper observations: the reset's, and one leaning at pitch 0.199 and tipping at 5 rad/s (falls at once)."""
+    import numpy as np
+
+    from residual_mppi_gym.tasks import get_task
+
+    env = get_task("hopper").make_env()
+    upright, _ = env.reset(seed=0)
+    env.close()
+    tipping = np.array(upright, dtype=np.float64)
+    tipping[1], tipping[7] = 0.199, 5.0  # obs[1] = torso pitch qpos[2], obs[7] = its velocity qvel[2]
+    return np.stack([upright, tipping])
+
+
+def test_do_no_harm_replan_goes_on_from_each_state_with_the_planner_and_with_the_prior_alone():
+    """examples/do_no_harm_replan.py's ``replan`` and ``prior_alone`` (K=16, a few steps): from the reset state nothing
+    falls; from the tipping one the planner falls at once, whatever its variant, and so does the prior alone."""
+    import runpy
+
+    script = runpy.run_path(str(ROOT / "examples" / "do_no_harm_replan.py"))
+    states = _upright_and_tipping()
+    assert script["parse_variant"]("valued:value_weight=0.1,termination=stop,samples=16") == (
+        "valued",
+        {"value_weight": 0.1, "termination": "stop", "samples": 16},
+    )
+    stop = {"samples": 16, "value_weight": 0.1, "termination": "stop"}
+    assert script["replan"]("hopper", states, 0, 3, "residual", {"samples": 16}, 0).startswith(
+        "from step 0, residual, planner seed 0: no fall in 3 steps, mean z "
+    )
+    assert script["replan"]("hopper", states, 1, 3, "valued", stop, 0).startswith(
+        "from step 1, valued, planner seed 0: falls at step 2, mean z "
+    )
+    assert script["prior_alone"]("hopper", states, 0, 5).startswith("from step 0, the prior alone: no fall in 5 steps (")
+    assert script["prior_alone"]("hopper", states, 1, 5).startswith("from step 1, the prior alone: falls at step 2 (")
+
+
+def test_probing_the_plans_near_a_fall_rolls_them_through_the_simulator(capsys):
+    """examples/hopper_fewshot_falls.py's ``probe`` (8 sequences, two states): every state gets a line per model and
+    the simulator ranks by its own add-on (correlation 1); from the tipping state every sequence falls."""
+    import runpy
+
+    import numpy as np
+
+    from residual_mppi_gym.tasks import get_task
+
+    script = runpy.run_path(str(ROOT / "examples" / "hopper_fewshot_falls.py"))
+    upright, tipping = _upright_and_tipping()
+    states = np.stack([tipping, *[upright] * 9])  # a probe needs a horizon (8) of states after the first
+    actions = np.zeros((len(states), 3))
+    script["probe"](states, actions, {"zero-shot": get_task("hopper").dynamics()}, samples=8, first=0, every=2)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("step 0 (100.0% of the samples fall): simulator: best-10 min pitch")
+    assert lines[1].startswith("step 2 (0.0% of the samples fall)")
+    assert "zero-shot over 2 states" in lines[2] and lines[3].endswith("add-on corr 1.000")
 
 
 def rendered_objects(page: Path) -> list[object]:

@@ -292,3 +292,34 @@ def test_episode_job_calls_on_step_with_every_executed_transition():
     assert all(np.array_equal(seen[t][2], seen[t + 1][0]) for t in range(5))  # each next_obs is the next step's obs
     again = episode_job(EvalSpec("pendulum", max_steps=6), "prior", 3)
     assert again["result"] == out["result"]  # the hook observes, it changes nothing
+
+
+def test_an_episode_goes_on_from_a_replayed_mujoco_state_as_the_replay_did():
+    """``episode_job(start_state=...)``: an episode from a state replayed mid-episode repeats the replay's next steps
+    (the prior acts deterministically); the planner wrapper plans from that state, not the reset's."""
+    from residual_mppi_gym.eval.episodes import restore_observed_state
+
+    seen = []
+    spec = EvalSpec("hopper", max_steps=12)
+    episode_job(spec, "prior", 3, on_step=lambda o, a, n, i: seen.append((np.array(o), np.array(n))))
+    start = 5
+    later = []
+    out = episode_job(EvalSpec("hopper", max_steps=4), "prior", 0, start_state=seen[start][0],
+                      on_step=lambda o, a, n, i: later.append((np.array(o), np.array(n))))  # fmt: skip
+    assert out["result"]["steps"] == 4  # the time limit counts from the restored state
+    assert np.allclose(later[0][0], seen[start][0], atol=1e-12)
+    assert np.allclose(np.stack([n for _, n in later]), np.stack([n for _, n in seen[start : start + 4]]), atol=1e-6)
+
+    task = get_task("hopper")
+    env = build_env(METHODS["residual"], task, task.make_env(), jobs.load_task_prior(task), task.dynamics(),
+                    planner_config(task, METHODS["residual"], samples=8))  # fmt: skip
+    env.reset(seed=0)
+    restored = restore_observed_state(env, seen[start][0])
+    assert np.array_equal(env.last_obs, restored) and np.allclose(restored, seen[start][0], atol=1e-12)
+    with pytest.raises(ValueError, match="expected an observation qpos"):
+        restore_observed_state(env, np.zeros(20))
+    env.close()
+    pendulum = get_task("pendulum").make_env()
+    pendulum.reset(seed=0)
+    with pytest.raises(TypeError, match="needs a MuJoCo env"):
+        restore_observed_state(pendulum, np.zeros(3))

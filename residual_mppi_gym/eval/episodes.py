@@ -1,4 +1,4 @@
-"""Run full episodes and account for basic, add-on and total rewards."""
+"""Run full episodes and account for basic, add-on and total rewards, from a reset or from a restored MuJoCo state."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import numpy as np
 from residual_mppi_gym.rewards.base import transition_reward
 from residual_mppi_gym.types import RewardFn
 from residual_mppi_gym.utils.finite import require_finite_action
+from residual_mppi_gym.wrappers.common import TransitionWrapper, remember
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,44 @@ class EpisodeResult:
         return asdict(self)
 
 
+def restore_observed_state(env: gym.Env, obs: np.ndarray) -> np.ndarray:
+    """Put a MuJoCo env, after its reset, in the state an observation ``qpos[k:], qvel`` describes.
+
+    The ``k`` leading positions the observation leaves out (x, or x and y) are set to 0, and every
+    :class:`~residual_mppi_gym.wrappers.common.TransitionWrapper` on ``env`` (the planner, a recorder)
+    starts its next step from the restored observation, so an episode goes on from a replayed state.
+    A velocity the env clips in its observation (Hopper, Walker2d: ``±10``) comes back clipped.
+    Wrappers between them must not change the observation.
+
+    Args:
+        env: A Gymnasium MuJoCo env (``set_state``), wrapped or not, reset.
+        obs: ``(n,)`` an observation of it, ``n = nq − k + nv`` (``qpos[k:]`` then ``qvel``).
+
+    Returns:
+        ``(n,)`` the env's own observation of the restored state.
+
+    Raises:
+        TypeError: ``env`` is not a MuJoCo env.
+        ValueError: ``obs`` has more entries than ``qpos`` and ``qvel`` together, or fewer than ``qvel``.
+    """
+    base: Any = env.unwrapped
+    if not hasattr(base, "set_state") or not hasattr(base, "model"):
+        raise TypeError(f"restore_observed_state needs a MuJoCo env (set_state), got {type(base).__name__}")
+    state = np.asarray(obs, dtype=np.float64).ravel()
+    nq, nv = int(base.model.nq), int(base.model.nv)
+    n_pos = state.size - nv
+    if not 0 <= n_pos <= nq:
+        raise ValueError(f"expected an observation qpos[k:], qvel of {nv} to {nq + nv} entries, got {state.size}")
+    base.set_state(np.concatenate([np.zeros(nq - n_pos), state[:n_pos]]), state[n_pos:])
+    restored = np.asarray(base._get_obs())
+    layer: Any = env
+    while isinstance(layer, gym.Wrapper):
+        if isinstance(layer, TransitionWrapper):
+            layer.last_obs = remember(restored)
+        layer = layer.env
+    return restored
+
+
 def run_episode(
     env: gym.Env,
     act: Callable[[np.ndarray], np.ndarray] | None,
@@ -69,6 +108,7 @@ def run_episode(
     metric: Callable[[Any, Any, Any, dict[str, Any]], float] | None = None,
     step_addon: Callable[[Any, Any, Any, dict[str, Any]], float] | None = None,
     on_step: Callable[[Any, Any, Any, dict[str, Any]], None] | None = None,
+    start_state: np.ndarray | None = None,
 ) -> EpisodeResult:
     """Run one episode of ``act`` in ``env`` (which may be a ``ResidualMPPIWrapper``).
 
@@ -86,8 +126,13 @@ def run_episode(
         metric: Per-step add-on metric of ``(obs, action, next_obs, info)``, averaged.
         step_addon: Exact per-step add-on of ``(obs, action, next_obs, info)``.
         on_step: Called after every step with ``(obs, action, next_obs, info)``.
+        start_state: ``(n,)`` an observation of a MuJoCo env to go on from instead of the reset's
+            (:func:`restore_observed_state` after the seeded reset; the episode's steps and its
+            time limit count from there).
     """
     obs, _ = env.reset(seed=seed)
+    if start_state is not None:
+        obs = restore_observed_state(env, start_state)
     basic = addon = 0.0
     metric_sum, steps, planning = 0.0, 0, 0.0
     effort = 0.0

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 
 from residual_mppi_gym.eval.episodes import run_episode
@@ -263,8 +264,12 @@ def _run(
     episode_metrics: dict[str, list[float]] | None = None,
     policy: Any = None,
     user_step: Callable[[Any, Any, Any, dict[str, Any]], None] | None = None,
+    start_state: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], dict[str, list[float]]]:
-    """One episode: its result fields and per-step trace; ``episode_metrics`` receives the task's, if it has them."""
+    """One episode: its result fields and per-step trace; ``episode_metrics`` receives the task's, if it has them.
+
+    ``start_state``: an observation to go on from after the reset (``run_episode``'s).
+    """
     report = task_report(task.name)
     trace: dict[str, list[float]] = {}
     record = _on_step_trace(report, trace)
@@ -290,6 +295,7 @@ def _run(
         metric=task.metric[1] if task.metric is not None else None,
         step_addon=task.step_addon,
         on_step=on_step if wanted or user_step is not None else record,
+        start_state=start_state,
     )
     if metrics_hook is not None and episode_metrics is not None:
         episode_metrics.update({k: [float(v) for v in values] for k, values in metrics_hook.compute(infos).items()})
@@ -323,8 +329,9 @@ def episode_job(
     threads: int = 1,
     video_folder: str | os.PathLike[str] | None = None,
     on_step: Callable[[Any, Any, Any, dict[str, Any]], None] | None = None,
+    start_state: np.ndarray | None = None,
 ) -> dict:
-    """Run one evaluation episode of ``method_name`` with reset seed ``seed``.
+    """Run one evaluation episode of ``method_name`` with reset seed ``seed``, or from a replayed state on.
 
     Args:
         spec: The run's shared settings.
@@ -336,6 +343,9 @@ def episode_job(
             ``video`` extra; the env renders ``rgb_array`` frames, which costs time per step).
         on_step: Called after every step with ``(obs, action, next_obs, info)`` (the executed
             action), e.g. to record an episode's states for a replay; it sees what the trace sees.
+        start_state: ``(n,)`` an observation of a MuJoCo task to go on from after the seeded reset
+            (:func:`~residual_mppi_gym.eval.episodes.restore_observed_state`): a fresh planner from a
+            replayed state, for ``spec.max_steps`` steps at most (``None``: the reset's state).
 
     Returns:
         ``{"method", "seed", "result": EpisodeResult fields, "trace": {key: [per step]}, "wall_s", "host"}``,
@@ -357,7 +367,7 @@ def episode_job(
         env = build_env(method, task, base, prior, dynamics, config)
         policy = load_trained(spec, method) if method.trained is not None else None
         metrics: dict[str, list[float]] = {}
-        result, trace = _run(task, env, method, prior, seed, metrics, policy, on_step)
+        result, trace = _run(task, env, method, prior, seed, metrics, policy, on_step, start_state)
     finally:
         env.close()
         if dynamics is not None and hasattr(dynamics, "close"):
