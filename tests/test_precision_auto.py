@@ -60,3 +60,28 @@ def test_a_run_records_what_auto_resolved_to(monkeypatch, units, expected):
     assert auto["planner"]["precision"] == expected
     fixed = run_identity(EvalConfig(EvalSpec("pendulum", precision="fp32"), ("prior",), episodes=1), task, None)
     assert fixed["planner"]["precision"] == "fp32"
+
+
+@pytest.mark.parametrize(("units", "expected"), [(True, "bf16"), (False, "fp32")])
+def test_evaluate_takes_precision_auto_and_run_json_says_what_it_became(monkeypatch, tmp_path, capsys, units, expected):
+    """``residual-mppi evaluate --precision auto`` (issue 40): the run is made and run.json names the resolved precision."""
+    import json
+
+    from residual_mppi_gym.cli import main
+
+    monkeypatch.setattr(scope, "cpu_has_bf16_units", lambda: units)
+    out = tmp_path / "run"
+    argv = ["evaluate", "--task", "pendulum", "--methods", "prior", "--episodes", "1", "--max-steps", "5",
+            "--precision", "auto", "--no-progress", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    assert json.loads((out / "run.json").read_text())["identity"]["planner"]["precision"] == expected
+    assert f"K=256, T=10, {expected}," in capsys.readouterr().out  # results.md's planning line names it
+
+
+def test_evaluate_refuses_another_precision_naming_the_choices(capsys):
+    from residual_mppi_gym.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--task", "pendulum", "--precision", "fp16"])
+    assert exc.value.code == 2
+    assert "choose from 'fp32', 'bf16', 'auto'" in capsys.readouterr().err

@@ -116,7 +116,7 @@ def evaluate_command(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.harness import ORDERS, EvalConfig, evaluate, failed_summary
     from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
     from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, TABLE1
-    from residual_mppi_gym.nn.scope import PRECISIONS
+    from residual_mppi_gym.nn.scope import AUTO, PRECISIONS
     from residual_mppi_gym.utils.pipeline import json_object
 
     parser = argparse.ArgumentParser(
@@ -172,7 +172,13 @@ def evaluate_command(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--fewshot-train-steps", type=FEWSHOT_STEPS, default=300, help="residual-fewshot: gradient steps per round"
     )
-    parser.add_argument("--precision", choices=PRECISIONS, default=None, help="network forwards (default: the task's, fp32)")
+    parser.add_argument(
+        "--precision",
+        choices=(*PRECISIONS, AUTO),
+        default=None,
+        help="network forwards: fp32, bf16, or auto (bf16 where the hardware has bfloat16 matrix units, else fp32; "
+        "run.json records what it resolved to) (default: the task's, fp32)",
+    )
     parser.add_argument(
         "--tensorboard",
         type=output_dir,
