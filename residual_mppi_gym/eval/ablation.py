@@ -124,7 +124,7 @@ def run_ablation(
 def plot_ablation(summary: dict[str, Any], path: str | Path) -> Path:
     """Total, basic and add-on reward (mean ± std) against the axis' values, one line per method."""
     from residual_mppi_gym.eval.methods import label
-    from residual_mppi_gym.utils.figures import pyplot, save_figure
+    from residual_mppi_gym.utils.figures import pyplot, write_figure
 
     plt = pyplot()
     fig, axes = plt.subplots(1, len(FIELDS), figsize=(4.0 * len(FIELDS), 3.4), dpi=120)
@@ -142,8 +142,4 @@ def plot_ablation(summary: dict[str, Any], path: str | Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{summary['task']}: ablation of {summary['label']}")
-    fig.tight_layout()
-    try:
-        return save_figure(fig, Path(path))
-    finally:
-        plt.close(fig)
+    return write_figure(fig, path)

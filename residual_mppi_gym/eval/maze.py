@@ -23,7 +23,7 @@ from residual_mppi_gym.eval.hooks import EpisodeMetrics, TaskReport, Trace
 from residual_mppi_gym.eval.methods import label
 from residual_mppi_gym.rewards.maze import GOAL_DISTANCE
 from residual_mppi_gym.tasks.pointmaze import HAZARD, MAZE_MAP
-from residual_mppi_gym.utils.figures import pyplot, save_figure
+from residual_mppi_gym.utils.figures import panel_grid, write_figure
 
 
 def _draw_maze(ax: Any, maze_map: Sequence[Sequence[Any]], hazard: Any) -> None:
@@ -74,11 +74,8 @@ def plot_maze_trajectories(
                 lines.setdefault(method, []).append({k: np.asarray(v, dtype=float) for k, v in trace.items()})
     if not lines:
         return None
-    plt = pyplot()
-    cols = min(3, len(lines))
-    rows = -(-len(lines) // cols)
     width = len(maze_map[0]) / len(maze_map)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * width * cols, 3.4 * rows + 0.5), dpi=120, squeeze=False)
+    fig, axes = panel_grid(len(lines), (3.4 * width, 3.4))
     for index, (ax, (method, traces)) in enumerate(zip(axes.flat, lines.items())):
         colour = f"C{index % 10}"
         _draw_maze(ax, maze_map, hazard)
@@ -94,14 +91,8 @@ def plot_maze_trajectories(
             inside += int(np.sum(trace.get("in_hazard", np.zeros(0)) > 0.5))
         episodes_word = "episode" if len(traces) == 1 else "episodes"
         ax.set_title(f"{label(method)}: {len(traces)} {episodes_word}, {inside} steps in the hazard", fontsize=9)
-    for ax in list(axes.flat)[len(lines) :]:
-        ax.axis("off")
     fig.suptitle("ball trajectories (hazard red, goals dashed green)", fontsize=10)
-    fig.tight_layout()
-    try:
-        return save_figure(fig, Path(path))
-    finally:
-        plt.close(fig)
+    return write_figure(fig, path)
 
 
 def maze_figures(episodes: Mapping[str, Sequence[Mapping[str, Any]]], out: str | Path) -> list[Path]:

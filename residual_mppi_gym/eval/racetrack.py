@@ -24,7 +24,7 @@ import numpy as np
 from residual_mppi_gym.eval.hooks import EpisodeMetrics, TaskReport, Trace
 from residual_mppi_gym.eval.methods import label
 from residual_mppi_gym.racing import layout
-from residual_mppi_gym.utils.figures import pyplot, save_figure
+from residual_mppi_gym.utils.figures import panel_grid, pyplot, write_figure
 
 #: The lap drawn: the first flying lap (lap index 1; lap 0 starts from the grid).
 FLYING_LAP = 1
@@ -92,10 +92,7 @@ def plot_racing_lines(
             lines[method] = (xy, off, flying)
     if not lines:
         return None
-    plt = pyplot()
-    cols = min(3, len(lines))
-    rows = -(-len(lines) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows + 0.5), dpi=120, squeeze=False)
+    fig, axes = panel_grid(len(lines), (4.2, 2.6))
     for ax, (method, (xy, off, flying)) in zip(axes.flat, lines.items()):
         _draw_track(ax, track, runoff)
         ax.plot(xy[:, 0], xy[:, 1], color="C0", linewidth=1.2)
@@ -105,14 +102,8 @@ def plot_racing_lines(
         ax.set_xticks([])
         ax.set_yticks([])
         ax.legend(fontsize=7, loc="lower left", frameon=False)
-    for ax in list(axes.flat)[len(lines) :]:
-        ax.axis("off")
     fig.suptitle(f"racing lines, first flying lap{'' if seed is None else f', seed {seed}'}", fontsize=10)
-    fig.tight_layout()
-    try:
-        return save_figure(fig, Path(path))
-    finally:
-        plt.close(fig)
+    return write_figure(fig, path)
 
 
 def plot_additive_action(episodes: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path) -> Path | None:
@@ -147,11 +138,7 @@ def plot_additive_action(episodes: Mapping[str, Sequence[Mapping[str, Any]]], pa
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.suptitle(f"additive action (executed − prior), first flying lap{'' if seed is None else f', seed {seed}'}", fontsize=10)
-    fig.tight_layout()
-    try:
-        return save_figure(fig, Path(path))
-    finally:
-        plt.close(fig)
+    return write_figure(fig, path)
 
 
 def racing_figures(episodes: Mapping[str, Sequence[Mapping[str, Any]]], out: str | Path) -> list[Path]:

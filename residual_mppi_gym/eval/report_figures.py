@@ -14,7 +14,7 @@ import numpy as np
 
 from residual_mppi_gym.eval.methods import label
 from residual_mppi_gym.eval.tables import COLUMNS
-from residual_mppi_gym.utils.figures import pyplot, save_figure
+from residual_mppi_gym.utils.figures import pyplot, write_figure
 
 
 def plot_trace(
@@ -78,11 +78,7 @@ def plot_trace(
         ax.set_title(heading)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    fig.tight_layout()
-    try:
-        return save_figure(fig, Path(path))
-    finally:
-        plt.close(fig)
+    return write_figure(fig, path)
 
 
 def plot_rewards(summary: Mapping[str, Mapping[str, Any]], path: str | Path, title: str = "") -> Path:
@@ -103,8 +99,4 @@ def plot_rewards(summary: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    try:
-        return save_figure(fig, Path(path))
-    finally:
-        plt.close(fig)
+    return write_figure(fig, path)
