@@ -237,7 +237,8 @@ class ResidualMPPICore:
         if self.config.warm_start:
             self._previous = mean
         sequence = mean.transpose(0, 1).contiguous()  # (B, T, m)
-        self.last_info = self._diagnostics(start, nominal, sequence, nominal_safety, scored, outcome)
+        names, precision = self.scorer.term_names, self.precision  # diagnose: the last iteration's outcome
+        self.last_info = plan_info(self.config, start, nominal, sequence, nominal_safety, scored, outcome, names, precision)
         return sequence
 
     # -- the steps of plan_batch (Algorithm 1), each on the whole batch -----------------------
@@ -383,20 +384,6 @@ class ResidualMPPICore:
         if mean is nominal:  # their weights are 0: the nominal already
             return sequence
         return torch.where(to_nominal.view(1, -1, 1), nominal, sequence)
-
-    def _diagnostics(
-        self,
-        start: float,
-        nominal: Tensor,
-        sequence: Tensor,
-        nominal_safety: Safety | None,
-        scored: int,
-        outcome: Outcome | None,
-    ) -> PlanInfo:
-        """Diagnose: the call's :class:`PlanInfo` from the last iteration's ``outcome``, ``scored`` samples in all."""
-        return plan_info(
-            self.config, start, nominal, sequence, nominal_safety, scored, outcome, self.scorer.term_names, self.precision
-        )
 
     # -- conversions -----------------------------------------------------------------------
     def _as_batch(self, obs: Batch, single: bool = False) -> Tensor:
