@@ -184,3 +184,59 @@ def test_bad_vec_normalize_arguments(trained, tmp_path):
     other = VecNormalize(make_vec_env("MountainCarContinuous-v0", n_envs=1, seed=0))
     with pytest.raises(SpaceMismatchError, match="normalizes observations in"):
         as_prior(SAC("MlpPolicy", "Pendulum-v1", device="cpu"), vec_normalize=other)
+
+
+def test_the_tuner_reads_observations_through_the_statistics(trained, obs, tmp_path):
+    """``TuningProblem(vec_normalize=...)``: the prior alone and every trial's planner read them, as SB3 does."""
+    from residual_mppi_gym.rewards.pendulum import pendulum_reward
+    from residual_mppi_gym.tuning import TuningProblem, tune_config
+    from residual_mppi_gym.tuning.objective import make_problem
+
+    model, venv = trained
+    model.save(tmp_path / "model.zip")
+    loaded = PPO.load(tmp_path / "model.zip", device="cpu")  # no env: the statistics must be given
+    make_env = lambda: gym.make("Pendulum-v1")  # noqa: E731
+    parts = (make_env, loaded, torque_penalty(), PendulumDynamics())
+    problem, _ = make_problem(TuningProblem(*parts, vec_normalize=venv), episode_steps=5)
+    assert problem.prior.statistics_source == "vec_normalize="
+    assert_acts_like_sb3(problem.prior, loaded, venv, obs)
+    base = MPPIConfig(horizon=2, samples=16, noise_std=0.5, temperature=1.0, prior_weight=1.0, seed=0)
+
+    def tune(problem):
+        return tune_config(problem, base_config=base, trials=1, episode_steps=20, seeds=[0], progress=False)
+
+    given = tune(TuningProblem(*parts, basic_reward=pendulum_reward, vec_normalize=venv))
+    held = tune(TuningProblem(make_env, model, torque_penalty(), PendulumDynamics(), basic_reward=pendulum_reward))
+    raw = tune(TuningProblem(*parts, basic_reward=pendulum_reward))
+    assert given.objective.startswith("total")
+    assert given.prior_value == pytest.approx(held.prior_value)  # the model whose get_env() holds them: the same
+    assert given.value == pytest.approx(held.value)  # the trial (the hand-picked row) too
+    assert abs(given.prior_value - raw.prior_value) > 1.0  # without them the prior acts otherwise
+    with pytest.raises(TypeError, match="already a SB3Prior"):
+        make_problem(TuningProblem(make_env, SB3Prior(loaded), torque_penalty(), PendulumDynamics(), vec_normalize=venv),
+                     episode_steps=5)  # fmt: skip
+
+
+def test_tune_on_the_command_line_reads_a_folders_vecnormalize_pkl(trained, tmp_path, monkeypatch):
+    """``residual-mppi tune --prior FOLDER`` loads SB3's ``vecnormalize.pkl`` beside the zip (``load_prior(path=...)``)."""
+    import residual_mppi_gym.tuning as tuning
+    from residual_mppi_gym.cli import main
+    from residual_mppi_gym.tuning.objective import make_problem
+
+    model, venv = trained
+    folder = tmp_path / "agent"
+    folder.mkdir()
+    model.save(folder / "model.zip")
+    venv.save(folder / "vecnormalize.pkl")
+    seen = []
+    real = tuning.tune_config
+    monkeypatch.setattr(tuning, "tune_config", lambda problem, **kw: seen.append(problem) or real(problem, **kw))
+    argv = ["tune", "--env-id", "Pendulum-v1", "--prior", str(folder), "--algo", "PPO", "--trusted", "--addon", "pendulum",
+            "--dynamics", "residual_mppi_gym.dynamics.analytic:PendulumDynamics", "--trials", "1", "--episode-steps", "5",
+            "--seeds", "0", "--no-progress", "--base", "MPPIConfig(horizon=2, samples=8)",
+            "--storage", f"sqlite:///{tmp_path / 's.db'}"]  # fmt: skip
+    assert main(argv) == 0
+    (problem,) = seen
+    built, _ = make_problem(problem, episode_steps=5)
+    assert "VecNormalize statistics of the files of" in repr(built.prior)
+    assert_acts_like_sb3(built.prior, model, venv, np.array([[1.0, 0.0, 5.0], [0.0, 1.0, -7.0]], np.float32))

@@ -339,6 +339,12 @@ class TuningProblem:
         step_addon: The exact per-step add-on from the simulator's quantities (a task's if ``None``).
         terminated: The env's termination as a batched predicate ``(obs, action, next_obs) -> (N,)`` bool, for
             configurations with ``termination="mask"``/``"stop"`` or ``do_no_harm`` (a task's if ``None``).
+        vec_normalize: The SB3 ``VecNormalize`` an SB3 ``prior`` was trained under: every trial's prior (and the
+            prior alone's episodes) read ``(n,)`` raw observations through its observation statistics, as
+            ``ResidualMPPIWrapper(..., vec_normalize=...)`` does (:func:`~residual_mppi_gym.priors.as_prior`).
+            ``None``: the statistics of the ``VecNormalize`` the model's ``get_env()`` is or wraps, if any. A
+            prior that is already a ``PriorPolicy`` (an ``SB3Prior``, a loaded prior with its statistics) reads
+            observations its own way and refuses it (``TypeError``).
     """
 
     source: Task | Callable[[], gym.Env]
@@ -350,6 +356,7 @@ class TuningProblem:
     basic_weight: float | None = None
     step_addon: StepFn | None = None
     terminated: Any | None = None
+    vec_normalize: Any | None = None
 
     @classmethod
     def of(cls, problem: TuningProblem | Task | Callable[[], gym.Env]) -> TuningProblem:
@@ -371,6 +378,8 @@ def make_problem(
         ValueError: a missing component, or ``episode_steps < 1``.
         ComponentError: a part is plainly another's kind (a reward as ``dynamics``, ...), the message naming it.
         ShapeError: on a Box env, the model or a reward returns the wrong shape on two probe rows.
+        TypeError: ``vec_normalize`` is not a ``VecNormalize``, or comes with a prior that is already a ``PriorPolicy``.
+        SpaceMismatchError: ``vec_normalize`` normalizes other observations than the prior's.
     """
     spec = TuningProblem.of(spec)
     problem, prior, dynamics, addon_reward = spec.source, spec.prior, spec.dynamics, spec.addon_reward
@@ -408,7 +417,7 @@ def make_problem(
     if isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box):
         probe_components(observation_space, action_space, dynamics, addon_reward, cast(torch.dtype, base.dtype),
                          basic_reward=basic_reward, owner="TuningProblem", device=base.device)  # fmt: skip
-    prior_policy = as_prior(prior)
+    prior_policy = as_prior(prior, vec_normalize=spec.vec_normalize)
     if isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box):
         check_prior_spaces(prior_policy, observation_space, action_space, owner="TuningProblem")
     known = basic_reward is not None
