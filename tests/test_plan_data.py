@@ -120,3 +120,90 @@ def test_plan_rounds_refuses_bad_values():
         PlanRounds(planner={"samples": 10})
     with pytest.raises(ValueError, match="needs the add-on"):
         learn_dynamics(_line_env(), HoldZero(), 1200, noise=0.1, config=CONFIG, plan=PlanRounds(PLANNER))
+
+
+# -- the command line: residual-mppi learn-dynamics --plan-rounds ----------------------------------
+PLAN_FLAGS = ["--plan-config", "horizon=4,samples=32,noise_std=0.5,temperature=1.0,prior_weight=0.5,seed=0",
+              "--plan-steps", "200", "--plan-held-out", "100"]  # fmt: skip
+
+
+def _learn_argv(out, *extra):
+    return ["learn-dynamics", "--env-id", "Pendulum-v1", "--prior", "pendulum_sac", "--steps", "600", "--held-out", "200",
+            "--train-steps", "20", "--eval-every", "10", "--hidden", "32", "32", "--no-progress", "--out", str(out),
+            *extra]  # fmt: skip
+
+
+def test_the_command_runs_two_rounds_and_says_so(tmp_path, capsys):
+    import json
+
+    from residual_mppi_gym.cli import main
+
+    out = tmp_path / "rounds"
+    assert main(_learn_argv(out, "--addon", "pendulum", "--plan-rounds", "2", *PLAN_FLAGS)) == 0
+    printed = capsys.readouterr().out
+    assert "round 1 model on its planner's 100 held-out transitions" in printed
+    assert "round 2 model on its planner's 100 held-out transitions" in printed
+    manifest = json.loads((out / "manifest.json").read_text())
+    plan = manifest["plan"]
+    assert plan["rounds"] == 2 and (plan["steps"], plan["held_out"], plan["noise"]) == (200, 100, 0.1)
+    assert plan["planner"].startswith("MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=1.0, prior_weight=0.5")
+    first, second = manifest["report"]["coverage"]
+    assert (first["round"], second["round"]) == (1, 2)
+    assert second["train_transitions"] == first["train_transitions"] + 200 == manifest["report"]["train_transitions"]
+    assert "round(s) of the customized planner" in manifest["data"]
+
+
+def test_without_plan_rounds_the_command_is_as_before(tmp_path, capsys):
+    import json
+
+    from residual_mppi_gym.cli import main
+
+    out = tmp_path / "plain"
+    assert main(_learn_argv(out, "--addon", "pendulum")) == 0
+    assert "planner's" not in capsys.readouterr().out
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "plan" not in manifest and manifest["report"]["coverage"] == []
+
+
+@pytest.mark.parametrize(
+    ("extra", "said"),
+    [
+        (["--addon", "pendulum", "--plan-noise", "0.2"], "--plan-noise: expected it with --plan-rounds N"),
+        (["--plan-rounds", "2"], "--plan-rounds runs the customized planner, which needs the add-on: give --addon"),
+        (["--addon", "pendulum", "--plan-rounds", "2", "--plan-config", "samples=0"], "--plan-config: expected keywords"),
+        (["--addon", "pendulum", "--plan-rounds", "2", "--plan-config", "bogus=1"], "MPPIConfig has no field 'bogus'"),
+        (["--addon", "pendulum", "--plan-rounds", "2", "--plan-config", "samples=__import__('os')"], "must be a literal"),
+        (["--addon", "pendulum", "--plan-rounds", "2", "--plan-config", "objective='guided'"], "objective='guided' scores"),
+        (["--addon", "pendulum", "--plan-rounds", "2", "--plan-config", "do_no_harm=True"], "do_no_harm=True needs"),
+    ],
+)
+def test_the_command_refuses_bad_plan_flags_before_anything_runs(tmp_path, capsys, extra, said):
+    from residual_mppi_gym.cli import main
+
+    out = tmp_path / "never"
+    assert main(_learn_argv(out, *extra)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("residual-mppi learn-dynamics: error: ") and said in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_the_command_bounds_plan_rounds(tmp_path, capsys):
+    from residual_mppi_gym.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(_learn_argv(tmp_path / "never", "--addon", "pendulum", "--plan-rounds", "0"))
+    assert exc.value.code == 2 and "--plan-rounds" in capsys.readouterr().err
+
+
+def test_the_warning_is_said_in_command_line_words():
+    from residual_mppi_gym.cli.learn import in_cli_words
+    from residual_mppi_gym.pipelines.plan_data import PlanCoverage, warn_outside
+
+    coverage = PlanCoverage(round=2, train_transitions=10, transitions=10, episodes=1, terminated_episodes=0,
+                            open_loop_error=(0.1,), zero_model_error=(0.2,), windows=1, outside_share=0.5, threshold=1.0,
+                            distance_median=2.0, prior_distance_median=0.5, addon_per_step=0.0,
+                            prior_addon_per_step=0.0)  # fmt: skip
+    with pytest.warns(ResidualMPPIWarning) as caught:
+        warn_outside(coverage, 2)
+    said = in_cli_words(str(caught[0].message))
+    assert said.endswith("Collect there: --plan-rounds 3") and "PlanRounds" not in said

@@ -7,7 +7,7 @@
 ``pattern DIR...``          the paper's pattern (Residual-MPPI against each baseline, paired by seed)
 ``ablate``                  the paper's planning ablations: one hyperparameter varied, a figure
 ``train-prior``             train a prior (:mod:`residual_mppi_gym.pipelines.train_prior`)
-``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.pipelines.learn_dynamics`)
+``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.pipelines.learn_dynamics`; :mod:`~.learn`)
 ``tune``                    tune a planner: a task's, or a user env's by flags (:mod:`residual_mppi_gym.tuning`)
 ``bench-row``               the largest K a task's planner affords at ``--hz`` on this machine (:mod:`~.bench`)
 ``run BUNDLE``              replay a customization bundle
@@ -22,8 +22,8 @@ starts, ``K``·``T`` are checked against the memory available, and the env is bu
 
 One module per group of commands, each thin (parse, check, call the package, print): :mod:`~.harness`
 (``demo``, ``evaluate``, ``report``, ``pattern``, ``ablate``), :mod:`~.tune`, :mod:`~.bench` (``bench-row``),
-:mod:`~.files` (``run``, ``upgrade``);
-``train-prior`` and ``learn-dynamics`` are the pipelines' own parsers; :mod:`~.common` holds what they share.
+:mod:`~.files` (``run``, ``upgrade``), :mod:`~.learn` (``learn-dynamics``: the pipeline's parser and the planner's
+rounds, ``--plan-rounds``); ``train-prior`` is its pipeline's own parser; :mod:`~.common` holds what they share.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from residual_mppi_gym.cli.bench import bench_row_command
 from residual_mppi_gym.cli.common import _error
 from residual_mppi_gym.cli.files import run_command, upgrade_command
 from residual_mppi_gym.cli.harness import ablate_command, demo_command, evaluate_command, pattern_command, report_command
+from residual_mppi_gym.cli.learn import learn_dynamics_command
 from residual_mppi_gym.cli.tune import tune_command
 from residual_mppi_gym.utils import cli_args
 
@@ -48,6 +49,7 @@ commands:
   ablate        vary one planning hyperparameter (the paper's ablations): JSON and a figure
   train-prior   train a prior with checkpoints and a manifest
   learn-dynamics  learn a dynamics model from a prior: collect with exploration noise, train, held-out errors
+                  (--plan-rounds N: then collect where the customized planner goes, and train again)
   tune          choose σ, λ, ω′ (and K, T under --budget-ms) by short episodes, of a --task or your --env-id
   bench-row     time a task's planner on this machine: the largest K whose p99 step keeps to --hz, and a deadline
   run BUNDLE    replay a customization bundle (CustomizationBundle.save): its env, prior, model, config, add-on
@@ -62,12 +64,6 @@ def _train_prior(argv: Sequence[str]) -> int:
     return 0
 
 
-def _learn_dynamics(argv: Sequence[str]) -> int:
-    from residual_mppi_gym.pipelines.learn_dynamics import main as learn_main
-
-    return learn_main(argv)
-
-
 COMMANDS = {
     "demo": demo_command,
     "evaluate": evaluate_command,
@@ -75,7 +71,7 @@ COMMANDS = {
     "pattern": pattern_command,
     "ablate": ablate_command,
     "train-prior": _train_prior,
-    "learn-dynamics": _learn_dynamics,
+    "learn-dynamics": learn_dynamics_command,
     "tune": tune_command,
     "bench-row": bench_row_command,
     "run": run_command,

@@ -16,6 +16,8 @@ or the command line, writing ``model.pt`` and ``manifest.json`` as the shipped m
     residual-mppi learn-dynamics --env-id Pendulum-v1 --prior pendulum_sac --steps 4000 --out runs/pendulum_mlp
     residual-mppi learn-dynamics --env-id HalfCheetah-v5 --prior runs/my_sac/model.zip --trusted --steps 20000 \
         --addon halfcheetah --simulator --out runs/cheetah_mlp
+    residual-mppi learn-dynamics --env-id Pendulum-v1 --prior pendulum_sac --steps 4000 --addon pendulum \
+        --plan-rounds 2 --plan-config 'samples=256,horizon=5' --out runs/pendulum_rounds   # plan=PlanRounds(...)
 
 The paper's offline recipe (Appendix "Offline Dynamics Training"), which the task presets'
 builder (:mod:`residual_mppi_gym.pipelines.build_dynamics`) runs through the same functions:
@@ -502,12 +504,32 @@ def _harden(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``residual-mppi learn-dynamics``: prints the report's summary; 2 and a one-line error on bad input."""
+    """``python -m residual_mppi_gym.pipelines.learn_dynamics``: prints the report's summary; 2 and a one-line error on bad input.
+
+    ``residual-mppi learn-dynamics`` is this command with the planner's rounds added (``--plan-rounds``, ...:
+    :mod:`residual_mppi_gym.cli.learn`, where an ``MPPIConfig`` line is read).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return run_parsed(build_parser().parse_args(argv), argv)
+
+
+def run_parsed(
+    args: argparse.Namespace, argv: Sequence[str], *, plan: PlanRounds | None = None, plan_record: dict[str, Any] | None = None
+) -> int:
+    """The command of :func:`build_parser`'s parsed ``args``: learn, write the files, print the report's summary.
+
+    Args:
+        args: :func:`build_parser`'s parsed options.
+        argv: The command line they were parsed from (recorded in the manifest's ``"reproduce"``).
+        plan: The planner's rounds (:func:`learn_dynamics`'s ``plan=``), or ``None``.
+        plan_record: What the manifest records of ``plan`` (under ``"plan"``), e.g. its options as given.
+
+    Returns:
+        0, or 2 after a one-line error on stderr (bad input, found before anything is written).
+    """
     from residual_mppi_gym.errors import UntrustedFileError
     from residual_mppi_gym.utils.pipeline import reproduce_command
 
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(args.torch_threads)
@@ -518,7 +540,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_steps_memory(env, args.steps)
         prior = load_prior_argument(args.prior, trusted=args.trusted, algo=args.algo)
         model, report = learn_dynamics(env, prior, args.steps, held_out=args.held_out, noise=args.noise, config=config,
-                                       seed=args.seed, addon=addon, simulator=args.simulator)  # fmt: skip
+                                       seed=args.seed, addon=addon, simulator=args.simulator, plan=plan)  # fmt: skip
         env.close()
         about = {
             "env_id": args.env_id,
@@ -531,6 +553,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "held_out": args.held_out,
             "steps": args.steps,
             "config": config_record(config),
+            **({"plan": plan_record} if plan_record is not None else {}),
         }
         manifest = save_learned(args.out, model, report, about, command=reproduce_command("residual-mppi learn-dynamics", argv))
     except UntrustedFileError as exc:
