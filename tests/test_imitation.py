@@ -204,3 +204,75 @@ def test_the_loop_settings_are_declared_once_and_the_pipeline_clones_with_its_ow
             imitation.main(argv)
     assert seen[0].training == CLONING_TRAINING
     assert seen[1].training == dataclasses.replace(CLONING_TRAINING, seed=3, max_steps=10, learning_rate=3e-4)
+
+
+# -- an expert trained under VecNormalize: its statistics are carried, never dropped (issue 41) -------
+@pytest.fixture(scope="module")
+def normalized_expert(tmp_path_factory):
+    """A SAC trained briefly under VecNormalize on Pendulum (θ̇'s var ~ 13: the statistics matter), saved as SB3 does."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=0), norm_reward=False)
+    model = SAC("MlpPolicy", venv, learning_starts=50, policy_kwargs={"net_arch": [16, 16]}, seed=0, device="cpu")
+    model.learn(300)
+    with torch.no_grad():  # actions of order one, so that normalized and raw inputs act apart
+        model.policy.actor.mu.weight.mul_(30.0)
+    venv.training = False
+    folder = tmp_path_factory.mktemp("expert")
+    model.save(folder / "model.zip")
+    venv.save(folder / "vecnormalize.pkl")
+    return model, venv, folder
+
+
+def test_the_expert_acts_through_its_statistics_and_the_demonstrations_stay_raw(normalized_expert, monkeypatch):
+    model, venv, _ = normalized_expert
+    seen = []
+    predict = model.predict
+    monkeypatch.setattr(model, "predict", lambda obs, **kw: seen.append(np.array(obs)) or predict(obs, **kw))
+    data = collect_demonstrations(model, gym.make("Pendulum-v1", max_episode_steps=20), 2, seed=3, progress=False)
+    raw = data.arrays()["obs"]  # the model's get_env() is its VecNormalize: it is found there
+    np.testing.assert_allclose(np.stack(seen), venv.normalize_obs(raw), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(venv.normalize_obs(raw), raw, atol=0.1)  # the check discriminates: the stored ones are raw
+    with pytest.raises(TypeError, match="vec_normalize= applies to an SB3 expert"):
+        collect_demonstrations(SB3Prior(model), gym.make("Pendulum-v1", max_episode_steps=5), 1, vec_normalize=venv)
+
+
+def test_the_clone_is_fitted_on_the_statistics_and_carries_them(normalized_expert):
+    from residual_mppi_gym.pipelines.cloning import clone_pairs
+    from residual_mppi_gym.priors import as_prior
+
+    model, venv, _ = normalized_expert
+    env = gym.make("Pendulum-v1", max_episode_steps=20)
+    data = collect_demonstrations(model, env, 2, seed=0, progress=False)
+    clone = make_clone(model, env, seed=0)  # the expert's get_env() holds them
+    obs, _ = clone_pairs(clone, data, np.arange(len(data)), 1e-3)
+    np.testing.assert_allclose(obs.numpy(), venv.normalize_obs(data.arrays()["obs"]), rtol=1e-5, atol=1e-6)
+    assert as_prior(clone).statistics_source == "model.get_env()"  # the wrapper, the policy, the tuner find them
+    plain = make_clone(SAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [16, 16]}, device="cpu"), env)
+    assert as_prior(plain).statistics_source is None  # an expert without statistics: nothing added
+
+
+def test_clone_expert_writes_the_statistics_beside_the_clone(normalized_expert, tmp_path):
+    import re
+
+    from residual_mppi_gym.errors import UntrustedFileError
+    from residual_mppi_gym.utils.integrity import sha256_file
+
+    _, venv, folder = normalized_expert
+    training = BehaviourCloningConfig(max_steps=20, eval_every=10, progress=False)
+    config = ImitationConfig(expert=str(folder), env_id="Pendulum-v1", episodes=2, episode_steps=30, eval_episodes=1,
+                             training=training)  # fmt: skip
+    with pytest.raises(UntrustedFileError, match=re.escape(str(folder / "vecnormalize.pkl"))):
+        clone_expert(config, tmp_path / "refused")  # the statistics file is named: it unpickles too
+    out = tmp_path / "bc"
+    manifest = clone_expert(config, out, trusted=True)
+    assert manifest["vec_normalize"] == "vecnormalize.npz"
+    assert manifest["files"]["vecnormalize.npz"]["sha256"] == sha256_file(out / "vecnormalize.npz")
+    demonstrations = json.loads((out / "demonstrations.json").read_text())
+    assert "normalized by its VecNormalize statistics" in demonstrations["observations"]
+    prior = load_prior(path=out, trusted=True)
+    assert "VecNormalize statistics of the files of" in repr(prior)
+    np.testing.assert_allclose(prior.vec_normalize.obs_rms.mean, venv.obs_rms.mean)
+    np.testing.assert_allclose(prior.vec_normalize.obs_rms.var, venv.obs_rms.var)
+    assert manifest["demonstrations"]["transitions"] == 60 and np.isfinite(manifest["training"]["val_log_likelihood_expert"])

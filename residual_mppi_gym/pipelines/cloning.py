@@ -8,6 +8,13 @@ episodes are held out for validation; the best validation weights are kept and t
 they stop improving (:func:`~residual_mppi_gym.utils.early_stopping.train_with_early_stopping`). Only the
 actor is trained. The pipeline around it (the expert, its demonstrations, the files) is
 :mod:`~residual_mppi_gym.pipelines.imitation`.
+
+**Observation statistics.** An expert trained under SB3's ``VecNormalize`` reads its observations through
+them; its clone must too, or it is fitted and later run on inputs of another scale. :func:`make_clone` gives the
+clone the expert's statistics (``vec_normalize=``, else those of the expert's ``get_env()``): the clone's env is
+then a frozen ``VecNormalize`` of them, so ``as_prior(clone)``, the wrapper and the policy read them from
+``clone.get_env()`` as from any SB3 model trained under them, and :func:`clone_pairs` (the fit, its validation)
+normalizes the demonstrations' raw observations with them. The demonstrations keep raw observations.
 """
 
 from __future__ import annotations
@@ -83,15 +90,25 @@ def check_sac(model: Any, what: str) -> None:
         raise NotImplementedError(f"the {what} uses gSDE (use_sde=True), which behaviour cloning does not support")
 
 
-def make_clone(expert: Any, env: gym.Env, seed: int = 0) -> Any:
-    """A fresh, untrained SB3 SAC with the expert's ``policy_kwargs`` (same actor architecture).
+def make_clone(expert: Any, env: gym.Env, seed: int = 0, *, vec_normalize: Any | None = None) -> Any:
+    """A fresh, untrained SB3 SAC with the expert's ``policy_kwargs`` (same actor architecture) and statistics.
 
     Args:
         expert: The SB3 SAC expert.
         env: The env the clone will act in (must have the expert's spaces).
         seed: Seed of the clone's initial weights.
+        vec_normalize: The ``VecNormalize`` the expert was trained under (``None``: the one its ``get_env()`` is
+            or wraps, if any). With statistics, the clone's env is ``env`` under a frozen ``VecNormalize`` of a
+            copy of them (``training=False``, no reward normalization): ``clone.get_env()`` carries them.
+
+    Raises:
+        TypeError: the expert is no SAC, or ``vec_normalize`` is no ``VecNormalize``.
+        SpaceMismatchError: the env's actions are not the expert's, or ``vec_normalize`` normalizes other
+            observations than the expert's.
     """
     from stable_baselines3 import SAC
+
+    from residual_mppi_gym.priors.statistics import resolve_statistics
 
     check_sac(expert, "expert")
     check_same_box(expert.action_space, require_box(env.action_space, "env action space"), "clone vs expert actions")
@@ -99,7 +116,29 @@ def make_clone(expert: Any, env: gym.Env, seed: int = 0) -> Any:
         raise ValueError(
             f"the env's observations have shape {env.observation_space.shape}, the expert's {expert.observation_space.shape}"
         )
-    return SAC("MlpPolicy", env, policy_kwargs=dict(expert.policy_kwargs), seed=seed, device="cpu", verbose=0)
+    statistics = resolve_statistics(expert, vec_normalize)[0]
+    acting: Any = env if statistics is None else _under_statistics(env, statistics)
+    return SAC("MlpPolicy", acting, policy_kwargs=dict(expert.policy_kwargs), seed=seed, device="cpu", verbose=0)
+
+
+def _under_statistics(env: gym.Env, statistics: Any) -> Any:
+    """``env`` in a ``DummyVecEnv`` under a frozen ``VecNormalize`` holding a copy of ``statistics``' observation ones."""
+    import copy
+
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    frozen = VecNormalize(DummyVecEnv([lambda: env]), training=False, norm_obs=True, norm_reward=False,
+                          clip_obs=float(statistics.clip_obs), epsilon=float(statistics.epsilon),
+                          norm_obs_keys=statistics.norm_obs_keys)  # fmt: skip
+    frozen.obs_rms = copy.deepcopy(statistics.obs_rms)
+    return frozen
+
+
+def clone_statistics(clone: Any) -> Any | None:
+    """The frozen ``VecNormalize`` an SB3 ``clone`` reads its observations through (its ``get_env()``'s), or ``None``."""
+    from residual_mppi_gym.priors.statistics import resolve_statistics
+
+    return resolve_statistics(clone, None)[0]
 
 
 def clone_log_prob(actor: Any, obs: Tensor, actions: Tensor) -> Tensor:
@@ -120,11 +159,19 @@ def clone_log_prob(actor: Any, obs: Tensor, actions: Tensor) -> Tensor:
 
 
 def clone_pairs(clone: Any, data: TransitionDataset, starts: np.ndarray, boundary_eps: float) -> tuple[Tensor, Tensor]:
-    """``(N, n)`` observations and ``(N, m)`` clamped SB3-scale actions of the slots ``starts``."""
+    """``(N, n)`` observations as the clone reads them and ``(N, m)`` clamped SB3-scale actions of the slots ``starts``.
+
+    The observations are the demonstrations' raw ones normalized by the clone's statistics (:func:`clone_statistics`),
+    where it has any.
+    """
     batch = data.windows(starts, 1)
     actions = clone.policy.scale_action(batch.actions[:, 0].numpy())
     bound = 1.0 - boundary_eps
-    return batch.obs.float(), torch.as_tensor(np.clip(actions, -bound, bound), dtype=torch.float32)
+    obs = batch.obs.float()
+    statistics = clone_statistics(clone)
+    if statistics is not None:
+        obs = torch.as_tensor(statistics.normalize_obs(obs.numpy()), dtype=torch.float32)
+    return obs, torch.as_tensor(np.clip(actions, -bound, bound), dtype=torch.float32)
 
 
 @torch.no_grad()
@@ -154,8 +201,10 @@ def behaviour_cloning(clone: Any, data: TransitionDataset, config: BehaviourClon
         (20, True)
 
     Args:
-        clone: An SB3 SAC model (its actor is trained in place; the critic is left alone).
-        data: Demonstrations (``obs``, ``action`` in the env's units, episode ids); at least
+        clone: An SB3 SAC model (its actor is trained in place; the critic is left alone). Where its
+            ``get_env()`` is a ``VecNormalize`` (:func:`make_clone` of an expert trained under one), the actor is
+            fitted on the observations normalized by those statistics (:func:`clone_pairs`).
+        data: Demonstrations (``obs`` raw, ``action`` in the env's units, episode ids); at least
             two episodes, so that one can be held out.
         config: Training settings (default :data:`CLONING_TRAINING`).
 

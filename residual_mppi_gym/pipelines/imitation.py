@@ -22,6 +22,14 @@ by maximum likelihood instead:
    actor is trained: **the critic is untrained**, so the ``"valued"`` objective (which reads
    the prior's critic) must not be used with a clone. The manifest says so.
 
+**Observation statistics.** An expert trained under SB3's ``VecNormalize`` (a shipped prior whose manifest names
+them, or a folder holding SB3's or RL Zoo's ``vecnormalize.pkl``, :func:`load_expert`) keeps them throughout: it
+acts on normalized observations while the demonstrations keep the raw ones, the clone is fitted on them
+normalized by the same statistics (:func:`~residual_mppi_gym.pipelines.cloning.make_clone`), and ``--out``
+receives them beside the clone as ``vecnormalize.npz`` (arrays, no pickle), named by the manifest's
+``"vec_normalize"`` and hashed in its ``"files"``, so ``load_prior(path=OUT, trusted=True)`` reads the clone's
+observations through them, as the shipped PPO priors with statistics do.
+
 **Trust.** An expert given as a path (a SAC ``model.zip`` or a prior folder) is loaded with
 SB3's own loader, which unpickles the zip's serialized entries and can execute code: it needs
 ``trusted=True`` (``--trusted``), only for files you made or trust. A shipped expert (by name)
@@ -73,6 +81,10 @@ if TYPE_CHECKING:  # the dynamics package imports priors.base: import it lazily,
     from residual_mppi_gym.dynamics.dataset import TransitionDataset
 
 
+#: The clone's observation statistics beside its ``model.zip`` (an expert trained under ``VecNormalize``).
+STATISTICS = "vecnormalize.npz"
+
+
 @dataclass(frozen=True)
 class ImitationConfig:
     """One behaviour-cloned prior: the expert, its demonstrations and the fit.
@@ -110,12 +122,19 @@ class ImitationConfig:
             raise ValueError(f"ImitationConfig.eval_episodes must be >= 0, got {self.eval_episodes}")
 
 
-def load_expert(config: ImitationConfig, *, trusted: bool = False) -> tuple[Any, str, dict[str, Any], dict[str, Any] | None]:
-    """The expert model, its env id and env kwargs, and its manifest (``None`` for a bare zip).
+def load_expert(
+    config: ImitationConfig, *, trusted: bool = False
+) -> tuple[Any, str, dict[str, Any], dict[str, Any] | None, Any | None]:
+    """The expert model, its env id and env kwargs, its manifest (``None`` for a bare zip) and its statistics.
 
     Args:
         config: Names the expert: a shipped prior, or a path (zip or prior folder).
         trusted: Allow loading an expert path with SB3's loader (it unpickles: can execute code).
+
+    Returns:
+        ``(model, env_id, env_kwargs, manifest, vec_normalize)``: the SB3 SAC model itself, and the frozen
+        ``VecNormalize`` it was trained under (a shipped prior's manifest's ``"vec_normalize"``; a folder's
+        manifest's, or SB3's and RL Zoo's ``vecnormalize.pkl`` beside the zip), or ``None``.
 
     Raises:
         UntrustedFileError: an expert path without ``trusted=True``.
@@ -131,25 +150,36 @@ def load_expert(config: ImitationConfig, *, trusted: bool = False) -> tuple[Any,
         if shipped is None:
             if not path.exists():
                 raise FileNotFoundError(f"expert model {path} does not exist")
-            model, _, manifest = load_user_files(path, "SAC", trusted=trusted)
+            model, statistics, manifest = load_user_files(path, "SAC", trusted=trusted)
             env_id = config.env_id or (manifest or {}).get("env_id")
             if env_id is None:
                 raise ValueError("an expert given as a path needs env_id (--env-id): the model file does not name its env")
             stored = dict((manifest or {}).get("config", {}).get("env_kwargs", {}))
-            return model, env_id, dict(config.env_kwargs) or stored, manifest
+            return model, env_id, dict(config.env_kwargs) or stored, manifest, statistics
         name = shipped
     manifest = assets.prior_manifest(name)  # raises with the list of shipped priors
     if manifest.get("algo") != "SAC":
         raise TypeError(f"the expert must be a SAC prior; shipped prior {name!r} is {manifest.get('algo')}")
     env_id = config.env_id or manifest["env_id"]
     env_kwargs = dict(config.env_kwargs) or dict(manifest.get("config", {}).get("env_kwargs", {}))
-    return assets.load_prior(name), env_id, env_kwargs, manifest
+    prior = assets.load_prior(name)
+    if isinstance(prior, assets.NormalizedSB3Model):  # trained under VecNormalize: the model and its statistics
+        return prior.model, env_id, env_kwargs, manifest, prior.vec_normalize
+    return prior, env_id, env_kwargs, manifest, None
 
 
 def _demonstrations(
-    config: ImitationConfig, expert: Any, env: gym.Env, data_path: Path, env_id: str
+    config: ImitationConfig, expert: Any, env: gym.Env, data_path: Path, env_id: str, statistics: Any | None = None
 ) -> tuple[TransitionDataset, float | None]:
     """Reuse ``data_path`` if it was made the same way (its ``.json`` says how), else collect and save it.
+
+    Args:
+        config: The run.
+        expert: The SB3 expert.
+        env: Its env.
+        data_path: The demonstrations' ``.npz``.
+        env_id: The env's id, for the record.
+        statistics: The ``VecNormalize`` the expert acts through, or ``None``.
 
     Returns:
         The demonstrations and the seconds their collection took (``None`` if not recorded).
@@ -158,6 +188,8 @@ def _demonstrations(
 
     meta = {"expert": config.expert, "env_id": env_id, "episodes": config.episodes, "episode_steps": config.episode_steps,
             "seed": config.seed, "actions": "sampled from the expert's distribution"}  # fmt: skip
+    if statistics is not None:  # only then: the records of experts without statistics stay as they were
+        meta["observations"] = "raw; the expert acted on them normalized by its VecNormalize statistics"
     meta_path = data_path.with_suffix(".json")
     if data_path.exists() and meta_path.exists():
         found = read_sealed_json(meta_path, "demonstrations record", "delete it and the demonstrations to collect again")
@@ -169,7 +201,8 @@ def _demonstrations(
         print(f"reusing {data_path}", flush=True)
         return TransitionDataset.load(data_path, env.observation_space, env.action_space), seconds
     started = time.time()
-    data = collect_demonstrations(expert, env, config.episodes, seed=config.seed, progress=config.training.progress)
+    data = collect_demonstrations(expert, env, config.episodes, seed=config.seed, progress=config.training.progress,
+                                  vec_normalize=statistics)  # fmt: skip
     seconds = round(time.time() - started, 1)
     data.save(data_path)
     atomic_write_json(meta_path, {**meta, "collect_seconds": seconds}, sealed=True)
@@ -195,34 +228,41 @@ def clone_expert(
         trusted: Allow an expert given as a path (:func:`load_expert`).
 
     Returns:
-        The manifest written to ``out_dir / "manifest.json"``.
+        The manifest written to ``out_dir / "manifest.json"`` (with the expert's statistics, ``"vec_normalize"``
+        names the ``vecnormalize.npz`` written beside the clone).
     """
     from residual_mppi_gym.dynamics.training import split_episodes
     from residual_mppi_gym.pipelines.prior_evaluation import evaluate_prior
 
     torch.set_num_threads(config.torch_threads)
-    expert, env_id, env_kwargs, expert_manifest = load_expert(config, trusted=trusted)  # before anything is written
+    expert, env_id, env_kwargs, expert_manifest, statistics = load_expert(config, trusted=trusted)  # before any writing
     check_sac(expert, "expert")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     limit: dict[str, Any] = {} if config.episode_steps is None else {"max_episode_steps": config.episode_steps}
     env = gym.make(env_id, **env_kwargs, **limit)
     data_path = Path(demonstrations) if demonstrations is not None else out / "demonstrations.npz"
-    data, collect_seconds = _demonstrations(config, expert, env, data_path, env_id)
+    data, collect_seconds = _demonstrations(config, expert, env, data_path, env_id, statistics)
     returns = episode_returns(data)
     started = time.time()
-    clone = make_clone(expert, env, seed=config.seed)
+    clone = make_clone(expert, env, seed=config.seed, vec_normalize=statistics)  # the clone reads them too
     history = behaviour_cloning(clone, data, config.training)
     train_seconds = time.time() - started
     _, val_starts = split_episodes(data, 1, config.training.val_fraction, config.training.seed)  # the split cloning used
     expert_val = mean_log_prob(expert.policy.actor, *clone_pairs(clone, data, val_starts, config.training.boundary_eps))
     with atomic_path(out / "model.zip") as tmp:
         clone.save(tmp)
+    files = ["model.zip"]
+    if statistics is not None:
+        from residual_mppi_gym.priors.statistics_files import save_vec_normalize_npz
+
+        save_vec_normalize_npz(statistics, out / STATISTICS)  # arrays, no pickle; atomic
+        files.append(STATISTICS)
     from residual_mppi_gym.priors import sb3_files
 
     plain = sb3_files.describe_model(clone, out / "model.zip")  # the clone has the expert's (plain) policy_kwargs
-    mean, std = (evaluate_prior(clone, env_id, env_kwargs, config.eval_episodes, config.seed) if config.eval_episodes
-                 else (float("nan"), float("nan")))  # fmt: skip
+    mean, std = (evaluate_prior(clone, env_id, env_kwargs, config.eval_episodes, config.seed, vec_normalize=statistics)
+                 if config.eval_episodes else (float("nan"), float("nan")))  # fmt: skip
     env.close()
     manifest = {
         "algo": "SAC",
@@ -270,8 +310,9 @@ def clone_expert(
         f"{config.seed + 10_000}..{config.seed + 9_999 + config.eval_episodes}",
         "machine": machine_description(),
         "sb3": plain,
+        **({"vec_normalize": STATISTICS} if statistics is not None else {}),
     }
-    return write_manifest(out, manifest, files=["model.zip"], command=command)
+    return write_manifest(out, manifest, files=files, command=command)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
