@@ -34,20 +34,19 @@ import os
 from collections.abc import Sequence
 from typing import Any, Literal, cast
 
-import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
+from residual_mppi_gym.dynamics.model_file import LoadedFile, ModelFile
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, TrainingHistory, train_dynamics
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.nn.forward import activate_, tensor_version
-from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.utils.registry import MODEL_FILE, registered
-from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
-from residual_mppi_gym.utils.torch_files import load_payload, save_model
+from residual_mppi_gym.utils.spaces import space_from_dict
+from residual_mppi_gym.utils.torch_files import save_model
 
 Tensor = torch.Tensor
 Propagation = Literal["mean", "fixed"]
@@ -56,7 +55,7 @@ FORMAT = "residual_mppi_gym.EnsembleDynamics/1"
 
 
 @registered(MODEL_FILE)  # trust.model_class reads files of FORMAT's family with this class
-class EnsembleDynamics(nn.Module):
+class EnsembleDynamics(ModelFile):
     """``E`` MLP dynamics models of one architecture, predicting together.
 
     Example:
@@ -83,6 +82,7 @@ class EnsembleDynamics(nn.Module):
     state_is_observation = True
     #: The file format tag (:func:`residual_mppi_gym.trust.model_class` picks this class for it).
     FORMAT = FORMAT
+    FILE_FORMATS = (FORMAT,)
 
     def __init__(self, members: Sequence[MLPDynamics], propagation: Propagation = "mean") -> None:
         super().__init__()
@@ -235,31 +235,16 @@ class EnsembleDynamics(nn.Module):
         save_model(path, self, FORMAT, kwargs, {**self.extra, **calibration, **extra})
 
     @classmethod
-    def load(
-        cls,
-        path: str | os.PathLike[str],
-        observation_space: gym.Space[Any] | None = None,
-        action_space: gym.Space[Any] | None = None,
-        env: gym.Env | None = None,
-        map_location: str | torch.device = "cpu",
-    ) -> EnsembleDynamics:
-        """Load an ensemble saved by :meth:`save`, checking it was made for these spaces.
+    def from_file(cls, file: LoadedFile) -> EnsembleDynamics:
+        """:meth:`~residual_mppi_gym.dynamics.model_file.ModelFile.load`'s checks of an ``EnsembleDynamics`` file.
 
         Raises:
-            CorruptFileError: unreadable, altered (checksum), lacking entries, or members that
-                do not fit the stored architecture.
+            CorruptFileError: kwargs that do not build an ``EnsembleDynamics`` (members, architecture, propagation).
             SpaceMismatchError: made for other spaces.
         """
-        if env is not None:
-            observation_space, action_space = env.observation_space, env.action_space
-        required = ["kwargs", "observation_space", "action_space", "state_dict"]
-        payload = load_payload(path, "EnsembleDynamics", (FORMAT,), map_location, required)
-        obs_d, act_d = payload["observation_space"], payload["action_space"]
-        if observation_space is not None:
-            check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", f"model {path}")
-        if action_space is not None:
-            check_space_dict(require_box(action_space, "action space"), act_d, "actions", f"model {path}")
-        kwargs = payload["kwargs"]
+        file.check_box_spaces()
+        payload, path = file.payload, file.path
+        obs_d, act_d, kwargs = payload["observation_space"], payload["action_space"], payload["kwargs"]
         try:
             if not isinstance(kwargs, dict):
                 raise TypeError(f"kwargs should be a dict, got {type(kwargs).__name__}")
@@ -270,14 +255,10 @@ class EnsembleDynamics(nn.Module):
             ensemble = cls(members, propagation=propagation)
         except (KeyError, TypeError, ValueError) as exc:
             raise CorruptFileError(f"{path}: its kwargs {kwargs} do not build an EnsembleDynamics ({exc})") from exc
-        try:
-            ensemble.load_state_dict(payload["state_dict"])
-        except RuntimeError as exc:
-            raise CorruptFileError(f"{path}: weights do not fit the stored architecture ({exc})") from exc
-        ensemble.extra = payload.get("extra", {})
-        calibration = ensemble.extra.get("in_data_disagreement") if isinstance(ensemble.extra, dict) else None
+        extra = payload.get("extra", {})
+        calibration = extra.get("in_data_disagreement") if isinstance(extra, dict) else None
         ensemble.in_data_disagreement = float(calibration) if isinstance(calibration, (int, float)) else None
-        return ensemble.to(map_location).eval()
+        return ensemble
 
     def __repr__(self) -> str:
         return f"EnsembleDynamics(members={self.size}, hidden={self.hidden}, propagation={self.propagation!r})"

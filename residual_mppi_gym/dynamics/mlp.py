@@ -18,12 +18,13 @@ import torch
 from torch import nn
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset
+from residual_mppi_gym.dynamics.model_file import LoadedFile, ModelFile
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.nn import Mish, mlp_forward
 from residual_mppi_gym.priors.base import require_box
 from residual_mppi_gym.spaces.codec import ObservationCodec, check_stored_observations, observation_codec
-from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
-from residual_mppi_gym.utils.torch_files import load_payload, save_model
+from residual_mppi_gym.utils.spaces import space_from_dict
+from residual_mppi_gym.utils.torch_files import save_model
 
 FORMAT = "residual_mppi_gym.MLPDynamics/1"
 FORMAT_DICT = "residual_mppi_gym.MLPDynamics/2"
@@ -46,7 +47,7 @@ def mlp_stack(n_in: int, hidden: Sequence[int], n_out: int, activation: str) -> 
     return nn.Sequential(*layers)
 
 
-class MLPDynamics(nn.Module):
+class MLPDynamics(ModelFile):
     """``x_{t+1} = x_t + σ_Δ·net((x_t − μ_x)/σ_x, (u_t − μ_u)/σ_u) + μ_Δ``.
 
     Inputs and the predicted change ``Δ = x_{t+1} − x_t`` are normalised with statistics
@@ -89,6 +90,9 @@ class MLPDynamics(nn.Module):
     act_std: torch.Tensor
     delta_mean: torch.Tensor
     delta_std: torch.Tensor
+
+    #: The format tags of its files: Box observations, and Dict ones (with an ``observation_codec``).
+    FILE_FORMATS = (FORMAT, FORMAT_DICT)
 
     def __init__(
         self,
@@ -193,55 +197,32 @@ class MLPDynamics(nn.Module):
             save_model(path, self, FORMAT_DICT, kwargs, extra, observation_codec=self.observation_codec.to_dict())
 
     @classmethod
-    def load(
-        cls,
-        path: str | os.PathLike[str],
-        observation_space: gym.Space[Any] | ObservationCodec | None = None,
-        action_space: gym.Space[Any] | None = None,
-        env: gym.Env | None = None,
-        map_location: str | torch.device = "cpu",
-    ) -> MLPDynamics:
-        """Load a model saved by :meth:`save`, checking it was made for these spaces.
+    def from_file(cls, file: LoadedFile) -> MLPDynamics:
+        """:meth:`~residual_mppi_gym.dynamics.model_file.ModelFile.load`'s checks of an ``MLPDynamics`` file.
 
-        Args:
-            path: The file.
-            observation_space: Expected observation Box or Dict (or give ``env``).
-            action_space: Expected action Box (or give ``env``).
-            env: An env whose spaces the model must match.
-            map_location: Device to load onto.
+        ``observation_space`` may be a Box, a Dict of Boxes or an
+        :class:`~residual_mppi_gym.spaces.ObservationCodec`.
 
         Raises:
-            CorruptFileError: unreadable, truncated, altered after it was written (its checksum
-                does not match), lacking entries (named) or not an ``MLPDynamics`` file.
+            CorruptFileError: a Dict file (format 2) without its ``observation_codec`` entry (or a Box file
+                with one), or kwargs that do not build an ``MLPDynamics``.
             SpaceMismatchError: made for other spaces.
         """
-        if env is not None:
-            observation_space, action_space = env.observation_space, env.action_space
-        required = ["kwargs", "observation_space", "action_space", "state_dict"]
-        payload = load_payload(path, "MLPDynamics", (FORMAT, FORMAT_DICT), map_location, required)
+        payload, path, observation_space = file.payload, file.path, file.observation_space
         obs_d, act_d = payload["observation_space"], payload["action_space"]
         codec_d = payload.get("observation_codec")
         if codec_d is None and payload["format"] == FORMAT_DICT:
             raise CorruptFileError(f"{path}: the {FORMAT_DICT} file lacks the entries ['observation_codec']")
         if (codec_d is None) != (payload["format"] == FORMAT):
             raise CorruptFileError(f"{path}: format {payload['format']!r} does not fit its observation_codec entry")
-        if observation_space is not None:
-            if isinstance(observation_space, (gym.spaces.Dict, ObservationCodec)) or codec_d is not None:
-                check_stored_observations(observation_space, obs_d, codec_d, f"model {path}")
-            else:
-                check_space_dict(require_box(observation_space, "observation space"), obs_d, "observations", f"model {path}")
-        if action_space is not None:
-            check_space_dict(require_box(action_space, "action space"), act_d, "actions", f"model {path}")
+        stored = isinstance(observation_space, (gym.spaces.Dict, ObservationCodec)) or codec_d is not None
+        if observation_space is not None and stored:  # a Dict space: its keys and layout
+            check_stored_observations(observation_space, obs_d, codec_d, f"model {path}")
+        file.check_box_spaces(observations=not stored)
         obs_space = space_from_dict(obs_d) if codec_d is None else ObservationCodec.from_dict(codec_d)
         if not isinstance(payload["kwargs"], dict):
             raise CorruptFileError(f"{path}: kwargs should be a dict, got {type(payload['kwargs']).__name__}")
         try:
-            model = cls(obs_space, space_from_dict(act_d), **payload["kwargs"])
+            return cls(obs_space, space_from_dict(act_d), **payload["kwargs"])
         except TypeError as exc:
             raise CorruptFileError(f"{path}: its kwargs {payload['kwargs']} do not build an MLPDynamics ({exc})") from exc
-        try:
-            model.load_state_dict(payload["state_dict"])
-        except RuntimeError as exc:
-            raise CorruptFileError(f"{path}: weights do not fit the stored architecture ({exc})") from exc
-        model.extra = payload.get("extra", {})
-        return model.to(map_location).eval()

@@ -26,7 +26,7 @@ Observation = Tensor | Mapping[str, Tensor]
 """A batch of observations: flat ``(N, n)`` rows, or (Dict priors) ``{key: (N, *shape_k)}``."""
 
 
-def require_box(space: gym.Space[Any], what: str) -> gym.spaces.Box:
+def require_box(space: object, what: str) -> gym.spaces.Box:
     """Return ``space`` if it is a ``Box``, else raise a clear ``UnsupportedSpaceError``.
 
     Args:

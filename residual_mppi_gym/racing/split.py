@@ -42,10 +42,10 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import torch
-from torch import nn
 
 from residual_mppi_gym.dynamics.dataset import TransitionDataset, WindowBatch
 from residual_mppi_gym.dynamics.mlp import _ACTIVATIONS, mlp_stack
+from residual_mppi_gym.dynamics.model_file import LoadedFile, ModelFile
 from residual_mppi_gym.errors import CorruptFileError, SpaceMismatchError
 from residual_mppi_gym.nn import mlp_forward
 from residual_mppi_gym.priors.base import require_box
@@ -53,8 +53,8 @@ from residual_mppi_gym.racing import layout
 from residual_mppi_gym.racing.config import RacetrackConfig
 from residual_mppi_gym.racing.map_record import MAP_TOLERANCE, map_difference, track_fingerprint, track_geometry
 from residual_mppi_gym.utils.registry import MODEL_FILE, registered
-from residual_mppi_gym.utils.spaces import check_space_dict, space_from_dict
-from residual_mppi_gym.utils.torch_files import load_payload, save_model
+from residual_mppi_gym.utils.spaces import space_from_dict
+from residual_mppi_gym.utils.torch_files import save_model
 
 Tensor = torch.Tensor
 FORMAT = "residual_mppi_gym.SplitStateDynamics/1"
@@ -82,7 +82,7 @@ def _heading_change(cos_a: Tensor, sin_a: Tensor, cos_b: Tensor, sin_b: Tensor) 
 
 
 @registered(MODEL_FILE)  # trust.model_class reads files of FORMAT's family with this class
-class SplitStateDynamics(nn.Module):
+class SplitStateDynamics(ModelFile):
     """Learned car motion (MLP) + the known map, for the racetrack env.
 
     Example:
@@ -115,6 +115,8 @@ class SplitStateDynamics(nn.Module):
 
     #: The file format tag this class writes (trust.model_class picks it by its family).
     FORMAT: ClassVar[str] = FORMAT
+    FILE_FORMATS = (FORMAT,)
+    FILE_ENTRIES = ("kwargs", "observation_space", "action_space", "observation_columns", "track_fingerprint", "state_dict")
 
     # The normalization buffers (register_buffer in __init__).
     input_mean: Tensor
@@ -123,7 +125,6 @@ class SplitStateDynamics(nn.Module):
     delta_std: Tensor
     error_mean: Tensor
     error_std: Tensor
-    extra: dict[str, Any]  # set by load: the metadata saved with the model (how it was trained)
 
     def __init__(
         self,
@@ -380,33 +381,16 @@ class SplitStateDynamics(nn.Module):
         )
 
     @classmethod
-    def load(
-        cls,
-        path: str | os.PathLike[str],
-        observation_space: gym.Space[Any] | None = None,
-        action_space: gym.Space[Any] | None = None,
-        env: gym.Env | None = None,
-        map_location: str | torch.device = "cpu",
-    ) -> SplitStateDynamics:
-        """Load a model saved by :meth:`save`, checking its layout, track and (given) spaces.
+    def from_file(cls, file: LoadedFile) -> SplitStateDynamics:
+        """:meth:`~residual_mppi_gym.dynamics.model_file.ModelFile.load`'s checks of a ``SplitStateDynamics`` file.
 
-        Args:
-            path: The file.
-            observation_space: Expected observation Box (or give ``env``).
-            action_space: Expected action Box (or give ``env``).
-            env: A racetrack env the model must fit (spaces and track name).
-            map_location: Device to load onto.
+        ``env``, if given, is a racetrack env the model must fit (spaces and track name).
 
         Raises:
-            CorruptFileError: unreadable, truncated, altered after it was written (its checksum
-                does not match), lacking entries (named), not a ``SplitStateDynamics`` file, or
-                weights that do not fit.
+            CorruptFileError: kwargs that are not a dict or do not build a ``SplitStateDynamics``.
             SpaceMismatchError: made for other spaces, another observation layout or another track.
         """
-        if env is not None:
-            observation_space, action_space = env.observation_space, env.action_space
-        required = ["kwargs", "observation_space", "action_space", "observation_columns", "track_fingerprint", "state_dict"]
-        payload = load_payload(path, "SplitStateDynamics", (FORMAT,), map_location, required)
+        payload, path, env = file.payload, file.path, file.env
         if not isinstance(payload["kwargs"], dict):
             raise CorruptFileError(f"{path}: kwargs should be a dict, got {type(payload['kwargs']).__name__}")
         columns, kwargs = list(payload["observation_columns"]), dict(payload["kwargs"])
@@ -418,11 +402,7 @@ class SplitStateDynamics(nn.Module):
         if env is not None and _racetrack_config(env).track != kwargs.get("track"):
             got = _racetrack_config(env).track
             raise SpaceMismatchError(f"model {path} was made for track {kwargs.get('track')!r}, got {got!r}")
-        if observation_space is not None:
-            check_space_dict(require_box(observation_space, "observation space"), payload["observation_space"],
-                             "observations", f"model {path}")  # fmt: skip
-        if action_space is not None:
-            check_space_dict(require_box(action_space, "action space"), payload["action_space"], "actions", f"model {path}")
+        file.check_box_spaces()
         try:
             model = cls(space_from_dict(payload["observation_space"]), space_from_dict(payload["action_space"]), **kwargs)
         except TypeError as exc:
@@ -440,12 +420,7 @@ class SplitStateDynamics(nn.Module):
                 f"model {path} was made for another version of track {model.track_name!r} "
                 f"(fingerprint {payload['track_fingerprint']}, this map's is {track_fingerprint(model.track)})"
             )
-        try:
-            model.load_state_dict(payload["state_dict"])
-        except RuntimeError as exc:
-            raise CorruptFileError(f"{path}: weights do not fit the stored architecture ({exc})") from exc
-        model.extra = payload.get("extra", {})
-        return model.to(map_location).eval()
+        return model
 
     def __repr__(self) -> str:
         return (f"SplitStateDynamics(track={self.track_name!r}, frame={self.frame!r}, history={self.history}, "
