@@ -6,14 +6,12 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 
-from residual_mppi_gym.rewards.base import transition_reward
-from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
 from residual_mppi_gym.types import DictRewardFn, RewardFn
 from residual_mppi_gym.utils.finite import require_finite_action
-from residual_mppi_gym.wrappers.common import TransitionWrapper
+from residual_mppi_gym.wrappers.common import AddonTransitionWrapper
 
 
-class AddonRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
+class AddonRewardWrapper(AddonTransitionWrapper, gym.utils.RecordConstructorArgs):
     """Return ``weight·r + r_R`` as the reward; report both parts in ``info``.
 
     Example:
@@ -38,21 +36,15 @@ class AddonRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         gym.Wrapper.__init__(self, env)
         if not callable(addon_reward):
             raise TypeError(f"addon_reward must be callable (obs, action, next_obs) -> (N,), got {type(addon_reward).__name__}")
-        self.observation_codec: ObservationCodec | None = None
-        if isinstance(env.observation_space, gym.spaces.Dict):
-            self.observation_codec = ObservationCodec(env.observation_space, what="env observation space")
-        self.addon_reward = flat_reward(addon_reward, self.observation_codec)
+        self.set_addon_reward(addon_reward)
         self.weight = float(weight)
-
-    def _flat(self, obs: Any) -> Any:
-        return obs if self.observation_codec is None else self.observation_codec.flatten(obs)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs = self.step_start()
         if action is not None:  # None: the env below acts on its own (a planning wrapper)
             require_finite_action(action, "the action given to AddonRewardWrapper.step")
         next_obs, reward, terminated, truncated, info = self.env.step(action)
-        addon = transition_reward(self.addon_reward, self._flat(obs), action, self._flat(next_obs))
+        addon = self.transition_addon(obs, action, next_obs)
         self.step_end(next_obs)
         info = dict(info)
         info.update(basic_reward=float(reward), addon_reward=addon)

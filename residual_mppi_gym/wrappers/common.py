@@ -1,4 +1,4 @@
-"""A wrapper base that remembers the observation a step starts from."""
+"""Wrapper bases: one that remembers the observation a step starts from, one that also scores an add-on on it."""
 
 from __future__ import annotations
 
@@ -7,6 +7,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from residual_mppi_gym.rewards.base import transition_reward
+from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
+from residual_mppi_gym.types import DictRewardFn, RewardFn
 
 
 def remember(obs: Any) -> np.ndarray | dict[str, np.ndarray]:
@@ -60,3 +64,28 @@ class TransitionWrapper(gym.Wrapper):
     def step_end(self, next_obs: Any) -> None:
         """Remember the observation the next step starts from."""
         self.last_obs = remember(next_obs)
+
+
+class AddonTransitionWrapper(TransitionWrapper):
+    """A :class:`TransitionWrapper` that scores an add-on ``r_R`` on each transition it steps.
+
+    The add-on reads flat ``(N, n)`` rows; for a Dict observation space it receives dicts
+    ``{key: (N, *shape_k)}`` through the space's :attr:`observation_codec`.
+    """
+
+    observation_codec: ObservationCodec | None = None
+    addon_reward: RewardFn
+
+    def set_addon_reward(self, addon_reward: RewardFn | DictRewardFn) -> None:
+        """Score ``addon_reward`` on this env's transitions (through a codec of its space if it is a Dict)."""
+        space = self.env.observation_space
+        codec = ObservationCodec(space, what="env observation space") if isinstance(space, gym.spaces.Dict) else None
+        self.observation_codec = codec
+        self.addon_reward = flat_reward(addon_reward, codec)
+
+    def transition_addon(self, obs: Any, action: Any, next_obs: Any) -> float:
+        """``r_R`` of one transition (observations as the env returns them)."""
+        codec = self.observation_codec
+        if codec is not None:
+            obs, next_obs = codec.flatten(obs), codec.flatten(next_obs)
+        return transition_reward(self.addon_reward, obs, action, next_obs)

@@ -55,11 +55,9 @@ import torch
 from residual_mppi_gym.errors import SpaceMismatchError
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
-from residual_mppi_gym.rewards.base import transition_reward
-from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
 from residual_mppi_gym.types import DictRewardFn, RewardFn
 from residual_mppi_gym.utils.finite import require_finite_action
-from residual_mppi_gym.wrappers.common import TransitionWrapper
+from residual_mppi_gym.wrappers.common import AddonTransitionWrapper
 
 
 def residual_space(action_space: gym.spaces.Box, scale: float) -> gym.spaces.Box:
@@ -132,7 +130,7 @@ class ResidualPolicy:
         return self.predict(observation, deterministic=True)[0]
 
 
-class ResidualActionWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
+class ResidualActionWrapper(AddonTransitionWrapper, gym.utils.RecordConstructorArgs):
     """Act with a residual ``a``: execute ``clip(mode π(x) + a, low, high)``.
 
     ``info`` gains ``prior_action`` (the prior's mode at ``x``), ``residual_action`` (``a``) and
@@ -179,7 +177,7 @@ class ResidualActionWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         return next_obs, reward, terminated, truncated, info
 
 
-class RQLRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
+class RQLRewardWrapper(AddonTransitionWrapper, gym.utils.RecordConstructorArgs):
     """Return RQL's augmented reward ``ω′·log π(u|x) + r_R(x, u, x′)``; the env's own reward only in ``info``.
 
     ``info`` gains ``basic_reward`` (the env's ``r``, never part of the returned reward: the
@@ -202,14 +200,8 @@ class RQLRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         if not np.isfinite(prior_weight) or prior_weight < 0:
             raise ValueError(f"prior_weight ω′ must be finite and non-negative, got {prior_weight}")
         self.prior = as_prior(prior)
-        self.observation_codec: ObservationCodec | None = None
-        if isinstance(env.observation_space, gym.spaces.Dict):
-            self.observation_codec = ObservationCodec(env.observation_space, what="env observation space")
-        self.addon_reward = flat_reward(addon_reward, self.observation_codec)
+        self.set_addon_reward(addon_reward)
         self.prior_weight = float(prior_weight)
-
-    def _flat(self, obs: Any) -> Any:
-        return obs if self.observation_codec is None else self.observation_codec.flatten(obs)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:  # noqa: D102
         obs = self.step_start()
@@ -217,7 +209,7 @@ class RQLRewardWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         u = torch.as_tensor(np.asarray(action), dtype=torch.float32).reshape(1, -1)
         log_prob = float(self.prior.log_prob(_rows(obs), u)[0])  # type: ignore[arg-type]
-        addon = transition_reward(self.addon_reward, self._flat(obs), action, self._flat(next_obs))
+        addon = self.transition_addon(obs, action, next_obs)
         self.step_end(next_obs)
         info = dict(info)
         info.update(basic_reward=float(reward), addon_reward=addon, prior_log_prob=log_prob)
