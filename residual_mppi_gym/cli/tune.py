@@ -370,6 +370,12 @@ SETTING_FLAGS = {
     "budget_ms": "--budget-ms",
     "space": "the ranges (--*-range, --samples, --horizons)",
     "base": "--base/--base-samples",
+    "prior": "--prior (its weights and observation statistics)",
+    "dynamics": "--dynamics (its weights)",
+    "addon_reward": "--addon",
+    "basic_reward": "--basic",
+    "step_addon": "the task's exact add-on",
+    "terminated": "the task's termination predicate",
 }
 
 

@@ -40,6 +40,7 @@ import numpy as np
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.tasks.base import Task
 from residual_mppi_gym.tuning.budget import PlanTimer, check_budget, machine_key
+from residual_mppi_gym.tuning.fingerprint import component_digest
 from residual_mppi_gym.tuning.objective import (
     EpisodeScore,
     Problem,
@@ -52,6 +53,10 @@ from residual_mppi_gym.tuning.objective import (
 from residual_mppi_gym.tuning.result import TrialRow, TuneResult
 from residual_mppi_gym.tuning.space import SearchSpace, config_line, parse_config_line
 from residual_mppi_gym.tuning.spreads import measure_spreads, spread_space
+
+#: The problem's parts whose digests a study's settings record (:mod:`residual_mppi_gym.tuning.fingerprint`): its
+#: trials' scores hold for these, so it resumes only with the same ones.
+COMPONENTS = ("prior", "dynamics", "addon_reward", "basic_reward", "step_addon", "terminated")
 
 #: Over-budget asks tolerated per wanted trial before giving up (each costs a cached lookup at most).
 _OVER_BUDGET_PER_TRIAL = 50
@@ -223,7 +228,8 @@ def tune_config(
 
     Raises:
         BudgetError: even the cheapest ``(K, T)`` of the space is over ``budget_ms`` here.
-        ValueError: a bad argument, or a stored study of the same name made with other settings.
+        ValueError: a bad argument, or a stored study of the same name made with other settings (they
+            include a digest of the prior, the model and each reward: :data:`COMPONENTS`).
         ImportError: Optuna is not installed.
     """
     from tqdm.auto import tqdm
@@ -254,6 +260,7 @@ def tune_config(
         "budget_ms": None if budget_ms is None else float(budget_ms),
         "space": space.as_dict() if budgeted else {k: v for k, v in space.as_dict().items() if k not in ("samples", "horizons")},
         "base": config_line(prob.base),
+        **{name: component_digest(getattr(prob, name)) for name in COMPONENTS},
     }
     settings = json.loads(json.dumps(settings))
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
