@@ -85,3 +85,17 @@ def test_evaluate_refuses_another_precision_naming_the_choices(capsys):
         main(["evaluate", "--task", "pendulum", "--precision", "fp16"])
     assert exc.value.code == 2
     assert "choose from 'fp32', 'bf16', 'auto'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["demo", "evaluate", "bench-row"])
+def test_every_command_with_a_precision_takes_auto(command, capsys):
+    """``--precision auto`` parses wherever ``--precision`` is (the parse stops at ``--help``); ``fp16`` is refused."""
+    from residual_mppi_gym.cli import main
+
+    required = {"demo": [], "evaluate": [], "bench-row": ["--task", "pendulum", "--hz", "20"]}[command]
+    with pytest.raises(SystemExit) as done:
+        main([command, *required, "--precision", "auto", "--help"])
+    assert done.value.code == 0
+    with pytest.raises(SystemExit) as refused:
+        main([command, *required, "--precision", "fp16"])
+    assert refused.value.code == 2 and "invalid choice: 'fp16'" in capsys.readouterr().err

@@ -45,7 +45,7 @@ def demo_command(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.methods import METHODS, planner_config
     from residual_mppi_gym.eval.report import summarize
     from residual_mppi_gym.eval.tables import markdown_table
-    from residual_mppi_gym.nn.scope import PRECISIONS
+    from residual_mppi_gym.nn.scope import AUTO, PRECISIONS
 
     parser = argparse.ArgumentParser(prog="residual-mppi demo", description=demo_command.__doc__)
     parser.add_argument("--task", default="halfcheetah", help="a task with a shipped prior and model (default: halfcheetah)")
@@ -57,7 +57,13 @@ def demo_command(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--seed0", type=cli_args.seed, default=0, help="first reset seed")
     parser.add_argument("--threads", type=cli_args.threads, default=1, help="torch threads")
-    parser.add_argument("--precision", choices=PRECISIONS, default=None, help="network forwards (default: the task's, fp32)")
+    parser.add_argument(
+        "--precision",
+        choices=(*PRECISIONS, AUTO),
+        default=None,
+        help="network forwards: fp32, bf16, or auto (bf16 where the hardware has bfloat16 matrix units, else fp32) "
+        "(default: the task's, fp32)",
+    )
     parser.add_argument(
         "--video", type=output_dir, default=None, metavar="DIR", help="record each policy's first episode as an MP4 in DIR"
     )
