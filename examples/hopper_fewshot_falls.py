@@ -46,12 +46,16 @@ from residual_mppi_gym.tasks.mujoco import HOPPER_ANGLE
 TOP = 10
 
 
-def replay(run: Path, method: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """The episode's states ``(N, 11)`` and executed actions ``(N, 3)``, rerun with the harness's ``episode_job``."""
+def replay(run: Path, method: str, seed: int, first_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The episode's states ``(N, 11)`` and executed actions ``(N, 3)``, rerun with the harness's ``episode_job``.
+
+    ``first_steps``: replay only that many steps from the start (``None``: the whole episode).
+    """
     record = rundir.read_episode(rundir.episode_path(run, method, seed), method, seed)  # its checksum checked
     if record is None:
         raise SystemExit(f"no finished episode of {method} seed {seed} in {run}")
     steps = int(record["result"]["steps"])
+    steps = steps if first_steps is None else min(steps, first_steps)
     states, actions = [], []
 
     def recording(obs, action, next_obs, info):
@@ -118,6 +122,9 @@ def probe(
     simulator.close()
     env.close()
     for name, rows in totals.items():
+        if not rows:  # --first past the last state with a full horizon after it: a replay (--save) alone
+            print(f"{name:>10s}: no state probed (--first {first} is past step {len(states) - horizon})")
+            continue
         mean = np.asarray(rows).mean(0)
         print(
             f"{name:>10s} over {len(rows)} states: best-{TOP} min pitch {mean[0]:+.4f}, "
@@ -188,6 +195,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=2000, help="action sequences per probed state")
     parser.add_argument("--first", type=int, default=150, help="the first replayed step probed")
     parser.add_argument("--every", type=int, default=5, help="probe every this many replayed steps from there")
+    parser.add_argument("--replay-steps", type=int, help="replay only the episode's first this many steps")
     parser.add_argument("--save", type=Path, help="also write the replayed states and actions here (.npz: obs, act)")
     planners = sorted(name for name, method in METHODS.items() if method.plans)
     parser.add_argument("--replan", type=int, nargs="*", default=[], help="replayed steps to plan on from afresh")
@@ -197,7 +205,7 @@ def main() -> None:
     parser.add_argument("--replan-samples", type=int, help="K of the fresh planners instead of the task's")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    states, actions = replay(args.run, args.method, args.seed)
+    states, actions = replay(args.run, args.method, args.seed, args.replay_steps)
     if args.save is not None:
         np.savez(args.save, obs=states, act=actions)
     models = {"zero-shot": get_task("hopper").dynamics(), "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt"))}

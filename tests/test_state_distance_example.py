@@ -31,3 +31,15 @@ def test_states_of_the_data_are_inside_it_and_a_far_state_is_not(tmp_path, monke
     assert lines[2].startswith("  steps    0-   9: median 0.00") and max(windows) < 0.005  # float32 distances
     assert lines[5] == "  0:0.00 1:0.00 2:0.00"
     assert lines[6].endswith("(5 steps): share of steps over the data's p90 1.00, over p99 1.00")
+
+
+def test_a_probe_past_the_episode_probes_nothing_and_says_so(capsys):
+    """``hopper_fewshot_falls.py --first`` past the replay (a replay kept with ``--save`` alone) ends with a line a model."""
+    from residual_mppi_gym.tasks import get_task
+
+    script = runpy.run_path(str(ROOT / "examples" / "hopper_fewshot_falls.py"))
+    states, actions = np.zeros((10, 11)), np.zeros((10, 3))
+    states[:, 0] = 1.25
+    script["probe"](states, actions, {"zero-shot": get_task("hopper").dynamics()}, samples=4, first=100, every=1)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [f"{name:>10s}: no state probed (--first 100 is past step 2)" for name in ("zero-shot", "simulator")]
