@@ -241,7 +241,7 @@ def test_debug_lets_the_traceback_through(tmp_path):
 
 
 def test_every_numeric_option_of_every_command_has_a_bounded_type():
-    from residual_mppi_gym.pipelines.learn_dynamics import build_parser
+    from residual_mppi_gym.cli.learn import build_parser
 
     parser = build_parser()
     plain = [a.dest for a in parser._actions if a.type in (int, float)]
@@ -282,7 +282,7 @@ MODULE_LINES = [
     ("residual_mppi_gym.pipelines.imitation", ["--expert", "nosuch", "--env-id", "Pendulum-v1", "--out", "OUT/c"]),
     ("residual_mppi_gym.pipelines.train_rl_baseline", ["--task", "nosuch", "--out", "OUT/d"]),
     ("residual_mppi_gym.pipelines.train_prior", ["--env-id", "NoSuchEnv-v0", "--out", "OUT/e"]),
-    ("residual_mppi_gym.pipelines.learn_dynamics", ["--env-id", "Pendulum-v1", "--prior", "x", "--steps", "40", "--out", "OUT"]),
+    ("residual_mppi_gym.cli", ["learn-dynamics", "--env-id", "Pendulum-v1", "--prior", "x", "--steps", "40", "--out", "OUT"]),
     ("residual_mppi_gym.eval.rl_baselines", ["OUT/nowhere"]),
     ("residual_mppi_gym.eval.pattern", ["OUT/nowhere"]),
 ]

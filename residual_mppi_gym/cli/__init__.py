@@ -7,7 +7,7 @@
 ``pattern DIR...``          the paper's pattern (Residual-MPPI against each baseline, paired by seed)
 ``ablate``                  the paper's planning ablations: one hyperparameter varied, a figure
 ``train-prior``             train a prior (:mod:`residual_mppi_gym.pipelines.train_prior`)
-``learn-dynamics``          learn a dynamics model (:mod:`residual_mppi_gym.pipelines.learn_dynamics`; :mod:`~.learn`)
+``learn-dynamics``          learn a dynamics model (:mod:`~.learn`, on :mod:`residual_mppi_gym.pipelines.learn_dynamics`)
 ``tune``                    tune a planner: a task's, or a user env's by flags (:mod:`residual_mppi_gym.tuning`)
 ``bench-row``               the largest K a task's planner affords at ``--hz`` on this machine (:mod:`~.bench`)
 ``run BUNDLE``              replay a customization bundle
@@ -22,8 +22,9 @@ starts, ``K``·``T`` are checked against the memory available, and the env is bu
 
 One module per group of commands, each thin (parse, check, call the package, print): :mod:`~.harness`
 (``demo``, ``evaluate``, ``report``, ``pattern``, ``ablate``), :mod:`~.tune`, :mod:`~.bench` (``bench-row``),
-:mod:`~.files` (``run``, ``upgrade``), :mod:`~.learn` (``learn-dynamics``: the pipeline's parser and the planner's
-rounds, ``--plan-rounds``); ``train-prior`` is its pipeline's own parser; :mod:`~.common` holds what they share.
+:mod:`~.files` (``run``, ``upgrade``), :mod:`~.learn` (``learn-dynamics``: its parser, the planner's rounds
+``--plan-rounds``, and the run; :mod:`~.learn_arguments`, its option types); ``train-prior`` is its pipeline's own
+parser; :mod:`~.common` holds what they share.
 """
 
 from __future__ import annotations

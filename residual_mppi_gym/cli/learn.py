@@ -1,7 +1,8 @@
-"""``residual-mppi learn-dynamics``: the pipeline's command, with the customized planner's rounds (``--plan-rounds``).
+"""``residual-mppi learn-dynamics``: the command of :mod:`residual_mppi_gym.pipelines.learn_dynamics`.
 
-The options of :func:`residual_mppi_gym.pipelines.learn_dynamics.build_parser`, and these for
-``learn_dynamics(..., plan=PlanRounds(...))`` (:mod:`residual_mppi_gym.pipelines.plan_data`):
+:func:`build_parser` holds its options: the env, the prior, the data and the model's training
+(:class:`~residual_mppi_gym.pipelines.learn_dynamics.LearnConfig`'s fields, :mod:`~.learn_arguments`' types), and
+these for ``learn_dynamics(..., plan=PlanRounds(...))`` (:mod:`residual_mppi_gym.pipelines.plan_data`):
 
 * ``--plan-rounds N``: after the first model, ``N − 1`` rounds that collect with the customized planner on the
   previous round's model (plus noise) and train again on everything; after each, the model measured on the
@@ -12,7 +13,8 @@ The options of :func:`residual_mppi_gym.pipelines.learn_dynamics.build_parser`, 
 * ``--plan-noise SHARE``, ``--plan-steps N``, ``--plan-held-out X``: ``PlanRounds.noise``, ``.steps``, ``.held_out``.
 
 A ``ResidualMPPIWarning`` that the planner still leaves the data is printed in these words
-(``--plan-rounds N``, not ``PlanRounds(rounds=N)``).
+(``--plan-rounds N``, not ``PlanRounds(rounds=N)``). It writes ``model.pt`` and ``manifest.json``, prints the report's
+summary, and exits 2 after a one-line error on bad input (:func:`run_parsed`).
 """
 
 from __future__ import annotations
@@ -22,11 +24,15 @@ import re
 import sys
 import warnings
 from collections.abc import Sequence
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from residual_mppi_gym.cli.common import _error
 from residual_mppi_gym.utils import cli_args
 from residual_mppi_gym.utils.cli_args import integer
+
+if TYPE_CHECKING:
+    from residual_mppi_gym.pipelines.plan_data import PlanRounds
 
 PROG = "residual-mppi learn-dynamics"
 
@@ -40,9 +46,87 @@ BASIC_OBJECTIVES = ("guided", "full", "valued")
 _SUGGESTION = re.compile(r"learn_dynamics\(\.\.\., plan=PlanRounds\(planner=config, rounds=(\d+)\)\)")
 
 
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The command line of :func:`learn_dynamics_command`: the pipeline's options, then the ``--plan-*`` ones."""
+    from residual_mppi_gym.cli.learn_arguments import MAX_STEPS, held_out_argument, noise_argument
+    from residual_mppi_gym.pipelines.collection import PRIOR_NOISE
+    from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig
+    from residual_mppi_gym.utils.cli_args import output_dir
+    from residual_mppi_gym.utils.pipeline import add_config_arguments, json_object
+
+    description = (
+        "Collect with the prior's exploration noise, train the multi-step MLPDynamics, measure it on held-out episodes; "
+        "write model.pt and manifest.json"
+    )
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--env-id", required=True, help="Gymnasium id (Box actions; Box or Dict observations)")
+    parser.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of gym.make keywords")
+    parser.add_argument("--prior", required=True, help="a shipped prior's name (e.g. pendulum_sac) or an SB3 model.zip / "
+                        "prior folder (needs --trusted)")  # fmt: skip
+    parser.add_argument("--trusted", action="store_true", help="allow a --prior path (SB3 model zips unpickle entries and can "
+                        "execute code) and an --addon MODULE:NAME the package does not register (importing runs its "
+                        "code): only for files you made or trust")  # fmt: skip
+    parser.add_argument("--algo", default=None, help="the SB3 algorithm of a bare --prior model.zip (SAC, PPO, ...)")
+    parser.add_argument(
+        "--steps",
+        type=integer(1, MAX_STEPS, why="transitions kept in memory"),
+        required=True,
+        help="transitions to collect in all (training and held-out)",
+    )
+    parser.add_argument("--out", required=True, type=output_dir, help="folder of model.pt and manifest.json")
+    parser.add_argument("--held-out", type=held_out_argument, default=0.2, help="held-out share of --steps (0 < x < 1) or "
+                        "number of transitions, collected as episodes of their own (default: 0.2)")  # fmt: skip
+    parser.add_argument("--noise", type=noise_argument, default=PRIOR_NOISE, help="'prior': actions sampled from the prior's own "
+                        "distribution "
+                        "(default); a number σ: Gaussian noise of std σ around its deterministic action")  # fmt: skip
+    parser.add_argument(
+        "--seed", type=cli_args.seed, default=0, help="seed of the collection (held-out: seed + 1), weights and training"
+    )
+    parser.add_argument("--episode-steps", type=cli_args.episode_steps, default=None,
+                        help="time limit of the episodes (default: the env's)")  # fmt: skip
+    parser.add_argument("--addon", default=None, help="a task preset (its add-on) or MODULE:NAME of a reward r_R(obs, "
+                        "action, next_obs): also rank held-out windows by it")  # fmt: skip
+    parser.add_argument("--simulator", action="store_true", help="with --addon on a MuJoCo env: also rank K samples against "
+                        "the true simulator")  # fmt: skip
+    parser.add_argument("--torch-threads", type=cli_args.threads, default=1, help="torch.set_num_threads (default: 1)")
+    add_config_arguments(parser.add_argument_group("model and training"), LearnConfig, flags={"learning_rate": "--lr"},
+                         skip=("progress",))  # fmt: skip
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars (shown on stderr by default)")
+    _harden(parser)
+    add_plan_arguments(parser)
+    return parser
+
+
+def _harden(parser: argparse.ArgumentParser) -> None:
+    """Bounded types for the options typed plain ``int`` or ``float`` (:func:`~residual_mppi_gym.utils.cli_args.harden`)."""
+    from residual_mppi_gym.utils.cli_args import positive, real
+
+    share = real(0.0, 1.0, low_open=True, high_open=True)
+    cli_args.harden(
+        parser,
+        {
+            "train_steps": integer(1, 10**9),
+            "horizon": integer(1, 1000),
+            "discount": real(0.0, 1.0),
+            "batch_size": integer(1, 2**20),
+            "learning_rate": positive,
+            "eval_every": integer(1, 10**9),
+            "patience": integer(1, 10**6),
+            "val_fraction": share,
+            "hidden": integer(1, 2**16, why="units of a hidden layer"),
+            "ranking_horizon": integer(1, 1000),
+            "ranking_discount": real(0.0, 1.0),
+            "top_k": integer(1, 10**6),
+            "simulator_samples": cli_args.samples,
+            "simulator_noise_std": cli_args.non_negative,
+            "simulator_episodes": integer(1, 10_000),
+        },
+    )
+
+
 def add_plan_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``--plan-*`` options (:class:`~residual_mppi_gym.pipelines.plan_data.PlanRounds`) to ``parser``."""
-    from residual_mppi_gym.pipelines.arguments import MAX_STEPS, held_out_argument
+    from residual_mppi_gym.cli.learn_arguments import MAX_STEPS, held_out_argument
 
     group = parser.add_argument_group(
         "data where the plan goes (learn_dynamics' plan=PlanRounds(...); needs --addon)",
@@ -132,14 +216,11 @@ def in_cli_words(message: str) -> str:
 
 
 def learn_dynamics_command(argv: Sequence[str] | None = None) -> int:
-    """``residual-mppi learn-dynamics``: the pipeline's command (:mod:`~residual_mppi_gym.pipelines.learn_dynamics`)."""
+    """``residual-mppi learn-dynamics``: :func:`build_parser`'s options to :func:`run_parsed`, the planner's warnings in flags."""
     from residual_mppi_gym.errors import ResidualMPPIWarning
-    from residual_mppi_gym.pipelines.learn_dynamics import build_parser, run_parsed
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(PROG)
-    add_plan_arguments(parser)
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         planned = plan_rounds(args)
     except (ValueError, TypeError) as exc:
@@ -154,3 +235,68 @@ def learn_dynamics_command(argv: Sequence[str] | None = None) -> int:
         else:
             warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
     return code
+
+
+def run_parsed(
+    args: argparse.Namespace, argv: Sequence[str], *, plan: PlanRounds | None = None, plan_record: dict[str, Any] | None = None
+) -> int:
+    """The command of :func:`build_parser`'s parsed ``args``: learn, write the files, print the report's summary.
+
+    Args:
+        args: :func:`build_parser`'s parsed options.
+        argv: The command line they were parsed from (recorded in the manifest's ``"reproduce"``).
+        plan: The planner's rounds (:func:`~residual_mppi_gym.pipelines.learn_dynamics.learn_dynamics`'s ``plan=``), or
+            ``None``.
+        plan_record: What the manifest records of ``plan`` (under ``"plan"``), e.g. its options as given.
+
+    Returns:
+        0, or 2 after a one-line error on stderr (bad input, found before anything is written).
+    """
+    import gymnasium as gym
+    import torch
+
+    from residual_mppi_gym.cli.learn_arguments import addon_argument, check_steps_memory, make_env_argument, prior_record
+    from residual_mppi_gym.errors import UntrustedFileError
+    from residual_mppi_gym.pipelines.arguments import load_prior_argument
+    from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics, save_learned
+    from residual_mppi_gym.utils.cli_args import cli_words
+    from residual_mppi_gym.utils.pipeline import config_from_args, config_record, reproduce_command
+
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(args.torch_threads)
+        config = config_from_args(LearnConfig, args, progress=not args.no_progress)
+        addon = addon_argument(args.addon, trusted=args.trusted) if args.addon is not None else None
+        limit = {} if args.episode_steps is None else {"max_episode_steps": args.episode_steps}
+        env = make_env_argument(args.env_id, args.env_kwargs, limit)
+        check_steps_memory(env, args.steps)
+        prior = load_prior_argument(args.prior, trusted=args.trusted, algo=args.algo)
+        model, report = learn_dynamics(env, prior, args.steps, held_out=args.held_out, noise=args.noise, config=config,
+                                       seed=args.seed, addon=addon, simulator=args.simulator, plan=plan)  # fmt: skip
+        env.close()
+        about = {
+            "env_id": args.env_id,
+            "env_kwargs": args.env_kwargs,
+            "episode_steps": args.episode_steps,
+            "prior": prior_record(args.prior),
+            "addon": args.addon,
+            "noise": report.noise,
+            "seed": args.seed,
+            "held_out": args.held_out,
+            "steps": args.steps,
+            "config": config_record(config),
+            **({"plan": plan_record} if plan_record is not None else {}),
+        }
+        manifest = save_learned(args.out, model, report, about, command=reproduce_command(PROG, argv))
+    except UntrustedFileError as exc:
+        print(f"{PROG}: error: {cli_words(str(exc))}", file=sys.stderr)
+        return 2
+    except (ValueError, TypeError, FileNotFoundError, gym.error.Error) as exc:
+        print(f"{PROG}: error: {cli_words(str(exc))}", file=sys.stderr)
+        return 2
+    finally:
+        torch.set_num_threads(previous)
+    print(report.summary())
+    digest = manifest["files"]["model.pt"]["sha256"]
+    print(f"wrote {Path(args.out) / 'model.pt'} (sha256 {digest[:12]}...) and manifest.json")
+    return 0

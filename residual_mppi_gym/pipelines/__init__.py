@@ -1,4 +1,7 @@
-"""Pipelines: what builds the shipped files and studies built on them, each a runnable module writing a manifest.
+"""Pipelines: what builds the shipped files and studies built on them, each writing a manifest.
+
+Each is a runnable module, ``python -m residual_mppi_gym.pipelines.<name>``, but ``learn_dynamics``, whose command
+is the CLI's (``residual-mppi learn-dynamics``, :mod:`residual_mppi_gym.cli.learn`).
 
 ======================================  ==================================================================
 :mod:`~.learn_dynamics`                 a dynamics model from a prior: collect with noise, train, held-out errors
@@ -12,7 +15,7 @@
 ======================================  ==================================================================
 
 Their parts, one concept a module: :mod:`~.collection` (the data a model learns from), :mod:`~.dynamics_report`
-(what it is worth on held-out episodes), :mod:`~.arguments` (a prior and an add-on from command-line words),
+(what it is worth on held-out episodes), :mod:`~.arguments` (a prior from command-line words),
 :mod:`~.prior_checkpoints`, :mod:`~.prior_evaluation` and :mod:`~.replay_refill` (a prior training run's).
 
 They sit above the core (planner, priors, dynamics models, wrappers), the assets and the task presets,

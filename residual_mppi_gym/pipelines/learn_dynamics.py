@@ -11,7 +11,8 @@ One call::
     >>> report.train_transitions, report.heldout_transitions, len(report.open_loop_error)
     (300, 200, 8)
 
-or the command line, writing ``model.pt`` and ``manifest.json`` as the shipped models have them::
+or the command line (:mod:`residual_mppi_gym.cli.learn`), writing ``model.pt`` and ``manifest.json`` as the shipped
+models have them::
 
     residual-mppi learn-dynamics --env-id Pendulum-v1 --prior pendulum_sac --steps 4000 --out runs/pendulum_mlp
     residual-mppi learn-dynamics --env-id HalfCheetah-v5 --prior runs/my_sac/model.zip --trusted --steps 20000 \
@@ -45,12 +46,9 @@ leave a window of ``H`` steps on both sides of the held-out split.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
-import sys
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -63,18 +61,7 @@ from residual_mppi_gym.dynamics.ensemble import EnsembleDynamics, train_ensemble
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.ranking import simulator_ranking, window_ranking
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig, open_loop_error, train_dynamics
-from residual_mppi_gym.pipelines.arguments import (
-    MAX_STEPS,
-    addon_argument,
-    check_steps_memory,
-    held_out_argument,
-    load_prior_argument,
-    make_env_argument,
-    noise_argument,
-    prior_record,
-)
 from residual_mppi_gym.pipelines.collection import (
-    PRIOR_NOISE,
     _check_noise,
     _noise_std,
     _require_mujoco,
@@ -85,8 +72,7 @@ from residual_mppi_gym.pipelines.collection import (
 from residual_mppi_gym.pipelines.dynamics_report import DynamicsReport, median_open_loop_error, zero_model_error
 from residual_mppi_gym.pipelines.learn_checks import check_learnable, split_sizes
 from residual_mppi_gym.pipelines.plan_data import PlanRounds, collect_planned, plan_coverage, planner_policy, warn_outside
-from residual_mppi_gym.utils.cli_args import cli_words, output_dir
-from residual_mppi_gym.utils.pipeline import add_config_arguments, config_from_args, config_record, json_object, write_manifest
+from residual_mppi_gym.utils.pipeline import write_manifest
 from residual_mppi_gym.utils.provenance import machine_description
 
 #: The training options of a dynamics builder's command line and manifest: the composed
@@ -433,144 +419,3 @@ def save_learned(
         "train_seconds": round(report.train_seconds, 1),
     }
     return write_manifest(folder, manifest, files=["model.pt"], command=command)
-
-
-def build_parser(prog: str = "residual-mppi learn-dynamics") -> argparse.ArgumentParser:
-    """The command line of :func:`main`."""
-    description = (
-        "Collect with the prior's exploration noise, train the multi-step MLPDynamics, measure it on held-out episodes; "
-        "write model.pt and manifest.json"
-    )
-    parser = argparse.ArgumentParser(prog=prog, description=description)
-    parser.add_argument("--env-id", required=True, help="Gymnasium id (Box actions; Box or Dict observations)")
-    parser.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of gym.make keywords")
-    parser.add_argument("--prior", required=True, help="a shipped prior's name (e.g. pendulum_sac) or an SB3 model.zip / "
-                        "prior folder (needs --trusted)")  # fmt: skip
-    parser.add_argument("--trusted", action="store_true", help="allow a --prior path (SB3 model zips unpickle entries and can "
-                        "execute code) and an --addon MODULE:NAME the package does not register (importing runs its "
-                        "code): only for files you made or trust")  # fmt: skip
-    parser.add_argument("--algo", default=None, help="the SB3 algorithm of a bare --prior model.zip (SAC, PPO, ...)")
-    parser.add_argument("--steps", type=int, required=True, help="transitions to collect in all (training and held-out)")
-    parser.add_argument("--out", required=True, type=output_dir, help="folder of model.pt and manifest.json")
-    parser.add_argument("--held-out", type=held_out_argument, default=0.2, help="held-out share of --steps (0 < x < 1) or "
-                        "number of transitions, collected as episodes of their own (default: 0.2)")  # fmt: skip
-    parser.add_argument("--noise", type=noise_argument, default=PRIOR_NOISE, help="'prior': actions sampled from the prior's own "
-                        "distribution "
-                        "(default); a number σ: Gaussian noise of std σ around its deterministic action")  # fmt: skip
-    parser.add_argument("--seed", type=int, default=0, help="seed of the collection (held-out: seed + 1), weights and training")
-    parser.add_argument("--episode-steps", type=int, default=None, help="time limit of the episodes (default: the env's)")
-    parser.add_argument("--addon", default=None, help="a task preset (its add-on) or MODULE:NAME of a reward r_R(obs, "
-                        "action, next_obs): also rank held-out windows by it")  # fmt: skip
-    parser.add_argument("--simulator", action="store_true", help="with --addon on a MuJoCo env: also rank K samples against "
-                        "the true simulator")  # fmt: skip
-    parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads (default: 1)")
-    add_config_arguments(parser.add_argument_group("model and training"), LearnConfig, flags={"learning_rate": "--lr"},
-                         skip=("progress",))  # fmt: skip
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars (shown on stderr by default)")
-    _harden(parser)
-    return parser
-
-
-def _harden(parser: argparse.ArgumentParser) -> None:
-    """Bounded types for every numeric option (:func:`~residual_mppi_gym.utils.cli_args.harden`)."""
-    from residual_mppi_gym.utils import cli_args
-    from residual_mppi_gym.utils.cli_args import integer, positive, real
-
-    share = real(0.0, 1.0, low_open=True, high_open=True)
-    cli_args.harden(
-        parser,
-        {
-            "steps": integer(1, MAX_STEPS, why="transitions kept in memory"),
-            "seed": cli_args.seed,
-            "episode_steps": cli_args.episode_steps,
-            "torch_threads": cli_args.threads,
-            "train_steps": integer(1, 10**9),
-            "horizon": integer(1, 1000),
-            "discount": real(0.0, 1.0),
-            "batch_size": integer(1, 2**20),
-            "learning_rate": positive,
-            "eval_every": integer(1, 10**9),
-            "patience": integer(1, 10**6),
-            "val_fraction": share,
-            "hidden": integer(1, 2**16, why="units of a hidden layer"),
-            "ranking_horizon": integer(1, 1000),
-            "ranking_discount": real(0.0, 1.0),
-            "top_k": integer(1, 10**6),
-            "simulator_samples": cli_args.samples,
-            "simulator_noise_std": cli_args.non_negative,
-            "simulator_episodes": integer(1, 10_000),
-        },
-    )
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m residual_mppi_gym.pipelines.learn_dynamics``: prints the report's summary; 2 and a one-line error on bad input.
-
-    ``residual-mppi learn-dynamics`` is this command with the planner's rounds added (``--plan-rounds``, ...:
-    :mod:`residual_mppi_gym.cli.learn`, where an ``MPPIConfig`` line is read).
-    """
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return run_parsed(build_parser().parse_args(argv), argv)
-
-
-def run_parsed(
-    args: argparse.Namespace, argv: Sequence[str], *, plan: PlanRounds | None = None, plan_record: dict[str, Any] | None = None
-) -> int:
-    """The command of :func:`build_parser`'s parsed ``args``: learn, write the files, print the report's summary.
-
-    Args:
-        args: :func:`build_parser`'s parsed options.
-        argv: The command line they were parsed from (recorded in the manifest's ``"reproduce"``).
-        plan: The planner's rounds (:func:`learn_dynamics`'s ``plan=``), or ``None``.
-        plan_record: What the manifest records of ``plan`` (under ``"plan"``), e.g. its options as given.
-
-    Returns:
-        0, or 2 after a one-line error on stderr (bad input, found before anything is written).
-    """
-    from residual_mppi_gym.errors import UntrustedFileError
-    from residual_mppi_gym.utils.pipeline import reproduce_command
-
-    previous = torch.get_num_threads()
-    try:
-        torch.set_num_threads(args.torch_threads)
-        config = config_from_args(LearnConfig, args, progress=not args.no_progress)
-        addon = addon_argument(args.addon, trusted=args.trusted) if args.addon is not None else None
-        limit = {} if args.episode_steps is None else {"max_episode_steps": args.episode_steps}
-        env = make_env_argument(args.env_id, args.env_kwargs, limit)
-        check_steps_memory(env, args.steps)
-        prior = load_prior_argument(args.prior, trusted=args.trusted, algo=args.algo)
-        model, report = learn_dynamics(env, prior, args.steps, held_out=args.held_out, noise=args.noise, config=config,
-                                       seed=args.seed, addon=addon, simulator=args.simulator, plan=plan)  # fmt: skip
-        env.close()
-        about = {
-            "env_id": args.env_id,
-            "env_kwargs": args.env_kwargs,
-            "episode_steps": args.episode_steps,
-            "prior": prior_record(args.prior),
-            "addon": args.addon,
-            "noise": report.noise,
-            "seed": args.seed,
-            "held_out": args.held_out,
-            "steps": args.steps,
-            "config": config_record(config),
-            **({"plan": plan_record} if plan_record is not None else {}),
-        }
-        manifest = save_learned(args.out, model, report, about, command=reproduce_command("residual-mppi learn-dynamics", argv))
-    except UntrustedFileError as exc:
-        print(f"residual-mppi learn-dynamics: error: {cli_words(str(exc))}", file=sys.stderr)
-        return 2
-    except (ValueError, TypeError, FileNotFoundError, gym.error.Error) as exc:
-        print(f"residual-mppi learn-dynamics: error: {cli_words(str(exc))}", file=sys.stderr)
-        return 2
-    finally:
-        torch.set_num_threads(previous)
-    print(report.summary())
-    digest = manifest["files"]["model.pt"]["sha256"]
-    print(f"wrote {Path(args.out) / 'model.pt'} (sha256 {digest[:12]}...) and manifest.json")
-    return 0
-
-
-if __name__ == "__main__":
-    from residual_mppi_gym.utils.cli_args import run_module
-
-    run_module(main, "python -m residual_mppi_gym.pipelines.learn_dynamics")

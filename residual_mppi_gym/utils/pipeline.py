@@ -1,6 +1,6 @@
 """What every builder shares: a frozen config's command line, the command that reproduces a run, one manifest writer.
 
-The builders (``pipelines/build_dynamics.py``, ``pipelines/learn_dynamics.py``, ``pipelines/build_split.py``,
+The builders (``pipelines/build_dynamics.py``, ``pipelines/learn_dynamics.py`` by ``cli/learn.py``, ``pipelines/build_split.py``,
 ``pipelines/train_prior.py``, ``pipelines/imitation.py``, ``pipelines/fidelity.py``, ``pipelines/dynamics_study.py``)
 each read a frozen config from the command line and write a manifest. The mapping between the
 two is written once, here:
