@@ -322,3 +322,12 @@ def test_every_python_m_entry_point_reports_bad_input_in_one_line(tmp_path):
     for (module, code, err), (_, argv) in zip(results, lines, strict=True):
         errors = [line for line in err.strip().splitlines() if "error:" in line]
         assert code == 2 and "Traceback" not in err and len(errors) == 1, (module, argv, code, err)
+
+
+def test_the_moved_learn_dynamics_module_entry_says_where_it_went():
+    """``python -m residual_mppi_gym.pipelines.learn_dynamics`` (moved to the CLI) fails with the new command, not silently."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "residual_mppi_gym.pipelines.learn_dynamics"], capture_output=True, text=True)
+    assert done.returncode == 1 and "use residual-mppi learn-dynamics" in done.stderr

@@ -419,3 +419,7 @@ def save_learned(
         "train_seconds": round(report.train_seconds, 1),
     }
     return write_manifest(folder, manifest, files=["model.pt"], command=command)
+
+
+if __name__ == "__main__":  # the command moved to the CLI (CHANGELOG.md): say so rather than run nothing
+    raise SystemExit("python -m residual_mppi_gym.pipelines.learn_dynamics is gone: use residual-mppi learn-dynamics")
