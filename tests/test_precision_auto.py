@@ -99,3 +99,14 @@ def test_every_command_with_a_precision_takes_auto(command, capsys):
     with pytest.raises(SystemExit) as refused:
         main([command, *required, "--precision", "fp16"])
     assert refused.value.code == 2 and "invalid choice: 'fp16'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("units", "expected"), [(True, "bf16"), (False, "fp32")])
+def test_demo_names_what_auto_resolved_to(monkeypatch, capsys, units, expected):
+    from residual_mppi_gym.cli import main
+
+    monkeypatch.setattr(scope, "cpu_has_bf16_units", lambda: units)
+    args = ["demo", "--task", "pendulum", "--episodes", "1", "--samples", "16", "--max-steps", "3", "--precision", "auto"]
+    assert main(args) == 0
+    planning = [line for line in capsys.readouterr().out.splitlines() if line.startswith("planner: ")]
+    assert len(planning) == 1 and planning[0].endswith(f", precision {expected}; prior: pendulum_sac")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from residual_mppi_gym.cli.common import TASK_HELP, _error, _task
+from residual_mppi_gym.cli.common import TASK_HELP, _error, _task, add_precision_option
 from residual_mppi_gym.utils import cli_args
 from residual_mppi_gym.utils.cli_args import integer, positive
 
@@ -15,7 +15,6 @@ def bench_row_command(argv: Sequence[str] | None = None) -> int:
     import torch
 
     from residual_mppi_gym.eval.rate import measure_rate
-    from residual_mppi_gym.nn.scope import AUTO, PRECISIONS
 
     parser = argparse.ArgumentParser(prog="residual-mppi bench-row", description=bench_row_command.__doc__)
     parser.add_argument("--task", required=True, help=TASK_HELP + " (its shipped prior and model)")
@@ -27,13 +26,7 @@ def bench_row_command(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--block", type=cli_args.samples, default=None, help="deadline_block of the suggested deadline "
                         "(default: the task's config's)")  # fmt: skip
     parser.add_argument("--threads", type=cli_args.threads, default=1, help="torch threads (default: 1)")
-    parser.add_argument(
-        "--precision",
-        choices=(*PRECISIONS, AUTO),
-        default=None,
-        help="network forwards: fp32, bf16, or auto (bf16 where the hardware has bfloat16 matrix units, else fp32; "
-        "the printed row names what it resolved to) (default: the task's)",
-    )
+    add_precision_option(parser, "the printed row names what it resolved to")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (shown on stderr by default)")
     args = parser.parse_args(argv)
     try:

@@ -42,6 +42,19 @@ WORKERS = integer(0, 4096, why="Ray tasks at a time")
 FEWSHOT_STEPS = integer(1, 10_000_000)
 
 
+def add_precision_option(parser: argparse.ArgumentParser, recorded: str) -> None:
+    """``--precision`` of a command that plans: fp32, bf16 or auto; ``recorded`` says where the resolved one is named."""
+    from residual_mppi_gym.nn.scope import AUTO, PRECISIONS
+
+    parser.add_argument(
+        "--precision",
+        choices=(*PRECISIONS, AUTO),
+        default=None,
+        help=f"network forwards: fp32, bf16, or auto (bf16 where the hardware has bfloat16 matrix units, else fp32; "
+        f"{recorded}) (default: the task's, fp32)",
+    )
+
+
 def _error(command: str, exc: BaseException) -> int:
     return cli_args.report_error(f"residual-mppi {command}", exc)
 

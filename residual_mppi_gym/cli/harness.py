@@ -33,6 +33,7 @@ from residual_mppi_gym.cli.common import (
     _existing_dir,
     _methods,
     _task,
+    add_precision_option,
 )
 
 
@@ -45,7 +46,7 @@ def demo_command(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.methods import METHODS, planner_config
     from residual_mppi_gym.eval.report import summarize
     from residual_mppi_gym.eval.tables import markdown_table
-    from residual_mppi_gym.nn.scope import AUTO, PRECISIONS
+    from residual_mppi_gym.nn.scope import resolve_precision
 
     parser = argparse.ArgumentParser(prog="residual-mppi demo", description=demo_command.__doc__)
     parser.add_argument("--task", default="halfcheetah", help="a task with a shipped prior and model (default: halfcheetah)")
@@ -57,13 +58,7 @@ def demo_command(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--seed0", type=cli_args.seed, default=0, help="first reset seed")
     parser.add_argument("--threads", type=cli_args.threads, default=1, help="torch threads")
-    parser.add_argument(
-        "--precision",
-        choices=(*PRECISIONS, AUTO),
-        default=None,
-        help="network forwards: fp32, bf16, or auto (bf16 where the hardware has bfloat16 matrix units, else fp32) "
-        "(default: the task's, fp32)",
-    )
+    add_precision_option(parser, "the planning line names what it resolved to")
     parser.add_argument(
         "--video", type=output_dir, default=None, metavar="DIR", help="record each policy's first episode as an MP4 in DIR"
     )
@@ -86,7 +81,8 @@ def demo_command(argv: Sequence[str] | None = None) -> int:
     sigma = config.noise_std if isinstance(config.noise_std, float) else config.noise_std[0]  # a tuple once validated
     print(
         f"planner: Residual-MPPI with K={config.samples} samples, T={config.horizon}, σ={sigma:.3g}, "
-        f"λ={config.temperature:g}, ω′={config.prior_weight:g}; prior: {task.prior}"
+        f"λ={config.temperature:g}, ω′={config.prior_weight:g}, "
+        f"precision {resolve_precision(config.precision, torch.device(config.device))}; prior: {task.prior}"
     )
     started = time.time()
     seeds = range(args.seed0, args.seed0 + episodes)
@@ -122,7 +118,6 @@ def evaluate_command(argv: Sequence[str] | None = None) -> int:
     from residual_mppi_gym.eval.harness import ORDERS, EvalConfig, evaluate, failed_summary
     from residual_mppi_gym.eval.jobs import EvalSpec, FewShotConfig
     from residual_mppi_gym.eval.methods import DYNAMICS_CHOICES, METHODS, TABLE1
-    from residual_mppi_gym.nn.scope import AUTO, PRECISIONS
     from residual_mppi_gym.utils.pipeline import json_object
 
     parser = argparse.ArgumentParser(
@@ -178,13 +173,7 @@ def evaluate_command(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--fewshot-train-steps", type=FEWSHOT_STEPS, default=300, help="residual-fewshot: gradient steps per round"
     )
-    parser.add_argument(
-        "--precision",
-        choices=(*PRECISIONS, AUTO),
-        default=None,
-        help="network forwards: fp32, bf16, or auto (bf16 where the hardware has bfloat16 matrix units, else fp32; "
-        "run.json records what it resolved to) (default: the task's, fp32)",
-    )
+    add_precision_option(parser, "run.json records what it resolved to")
     parser.add_argument(
         "--tensorboard",
         type=output_dir,
