@@ -42,6 +42,16 @@ def test_a_digest_follows_weights_statistics_code_and_values():
     first, second = functools.partial(_scaled, 1.0), functools.partial(_scaled, 2.0)
     assert component_digest(first) != component_digest(second)
 
+    class Weighted:  # statistics kept in a dict of arrays, as a prior's per-key ones are
+        def __init__(self, scale):
+            self.stats = {"a": (np.zeros(2), np.full(2, scale))}
+
+        def __call__(self, obs, action, next_obs):
+            return action.sum(-1)
+
+    assert component_digest(Weighted(1.0)) == component_digest(Weighted(1.0))
+    assert component_digest(Weighted(1.0)) != component_digest(Weighted(2.0))
+
 
 def test_a_prior_without_its_observation_statistics_is_another_prior():
     from stable_baselines3 import PPO

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import types
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,8 @@ from residual_mppi_gym.utils.integrity import content_digest
 DIGEST_DIGITS = 12
 
 _PLAIN = (bool, int, float, str, bytes, type(None))
+#: How deep lists and dicts inside a component are followed (deeper ones count by their class).
+_CONTAINER_DEPTH = 3
 
 
 def component_digest(component: Any) -> str | None:
@@ -32,8 +35,8 @@ def component_digest(component: Any) -> str | None:
     * A function: its module, qualified name and code (bytecode and plain constants), and the plain values or
       objects its closure holds; a bound method adds its object; a ``functools.partial`` its arguments.
     * Any other object (a :class:`~residual_mppi_gym.priors.PriorPolicy`, a reward object): its class, and of
-      its attributes the torch modules, arrays, tensors and plain values (an SB3 prior's policy weights and
-      observation statistics); an attribute of another kind counts by its class alone.
+      its attributes the torch modules, arrays, tensors and plain values, and lists and dicts of them (an SB3
+      prior's policy weights and observation statistics); an attribute of another kind counts by its class alone.
 
     Args:
         component: A prior, a dynamics model, a reward or a termination predicate.
@@ -54,6 +57,10 @@ def _describe(obj: Any, depth: int) -> Any:
         return obj
     if isinstance(obj, (list, tuple)) and all(isinstance(item, _PLAIN) for item in obj):
         return list(obj)
+    if isinstance(obj, (list, tuple)) and depth < _CONTAINER_DEPTH:  # e.g. per-key statistics, member weights
+        return [_describe(item, depth + 1) for item in obj]
+    if isinstance(obj, Mapping) and depth < _CONTAINER_DEPTH:
+        return {str(key): _describe(value, depth + 1) for key, value in obj.items()}
     if isinstance(obj, torch.nn.Module):  # its weights and buffers, and its own settings (an analytic model's constants)
         settings = {k: v for k, v in vars(obj).items() if not k.startswith("_") and k != "training"}
         return {"class": _name(type(obj)), "state": dict(obj.state_dict()),
