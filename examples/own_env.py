@@ -4,6 +4,7 @@ python examples/own_env.py                    # the budget the README's figures 
 python examples/own_env.py --narrow           # the same, σ, λ, ω′ searched a decade or two around the guess
 python examples/own_env.py --quick            # the README block's small budget, then the held-out comparison (~1 min)
 python examples/own_env.py --zero-config      # no first guess, no ranges: MPPIConfig()'s defaults, search_space="auto"
+python examples/own_env.py --model my.pt      # learn the model once and save it there; later runs load it
 
 Pendulum-v1 stands in for an env the package knows nothing about: no task preset is used, only the
 shipped SAC as "your" prior, a model learned here (``learn_dynamics``), an add-on written here
@@ -25,7 +26,7 @@ import torch
 
 from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy
 from residual_mppi_gym.assets import load_prior
-from residual_mppi_gym.dynamics import DynamicsTrainingConfig
+from residual_mppi_gym.dynamics import DynamicsTrainingConfig, MLPDynamics
 from residual_mppi_gym.pipelines.learn_dynamics import LearnConfig, learn_dynamics
 from residual_mppi_gym.tuning import SearchSpace, TuningProblem, compare_configs, parse_config_line, tune_config
 from residual_mppi_gym.tuning.objective import parse_seeds
@@ -59,6 +60,8 @@ def main() -> None:
     parser.add_argument("--narrow", action="store_true", help="σ in 0.1-1, λ in 0.1-10, ω′ in 0.01-10")
     parser.add_argument("--zero-config", action="store_true", help="no first guess (MPPIConfig()'s defaults) and the "
                         "ranges centred on the problem's own score spreads (search_space='auto')")  # fmt: skip
+    parser.add_argument("--model", type=Path, default=None, help="a model file: loaded if it exists, else learned "
+                        "and saved there (MLPDynamics.save/load)")  # fmt: skip
     parser.add_argument("--compare", default=None, help="also compare this MPPIConfig(...) line on the held-out seeds")
     args = parser.parse_args()
     if args.quick:
@@ -74,8 +77,14 @@ def main() -> None:
     hidden = (64, 64) if args.quick else (256, 256, 256, 256)
     training = DynamicsTrainingConfig(max_steps=args.train_steps, eval_every=max(50, args.train_steps // 12), patience=8)
     learn = LearnConfig(training, hidden=hidden)
-    model, report = learn_dynamics(make_env(), prior, steps=args.steps, held_out=0.25, config=learn, addon=one_way)  # 3.
-    print(report.summary(), f"\n[{time.time() - started:.0f} s]")
+    if args.model is not None and args.model.exists():  # 3. the model, learned before
+        model = MLPDynamics.load(args.model, env=make_env())
+        print(f"model loaded from {args.model}")
+    else:  # 3. the model, learned now
+        model, report = learn_dynamics(make_env(), prior, steps=args.steps, held_out=0.25, config=learn, addon=one_way)
+        print(report.summary(), f"\n[{time.time() - started:.0f} s]")
+        if args.model is not None:
+            model.save(args.model)
     guess = MPPIConfig() if args.zero_config else parse_config_line(args.guess)
     problem = TuningProblem(make_env, prior, one_way, model, basic_reward=env_reward)
     tuning_started = time.time()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from residual_mppi_gym.errors import ResidualMPPIWarning
 from residual_mppi_gym.priors import TorchPrior
 from residual_mppi_gym.tuning import SearchSpace, TuningProblem, tune_config
 from residual_mppi_gym.tuning.objective import make_problem
+from residual_mppi_gym.tuning.search import compute_neutral_horizons
 from residual_mppi_gym.tuning.spreads import LAMBDA_RATIO, RHO, Spreads, measure_spreads, spread_space
 
 
@@ -80,3 +83,39 @@ def test_tune_config_auto_searches_the_centred_ranges():
     assert all(low <= t.temperature <= high for t in result.trials if not t.hand_picked)
     with pytest.raises(ValueError, match="a SearchSpace or 'auto'"):
         tune_config(problem, base_config=base, search_space="wide", trials=1, episode_steps=5, seeds=(0,))
+
+
+def test_auto_searches_the_horizon_at_the_bases_compute():
+    problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
+    base = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=0.1, prior_weight=0.1, seed=0)
+    assert compute_neutral_horizons(base) == {4: 32, 8: 16, 12: 11}
+    result = tune_config(problem, base_config=base, search_space="auto", trials=8, episode_steps=6, seeds=(0,),
+                         progress=False, prune=False)  # fmt: skip
+    pairs = {(t.horizon, t.samples) for t in result.trials}
+    assert pairs <= {(4, 32), (8, 16), (12, 11)} and len({h for h, _ in pairs}) > 1  # T varies, K·T stays ~128
+    assert next(t for t in result.trials if t.hand_picked).horizon == 4
+    # with explicit ranges K and T stay the base's (more samples are never worse)
+    plain = tune_config(problem, base_config=base, trials=3, episode_steps=6, seeds=(0,), progress=False)
+    assert {(t.horizon, t.samples) for t in plain.trials} == {(4, 32)}
+
+
+def test_pruning_stops_trials_below_the_median_after_a_seed_and_counts_them(tmp_path):
+    problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
+    base = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=0.1, prior_weight=0.1, seed=0)
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    kwargs = dict(base_config=base, trials=10, episode_steps=8, seeds=(0, 1, 2), progress=False, storage=storage)
+    result = tune_config(problem, search_space="auto", **kwargs)  # prune=None: on with "auto"
+    pruned = [t for t in result.trials if t.state.startswith("pruned after")]
+    complete = [t for t in result.trials if t.state == "complete"]
+    assert pruned and len(pruned) + len(complete) == 10  # pruned trials count towards trials
+    assert all(not t.hand_picked for t in pruned)
+    assert all(math.isnan(t.value) and 1 <= t.episodes < 3 for t in pruned)  # no value: scored on its first seeds only
+    assert all(t.episodes == 3 for t in complete)
+    assert f"| {pruned[0].terminated}/{pruned[0].episodes} |" in result.table()
+    assert result.value == max(t.value for t in complete)  # a pruned trial is never chosen
+    again = tune_config(problem, search_space="auto", **kwargs)  # resumed: nothing left to run
+    assert len(again.trials) == len(result.trials)
+    # without pruning, every trial runs every seed
+    off = tune_config(problem, base_config=base, search_space="auto", trials=6, episode_steps=8, seeds=(0, 1, 2),
+                      progress=False, prune=False)  # fmt: skip
+    assert all(t.state == "complete" for t in off.trials)

@@ -239,7 +239,15 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
             f"--{name}-range", type=real_range(0.0), default=None, help=f"LOW,HIGH, log-uniform (default: {default})"
         )
     parser.add_argument("--auto-ranges", action="store_true", help="λ and ω′ ranges centred on the problem's own score "
-                        "spreads, measured over the first seed's first planned steps (search_space='auto')")  # fmt: skip
+                        "spreads, measured over the first seed's first planned steps, and without --budget-ms T searched at "
+                        "the base's K·T (search_space='auto')")  # fmt: skip
+    parser.add_argument(
+        "--prune",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="stop a trial after a seed where its running mean is below the finished trials' median "
+        "(default: on with --auto-ranges)",
+    )
     parser.add_argument("--base", default=None, help="the hand-picked row, an 'MPPIConfig(...)' line (default: the task's; "
                         "with --env-id: MPPIConfig()'s defaults)")  # fmt: skip
     parser.add_argument(
@@ -327,6 +335,7 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
             study_name=args.study_name,
             seed=args.seed,
             search_space=search_space,
+            prune=args.prune,
             progress=not args.no_progress,
         )
         print(f"{'task' if args.env_id is None else 'env'}: {args.task or args.env_id}; objective: {result.objective}")

@@ -18,9 +18,11 @@ class TrialRow:
 
     Attributes:
         number: Optuna's trial number.
-        state: ``"complete"``, ``"over budget"``, ``"failed"`` or ``"pruned"``.
+        state: ``"complete"``, ``"over budget"``, ``"failed"``, ``"pruned after N"`` (stopped by score after ``N``
+            seeds, ``prune=True``) or ``"pruned"``.
         hand_picked: Whether this is the base configuration.
-        value: The objective (``nan`` unless scored: complete, or the hand-picked row over budget).
+        value: The objective (``nan`` unless scored on every seed: complete, or the hand-picked row over budget;
+            a trial pruned by score has only its first seeds' episodes, so no value).
         noise_std: ``σ`` (the first dimension's, for a per-dimension base).
         temperature: ``λ``.
         prior_weight: ``ω′``.
@@ -33,9 +35,10 @@ class TrialRow:
         addon: Mean ``Σr_R``.
         deviation: Mean ``|u − ū|`` (0: the executed actions are the prior's).
         steps: Mean episode length over the seeds.
-        terminated: Episodes that ended by termination (a fall), of the seeds.
+        terminated: Episodes that ended by termination (a fall), of the ``episodes`` run.
         effort: Mean ``Σ_t Σ_i u_t,i²`` of the executed actions (the control effort; ``nan`` in trials stored
             before it was recorded).
+        episodes: Episodes run (the seeds', fewer for a trial pruned by score, 0 unscored).
     """
 
     number: int
@@ -55,6 +58,7 @@ class TrialRow:
     steps: float = math.nan
     terminated: int = 0
     effort: float = math.nan
+    episodes: int = 0
 
 
 @dataclass(frozen=True)
@@ -129,7 +133,7 @@ class TuneResult:
                 _fmt(r.effort, ".4g"),
                 _fmt(r.deviation, ".3g"),
                 _fmt(r.steps, ".4g"),
-                f"{r.terminated}/{n}" if r.state == "complete" or not math.isnan(r.value) else "—",
+                f"{r.terminated}/{r.episodes}" if r.episodes else "—",
             ]
             lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines)

@@ -14,6 +14,13 @@ The search is an Optuna study (:mod:`optuna`), sampled by TPE:
 * **a budget measured here**: with ``budget_ms``, each ``(K, T)`` a trial asks for is timed on this machine
   (:mod:`residual_mppi_gym.tuning.budget`, cached in the study per host and thread count); a pair over budget
   is pruned at once (no episode is run, and it does not count towards ``trials``), and TPE learns to avoid it.
+* **the horizon at the base's compute** (``search_space="auto"`` without a budget): ``T`` is searched over
+  :data:`AUTO_HORIZON_FACTORS` × the base's, each with ``K = K_base·T_base / T`` samples, so every trial plans
+  as many sample-steps per step as the base does (a planning step costs about ``K·T`` rollout steps).
+* **pruned by score** (``prune=True``, the default with ``search_space="auto"``): after each seed's episode the
+  trial's running mean score is compared with the finished trials' at the same seed (the same seeds in the same
+  order: paired), by Optuna's ``MedianPruner``; a trial below their median is stopped there. It counts towards
+  ``trials`` (its episodes were run) and cannot be chosen.
 
 Why Optuna and not CMA-ES (``cma``): the space mixes categorical ``K``, ``T`` with three log-scaled floats,
 CMA-ES is continuous only; TPE works from the first handful of trials, where CMA-ES spends a population
@@ -60,6 +67,21 @@ COMPONENTS = ("prior", "dynamics", "addon_reward", "basic_reward", "step_addon",
 
 #: Over-budget asks tolerated per wanted trial before giving up (each costs a cached lookup at most).
 _OVER_BUDGET_PER_TRIAL = 50
+
+#: ``search_space="auto"`` without a budget: the horizons searched, as multiples of the base's ``T`` (each at the
+#: base's ``K·T``). The base's own ``T`` is the first; longer ones look further for the same compute.
+AUTO_HORIZON_FACTORS = (1, 2, 3)
+
+
+def compute_neutral_horizons(base: MPPIConfig) -> dict[int, int]:
+    """``{T: K}`` for :data:`AUTO_HORIZON_FACTORS` × the base's ``T``, each ``K = round(K_base·T_base / T)`` (≥ 1).
+
+    Example:
+        >>> compute_neutral_horizons(MPPIConfig(horizon=5, samples=1000))
+        {5: 1000, 10: 500, 15: 333}
+    """
+    budget = base.samples * base.horizon
+    return {base.horizon * f: max(1, round(budget / (base.horizon * f))) for f in AUTO_HORIZON_FACTORS}
 
 
 def _round(value: float) -> float:
@@ -110,17 +132,19 @@ def _space_for(space: SearchSpace, base: MPPIConfig, action_space: gym.spaces.Bo
     return space
 
 
-def _base_params(base: MPPIConfig, space: SearchSpace, budgeted: bool) -> dict[str, Any]:
+def _base_params(base: MPPIConfig, space: SearchSpace, budgeted: bool, neutral: dict[int, int] | None) -> dict[str, Any]:
     """The hand-picked trial's parameters (its configuration is the base's itself, exactly)."""
     params: dict[str, Any] = {"noise_std": float(np.mean(base.noise_std)), "temperature": base.temperature}
     if base.objective == "residual":  # a log-uniform range holds no 0: ω′ = 0 is recorded as the range's low end
         params["prior_weight"] = base.prior_weight if base.prior_weight > 0 else space.prior_weight[0]
     if budgeted:
         params.update(samples=base.samples, horizon=base.horizon)
+    elif neutral is not None:
+        params.update(horizon=base.horizon)
     return params
 
 
-def _trial_config(trial: Any, problem: Problem, space: SearchSpace, budgeted: bool) -> MPPIConfig:
+def _trial_config(trial: Any, problem: Problem, space: SearchSpace, budgeted: bool, neutral: dict[int, int] | None) -> MPPIConfig:
     base = problem.base
     assert space.noise_std is not None  # resolved
     sigma = trial.suggest_float("noise_std", *space.noise_std, log=True)
@@ -128,6 +152,9 @@ def _trial_config(trial: Any, problem: Problem, space: SearchSpace, budgeted: bo
     omega = trial.suggest_float("prior_weight", *space.prior_weight, log=True) if base.objective == "residual" else None
     samples = trial.suggest_categorical("samples", space.samples) if budgeted else base.samples
     horizon = trial.suggest_categorical("horizon", space.horizons) if budgeted else base.horizon
+    if neutral is not None and not budgeted:  # T searched at the base's compute (search_space="auto")
+        horizon = trial.suggest_categorical("horizon", tuple(neutral))
+        samples = neutral[horizon]
     if trial.user_attrs.get("hand_picked"):
         return dataclasses.replace(base, samples=samples, horizon=horizon)
     return dataclasses.replace(
@@ -149,12 +176,15 @@ def _row(trial: Any, budgeted: bool) -> TrialRow:
         return float(np.mean([e.get(key, math.nan) for e in episodes])) if episodes else math.nan  # effort: nan in old studies
 
     name = trial.state.name.lower()
-    state = {"pruned": "over budget" if attrs.get("over_budget") else "pruned", "fail": "failed"}.get(name, name)
+    pruned = "over budget" if attrs.get("over_budget") else "pruned"
+    if "pruned_after" in attrs:  # stopped by score after that many seeds
+        pruned = f"pruned after {attrs['pruned_after']}"
+    state = {"pruned": pruned, "fail": "failed"}.get(name, name)
     return TrialRow(
         number=trial.number,
         state=state,
         hand_picked=bool(attrs.get("hand_picked")),
-        value=float(attrs.get("score", math.nan)),
+        value=math.nan if "pruned_after" in attrs else float(attrs.get("score", math.nan)),
         noise_std=float(np.ravel(cfg.noise_std)[0]),
         temperature=cfg.temperature,
         prior_weight=cfg.prior_weight,
@@ -168,6 +198,7 @@ def _row(trial: Any, budgeted: bool) -> TrialRow:
         steps=mean("steps"),
         terminated=sum(bool(e.get("terminated", False)) for e in episodes),
         effort=mean("effort"),
+        episodes=len(episodes),
     )
 
 
@@ -186,6 +217,7 @@ def tune_config(
     seed: int = 0,
     search_space: SearchSpace | str | None = None,
     timing_repeats: int = 5,
+    prune: bool | None = None,
     progress: bool = True,
 ) -> TuneResult:
     """Choose σ, λ, ω′ (and under ``budget_ms`` also K and T) for a Residual-MPPI planner.
@@ -222,8 +254,12 @@ def tune_config(
         seed: The TPE sampler's seed.
         search_space: The ranges (:class:`SearchSpace`); σ's from the action box by default. ``"auto"``: ``λ`` and
             ``ω′`` centred on the problem's own score spreads, measured over the first seed's first planned steps
-            with the base configuration (:mod:`residual_mppi_gym.tuning.spreads`).
+            with the base configuration (:mod:`residual_mppi_gym.tuning.spreads`), and without a budget ``T``
+            searched at the base's compute (:func:`compute_neutral_horizons`).
         timing_repeats: Timed planning calls per ``(K, T)`` (their median is the timing).
+        prune: Stop a trial after a seed where its running mean is below the median of the finished trials'
+            (Optuna's ``MedianPruner``; never the hand-picked row, never before as many finished trials as TPE's
+            random start). ``None``: on with ``search_space="auto"``, off otherwise.
         progress: Show a tqdm bar.
 
     Raises:
@@ -252,6 +288,8 @@ def tune_config(
     goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
     budgeted = budget_ms is not None
     space = _space_for(space, prob.base, prob.env.action_space, budgeted)
+    neutral = compute_neutral_horizons(prob.base) if auto and not budgeted else None
+    prune = auto if prune is None else bool(prune)
     settings = {
         "problem": prob.label,
         "objective": goal.describe(),
@@ -262,6 +300,10 @@ def tune_config(
         "base": config_line(prob.base),
         **{name: component_digest(getattr(prob, name)) for name in COMPONENTS},
     }
+    if neutral is not None:  # keys only where set: studies made before them keep their names
+        settings["horizons_at_base_compute"] = [[t, k] for t, k in neutral.items()]
+    if prune:
+        settings["prune"] = "median"
     settings = json.loads(json.dumps(settings))
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     name = study_name if study_name is not None else f"{prob.label}-{digest}"
@@ -271,10 +313,12 @@ def tune_config(
     try:
         _prepare_storage(storage)
         startup = max(2, min(10, int(trials) // 3))
+        pruner = optuna.pruners.MedianPruner(n_startup_trials=startup, n_warmup_steps=0) if prune else optuna.pruners.NopPruner()
         study = optuna.create_study(
             study_name=name,
             storage=storage,
             sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup),
+            pruner=pruner,
             direction="maximize",
             load_if_exists=True,
         )
@@ -287,7 +331,8 @@ def tune_config(
                 + "; ".join(_settings_diff(there, settings))
                 + "): use the same settings to resume it, or another study_name (--study-name)"
             )
-        run = _Run(prob, goal, space, None if budget_ms is None else float(budget_ms), seeds, episode_steps, timing_repeats)
+        run = _Run(prob, goal, space, None if budget_ms is None else float(budget_ms), seeds, episode_steps, timing_repeats,
+                   neutral, prune)  # fmt: skip
         return _run_study(optuna, study, run, int(trials), progress, tqdm, storage)
     finally:
         optuna.logging.set_verbosity(verbosity)
@@ -304,6 +349,8 @@ class _Run:
     seeds: tuple[int, ...]
     episode_steps: int
     timing_repeats: int
+    neutral: dict[int, int] | None = None
+    prune: bool = False
 
 
 def _timer(study: Any, run: _Run) -> PlanTimer:
@@ -316,6 +363,21 @@ def _timer(study: Any, run: _Run) -> PlanTimer:
         repeats=run.timing_repeats,
         on_measure=lambda cache: study.set_user_attr(key, dict(cache)),
     )
+
+
+def _episodes(
+    trial: Any, run: _Run, cfg: MPPIConfig, prior_eps: dict[int, EpisodeScore], can_prune: bool
+) -> tuple[list[EpisodeScore], bool]:
+    """A trial's episodes seed by seed, each seed's running mean reported; ``True`` if the pruner stopped it."""
+    wrapper = run.problem.wrap(cfg)
+    episodes: list[EpisodeScore] = []
+    for step, s in enumerate(run.seeds):
+        episodes.append(run.problem.planner_episode(cfg, s, wrapper))
+        if run.prune and step < len(run.seeds) - 1:  # every trial reports (the median is over finished ones)
+            trial.report(float(np.mean([run.objective.score(e, prior_eps[e.seed]) for e in episodes])), step)
+            if can_prune and trial.should_prune():
+                return episodes, True
+    return episodes, False
 
 
 def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, tqdm: Any, storage: str | None) -> TuneResult:
@@ -339,24 +401,24 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
 
     kept = (states.COMPLETE, states.WAITING, states.PRUNED)
     if not any(t.user_attrs.get("hand_picked") for t in study.get_trials(deepcopy=False, states=kept)):
-        study.enqueue_trial(_base_params(prob.base, space, budgeted), user_attrs={"hand_picked": True})
+        study.enqueue_trial(_base_params(prob.base, space, budgeted, run.neutral), user_attrs={"hand_picked": True})
 
-    completed = len(study.get_trials(deepcopy=False, states=(states.COMPLETE,)))
+    done = study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED))
+    completed = sum(t.state == states.COMPLETE or "pruned_after" in t.user_attrs for t in done)
     over = 0
     with tqdm(total=trials, initial=min(completed, trials), desc="tune", unit="trial", disable=not progress) as bar:
         while completed < trials:
             trial = study.ask()
-            within, value = True, math.nan
+            within, value, stopped = True, math.nan, False
             try:
-                cfg = _trial_config(trial, prob, space, budgeted)
+                cfg = _trial_config(trial, prob, space, budgeted, run.neutral)
                 trial.set_user_attr("config", config_line(cfg))
                 if timer is not None and budget_ms is not None:
                     within, ms = timer.within(cfg.samples, cfg.horizon, budget_ms)
                     trial.set_user_attr("plan_ms", ms)
                 hand_picked = bool(trial.user_attrs.get("hand_picked"))
                 if within or hand_picked:  # the hand-picked row is scored even over budget, as the table's reference
-                    wrapper = prob.wrap(cfg)
-                    episodes = [prob.planner_episode(cfg, s, wrapper) for s in seeds]
+                    episodes, stopped = _episodes(trial, run, cfg, prior_eps, can_prune=run.prune and not hand_picked)
                     value = float(np.mean([goal.score(e, prior_eps[e.seed]) for e in episodes]))
                     trial.set_user_attr("episodes", [e.as_dict() for e in episodes])
                     trial.set_user_attr("score", value)
@@ -373,7 +435,11 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
                         "nearer the budget (--samples, --horizons) or raise it"
                     )
                 continue
-            study.tell(trial, value)
+            if stopped:
+                trial.set_user_attr("pruned_after", len(trial.user_attrs["episodes"]))
+                study.tell(trial, state=states.PRUNED)
+            else:
+                study.tell(trial, value)
             completed += 1
             bar.update(1)
             bar.set_postfix_str(f"best {study.best_value:.4g}")
