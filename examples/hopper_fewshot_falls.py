@@ -11,7 +11,8 @@ Two measurements on one committed episode of a Table 1 run directory (``residual
    discounted add-on and rolled through the true simulator. Per state and model: the true minimum pitch of the
    model's 10 best sequences, how many of them leave Hopper's healthy range (the env's own check,
    ``HOPPER_REWARD.healthy``: pitch in ±0.2, z > 0.7), and the correlation of the model's add-on with the
-   simulator's. With the task's
+   simulator's. ``--models NAME ...`` adds models to the probe: a shipped model's name (``hopper_ens5``, the
+   ensemble) or a model file. With the task's
    ``λ = 1e-5`` the softmax weights are nearly an argmax, so the best few sequences are what the planner
    executes.
 3. **Replanning** (``--replan START ...``, optional). From each listed replayed state, a fresh planner of each
@@ -25,16 +26,20 @@ Usage::
     python examples/hopper_fewshot_falls.py results/table1/hopper-K10000 --method residual-fewshot --seed 14
     python examples/hopper_fewshot_falls.py results/table1/hopper-K10000 --method residual --seed 6 --first 300 \
         --replan 330 340 --replan-methods residual residual-sim
+    python examples/hopper_fewshot_falls.py results/table1/hopper-K10000 --method residual --seed 16 --first 715 \
+        --every 1 --models hopper_ens5
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
+from residual_mppi_gym.assets import load_dynamics
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
 from residual_mppi_gym.eval import jobs, rundir
@@ -42,6 +47,7 @@ from residual_mppi_gym.eval.episodes import restore_observed_state
 from residual_mppi_gym.eval.methods import METHODS
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.mujoco import HOPPER_ANGLE
+from residual_mppi_gym.trust import load_model_file
 
 TOP = 10
 
@@ -71,9 +77,7 @@ def replay(run: Path, method: str, seed: int, first_steps: int | None = None) ->
     return np.stack(states), np.stack(actions)
 
 
-def probe(
-    states: np.ndarray, actions: np.ndarray, models: dict[str, MLPDynamics], *, samples: int, first: int, every: int
-) -> None:
+def probe(states: np.ndarray, actions: np.ndarray, models: dict[str, Any], *, samples: int, first: int, every: int) -> None:
     """Print, per state and model, what the model's best add-on sequences do in the true simulator."""
     task = get_task("hopper")
     config, addon, healthy = task.config, task.addon_reward, task.basic_reward.healthy
@@ -196,6 +200,7 @@ def main() -> None:
     parser.add_argument("--first", type=int, default=150, help="the first replayed step probed")
     parser.add_argument("--every", type=int, default=5, help="probe every this many replayed steps from there")
     parser.add_argument("--replay-steps", type=int, help="replay only the episode's first this many steps")
+    parser.add_argument("--models", nargs="*", default=[], help="more models to probe: shipped names or model files")
     parser.add_argument("--save", type=Path, help="also write the replayed states and actions here (.npz: obs, act)")
     planners = sorted(name for name, method in METHODS.items() if method.plans)
     parser.add_argument("--replan", type=int, nargs="*", default=[], help="replayed steps to plan on from afresh")
@@ -209,6 +214,12 @@ def main() -> None:
     if args.save is not None:
         np.savez(args.save, obs=states, act=actions)
     models = {"zero-shot": get_task("hopper").dynamics(), "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt"))}
+    env = get_task("hopper").make_env()
+    for name in args.models:  # a shipped name, or a model file of any kind (an ensemble's too)
+        models[Path(name).stem if Path(name).exists() else name] = (
+            load_model_file(name, env=env) if Path(name).exists() else load_dynamics(name, env=env)
+        )
+    env.close()
     probe(states, actions, models, samples=args.samples, first=args.first, every=args.every)
     if args.replan:
         replan(

@@ -323,3 +323,48 @@ def test_an_episode_goes_on_from_a_replayed_mujoco_state_as_the_replay_did():
     pendulum.reset(seed=0)
     with pytest.raises(TypeError, match="needs a MuJoCo env"):
         restore_observed_state(pendulum, np.zeros(3))
+
+
+def test_model_plans_with_another_learned_model_and_a_run_dir_keeps_them_apart(tmp_path, capsys):
+    from residual_mppi_gym.cli.harness import default_out
+    from residual_mppi_gym.dynamics import MLPDynamics
+
+    env = get_task("halfcheetah").make_env()
+    other = MLPDynamics(env.observation_space, env.action_space, hidden=(8,))
+    other.save(tmp_path / "other.pt")
+    env.close()
+    # a model file: the run plans with it, and run.json records its fingerprint, not the task's model's
+    assert (
+        cli_main(
+            ["evaluate", *TINY, "--methods", "residual", "--model", str(tmp_path / "other.pt"), "--out", str(tmp_path / "a")]
+        )
+        == 0
+    )
+    recorded = json.loads((tmp_path / "a" / "run.json").read_text())["identity"]["learned_model"]
+    assert cli_main(["evaluate", *TINY, "--methods", "residual", "--out", str(tmp_path / "b")]) == 0
+    shipped = json.loads((tmp_path / "b" / "run.json").read_text())["identity"]["learned_model"]
+    assert recorded != shipped and recorded["class"] == shipped["class"] == "MLPDynamics"
+    # and the episodes plan with it (the model each job builds, not only the one the identity records)
+    spec = EvalSpec("halfcheetah", samples=32, max_steps=5, model=str(tmp_path / "other.pt"))
+    job_env = get_task("halfcheetah").make_env()
+    model, exact = jobs.planning_model(METHODS["residual"], get_task("halfcheetah"), job_env, spec, None)
+    job_env.close()
+    assert not exact and model.hidden == (8,)
+    # a shipped model's name loads it; the same model as the task's gives the same identity
+    capsys.readouterr()
+    assert cli_main(["evaluate", *TINY, "--methods", "residual", "--model", "halfcheetah_mlp", "--out", str(tmp_path / "b")]) == 0
+    assert json.loads((tmp_path / "b" / "run.json").read_text())["identity"]["learned_model"] == shipped
+    # another model into the same run dir is refused, naming the model
+    assert (
+        cli_main(
+            ["evaluate", *TINY, "--methods", "residual", "--model", str(tmp_path / "other.pt"), "--out", str(tmp_path / "b")]
+        )
+        == 2
+    )
+    assert "learned_model" in capsys.readouterr().err
+    # a name that is neither a file nor a shipped model, and a model with the simulator, are refused clearly
+    assert cli_main(["evaluate", *TINY, "--methods", "residual", "--model", "cheetah_ens", "--out", str(tmp_path / "c")]) == 2
+    assert "--model 'cheetah_ens'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="use it with dynamics='learned'"):
+        EvalSpec("halfcheetah", dynamics="simulator", model="halfcheetah_mlp")
+    assert str(default_out(EvalSpec("halfcheetah", model=str(tmp_path / "other.pt")))).endswith("-learned-model_other")

@@ -155,6 +155,12 @@ def evaluate_command(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--dynamics", choices=DYNAMICS_CHOICES, default="learned", help="planning model (default: learned)")
     parser.add_argument(
+        "--model",
+        default=None,
+        metavar="NAME|FILE",
+        help="plan with this learned model instead of the task's: a shipped one's name (hopper_ens5) or a model file",
+    )
+    parser.add_argument(
         "--env-kwargs",
         type=json_object,
         default={},
@@ -221,6 +227,7 @@ def evaluate_command(argv: Sequence[str] | None = None) -> int:
             precision=args.precision,
             rl_baselines=rl_baselines,
             trusted=args.trusted,
+            model=args.model,
         )
         _methods("--methods", args.methods)
         _check_seed_range(args.seed0, args.episodes)
@@ -305,6 +312,8 @@ def default_out(spec: EvalSpec) -> Path:
             name += f"-{short}{getattr(spec, key):g}"
     if spec.max_steps is not None:
         name += f"-steps{spec.max_steps}"
+    if spec.model is not None:
+        name += f"-model_{Path(spec.model).stem if Path(spec.model).suffix else spec.model}".replace(" ", "")
     for key, value in sorted(spec.env_kwargs.items()):
         name += f"-{key}{value}".replace("/", "_").replace(" ", "")
     return Path("runs") / "table1" / name

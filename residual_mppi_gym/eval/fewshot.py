@@ -65,7 +65,7 @@ class FewShotPreparation:
         done = self._rounds_done()
         if done < self.spec.fewshot.episodes:
             if done == 0:
-                model_bytes, episodes = jobs.model_to_bytes(self.task.dynamics()), []
+                model_bytes, episodes = jobs.model_to_bytes(jobs.learned_model(self.spec, self.task)), []
                 data = (self.dir / "data.npz").read_bytes()
             else:
                 last = self.dir / f"round_{done - 1}"

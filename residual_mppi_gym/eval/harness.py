@@ -253,8 +253,14 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
     learned = None
     if learned_users:
         try:
-            learned = task.dynamics()
+            probe = spec.make_env(task)
+            try:
+                learned = jobs.learned_model(spec, task, probe)
+            finally:
+                probe.close()
         except FileNotFoundError as exc:
+            if spec.model is not None:
+                raise FileNotFoundError(f"--model {spec.model!r}: {exc}") from None
             raise FileNotFoundError(
                 f"task {task.name!r} has no learned dynamics model yet, and {', '.join(learned_users)} need it: "
                 f"{exc}. Use --dynamics simulator (the true simulator) or methods that need no learned model "

@@ -90,6 +90,10 @@ class EvalSpec:
             (``{"residual-sac": "DIR"}``, or ``"DIR@STEPS"`` for a checkpoint;
             :mod:`residual_mppi_gym.pipelines.train_rl_baseline` made it).
         trusted: Load those folders with SB3's own (unpickling) loader: they are yours.
+        model: A model to plan with instead of the task's learned one: a shipped model's name
+            (:func:`~residual_mppi_gym.assets.load_dynamics`, e.g. ``"hopper_ens5"``) or a model file of any of
+            the package's formats (:func:`~residual_mppi_gym.trust.load_model_file`; no pickle). ``None``: the
+            task's. With ``dynamics="learned"`` only.
     """
 
     task: str
@@ -105,6 +109,7 @@ class EvalSpec:
     precision: str | None = None
     rl_baselines: dict[str, str] = field(default_factory=dict, hash=False)
     trusted: bool = False
+    model: str | None = None
 
     @property
     def planner_overrides(self) -> dict[str, Any]:
@@ -126,6 +131,11 @@ class EvalSpec:
             raise ValueError(f"precision must be None (the task's) or one of {(*PRECISIONS, AUTO)}, got {self.precision!r}")
         if self.dynamics not in DYNAMICS_CHOICES:
             raise ValueError(f"dynamics must be one of {DYNAMICS_CHOICES}, got {self.dynamics!r}")
+        if self.model is not None:
+            if not isinstance(self.model, str) or not self.model:
+                raise TypeError(f"model must be None, a shipped model's name or a model file's path, got {self.model!r}")
+            if self.dynamics != "learned":
+                raise ValueError(f"model={self.model!r} replaces the learned model: use it with dynamics='learned'")
         if not isinstance(self.env_kwargs, Mapping) or not all(isinstance(k, str) for k in self.env_kwargs):
             raise TypeError(f"env_kwargs must be a dict of gym.make keywords, got {self.env_kwargs!r}")
         if "max_episode_steps" in self.env_kwargs:
@@ -240,7 +250,24 @@ def planning_model(method: Method, task: Task, env: gym.Env, spec: EvalSpec, mod
         if model_bytes is None:
             raise ValueError(f"method {method.name!r} needs the fine-tuned model's bytes")
         return model_from_bytes(model_bytes, env), False
-    return task.dynamics(), False
+    return learned_model(spec, task, env), False
+
+
+def learned_model(spec: EvalSpec, task: Task, env: gym.Env | None = None) -> Any:
+    """The learned model the run plans with: ``spec.model`` (a shipped name or a file) or the task's own.
+
+    Raises:
+        FileNotFoundError: ``spec.model`` is neither a file nor a shipped model's name.
+        SpaceMismatchError: it was made for other spaces than ``env``'s.
+    """
+    if spec.model is None:
+        return task.dynamics()
+    from residual_mppi_gym.assets import load_dynamics
+    from residual_mppi_gym.trust import load_model_file
+
+    if Path(spec.model).is_file():
+        return load_model_file(spec.model, env=env)
+    return load_dynamics(spec.model, env=env)
 
 
 def _on_step_trace(report: TaskReport, trace: dict[str, list[float]]) -> Callable[[Any, Any, Any, dict[str, Any]], None] | None:
