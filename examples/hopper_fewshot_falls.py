@@ -39,7 +39,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from residual_mppi_gym.assets import load_dynamics
 from residual_mppi_gym.dynamics.mlp import MLPDynamics
 from residual_mppi_gym.dynamics.simulator import MuJoCoSimulatorDynamics
 from residual_mppi_gym.eval import jobs, rundir
@@ -47,7 +46,6 @@ from residual_mppi_gym.eval.episodes import restore_observed_state
 from residual_mppi_gym.eval.methods import METHODS
 from residual_mppi_gym.tasks import get_task
 from residual_mppi_gym.tasks.mujoco import HOPPER_ANGLE
-from residual_mppi_gym.trust import load_model_file
 
 TOP = 10
 
@@ -216,9 +214,7 @@ def main() -> None:
     models = {"zero-shot": get_task("hopper").dynamics(), "few-shot": MLPDynamics.load(str(args.run / "fewshot_model.pt"))}
     env = get_task("hopper").make_env()
     for name in args.models:  # a shipped name, or a model file of any kind (an ensemble's too)
-        models[Path(name).stem if Path(name).exists() else name] = (
-            load_model_file(name, env=env) if Path(name).exists() else load_dynamics(name, env=env)
-        )
+        models[jobs.model_label(name)] = jobs.load_named_model(name, env)
     env.close()
     probe(states, actions, models, samples=args.samples, first=args.first, every=args.every)
     if args.replan:

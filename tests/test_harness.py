@@ -368,3 +368,6 @@ def test_model_plans_with_another_learned_model_and_a_run_dir_keeps_them_apart(t
     with pytest.raises(ValueError, match="use it with dynamics='learned'"):
         EvalSpec("halfcheetah", dynamics="simulator", model="halfcheetah_mlp")
     assert str(default_out(EvalSpec("halfcheetah", model=str(tmp_path / "other.pt")))).endswith("-learned-model_other")
+    # a model folder's file (learn-dynamics writes DIR/model.pt) is named by its folder, a shipped model by its name
+    assert str(default_out(EvalSpec("halfcheetah", model="runs/my_cheetah/model.pt"))).endswith("-model_my_cheetah")
+    assert str(default_out(EvalSpec("halfcheetah", model="halfcheetah_mlp"))).endswith("-model_halfcheetah_mlp")

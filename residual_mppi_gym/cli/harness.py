@@ -301,6 +301,7 @@ def _evaluate_extras(args: argparse.Namespace, spec: EvalSpec, config: EvalConfi
 
 def default_out(spec: EvalSpec) -> Path:
     """``runs/table1/<task>-K<K>-T<T>-<dynamics>[-steps<M>]`` for an :class:`~residual_mppi_gym.eval.jobs.EvalSpec`."""
+    from residual_mppi_gym.eval.jobs import model_label
     from residual_mppi_gym.eval.methods import METHODS, planner_config
     from residual_mppi_gym.tasks import get_task
 
@@ -313,7 +314,7 @@ def default_out(spec: EvalSpec) -> Path:
     if spec.max_steps is not None:
         name += f"-steps{spec.max_steps}"
     if spec.model is not None:
-        name += f"-model_{Path(spec.model).stem if Path(spec.model).suffix else spec.model}".replace(" ", "")
+        name += f"-model_{model_label(spec.model)}".replace(" ", "")
     for key, value in sorted(spec.env_kwargs.items()):
         name += f"-{key}{value}".replace("/", "_").replace(" ", "")
     return Path("runs") / "table1" / name

@@ -253,11 +253,7 @@ def check_components(config: EvalConfig, task: Task) -> Any | None:
     learned = None
     if learned_users:
         try:
-            probe = spec.make_env(task)
-            try:
-                learned = jobs.learned_model(spec, task, probe)
-            finally:
-                probe.close()
+            learned = jobs.learned_model(spec, task)
         except FileNotFoundError as exc:
             if spec.model is not None:
                 raise FileNotFoundError(f"--model {spec.model!r}: {exc}") from None

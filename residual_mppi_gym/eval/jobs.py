@@ -256,18 +256,39 @@ def planning_model(method: Method, task: Task, env: gym.Env, spec: EvalSpec, mod
 def learned_model(spec: EvalSpec, task: Task, env: gym.Env | None = None) -> Any:
     """The learned model the run plans with: ``spec.model`` (a shipped name or a file) or the task's own.
 
+    ``spec.model`` is checked against ``env``'s spaces (an env of the run's is made for it when ``env`` is ``None``).
+
     Raises:
         FileNotFoundError: ``spec.model`` is neither a file nor a shipped model's name.
-        SpaceMismatchError: it was made for other spaces than ``env``'s.
+        SpaceMismatchError: it was made for other spaces than the env's.
     """
     if spec.model is None:
         return task.dynamics()
+    if env is not None:
+        return load_named_model(spec.model, env)
+    own = spec.make_env(task)
+    try:
+        return load_named_model(spec.model, own)
+    finally:
+        own.close()
+
+
+def load_named_model(name_or_file: str, env: gym.Env | None = None) -> Any:
+    """A model file of any of the package's formats if ``name_or_file`` is one, else the shipped model of that name."""
     from residual_mppi_gym.assets import load_dynamics
     from residual_mppi_gym.trust import load_model_file
 
-    if Path(spec.model).is_file():
-        return load_model_file(spec.model, env=env)
-    return load_dynamics(spec.model, env=env)
+    if Path(name_or_file).is_file():
+        return load_model_file(name_or_file, env=env)
+    return load_dynamics(name_or_file, env=env)
+
+
+def model_label(name_or_file: str) -> str:
+    """A short name for a model: a shipped one's name; a file's stem, or its folder's for ``DIR/model.pt``."""
+    path = Path(name_or_file)
+    if not path.suffix:
+        return name_or_file
+    return path.parent.name if path.stem == "model" and path.parent.name else path.stem
 
 
 def _on_step_trace(report: TaskReport, trace: dict[str, list[float]]) -> Callable[[Any, Any, Any, dict[str, Any]], None] | None:

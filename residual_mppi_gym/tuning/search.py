@@ -367,17 +367,23 @@ def _timer(study: Any, run: _Run) -> PlanTimer:
 
 def _episodes(
     trial: Any, run: _Run, cfg: MPPIConfig, prior_eps: dict[int, EpisodeScore], can_prune: bool
-) -> tuple[list[EpisodeScore], bool]:
-    """A trial's episodes seed by seed, each seed's running mean reported; ``True`` if the pruner stopped it."""
+) -> tuple[list[EpisodeScore], float, bool]:
+    """A trial's episodes seed by seed, each seed's running mean reported.
+
+    Returns:
+        The episodes, their mean score, and ``True`` if the pruner stopped the trial.
+    """
     wrapper = run.problem.wrap(cfg)
     episodes: list[EpisodeScore] = []
+    scores: list[float] = []
     for step, s in enumerate(run.seeds):
         episodes.append(run.problem.planner_episode(cfg, s, wrapper))
+        scores.append(run.objective.score(episodes[-1], prior_eps[s]))
         if run.prune and step < len(run.seeds) - 1:  # every trial reports (the median is over finished ones)
-            trial.report(float(np.mean([run.objective.score(e, prior_eps[e.seed]) for e in episodes])), step)
+            trial.report(float(np.mean(scores)), step)
             if can_prune and trial.should_prune():
-                return episodes, True
-    return episodes, False
+                return episodes, float(np.mean(scores)), True
+    return episodes, float(np.mean(scores)), False
 
 
 def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, tqdm: Any, storage: str | None) -> TuneResult:
@@ -418,8 +424,7 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
                     trial.set_user_attr("plan_ms", ms)
                 hand_picked = bool(trial.user_attrs.get("hand_picked"))
                 if within or hand_picked:  # the hand-picked row is scored even over budget, as the table's reference
-                    episodes, stopped = _episodes(trial, run, cfg, prior_eps, can_prune=run.prune and not hand_picked)
-                    value = float(np.mean([goal.score(e, prior_eps[e.seed]) for e in episodes]))
+                    episodes, value, stopped = _episodes(trial, run, cfg, prior_eps, can_prune=run.prune and not hand_picked)
                     trial.set_user_attr("episodes", [e.as_dict() for e in episodes])
                     trial.set_user_attr("score", value)
             except BaseException:  # an error or an interrupt: the trial is not left RUNNING
