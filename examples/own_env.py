@@ -62,7 +62,10 @@ def main() -> None:
                         "ranges centred on the problem's own score spreads (search_space='auto')")  # fmt: skip
     parser.add_argument("--model", type=Path, default=None, help="a model file: loaded if it exists, else learned "
                         "and saved there (MLPDynamics.save/load)")  # fmt: skip
-    parser.add_argument("--compare", default=None, help="also compare this MPPIConfig(...) line on the held-out seeds")
+    parser.add_argument("--compare", default=None, help="also compare this MPPIConfig(...) line on the held-out seeds "
+                        "and, against the tuned row, on the tuning seeds")  # fmt: skip
+    parser.add_argument("--time-limit", type=float, default=None, help="seconds of tuning (tune_config's time_limit_s; "
+                        "default: 600 with --zero-config, else none)")  # fmt: skip
     args = parser.parse_args()
     if args.quick:
         args.steps, args.train_steps, args.trials, args.episode_steps, args.seeds = 1600, 300, 4, 60, "0,1"
@@ -88,11 +91,16 @@ def main() -> None:
     guess = MPPIConfig() if args.zero_config else parse_config_line(args.guess)
     problem = TuningProblem(make_env, prior, one_way, model, basic_reward=env_reward)
     tuning_started = time.time()
+    limit = args.time_limit if args.time_limit is not None else 600.0 if args.zero_config else None
     result = tune_config(problem, base_config=guess, trials=args.trials, episode_steps=args.episode_steps,
-                         seeds=parse_seeds(args.seeds),
+                         seeds=parse_seeds(args.seeds), time_limit_s=limit,
                          search_space="auto" if args.zero_config else NARROW if args.narrow else None)  # fmt: skip  # 4.
     took = f"{time.time() - started:.0f} s; tuning {time.time() - tuning_started:.0f} s"
-    print(result.table(), "\n" + result.config_line(), f"\n[{took}]")
+    print(result.table(), "\n" + result.config_line(), f"\n[{took}]", "" if result.stopped is None else result.stopped)
+    if args.compare:  # the tuning seeds: did the search miss the compared row, or does it lose only held out?
+        rows = {"tuned": result.config, "compared": parse_config_line(args.compare)}
+        seen = compare_configs(problem, rows, seeds=parse_seeds(args.seeds), episode_steps=args.episode_steps)
+        print(f"tuning seeds {args.seeds}, {args.episode_steps} steps:\n{seen.table()}")
     with tempfile.TemporaryDirectory() as folder:  # 5. the tuned planner as a policy file, loaded back
         path = ResidualMPPIPolicy(prior, one_way, model, config=result.config).save(Path(folder) / "one_way")
         policy = ResidualMPPIPolicy.load(path, one_way, env=make_env())

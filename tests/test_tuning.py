@@ -278,3 +278,31 @@ def test_a_tuning_problem_passes_the_termination_predicate_to_the_planner():
         compare_configs(without, {"masked": config}, seeds=(0,), episode_steps=5, progress=False)
     hopper = get_task("hopper")
     assert make_problem(hopper, episode_steps=5)[0].terminated is hopper.terminated
+
+
+def test_a_time_limit_starts_no_trial_that_would_end_past_it(pendulum, monkeypatch, capsys):
+    """A virtual clock where every episode takes 10 s: a 35 s limit fits three 1-seed trials, and says it stopped."""
+    from residual_mppi_gym.tuning import objective, search
+
+    now = [0.0]
+    monkeypatch.setattr(search.time, "monotonic", lambda: now[0])
+    episode = objective.Problem.planner_episode
+
+    def ten_seconds(self, *args, **kwargs):
+        now[0] += 10.0
+        return episode(self, *args, **kwargs)
+
+    monkeypatch.setattr(objective.Problem, "planner_episode", ten_seconds)
+    result = tune_config(pendulum, trials=6, time_limit_s=35.0, **FAST)
+    assert len(result.trials) == 3 and now[0] == 30.0  # at 30 s a fourth would end at 40 s
+    assert result.stopped is not None and "stopped by the 35 s time limit after 3 of 6 trials" in result.stopped
+    assert tune_config(pendulum, trials=2, time_limit_s=1e6, **FAST).stopped is None  # within it: no note
+    # a limit shorter than one trial still runs the first (the hand-picked row): there is always a result
+    short = tune_config(pendulum, trials=3, time_limit_s=1.0, **FAST)
+    assert [r.hand_picked for r in short.trials] == [True] and short.stopped is not None
+    for bad in (0, -1.0, math.nan, True, "600"):
+        with pytest.raises(ValueError, match="time_limit_s must be a positive number of seconds"):
+            tune_config(pendulum, time_limit_s=bad, **FAST)
+    argv = ["tune", "--task", "pendulum", "--trials", "6", "--episode-steps", "50", "--seeds", "0", "--time-limit", "35"]
+    assert main([*argv, "--base", config_line(TINY), "--storage", "sqlite:///:memory:", "--no-progress"]) == 0
+    assert "stopped by the 35 s time limit after 3 of 6 trials" in capsys.readouterr().out

@@ -248,6 +248,13 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
         help="stop a trial after a seed where its running mean is below the finished trials' median "
         "(default: on with --auto-ranges)",
     )
+    parser.add_argument(
+        "--time-limit",
+        type=cli_args.positive,
+        default=None,
+        help="SECONDS: start no trial that would end past this many seconds of tuning (by the median episode time so "
+        "far); rerun to go on (default: none)",
+    )
     parser.add_argument("--base", default=None, help="the hand-picked row, an 'MPPIConfig(...)' line (default: the task's; "
                         "with --env-id: MPPIConfig()'s defaults)")  # fmt: skip
     parser.add_argument(
@@ -336,6 +343,7 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
             seed=args.seed,
             search_space=search_space,
             prune=args.prune,
+            time_limit_s=args.time_limit,
             progress=not args.no_progress,
         )
         print(f"{'task' if args.env_id is None else 'env'}: {args.task or args.env_id}; objective: {result.objective}")
@@ -345,6 +353,8 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
         print(result.table())
         hand = "over budget" if result.hand_picked_value is None else f"{result.hand_picked_value:.4g}"
         print(f"prior alone: {result.prior_value:.4g}; hand-picked (*): {hand}; best: {result.value:.4g}")
+        if result.stopped is not None:
+            print(result.stopped)
         print("best config:")
         print(result.config_line())
         if args.holdout_seeds:

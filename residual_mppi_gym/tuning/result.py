@@ -78,6 +78,7 @@ class TuneResult:
         budget_ms: The per-step budget, if any.
         study_name: The Optuna study's name.
         storage: Its storage URL (``None``: in memory).
+        stopped: Why it stopped with fewer finished trials than asked (``time_limit_s``), else ``None``.
     """
 
     config: MPPIConfig
@@ -92,6 +93,7 @@ class TuneResult:
     budget_ms: float | None
     study_name: str
     storage: str | None
+    stopped: str | None = None
 
     def config_line(self) -> str:
         """The best configuration as a ready ``MPPIConfig(...)`` line."""

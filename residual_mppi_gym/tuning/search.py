@@ -17,6 +17,8 @@ The search is an Optuna study (:mod:`optuna`), sampled by TPE:
 * **the horizon at the base's compute** (``search_space="auto"`` without a budget): ``T`` is searched over
   :data:`AUTO_HORIZON_FACTORS` × the base's, each with ``K = K_base·T_base / T`` samples, so every trial plans
   as many sample-steps per step as the base does (a planning step costs about ``K·T`` rollout steps).
+* **a time limit** (``time_limit_s``): no trial is started that would end past it, by the median seconds an episode
+  has taken so far in this call times the seeds (the first trial always runs); the result says it stopped there.
 * **pruned by score** (``prune=True``, the default with ``search_space="auto"``): after each seed's episode the
   trial's running mean score is compared with the finished trials' at the same seed (the same seeds in the same
   order: paired), by Optuna's ``MedianPruner``; a trial below their median is stopped there. It counts towards
@@ -36,6 +38,7 @@ import hashlib
 import json
 import math
 import numbers
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -218,6 +221,7 @@ def tune_config(
     search_space: SearchSpace | str | None = None,
     timing_repeats: int = 5,
     prune: bool | None = None,
+    time_limit_s: float | None = None,
     progress: bool = True,
 ) -> TuneResult:
     """Choose σ, λ, ω′ (and under ``budget_ms`` also K and T) for a Residual-MPPI planner.
@@ -260,6 +264,10 @@ def tune_config(
         prune: Stop a trial after a seed where its running mean is below the median of the finished trials'
             (Optuna's ``MedianPruner``; never the hand-picked row, never before as many finished trials as TPE's
             random start). ``None``: on with ``search_space="auto"``, off otherwise.
+        time_limit_s: Seconds of this call (measuring the spreads and the prior's episodes included) past which no
+            trial ends: a trial is started only if this call's median episode time × the seeds fits in what is left
+            (the first always runs). The result's ``stopped`` says so when it stopped with fewer than ``trials``;
+            rerunning on the same storage goes on. ``None``: no limit.
         progress: Show a tqdm bar.
 
     Raises:
@@ -270,6 +278,7 @@ def tune_config(
     """
     from tqdm.auto import tqdm
 
+    started = time.monotonic()
     optuna = _import_optuna()
     if isinstance(trials, bool) or not isinstance(trials, numbers.Integral) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
@@ -277,6 +286,12 @@ def tune_config(
         isinstance(budget_ms, bool) or not isinstance(budget_ms, numbers.Real) or not (math.isfinite(budget_ms) and budget_ms > 0)
     ):
         raise ValueError(f"budget_ms must be a positive number of milliseconds or None, got {budget_ms!r}")
+    if time_limit_s is not None and (
+        isinstance(time_limit_s, bool)
+        or not isinstance(time_limit_s, numbers.Real)
+        or not (math.isfinite(time_limit_s) and time_limit_s > 0)
+    ):
+        raise ValueError(f"time_limit_s must be a positive number of seconds or None, got {time_limit_s!r}")
     seeds = check_seeds(seeds, "seeds")
     auto = isinstance(search_space, str) and search_space == "auto"
     space = SearchSpace() if search_space is None or auto else search_space
@@ -331,8 +346,9 @@ def tune_config(
                 + "; ".join(_settings_diff(there, settings))
                 + "): use the same settings to resume it, or another study_name (--study-name)"
             )
+        limit = None if time_limit_s is None else _Clock(started, float(time_limit_s))
         run = _Run(prob, goal, space, None if budget_ms is None else float(budget_ms), seeds, episode_steps, timing_repeats,
-                   neutral, prune)  # fmt: skip
+                   neutral, prune, limit)  # fmt: skip
         return _run_study(optuna, study, run, int(trials), progress, tqdm, storage)
     finally:
         optuna.logging.set_verbosity(verbosity)
@@ -351,6 +367,25 @@ class _Run:
     timing_repeats: int
     neutral: dict[int, int] | None = None
     prune: bool = False
+    clock: _Clock | None = None
+
+
+@dataclass
+class _Clock:
+    """``time_limit_s``: when the call started, its limit, and this call's episode times."""
+
+    started: float
+    limit_s: float
+    episode_s: list[float] = dataclasses.field(default_factory=list)
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.started
+
+    def fits(self, episodes: int) -> bool:
+        """Whether a trial of ``episodes`` episodes, at this call's median episode time, ends within the limit."""
+        if not self.episode_s:  # nothing measured yet: the first trial always runs
+            return True
+        return self.elapsed() + float(np.median(self.episode_s)) * episodes <= self.limit_s
 
 
 def _timer(study: Any, run: _Run) -> PlanTimer:
@@ -377,7 +412,10 @@ def _episodes(
     episodes: list[EpisodeScore] = []
     scores: list[float] = []
     for step, s in enumerate(run.seeds):
+        start = time.monotonic()
         episodes.append(run.problem.planner_episode(cfg, s, wrapper))
+        if run.clock is not None:
+            run.clock.episode_s.append(time.monotonic() - start)
         scores.append(run.objective.score(episodes[-1], prior_eps[s]))
         if run.prune and step < len(run.seeds) - 1:  # every trial reports (the median is over finished ones)
             trial.report(float(np.mean(scores)), step)
@@ -411,9 +449,17 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
 
     done = study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED))
     completed = sum(t.state == states.COMPLETE or "pruned_after" in t.user_attrs for t in done)
-    over = 0
+    over, stopped_at = 0, None
     with tqdm(total=trials, initial=min(completed, trials), desc="tune", unit="trial", disable=not progress) as bar:
         while completed < trials:
+            clock = run.clock
+            if clock is not None and not clock.fits(len(seeds)):
+                stopped_at = (
+                    f"stopped by the {clock.limit_s:g} s time limit after {completed} of {trials} trials "
+                    f"({clock.elapsed():.0f} s; a trial takes about {float(np.median(clock.episode_s)) * len(seeds):.0f} s): "
+                    "rerun on the same storage to go on"
+                )
+                break
             trial = study.ask()
             within, value, stopped = True, math.nan, False
             try:
@@ -466,4 +512,5 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
         budget_ms=budget_ms,
         study_name=study.study_name,
         storage=storage,
+        stopped=stopped_at,
     )
