@@ -71,6 +71,10 @@ COMPONENTS = ("prior", "dynamics", "addon_reward", "basic_reward", "step_addon",
 #: Over-budget asks tolerated per wanted trial before giving up (each costs a cached lookup at most).
 _OVER_BUDGET_PER_TRIAL = 50
 
+#: Finished trials before the pruner stops any: the median of fewer says little, and waiting for TPE's whole random
+#: start (up to 10 trials) spends most of a time-limited run on full trials.
+PRUNE_AFTER = 3
+
 #: ``search_space="auto"`` without a budget: the horizons searched, as multiples of the base's ``T`` (each at the
 #: base's ``K·T``). The base's own ``T`` is the first; longer ones look further for the same compute.
 AUTO_HORIZON_FACTORS = (1, 2, 3)
@@ -262,8 +266,8 @@ def tune_config(
             searched at the base's compute (:func:`compute_neutral_horizons`).
         timing_repeats: Timed planning calls per ``(K, T)`` (their median is the timing).
         prune: Stop a trial after a seed where its running mean is below the median of the finished trials'
-            (Optuna's ``MedianPruner``; never the hand-picked row, never before as many finished trials as TPE's
-            random start). ``None``: on with ``search_space="auto"``, off otherwise.
+            (Optuna's ``MedianPruner``; never the hand-picked row, never before :data:`PRUNE_AFTER` finished
+            trials, or TPE's random start if shorter). ``None``: on with ``search_space="auto"``, off otherwise.
         time_limit_s: Seconds of this call (measuring the spreads and the prior's episodes included) past which no
             trial ends: a trial is started only if this call's median episode time × the seeds fits in what is left
             (the first always runs). The result's ``stopped`` says so when it stopped with fewer than ``trials``;
@@ -328,7 +332,8 @@ def tune_config(
     try:
         _prepare_storage(storage)
         startup = max(2, min(10, int(trials) // 3))
-        pruner = optuna.pruners.MedianPruner(n_startup_trials=startup, n_warmup_steps=0) if prune else optuna.pruners.NopPruner()
+        median = optuna.pruners.MedianPruner(n_startup_trials=min(startup, PRUNE_AFTER), n_warmup_steps=0)
+        pruner = median if prune else optuna.pruners.NopPruner()
         study = optuna.create_study(
             study_name=name,
             storage=storage,
