@@ -161,6 +161,7 @@ def check_components(
     owner: str,
     prior_optional: bool = False,
     names: Mapping[str, str] | None = None,
+    required: bool = True,
 ) -> None:
     """Refuse an argument that plainly is another argument's kind (a reward as ``dynamics=``, a model as a reward, ...).
 
@@ -177,6 +178,8 @@ def check_components(
         prior_optional: Whether ``prior=None`` is allowed.
         names: How the caller spells each argument, e.g. ``{"addon_reward": "--addon"}`` on a command line
             (default: ``addon_reward=``).
+        required: Whether ``prior``, ``addon_reward`` and ``dynamics`` must be given (``False``: check those given,
+            as a :class:`~residual_mppi_gym.tuning.TuningProblem` of a task preset, which brings the rest).
 
     Raises:
         ComponentError: (a ``TypeError``) naming the argument, what it looks like, and the swap if another
@@ -197,7 +200,7 @@ def check_components(
                                  f"{_swap_hint(name, kinds, names)}")  # fmt: skip
         if name != "prior" and not callable(value) and not is_stateful(value):
             raise ComponentError(f"{_prefix(owner)}{arg} must be {what}, got a {type(value).__name__}, which is not callable")
-    for name in ("prior", "addon_reward", "dynamics"):
+    for name in ("prior", "addon_reward", "dynamics") if required else ():
         if name not in given and not (name == "prior" and prior_optional):
             raise ComponentError(f"{_prefix(owner)}{_arg(name, names)} is required: {EXPECTED[name][1]}")
 
@@ -219,13 +222,19 @@ def _shape(value: Any) -> Any:
 
 def _call(owner: str, name: str, names: Mapping[str, str] | None, fn: Callable[..., Any], *args: torch.Tensor) -> Any:
     """``fn(*args)``; a ``TypeError`` of the call itself (wrong arguments) becomes a :class:`ComponentError` naming ``name``."""
+    call = "f(obs, action)" if len(args) == 2 else "r(obs, action, next_obs)"
     try:
         return fn(*args)
     except TypeError as exc:
-        call = "f(obs, action)" if len(args) == 2 else "r(obs, action, next_obs)"
         raise ComponentError(
             f"{_prefix(owner)}{_arg(name, names)} failed when called as {call} on two probe rows of the env's spaces "
             f"({type(exc).__name__}: {exc}); it must be {EXPECTED[name][1]}"
+        ) from exc
+    except RuntimeError as exc:  # torch's shape errors: a model or reward of other dimensions than the env's
+        shapes = ", ".join(f"{tuple(a.shape)}" for a in args)
+        raise ShapeError(
+            f"{_prefix(owner)}{_arg(name, names)} failed when called as {call} on two probe rows of the env's spaces "
+            f"(shapes {shapes}): {type(exc).__name__}: {exc}. Is it made for this env's observations and actions?"
         ) from exc
 
 
@@ -258,8 +267,16 @@ def probe_components(
         ShapeError: the model's output is not ``(2, n)`` or a reward's not ``(2,)``; when the shape is the other
             kind's (a model returning ``(2,)``, a reward ``(2, n)``) the message says the two look swapped.
         ComponentError: a call failed on its arguments (a ``TypeError``): not the callable the argument names.
+        SpaceMismatchError: the model states other spaces than the env's (``MLPDynamics`` of another env).
     """
     n, m = observation_space.shape[0], action_space.shape[0]
+    for what, expected in (("observation", observation_space), ("action", action_space)):  # a model that says its spaces
+        space = getattr(dynamics, f"{what}_space", None)
+        if isinstance(space, gym.spaces.Box) and space.shape != expected.shape:
+            raise SpaceMismatchError(
+                f"{_prefix(owner)}the dynamics model ({type(dynamics).__name__}) was made for {what}s of shape "
+                f"{space.shape}, but the env's {what} space has shape {expected.shape}: is it a model of another env?"
+            )
     obs, act = _probe_rows(observation_space, action_space, dtype, device)
     with torch.inference_mode():
         next_obs = obs

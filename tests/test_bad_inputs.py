@@ -23,6 +23,7 @@ from residual_mppi_gym import MPPIConfig, ResidualMPPIPolicy, ResidualMPPIWrappe
 from residual_mppi_gym.dynamics import MLPDynamics, PendulumDynamics, TransitionDataset
 from residual_mppi_gym.dynamics.training import DynamicsTrainingConfig
 from residual_mppi_gym.errors import (
+    ComponentError,
     CorruptFileError,
     NonFiniteActionError,
     PriorError,
@@ -34,11 +35,13 @@ from residual_mppi_gym.errors import (
 from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.priors import TorchPrior
 from residual_mppi_gym.rewards.pendulum import torque_penalty
+from residual_mppi_gym.tuning import TuningProblem, compare_configs
 from residual_mppi_gym.wrappers import ExplorationNoiseCollector, OnlineDynamicsFinetuner
 from residual_mppi_gym.wrappers.collect import collect
 
 CFG = MPPIConfig(horizon=3, samples=16, noise_std=0.5, temperature=1.0, prior_weight=1.0)
 PENDULUM_ACT = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
+PENDULUM_OBS = gym.make("Pendulum-v1").observation_space
 
 
 class ActionLog(gym.Wrapper):
@@ -155,7 +158,7 @@ BAD_INPUTS = [
         "prior-of-other-actions",
         lambda p: wrapper(prior=TorchPrior(lambda x: None, gym.spaces.Box(-1, 1, (2,)))),
         SpaceMismatchError,
-        ["prior action space", "(1,)", "(2,)"],
+        ["the prior's action space is not the env's", "(1,)", "(2,)"],
     ),
     ("corrupt-model-file", _wrong_model_file, CorruptFileError, ["junk.pt", "MLPDynamics"]),
     (
@@ -249,6 +252,49 @@ BAD_INPUTS = [
         ),
         ValueError,
         ["observation", "NaN"],
+    ),
+    (
+        "policy-model-of-another-env",
+        lambda p: ResidualMPPIPolicy(
+            good_prior(),
+            torque_penalty(1.0),
+            MLPDynamics(gym.spaces.Box(-1, 1, (5,)), PENDULUM_ACT, hidden=(8,)),
+            config=CFG,
+            observation_space=PENDULUM_OBS,
+        ),
+        SpaceMismatchError,
+        ["ResidualMPPIPolicy", "shape (5,)", "(3,)", "another env"],
+    ),
+    (
+        "policy-model-function-of-other-dimensions",  # torch's own shape error, said in the package's words
+        lambda p: ResidualMPPIPolicy(
+            good_prior(), torque_penalty(1.0), lambda x, u: x @ torch.ones(5, 3), config=CFG, observation_space=PENDULUM_OBS
+        ),
+        ShapeError,
+        ["ResidualMPPIPolicy", "dynamics=", "(2, 3), (2, 1)", "Is it made for this env"],
+    ),
+    (
+        "tuning-problem-swapped-parts-at-construction",
+        lambda p: TuningProblem(lambda: gym.make("Pendulum-v1"), good_prior(), PendulumDynamics(), torque_penalty(1.0)),
+        ComponentError,
+        ["TuningProblem", "did you swap"],
+    ),
+    (
+        "tuning-problem-model-of-another-env",
+        lambda p: compare_configs(
+            TuningProblem(
+                lambda: gym.make("Pendulum-v1"),
+                good_prior(),
+                torque_penalty(1.0),
+                MLPDynamics(gym.spaces.Box(-1, 1, (5,)), PENDULUM_ACT, hidden=(8,)),
+            ),
+            {"row": CFG},
+            seeds=(0,),
+            episode_steps=2,
+            progress=False,
+        ),
+        SpaceMismatchError,
+        ["TuningProblem", "shape (5,)", "another env"],
     ),
     (
         "evaluation-nan-action",

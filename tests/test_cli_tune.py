@@ -158,6 +158,8 @@ def refusals(user):
         # the library's keywords said as flags
         ([*user_line(user, *addon, *model, prior=False), "--prior", zip_file],
          "which SB3 algorithm saved it is unknown; pass --algo ("),
+        ([*user_line(user, *addon, *model, prior=False), "--prior", zip_file, "--algo", "PPO"],
+         "line_sac.zip' was saved by SAC (its policy class is SAC's), not PPO: pass --algo SAC"),
         (user_line(user, *swapped), "--dynamics looks like a reward: it takes (obs, action, next_obs) (its signature: "
          "push_right(obs, action, next_obs)), but --dynamics must be a dynamics model"),
         (user_line(user, *swapped), "did you swap --addon and --dynamics?"),
@@ -217,3 +219,20 @@ def test_each_translated_phrase_is_one_the_package_says():
         assert library in flat, library
         assert "=" not in command_line.replace("precision='bf16'", ""), command_line
         assert cli_words(f"x {library} y") == f"x {command_line} y"
+
+
+def test_a_module_in_the_current_folder_imports_as_under_python_m(tmp_path, monkeypatch):
+    """The console script does not put the cwd on sys.path (``python -m`` does): the CLI adds it, last, so the
+    README's ``my_rewards.py`` beside the user imports by ``--addon my_rewards:NAME``."""
+    (tmp_path / "my_cwd_rewards.py").write_text("def push(obs, action, next_obs):\n    return -action[:, 0] ** 2\n")
+    monkeypatch.chdir(tmp_path)
+    kept = [p for p in sys.path if p not in ("", ".", str(tmp_path))]
+    monkeypatch.setattr(sys, "path", kept)  # as the console script starts: no cwd entry
+    monkeypatch.delitem(sys.modules, "my_cwd_rewards", raising=False)
+    argv = ["tune", "--env-id", "Pendulum-v1", "--prior", "pendulum_sac", "--addon", "my_cwd_rewards:push", "--trusted"]
+    argv += ["--dynamics", "residual_mppi_gym.dynamics.analytic:PendulumDynamics", "--storage", "sqlite:///:memory:", *QUICK]
+    code, out, err = run(argv)
+    assert code == 0, err
+    assert "best config:" in out and sys.path[-1] == str(tmp_path)  # appended: installed packages come first
+    run(argv)
+    assert sys.path.count(str(tmp_path)) == 1  # once

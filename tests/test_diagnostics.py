@@ -169,6 +169,14 @@ def test_the_old_readme_row_is_inert_on_halfcheetah():
     assert spread["log_prob"] > 10 * spread["addon"] > 0
     _, again = run(env, 10)  # a new episode warns again
     assert len(again) == 1
+    with warnings.catch_warnings(record=True) as shown:  # under Python's own filter, which shows a repeated text once
+        warnings.simplefilter("default")
+        for seed in (0, 1):
+            env.reset(seed=seed)
+            for _ in range(10):
+                env.step(None)
+    inert = [str(w.message) for w in shown if "kept the prior's action" in str(w.message)]
+    assert len(inert) == 2 and inert[0] != inert[1]  # each names its episode: both are seen
 
 
 def test_a_well_set_row_changes_the_plan_without_warnings(pendulum_sac):

@@ -364,7 +364,7 @@ def test_a_value_floor_holds_the_plan_above_it_or_no_worse_than_the_prior():
         MPPIConfig(value_floor=float("nan"))
 
 
-def test_an_episode_that_terminates_under_planning_is_flagged_and_warned_once():
+def test_an_episode_that_terminates_under_planning_is_flagged_and_warned_at_every_fall():
     from residual_mppi_gym import ResidualMPPIWrapper
     from residual_mppi_gym.errors import ResidualMPPIWarning
     from residual_mppi_gym.priors import TorchPrior as Prior
@@ -385,7 +385,9 @@ def test_an_episode_that_terminates_under_planning_is_flagged_and_warned_once():
                 assert not truncated
             wrapped.reset(seed=1)
     assert flags[-1] and sum(flags) == 2 and not any(flags[:-1][: flags.index(True)])
-    assert sum("ended by termination" in str(w.message) for w in caught) == 1  # once per wrapper
+    falls = [str(w.message) for w in caught if "ended by termination" in str(w.message)]
+    assert len(falls) == 2  # every fall, each message its own (Python's default filter shows a repeated one once)
+    assert "(fall 1 in 1 episode of this wrapper)" in falls[0] and "(fall 2 in 2 episodes of this wrapper)" in falls[1]
     wrapped.close()
 
 

@@ -187,6 +187,23 @@ def test_too_few_steps_for_the_held_out_split_are_refused(pendulum_sac):
         learn_dynamics(env, pendulum_sac, 100, addon=pendulum_reward, simulator=True)
 
 
+def test_simulator_true_on_a_mujoco_env_it_cannot_observe_is_refused_before_collecting(monkeypatch):
+    """InvertedDoublePendulum is a MujocoEnv whose observation the simulator does not build: refused up front, not
+    after the transitions were collected and the model trained (a newcomer lost 245 s so)."""
+    from stable_baselines3 import SAC
+
+    from residual_mppi_gym.pipelines import learn_dynamics as module
+
+    def collected(*args, **kwargs):
+        raise AssertionError("collected before refusing")
+
+    monkeypatch.setattr(module, "collect_transitions", collected)
+    env = gym.make("InvertedDoublePendulum-v5")
+    prior = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, seed=0)
+    with pytest.raises(ValueError, match=r"builds the observations of HalfCheetah, .* not InvertedDoublePendulumEnv's"):
+        learn_dynamics(env, prior, 100, addon=lambda o, a, n: n[:, 0], simulator=True)
+
+
 def test_the_command_says_what_to_change(tmp_path, capsys):
     base = ["learn-dynamics", "--steps", "600", "--out", str(tmp_path / "out")]
     assert cli_main([*base, "--env-id", "CartPole-v1", "--prior", "pendulum_sac"]) == 2

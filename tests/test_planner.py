@@ -241,7 +241,7 @@ def test_prior_with_other_action_shape_is_refused():
     prior = TorchPrior(
         lambda x: torch.distributions.Normal(torch.zeros(len(x), 2), 1.0), action_space=gym.spaces.Box(-1, 1, (2,))
     )
-    with pytest.raises(SpaceMismatchError, match=r"expected shape \(1,\), got \(2,\)"):
+    with pytest.raises(SpaceMismatchError, match=r"the env's: shape \(1,\), the prior's: \(2,\)"):
         ResidualMPPI(prior, task.dynamics, task.addon_reward, task.action_space)
 
 

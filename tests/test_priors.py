@@ -157,13 +157,13 @@ def test_non_sb3_object_is_refused():
 def test_prior_trained_on_other_observations_is_refused_by_the_wrapper():
     prior_model = PPO("MlpPolicy", "MountainCarContinuous-v0", device="cpu")  # obs (2,), act (1,) in [-1, 1]
     env = gym.wrappers.RescaleAction(pendulum(), -1.0, 1.0)  # same action Box, obs (3,)
-    with pytest.raises(SpaceMismatchError, match=r"prior observation space has shape \(2,\).*\(3,\)"):
+    with pytest.raises(SpaceMismatchError, match=r"prior was made for observations of shape \(2,\).*\(3,\): is it the prior of"):
         ResidualMPPIWrapper(env, prior_model, torque_penalty(), PendulumDynamics())
 
 
 def test_prior_with_other_action_bounds_is_refused():
     model = model_of(SAC, pendulum(0.0, 3.0))
-    with pytest.raises(SpaceMismatchError, match="bounds differ"):
+    with pytest.raises(SpaceMismatchError, match=r"bounds differ: the env's: low=\[-2.\], high=\[2.\]; the prior's: low="):
         ResidualMPPI(SB3Prior(model), PendulumDynamics(), torque_penalty(), pendulum().action_space, MPPIConfig())
 
 

@@ -119,3 +119,25 @@ def test_pruning_stops_trials_below_the_median_after_a_seed_and_counts_them(tmp_
     off = tune_config(problem, base_config=base, search_space="auto", trials=6, episode_steps=8, seeds=(0, 1, 2),
                       progress=False, prune=False)  # fmt: skip
     assert all(t.state == "complete" for t in off.trials)
+
+
+class Cliff(Line):
+    """:class:`Line` that ends past ``x = 0.5``: the add-on's goal (1) lies over the edge; the prior stays at 0."""
+
+    def step(self, action):
+        obs, reward, _, truncated, info = super().step(action)
+        return obs, reward, bool(obs[0] > 0.5), truncated, info
+
+
+def test_the_tuner_warns_when_the_hand_picked_row_falls_where_the_prior_does_not():
+    base = MPPIConfig(horizon=4, samples=64, noise_std=0.5, temperature=0.1, prior_weight=1e-3, seed=0)
+    kwargs = dict(base_config=base, trials=2, episode_steps=20, seeds=(0, 1), progress=False)
+    with pytest.warns(ResidualMPPIWarning, match=r"the hand-picked row \(trial 0\) MPPIConfig\(.*\) ended by termination "
+                      r"on 2 of 2 tuning seeds where the prior did not: tuning started from a row that falls"):  # fmt: skip
+        result = tune_config(TuningProblem(Cliff, PRIOR, addon_reward=goal, dynamics=model), **kwargs)
+    assert result.trials[0].terminated == 2 and not any(e.terminated for e in result.prior_episodes)
+    import warnings
+
+    with warnings.catch_warnings():  # the same search where nothing falls: no warning
+        warnings.simplefilter("error", ResidualMPPIWarning)
+        tune_config(TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model), **kwargs)

@@ -29,6 +29,7 @@ parser; :mod:`~.common` holds what they share.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Sequence
 
@@ -80,6 +81,18 @@ COMMANDS = {
 }
 
 
+def importable_from_cwd() -> None:
+    """Let ``MODULE:NAME`` flags (``--addon my_rewards:r``, ``--env-id my_envs:MyEnv-v0``) name modules in the cwd.
+
+    ``python -m`` puts the current folder on ``sys.path``; the ``residual-mppi`` console script does not, so a
+    module beside the user (as the README's ``my_rewards.py``) would not import. The folder is appended, after
+    every installed package, so a file there never shadows one. Importing still needs ``--trusted``.
+    """
+    here = os.getcwd()
+    if not any(os.path.abspath(entry or os.curdir) == here for entry in sys.path):
+        sys.path.append(here)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``residual-mppi``."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -92,6 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(USAGE, file=sys.stderr)
         return 2
     command = argv[0]
+    importable_from_cwd()
     try:
         return COMMANDS[command](argv[1:]) or 0
     except cli_args.user_errors() as exc:  # bad input found inside a command: one line, not a traceback

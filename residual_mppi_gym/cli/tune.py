@@ -426,7 +426,8 @@ def _task_overrides(args: argparse.Namespace, task: Any) -> dict[str, Any]:
         finally:
             env.close()
     if overrides:
-        parts = {"prior": None, "addon_reward": None, "dynamics": None, "basic_reward": None, **overrides}
+        parts: dict[str, Any] = {"prior": None, "addon_reward": None, "dynamics": None, "basic_reward": None, **overrides}
         # the preset's own parts are right; only the ones given may be in the wrong place
-        check_components(**parts, owner="", names=FLAGS, prior_optional=True)
+        check_components(prior=parts["prior"], addon_reward=parts["addon_reward"], dynamics=parts["dynamics"],
+                         basic_reward=parts["basic_reward"], owner="", names=FLAGS, required=False)  # fmt: skip
     return overrides

@@ -108,6 +108,15 @@ def _builtin_layout(unwrapped: Any) -> _ObsLayout | None:
     return None
 
 
+#: The envs whose observations :class:`MuJoCoSimulatorDynamics` builds itself (v4 and v5 of each).
+BUILTIN_OBSERVATIONS = ("HalfCheetah", "Hopper", "Walker2d", "Swimmer", "InvertedPendulum", "Ant")
+
+
+def has_builtin_observation(env: Any) -> bool:
+    """Whether :class:`MuJoCoSimulatorDynamics` builds ``env``'s observation without an ``observation_fn``."""
+    return _builtin_layout(env.unwrapped) is not None
+
+
 class MuJoCoSimulatorDynamics:
     """The env's own MuJoCo simulator as a batched :class:`~residual_mppi_gym.types.StatefulDynamics`.
 
@@ -195,7 +204,7 @@ class MuJoCoSimulatorDynamics:
         if observation_fn is None and layout is None:
             raise TypeError(
                 f"MuJoCoSimulatorDynamics has no built-in observation for {type(unwrapped).__name__} ({self.env_id}); "
-                "built in: HalfCheetah, Hopper, Walker2d, Swimmer, InvertedPendulum, Ant (v4/v5). "
+                f"built in: {', '.join(BUILTIN_OBSERVATIONS)} (v4/v5). "
                 "Pass observation_fn=(qpos, qvel) -> obs for other MuJoCo envs"
             )
         self._layout = layout

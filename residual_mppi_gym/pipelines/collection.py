@@ -62,7 +62,11 @@ def describe_noise(noise: Any) -> str:
 
 
 def _require_mujoco(env: gym.Env) -> None:
-    """Refuse ``simulator=True`` for an env the true simulator cannot replay (not a Gymnasium MuJoCo env)."""
+    """Refuse ``simulator=True`` for an env the true simulator cannot replay.
+
+    That is: not a Gymnasium MuJoCo env, or one whose observation it does not build
+    (:data:`~residual_mppi_gym.dynamics.simulator.BUILTIN_OBSERVATIONS`).
+    """
     try:
         from gymnasium.envs.mujoco import MujocoEnv
     except ImportError as exc:  # pragma: no cover - mujoco is an optional dependency
@@ -71,6 +75,14 @@ def _require_mujoco(env: gym.Env) -> None:
         raise ValueError(
             f"simulator=True replays the true MuJoCo simulator, and {type(env.unwrapped).__name__} is not a Gymnasium "
             "MujocoEnv: leave simulator off (the held-out ranking needs no simulator)"
+        )
+    from residual_mppi_gym.dynamics.simulator import BUILTIN_OBSERVATIONS, has_builtin_observation
+
+    if not has_builtin_observation(env):  # refused before collecting and training, not after
+        raise ValueError(
+            f"simulator=True ranks against the true simulator, which builds the observations of "
+            f"{', '.join(BUILTIN_OBSERVATIONS)} (v4/v5), not {type(env.unwrapped).__name__}'s: leave simulator off "
+            "(the held-out ranking needs no simulator)"
         )
 
 

@@ -77,12 +77,14 @@ class ResidualMPPI(ResidualMPPICore):
         if len(self.action_space.shape) != 1:
             raise SpaceMismatchError(f"the action space must be 1-D (m,), got shape {self.action_space.shape}")
         if isinstance(prior, PriorPolicy):  # anything else is refused by the core
-            check_same_box(self.action_space, prior.action_space, "prior action space vs env action space")
-            prior_obs = prior.observation_space
+            prior_obs = prior.observation_space  # the observations first: a mismatch there is another env's prior
             if observation_space is not None and prior_obs is not None and prior_obs.shape != observation_space.shape:
                 raise SpaceMismatchError(
-                    f"prior observation space has shape {prior_obs.shape} but the env's has {observation_space.shape}"
+                    f"the prior was made for observations of shape {prior_obs.shape}, but the env's observation space "
+                    f"has shape {observation_space.shape}: is it the prior of another env?"
                 )
+            check_same_box(self.action_space, prior.action_space, "the prior's action space is not the env's",
+                           names=("the env's:", "the prior's:"))  # fmt: skip
         observation_size = None
         if observation_space is not None:
             shape = observation_space.shape

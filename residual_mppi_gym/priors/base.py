@@ -43,13 +43,23 @@ def require_box(space: object, what: str) -> gym.spaces.Box:
     return space
 
 
-def check_same_box(expected: gym.spaces.Box, got: gym.spaces.Box, what: str) -> None:
-    """Raise ``SpaceMismatchError`` unless two Boxes have the same shape and bounds."""
+def check_same_box(
+    expected: gym.spaces.Box, got: gym.spaces.Box, what: str, names: tuple[str, str] = ("expected", "got")
+) -> None:
+    """Raise ``SpaceMismatchError`` unless two Boxes have the same shape and bounds.
+
+    Args:
+        expected: The space ``got`` must equal.
+        got: The space checked.
+        what: What is compared, the message's head.
+        names: How the message calls each side (``("the env's", "the prior's")``).
+    """
+    first, second = names
     if expected.shape != got.shape:
-        raise SpaceMismatchError(f"{what}: expected shape {expected.shape}, got {got.shape}")
+        raise SpaceMismatchError(f"{what}: {first} shape {expected.shape}, {second} {got.shape}")
     if not (np.allclose(expected.low, got.low) and np.allclose(expected.high, got.high)):
         raise SpaceMismatchError(
-            f"{what}: bounds differ: expected low={expected.low}, high={expected.high}; got low={got.low}, high={got.high}"
+            f"{what}: bounds differ: {first} low={expected.low}, high={expected.high}; {second} low={got.low}, high={got.high}"
         )
 
 

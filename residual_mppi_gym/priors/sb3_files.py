@@ -369,4 +369,30 @@ def load_model_trusted(path: str | os.PathLike[str], algo_cls: type[Any], *, tru
     require_trusted(path, "SB3 model", trusted)
     if not Path(path).is_file():
         raise FileNotFoundError(f"expected an SB3 model zip at {os.fspath(path)!r}, got no such file")
-    return algo_cls.load(path, device=device)
+    try:
+        return algo_cls.load(path, device=device)
+    except (TypeError, KeyError, ValueError, AttributeError) as exc:
+        saved_by = saving_algorithm(path)
+        if saved_by is not None and saved_by != algo_cls.__name__.upper():
+            raise ValueError(
+                f"{os.fspath(path)!r} was saved by {saved_by} (its policy class is {saved_by}'s), not {algo_cls.__name__}: "
+                f"pass algo={saved_by!r}"
+            ) from exc
+        raise
+
+
+def saving_algorithm(path: str | os.PathLike[str]) -> str | None:
+    """The algorithm whose policy an SB3 zip holds, from its ``data`` entry's plain JSON (nothing unpickled).
+
+    SB3 records the policy class's module (``stable_baselines3.sac.policies``): the algorithm is its folder,
+    upper-cased (``"SAC"``; ``sb3_contrib.tqc.policies`` gives ``"TQC"``). ``None`` where the zip says nothing
+    readable.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+        module = data["policy_class"]["__module__"]
+    except (OSError, KeyError, TypeError, ValueError, zipfile.BadZipFile):
+        return None
+    parts = str(module).split(".")
+    return parts[-2].upper() if len(parts) >= 3 and parts[-1] == "policies" else None

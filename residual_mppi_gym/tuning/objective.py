@@ -325,8 +325,11 @@ class TuningProblem:
     ``prior``, ``dynamics`` and ``addon_reward``.
 
     ``source, prior, addon_reward, dynamics`` come in the wrapper's order
-    (``ResidualMPPIWrapper(env, prior, addon_reward, dynamics)``), the rest by keyword only; each part is
-    checked to be what its name says when the problem is made (:mod:`residual_mppi_gym.components`).
+    (``ResidualMPPIWrapper(env, prior, addon_reward, dynamics)``), the rest by keyword only. When the problem is
+    made, each part is checked to be what its name says (a reward given as ``dynamics``, a prior as a reward, ...:
+    :func:`~residual_mppi_gym.components.check_components`, nothing called); against the env's spaces (the model's
+    and the rewards' shapes on two probe rows, the prior's spaces) when it is first tuned or compared, since that
+    needs an env from ``source``.
 
     Attributes:
         source: A task preset, or a callable returning the env.
@@ -357,6 +360,15 @@ class TuningProblem:
     step_addon: StepFn | None = None
     terminated: Any | None = None
     vec_normalize: Any | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.source, Task) and not callable(self.source):
+            raise ValueError(
+                f"TuningProblem: source must be a Task preset or a callable returning a gymnasium.Env, got "
+                f"{type(self.source).__name__}"
+            )
+        check_components(prior=self.prior, addon_reward=self.addon_reward, dynamics=self.dynamics,
+                         basic_reward=self.basic_reward, owner="TuningProblem", required=False)  # fmt: skip
 
     @classmethod
     def of(cls, problem: TuningProblem | Task | Callable[[], gym.Env]) -> TuningProblem:

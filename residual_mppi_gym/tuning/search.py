@@ -429,6 +429,41 @@ def _episodes(
     return episodes, float(np.mean(scores)), False
 
 
+def _falls(trial: Any, prior_eps: dict[int, EpisodeScore], seeds: Sequence[int]) -> tuple[int, int]:
+    """``(seeds the trial's episode terminated on and the prior's did not, episodes)``.
+
+    The trial's episodes are those of the first of ``seeds``, in order.
+    """
+    episodes = [EpisodeScore(**e) for e in trial.user_attrs.get("episodes", [])]
+    return sum(e.terminated and not prior_eps[s].terminated for e, s in zip(episodes, seeds, strict=False)), len(episodes)
+
+
+def _warn_of_falls(finished: Sequence[Any], best: Any, prior_eps: dict[int, EpisodeScore], seeds: Sequence[int]) -> None:
+    """A ``ResidualMPPIWarning`` where the hand-picked row or the chosen one falls on a seed the prior does not."""
+    import warnings
+
+    from residual_mppi_gym.errors import ResidualMPPIWarning
+
+    hand = next((t for t in finished if t.user_attrs.get("hand_picked") and "episodes" in t.user_attrs), None)
+    for trial, what in ((hand, "the hand-picked row (trial 0)"), (best, "the chosen row")):
+        if trial is None or (what == "the chosen row" and hand is not None and trial.number == hand.number):
+            continue
+        fell, played = _falls(trial, prior_eps, seeds)
+        if fell:
+            advice = (
+                "tuning started from a row that falls: give a first guess from the score spreads (docs/quickstart.md) "
+                "or plan with terminated= and MPPIConfig(do_no_harm=True) (docs/do_no_harm.md)"
+                if what.startswith("the hand")
+                else "check it on held-out seeds (compare_configs) before using it; docs/do_no_harm.md"
+            )
+            warnings.warn(
+                f"tune_config: {what} {trial.user_attrs['config']} ended by termination on {fell} of {played} tuning "
+                f"seeds where the prior did not: {advice}",
+                ResidualMPPIWarning,
+                stacklevel=3,
+            )
+
+
 def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, tqdm: Any, storage: str | None) -> TuneResult:
     states = optuna.trial.TrialState
     prob, goal, space, budget_ms, seeds = run.problem, run.objective, run.space, run.budget_ms, run.seeds
@@ -503,6 +538,7 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
     finished = study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED, states.FAIL))
     rows = tuple(_row(t, budgeted) for t in finished if "config" in t.user_attrs)
     best = study.best_trial
+    _warn_of_falls(finished, best, prior_eps, seeds)
     hand = [r.value for r in rows if r.hand_picked and math.isfinite(r.value)]
     return TuneResult(
         config=parse_config_line(best.user_attrs["config"]),

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -319,7 +320,11 @@ def cli_words(message: str) -> str:
     """
     for library, command_line in CLI_WORDS:
         message = message.replace(library, command_line)
-    return message
+    return ALGO_KEYWORD.sub(r"--algo \1", message)  # "pass algo='SAC'" is "pass --algo SAC" there
+
+
+#: A library message's ``algo='NAME'`` (an SB3 algorithm to pass), said as the flag by :func:`cli_words`.
+ALGO_KEYWORD = re.compile(r"\balgo='([A-Z0-9]+)'")
 
 
 #: Set to ``1`` to let a command's exception propagate with its traceback (for developers).

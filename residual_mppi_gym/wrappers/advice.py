@@ -123,8 +123,12 @@ def outside_data_advice(plan: PlanDiagnostics, config: MPPIConfig, in_data: floa
     )
 
 
-def termination_advice(config: MPPIConfig, tracked: bool) -> str:
-    """The warning's text when an episode ends by termination (a fall) while the planner acts."""
+def termination_advice(config: MPPIConfig, tracked: bool, step: int, falls: int, episodes: int) -> str:
+    """The warning's text when an episode ends by termination (a fall) while the planner acts.
+
+    Each fall's text differs (its step, the wrapper's count), so Python's default warning filter, which shows a
+    message once per place, shows every fall.
+    """
     if tracked:
         how = f"the planner already scores terminations (termination={config.termination!r})"
     else:
@@ -133,8 +137,9 @@ def termination_advice(config: MPPIConfig, tracked: bool) -> str:
             "MPPIConfig(do_no_harm=True) (or termination='mask')"
         )
     return (
-        "the episode ended by termination (terminated=True) while Residual-MPPI planned: compare with the prior alone "
-        f"on the same seeds before trusting the customization; {how}. See docs/do_no_harm.md. Warned once per wrapper; "
+        f"the episode ended by termination (terminated=True) at step {step} while Residual-MPPI planned (fall {falls} in "
+        f"{episodes} episode{'s' if episodes != 1 else ''} of this wrapper): compare with the prior alone on the same "
+        f"seeds before trusting the customization; {how}. See docs/do_no_harm.md. Warned at every fall; "
         "info['terminated_under_planning'] flags the step"
     )
 

@@ -237,7 +237,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self.observation_codec = codec
         self.safe_action = check_safe_action(safe_action, act_space)
         self._warned_safe_action = False
-        self._warned_termination = False
+        self._steps = self._falls = self._episodes = 0  # this episode's steps; this wrapper's falls and episodes
         self.planner = ResidualMPPI(
             prior=prior_policy,
             dynamics=dynamics,
@@ -261,11 +261,22 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self._effort = [0.0, 0.0, 0]  # this episode's Σ‖u‖², Σ‖ū‖², planned steps
         self._warned_effort = False
 
+    def _warn(self, text: str, stacklevel: int) -> None:
+        """A once-per-episode ``ResidualMPPIWarning``, its text naming the episode.
+
+        Python's default filter shows a repeated message once per place, so without it only the first episode's
+        would be seen.
+        """
+        text = f"{text} [episode {max(self._episodes, 1)} of this wrapper]"
+        warnings.warn(text, ResidualMPPIWarning, stacklevel=stacklevel)
+
     def on_reset(self, seed: int | None) -> None:
         """A seeded reset also reseeds the planner, so seeded runs repeat exactly."""
         if seed is not None:
             self.planner.reset(seed)
         self._warned_safe_action = False
+        self._steps = 0
+        self._episodes += 1
         self._inert_run = self._dominance_run = 0
         self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
         self._effort = [0.0, 0.0, 0]
@@ -283,8 +294,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         total, prior_total, steps = self._effort
         limit = self.warn_after
         if limit is not None and steps >= limit and not self._warned_effort and effort_exceeds(total, prior_total):
-            warnings.warn(effort_advice(total, prior_total, self.planner.config, int(steps)), ResidualMPPIWarning,
-                          stacklevel=3)  # fmt: skip
+            self._warn(effort_advice(total, prior_total, self.planner.config, int(steps)), stacklevel=4)
             self._warned_effort = True
         return effort, prior
 
@@ -296,15 +306,15 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self._dominance_run = self._dominance_run + 1 if dominates else 0
         limit, config = self.warn_after, self.planner.config
         if limit is not None and self._inert_run >= limit and not self._warned_inert:
-            warnings.warn(inert_advice(plan, config, limit), ResidualMPPIWarning, stacklevel=3)
+            self._warn(inert_advice(plan, config, limit), stacklevel=4)
             self._warned_inert = True
         if limit is not None and self._dominance_run >= limit and not self._warned_control_cost:
-            warnings.warn(control_cost_advice(plan, config, limit), ResidualMPPIWarning, stacklevel=3)
+            self._warn(control_cost_advice(plan, config, limit), stacklevel=4)
             self._warned_control_cost = True
         if planned and not self._warned_uncertain:
             advice = outside_data_advice(plan, self.planner.config, getattr(self.planner.dynamics, "in_data_disagreement", None))
             if advice is not None:
-                warnings.warn(advice, ResidualMPPIWarning, stacklevel=3)
+                self._warn(advice, stacklevel=4)
                 self._warned_uncertain = True
         return inert, dominates
 
@@ -333,9 +343,9 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         ``plan.effective_sample_size``, ``plan.score_spread``, ``plan.fallback``, ...), and the
         flags ``inert`` and ``control_cost_dominates`` (see the class's *Diagnostics*) and
         ``terminated_under_planning`` (the env ended the episode by termination, e.g. a fall, while
-        the planner acted: a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` says so once per
-        wrapper unless ``warn_after=None``). The planning time lives in ``plan`` only: its equality
-        ignores wall-clock time, so seeded steps compare equal.
+        the planner acted: a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` says so at every
+        fall, with its step and the wrapper's count of falls, unless ``warn_after=None``). The planning
+        time lives in ``plan`` only: its equality ignores wall-clock time, so seeded steps compare equal.
 
         Args:
             action: The incoming action: recorded (``info["incoming_action"]``), or with
@@ -368,11 +378,10 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         inert, dominates = self._diagnose(plan, planned=not safe_used)
         executed = require_finite_action(executed, "the planned action").astype(self.action_space.dtype, copy=False)
         if safe_used and not self._warned_safe_action:
-            warnings.warn(
+            self._warn(
                 "the prior's action was not finite; the stated safe_action was executed instead "
                 "(info['safe_action_executed']); warned once per episode",
-                ResidualMPPIWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
             self._warned_safe_action = True
 
@@ -396,10 +405,13 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
             effort=effort,
             prior_effort=prior_effort,
         )
-        if terminated and self.warn_after is not None and not self._warned_termination:
+        self._steps += 1
+        if terminated:
+            self._falls += 1
+        if terminated and self.warn_after is not None:  # every fall: a termination ends its episode
             tracked = self.planner.terminated is not None
-            warnings.warn(termination_advice(self.planner.config, tracked), ResidualMPPIWarning, stacklevel=2)
-            self._warned_termination = True
+            advice = termination_advice(self.planner.config, tracked, self._steps, self._falls, max(self._episodes, 1))
+            warnings.warn(advice, ResidualMPPIWarning, stacklevel=2)
         if self.reward_mode == "env":
             out_reward: SupportsFloat = env_reward
         elif self.reward_mode == "addon":
