@@ -138,6 +138,32 @@ def test_the_tuner_warns_when_the_hand_picked_row_falls_where_the_prior_does_not
     assert result.trials[0].terminated == 2 and not any(e.terminated for e in result.prior_episodes)
     import warnings
 
+    from residual_mppi_gym.tuning import compare_configs
+
+    seen = compare_configs(TuningProblem(Cliff, PRIOR, addon_reward=goal, dynamics=model), {"base": base}, seeds=(0, 1),
+                           episode_steps=20, progress=False)  # fmt: skip
+    assert seen.falls_beyond("base") == 2 and seen.falls_beyond("prior", "base") == 0
+    assert "| falls the other has not |" in seen.table() and seen.table().splitlines()[-1].endswith("| 2/2 |")
     with warnings.catch_warnings():  # the same search where nothing falls: no warning
         warnings.simplefilter("error", ResidualMPPIWarning)
         tune_config(TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model), **kwargs)
+
+
+def test_auto_tries_the_bases_spread_scaled_row_second():
+    """``λ = 0.3·s_R``, ``ω′ = 0.25·s_R/s_π`` from the spreads the space is centred on (``MPPIConfig()`` scaled)."""
+    from residual_mppi_gym.tuning.spreads import SCALED_LAMBDA_RATIO, SCALED_RHO, spread_scaled
+
+    problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
+    base = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=0.1, prior_weight=0.1, seed=0)
+    result = tune_config(problem, base_config=base, search_space="auto", trials=3, episode_steps=8, seeds=(0,),
+                         progress=False)  # fmt: skip
+    spreads = measure_spreads(make_problem(problem, base_config=base, episode_steps=8)[0], 0)
+    second = result.trials[1]
+    assert second.spread_scaled and not second.hand_picked and not result.trials[2].spread_scaled
+    assert second.temperature == pytest.approx(SCALED_LAMBDA_RATIO * spreads.addon, rel=5e-3)
+    assert second.prior_weight == pytest.approx(SCALED_RHO * spreads.addon / spreads.log_prob, rel=5e-3)
+    assert (second.noise_std, second.horizon, second.samples) == (0.5, 4, 32)  # the base's other fields
+    assert "| 1† |" in result.table()
+    assert spread_scaled(base, Spreads(addon=0.0, log_prob=1.0, steps=20)) is None  # nothing to scale
+    plain = tune_config(problem, base_config=base, trials=2, episode_steps=8, seeds=(0,), progress=False)
+    assert not any(t.spread_scaled for t in plain.trials)  # only with search_space="auto"

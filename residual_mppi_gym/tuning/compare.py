@@ -73,6 +73,10 @@ class Comparison:
         mean, se = mean_se(diff.tolist())
         return mean, se, int((diff > 0).sum())
 
+    def falls_beyond(self, name: str, reference: str = PRIOR) -> int:
+        """Seeds whose ``name`` episode ended by termination and whose ``reference`` episode did not."""
+        return sum(a.terminated and not b.terminated for a, b in zip(self.episodes[name], self.episodes[reference], strict=True))
+
     def table(self) -> str:
         """Markdown: each policy's mean ± SE, then the paired differences (each config − the first, − the prior)."""
         head = ["policy", *FIELDS.values(), "ms/step", "steps", "terminated"]
@@ -87,12 +91,15 @@ class Comparison:
         names = list(self.configs)
         pairs = [(b, names[0]) for b in names[1:]] + [(a, PRIOR) for a in names]
         if pairs:
-            diff_head = [f"paired difference ({n} seeds)", "score", "wins", "total", "add-on", "effort Σu²", "mean abs(u − ū)"]
+            diff_head = [f"paired difference ({n} seeds)", "score", "wins", "total", "basic", "add-on", "effort Σu²",
+                         "mean abs(u − ū)", "steps", "falls the other has not"]  # fmt: skip
             lines += ["", "| " + " | ".join(diff_head) + " |", "|" + "---|" * len(diff_head)]
             for a, b in pairs:
                 mean, se, wins = self.paired(a, b)
                 cells = [f"{a} − {b}", _pm(mean, se, sign=True), f"{wins}/{n}"]
-                cells += [_pm(*self.paired(a, b, f)[:2], sign=True) for f in ("total", "addon", "effort", "deviation")]
+                fields = ("total", "basic", "addon", "effort", "deviation", "steps")
+                cells += [_pm(*self.paired(a, b, f)[:2], sign=True) for f in fields]
+                cells.append(f"{self.falls_beyond(a, b)}/{n}")
                 lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines)
 

@@ -21,6 +21,8 @@ class TrialRow:
         state: ``"complete"``, ``"over budget"``, ``"failed"``, ``"pruned after N"`` (stopped by score after ``N``
             seeds, ``prune=True``) or ``"pruned"``.
         hand_picked: Whether this is the base configuration.
+        spread_scaled: Whether this is the base's spread-scaled row (``search_space="auto"``'s second trial, marked
+            ``†`` in the table).
         value: The objective (``nan`` unless scored on every seed: complete, or the hand-picked row over budget;
             a trial pruned by score has only its first seeds' episodes, so no value).
         noise_std: ``σ`` (the first dimension's, for a per-dimension base).
@@ -59,6 +61,7 @@ class TrialRow:
     terminated: int = 0
     effort: float = math.nan
     episodes: int = 0
+    spread_scaled: bool = False
 
 
 @dataclass(frozen=True)
@@ -120,7 +123,7 @@ class TuneResult:
             if r.state == "complete" and r.value == best:
                 value = f"**{value}**"
             cells = [
-                f"{r.number}{'*' if r.hand_picked else ''}",
+                f"{r.number}{'*' if r.hand_picked else '†' if r.spread_scaled else ''}",
                 r.state,
                 value,
                 f"{r.noise_std:.3g}",

@@ -9,8 +9,9 @@ The search is an Optuna study (:mod:`optuna`), sampled by TPE:
 * **seeded**: ``TPESampler(seed=seed)``, episodes on fixed reset seeds (the planner is reseeded with each),
   so the same call on a fresh storage repeats its trials.
 * **the hand-picked row first**: the base configuration (the task's planning row) is the first trial, so the
-  result is never worse than it on the tuning seeds, and TPE starts from it. Over budget it is still scored,
-  as the table's reference, but cannot be chosen.
+  result is never worse than it on the tuning seeds, and TPE starts from it. With ``search_space="auto"`` the
+  second is the base's spread-scaled row (:func:`~residual_mppi_gym.tuning.spreads.spread_scaled`). Over budget
+  the hand-picked row is still scored, as the table's reference, but cannot be chosen.
 * **a budget measured here**: with ``budget_ms``, each ``(K, T)`` a trial asks for is timed on this machine
   (:mod:`residual_mppi_gym.tuning.budget`, cached in the study per host and thread count); a pair over budget
   is pruned at once (no episode is run, and it does not count towards ``trials``), and TPE learns to avoid it.
@@ -62,7 +63,7 @@ from residual_mppi_gym.tuning.objective import (
 )
 from residual_mppi_gym.tuning.result import TrialRow, TuneResult
 from residual_mppi_gym.tuning.space import SearchSpace, config_line, parse_config_line
-from residual_mppi_gym.tuning.spreads import measure_spreads, spread_space
+from residual_mppi_gym.tuning.spreads import measure_spreads, spread_scaled, spread_space
 
 #: The problem's parts whose digests a study's settings record (:mod:`residual_mppi_gym.tuning.fingerprint`): its
 #: trials' scores hold for these, so it resumes only with the same ones.
@@ -191,6 +192,7 @@ def _row(trial: Any, budgeted: bool) -> TrialRow:
         number=trial.number,
         state=state,
         hand_picked=bool(attrs.get("hand_picked")),
+        spread_scaled=bool(attrs.get("spread_scaled")),
         value=math.nan if "pruned_after" in attrs else float(attrs.get("score", math.nan)),
         noise_std=float(np.ravel(cfg.noise_std)[0]),
         temperature=cfg.temperature,
@@ -302,8 +304,10 @@ def tune_config(
     if not isinstance(space, SearchSpace):
         raise ValueError(f"search_space must be a SearchSpace or 'auto', got {search_space!r}")
     prob, known = make_problem(problem, base_config=base_config, episode_steps=episode_steps)
-    if auto:  # λ and ω′ centred on the problem's own score spreads (tuning.spreads)
-        space = spread_space(measure_spreads(prob, seeds[0]), space)
+    scaled = None
+    if auto:  # λ and ω′ centred on the problem's own score spreads (tuning.spreads), and the row they scale
+        spreads = measure_spreads(prob, seeds[0])
+        space, scaled = spread_space(spreads, space), spread_scaled(prob.base, spreads)
     goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
     budgeted = budget_ms is not None
     space = _space_for(space, prob.base, prob.env.action_space, budgeted)
@@ -323,6 +327,8 @@ def tune_config(
         settings["horizons_at_base_compute"] = [[t, k] for t, k in neutral.items()]
     if prune:
         settings["prune"] = "median"
+    if scaled is not None:
+        settings["spread_scaled"] = config_line(scaled)
     settings = json.loads(json.dumps(settings))
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     name = study_name if study_name is not None else f"{prob.label}-{digest}"
@@ -353,7 +359,7 @@ def tune_config(
             )
         limit = None if time_limit_s is None else _Clock(started, float(time_limit_s))
         run = _Run(prob, goal, space, None if budget_ms is None else float(budget_ms), seeds, episode_steps, timing_repeats,
-                   neutral, prune, limit)  # fmt: skip
+                   neutral, prune, limit, scaled)  # fmt: skip
         return _run_study(optuna, study, run, int(trials), progress, tqdm, storage)
     finally:
         optuna.logging.set_verbosity(verbosity)
@@ -373,6 +379,7 @@ class _Run:
     neutral: dict[int, int] | None = None
     prune: bool = False
     clock: _Clock | None = None
+    scaled: MPPIConfig | None = None
 
 
 @dataclass
@@ -486,6 +493,8 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
     kept = (states.COMPLETE, states.WAITING, states.PRUNED)
     if not any(t.user_attrs.get("hand_picked") for t in study.get_trials(deepcopy=False, states=kept)):
         study.enqueue_trial(_base_params(prob.base, space, budgeted, run.neutral), user_attrs={"hand_picked": True})
+        if run.scaled is not None and trials > 1:  # the base's spread-scaled row next (search_space="auto")
+            study.enqueue_trial(_base_params(run.scaled, space, budgeted, run.neutral), user_attrs={"spread_scaled": True})
 
     done = study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED))
     completed = sum(t.state == states.COMPLETE or "pruned_after" in t.user_attrs for t in done)

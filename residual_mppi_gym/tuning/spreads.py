@@ -8,7 +8,11 @@ measured rows lie at ``λ/s_R`` of 0.003–1 and ``ρ`` of 0.01–10. So :func:`
 the first tuning episode with the base configuration and takes the median spreads, and :func:`spread_space` sets
 
 * ``λ ∈ s_R × LAMBDA_RATIO`` and ``ω′ ∈ (s_R / s_π) × RHO`` (``s_π`` per unit ``ω′``);
-* ``σ`` as the default (a share of the action box).
+* ``σ`` as the default (a share of the action box);
+
+and :func:`spread_scaled` makes the base configuration's own spread-scaled row, the search's second trial: ``λ``
+and ``ω′`` set from the spreads at :data:`SCALED_LAMBDA_RATIO` and :data:`SCALED_RHO` (``MPPIConfig()`` with
+automatic scaling), so the search starts from a row set by the recipe as well as from the base itself.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import numpy as np
 
 from residual_mppi_gym.errors import ResidualMPPIWarning
 from residual_mppi_gym.eval.episodes import run_episode
+from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.tuning.objective import Problem
 from residual_mppi_gym.tuning.space import SearchSpace
 
@@ -33,6 +38,10 @@ LAMBDA_RATIO = (1e-3, 3.0)
 RHO = (3e-3, 30.0)
 #: Planned steps of the first tuning episode whose spreads are measured.
 SPREAD_STEPS = 20
+#: The spread-scaled row's ``λ / s_R``: docs/quickstart.md's "a smooth average of the best few percent" (0.05–1).
+SCALED_LAMBDA_RATIO = 0.3
+#: The spread-scaled row's ``ρ = ω′·s_π / s_R``: docs/quickstart.md's "both count" (0.1–1).
+SCALED_RHO = 0.25
 
 
 @dataclass(frozen=True)
@@ -68,6 +77,23 @@ def measure_spreads(problem: Problem, seed: int, steps: int = SPREAD_STEPS) -> S
     per_unit = float(np.nanmedian(log_prob)) / weight if weight > 0 and not np.all(np.isnan(log_prob)) else math.nan
     return Spreads(addon=float(np.nanmedian(addon)) if not np.all(np.isnan(addon)) else math.nan, log_prob=per_unit,
                    steps=len(addon))  # fmt: skip
+
+
+def spread_scaled(base: MPPIConfig, spreads: Spreads) -> MPPIConfig | None:
+    """``base`` with ``λ = SCALED_LAMBDA_RATIO·s_R`` and (residual objective) ``ω′ = SCALED_RHO·s_R / s_π``.
+
+    Three significant digits, as every trial's line. ``None`` where the add-on did not vary (no scale to set).
+
+    Example:
+        >>> spread_scaled(MPPIConfig(), Spreads(addon=2.0, log_prob=50.0, steps=20)).temperature
+        0.6
+    """
+    if not (math.isfinite(spreads.addon) and spreads.addon > 0):
+        return None
+    omega = base.prior_weight
+    if base.objective == "residual" and math.isfinite(spreads.log_prob) and spreads.log_prob > 0:
+        omega = float(f"{SCALED_RHO * spreads.addon / spreads.log_prob:.3g}")
+    return dataclasses.replace(base, temperature=float(f"{SCALED_LAMBDA_RATIO * spreads.addon:.3g}"), prior_weight=omega)
 
 
 def spread_space(spreads: Spreads, fallback: SearchSpace) -> SearchSpace:
