@@ -67,7 +67,9 @@ def test_the_report_is_frozen_summarised_and_json_able(pendulum_run):
     with pytest.raises(dataclasses.FrozenInstanceError):
         report.horizon = 3
     text = report.summary()
-    assert "1,600 training transitions (8 episodes)" in text and "zero-change" in text and "Spearman" in text
+    assert (
+        "1,600 training transitions (8 episodes, 0 ended by termination)" in text and "zero-change" in text and "Spearman" in text
+    )
     data = json.loads(json.dumps(report.to_dict()))
     assert data["open_loop_error"] == list(report.open_loop_error) and data["ranking"]["windows"] == report.heldout_windows
 
@@ -241,3 +243,16 @@ def test_the_command_trains_an_ensemble_with_members(tmp_path):
     assert manifest["model"].startswith("EnsembleDynamics of 3 MLPs") and manifest["config"]["members"] == 3
     assert len(manifest["open_loop_error_per_step"]) == 8  # measured on the ensemble, as for one model
     env.close()
+
+
+def test_the_report_counts_the_episodes_that_ended_by_termination():
+    """Known answer: of three episodes one terminates, one is truncated, one is cut by the data's end."""
+    from residual_mppi_gym.dynamics import TransitionDataset
+
+    data = TransitionDataset(gym.spaces.Box(-1, 1, (1,)), gym.spaces.Box(-1, 1, (1,)))
+    z = np.zeros(1)
+    for end in ("terminated", "truncated", None):
+        for t in range(3):
+            last = t == 2
+            data.add(z, z, z, 0.0, terminated=last and end == "terminated", truncated=last and end == "truncated")
+    assert len(data.episode_ids()) == 3 and data.terminated_episodes() == 1

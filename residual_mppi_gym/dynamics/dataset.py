@@ -389,6 +389,11 @@ class TransitionDataset:
         """Sorted ids of the episodes present."""
         return np.unique(self._data["episode"][self._order()])
 
+    def terminated_episodes(self) -> int:
+        """Episodes present that ended by termination (a fall), not by truncation or the data's end."""
+        order = self._order()
+        return len(np.unique(self._data["episode"][order][self._data["terminated"][order]]))
+
     def windows(self, starts: np.ndarray, horizon: int, device: torch.device | str = "cpu") -> WindowBatch:
         """Gather the windows beginning at slot indices ``starts`` (from :meth:`window_starts`)."""
         idx = (np.asarray(starts)[:, None] + np.arange(horizon)[None, :]) % self.capacity  # (B, H)

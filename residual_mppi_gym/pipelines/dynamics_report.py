@@ -46,6 +46,8 @@ class DynamicsReport:
         simulator: The K-sample ranking against the true simulator (``simulator=True``):
             ``{"states", "addon_spread", "prior_term_spread", "models": {"model": {"correlation",
             "top_k_gain_share", "abs_bias"}}}``.
+        train_terminated: Training episodes that ended by termination (a fall); ``-1``: not counted (older reports).
+        heldout_terminated: Held-out episodes that did.
         coverage: With ``plan=PlanRounds(...)``: one
             :class:`~residual_mppi_gym.pipelines.plan_data.PlanCoverage` per round, that round's model on
             held-out episodes of the planner built on it (the last is the returned model's).
@@ -71,6 +73,8 @@ class DynamicsReport:
     ranking: WindowRanking | None = None
     simulator: dict[str, Any] | None = None
     coverage: tuple[Any, ...] = ()
+    train_terminated: int = -1
+    heldout_terminated: int = -1
 
     @property
     def best_val_loss(self) -> float | None:
@@ -91,9 +95,14 @@ class DynamicsReport:
         cells = "  ".join(f"{t:>9}" for t in steps)
         model = "  ".join(f"{self.open_loop_error[t - 1]:9.4g}" for t in steps)
         zero = "  ".join(f"{self.zero_model_error[t - 1]:9.4g}" for t in steps)
+
+        def ended(count: int) -> str:
+            return "" if count < 0 else f", {count} ended by termination"
+
         lines = [
-            f"data: {self.train_transitions:,} training transitions ({self.train_episodes} episodes), "
-            f"{self.heldout_transitions:,} held-out ({self.heldout_episodes} episodes); {self.noise}",
+            f"data: {self.train_transitions:,} training transitions ({self.train_episodes} episodes"
+            f"{ended(self.train_terminated)}), {self.heldout_transitions:,} held-out ({self.heldout_episodes} episodes"
+            f"{ended(self.heldout_terminated)}); {self.noise}",
             f"training: {self.gradient_steps} gradient steps, best at {self.best_step}"
             + (", stopped early" if self.stopped_early else "")
             + (f", validation loss {self.best_val_loss:.4g}" if self.best_val_loss is not None else "")

@@ -223,6 +223,8 @@ def fit_dynamics(
         train_episodes=len(train.episode_ids()),
         heldout_transitions=len(heldout),
         heldout_episodes=len(heldout.episode_ids()),
+        train_terminated=train.terminated_episodes(),
+        heldout_terminated=heldout.terminated_episodes(),
         heldout_windows=len(starts),
         gradient_steps=history.steps,
         best_step=history.best_step,
