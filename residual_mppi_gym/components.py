@@ -238,6 +238,24 @@ def _call(owner: str, name: str, names: Mapping[str, str] | None, fn: Callable[.
         ) from exc
 
 
+def check_model_spaces(
+    dynamics: Any, observation_space: gym.spaces.Box, action_space: gym.spaces.Box, *, owner: str = ""
+) -> None:
+    """A model that states its spaces (``MLPDynamics``, ...) must have been made for the env's shapes.
+
+    Raises:
+        SpaceMismatchError: naming both shapes (e.g. a shipped model of another env).
+    """
+    for what, expected in (("observation", observation_space), ("action", action_space)):
+        space = getattr(dynamics, f"{what}_space", None)
+        if isinstance(space, gym.spaces.Box) and tuple(space.shape) != tuple(expected.shape):
+            raise SpaceMismatchError(
+                f"{_prefix(owner)}the dynamics model ({type(dynamics).__name__}) was made for {what}s of shape "
+                f"{tuple(space.shape)}, but the env's {what} space has shape {tuple(expected.shape)}: is it a model "
+                "of another env?"
+            )
+
+
 def probe_components(
     observation_space: gym.spaces.Box,
     action_space: gym.spaces.Box,
@@ -270,13 +288,7 @@ def probe_components(
         SpaceMismatchError: the model states other spaces than the env's (``MLPDynamics`` of another env).
     """
     n, m = observation_space.shape[0], action_space.shape[0]
-    for what, expected in (("observation", observation_space), ("action", action_space)):  # a model that says its spaces
-        space = getattr(dynamics, f"{what}_space", None)
-        if isinstance(space, gym.spaces.Box) and space.shape != expected.shape:
-            raise SpaceMismatchError(
-                f"{_prefix(owner)}the dynamics model ({type(dynamics).__name__}) was made for {what}s of shape "
-                f"{space.shape}, but the env's {what} space has shape {expected.shape}: is it a model of another env?"
-            )
+    check_model_spaces(dynamics, observation_space, action_space, owner=owner)
     obs, act = _probe_rows(observation_space, action_space, dtype, device)
     with torch.inference_mode():
         next_obs = obs

@@ -389,10 +389,8 @@ def saving_algorithm(path: str | os.PathLike[str]) -> str | None:
     readable.
     """
     try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-        module = data["policy_class"]["__module__"]
-    except (OSError, KeyError, TypeError, ValueError, zipfile.BadZipFile):
+        module = read_zip_data(Path(path).read_bytes(), os.fspath(path))["policy_class"]["__module__"]
+    except (OSError, CorruptFileError, KeyError, TypeError):
         return None
     parts = str(module).split(".")
     return parts[-2].upper() if len(parts) >= 3 and parts[-1] == "policies" else None

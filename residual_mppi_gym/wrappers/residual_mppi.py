@@ -9,8 +9,8 @@ from typing import Any, Literal, SupportsFloat, cast
 import gymnasium as gym
 import numpy as np
 
-from residual_mppi_gym.components import check_components, probe_components
-from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, SpaceMismatchError, UnsupportedSpaceError
+from residual_mppi_gym.components import check_components, check_model_spaces, probe_components
+from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, UnsupportedSpaceError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.planner.diagnostics import PlanDiagnostics
@@ -33,24 +33,6 @@ from residual_mppi_gym.wrappers.advice import (
 from residual_mppi_gym.wrappers.common import TransitionWrapper
 
 RewardMode = Literal["env", "addon", "total"]
-
-
-def check_model_spaces(
-    dynamics: DynamicsFn | StatefulDynamics, observation_space: gym.spaces.Box, action_space: gym.spaces.Box
-) -> None:
-    """A model that states its spaces (``MLPDynamics``, ...) must have been made for the env's shapes.
-
-    Raises:
-        SpaceMismatchError: naming both shapes (e.g. a shipped model of another env).
-    """
-    for what, expected in (("observation", observation_space), ("action", action_space)):
-        space = getattr(dynamics, f"{what}_space", None)
-        shape = getattr(space, "shape", None)
-        if isinstance(space, gym.spaces.Box) and shape is not None and tuple(shape) != tuple(expected.shape):
-            raise SpaceMismatchError(
-                f"the dynamics model ({type(dynamics).__name__}) was made for {what}s of shape {tuple(shape)}, but the "
-                f"env's {what} space has shape {tuple(expected.shape)}: is it a model of another env?"
-            )
 
 
 def check_dict_components(codec: ObservationCodec, prior: PriorPolicy | None, dynamics: DynamicsFn | StatefulDynamics) -> None:
