@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -15,7 +16,16 @@ from residual_mppi_gym.priors import TorchPrior
 from residual_mppi_gym.tuning import SearchSpace, TuningProblem, tune_config
 from residual_mppi_gym.tuning.objective import make_problem
 from residual_mppi_gym.tuning.search import compute_neutral_horizons
-from residual_mppi_gym.tuning.spreads import LAMBDA_RATIO, RHO, Spreads, measure_spreads, spread_space
+from residual_mppi_gym.tuning.spreads import (
+    LADDER_FACTOR,
+    LAMBDA_RATIO,
+    RHO,
+    SCALED_LAMBDA_RATIO,
+    Spreads,
+    measure_spreads,
+    next_rung,
+    spread_space,
+)
 
 
 class Line(gym.Env):
@@ -89,7 +99,7 @@ def test_auto_searches_the_horizon_at_the_bases_compute():
     problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
     base = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=0.1, prior_weight=0.1, seed=0)
     assert compute_neutral_horizons(base) == {4: 32, 8: 16, 12: 11}
-    result = tune_config(problem, base_config=base, search_space="auto", trials=8, episode_steps=6, seeds=(0,),
+    result = tune_config(problem, base_config=base, search_space="auto", trials=12, episode_steps=6, seeds=(0,),
                          progress=False, prune=False)  # fmt: skip
     pairs = {(t.horizon, t.samples) for t in result.trials}
     assert pairs <= {(4, 32), (8, 16), (12, 11)} and len({h for h, _ in pairs}) > 1  # T varies, K·T stays ~128
@@ -159,7 +169,8 @@ def test_auto_tries_the_bases_spread_scaled_row_second():
                          progress=False)  # fmt: skip
     spreads = measure_spreads(make_problem(problem, base_config=base, episode_steps=8)[0], 0)
     second = result.trials[1]
-    assert second.spread_scaled and not second.hand_picked and not result.trials[2].spread_scaled
+    assert second.spread_scaled and not second.hand_picked
+    assert result.trials[2].spread_scaled and result.trials[2].noise_std == 1.5  # the σ ladder's next rung, σ × 3
     assert second.temperature == pytest.approx(SCALED_LAMBDA_RATIO * spreads.addon, rel=5e-3)
     assert second.prior_weight == pytest.approx(SCALED_RHO * spreads.addon / spreads.log_prob, rel=5e-3)
     assert (second.noise_std, second.horizon, second.samples) == (0.5, 4, 32)  # the base's other fields
@@ -167,3 +178,35 @@ def test_auto_tries_the_bases_spread_scaled_row_second():
     assert spread_scaled(base, Spreads(addon=0.0, log_prob=1.0, steps=20)) is None  # nothing to scale
     plain = tune_config(problem, base_config=base, trials=2, episode_steps=8, seeds=(0,), progress=False)
     assert not any(t.spread_scaled for t in plain.trials)  # only with search_space="auto"
+
+
+def test_next_rung_walks_up_while_better_else_down():
+    assert next_rung({}, -2, 2) == 0
+    assert next_rung({0: 1.0}, -2, 2) == 1
+    assert next_rung({0: 1.0, 1: 2.0, 2: 3.0}, -2, 2) is None  # the top reached
+    assert next_rung({0: 1.0, 1: 0.5}, -2, 2) == -1  # up was worse: down
+    assert next_rung({0: 1.0, 1: 0.5, -1: 0.9}, -2, 2) is None  # down worse too: σ_base was best
+    assert next_rung({0: 1.0, 1: -math.inf, -1: 2.0, -2: 3.0}, -2, 2) is None  # a pruned rung counts as worse
+    assert next_rung({0: 1.0}, -1, 0) == -1  # nothing above: down at once
+    assert next_rung({0: 1.0, 1: 1.0}, 0, 1) is None  # a tie is not better
+
+
+def test_auto_walks_the_sigma_ladder_each_rung_scaled_at_its_own_sigma():
+    """The rungs are tried first, in next_rung's order, each with λ and ω′ from spreads measured at its own σ."""
+    problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
+    for sigma in (0.05, 1.5):
+        base = MPPIConfig(horizon=4, samples=32, noise_std=sigma, temperature=0.1, prior_weight=0.1, seed=0)
+        result = tune_config(problem, base_config=base, search_space="auto", trials=8, episode_steps=8, seeds=(0,),
+                             progress=False, prune=False)  # fmt: skip
+        rungs = [t for t in result.trials if t.spread_scaled]
+        inside = [k for k in range(-2, 3) if k == 0 or 0.02 <= sigma * LADDER_FACTOR**k <= 2.0]  # σ's range: the box
+        low, high = min(inside), max(inside)
+        values: dict[int, float] = {}
+        for t in rungs:
+            k = round(math.log(t.noise_std / sigma, LADDER_FACTOR))
+            assert next_rung(values, low, high) == k, (sigma, t.number, values)
+            values[k] = t.value
+            at = make_problem(problem, base_config=dataclasses.replace(base, noise_std=t.noise_std), episode_steps=8)[0]
+            assert t.temperature == pytest.approx(SCALED_LAMBDA_RATIO * measure_spreads(at, 0).addon, rel=5e-3)
+        assert [t.number for t in rungs] == list(range(1, len(rungs) + 1))  # before TPE's own picks
+        assert next_rung(values, low, high) is None and len(rungs) >= 2

@@ -137,6 +137,7 @@ def compare_configs(
         raise ValueError(f"configs must map names other than {PRIOR!r} to MPPIConfig objects, got {configs!r}")
     prob, known = make_problem(problem, episode_steps=episode_steps)
     goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
+    prob.check_reward_roles(seeds[0], "compare_configs")
     episodes: dict[str, tuple[EpisodeScore, ...]] = {}
     with tqdm(total=len(seeds) * (1 + len(configs)), desc="compare", unit="episode", disable=not progress) as bar:
         runs: list[EpisodeScore] = []

@@ -34,6 +34,8 @@ from residual_mppi_gym.eval.episodes import run_episode
 from residual_mppi_gym.planner.config import MPPIConfig
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
+from residual_mppi_gym.rewards.base import transition_reward
+from residual_mppi_gym.rewards.roles import RewardRoles
 from residual_mppi_gym.spaces.codec import ObservationCodec
 from residual_mppi_gym.tasks.base import StepFn, Task
 from residual_mppi_gym.types import RewardFn
@@ -294,17 +296,36 @@ class Problem:
             bool(result.terminated), float(result.effort or 0.0),
         )  # fmt: skip
 
+    def check_reward_roles(self, seed: int, owner: str) -> None:
+        """Warn when the add-on follows the env's own reward (:mod:`residual_mppi_gym.rewards.roles`).
+
+        Judged over the prior's first ``ROLE_STEPS`` steps of episode ``seed`` (or the whole episode, if shorter);
+        a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` names ``owner``.
+        """
+        roles = RewardRoles()
+        obs, _ = self.env.reset(seed=seed)
+        done = False
+        while not (done or roles.full):
+            action = self._prior_action(obs)
+            next_obs, reward, terminated, truncated, _ = self.env.step(action)
+            basic = None if self.basic_reward is None else transition_reward(self.basic_reward, obs, action, next_obs)
+            roles.add(env_reward=float(reward), addon=transition_reward(self.addon_reward, obs, action, next_obs), basic=basic)
+            obs, done = next_obs, bool(terminated or truncated)
+        advice = roles.advice(owner)
+        if advice is not None:
+            warnings.warn(advice, ResidualMPPIWarning, stacklevel=3)
+
+    def _prior_action(self, obs: Any) -> np.ndarray:
+        """The prior's mode at one env observation, in the env's action dtype."""
+        codec = self.codec
+        flat = obs if codec is None else codec.flatten(obs)
+        with torch.inference_mode():
+            action = self.prior.mode(torch.as_tensor(np.asarray(flat), dtype=torch.float32)[None])
+        return action[0].cpu().numpy().astype(self.env.action_space.dtype)
+
     def prior_episode(self, seed: int) -> EpisodeScore:
         """The prior acting alone (its mode) for one episode."""
-        codec = self.codec
-
-        def act(obs: Any) -> np.ndarray:
-            flat = obs if codec is None else codec.flatten(obs)
-            with torch.inference_mode():
-                action = self.prior.mode(torch.as_tensor(np.asarray(flat), dtype=torch.float32)[None])
-            return action[0].cpu().numpy().astype(self.env.action_space.dtype)
-
-        return self._episode(self.env, act, seed, planned=False)
+        return self._episode(self.env, self._prior_action, seed, planned=False)
 
     def planner_episode(self, config: MPPIConfig, seed: int, wrapper: ResidualMPPIWrapper | None = None) -> EpisodeScore:
         """One episode under a planner of ``config`` (``wrapper``: one already built for it)."""

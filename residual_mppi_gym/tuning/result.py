@@ -21,8 +21,8 @@ class TrialRow:
         state: ``"complete"``, ``"over budget"``, ``"failed"``, ``"pruned after N"`` (stopped by score after ``N``
             seeds, ``prune=True``) or ``"pruned"``.
         hand_picked: Whether this is the base configuration.
-        spread_scaled: Whether this is the base's spread-scaled row (``search_space="auto"``'s second trial, marked
-            ``†`` in the table).
+        spread_scaled: Whether this is a rung of the σ ladder, the base's spread-scaled row at a σ
+            (``search_space="auto"``'s trials after the base, marked ``†`` in the table).
         value: The objective (``nan`` unless scored on every seed: complete, or the hand-picked row over budget;
             a trial pruned by score has only its first seeds' episodes, so no value).
         noise_std: ``σ`` (the first dimension's, for a per-dimension base).

@@ -9,9 +9,13 @@ The search is an Optuna study (:mod:`optuna`), sampled by TPE:
 * **seeded**: ``TPESampler(seed=seed)``, episodes on fixed reset seeds (the planner is reseeded with each),
   so the same call on a fresh storage repeats its trials.
 * **the hand-picked row first**: the base configuration (the task's planning row) is the first trial, so the
-  result is never worse than it on the tuning seeds, and TPE starts from it. With ``search_space="auto"`` the
-  second is the base's spread-scaled row (:func:`~residual_mppi_gym.tuning.spreads.spread_scaled`). Over budget
-  the hand-picked row is still scored, as the table's reference, but cannot be chosen.
+  result is never worse than it on the tuning seeds, and TPE starts from it. Over budget the hand-picked row is
+  still scored, as the table's reference, but cannot be chosen.
+* **a line search on σ** (``search_space="auto"``): next the base's spread-scaled row
+  (:func:`~residual_mppi_gym.tuning.spreads.spread_scaled`), then the same at σ × 3, × 9 while each scores better
+  (else at σ / 3, / 9), each rung's λ and ω′ from the spreads measured at its own σ
+  (:func:`~residual_mppi_gym.tuning.spreads.sigma_ladder`, :func:`~residual_mppi_gym.tuning.spreads.next_rung`);
+  TPE's own picks after.
 * **a budget measured here**: with ``budget_ms``, each ``(K, T)`` a trial asks for is timed on this machine
   (:mod:`residual_mppi_gym.tuning.budget`, cached in the study per host and thread count); a pair over budget
   is pruned at once (no episode is run, and it does not count towards ``trials``), and TPE learns to avoid it.
@@ -63,7 +67,7 @@ from residual_mppi_gym.tuning.objective import (
 )
 from residual_mppi_gym.tuning.result import TrialRow, TuneResult
 from residual_mppi_gym.tuning.space import SearchSpace, config_line, parse_config_line
-from residual_mppi_gym.tuning.spreads import measure_spreads, spread_scaled, spread_space
+from residual_mppi_gym.tuning.spreads import Rung, next_rung, sigma_ladder, spread_space
 
 #: The problem's parts whose digests a study's settings record (:mod:`residual_mppi_gym.tuning.fingerprint`): its
 #: trials' scores hold for these, so it resumes only with the same ones.
@@ -264,8 +268,9 @@ def tune_config(
         seed: The TPE sampler's seed.
         search_space: The ranges (:class:`SearchSpace`); σ's from the action box by default. ``"auto"``: ``λ`` and
             ``ω′`` centred on the problem's own score spreads, measured over the first seed's first planned steps
-            with the base configuration (:mod:`residual_mppi_gym.tuning.spreads`), and without a budget ``T``
-            searched at the base's compute (:func:`compute_neutral_horizons`).
+            with the base configuration at each rung of a σ ladder (:mod:`residual_mppi_gym.tuning.spreads`), those
+            rungs tried first as a line search on σ, and without a budget ``T`` searched at the base's compute
+            (:func:`compute_neutral_horizons`).
         timing_repeats: Timed planning calls per ``(K, T)`` (their median is the timing).
         prune: Stop a trial after a seed where its running mean is below the median of the finished trials'
             (Optuna's ``MedianPruner``; never the hand-picked row, never before :data:`PRUNE_AFTER` finished
@@ -304,10 +309,16 @@ def tune_config(
     if not isinstance(space, SearchSpace):
         raise ValueError(f"search_space must be a SearchSpace or 'auto', got {search_space!r}")
     prob, known = make_problem(problem, base_config=base_config, episode_steps=episode_steps)
-    scaled = None
-    if auto:  # λ and ω′ centred on the problem's own score spreads (tuning.spreads), and the row they scale
-        spreads = measure_spreads(prob, seeds[0])
-        space, scaled = spread_space(spreads, space), spread_scaled(prob.base, spreads)
+    prob.check_reward_roles(seeds[0], "tune_config")
+    ladder: tuple[Rung, ...] = ()
+    if auto:  # λ and ω′ centred on the problem's own score spreads at each rung of σ (tuning.spreads)
+        sigma_range = space.resolve(prob.env.action_space).noise_std
+        assert sigma_range is not None  # resolved
+        ladder = sigma_ladder(prob, seeds[0], sigma_range)
+        space = spread_space([r.spreads for r in ladder], space)
+        ladder = tuple(r for r in ladder if r.config is not None)
+        if not any(r.index == 0 for r in ladder):  # the base's σ has nothing to scale: no line search
+            ladder = ()
     goal = resolve_objective(objective, known, prob.basic_weight, loglik_weight)
     budgeted = budget_ms is not None
     space = _space_for(space, prob.base, prob.env.action_space, budgeted)
@@ -327,8 +338,8 @@ def tune_config(
         settings["horizons_at_base_compute"] = [[t, k] for t, k in neutral.items()]
     if prune:
         settings["prune"] = "median"
-    if scaled is not None:
-        settings["spread_scaled"] = config_line(scaled)
+    if ladder:
+        settings["sigma_ladder"] = [[r.index, config_line(r.config)] for r in ladder if r.config is not None]
     settings = json.loads(json.dumps(settings))
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     name = study_name if study_name is not None else f"{prob.label}-{digest}"
@@ -359,7 +370,7 @@ def tune_config(
             )
         limit = None if time_limit_s is None else _Clock(started, float(time_limit_s))
         run = _Run(prob, goal, space, None if budget_ms is None else float(budget_ms), seeds, episode_steps, timing_repeats,
-                   neutral, prune, limit, scaled)  # fmt: skip
+                   neutral, prune, limit, ladder)  # fmt: skip
         return _run_study(optuna, study, run, int(trials), progress, tqdm, storage)
     finally:
         optuna.logging.set_verbosity(verbosity)
@@ -379,7 +390,23 @@ class _Run:
     neutral: dict[int, int] | None = None
     prune: bool = False
     clock: _Clock | None = None
-    scaled: MPPIConfig | None = None
+    ladder: tuple[Rung, ...] = ()
+
+    def next_rung(self, study: Any) -> Rung | None:
+        """The σ ladder's next rung to enqueue, from the study's finished rungs (``None``: done, or one is waiting)."""
+        import optuna
+
+        states = optuna.trial.TrialState
+        if not self.ladder or study.get_trials(deepcopy=False, states=(states.WAITING,)):
+            return None
+        values: dict[int, float] = {}
+        for t in study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED)):
+            if "rung" in t.user_attrs:
+                complete = t.state == states.COMPLETE and t.value is not None
+                values[int(t.user_attrs["rung"])] = float(t.value) if complete else -math.inf  # pruned: worse
+        by_index = {r.index: r for r in self.ladder}
+        index = next_rung(values, min(by_index), max(by_index))
+        return None if index is None else by_index.get(index)
 
 
 @dataclass
@@ -493,8 +520,6 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
     kept = (states.COMPLETE, states.WAITING, states.PRUNED)
     if not any(t.user_attrs.get("hand_picked") for t in study.get_trials(deepcopy=False, states=kept)):
         study.enqueue_trial(_base_params(prob.base, space, budgeted, run.neutral), user_attrs={"hand_picked": True})
-        if run.scaled is not None and trials > 1:  # the base's spread-scaled row next (search_space="auto")
-            study.enqueue_trial(_base_params(run.scaled, space, budgeted, run.neutral), user_attrs={"spread_scaled": True})
 
     done = study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED))
     completed = sum(t.state == states.COMPLETE or "pruned_after" in t.user_attrs for t in done)
@@ -509,6 +534,10 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
                     "rerun on the same storage to go on"
                 )
                 break
+            rung = run.next_rung(study)
+            if rung is not None and rung.config is not None:  # the σ ladder's next rung (search_space="auto")
+                attrs = {"spread_scaled": True, "rung": rung.index}
+                study.enqueue_trial(_base_params(rung.config, space, budgeted, run.neutral), user_attrs=attrs)
             trial = study.ask()
             within, value, stopped = True, math.nan, False
             try:

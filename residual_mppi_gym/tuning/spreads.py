@@ -13,6 +13,14 @@ the first tuning episode with the base configuration and takes the median spread
 and :func:`spread_scaled` makes the base configuration's own spread-scaled row, the search's second trial: ``λ``
 and ``ω′`` set from the spreads at :data:`SCALED_LAMBDA_RATIO` and :data:`SCALED_RHO` (``MPPIConfig()`` with
 automatic scaling), so the search starts from a row set by the recipe as well as from the base itself.
+
+σ is the one scale the spreads cannot set (they are measured at a σ), and the right one varies with the problem
+by more than an order of magnitude (the README's Pendulum problem plans best near a sixth of its action range, the
+newcomer's InvertedDoublePendulum near a fiftieth). So :func:`sigma_ladder` makes a spread-scaled row at each of
+σ_base × :data:`LADDER_FACTOR` ^ k (k = −:data:`LADDER_RUNGS` … +:data:`LADDER_RUNGS`, within σ's range), its
+``λ`` and ``ω′`` from the spreads measured **at that σ**, and :func:`next_rung` walks them: up from the base's σ
+while each rung scores better than the one before, else down the same way. The search tries those rungs before
+TPE's own picks: a line search on the scale, each point set by the recipe.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,6 +51,10 @@ SPREAD_STEPS = 20
 SCALED_LAMBDA_RATIO = 0.3
 #: The spread-scaled row's ``ρ = ω′·s_π / s_R``: docs/quickstart.md's "both count" (0.1–1).
 SCALED_RHO = 0.25
+#: The σ ladder's step: each rung's σ is this times the one below.
+LADDER_FACTOR = 3.0
+#: Rungs on each side of the base's σ (so at most ``2·LADDER_RUNGS + 1``).
+LADDER_RUNGS = 2
 
 
 @dataclass(frozen=True)
@@ -96,17 +109,97 @@ def spread_scaled(base: MPPIConfig, spreads: Spreads) -> MPPIConfig | None:
     return dataclasses.replace(base, temperature=float(f"{SCALED_LAMBDA_RATIO * spreads.addon:.3g}"), prior_weight=omega)
 
 
-def spread_space(spreads: Spreads, fallback: SearchSpace) -> SearchSpace:
-    """``fallback`` with ``λ`` and ``ω′`` centred on ``spreads`` (``fallback`` itself where a spread is not > 0)."""
+@dataclass(frozen=True)
+class Rung:
+    """One rung of the σ ladder: a σ, the spreads measured at it, and the spread-scaled row there.
+
+    Attributes:
+        index: ``k``: the rung's σ is the base's × ``LADDER_FACTOR ** k``.
+        spreads: The spreads measured with the base at this σ.
+        config: The base at this σ, spread-scaled (:func:`spread_scaled`); ``None`` where the add-on did not vary.
+    """
+
+    index: int
+    spreads: Spreads
+    config: MPPIConfig | None
+
+
+def sigma_ladder(problem: Problem, seed: int, sigma_range: tuple[float, float], steps: int = SPREAD_STEPS) -> tuple[Rung, ...]:
+    """The rungs ``k = −LADDER_RUNGS … +LADDER_RUNGS`` whose σ lies in ``sigma_range``, rung 0 (the base's σ) always.
+
+    Each rung's spreads are measured by :func:`measure_spreads` with the base at the rung's σ (three significant
+    digits; a per-dimension σ is scaled as a whole), on episode ``seed``.
+
+    Returns:
+        The rungs, in order of σ.
+    """
+    base = problem.base
+    sigma = np.asarray(base.noise_std, dtype=np.float64)
+    rungs = []
+    for k in range(-LADDER_RUNGS, LADDER_RUNGS + 1):
+        scaled = sigma * LADDER_FACTOR**k
+        mean = float(np.mean(scaled))
+        if k != 0 and not sigma_range[0] <= mean <= sigma_range[1]:
+            continue
+        config = base if k == 0 else dataclasses.replace(base, noise_std=tuple(float(f"{v:.3g}") for v in scaled))
+        spreads = measure_spreads(dataclasses.replace(problem, base=config), seed, steps)
+        rungs.append(Rung(k, spreads, spread_scaled(config, spreads)))
+    return tuple(rungs)
+
+
+def next_rung(values: dict[int, float], low: int, high: int) -> int | None:
+    """The ladder's next rung to try, given the scores of those tried (``-inf`` for a pruned one), or ``None``.
+
+    Rung 0 first; then up (``k = 1, 2, …`` to ``high``) while each scores above the one below it; if the first step
+    up did not (or there is none), down from 0 the same way to ``low``.
+
+    Example:
+        >>> next_rung({}, -2, 2), next_rung({0: -171.0}, -2, 2), next_rung({0: -171.0, 1: -160.0}, -2, 2)
+        (0, 1, 2)
+        >>> next_rung({0: -171.0, 1: -160.0, 2: -169.0}, -2, 2) is None  # went up, then worse: done
+        True
+        >>> next_rung({0: -769.0, 1: -float("inf")}, -2, 2), next_rung({0: -769.0, 1: -1e9, -1: 1673.0}, -2, 2)
+        (-1, -2)
+    """
+    if 0 not in values:
+        return 0
+    k = 0
+    while k + 1 <= high:
+        if k + 1 not in values:
+            return k + 1
+        if not values[k + 1] > values[k]:
+            break
+        k += 1
+    if k > 0:
+        return None
+    while k - 1 >= low:
+        if k - 1 not in values:
+            return k - 1
+        if not values[k - 1] > values[k]:
+            return None
+        k -= 1
+    return None
+
+
+def spread_space(spreads: Spreads | Sequence[Spreads], fallback: SearchSpace) -> SearchSpace:
+    """``fallback`` with ``λ`` and ``ω′`` centred on ``spreads`` (``fallback`` itself where a spread is not > 0).
+
+    Several spreads (the σ ladder's): the ranges span every rung's (from the lowest rung's low end to the highest's
+    high end), so each rung's spread-scaled row lies inside.
+    """
+    measured = [spreads] if isinstance(spreads, Spreads) else list(spreads)
+    addon = [s.addon for s in measured if math.isfinite(s.addon) and s.addon > 0]
+    scales = [s.addon / s.log_prob for s in measured if s.addon in addon and math.isfinite(s.log_prob) and s.log_prob > 0]
     space = fallback
-    if math.isfinite(spreads.addon) and spreads.addon > 0:
-        space = dataclasses.replace(space, temperature=tuple(spreads.addon * r for r in LAMBDA_RATIO))  # type: ignore[arg-type]
-        if math.isfinite(spreads.log_prob) and spreads.log_prob > 0:
-            scale = spreads.addon / spreads.log_prob
-            space = dataclasses.replace(space, prior_weight=tuple(scale * r for r in RHO))  # type: ignore[arg-type]
+    if addon:
+        lam = (min(addon) * LAMBDA_RATIO[0], max(addon) * LAMBDA_RATIO[1])
+        space = dataclasses.replace(space, temperature=lam)
+        if scales:
+            space = dataclasses.replace(space, prior_weight=(min(scales) * RHO[0], max(scales) * RHO[1]))
     else:
+        first = measured[0]
         warnings.warn(
-            f"the add-on did not vary over the samples in {spreads.steps} planned steps (spread {spreads.addon:.3g}): "
+            f"the add-on did not vary over the samples in {first.steps} planned steps (spread {first.addon:.3g}): "
             "search_space='auto' falls back to the default decades-wide ranges; raise the base's noise_std or check "
             "that the add-on depends on the planned actions",
             ResidualMPPIWarning,

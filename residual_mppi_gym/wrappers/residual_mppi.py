@@ -17,6 +17,7 @@ from residual_mppi_gym.planner.diagnostics import PlanDiagnostics
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.rewards.base import transition_reward
+from residual_mppi_gym.rewards.roles import RewardRoles
 from residual_mppi_gym.spaces.codec import ObservationCodec, flat_reward
 from residual_mppi_gym.types import DictRewardFn, DynamicsFn, RewardFn, StatefulDynamics, TerminationFn
 from residual_mppi_gym.utils.finite import check_safe_action, require_finite_action
@@ -137,7 +138,10 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     all the weight (effective sample size < 1.05) and the plan kept the prior's action (within
     ``0.001·σ``) although the add-on varied over the samples, so the customization did nothing;
     the *control cost dominates* when its spread over the samples
-    (``info["plan"].score_spread["control_cost"]``) exceeds all other terms' together.
+    (``info["plan"].score_spread["control_cost"]``) exceeds all other terms' together. Once per wrapper, after its
+    first 50 real steps, a warning says when the add-on follows the env's own reward (correlation ≥ 0.98), more
+    closely than ``basic_reward`` does if one is given: the rewards given the other way round, or the env's reward
+    given as the add-on (:mod:`residual_mppi_gym.rewards.roles`; never with ``warn_after=None``).
 
     Raises (at construction):
         ComponentError: an argument is plainly another's kind (a reward as ``dynamics``, a model
@@ -233,6 +237,8 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         probe_components(obs_space, act_space, dynamics, planner_addon, self.planner.dtype, basic_reward=planner_basic,
                          device=self.planner.device)  # fmt: skip
         self.addon_reward = planner_addon
+        self._basic_reward = planner_basic
+        self._roles: RewardRoles | None = RewardRoles() if warn_after is not None else None  # judged once, then None
         self.nominal_from_action = nominal_from_action
         self.reward_mode = reward
         self.basic_weight = config.basic_weight if basic_weight is None else float(basic_weight)
@@ -263,6 +269,22 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
         self._effort = [0.0, 0.0, 0]
         self._warned_effort = False
+
+    def _check_roles(self, env_reward: float, addon: float, obs: Any, executed: np.ndarray, next_obs: Any) -> None:
+        """Collect the first ``ROLE_STEPS`` real steps' rewards; warn once per wrapper if the add-on looks misplaced."""
+        roles = self._roles
+        if roles is None:
+            return
+        basic = None
+        if self._basic_reward is not None:
+            planner = self.planner
+            basic = transition_reward(self._basic_reward, obs, executed, next_obs, dtype=planner.dtype, device=planner.device)
+        roles.add(env_reward=env_reward, addon=addon, basic=basic)
+        if roles.full:
+            advice = roles.advice("ResidualMPPIWrapper")
+            if advice is not None:
+                warnings.warn(advice, ResidualMPPIWarning, stacklevel=4)
+            self._roles = None
 
     def _track_effort(self, executed: np.ndarray, prior_action: np.ndarray) -> tuple[float, float]:
         """This step's ``(Σ_i u_i², Σ_i ū_i²)``; warns once per episode when the sums' ratio passes EFFORT_FACTOR."""
@@ -371,6 +393,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         flat_next = next_obs if codec is None else codec.flatten(next_obs)
         addon = transition_reward(self.addon_reward, obs, executed, flat_next, dtype=planner.dtype, device=planner.device)
         self.step_end(next_obs)
+        self._check_roles(float(env_reward), addon, obs, executed, flat_next)
         effort, prior_effort = self._track_effort(executed, plan.prior_action)
         info = dict(info)
         info.update(
