@@ -46,6 +46,7 @@ nav:
       - api/pipelines.md
       - api/tuning.md
       - api/tasks.md
+      - api/rewards.md
       - api/types.md
       - api/errors.md
       - api/bundle.md
