@@ -127,21 +127,21 @@ class Rung:
 def sigma_ladder(problem: Problem, seed: int, sigma_range: tuple[float, float], steps: int = SPREAD_STEPS) -> tuple[Rung, ...]:
     """The rungs ``k = −LADDER_RUNGS … +LADDER_RUNGS`` whose σ lies in ``sigma_range``, rung 0 (the base's σ) always.
 
-    Each rung's spreads are measured by :func:`measure_spreads` with the base at the rung's σ (three significant
-    digits; a per-dimension σ is scaled as a whole), on episode ``seed``.
+    Each rung's spreads are measured by :func:`measure_spreads` with the base at the rung's σ, on episode ``seed``.
+    Off the base, a rung's σ is one value (the base's mean × ``LADDER_FACTOR ** k``, three significant digits), as a
+    trial runs it.
 
     Returns:
         The rungs, in order of σ.
     """
     base = problem.base
-    sigma = np.asarray(base.noise_std, dtype=np.float64)
+    sigma = float(np.mean(base.noise_std))
     rungs = []
     for k in range(-LADDER_RUNGS, LADDER_RUNGS + 1):
-        scaled = sigma * LADDER_FACTOR**k
-        mean = float(np.mean(scaled))
-        if k != 0 and not sigma_range[0] <= mean <= sigma_range[1]:
+        scaled = float(f"{sigma * LADDER_FACTOR**k:.3g}")
+        if k != 0 and not sigma_range[0] <= scaled <= sigma_range[1]:
             continue
-        config = base if k == 0 else dataclasses.replace(base, noise_std=tuple(float(f"{v:.3g}") for v in scaled))
+        config = base if k == 0 else dataclasses.replace(base, noise_std=scaled)
         spreads = measure_spreads(dataclasses.replace(problem, base=config), seed, steps)
         rungs.append(Rung(k, spreads, spread_scaled(config, spreads)))
     return tuple(rungs)
