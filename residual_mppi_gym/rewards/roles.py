@@ -7,9 +7,9 @@ basic reward (the one the prior was trained on). :class:`RewardRoles` collects, 
 reward beside each reward's value and :meth:`RewardRoles.advice` says when the add-on follows the env's reward
 (Pearson correlation at least :data:`ADDON_FOLLOWS`) more closely than the basic reward does.
 
-The presets' add-ons correlate with their env's reward at most +0.86 (Pendulum, the prior's first 200 steps of
-seeds 0 and 1; HalfCheetah, Hopper, Swimmer, Ant, the racetracks between −0.42 and +0.34), their basic rewards at
-+0.987 or more: the threshold leaves room on both sides.
+The presets' add-ons correlate with their env's reward at most +0.861 (Pendulum, the prior's first 200 steps of
+seeds 0 and 1; every other preset between −0.42 and +0.34), their basic rewards at +0.987 or more
+(``results/own_env/reward_roles.md``): the threshold leaves room on both sides.
 
 Example:
     >>> import numpy as np
@@ -57,9 +57,14 @@ class RewardRoles:
         self._basic: list[float] = []
 
     @property
+    def collected(self) -> int:
+        """Transitions collected so far."""
+        return len(self._env)
+
+    @property
     def full(self) -> bool:
         """Whether ``steps`` transitions are collected."""
-        return len(self._env) >= self.steps
+        return self.collected >= self.steps
 
     def add(self, *, env_reward: float, addon: float, basic: float | None = None) -> None:
         """One real transition's env reward, add-on and (if there is one) basic reward."""
@@ -88,7 +93,7 @@ class RewardRoles:
         addon, basic = self.correlations()
         if not (addon >= ADDON_FOLLOWS):  # also nan: the env's reward or the add-on did not vary
             return None
-        seen = f"over {len(self._env)} real steps the add-on follows the env's own reward (correlation {addon:+.3f})"
+        seen = f"over {self.collected} real steps the add-on follows the env's own reward (correlation {addon:+.3f})"
         if math.isfinite(basic) and basic < addon:
             return (
                 f"{owner}: addon_reward and basic_reward look swapped: {seen} and the basic reward does not "

@@ -296,13 +296,12 @@ class Problem:
             bool(result.terminated), float(result.effort or 0.0),
         )  # fmt: skip
 
-    def check_reward_roles(self, seed: int, owner: str) -> None:
-        """Warn when the add-on follows the env's own reward (:mod:`residual_mppi_gym.rewards.roles`).
+    def collect_reward_roles(self, seed: int, roles: RewardRoles) -> RewardRoles:
+        """``roles`` filled with the prior's steps (its mode) of episode ``seed``, until full or the episode ends.
 
-        Judged over the prior's first ``ROLE_STEPS`` steps of episode ``seed`` (or the whole episode, if shorter);
-        a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` names ``owner``.
+        The rewards are called on the env's own observations, as :func:`~residual_mppi_gym.eval.episodes.run_episode`
+        calls them.
         """
-        roles = RewardRoles()
         obs, _ = self.env.reset(seed=seed)
         done = False
         while not (done or roles.full):
@@ -311,7 +310,15 @@ class Problem:
             basic = None if self.basic_reward is None else transition_reward(self.basic_reward, obs, action, next_obs)
             roles.add(env_reward=float(reward), addon=transition_reward(self.addon_reward, obs, action, next_obs), basic=basic)
             obs, done = next_obs, bool(terminated or truncated)
-        advice = roles.advice(owner)
+        return roles
+
+    def check_reward_roles(self, seed: int, owner: str) -> None:
+        """Warn when the add-on follows the env's own reward (:mod:`residual_mppi_gym.rewards.roles`).
+
+        Judged over the prior's first ``ROLE_STEPS`` steps of episode ``seed`` (or the whole episode, if shorter);
+        a :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` names ``owner``.
+        """
+        advice = self.collect_reward_roles(seed, RewardRoles()).advice(owner)
         if advice is not None:
             warnings.warn(advice, ResidualMPPIWarning, stacklevel=3)
 
