@@ -120,6 +120,21 @@ def test_tune_a_user_env_by_flags(user, tmp_path, monkeypatch):
     assert len(list((tmp_path / "runs" / "tune").glob("UserLine-v0-*.db"))) == 2
 
 
+def test_swapped_rewards_are_one_warning_line_in_flags(user, tmp_path, monkeypatch):
+    """``--addon`` given the env's reward and ``--basic`` the add-on: one warning line, in flags."""
+    monkeypatch.chdir(tmp_path)
+    swapped = ["--addon", "my_line_env:env_reward", "--basic", "my_line_env:push_right", "--dynamics", "my_line_env:line_model"]
+    code, _, err = run(user_line(user, *swapped))
+    assert code == 0, err
+    said = [line for line in err.splitlines() if line.startswith("residual-mppi tune: warning: ")]
+    assert len(said) == 1 and "--addon and --basic look swapped" in said[0], err
+    assert "--basic is the env's own reward" in said[0] and "addon_reward" not in said[0] and "basic_reward" not in said[0]
+    assert "ResidualMPPIWarning" not in err  # not Python's form, with its file and line
+    right = ["--addon", "my_line_env:push_right", "--basic", "my_line_env:env_reward", "--dynamics", "my_line_env:line_model"]
+    code, _, err = run(user_line(user, *right))
+    assert code == 0 and "look swapped" not in err
+
+
 def test_tune_a_user_env_with_a_learned_model_file(user, tmp_path):
     import gymnasium as gym
 
@@ -236,3 +251,20 @@ def test_a_module_in_the_current_folder_imports_as_under_python_m(tmp_path, monk
     assert "best config:" in out and sys.path[-1] == str(tmp_path)  # appended: installed packages come first
     run(argv)
     assert sys.path.count(str(tmp_path)) == 1  # once
+
+
+def test_warnings_in_flags_prints_the_packages_at_once_and_passes_others():
+    import warnings
+
+    from residual_mppi_gym.cli.common import warnings_in_flags
+    from residual_mppi_gym.errors import ResidualMPPIWarning
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), warnings.catch_warnings(record=True) as others:
+        warnings.simplefilter("always")
+        with warnings_in_flags("residual-mppi x"):
+            warnings.warn("pass trusted=True", ResidualMPPIWarning, stacklevel=1)
+            assert err.getvalue() == "residual-mppi x: warning: pass --trusted\n"  # printed when raised
+            warnings.warn("something else", UserWarning, stacklevel=1)
+    assert [str(w.message) for w in others] == ["something else"]  # shown as Python shows it (here: recorded)
+    assert err.getvalue().count("warning:") == 1

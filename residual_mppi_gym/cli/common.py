@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
-from collections.abc import Sequence
+import sys
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -57,6 +60,29 @@ def add_precision_option(parser: argparse.ArgumentParser, recorded: str) -> None
 
 def _error(command: str, exc: BaseException) -> int:
     return cli_args.report_error(f"residual-mppi {command}", exc)
+
+
+@contextlib.contextmanager
+def warnings_in_flags(prog: str, words: Callable[[str], str] = cli_args.cli_words) -> Iterator[None]:
+    """The package's warnings raised inside, each printed when raised as ``PROG: warning: ...`` in flags.
+
+    A ``ResidualMPPIWarning`` goes to stderr in command-line words (``words``), at once (a long run's warning is seen
+    while it runs); other warnings are shown as Python shows them. Python's filters still apply.
+    """
+    from residual_mppi_gym.errors import ResidualMPPIWarning
+
+    shown = warnings.showwarning
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int, file: Any = None,
+             line: str | None = None) -> None:  # fmt: skip
+        if issubclass(category, ResidualMPPIWarning):
+            print(f"{prog}: warning: {words(str(message))}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield
 
 
 def _seed_list(text: str) -> tuple[int, ...]:

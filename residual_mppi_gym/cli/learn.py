@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from residual_mppi_gym.cli.common import _error
+from residual_mppi_gym.cli.common import _error, warnings_in_flags
 from residual_mppi_gym.utils import cli_args
 from residual_mppi_gym.utils.cli_args import integer
 
@@ -226,15 +226,9 @@ def learn_dynamics_command(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError) as exc:
         return _error("learn-dynamics", exc)
     plan, record = planned if planned is not None else (None, None)
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings_in_flags(PROG, in_cli_words), warnings.catch_warnings():
         warnings.simplefilter("always", ResidualMPPIWarning)
-        code = run_parsed(args, argv, plan=plan, plan_record=record)
-    for warning in caught:
-        if issubclass(warning.category, ResidualMPPIWarning):
-            print(f"{PROG}: warning: {in_cli_words(str(warning.message))}", file=sys.stderr)
-        else:
-            warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
-    return code
+        return run_parsed(args, argv, plan=plan, plan_record=record)
 
 
 def run_parsed(

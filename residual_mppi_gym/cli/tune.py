@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from residual_mppi_gym.cli.common import TASK_HELP, _check_env, _error, _seed_list, _storage, _task
+from residual_mppi_gym.cli.common import TASK_HELP, _check_env, _error, _seed_list, _storage, _task, warnings_in_flags
 from residual_mppi_gym.utils import cli_args
 from residual_mppi_gym.utils.cli_args import integer, integers, real_range
 from residual_mppi_gym.utils.pipeline import json_object
@@ -194,6 +194,11 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
 
     Of a task preset (--task), or of your own env (--env-id with --prior, --addon, --dynamics, optionally --basic).
     """
+    with warnings_in_flags("residual-mppi tune"):  # the tuner's and the planner's warnings, in flags
+        return _tune(argv)
+
+
+def _tune(argv: Sequence[str] | None) -> int:
     import dataclasses
 
     import torch
@@ -239,8 +244,8 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
             f"--{name}-range", type=real_range(0.0), default=None, help=f"LOW,HIGH, log-uniform (default: {default})"
         )
     parser.add_argument("--auto-ranges", action="store_true", help="λ and ω′ ranges centred on the problem's own score "
-                        "spreads, measured over the first seed's first planned steps, and without --budget-ms T searched at "
-                        "the base's K·T (search_space='auto')")  # fmt: skip
+                        "spreads, measured over the first seed's first planned steps at each σ of a line search on σ tried "
+                        "first, and without --budget-ms T searched at the base's K·T (search_space='auto')")  # fmt: skip
     parser.add_argument(
         "--prune",
         action=argparse.BooleanOptionalAction,

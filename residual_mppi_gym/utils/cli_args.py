@@ -296,7 +296,8 @@ def check_planning_memory(
 #: Library words a command can reach, and what its command line calls them (:func:`cli_words`): each phrase is the
 #: library's, and every command that can reach it has the flag (``--trusted``; ``--algo`` where a ``--prior`` path
 #: loads, learn-dynamics and tune; ``--simulator`` and ``--addon``, learn-dynamics; the search space's, the study's
-#: and the budget's, tune). tests/test_cli_errors.py runs a command line that reaches each.
+#: and the budget's, tune; the rewards' roles, tune's warnings). tests/test_cli_errors.py and tests/test_cli_tune.py run
+#: command lines that reach them.
 CLI_WORDS = (
     ("trusted=True (--trusted on the command line)", "--trusted"),
     ("trusted=True (--trusted)", "--trusted"),
@@ -308,6 +309,10 @@ CLI_WORDS = (
     ("give SearchSpace(noise_std=(low, high))", "give --noise-std-range LOW,HIGH"),
     ("another study_name (--study-name)", "another --study-name"),
     ("(more torch threads --threads, precision='bf16')", "(more torch threads --threads, precision='bf16' in --base)"),
+    # the rewards' roles (rewards.roles): tune's warnings
+    ("addon_reward and basic_reward look swapped", "--addon and --basic look swapped"),
+    ("basic_reward is the env's own reward", "--basic is the env's own reward"),
+    ("the env's reward is basic_reward's", "the env's reward is --basic's"),
 )
 
 
