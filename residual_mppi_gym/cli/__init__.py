@@ -34,7 +34,7 @@ import sys
 from collections.abc import Sequence
 
 from residual_mppi_gym.cli.bench import bench_row_command
-from residual_mppi_gym.cli.common import _error
+from residual_mppi_gym.cli.common import _error, warnings_in_flags
 from residual_mppi_gym.cli.files import run_command, upgrade_command
 from residual_mppi_gym.cli.harness import ablate_command, demo_command, evaluate_command, pattern_command, report_command
 from residual_mppi_gym.cli.learn import learn_dynamics_command
@@ -107,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = argv[0]
     importable_from_cwd()
     try:
-        return COMMANDS[command](argv[1:]) or 0
+        with warnings_in_flags(f"residual-mppi {command}"):  # the package's warnings in flags, when raised
+            return COMMANDS[command](argv[1:]) or 0
     except cli_args.user_errors() as exc:  # bad input found inside a command: one line, not a traceback
         return _error(command, exc)

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from residual_mppi_gym.cli.common import TASK_HELP, _check_env, _error, _seed_list, _storage, _task, warnings_in_flags
+from residual_mppi_gym.cli.common import TASK_HELP, _check_env, _error, _seed_list, _storage, _task
 from residual_mppi_gym.utils import cli_args
 from residual_mppi_gym.utils.cli_args import integer, integers, real_range
 from residual_mppi_gym.utils.pipeline import json_object
@@ -194,11 +194,6 @@ def tune_command(argv: Sequence[str] | None = None) -> int:
 
     Of a task preset (--task), or of your own env (--env-id with --prior, --addon, --dynamics, optionally --basic).
     """
-    with warnings_in_flags("residual-mppi tune"):  # the tuner's and the planner's warnings, in flags
-        return _tune(argv)
-
-
-def _tune(argv: Sequence[str] | None) -> int:
     import dataclasses
 
     import torch
