@@ -11,7 +11,7 @@ import pytest
 from residual_mppi_gym import MPPIConfig, ResidualMPPIWrapper
 from residual_mppi_gym.errors import ResidualMPPIWarning
 from residual_mppi_gym.rewards.pendulum import pendulum_reward, torque_penalty
-from residual_mppi_gym.rewards.roles import ADDON_FOLLOWS, ROLE_STEPS, RewardRoles
+from residual_mppi_gym.rewards.roles import ADDON_FOLLOWS, BASIC_AGAINST, ROLE_STEPS, RewardRoles
 from residual_mppi_gym.tasks import TASKS, get_task
 from residual_mppi_gym.tuning import TuningProblem, compare_configs, tune_config
 from residual_mppi_gym.tuning.objective import make_problem
@@ -46,6 +46,15 @@ def test_the_add_on_following_the_envs_reward_is_named_and_right_roles_pass():
     assert (_roles(env, almost).advice("X") is None) == (corr < ADDON_FOLLOWS)
 
 
+def test_a_basic_reward_against_the_envs_is_named():
+    rng = np.random.default_rng(1)
+    env, addon = rng.normal(size=50), rng.normal(size=50)
+    flipped = _roles(env, addon, -2.0 * env).advice("X")  # a cost given as the basic reward
+    assert flipped is not None and "basic_reward runs against the env's own reward (correlation -1.000)" in flipped
+    assert _roles(env, addon, -0.5 * env + rng.normal(size=50)).advice("X") is None  # only partly against: no verdict
+    assert BASIC_AGAINST == 0.9
+
+
 def test_roles_collect_only_their_steps():
     roles = RewardRoles(steps=3)
     for r in range(5):
@@ -72,6 +81,12 @@ def test_the_wrapper_warns_once_when_the_rewards_are_swapped():
     assert _run_wrapper(pendulum_reward, None)[0].startswith("ResidualMPPIWrapper: over 50 real steps the add-on")
     assert _run_wrapper(pendulum_reward, None, steps=ROLE_STEPS - 1) == []  # judged after ROLE_STEPS steps
     assert _run_wrapper(pendulum_reward, torque_penalty(0.1), warn_after=None) == []  # warn_after=None: silent
+
+    def pendulum_cost(obs, action, next_obs):
+        return -pendulum_reward(obs, action, next_obs)
+
+    flipped = _run_wrapper(torque_penalty(0.1), pendulum_cost)
+    assert len(flipped) == 1 and "basic_reward runs against the env's own reward" in flipped[0]
 
 
 def test_tune_and_compare_warn_when_the_rewards_are_swapped():

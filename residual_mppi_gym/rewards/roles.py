@@ -5,7 +5,8 @@ given the other way round (or the env's own reward given as the add-on) plan and
 customization re-weights the task the prior already does. What does tell them apart is the env: its reward is the
 basic reward (the one the prior was trained on). :class:`RewardRoles` collects, on real transitions, the env's
 reward beside each reward's value and :meth:`RewardRoles.advice` says when the add-on follows the env's reward
-(Pearson correlation at least :data:`ADDON_FOLLOWS`) more closely than the basic reward does.
+(Pearson correlation at least :data:`ADDON_FOLLOWS`) more closely than the basic reward does, or when the basic
+reward runs against the env's (:data:`BASIC_AGAINST`: a cost given where a reward is expected).
 
 The presets' add-ons correlate with their env's reward at most +0.861 (Pendulum, the prior's first 200 steps of
 seeds 0 and 1; every other preset between −0.42 and +0.34), their basic rewards at +0.987 or more
@@ -28,6 +29,8 @@ import numpy as np
 
 #: The add-on follows the env's reward when their correlation over the collected steps is at least this.
 ADDON_FOLLOWS = 0.98
+#: The basic reward runs against the env's when their correlation is at most minus this (a cost given as a reward).
+BASIC_AGAINST = 0.9
 #: Real steps collected before the roles are judged (once).
 ROLE_STEPS = 50
 
@@ -85,12 +88,20 @@ class RewardRoles:
         return addon, basic
 
     def advice(self, owner: str) -> str | None:
-        """The warning's text when the add-on follows the env's reward, ``None`` when the roles look right.
+        """The warning's text when a reward looks out of its role, ``None`` when the roles look right.
 
-        Swapped when a basic reward is given and follows the env's reward less closely than the add-on does; else
-        the add-on is (a multiple of) the env's own reward, with or without a basic reward beside it.
+        The basic reward runs against the env's (a correlation of ``-BASIC_AGAINST`` or less): a cost given as the
+        reward. The add-on follows the env's reward (``ADDON_FOLLOWS``): swapped when a basic reward is given and
+        follows the env's reward less closely than the add-on does; else the add-on is (a multiple of) the env's own
+        reward, with or without a basic reward beside it.
         """
         addon, basic = self.correlations()
+        if basic <= -BASIC_AGAINST and not addon >= ADDON_FOLLOWS:
+            return (
+                f"{owner}: over {self.collected} real steps basic_reward runs against the env's own reward (correlation "
+                f"{basic:+.3f}): a cost where a reward is expected? basic_reward is the env's own reward, the one the "
+                "prior was trained on, as the env returns it (README, step 2)"
+            )
         if not (addon >= ADDON_FOLLOWS):  # also nan: the env's reward or the add-on did not vary
             return None
         seen = f"over {self.collected} real steps the add-on follows the env's own reward (correlation {addon:+.3f})"

@@ -313,6 +313,7 @@ CLI_WORDS = (
     ("addon_reward and basic_reward look swapped", "--addon and --basic look swapped"),
     ("basic_reward is the env's own reward", "--basic is the env's own reward"),
     ("the env's reward is basic_reward's", "the env's reward is --basic's"),
+    ("basic_reward runs against the env's own reward", "--basic runs against the env's own reward"),
 )
 
 
