@@ -40,6 +40,7 @@ from residual_mppi_gym.spaces.codec import ObservationCodec
 from residual_mppi_gym.tasks.base import StepFn, Task
 from residual_mppi_gym.types import RewardFn
 from residual_mppi_gym.utils.cli_args import MAX_SEED
+from residual_mppi_gym.utils.finite import require_finite_action
 from residual_mppi_gym.wrappers.residual_mppi import ResidualMPPIWrapper
 
 ObjectiveName = Literal["total", "tradeoff"]
@@ -305,7 +306,7 @@ class Problem:
         obs, _ = self.env.reset(seed=seed)
         done = False
         while not (done or roles.full):
-            action = self._prior_action(obs)
+            action = require_finite_action(self._prior_action(obs), "the prior's action")
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
             basic = None if self.basic_reward is None else transition_reward(self.basic_reward, obs, action, next_obs)
             roles.add(env_reward=float(reward), addon=transition_reward(self.addon_reward, obs, action, next_obs), basic=basic)
