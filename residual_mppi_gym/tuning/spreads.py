@@ -72,6 +72,11 @@ class Spreads:
     steps: int
 
 
+def _positive(spread: float) -> bool:
+    """Whether a spread sets a scale: finite and above 0."""
+    return math.isfinite(spread) and spread > 0
+
+
 def measure_spreads(problem: Problem, seed: int, steps: int = SPREAD_STEPS) -> Spreads:
     """Plan ``steps`` steps of episode ``seed`` with ``problem.base`` and take each term's median spread."""
     addon: list[float] = []
@@ -101,10 +106,10 @@ def spread_scaled(base: MPPIConfig, spreads: Spreads) -> MPPIConfig | None:
         >>> spread_scaled(MPPIConfig(), Spreads(addon=2.0, log_prob=50.0, steps=20)).temperature
         0.6
     """
-    if not (math.isfinite(spreads.addon) and spreads.addon > 0):
+    if not _positive(spreads.addon):
         return None
     omega = base.prior_weight
-    if base.objective == "residual" and math.isfinite(spreads.log_prob) and spreads.log_prob > 0:
+    if base.objective == "residual" and _positive(spreads.log_prob):
         omega = float(f"{SCALED_RHO * spreads.addon / spreads.log_prob:.3g}")
     return dataclasses.replace(base, temperature=float(f"{SCALED_LAMBDA_RATIO * spreads.addon:.3g}"), prior_weight=omega)
 
@@ -188,8 +193,8 @@ def spread_space(spreads: Spreads | Sequence[Spreads], fallback: SearchSpace) ->
     high end), so each rung's spread-scaled row lies inside.
     """
     measured = [spreads] if isinstance(spreads, Spreads) else list(spreads)
-    addon = [s.addon for s in measured if math.isfinite(s.addon) and s.addon > 0]
-    scales = [s.addon / s.log_prob for s in measured if s.addon in addon and math.isfinite(s.log_prob) and s.log_prob > 0]
+    addon = [s.addon for s in measured if _positive(s.addon)]
+    scales = [s.addon / s.log_prob for s in measured if _positive(s.addon) and _positive(s.log_prob)]
     space = fallback
     if addon:
         lam = (min(addon) * LAMBDA_RATIO[0], max(addon) * LAMBDA_RATIO[1])

@@ -140,8 +140,9 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     the *control cost dominates* when its spread over the samples
     (``info["plan"].score_spread["control_cost"]``) exceeds all other terms' together. Once per wrapper, after its
     first 50 real steps, a warning says when the add-on follows the env's own reward (correlation ≥ 0.98), more
-    closely than ``basic_reward`` does if one is given: the rewards given the other way round, or the env's reward
-    given as the add-on (:mod:`residual_mppi_gym.rewards.roles`; never with ``warn_after=None``).
+    closely than ``basic_reward`` does if one is given (the rewards given the other way round, or the env's reward
+    given as the add-on), or when ``basic_reward`` runs against the env's reward (correlation ≤ −0.9: a cost given as
+    the reward) (:mod:`residual_mppi_gym.rewards.roles`; never with ``warn_after=None``).
 
     Raises (at construction):
         ComponentError: an argument is plainly another's kind (a reward as ``dynamics``, a model
