@@ -147,7 +147,7 @@ def test_dynamics_study_end_to_end_on_a_tiny_budget(tmp_path):
     from residual_mppi_gym.pipelines.dynamics_study import main as study
 
     args = ["--prior", str(prior_path("halfcheetah_sac")), "--out", str(tmp_path), "--steps", "600", "--train-steps", "10",
-            "--samples", "16", "--episode-steps", "10", "--heldout-steps", "300"]  # fmt: skip
+            "--samples", "16", "--episode-steps", "10", "--heldout-steps", "300", "--threads", "1"]  # fmt: skip
     study(args)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(summary["multistep_noisy"]["open_loop_error"]) == 8
