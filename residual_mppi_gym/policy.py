@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -12,9 +13,10 @@ import numpy as np
 import torch
 
 from residual_mppi_gym.components import check_components, probe_components
-from residual_mppi_gym.errors import MissingComponentError, PriorError
+from residual_mppi_gym.errors import MissingComponentError, PriorError, ResidualMPPIWarning
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
+from residual_mppi_gym.planner.diagnostics import non_finite_advice
 from residual_mppi_gym.policy_files import read_policy_file, write_policy_file
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
@@ -31,7 +33,9 @@ class ResidualMPPIPolicy:
     does inside an env's ``step``). All ``B`` observations of a VecEnv are planned in one
     batch of ``B·K`` rollouts; the diagnostics of the last ``predict`` are in
     ``policy.planner.last_info`` (a :class:`~residual_mppi_gym.planner.PlanInfo`: effective
-    sample sizes, each score term's spread, one entry per observation).
+    sample sizes, each score term's spread, one entry per observation). When some samples' rollouts or
+    scores were not finite (the model or a reward returned NaN or inf; ``valid_fraction`` < 1), a
+    :class:`~residual_mppi_gym.errors.ResidualMPPIWarning` says so, once until :meth:`reset`.
 
     :meth:`save` writes everything that is data (the config, the prior, the model, the spaces)
     to one zip, as SB3's ``model.save`` does; :meth:`load` reads it back, given the rewards
@@ -132,6 +136,7 @@ class ResidualMPPIPolicy:
             observation_space=observation_space,
             terminated=None if terminated is None else flat_reward(terminated, codec),
         )
+        self._warned_non_finite = False
         if isinstance(observation_space, gym.spaces.Box) and len(observation_space.shape) == 1:
             probe_components(observation_space, self.action_space, dynamics, planner_addon, self.planner.dtype,
                              basic_reward=planner_basic, owner="ResidualMPPIPolicy", device=self.planner.device)  # fmt: skip
@@ -246,8 +251,9 @@ class ResidualMPPIPolicy:
         )
 
     def reset(self, seed: int | None = None) -> None:
-        """Reseed the planner."""
+        """Reseed the planner (and warn again of non-finite samples)."""
         self.planner.reset(seed)
+        self._warned_non_finite = False
 
     def predict(
         self,
@@ -298,6 +304,22 @@ class ResidualMPPIPolicy:
             actions: np.ndarray = np.broadcast_to(self.safe_action, (len(batch), *self.safe_action.shape)).copy()
             if ok.any():
                 actions[ok] = self.planner.plan_batch(batch[ok])[:, 0].cpu().numpy()
+                self._check_samples()
             return actions.astype(self.action_space.dtype, copy=False)
+        self._check_samples()
         first: np.ndarray = sequence[:, 0].cpu().numpy()
         return first.astype(self.action_space.dtype, copy=False)
+
+    def _check_samples(self) -> None:
+        """Warn once (until :meth:`reset`) when a row of the last plan had samples with non-finite rollouts or scores."""
+        info = self.planner.last_info
+        if self._warned_non_finite or info is None:
+            return
+        bad = np.flatnonzero(np.asarray(info.valid_fraction) < 1.0)
+        if bad.size:
+            row = int(bad[0])
+            when = f"in ResidualMPPIPolicy.predict (row {row} of {len(info.valid_fraction)})"
+            advice = non_finite_advice(info.row(row), when, once="once per policy until reset()")
+            if advice is not None:
+                warnings.warn(advice, ResidualMPPIWarning, stacklevel=4)
+                self._warned_non_finite = True

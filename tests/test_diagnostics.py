@@ -224,3 +224,73 @@ def test_step_none_plans_from_the_prior(pendulum_sac):
     assert info_none["incoming_action"] is None
     np.testing.assert_array_equal(info_none["executed_action"], info_given["executed_action"])
     assert info_none["plan"] == info_given["plan"]
+
+
+def _broken_where(mask):
+    """A Pendulum model that returns NaN on the rows ``mask(obs, action)`` picks, else the true next state."""
+    model = PendulumDynamics()
+
+    def dynamics(obs, action):
+        nxt = model(obs, action)
+        return torch.where(mask(obs, action).unsqueeze(-1), torch.full_like(nxt, math.nan), nxt)
+
+    return dynamics
+
+
+@pytest.mark.parametrize(
+    ("where", "dynamics", "addon", "outcome"),
+    [
+        ("the model, odd rows", _broken_where(lambda x, u: torch.arange(len(u)) % 2 == 1), torque_penalty(2.0),
+         "they got no weight"),
+        ("the model, every row", _broken_where(lambda x, u: torch.ones_like(u[:, 0], dtype=torch.bool)), torque_penalty(2.0),
+         "the prior's action was executed"),
+        ("the add-on, odd rows", PendulumDynamics(),
+         lambda x, u, x1: torch.where(torch.arange(len(u)) % 2 == 1, math.nan, -2.0 * u[:, 0] ** 2), "they got no weight"),
+    ],
+)  # fmt: skip
+def test_non_finite_samples_warn_once_per_episode_and_never_reach_the_env(pendulum_sac, where, dynamics, addon, outcome):
+    """A model or reward that returns NaN on some or all samples is not silent: the share, and what was executed."""
+    env = ResidualMPPIWrapper(gym.make("Pendulum-v1"), pendulum_sac, addon, dynamics, config=readme_row(horizon=3))
+    for episode in (1, 2):
+        infos, caught = run(env, 4)
+        messages = [str(w.message) for w in caught if "non-finite rollout or score" in str(w.message)]
+        assert len(messages) == 1, (where, messages)  # once per episode, at its first such step
+        assert outcome in messages[0] and f"[episode {episode} of this wrapper]" in messages[0]
+        share = 1.0 - infos[0]["plan"].valid_fraction
+        assert 0 < share <= 1 and f"{share:.0%} of the planned samples" in messages[0]
+        assert all(np.all(np.isfinite(i["executed_action"])) for i in infos)
+        if outcome.startswith("the prior"):
+            assert all(i["plan"].fallback for i in infos)
+            np.testing.assert_allclose(infos[0]["executed_action"], infos[0]["prior_action"], rtol=1e-6)
+    quiet = ResidualMPPIWrapper(gym.make("Pendulum-v1"), pendulum_sac, addon, dynamics, config=readme_row(horizon=3),
+                                warn_after=None)  # fmt: skip
+    assert run(quiet, 2)[1] == []  # warn_after=None: never
+
+
+def test_finite_samples_never_warn_of_non_finite_ones(pendulum_sac):
+    infos, caught = run(pendulum(pendulum_sac, readme_row(horizon=3)), 6)
+    assert all(i["plan"].valid_fraction == 1.0 for i in infos)
+    assert not any("non-finite" in str(w.message) for w in caught)
+
+
+def test_the_sb3_policy_warns_of_non_finite_samples_once_until_reset(pendulum_sac):
+    """The same class through ``ResidualMPPIPolicy.predict`` (no episodes there: once, again after ``reset``)."""
+    from residual_mppi_gym import ResidualMPPIPolicy
+
+    space = gym.make("Pendulum-v1").action_space
+    broken = _broken_where(lambda x, u: torch.arange(len(u)) % 2 == 1)
+    policy = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), broken, action_space=space, config=readme_row(horizon=3))
+    obs = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.5]], dtype=np.float32)
+    for _ in range(2):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            actions = [policy.predict(obs)[0] for _ in range(3)]
+        messages = [str(w.message) for w in caught if "non-finite rollout or score" in str(w.message)]
+        assert len(messages) == 1 and "in ResidualMPPIPolicy.predict (row 0 of 2) 50% of the planned samples" in messages[0]
+        assert "they got no weight" in messages[0] and all(np.isfinite(a).all() for a in actions)
+        policy.reset(0)
+    fine = ResidualMPPIPolicy(pendulum_sac, torque_penalty(2.0), PendulumDynamics(), action_space=space,
+                              config=readme_row(horizon=3))  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ResidualMPPIWarning)
+        fine.predict(obs)

@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from residual_mppi_gym import AddonRewardWrapper, MPPIConfig, ResidualMPPIPolicy, ResidualMPPIWrapper
 from residual_mppi_gym.dynamics import PendulumDynamics
-from residual_mppi_gym.errors import ShapeError, UnsupportedSpaceError
+from residual_mppi_gym.errors import ResidualMPPIWarning, ShapeError, UnsupportedSpaceError
 from residual_mppi_gym.rewards.pendulum import pendulum_reward, torque_penalty
 
 CFG = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=1.0, prior_weight=1.0)
@@ -129,7 +129,8 @@ def test_nan_model_never_reaches_the_env(pendulum_sac):
         Recorder(gym.make("Pendulum-v1")), pendulum_sac, torque_penalty(), lambda x, u: torch.full_like(x, torch.nan), config=CFG
     )
     obs, _ = env.reset(seed=0)
-    _, _, _, _, info = env.step(env.action_space.sample())
+    with pytest.warns(ResidualMPPIWarning, match="100% of the planned samples had a non-finite rollout or score"):
+        _, _, _, _, info = env.step(env.action_space.sample())
     assert info["plan"].fallback
     np.testing.assert_allclose(info["executed_action"], pendulum_sac.predict(obs, deterministic=True)[0], atol=1e-5)
 

@@ -266,3 +266,31 @@ def score_spread(parts: Tensor, valid: Tensor, n_valid: Tensor) -> Tensor:
     deviation = torch.where(valid, parts - mean, 0.0)
     std = (deviation.pow(2).sum(dim=-1) / count).sqrt()
     return torch.where(n_valid > 0, std, torch.nan)
+
+
+def non_finite_advice(plan: PlanDiagnostics, when: str, once: str = "once per episode") -> str | None:
+    """The warning's text when some samples' rollouts or scores were not finite, or ``None`` when all were.
+
+    A sample is valid when the model's states and every score term stayed finite (``plan.valid_fraction``); an
+    invalid one gets no weight, and with none left the plan is the prior's action (``plan.fallback``). Either way
+    the customization acts on fewer samples than asked for, or not at all, and nothing else shows it.
+
+    Args:
+        plan: The plan's diagnostics (one row).
+        when: Where it happened, as the text's opening (``"at step 3 of this episode"``).
+        once: How often the caller warns (``"once per episode"``).
+    """
+    if not plan.valid_fraction < 1.0:  # all valid (a NaN fraction is not a plan's)
+        return None
+    share = 1.0 - plan.valid_fraction
+    outcome = (
+        "no sample was left, so the prior's action was executed (info['plan'].fallback)"
+        if plan.fallback
+        else "they got no weight"
+    )
+    return (
+        f"{when} {share:.0%} of the planned samples had a non-finite rollout or score (the "
+        f"dynamics model or a reward returned NaN or inf): {outcome}. Check the model (its file, its inputs' scale) "
+        f"and the rewards on the states it predicts. Warned {once}; the plan's valid_fraction has every step's share "
+        "of valid samples"
+    )

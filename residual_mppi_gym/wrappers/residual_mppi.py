@@ -13,7 +13,7 @@ from residual_mppi_gym.components import check_components, check_model_spaces, p
 from residual_mppi_gym.errors import PriorError, ResidualMPPIWarning, UnsupportedSpaceError
 from residual_mppi_gym.planner.box import ResidualMPPI
 from residual_mppi_gym.planner.config import MPPIConfig
-from residual_mppi_gym.planner.diagnostics import PlanDiagnostics
+from residual_mppi_gym.planner.diagnostics import PlanDiagnostics, non_finite_advice
 from residual_mppi_gym.priors.adapt import as_prior
 from residual_mppi_gym.priors.base import PriorPolicy, require_box
 from residual_mppi_gym.rewards.base import transition_reward
@@ -142,7 +142,10 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
     first 50 real steps, a warning says when the add-on follows the env's own reward (correlation ≥ 0.98), more
     closely than ``basic_reward`` does if one is given (the rewards given the other way round, or the env's reward
     given as the add-on), or when ``basic_reward`` runs against the env's reward (correlation ≤ −0.9: a cost given as
-    the reward) (:mod:`residual_mppi_gym.rewards.roles`; never with ``warn_after=None``).
+    the reward) (:mod:`residual_mppi_gym.rewards.roles`; never with ``warn_after=None``). Once per episode, at the
+    first planned step where some samples' rollouts or scores were not finite (the model or a reward returned NaN or
+    inf: ``info["plan"].valid_fraction`` < 1; with none valid the prior's action is executed, ``plan.fallback``), a
+    warning says so (never with ``warn_after=None``).
 
     Raises (at construction):
         ComponentError: an argument is plainly another's kind (a reward as ``dynamics``, a model
@@ -246,7 +249,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self.warn_after = warn_after
         self._noise_std = self.planner.noise_std.cpu().numpy()
         self._inert_run = self._dominance_run = 0
-        self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
+        self._warned_inert = self._warned_control_cost = self._warned_uncertain = self._warned_non_finite = False
         self._effort = [0.0, 0.0, 0]  # this episode's Σ‖u‖², Σ‖ū‖², planned steps
         self._warned_effort = False
 
@@ -267,7 +270,7 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         self._steps = 0
         self._episodes += 1
         self._inert_run = self._dominance_run = 0
-        self._warned_inert = self._warned_control_cost = self._warned_uncertain = False
+        self._warned_inert = self._warned_control_cost = self._warned_uncertain = self._warned_non_finite = False
         self._effort = [0.0, 0.0, 0]
         self._warned_effort = False
 
@@ -316,6 +319,11 @@ class ResidualMPPIWrapper(TransitionWrapper, gym.utils.RecordConstructorArgs):
         if limit is not None and self._dominance_run >= limit and not self._warned_control_cost:
             self._warn(control_cost_advice(plan, config, limit), stacklevel=4)
             self._warned_control_cost = True
+        if planned and limit is not None and not self._warned_non_finite:
+            advice = non_finite_advice(plan, f"at step {self._steps + 1} of this episode")
+            if advice is not None:
+                self._warn(advice, stacklevel=4)
+                self._warned_non_finite = True
         if planned and not self._warned_uncertain:
             advice = outside_data_advice(plan, self.planner.config, getattr(self.planner.dynamics, "in_data_disagreement", None))
             if advice is not None:
