@@ -243,7 +243,7 @@ def _broken_where(mask):
         ("the model, odd rows", _broken_where(lambda x, u: torch.arange(len(u)) % 2 == 1), torque_penalty(2.0),
          "they got no weight"),
         ("the model, every row", _broken_where(lambda x, u: torch.ones_like(u[:, 0], dtype=torch.bool)), torque_penalty(2.0),
-         "the prior's action was executed"),
+         "the plan is the prior's action"),
         ("the add-on, odd rows", PendulumDynamics(),
          lambda x, u, x1: torch.where(torch.arange(len(u)) % 2 == 1, math.nan, -2.0 * u[:, 0] ** 2), "they got no weight"),
     ],
@@ -259,7 +259,7 @@ def test_non_finite_samples_warn_once_per_episode_and_never_reach_the_env(pendul
         share = 1.0 - infos[0]["plan"].valid_fraction
         assert 0 < share <= 1 and f"{share:.0%} of the planned samples" in messages[0]
         assert all(np.all(np.isfinite(i["executed_action"])) for i in infos)
-        if outcome.startswith("the prior"):
+        if outcome.startswith("the plan is"):
             assert all(i["plan"].fallback for i in infos)
             np.testing.assert_allclose(infos[0]["executed_action"], infos[0]["prior_action"], rtol=1e-6)
     quiet = ResidualMPPIWrapper(gym.make("Pendulum-v1"), pendulum_sac, addon, dynamics, config=readme_row(horizon=3),

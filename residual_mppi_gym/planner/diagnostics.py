@@ -283,11 +283,7 @@ def non_finite_advice(plan: PlanDiagnostics, when: str, once: str = "once per ep
     if not plan.valid_fraction < 1.0:  # all valid (a NaN fraction is not a plan's)
         return None
     share = 1.0 - plan.valid_fraction
-    outcome = (
-        "no sample was left, so the prior's action was executed (info['plan'].fallback)"
-        if plan.fallback
-        else "they got no weight"
-    )
+    outcome = "no sample was left, so the plan is the prior's action (plan.fallback)" if plan.fallback else "they got no weight"
     return (
         f"{when} {share:.0%} of the planned samples had a non-finite rollout or score (the "
         f"dynamics model or a reward returned NaN or inf): {outcome}. Check the model (its file, its inputs' scale) "
