@@ -12,25 +12,18 @@ minutes on the 2-core AMD EPYC with one torch thread.
 from __future__ import annotations
 
 import argparse
-import sys
 import warnings
 from pathlib import Path
 
-import gymnasium as gym
 import torch
+from ladder_probe import NARROWED, readme_problem
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "examples"))
-
-from own_env import env_reward, one_way
-
-from residual_mppi_gym.assets import load_prior
-from residual_mppi_gym.dynamics import MLPDynamics
-from residual_mppi_gym.tuning import TuningProblem, compare_configs, parse_config_line
+from residual_mppi_gym.tuning import compare_configs, parse_config_line
 
 ROWS = {
     "T5": "MPPIConfig(horizon=5, samples=1000, noise_std=0.3, temperature=0.719, prior_weight=0.241)",
     "T10": "MPPIConfig(horizon=10, samples=500, noise_std=0.3, temperature=0.719, prior_weight=0.241)",
-    "narrowed": "MPPIConfig(horizon=10, samples=256, noise_std=0.668, temperature=0.344, prior_weight=0.388)",
+    "narrowed": NARROWED,
 }
 
 
@@ -40,12 +33,7 @@ def main() -> None:
     parser.add_argument("--model", type=Path, required=True, help="the page's learned model file")
     args = parser.parse_args()
     torch.set_num_threads(1)
-
-    def make_env() -> gym.Env:
-        return gym.make("Pendulum-v1", max_episode_steps=200)
-
-    problem = TuningProblem(make_env, load_prior("pendulum_sac"), one_way, MLPDynamics.load(args.model, env=make_env()),
-                            basic_reward=env_reward)  # fmt: skip
+    problem = readme_problem(args.model)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         check = compare_configs(problem, {k: parse_config_line(v) for k, v in ROWS.items()}, seeds=list(range(100, 110)),

@@ -46,6 +46,16 @@ ROWS = (
 )
 
 
+def readme_problem(model: Path) -> TuningProblem:
+    """The README's Pendulum problem (200-step episodes) with the page's learned model read from ``model``."""
+
+    def make_env() -> gym.Env:
+        return gym.make("Pendulum-v1", max_episode_steps=200)
+
+    return TuningProblem(make_env, load_prior("pendulum_sac"), one_way, MLPDynamics.load(model, env=make_env()),
+                         basic_reward=env_reward)  # fmt: skip
+
+
 def main() -> None:
     """Print the narrowed row's ratios, then the probed rows' table on the tuning seeds."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -53,12 +63,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=8, help="tuning seeds 0..N-1")
     args = parser.parse_args()
     torch.set_num_threads(1)
-
-    def make_env() -> gym.Env:
-        return gym.make("Pendulum-v1", max_episode_steps=200)
-
-    problem = TuningProblem(make_env, load_prior("pendulum_sac"), one_way, MLPDynamics.load(args.model, env=make_env()),
-                            basic_reward=env_reward)  # fmt: skip
+    problem = readme_problem(args.model)
     narrowed = parse_config_line(NARROWED)
     for seed in (0, 1, 2):
         spreads = measure_spreads(make_problem(problem, base_config=narrowed, episode_steps=200)[0], seed)
