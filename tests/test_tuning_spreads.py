@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import gymnasium as gym
@@ -24,6 +25,7 @@ from residual_mppi_gym.tuning.spreads import (
     Spreads,
     measure_spreads,
     next_rung,
+    rung_sigmas,
     spread_space,
 )
 
@@ -160,7 +162,7 @@ def test_the_tuner_warns_when_the_hand_picked_row_falls_where_the_prior_does_not
 
 
 def test_auto_tries_the_bases_spread_scaled_row_second():
-    """``λ = 0.3·s_R``, ``ω′ = 0.25·s_R/s_π`` from the spreads the space is centred on (``MPPIConfig()`` scaled)."""
+    """``λ = 0.3·s_R``, ``ω′ = 1·s_R/s_π`` from the spreads the space is centred on (``MPPIConfig()`` scaled)."""
     from residual_mppi_gym.tuning.spreads import SCALED_LAMBDA_RATIO, SCALED_RHO, spread_scaled
 
     problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
@@ -191,6 +193,25 @@ def test_next_rung_walks_up_while_better_else_down():
     assert next_rung({0: 1.0, 1: 1.0}, 0, 1) is None  # a tie is not better
 
 
+@pytest.mark.parametrize(
+    ("sigma", "low", "high"),
+    [(0.1, 0.02, 2.0), (0.1, 0.01, 1.0), (1.0, 0.01, 1.0), (0.01, 0.01, 1.0), (0.05, 0.01, 0.4), (0.3, 0.001, 300.0)],
+)
+def test_rung_sigmas_step_by_the_factor_to_the_ends_of_the_range(sigma, low, high):
+    """Full rungs ×3 inside the range, then the range's end where it is at least √3 beyond the last one."""
+    rungs = rung_sigmas(sigma, (low, high))
+    assert rungs[0] == sigma and list(rungs) == list(range(min(rungs), max(rungs) + 1))  # consecutive, ordered
+    values = list(rungs.values())
+    assert all(low * (1 - 1e-9) <= v <= high * (1 + 1e-9) for v in values)
+    steps = [b / a for a, b in itertools.pairwise(values)]
+    assert all(math.sqrt(LADDER_FACTOR) * 0.99 <= r <= LADDER_FACTOR * 1.01 for r in steps)  # no near-copies
+    top, bottom = values[-1], values[0]
+    assert top * LADDER_FACTOR > high * 0.99 or top == pytest.approx(high, rel=2e-3)  # reached the top
+    assert bottom / LADDER_FACTOR < low * 1.01 or bottom == pytest.approx(low, rel=2e-3)  # and the bottom
+    if high / top > 1.01:  # stopped short of the end: only where the end was too near the last rung
+        assert high / top < math.sqrt(LADDER_FACTOR)
+
+
 def test_auto_walks_the_sigma_ladder_each_rung_scaled_at_its_own_sigma():
     """The rungs are tried first, in next_rung's order, each with λ and ω′ from spreads measured at its own σ."""
     problem = TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model)
@@ -199,11 +220,11 @@ def test_auto_walks_the_sigma_ladder_each_rung_scaled_at_its_own_sigma():
         result = tune_config(problem, base_config=base, search_space="auto", trials=8, episode_steps=8, seeds=(0,),
                              progress=False, prune=False)  # fmt: skip
         rungs = [t for t in result.trials if t.spread_scaled]
-        inside = [k for k in range(-2, 3) if k == 0 or 0.02 <= sigma * LADDER_FACTOR**k <= 2.0]  # σ's range: the box
-        low, high = min(inside), max(inside)
+        by_sigma = {v: k for k, v in rung_sigmas(sigma, (0.02, 2.0)).items()}  # σ's range: the box
+        low, high = min(by_sigma.values()), max(by_sigma.values())
         values: dict[int, float] = {}
         for t in rungs:
-            k = round(math.log(t.noise_std / sigma, LADDER_FACTOR))
+            k = by_sigma[t.noise_std]
             assert next_rung(values, low, high) == k, (sigma, t.number, values)
             values[k] = t.value
             at = make_problem(problem, base_config=dataclasses.replace(base, noise_std=t.noise_std), episode_steps=8)[0]

@@ -12,8 +12,9 @@ The search is an Optuna study (:mod:`optuna`), sampled by TPE:
   result is never worse than it on the tuning seeds, and TPE starts from it. Over budget the hand-picked row is
   still scored, as the table's reference, but cannot be chosen.
 * **a line search on σ** (``search_space="auto"``): next the base's spread-scaled row
-  (:func:`~residual_mppi_gym.tuning.spreads.spread_scaled`), then the same at σ × 3, × 9 while each scores better
-  (else at σ / 3, / 9), each rung's λ and ω′ from the spreads measured at its own σ
+  (:func:`~residual_mppi_gym.tuning.spreads.spread_scaled`), then the same at σ × 3, × 9, … to σ's range's end
+  while each scores better (else at σ / 3, / 9, …; :func:`~residual_mppi_gym.tuning.spreads.rung_sigmas`), each
+  rung's λ and ω′ from the spreads measured at its own σ
   (:func:`~residual_mppi_gym.tuning.spreads.sigma_ladder`, :func:`~residual_mppi_gym.tuning.spreads.next_rung`);
   TPE's own picks after.
 * **a budget measured here**: with ``budget_ms``, each ``(K, T)`` a trial asks for is timed on this machine

@@ -14,13 +14,21 @@ and :func:`spread_scaled` makes the base configuration's own spread-scaled row, 
 and ``ω′`` set from the spreads at :data:`SCALED_LAMBDA_RATIO` and :data:`SCALED_RHO` (``MPPIConfig()`` with
 automatic scaling), so the search starts from a row set by the recipe as well as from the base itself.
 
-σ is the one scale the spreads cannot set (they are measured at a σ), and the right one varies with the problem
-by more than an order of magnitude (the README's Pendulum problem plans best near a sixth of its action range, the
-newcomer's InvertedDoublePendulum near a fiftieth). So :func:`sigma_ladder` makes a spread-scaled row at each of
-σ_base × :data:`LADDER_FACTOR` ^ k (k = −:data:`LADDER_RUNGS` … +:data:`LADDER_RUNGS`, within σ's range), its
-``λ`` and ``ω′`` from the spreads measured **at that σ**, and :func:`next_rung` walks them: up from the base's σ
-while each rung scores better than the one before, else down the same way. The search tries those rungs before
-TPE's own picks: a line search on the scale, each point set by the recipe.
+σ is the one scale the spreads cannot set (they are measured at a σ), and the right one varies with the problem by
+an order of magnitude or more (the README's Pendulum problem plans best at its action box's half-width, σ = 2; the
+newcomer's InvertedDoublePendulum at a tenth of its, σ = 0.1 or below). So :func:`sigma_ladder` makes a
+spread-scaled row at each of σ_base × :data:`LADDER_FACTOR` ^ k out to the ends of σ's range (:func:`rung_sigmas`: the last
+rung on each side at the range's end), its ``λ`` and ``ω′`` from the spreads measured **at that σ**, and
+:func:`next_rung` walks them: up from the base's σ while each rung scores better than the one before, else down the
+same way. The search tries those rungs before TPE's own picks: a line search on the scale, each point set by the
+recipe.
+
+Why ``ρ = 1`` (:data:`SCALED_RHO`; 0.25 before session 31): with ``λ`` and ``ω′`` set as ratios of the spreads
+measured at σ, a row's correction grows with σ (in proportion, for an add-on linear and a
+log π quadratic in the action), and the prior's term is what holds it back. At
+``ρ = 0.25`` a row at σ = 0.668 lost 17 of the README problem's basic reward a seed and the walk stopped at σ = 0.3; at
+``ρ = 1`` its score rose with every rung to the range's end (σ = 2, the box's half-width), where the row held
+out matched the hand-narrowed one (results/own_env/zero_config.md, "Session 31").
 """
 
 from __future__ import annotations
@@ -49,12 +57,13 @@ RHO = (3e-3, 30.0)
 SPREAD_STEPS = 20
 #: The spread-scaled row's ``λ / s_R``: docs/quickstart.md's "a smooth average of the best few percent" (0.05–1).
 SCALED_LAMBDA_RATIO = 0.3
-#: The spread-scaled row's ``ρ = ω′·s_π / s_R``: docs/quickstart.md's "both count" (0.1–1).
-SCALED_RHO = 0.25
+#: The spread-scaled row's ``ρ = ω′·s_π / s_R``: the prior's say equal to the add-on's (docs/quickstart.md's "both
+#: count", 0.1–1, at its top; the module's docstring says why).
+SCALED_RHO = 1.0
 #: The σ ladder's step: each rung's σ is this times the one below.
 LADDER_FACTOR = 3.0
-#: Rungs on each side of the base's σ (so at most ``2·LADDER_RUNGS + 1``).
-LADDER_RUNGS = 2
+#: A rung at the end of σ's range is added only where it lies at least this factor beyond the last full rung.
+LADDER_END_GAP = math.sqrt(LADDER_FACTOR)
 
 
 @dataclass(frozen=True)
@@ -119,7 +128,7 @@ class Rung:
     """One rung of the σ ladder: a σ, the spreads measured at it, and the spread-scaled row there.
 
     Attributes:
-        index: ``k``: the rung's σ is the base's × ``LADDER_FACTOR ** k``.
+        index: ``k``: the rung's σ is the base's × ``LADDER_FACTOR ** k`` (or the end of σ's range, :func:`rung_sigmas`).
         spreads: The spreads measured with the base at this σ.
         config: The base at this σ, spread-scaled (:func:`spread_scaled`); ``None`` where the add-on did not vary.
     """
@@ -129,23 +138,45 @@ class Rung:
     config: MPPIConfig | None
 
 
+def rung_sigmas(sigma: float, sigma_range: tuple[float, float]) -> dict[int, float]:
+    """The ladder's σ at each rung ``k``: ``sigma × LADDER_FACTOR ** k`` out to the ends of ``sigma_range``.
+
+    Rung 0 is ``sigma`` itself (wherever it lies). On each side the rungs inside the range follow, three
+    significant digits, then one at the range's end where the next full step would leave it and the end lies at
+    least :data:`LADDER_END_GAP` beyond the last rung (so the walk can reach the range's end without a near-copy).
+
+    Example:
+        >>> rung_sigmas(0.1, (0.02, 2.0))  # Pendulum, ±2: 2.7 past the end, so 2.0; 0.0333 → 0.02 too small a step
+        {-1: 0.0333, 0: 0.1, 1: 0.3, 2: 0.9, 3: 2.0}
+        >>> rung_sigmas(0.1, (0.01, 1.0))  # a ±1 box: 0.9 → 1 is too small a step, 0.0111 → 0.01 too
+        {-2: 0.0111, -1: 0.0333, 0: 0.1, 1: 0.3, 2: 0.9}
+    """
+    rungs = {0: sigma}
+    for direction, end in ((-1, sigma_range[0]), (1, sigma_range[1])):
+        last, k = sigma, direction
+        while True:
+            scaled = float(f"{sigma * LADDER_FACTOR**k:.3g}")
+            if (scaled - end) * direction > 0:  # past the range's end
+                if (end / last) ** direction >= LADDER_END_GAP * (1 - 1e-9):
+                    rungs[k] = float(f"{end:.3g}")
+                break
+            rungs[k], last, k = scaled, scaled, k + direction
+    return dict(sorted(rungs.items()))
+
+
 def sigma_ladder(problem: Problem, seed: int, sigma_range: tuple[float, float], steps: int = SPREAD_STEPS) -> tuple[Rung, ...]:
-    """The rungs ``k = −LADDER_RUNGS … +LADDER_RUNGS`` whose σ lies in ``sigma_range``, rung 0 (the base's σ) always.
+    """The rungs of :func:`rung_sigmas` (rung 0, the base's σ, always), each spread-scaled at its own σ.
 
     Each rung's spreads are measured by :func:`measure_spreads` with the base at the rung's σ, on episode ``seed``.
-    Off the base, a rung's σ is one value (the base's mean × ``LADDER_FACTOR ** k``, three significant digits), as a
-    trial runs it.
+    Off the base, a rung's σ is one value (the base's mean × ``LADDER_FACTOR ** k``, three significant digits, or
+    the range's end), as a trial runs it.
 
     Returns:
         The rungs, in order of σ.
     """
     base = problem.base
-    sigma = float(np.mean(base.noise_std))
     rungs = []
-    for k in range(-LADDER_RUNGS, LADDER_RUNGS + 1):
-        scaled = float(f"{sigma * LADDER_FACTOR**k:.3g}")
-        if k != 0 and not sigma_range[0] <= scaled <= sigma_range[1]:
-            continue
+    for k, scaled in sorted(rung_sigmas(float(np.mean(base.noise_std)), sigma_range).items()):
         config = base if k == 0 else dataclasses.replace(base, noise_std=scaled)
         spreads = measure_spreads(dataclasses.replace(problem, base=config), seed, steps)
         rungs.append(Rung(k, spreads, spread_scaled(config, spreads)))

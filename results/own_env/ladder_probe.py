@@ -29,16 +29,18 @@ from residual_mppi_gym.assets import load_prior
 from residual_mppi_gym.dynamics import MLPDynamics
 from residual_mppi_gym.tuning import TuningProblem, compare_configs, parse_config_line
 from residual_mppi_gym.tuning.objective import make_problem
-from residual_mppi_gym.tuning.spreads import SCALED_RHO, measure_spreads, spread_scaled
+from residual_mppi_gym.tuning.spreads import measure_spreads, spread_scaled
 
 NARROWED = "MPPIConfig(horizon=10, samples=256, noise_std=0.668, temperature=0.344, prior_weight=0.388)"
+#: The recipe's ρ when this probe ran (session 29; ``tuning.spreads.SCALED_RHO`` is 1 since session 31).
+RECIPE_RHO = 0.25
 #: (σ, T, K, ρ) of each probed row; λ = 0.3·s_R and ω′ = ρ·s_R/s_π from the spreads at its own σ, T, K.
 ROWS = (
-    (0.3, 5, 1000, SCALED_RHO),
-    (0.3, 10, 500, SCALED_RHO),
-    (0.3, 15, 333, SCALED_RHO),
-    (0.52, 5, 1000, SCALED_RHO),
-    (0.52, 10, 500, SCALED_RHO),
+    (0.3, 5, 1000, RECIPE_RHO),
+    (0.3, 10, 500, RECIPE_RHO),
+    (0.3, 15, 333, RECIPE_RHO),
+    (0.52, 5, 1000, RECIPE_RHO),
+    (0.52, 10, 500, RECIPE_RHO),
     (0.3, 5, 1000, 1.0),
     (0.9, 5, 1000, 1.0),
     (0.9, 5, 1000, 4.0),
@@ -75,7 +77,8 @@ def main() -> None:
         spreads = measure_spreads(make_problem(problem, base_config=base, episode_steps=200)[0], 0)
         row = spread_scaled(base, spreads)
         assert row is not None
-        row = dataclasses.replace(row, prior_weight=float(f"{row.prior_weight * rho / SCALED_RHO:.3g}"))
+        recipe = float(f"{RECIPE_RHO * spreads.addon / spreads.log_prob:.3g}")  # ω′ at the recipe's ρ, then × ρ / it
+        row = dataclasses.replace(row, prior_weight=float(f"{recipe * rho / RECIPE_RHO:.3g}"))
         rows[f"σ {sigma}, T {horizon}, K {samples}, ρ {rho:g}"] = row
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
