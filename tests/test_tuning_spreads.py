@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -159,6 +160,20 @@ def test_the_tuner_warns_when_the_hand_picked_row_falls_where_the_prior_does_not
     with warnings.catch_warnings():  # the same search where nothing falls: no warning
         warnings.simplefilter("error", ResidualMPPIWarning)
         tune_config(TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model), **kwargs)
+
+
+def test_tune_config_warns_when_the_chosen_row_is_not_clearly_above_the_prior():
+    """An add-on the prior already serves best (x → 0): no row can gain, and the tuner says so; a new goal: no word."""
+    base = MPPIConfig(horizon=4, samples=32, noise_std=0.5, temperature=0.1, prior_weight=0.1, seed=0)
+    kwargs = dict(base_config=base, trials=3, episode_steps=10, seeds=(0, 1, 2), progress=False)
+    served = TuningProblem(Line, PRIOR, addon_reward=lambda x, u, x1: -(x1[:, 0] ** 2), dynamics=model)
+    with pytest.warns(ResidualMPPIWarning, match=r"is not clearly better than the prior acting alone .* 3 seed\(s\)"):
+        result = tune_config(served, **kwargs)
+    assert result.value <= result.prior_value + 1e-3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ResidualMPPIWarning)
+        result = tune_config(TuningProblem(Line, PRIOR, addon_reward=goal, dynamics=model), **kwargs)
+    assert result.value > result.prior_value
 
 
 def test_auto_tries_the_bases_spread_scaled_row_second():

@@ -499,6 +499,34 @@ def _warn_of_falls(finished: Sequence[Any], best: Any, prior_eps: dict[int, Epis
             )
 
 
+def _warn_if_no_gain(best: Any, goal: TuneObjective, prior_eps: dict[int, EpisodeScore], seeds: Sequence[int]) -> None:
+    """A ``ResidualMPPIWarning`` where the chosen row is not clearly above the prior acting alone on the tuning seeds.
+
+    Clearly: its mean paired gain over the prior, seed by seed, is above 0 and (two or more seeds) above its
+    standard error.
+    """
+    import warnings
+
+    from residual_mppi_gym.errors import ResidualMPPIWarning
+
+    episodes = [EpisodeScore(**e) for e in best.user_attrs.get("episodes", [])]
+    gains = [goal.score(e, prior_eps[s]) - goal.score(prior_eps[s], prior_eps[s]) for e, s in zip(episodes, seeds, strict=False)]
+    if not gains:
+        return
+    gain = float(np.mean(gains))
+    se = float(np.std(gains, ddof=1) / math.sqrt(len(gains))) if len(gains) > 1 else 0.0
+    if gain > 0 and gain > se:
+        return
+    warnings.warn(
+        f"tune_config: the chosen row {best.user_attrs['config']} is not clearly better than the prior acting alone on "
+        f"the tuning seeds ({gain:+.4g} a seed against it, paired SE {se:.2g}, {len(gains)} seed(s)): with this model and "
+        "add-on the planner may not improve on the prior here; keep the prior, or check the model's error and the "
+        "add-on's scale, and compare on held-out seeds (compare_configs) before planning with it",
+        ResidualMPPIWarning,
+        stacklevel=3,
+    )
+
+
 def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, tqdm: Any, storage: str | None) -> TuneResult:
     states = optuna.trial.TrialState
     prob, goal, space, budget_ms, seeds = run.problem, run.objective, run.space, run.budget_ms, run.seeds
@@ -578,13 +606,15 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
     rows = tuple(_row(t, budgeted) for t in finished if "config" in t.user_attrs)
     best = study.best_trial
     _warn_of_falls(finished, best, prior_eps, seeds)
+    prior_value = float(np.mean([goal.score(prior_eps[s], prior_eps[s]) for s in seeds]))
+    _warn_if_no_gain(best, goal, prior_eps, seeds)
     hand = [r.value for r in rows if r.hand_picked and math.isfinite(r.value)]
     return TuneResult(
         config=parse_config_line(best.user_attrs["config"]),
         value=float(best.value),
         objective=goal.describe(),
         trials=rows,
-        prior_value=float(np.mean([goal.score(prior_eps[s], prior_eps[s]) for s in seeds])),
+        prior_value=prior_value,
         prior_episodes=tuple(prior_eps[s] for s in seeds),
         hand_picked_value=hand[0] if hand else None,
         seeds=seeds,
