@@ -464,12 +464,17 @@ def _episodes(
     return episodes, float(np.mean(scores)), False
 
 
+def _trial_episodes(trial: Any) -> list[EpisodeScore]:
+    """A trial's episodes as stored in its ``user_attrs`` (those of the first of the tuning seeds, in order)."""
+    return [EpisodeScore(**e) for e in trial.user_attrs.get("episodes", [])]
+
+
 def _falls(trial: Any, prior_eps: dict[int, EpisodeScore], seeds: Sequence[int]) -> tuple[int, int]:
     """``(seeds the trial's episode terminated on and the prior's did not, episodes)``.
 
     The trial's episodes are those of the first of ``seeds``, in order.
     """
-    episodes = [EpisodeScore(**e) for e in trial.user_attrs.get("episodes", [])]
+    episodes = _trial_episodes(trial)
     return sum(e.terminated and not prior_eps[s].terminated for e, s in zip(episodes, seeds, strict=False)), len(episodes)
 
 
@@ -509,8 +514,8 @@ def _warn_if_no_gain(best: Any, goal: TuneObjective, prior_eps: dict[int, Episod
 
     from residual_mppi_gym.errors import ResidualMPPIWarning
 
-    episodes = [EpisodeScore(**e) for e in best.user_attrs.get("episodes", [])]
-    gains = [goal.score(e, prior_eps[s]) - goal.score(prior_eps[s], prior_eps[s]) for e, s in zip(episodes, seeds, strict=False)]
+    pairs = zip(_trial_episodes(best), seeds, strict=False)
+    gains = [goal.score(e, prior_eps[s]) - goal.score(prior_eps[s], prior_eps[s]) for e, s in pairs]
     if not gains:
         return
     gain = float(np.mean(gains))

@@ -176,7 +176,7 @@ def sigma_ladder(problem: Problem, seed: int, sigma_range: tuple[float, float], 
     """
     base = problem.base
     rungs = []
-    for k, scaled in sorted(rung_sigmas(float(np.mean(base.noise_std)), sigma_range).items()):
+    for k, scaled in rung_sigmas(float(np.mean(base.noise_std)), sigma_range).items():  # in order of σ
         config = base if k == 0 else dataclasses.replace(base, noise_std=scaled)
         spreads = measure_spreads(dataclasses.replace(problem, base=config), seed, steps)
         rungs.append(Rung(k, spreads, spread_scaled(config, spreads)))

@@ -17,15 +17,11 @@ thread beside another job: the default rows 614 s, ``low`` 167 s, ``heldout`` 34
 from __future__ import annotations
 
 import argparse
-import sys
 import warnings
 from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from ladder_probe import NARROWED, readme_problem
+from ladder_probe import NARROWED, readme_problem  # this folder: a script's own is on sys.path
 
 from residual_mppi_gym import MPPIConfig
 from residual_mppi_gym.tuning import compare_configs, parse_config_line
