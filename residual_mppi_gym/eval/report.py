@@ -4,7 +4,8 @@ r"""The report of a run directory, rebuilt from its episode files alone: tables 
 basic, metric, add-on and planning time, and a task's episode metrics pooled over episodes),
 ``results.md`` (the paper's Table 1 shape, and its numbers beside when the task has them; a
 task's episode metrics such as lap time and off-course steps per lap, the paper's Table 2
-beside; the episodes the env ended before the time limit, e.g. Hopper's falls; the run time the
+beside; the episodes the env ended before the time limit, e.g. Hopper's falls, and those that turned
+over without ending (Ant on its back, from the trace's ``up_z``); the run time the
 episode files record, :mod:`~residual_mppi_gym.eval.run_time`), ``trace.png``
 (the paper's visualisation figure for the task, first common seed, one line per method) and
 ``rewards.png`` (mean ± std bars). Standard deviations are over episodes, with ``ddof=0`` (``numpy.std``).
@@ -47,6 +48,8 @@ from residual_mppi_gym.eval.tables import (
     ended_early_table,
     episode_length,
     episode_metrics_table,
+    flipped,
+    flipped_table,
     markdown_table,
     paired_differences,
     paired_table,
@@ -131,6 +134,7 @@ def results_markdown(
     times: Mapping[str, Any] | None = None,
     early: Mapping[str, Sequence[Sequence[int]]] | None = None,
     deadline: Mapping[str, Mapping[str, Any]] | None = None,
+    flips: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> str:
     """``results.md``: the run's settings, its table, the paired differences, the paper's numbers, the run time.
 
@@ -145,6 +149,8 @@ def results_markdown(
             ended early (not for a task whose report counts laps: its episodes end with them).
         deadline: :func:`~residual_mppi_gym.eval.tables.deadline_rows` of the run's episodes: a section of its
             own when a method planned under ``deadline_ms``.
+        flips: :func:`~residual_mppi_gym.eval.tables.flipped` of the run's episodes: a section of its own
+            when any episode file records the body's up axis (Ant's).
     """
     task = task_named(identity.get("task"))
     hooks = task_report(task.name) if task is not None else TaskReport()
@@ -178,6 +184,17 @@ def results_markdown(
             "and steps.",
             "",
             ended_early_table(summary, early),
+        ]
+    if flips:
+        lines += [
+            "",
+            "## Episodes that flipped",
+            "",
+            "Episodes whose body turned onto its back (the trace's `up_z`, the root's up-axis z, below 0 at some step), "
+            "which the env does not end (Ant's healthy range is its torso's height): how many per method, among the "
+            "episodes whose files record the up axis, and each one's seed and the first step after which it lay on its back.",
+            "",
+            flipped_table(summary, flips),
         ]
     if deadline:
         lines += [
@@ -316,6 +333,7 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
     length = episode_length(identity)
     early = ended_early(episodes, length) if length is not None else None
     deadline = deadline_rows(episodes)
+    flips = flipped(episodes)
     record = {
         "format": RESULTS_FORMAT,
         "identity": identity,
@@ -326,9 +344,10 @@ def write_report(out: str | Path, figures: bool = True) -> dict[str, dict[str, A
         "episode_length": length,
         "ended_early": early,
         **({"deadline": deadline} if deadline else {}),
+        **({"flipped": flips} if flips else {}),
     }
     atomic_write_json(out / "results.json", _finite(record), default=None, sealed=True)
-    text = results_markdown(summary, identity, paired, paired_greedy, times, early, deadline)
+    text = results_markdown(summary, identity, paired, paired_greedy, times, early, deadline, flips)
     atomic_write_bytes(out / "results.md", text.encode())
     if figures and summary:
         try:

@@ -1,7 +1,7 @@
 """The tables of a run's report, in Markdown.
 
 Table 1's shape, the paper's numbers beside, paired differences, a task's episode metrics (Table 2's shape for
-the racetrack), and the episodes the env ended early.
+the racetrack), the episodes the env ended early, and those that turned over (a trace's ``up_z``).
 
 :func:`~residual_mppi_gym.eval.report.results_markdown` puts them together; standard deviations are over
 episodes, with ``ddof=0`` (``numpy.std``).
@@ -249,6 +249,48 @@ def ended_early_table(summary: Mapping[str, Mapping[str, Any]], early: Mapping[s
         which = early.get(method, [])
         cells = ", ".join(f"{seed} ({steps})" for seed, steps in which) or "—"
         lines.append(f"| {_escape(row.get('label', label(method)))} | {row['n']} | {len(which)} | {cells} |")
+    return "\n".join(lines)
+
+
+def flipped(episodes: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """Per method whose episode files record the body's up axis: ``{"recorded", "flips"}``, the flips by seed.
+
+    A flip is an episode whose trace's ``up_z`` (the root body's up-axis z, which the Ant task
+    records) falls below 0 at some step: the body on its back. Ant's healthy range does not end an
+    episode there, so :func:`ended_early` does not count it. ``flips`` is ``[[seed, step], ...]`` by
+    seed, ``step`` the first env step (counted from 1, as an episode's ``steps``) after which the body
+    was on its back (the trace holds one entry per step); ``recorded`` counts the method's episodes
+    whose trace has ``up_z`` (older files may lack it). Methods without any such episode have no entry.
+
+    Example:
+        >>> flipped({"prior": [{"seed": 0, "trace": {"up_z": [1.0, 0.5, -0.2]}}, {"seed": 1, "trace": {"up_z": [1.0]}}],
+        ...          "residual": [{"seed": 0, "trace": {"x": [0.0]}}]})
+        {'prior': {'recorded': 2, 'flips': [[0, 3]]}}
+    """
+    rows: dict[str, dict[str, Any]] = {}
+    for method, records in episodes.items():
+        traced = [r for r in records if "up_z" in (r.get("trace") or {})]
+        if not traced:
+            continue
+        flips = []
+        for r in sorted(traced, key=lambda r: int(r["seed"])):
+            below = np.flatnonzero(np.asarray(r["trace"]["up_z"], dtype=float) < 0.0)
+            if below.size:
+                flips.append([int(r["seed"]), int(below[0]) + 1])
+        rows[method] = {"recorded": len(traced), "flips": flips}
+    return rows
+
+
+def flipped_table(summary: Mapping[str, Mapping[str, Any]], rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """Markdown of :func:`flipped`: per method, its episodes with ``up_z`` recorded, how many flipped and where."""
+    lines = ["| Policy | n | up axis recorded | flipped | seed (step on its back) |", "|---|---|---|---|---|"]
+    for method, row in summary.items():
+        name, record = _escape(row.get("label", label(method))), rows.get(method)
+        if record is None:
+            lines.append(f"| {name} | {row['n']} | 0 | — | not recorded |")
+            continue
+        cells = ", ".join(f"{seed} ({step})" for seed, step in record["flips"]) or "—"
+        lines.append(f"| {name} | {row['n']} | {record['recorded']} | {len(record['flips'])} | {cells} |")
     return "\n".join(lines)
 
 
