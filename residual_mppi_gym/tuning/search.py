@@ -504,18 +504,20 @@ def _warn_of_falls(finished: Sequence[Any], best: Any, prior_eps: dict[int, Epis
             )
 
 
-def _warn_if_no_gain(best: Any, goal: TuneObjective, prior_eps: dict[int, EpisodeScore], seeds: Sequence[int]) -> None:
+def _warn_if_no_gain(
+    best: Any, goal: TuneObjective, prior_eps: dict[int, EpisodeScore], prior_scores: Sequence[float], seeds: Sequence[int]
+) -> None:
     """A ``ResidualMPPIWarning`` where the chosen row is not clearly above the prior acting alone on the tuning seeds.
 
     Clearly: its mean paired gain over the prior, seed by seed, is above 0 and (two or more seeds) above its
-    standard error.
+    standard error. ``prior_scores`` are the prior's own scores on ``seeds``, in order.
     """
     import warnings
 
     from residual_mppi_gym.errors import ResidualMPPIWarning
 
-    pairs = zip(_trial_episodes(best), seeds, strict=False)
-    gains = [goal.score(e, prior_eps[s]) - goal.score(prior_eps[s], prior_eps[s]) for e, s in pairs]
+    pairs = zip(_trial_episodes(best), seeds, prior_scores, strict=False)
+    gains = [goal.score(e, prior_eps[s]) - own for e, s, own in pairs]
     if not gains:
         return
     gain = float(np.mean(gains))
@@ -611,15 +613,15 @@ def _run_study(optuna: Any, study: Any, run: _Run, trials: int, progress: bool, 
     rows = tuple(_row(t, budgeted) for t in finished if "config" in t.user_attrs)
     best = study.best_trial
     _warn_of_falls(finished, best, prior_eps, seeds)
-    prior_value = float(np.mean([goal.score(prior_eps[s], prior_eps[s]) for s in seeds]))
-    _warn_if_no_gain(best, goal, prior_eps, seeds)
+    prior_scores = [goal.score(prior_eps[s], prior_eps[s]) for s in seeds]
+    _warn_if_no_gain(best, goal, prior_eps, prior_scores, seeds)
     hand = [r.value for r in rows if r.hand_picked and math.isfinite(r.value)]
     return TuneResult(
         config=parse_config_line(best.user_attrs["config"]),
         value=float(best.value),
         objective=goal.describe(),
         trials=rows,
-        prior_value=prior_value,
+        prior_value=float(np.mean(prior_scores)),
         prior_episodes=tuple(prior_eps[s] for s in seeds),
         hand_picked_value=hand[0] if hand else None,
         seeds=seeds,
